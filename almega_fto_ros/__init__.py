@@ -1,0 +1,13 @@
+"""almega_fto_ros: finite-time disturbance observer (FTO) for the Almega 16 arm, on ROS 2 Jazzy.
+
+Layout:
+    core/       pure numpy + Pinocchio: model, simulator, controller, observers, collision,
+                metrics, scenarios (never imports rclpy)
+    nodes/      thin rclpy adapters over core/
+    recording/  rosbag2-convention MCAP writing and reading
+    cli/        command-line entry points (simulate, bringup, report) and plotting
+    errors.py   the exception hierarchy
+    resources.py  where the packaged URDF and config files are
+"""
+
+__version__ = '0.1.0'

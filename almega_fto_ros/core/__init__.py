@@ -1,0 +1,1 @@
+"""Pure core: numpy and Pinocchio only, no rclpy."""

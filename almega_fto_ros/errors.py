@@ -1,0 +1,50 @@
+"""Exception hierarchy of almega_fto_ros.
+
+Every error the package raises on purpose derives from :class:`AlmegaFtoError`, so a caller can
+catch the package's own failures without also catching programming errors. Messages name the
+offending parameter, its value and what was expected.
+"""
+
+from typing import Any
+
+
+class AlmegaFtoError(Exception):
+    """Base class of every error raised on purpose by almega_fto_ros."""
+
+
+class ParameterError(AlmegaFtoError, ValueError):
+    """A parameter has an invalid value (type, range, length or choice).
+
+    Attributes:
+        name: Parameter name as the user wrote it (e.g. ``fto_observer.K1``).
+        value: The offending value.
+        expected: Human-readable statement of what was expected.
+    """
+
+    name: str
+    value: Any
+    expected: str
+
+    def __init__(self, name: str, value: Any, expected: str) -> None:
+        self.name = name
+        self.value = value
+        self.expected = expected
+        super().__init__(f"parameter '{name}' = {_short(value)}: expected {expected}")
+
+
+class ModelError(AlmegaFtoError):
+    """The robot description cannot be loaded or lacks what the configuration names."""
+
+
+class ScenarioError(AlmegaFtoError):
+    """A scenario cannot be found or read."""
+
+
+class MessageError(AlmegaFtoError, ValueError):
+    """An incoming message is malformed (wrong length, non-finite value, unknown names)."""
+
+
+def _short(value: Any, limit: int = 120) -> str:
+    """Return ``repr(value)`` cut to ``limit`` characters."""
+    text = repr(value)
+    return text if len(text) <= limit else text[: limit - 3] + '...'

@@ -1,0 +1,73 @@
+"""Locate the package's share files (URDFs, config) wherever the package is installed.
+
+Search order, first hit wins:
+
+1. ``$ALMEGA_FTO_SHARE`` if set (a directory holding ``urdf/`` and ``config/``);
+2. the ament index, when ``AMENT_PREFIX_PATH`` is set (colcon or a ROS install);
+3. ``<sys.prefix>/share/almega_fto_ros`` (``pip install`` into a venv installs the data files
+   there; ``AMENT_PREFIX_PATH`` is not set by a pip-only venv);
+4. the source tree (running from a checkout or an editable install).
+"""
+
+import os
+import sys
+from functools import lru_cache
+from pathlib import Path
+
+from .errors import ModelError, ScenarioError
+
+PACKAGE = 'almega_fto_ros'
+
+
+def _candidates() -> list:
+    """Return the candidate share directories in search order."""
+    found = []
+    env = os.environ.get('ALMEGA_FTO_SHARE')
+    if env:
+        found.append(Path(env))
+    for prefix in filter(None, os.environ.get('AMENT_PREFIX_PATH', '').split(os.pathsep)):
+        found.append(Path(prefix) / 'share' / PACKAGE)
+    found.append(Path(sys.prefix) / 'share' / PACKAGE)
+    found.append(Path(__file__).resolve().parent.parent)
+    return found
+
+
+@lru_cache(maxsize=None)
+def share_dir() -> Path:
+    """Return the directory that holds this package's ``urdf/`` and ``config/``.
+
+    Raises:
+        ModelError: If no candidate holds a ``urdf/`` directory.
+    """
+    for path in _candidates():
+        if (path / 'urdf').is_dir() and (path / 'config').is_dir():
+            return path
+    raise ModelError(
+        f"cannot find the {PACKAGE} share directory (urdf/, config/); looked in "
+        + ', '.join(str(p) for p in _candidates()) + '; set ALMEGA_FTO_SHARE')
+
+
+def urdf_path(name: str) -> Path:
+    """Return the path of a packaged URDF by file name (``almega16.urdf``) or stem.
+
+    Raises:
+        ModelError: If the file does not exist.
+    """
+    fname = name if name.endswith('.urdf') else name + '.urdf'
+    path = share_dir() / 'urdf' / fname
+    if not path.is_file():
+        raise ModelError(f"packaged URDF '{name}' not found: no file {path}")
+    return path
+
+
+def config_path(name: str) -> Path:
+    """Return the path of a packaged config file, relative to ``config/`` (``.yaml`` optional).
+
+    Raises:
+        ScenarioError: If the file does not exist.
+    """
+    fname = name if name.endswith(('.yaml', '.yml')) else name + '.yaml'
+    path = share_dir() / 'config' / fname
+    if not path.is_file():
+        raise ScenarioError(f"packaged config '{name}' not found: no file {path}")
+    return path
