@@ -1,0 +1,158 @@
+"""The closed loop without ROS: simulator -> controller -> observers -> detector, per sample.
+
+Order of one control step k (the ROS lockstep mode follows the same order, so both produce the
+same numbers):
+
+1. the controller computes tau_k from the sample at t_k (and, with compensation, the primary
+   observer's estimate at t_k);
+2. the simulator holds tau_k over (t_k, t_k+1] and returns the sample at t_k+1, whose
+   ``tau`` is the torque applied over that interval;
+3. every observer updates from (q, q_dot, tau) of that sample; the collision detector reads the
+   primary observer's estimate.
+
+The result holds every time series as arrays, one row per sample; :meth:`RunResult.save`
+writes them to ``.npz`` (keys as the attribute names, ``tau_hat/<observer>`` per observer) or
+``.csv`` (one column per series and joint, e.g. ``q_des[2]``).
+"""
+
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Dict, List, Optional, Sequence
+
+import numpy as np
+
+from ..errors import ParameterError
+from . import params as P
+from .scenario import (Scenario, build_controller, build_detector, build_model,
+                       build_observer, build_simulator, initial_state)
+
+
+@dataclass
+class RunResult:
+    """Time series of one closed-loop run (N samples, n joints).
+
+    Attributes:
+        joint_names: The joints.
+        t: Sample times [s], (N,).
+        q: Measured positions [rad], (N, n).
+        v: Measured velocities [rad/s], (N, n).
+        q_true: True positions [rad], (N, n).
+        v_true: True velocities [rad/s], (N, n).
+        q_des: Reference positions [rad], (N, n).
+        tau: Torque applied over the interval ending at t [N·m], (N, n) (row 0: zeros).
+        tau_cmd: Command computed at t, applied over the next interval [N·m], (N, n).
+        tau_d: True disturbance [N·m], (N, n).
+        tau_hat: Estimated disturbance per observer [N·m], each (N, n).
+        contact: Contact level of the primary observer's detector, (N,).
+        collision: Latched collision flag, (N,).
+        primary: Name of the observer that drives compensation and detection.
+        wall_time: Wall-clock time of the run [s].
+    """
+
+    joint_names: List[str]
+    t: np.ndarray
+    q: np.ndarray
+    v: np.ndarray
+    q_true: np.ndarray
+    v_true: np.ndarray
+    q_des: np.ndarray
+    tau: np.ndarray
+    tau_cmd: np.ndarray
+    tau_d: np.ndarray
+    tau_hat: Dict[str, np.ndarray] = field(default_factory=dict)
+    contact: Optional[np.ndarray] = None
+    collision: Optional[np.ndarray] = None
+    primary: str = ''
+    wall_time: float = 0.0
+
+    SERIES = ('t', 'q', 'v', 'q_true', 'v_true', 'q_des', 'tau', 'tau_cmd', 'tau_d')
+
+    def save(self, path) -> Path:
+        """Write the series to ``path`` (``.npz`` or ``.csv``) and return the path."""
+        path = Path(path)
+        series = {k: getattr(self, k) for k in self.SERIES}
+        series.update({f'tau_hat/{k}': v for k, v in self.tau_hat.items()})
+        if self.collision is not None:
+            series['contact'] = self.contact.astype(float)
+            series['collision'] = self.collision.astype(float)
+        if path.suffix == '.csv':
+            cols, names = [], []
+            for key, arr in series.items():
+                arr = np.asarray(arr, dtype=float)
+                if arr.ndim == 1:
+                    cols.append(arr)
+                    names.append(key)
+                else:
+                    for j in range(arr.shape[1]):
+                        cols.append(arr[:, j])
+                        names.append(f'{key}[{j}]')
+            np.savetxt(path, np.column_stack(cols), delimiter=',', header=','.join(names),
+                       comments='', fmt='%.17g')
+        else:
+            np.savez_compressed(path, joint_names=np.array(self.joint_names), **series)
+            if path.suffix != '.npz':
+                path = path.with_name(path.name + '.npz')
+        return path
+
+
+def run_closed_loop(scenario: Scenario, observers: Sequence[str] = (),
+                    duration: Optional[float] = None) -> RunResult:
+    """Run the scenario offline and return its time series.
+
+    Args:
+        scenario: The loaded scenario.
+        observers: Observer forms to run side by side; the first is the primary (drives
+            compensation and collision detection). Default: the configured ``observer``.
+        duration: Run length [s]; default the scenario's ``duration``.
+
+    Raises:
+        ParameterError: On an invalid parameter or a non-positive duration.
+    """
+    sim_v, ctl_v, obs_v = (scenario.values[k] for k in P.NODES)
+    duration = scenario.duration if duration is None else duration
+    if not (np.isfinite(duration) and duration > 0):
+        raise ParameterError('duration', duration, 'a run length > 0 [s]')
+    observers = list(observers) or [obs_v['observer']]
+    sim = build_simulator(sim_v, build_model(sim_v))
+    ctrl = build_controller(ctl_v, build_model(ctl_v))
+    obs_model = build_model(obs_v)
+    obs = {name: build_observer(obs_v, obs_model.copy(), name) for name in observers}
+    detector = build_detector(obs_v, obs_model.n)
+    primary = observers[0]
+    dt = sim.dt
+    steps = int(round(duration / dt))
+    n = sim.model.n
+    N = steps + 1
+    rows = {k: np.zeros((N, n)) for k in RunResult.SERIES if k != 't'}
+    t_arr = np.zeros(N)
+    hat = {name: np.zeros((N, n)) for name in observers}
+    contact = np.zeros(N, dtype=bool)
+    collision = np.zeros(N, dtype=bool)
+
+    start = time.perf_counter()
+    s = sim.reset(*initial_state(sim_v, n))
+    for o in obs.values():
+        o.reset(s.q, s.v)
+    tau_hat = np.zeros(n)
+    for k in range(N):
+        q_des = ctrl.reference(s.t)[0]
+        tau_cmd = ctrl.cycle(s.t, s.q, s.v, dt if k else 0.0, tau_hat)
+        t_arr[k] = s.t
+        for key, val in (('q', s.q), ('v', s.v), ('q_true', s.q_true), ('v_true', s.v_true),
+                         ('q_des', q_des), ('tau', s.tau), ('tau_cmd', tau_cmd),
+                         ('tau_d', s.tau_d)):
+            rows[key][k] = val
+        for name in observers:
+            hat[name][k] = obs[name].tau_d_hat
+        state = detector.update(s.t, obs[primary].tau_d_hat)
+        contact[k], collision[k] = state.contact, state.collision
+        if k == N - 1:
+            break
+        s = sim.step(tau_cmd)
+        for o in obs.values():
+            o.update(s.q, s.v, s.tau, dt)
+        tau_hat = obs[primary].tau_d_hat
+    wall = time.perf_counter() - start
+    return RunResult(list(sim.model.joint_names), t_arr, tau_hat=hat, contact=contact,
+                     collision=collision, primary=primary, wall_time=wall, **rows)

@@ -1,0 +1,139 @@
+"""Joint-space tracking controller: PD/PID with gravity compensation and optional feedforward.
+
+Control law, per joint (e = q_d - q, e_dot = q_dot_d - q_dot)::
+
+    tau_ctrl = G(q) + Kp e + Kd e_dot + Ki ∫e dt
+               [+ M(q) q_ddot_d + C(q, q_dot) q_dot_d]     (feedforward, optional)
+    tau      = sat(tau_ctrl - tau_hat_d)                    (compensation, the paper's Fig. 2)
+
+where tau_hat_d is the observer's disturbance estimate (compensation switchable) and sat clips
+at the effort limits. The controller is a pure class: ``cycle(t, q, v, dt, tau_d_hat)`` with
+no I/O, so it runs the same offline and inside the ROS node.
+"""
+
+from dataclasses import dataclass
+from typing import Optional
+
+import numpy as np
+
+from ..errors import ParameterError
+from .model import RobotModel, as_vector
+
+REFERENCE_TYPES = ('sin', 'constant')
+
+
+@dataclass
+class Reference:
+    """Desired joint trajectory q_d(t) = offset + amplitude * sin(omega t + phase).
+
+    With ``amplitude`` zero it is a constant reference at ``offset``. The paper's Table 1 uses
+    q_d = sin t on every joint (amplitude 1 rad, omega 1 rad/s).
+
+    Attributes:
+        amplitude: Per-joint amplitude [rad].
+        omega: Angular frequency [rad/s].
+        phase: Phase [rad].
+        offset: Per-joint offset [rad].
+    """
+
+    amplitude: np.ndarray
+    omega: float
+    phase: float
+    offset: np.ndarray
+
+    @classmethod
+    def from_params(cls, n: int, type: str = 'sin', amplitude=1.0, omega: float = 1.0,
+                    phase: float = 0.0, offset=0.0) -> 'Reference':
+        """Build and validate a reference from parameters (prefix ``reference.``).
+
+        Raises:
+            ParameterError: On an unknown type or an invalid value.
+        """
+        if type not in REFERENCE_TYPES:
+            raise ParameterError('reference.type', type, f'one of {list(REFERENCE_TYPES)}')
+        amp = as_vector('reference.amplitude', amplitude, n)
+        if type == 'constant':
+            amp = np.zeros(n)
+        if not np.isfinite(omega) or not np.isfinite(phase):
+            raise ParameterError('reference.omega', omega, 'finite omega and phase')
+        return cls(amp, float(omega), float(phase), as_vector('reference.offset', offset, n))
+
+    def __call__(self, t: float):
+        """Return (q_d [rad], q_dot_d [rad/s], q_ddot_d [rad/s²]) at time t [s]."""
+        s, c = np.sin(self.omega * t + self.phase), np.cos(self.omega * t + self.phase)
+        return (self.offset + self.amplitude * s, self.amplitude * self.omega * c,
+                -self.amplitude * self.omega ** 2 * s)
+
+
+class TrackingController:
+    """PD/PID + gravity compensation (+ feedforward) with disturbance compensation.
+
+    Args:
+        model: The controller's model (its own instance).
+        reference: The trajectory to track.
+        kp: Proportional gains [N·m/rad] (per joint, > 0).
+        kd: Derivative gains [N·m·s/rad] (per joint, >= 0).
+        ki: Integral gains [N·m/(rad·s)] (per joint, >= 0).
+        feedforward: Add M(q) q_ddot_d + C(q, q_dot) q_dot_d.
+        compensate: Subtract the observer's estimate, tau = tau_ctrl - tau_hat_d.
+        integral_limit: Anti-windup clamp of Ki ∫e per joint [N·m].
+
+    Raises:
+        ParameterError: On invalid gains.
+    """
+
+    def __init__(self, model: RobotModel, reference: Reference, kp, kd, ki=0.0,
+                 feedforward: bool = True, compensate: bool = False,
+                 integral_limit=None) -> None:
+        self.model = model
+        self.reference = reference
+        self.feedforward = bool(feedforward)
+        self.compensate = bool(compensate)
+        self.set_gains(kp=kp, kd=kd, ki=ki, integral_limit=integral_limit)
+        self.integral = np.zeros(model.n)
+
+    def set_gains(self, kp=None, kd=None, ki=None, integral_limit=None) -> None:
+        """Set (and validate) any of the gains; omitted ones are kept.
+
+        Raises:
+            ParameterError: On a non-positive kp, negative kd/ki or a wrong length.
+        """
+        n = self.model.n
+        kp = as_vector('kp', kp, n, positive=True) if kp is not None else self.kp
+        kd = as_vector('kd', kd, n, nonnegative=True) if kd is not None else self.kd
+        ki = as_vector('ki', ki, n, nonnegative=True) if ki is not None else self.ki
+        lim = (as_vector('integral_limit', integral_limit, n, positive=True)
+               if integral_limit is not None else getattr(self, 'integral_limit',
+                                                          self.model.effort_limit.copy()))
+        self.kp, self.kd, self.ki, self.integral_limit = kp, kd, ki, lim
+
+    def reset(self) -> None:
+        """Clear the integral state."""
+        self.integral = np.zeros(self.model.n)
+
+    def cycle(self, t: float, q: np.ndarray, v: np.ndarray, dt: float,
+              tau_d_hat: Optional[np.ndarray] = None) -> np.ndarray:
+        """Return the torque command [N·m] for the measured state at time t.
+
+        Args:
+            t: Time of the measurement [s].
+            q: Measured joint positions [rad].
+            v: Measured joint velocities [rad/s].
+            dt: Time since the previous cycle [s] (integral term); 0 on the first cycle.
+            tau_d_hat: The observer's disturbance estimate [N·m]; used when ``compensate``.
+
+        Returns:
+            The saturated torque command, shape (n,).
+        """
+        q_d, v_d, a_d = self.reference(t)
+        e = q_d - q
+        if np.any(self.ki > 0):
+            self.integral = np.clip(self.integral + self.ki * e * dt, -self.integral_limit,
+                                    self.integral_limit)
+        tau = self.model.gravity(q) + self.kp * e + self.kd * (v_d - v) + self.integral
+        if self.feedforward:
+            tau = tau + self.model.mass_matrix(q) @ a_d + self.model.coriolis_matrix(q, v) @ v_d
+        if self.compensate and tau_d_hat is not None:
+            tau = tau - tau_d_hat
+        lim = self.model.effort_limit
+        return np.clip(tau, -lim, lim)

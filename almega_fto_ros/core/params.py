@@ -1,0 +1,279 @@
+"""Parameter schema of the system, shared by the ROS nodes and the offline ``simulate`` tool.
+
+One table declares every parameter once: name, default, description, constraints and whether
+it is structural (read-only at run time). The nodes declare their ROS parameters from it; the
+offline tools read the same ROS ``--params-file`` YAML files and fill in the same defaults, so
+a lockstep ROS run and a ``simulate`` run of the same files are configured identically.
+
+Files are in the ROS 2 params format::
+
+    /**:                      # every node
+      ros__parameters:
+        model: almega16_3axis
+    almega_sim:
+      ros__parameters:
+        rate_hz: 1000.0
+        disturbance:
+          paper_sin: {type: sin, amplitude: [1.0, 1.0, 1.0]}
+
+Nested mappings flatten to dotted names (``disturbance.paper_sin.type``), as rclpy does; later
+files and later sections override earlier ones.
+"""
+
+from dataclasses import dataclass, replace
+from pathlib import Path
+from typing import Any, Dict, Iterable, List, Optional, Sequence
+
+import yaml
+
+from ..errors import ParameterError, ScenarioError
+
+SIM, CONTROLLER, OBSERVER = 'almega_sim', 'effort_controller', 'fto_observer'
+NODES = (SIM, CONTROLLER, OBSERVER)
+
+
+@dataclass(frozen=True)
+class ParamSpec:
+    """One parameter.
+
+    Attributes:
+        name: Dotted parameter name.
+        default: Default value; its Python type is the parameter's type.
+        description: What it is, with units.
+        read_only: Structural: cannot change at run time.
+        choices: Allowed values (strings), if restricted.
+        minimum: Inclusive lower bound for numbers.
+        maximum: Inclusive upper bound for numbers.
+        per_joint: A number (broadcast to every joint) or a list of one number per joint;
+            the default is a number. Lengths are checked where the joint count is known.
+    """
+
+    name: str
+    default: Any
+    description: str
+    read_only: bool = False
+    choices: Optional[Sequence[str]] = None
+    minimum: Optional[float] = None
+    maximum: Optional[float] = None
+    per_joint: bool = False
+
+
+COMMON = [
+    ParamSpec('model', 'almega16_3axis', 'Packaged robot model (almega16 = six axes, '
+              'almega16_3axis = the paper research model, wrist locked); ignored when '
+              'robot_description or urdf_path is set', True,
+              choices=('almega16', 'almega16_3axis')),
+    ParamSpec('robot_description', '', 'URDF text (ROS convention); overrides urdf_path and '
+              'model', True),
+    ParamSpec('urdf_path', '', 'URDF file; overrides model', True),
+    ParamSpec('joint_names', [''], 'Actuated joints in command order, base to tip (empty: the '
+              "model's default); other movable joints are locked at zero", True),
+    ParamSpec('base_frame', 'base_link', 'Link the wrench is expressed in', True),
+    ParamSpec('tool_frame', 'tool0', 'Tool point link', True),
+    ParamSpec('friction.coulomb', 0.0, 'Coulomb friction F_c per joint, eq. (2) [N·m]'),
+    ParamSpec('friction.viscous', 0.0, 'Viscous friction F_v per joint, eq. (2) '
+              '[N·m·s/rad]'),
+    ParamSpec('friction.epsilon', 0.01, 'Velocity scale of the smooth sgn, tanh(v/eps) [rad/s]',
+              minimum=1e-9),
+    ParamSpec('rate_hz', 1000.0, 'Control and sample rate [Hz]', True, minimum=1.0,
+              maximum=20000.0),
+]
+
+SIM_PARAMS = [
+    ParamSpec('substeps', 1, 'Integrator steps per control interval', True, minimum=1,
+              maximum=1000),
+    ParamSpec('integrator', 'rk4', 'Fixed-step integrator', True, choices=('rk4', 'euler')),
+    ParamSpec('duration', 10.0, 'Run length for simulate/bringup [s] (0: run until stopped)',
+              minimum=0.0),
+    ParamSpec('initial_position', 0.0, 'Initial joint positions [rad]', True),
+    ParamSpec('initial_velocity', 0.0, 'Initial joint velocities [rad/s]', True),
+    ParamSpec('enforce_joint_limits', True, 'Model the mechanical stops at the URDF limits '
+              '(their torque counts as disturbance)', True),
+    ParamSpec('joint_stops.stiffness', 2.0e4, 'Stop stiffness [N·m/rad]', True, minimum=0.0),
+    ParamSpec('joint_stops.damping', 2.0e2, 'Stop damping [N·m·s/rad]', True, minimum=0.0),
+    ParamSpec('noise.enabled', False, 'Add sensor noise to the published state', True),
+    ParamSpec('noise.position_resolution', 6.0e-6, 'Encoder quantum on the joint [rad]', True,
+              minimum=0.0),
+    ParamSpec('noise.velocity_stddev', 1.0e-3, 'Velocity noise standard deviation [rad/s]',
+              True, minimum=0.0),
+    ParamSpec('noise.seed', 0, 'Noise seed', True, minimum=0),
+    ParamSpec('disturbances', [''], 'Names of the active disturbance profiles; each is '
+              'configured under disturbance.<name>.* (type: sin, constant, step, pulse, '
+              'tool_force, payload)', True),
+]
+
+CONTROLLER_PARAMS = [
+    ParamSpec('reference.type', 'sin', 'Reference type', True, choices=('sin', 'constant')),
+    ParamSpec('reference.amplitude', 1.0, 'Reference amplitude per joint [rad]', True),
+    ParamSpec('reference.omega', 1.0, 'Reference angular frequency [rad/s]', True),
+    ParamSpec('reference.phase', 0.0, 'Reference phase [rad]', True),
+    ParamSpec('reference.offset', 0.0, 'Reference offset per joint [rad]', True),
+    ParamSpec('kp', 2.0e4, 'Proportional gain per joint [N·m/rad]'),
+    ParamSpec('kd', 1.0e3, 'Derivative gain per joint [N·m·s/rad]'),
+    ParamSpec('ki', 0.0, 'Integral gain per joint [N·m/(rad·s)]'),
+    ParamSpec('feedforward', True, 'Add M(q) q_ddot_d + C(q, q_dot) q_dot_d'),
+    ParamSpec('compensate_disturbance', False, 'tau = tau_ctrl - tau_hat_d (paper Fig. 2)'),
+]
+
+OBSERVER_PARAMS = [
+    ParamSpec('observer', 'fto_momentum', 'Observer form', True,
+              choices=('gmo', 'fto_full', 'fto_reduced', 'fto_momentum')),
+    ParamSpec('K0', 100.0, 'GMO gain per joint, eq. (6) [1/s]'),
+    ParamSpec('K1', 200.0, 'FTO gain K1 per joint, eq. (13)/(18)/(24)'),
+    ParamSpec('K2', 1.0e4, 'FTO gain K2 per joint, eq. (14)/(19)/(25)'),
+    ParamSpec('K3', 1.0e6, 'Full-order FTO gain K3 per joint, eq. (15)'),
+    ParamSpec('alpha', 0.7, 'FTO power alpha: 1/2 < alpha <= 1 (full order: 2/3 < alpha <= 1)',
+              minimum=0.5, maximum=1.0),
+    ParamSpec('collision.contact_threshold', 5.0, 'Contact level per joint [N·m]'),
+    ParamSpec('collision.collision_threshold', 10.0, 'Collision level per joint [N·m]'),
+    ParamSpec('collision.hysteresis_ratio', 0.8, 'Leave a level below ratio x threshold',
+              minimum=0.01, maximum=1.0),
+    ParamSpec('collision.min_duration', 0.002, 'Time above a threshold before it counts [s]',
+              minimum=0.0),
+    ParamSpec('wrench.damping', 0.01, 'Damped-least-squares factor lambda near singularities',
+              minimum=0.0),
+]
+
+_PER_JOINT_NAMES = {
+    'friction.coulomb', 'friction.viscous', 'initial_position', 'initial_velocity',
+    'reference.amplitude', 'reference.offset', 'kp', 'kd', 'ki', 'K0', 'K1', 'K2', 'K3',
+    'collision.contact_threshold', 'collision.collision_threshold'
+}
+COMMON, SIM_PARAMS, CONTROLLER_PARAMS, OBSERVER_PARAMS = (
+    [replace(s, per_joint=True) if s.name in _PER_JOINT_NAMES else s for s in group]
+    for group in (COMMON, SIM_PARAMS, CONTROLLER_PARAMS, OBSERVER_PARAMS))
+
+SCHEMA: Dict[str, List[ParamSpec]] = {
+    SIM: COMMON + SIM_PARAMS,
+    CONTROLLER: COMMON + CONTROLLER_PARAMS,
+    OBSERVER: COMMON + OBSERVER_PARAMS,
+}
+
+
+def flatten(tree: dict, prefix: str = '') -> dict:
+    """Flatten nested mappings to dotted names, as rclpy reads a params file."""
+    flat = {}
+    for key, value in tree.items():
+        name = f'{prefix}{key}'
+        if isinstance(value, dict):
+            flat.update(flatten(value, name + '.'))
+        else:
+            flat[name] = value
+    return flat
+
+
+def read_params_file(path) -> Dict[str, dict]:
+    """Read a ROS 2 params file into ``{section: {dotted_name: value}}``.
+
+    Sections keep their file order; ``/**`` is the wildcard section; a leading ``/`` of a
+    node name is dropped.
+
+    Raises:
+        ScenarioError: If the file cannot be read or is not a params file.
+    """
+    path = Path(path)
+    try:
+        data = yaml.safe_load(path.read_text())
+    except (OSError, yaml.YAMLError) as exc:
+        raise ScenarioError(f'cannot read params file {path}: {exc}') from None
+    if not isinstance(data, dict):
+        raise ScenarioError(f'{path} is not a ROS params file (expected a mapping of nodes)')
+    sections = {}
+    for node, body in data.items():
+        if not isinstance(body, dict) or not isinstance(body.get('ros__parameters'), dict):
+            raise ScenarioError(f"{path}: section '{node}' has no 'ros__parameters' mapping")
+        name = node if node == '/**' else str(node).lstrip('/')
+        sections.setdefault(name, {}).update(flatten(body['ros__parameters']))
+    return sections
+
+
+def node_params(files: Iterable, node: str, overrides: Optional[dict] = None) -> dict:
+    """Return the flat parameter values a node gets from the files (later files win).
+
+    Within a file the wildcard section and the node's own section apply in file order, as
+    rcl does. ``overrides`` (``{name: value}``) apply last. Values not set anywhere are left
+    out (callers take the schema defaults).
+    """
+    values = {}
+    for path in files:
+        for section, params in read_params_file(path).items():
+            if section in ('/**', node):
+                values.update(params)
+    values.update(overrides or {})
+    return values
+
+
+def with_defaults(node: str, values: dict) -> dict:
+    """Return ``values`` completed with the schema defaults of ``node``, validated.
+
+    Dynamic names (``disturbance.<name>.*``) pass through unchecked here; their builder
+    validates them.
+
+    Raises:
+        ParameterError: On an unknown parameter, a value of the wrong type, outside its range
+            or not among its choices.
+    """
+    specs = {s.name: s for s in SCHEMA[node]}
+    out = {name: spec.default for name, spec in specs.items()}
+    for name, value in values.items():
+        if name.startswith('disturbance.') and node == SIM:
+            out[name] = value
+            continue
+        if name not in specs:
+            if any(name in {s.name for s in SCHEMA[other]} for other in NODES):
+                continue  # belongs to another node (e.g. from the /** section)
+            raise ParameterError(f'{node}.{name}', value,
+                                 f'a parameter of {node}: {sorted(specs)}')
+        out[name] = check_value(specs[name], value, prefix=f'{node}.')
+    return out
+
+
+def check_value(spec: ParamSpec, value, prefix: str = ''):
+    """Validate one value against its spec; return it (ints promoted to float where needed).
+
+    Raises:
+        ParameterError: On a wrong type, range or choice.
+    """
+    name = prefix + spec.name
+    default = spec.default
+    if spec.per_joint:
+        items = value if isinstance(value, (list, tuple)) else [value]
+        if not items or not all(isinstance(x, (int, float)) and not isinstance(x, bool)
+                                for x in items):
+            raise ParameterError(name, value, 'a number or a list of numbers (one per joint)')
+        return [float(x) for x in items] if isinstance(value, (list, tuple)) else float(value)
+    if isinstance(default, bool):
+        if not isinstance(value, bool):
+            raise ParameterError(name, value, 'true or false')
+    elif isinstance(default, (int, float)):
+        if isinstance(value, bool) or not isinstance(value, (int, float)):
+            raise ParameterError(name, value, f'a number ({type(default).__name__})')
+        if isinstance(default, int) and not isinstance(value, int):
+            raise ParameterError(name, value, 'an integer')
+        value = type(default)(value)
+        if spec.minimum is not None and value < spec.minimum:
+            raise ParameterError(name, value, f'>= {spec.minimum}')
+        if spec.maximum is not None and value > spec.maximum:
+            raise ParameterError(name, value, f'<= {spec.maximum}')
+    elif isinstance(default, str):
+        if not isinstance(value, str):
+            raise ParameterError(name, value, 'a string')
+        if spec.choices is not None and value not in spec.choices:
+            raise ParameterError(name, value, f'one of {list(spec.choices)}')
+    elif isinstance(default, list):
+        if not isinstance(value, (list, tuple)) or not all(isinstance(x, str) for x in value):
+            raise ParameterError(name, value, 'a list of strings')
+        value = [x for x in value if x]
+    return value
+
+
+def disturbance_groups(values: dict) -> Dict[str, dict]:
+    """Group ``disturbance.<name>.<field>`` values by name: ``{name: {field: value}}``."""
+    groups: Dict[str, dict] = {}
+    for key, value in values.items():
+        if key.startswith('disturbance.'):
+            parts = key.split('.')
+            if len(parts) != 3:
+                raise ParameterError(key, value, 'disturbance.<name>.<field>')
+            groups.setdefault(parts[1], {})[parts[2]] = value
+    return groups

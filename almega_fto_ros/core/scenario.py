@@ -1,0 +1,201 @@
+"""Scenarios: the system params file plus a scenario file, turned into core objects.
+
+A scenario is a ROS 2 params file under ``config/scenarios/`` layered over the system file
+``config/almega_fto.yaml``. The same builders configure the ROS nodes (from their declared
+parameters) and the offline ``simulate`` run, so both see identical objects.
+"""
+
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Dict, List, Optional
+
+from ..errors import ParameterError, ScenarioError
+from ..resources import config_path, share_dir
+from . import params as P
+from .controller import Reference, TrackingController
+from .disturbances import Sum, disturbance_from_params
+from .model import Friction, RobotModel, as_vector
+from .simulator import JointStops, SensorNoise, Simulator
+
+SYSTEM_FILE = 'almega_fto'
+
+
+def list_scenarios() -> List[str]:
+    """Return the names of the packaged scenarios."""
+    return sorted(p.stem for p in (share_dir() / 'config' / 'scenarios').glob('*.yaml'))
+
+
+def scenario_path(name_or_path: str) -> Path:
+    """Resolve a packaged scenario name or a file path.
+
+    Raises:
+        ScenarioError: If it is neither an existing file nor a packaged scenario.
+    """
+    path = Path(name_or_path)
+    if path.suffix in ('.yaml', '.yml') and path.is_file():
+        return path
+    try:
+        return config_path(f'scenarios/{name_or_path}')
+    except ScenarioError:
+        raise ScenarioError(f"unknown scenario '{name_or_path}': expected a params file or "
+                            f'one of {list_scenarios()}') from None
+
+
+def build_model(values: dict) -> RobotModel:
+    """Build the robot model and its friction from a node's (completed) parameters.
+
+    Raises:
+        ModelError: If the URDF cannot be loaded or lacks the joints or frames.
+        ParameterError: On invalid friction parameters.
+    """
+    joints = values['joint_names'] or None
+    kwargs = dict(base_frame=values['base_frame'], tool_frame=values['tool_frame'])
+    if values['robot_description']:
+        model = RobotModel.from_urdf_xml(values['robot_description'], joints or [], **kwargs)
+    elif values['urdf_path']:
+        if not joints:
+            raise ParameterError('joint_names', [], 'the actuated joints of urdf_path')
+        model = RobotModel.from_urdf_file(values['urdf_path'], joints, **kwargs)
+    else:
+        model = RobotModel.from_name(values['model'], joints, **kwargs)
+    model.friction = Friction.from_params(model.n, values['friction.coulomb'],
+                                          values['friction.viscous'],
+                                          values['friction.epsilon'])
+    return model
+
+
+def build_simulator(values: dict, model: RobotModel) -> Simulator:
+    """Build the plant simulator from ``almega_sim`` parameters (``model``: its own copy)."""
+    names = values['disturbances']
+    groups = P.disturbance_groups(values)
+    missing = [d for d in names if d not in groups]
+    if missing:
+        raise ParameterError('disturbances', names,
+                             f'names configured under disturbance.<name>.*; missing {missing}')
+    parts = [disturbance_from_params(d, groups[d], model.n) for d in names]
+    noise = None
+    if values['noise.enabled']:
+        noise = SensorNoise(values['noise.position_resolution'], values['noise.velocity_stddev'],
+                            values['noise.seed'])
+    return Simulator(model, 1.0 / values['rate_hz'], values['substeps'], values['integrator'],
+                     Sum(parts), values['enforce_joint_limits'],
+                     JointStops(values['joint_stops.stiffness'], values['joint_stops.damping']),
+                     noise)
+
+
+def build_controller(values: dict, model: RobotModel) -> TrackingController:
+    """Build the tracking controller from ``effort_controller`` parameters."""
+    ref = Reference.from_params(model.n, values['reference.type'], values['reference.amplitude'],
+                                values['reference.omega'], values['reference.phase'],
+                                values['reference.offset'])
+    return TrackingController(model, ref, values['kp'], values['kd'], values['ki'],
+                              values['feedforward'], values['compensate_disturbance'])
+
+
+#: Gains each observer form takes.
+OBSERVER_GAINS = {
+    'gmo': ('K0',),
+    'fto_full': ('K1', 'K2', 'K3', 'alpha'),
+    'fto_reduced': ('K1', 'K2', 'alpha'),
+    'fto_momentum': ('K1', 'K2', 'alpha'),
+}
+
+
+def observer_gains(values: dict, name: str) -> dict:
+    """Return the gain keyword arguments of observer ``name`` from parameters."""
+    if name not in OBSERVER_GAINS:
+        raise ParameterError('observer', name, f'one of {sorted(OBSERVER_GAINS)}')
+    return {g: values[g] for g in OBSERVER_GAINS[name]}
+
+
+def build_observer(values: dict, model: RobotModel, name: Optional[str] = None):
+    """Build the observer named by ``observer`` (or ``name``) from ``fto_observer`` parameters."""
+    from .observers import make_observer
+    name = name or values['observer']
+    return make_observer(name, model, **observer_gains(values, name))
+
+
+def build_detector(values: dict, n: int):
+    """Build the collision detector from ``fto_observer`` parameters."""
+    from .collision import CollisionDetector
+    return CollisionDetector.from_params(
+        n, contact=values['collision.contact_threshold'],
+        collision=values['collision.collision_threshold'],
+        hysteresis_ratio=values['collision.hysteresis_ratio'],
+        min_duration=values['collision.min_duration'])
+
+
+@dataclass
+class Scenario:
+    """A loaded scenario: the files it came from and each node's completed parameters.
+
+    Attributes:
+        name: Scenario name (file stem).
+        files: The params files, in the order they apply.
+        values: ``{node: {parameter: value}}`` with schema defaults filled in.
+    """
+
+    name: str
+    files: List[Path]
+    values: Dict[str, dict] = field(default_factory=dict)
+
+    @property
+    def rate_hz(self) -> float:
+        """Return the control rate [Hz]."""
+        return self.values[P.SIM]['rate_hz']
+
+    @property
+    def duration(self) -> float:
+        """Return the run length [s]."""
+        return self.values[P.SIM]['duration']
+
+
+def load_scenario(name_or_path: str = 'paper_table1',
+                  overrides: Optional[Dict[str, dict]] = None,
+                  system_file: Optional[str] = None) -> Scenario:
+    """Load a scenario layered over the system params file.
+
+    Args:
+        name_or_path: Packaged scenario name or a params file path.
+        overrides: ``{node: {parameter: value}}`` applied last (``'/**'`` for every node).
+        system_file: The system params file (default: the packaged ``almega_fto.yaml``).
+
+    Raises:
+        ScenarioError: If a file cannot be found or read.
+        ParameterError: If a value is invalid.
+    """
+    files = [Path(system_file) if system_file else config_path(SYSTEM_FILE),
+             scenario_path(name_or_path)]
+    overrides = overrides or {}
+    values = {}
+    for node in P.NODES:
+        node_over = {**overrides.get('/**', {}), **overrides.get(node, {})}
+        values[node] = P.with_defaults(node, P.node_params(files, node, node_over))
+    return Scenario(files[-1].stem, files, values)
+
+
+def parse_override(text: str) -> tuple:
+    """Parse ``node.param=value`` (value in YAML syntax) into (node, param, value).
+
+    Raises:
+        ParameterError: If the text is not of that form or the node is unknown.
+    """
+    import yaml
+    if '=' not in text:
+        raise ParameterError('--set', text, 'node.parameter=value')
+    key, raw = text.split('=', 1)
+    node, _, name = key.partition('.')
+    if node not in P.NODES + ('/**',) or not name:
+        raise ParameterError('--set', text, f'node.parameter=value with node one of {P.NODES}')
+    return node, name, yaml.safe_load(raw)
+
+
+def initial_state(values: dict, n: int):
+    """Return (q0 [rad], v0 [rad/s]) from ``almega_sim`` parameters."""
+    return (as_vector('initial_position', values['initial_position'], n),
+            as_vector('initial_velocity', values['initial_velocity'], n))
+
+
+__all__ = ['Scenario', 'load_scenario', 'build_model', 'build_simulator', 'build_controller',
+           'build_observer', 'build_detector', 'list_scenarios', 'parse_override',
+           'initial_state']

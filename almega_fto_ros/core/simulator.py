@@ -1,0 +1,214 @@
+"""Plant simulator: integrates eq. (1) with friction, joint stops and a disturbance.
+
+Each control interval of length ``dt`` holds the commanded torque constant (zero-order hold,
+like a real drive), saturated at the URDF effort limits. Within the interval the state
+(q, q_dot) is integrated with ``substeps`` fixed steps of an explicit integrator:
+
+- ``rk4``: classical fourth-order Runge-Kutta (default);
+- ``euler``: semi-implicit (symplectic) Euler, first order, for comparison.
+
+Joint limits: with ``enforce_joint_limits`` the mechanical stops act as stiff spring-dampers
+beyond the URDF position limits, tau_stop = -k (q - q_lim) - d q_dot (only while outside).
+That torque comes from the environment (the stop), so it is part of the true disturbance
+tau_d that the observer should see and that :class:`Sample` reports. Without it the joints move
+freely (the paper's simulation ignores joint limits).
+
+Sensor noise (optional, seeded): encoder quantization of q and additive Gaussian noise on
+q_dot. The observer and controller see the measured values; the samples also carry the truth.
+"""
+
+from dataclasses import dataclass
+from typing import Optional
+
+import numpy as np
+
+from ..errors import ParameterError
+from .disturbances import Disturbance, Sum
+from .model import RobotModel, as_vector
+
+INTEGRATORS = ('rk4', 'euler')
+
+
+@dataclass
+class SensorNoise:
+    """Measurement model of the joint sensors.
+
+    Attributes:
+        position_resolution: Encoder quantum on the joint side [rad] (0: none).
+        velocity_stddev: Standard deviation of additive velocity noise [rad/s].
+        seed: Seed of the noise generator (runs are reproducible).
+    """
+
+    position_resolution: float = 0.0
+    velocity_stddev: float = 0.0
+    seed: int = 0
+
+    def __post_init__(self) -> None:
+        """Validate and create the generator."""
+        for name in ('position_resolution', 'velocity_stddev'):
+            value = getattr(self, name)
+            if not (np.isfinite(value) and value >= 0):
+                raise ParameterError(f'noise.{name}', value, 'a number >= 0')
+        self._rng = np.random.default_rng(int(self.seed))
+
+    def measure(self, q: np.ndarray, v: np.ndarray):
+        """Return (q_measured [rad], v_measured [rad/s])."""
+        qm = q if self.position_resolution == 0 else (
+            np.round(q / self.position_resolution) * self.position_resolution)
+        vm = v if self.velocity_stddev == 0 else (
+            v + self._rng.normal(0.0, self.velocity_stddev, size=v.shape))
+        return qm, vm
+
+
+@dataclass
+class JointStops:
+    """Spring-damper model of the mechanical joint stops.
+
+    Attributes:
+        stiffness: Stop stiffness [N·m/rad].
+        damping: Stop damping [N·m·s/rad].
+    """
+
+    stiffness: float = 2.0e4
+    damping: float = 2.0e2
+
+    def torque(self, q: np.ndarray, v: np.ndarray, lower: np.ndarray,
+               upper: np.ndarray) -> np.ndarray:
+        """Return the stop torque [N·m] (zero inside the limits)."""
+        over = np.maximum(q - upper, 0.0)
+        under = np.minimum(q - lower, 0.0)
+        outside = (over > 0) | (under < 0)
+        return -self.stiffness * (over + under) - self.damping * v * outside
+
+
+@dataclass
+class Sample:
+    """One sample of the plant at time t, at the end of a control interval.
+
+    Attributes:
+        t: Time [s].
+        q: Measured joint positions [rad].
+        v: Measured joint velocities [rad/s].
+        tau: Torque the actuators applied over the interval that ended at t (after
+            saturation; excludes the disturbance) [N·m]; zeros for the initial sample.
+        tau_d: True disturbance torque at t (profiles + joint stops) [N·m].
+        q_true: True joint positions [rad].
+        v_true: True joint velocities [rad/s].
+        saturated: Which joints' commands were clipped at the effort limit.
+    """
+
+    t: float
+    q: np.ndarray
+    v: np.ndarray
+    tau: np.ndarray
+    tau_d: np.ndarray
+    q_true: np.ndarray
+    v_true: np.ndarray
+    saturated: np.ndarray
+
+
+class Simulator:
+    """Fixed-step simulator of eq. (1) under zero-order-hold torque.
+
+    Args:
+        model: The plant model (give the simulator its own instance; its friction is the
+            plant's true friction).
+        dt: Control interval [s].
+        substeps: Integration steps per control interval.
+        integrator: One of :data:`INTEGRATORS`.
+        disturbance: The external disturbance profile (none if omitted).
+        enforce_joint_limits: Model the mechanical stops (see module docstring).
+        stops: Stop parameters.
+        noise: Sensor noise model (none if omitted).
+
+    Raises:
+        ParameterError: On a non-positive dt or substeps, or an unknown integrator.
+    """
+
+    def __init__(self, model: RobotModel, dt: float, substeps: int = 1,
+                 integrator: str = 'rk4', disturbance: Optional[Disturbance] = None,
+                 enforce_joint_limits: bool = False, stops: Optional[JointStops] = None,
+                 noise: Optional[SensorNoise] = None) -> None:
+        if not (np.isfinite(dt) and dt > 0):
+            raise ParameterError('dt', dt, 'a control interval > 0 [s]')
+        if int(substeps) != substeps or substeps < 1:
+            raise ParameterError('substeps', substeps, 'an integer >= 1')
+        if integrator not in INTEGRATORS:
+            raise ParameterError('integrator', integrator, f'one of {list(INTEGRATORS)}')
+        self.model = model
+        self.dt = float(dt)
+        self.substeps = int(substeps)
+        self.integrator = integrator
+        self.disturbance = disturbance if disturbance is not None else Sum()
+        self.enforce_joint_limits = bool(enforce_joint_limits)
+        self.stops = stops if stops is not None else JointStops()
+        self.noise = noise
+        self.t = 0.0
+        self.k = 0
+        self.q = np.zeros(model.n)
+        self.v = np.zeros(model.n)
+
+    def external_torque(self, t: float, q: np.ndarray, v: np.ndarray) -> np.ndarray:
+        """Return the true tau_d [N·m]: the profiles plus the joint-stop torque."""
+        tau_d = self.disturbance.torque(t, q, v, self.model)
+        if self.enforce_joint_limits:
+            tau_d = tau_d + self.stops.torque(q, v, self.model.position_lower,
+                                              self.model.position_upper)
+        return tau_d
+
+    def saturate(self, tau: np.ndarray):
+        """Clip a command at the effort limits; return (torque [N·m], saturated mask)."""
+        lim = self.model.effort_limit
+        clipped = np.clip(tau, -lim, lim)
+        return clipped, clipped != tau
+
+    def reset(self, q0, v0=None, t0: float = 0.0) -> Sample:
+        """Set the initial state; return the initial sample (tau = 0).
+
+        Raises:
+            ParameterError: On a wrong-length or non-finite state.
+        """
+        self.q = as_vector('initial_position', q0, self.model.n)
+        self.v = as_vector('initial_velocity', 0.0 if v0 is None else v0, self.model.n)
+        self.t = float(t0)
+        self.k = 0
+        return self._sample(np.zeros(self.model.n), np.zeros(self.model.n, dtype=bool))
+
+    def _accel(self, t, q, v, tau):
+        return self.model.forward_dynamics(q, v, tau + self.external_torque(t, q, v))
+
+    def step(self, tau_cmd) -> Sample:
+        """Apply ``tau_cmd`` (held over one interval, saturated) and return the next sample.
+
+        Raises:
+            ParameterError: On a wrong-length or non-finite command.
+        """
+        tau, saturated = self.saturate(as_vector('tau', tau_cmd, self.model.n))
+        h = self.dt / self.substeps
+        q, v = self.q, self.v
+        t0 = self.k * self.dt
+        for i in range(self.substeps):
+            t = t0 + i * h
+            if self.integrator == 'rk4':
+                a1 = self._accel(t, q, v, tau)
+                q2, v2 = q + 0.5 * h * v, v + 0.5 * h * a1
+                a2 = self._accel(t + 0.5 * h, q2, v2, tau)
+                q3, v3 = q + 0.5 * h * v2, v + 0.5 * h * a2
+                a3 = self._accel(t + 0.5 * h, q3, v3, tau)
+                q4, v4 = q + h * v3, v + h * a3
+                a4 = self._accel(t + h, q4, v4, tau)
+                q = q + h / 6.0 * (v + 2 * v2 + 2 * v3 + v4)
+                v = v + h / 6.0 * (a1 + 2 * a2 + 2 * a3 + a4)
+            else:
+                v = v + h * self._accel(t, q, v, tau)
+                q = q + h * v
+        self.k += 1
+        self.t = self.k * self.dt
+        self.q, self.v = q, v
+        return self._sample(tau, saturated)
+
+    def _sample(self, tau, saturated) -> Sample:
+        qm, vm = (self.q, self.v) if self.noise is None else self.noise.measure(self.q, self.v)
+        return Sample(t=self.t, q=qm.copy(), v=vm.copy(), tau=tau.copy(),
+                      tau_d=self.external_torque(self.t, self.q, self.v),
+                      q_true=self.q.copy(), v_true=self.v.copy(), saturated=saturated)

@@ -1,0 +1,63 @@
+# System parameters of almega_fto_ros (ROS 2 params-file format: `node: ros__parameters:`).
+# Every node reads this file; a scenario file under scenarios/ is layered over it (later wins).
+# Units: SI (rad, rad/s, N·m, s). Per-joint values are lists (one per joint) or a number that
+# applies to every joint.
+/**:
+  ros__parameters:
+    # The paper's research model: axes 1-3 actuated, wrist locked, its mass lumped on link 3.
+    model: almega16_3axis
+    base_frame: base_link
+    tool_frame: tool0
+    rate_hz: 1000.0
+    # Joint friction, eq. (2), the same for the plant and the observer's nominal model unless a
+    # scenario overrides one of them. The paper gives no values; these are estimates for
+    # RV-reducer joints of a 6 kg-payload arm (link side): F_c a few % of rated torque.
+    friction:
+      coulomb: [8.0, 8.0, 4.0]
+      viscous: [6.0, 6.0, 3.0]
+      epsilon: 0.01
+
+almega_sim:
+  ros__parameters:
+    substeps: 1
+    integrator: rk4
+    duration: 10.0
+    enforce_joint_limits: true
+    noise:
+      enabled: false
+      position_resolution: 6.0e-6   # 2^20 counts per joint revolution
+      velocity_stddev: 1.0e-3       # [rad/s]
+      seed: 0
+    disturbances: [paper_sin]
+    disturbance:
+      paper_sin: {type: sin, amplitude: 1.0, omega: 1.0}
+
+effort_controller:
+  ros__parameters:
+    reference:
+      type: sin
+      amplitude: 1.0
+      omega: 1.0
+      offset: 0.0
+    kp: [40000.0, 40000.0, 20000.0]
+    kd: [2000.0, 2000.0, 1000.0]
+    ki: 0.0
+    feedforward: true
+    compensate_disturbance: false
+
+fto_observer:
+  ros__parameters:
+    # The package default: the momentum FTO, eq. (24)-(25), with alpha < 1 (finite time).
+    observer: fto_momentum
+    K0: 100.0
+    K1: 200.0
+    K2: 10000.0
+    K3: 1.0e6
+    alpha: 0.7
+    collision:
+      contact_threshold: 5.0
+      collision_threshold: 10.0
+      hysteresis_ratio: 0.8
+      min_duration: 0.002
+    wrench:
+      damping: 0.01

@@ -1,0 +1,32 @@
+"""Build script of the almega_fto_ros ament_python package."""
+
+from glob import glob
+
+from setuptools import find_packages, setup
+
+PACKAGE = 'almega_fto_ros'
+
+setup(
+    name=PACKAGE,
+    version='0.1.0',
+    packages=find_packages(exclude=['test']),
+    data_files=[
+        ('share/ament_index/resource_index/packages', [f'resource/{PACKAGE}']),
+        (f'share/{PACKAGE}', ['package.xml']),
+        (f'share/{PACKAGE}/urdf', glob('urdf/*.urdf')),
+        (f'share/{PACKAGE}/config', glob('config/*.yaml')),
+        (f'share/{PACKAGE}/config/scenarios', glob('config/scenarios/*.yaml')),
+    ],
+    install_requires=['setuptools'],
+    zip_safe=True,
+    maintainer='almega_fto_ros maintainers',
+    maintainer_email='maintainers@almega-fto-ros.invalid',
+    description='Finite-time disturbance observer (FTO) for the Almega 16 arm on ROS 2 Jazzy',
+    license='Apache-2.0',
+    tests_require=['pytest'],
+    entry_points={
+        'console_scripts': [
+            f'simulate = {PACKAGE}.cli.simulate:main',
+        ],
+    },
+)
