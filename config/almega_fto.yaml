@@ -23,6 +23,9 @@ almega_sim:
     integrator: rk4
     duration: 10.0
     enforce_joint_limits: true
+    # Start on the reference q_d = sin t: q(0) = 0, q_dot(0) = 1 rad/s.
+    initial_position: 0.0
+    initial_velocity: 1.0
     noise:
       enabled: false
       position_resolution: 6.0e-6   # 2^20 counts per joint revolution
@@ -52,7 +55,7 @@ fto_observer:
     K0: 100.0
     K1: 200.0
     K2: 10000.0
-    K3: 1.0e6
+    K3: 1000000.0
     alpha: 0.7
     collision:
       contact_threshold: 5.0
@@ -60,4 +63,4 @@ fto_observer:
       hysteresis_ratio: 0.8
       min_duration: 0.002
     wrench:
-      damping: 0.01
+      damping: 0.05

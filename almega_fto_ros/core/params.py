@@ -130,7 +130,7 @@ OBSERVER_PARAMS = [
               minimum=0.01, maximum=1.0),
     ParamSpec('collision.min_duration', 0.002, 'Time above a threshold before it counts [s]',
               minimum=0.0),
-    ParamSpec('wrench.damping', 0.01, 'Damped-least-squares factor lambda near singularities',
+    ParamSpec('wrench.damping', 0.05, 'Damped-least-squares factor lambda near singularities',
               minimum=0.0),
 ]
 
@@ -214,7 +214,7 @@ def with_defaults(node: str, values: dict) -> dict:
             or not among its choices.
     """
     specs = {s.name: s for s in SCHEMA[node]}
-    out = {name: spec.default for name, spec in specs.items()}
+    out = {name: check_value(spec, spec.default) for name, spec in specs.items()}
     for name, value in values.items():
         if name.startswith('disturbance.') and node == SIM:
             out[name] = value

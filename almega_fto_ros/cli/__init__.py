@@ -1,0 +1,1 @@
+"""Command-line entry points: simulate, bringup, report; and plotting."""

@@ -1,0 +1,110 @@
+"""``simulate``: the closed loop without ROS, for fast batch runs, metrics and figures.
+
+Examples::
+
+    simulate                                   # the paper's Table 1 scenario
+    simulate --scenario paper_step --observers all --plot out/figures
+    simulate --set fto_observer.alpha=0.7 --out run.npz
+    simulate --list
+
+Exit status: 0 on success, 2 on a bad scenario, parameter or argument.
+"""
+
+import argparse
+import json
+import sys
+from pathlib import Path
+from typing import List, Optional
+
+from ..core import params as P
+from ..core.closed_loop import run_closed_loop
+from ..core.evaluation import evaluate, events_from_params
+from ..core.scenario import OBSERVER_GAINS, list_scenarios, load_scenario, parse_override
+from ..errors import AlmegaFtoError, ParameterError
+
+
+def parse_args(argv: Optional[List[str]] = None) -> argparse.Namespace:
+    """Parse the command line."""
+    ap = argparse.ArgumentParser(prog='simulate', description=__doc__.split('\n\n')[0])
+    ap.add_argument('--scenario', default='paper_table1',
+                    help='packaged scenario name or params file (default: paper_table1)')
+    ap.add_argument('--observers', default='',
+                    help="comma-separated observer forms, or 'all' (first = primary; default: "
+                         'the configured fto_observer.observer)')
+    ap.add_argument('--duration', type=float, help='run length [s] (default: the scenario)')
+    ap.add_argument('--set', action='append', default=[], metavar='NODE.PARAM=VALUE',
+                    help='override a parameter (YAML value), e.g. fto_observer.alpha=0.7')
+    ap.add_argument('--params-file', help='system params file (default: the packaged one)')
+    ap.add_argument('--out', help='write the time series (.npz or .csv)')
+    ap.add_argument('--json', help='write the metrics tables as JSON')
+    ap.add_argument('--plot', metavar='DIR', help='write PNG figures into DIR')
+    ap.add_argument('--list', action='store_true', help='list the packaged scenarios and exit')
+    return ap.parse_args(argv)
+
+
+def observer_list(text: str, configured: str) -> List[str]:
+    """Return the observers named on the command line, primary first.
+
+    Raises:
+        ParameterError: On an unknown observer name.
+    """
+    if not text:
+        return [configured]
+    if text == 'all':
+        return [configured] + [o for o in OBSERVER_GAINS if o != configured]
+    names = [s.strip() for s in text.split(',') if s.strip()]
+    for name in names:
+        if name not in OBSERVER_GAINS:
+            raise ParameterError('--observers', name, f"'all' or any of {list(OBSERVER_GAINS)}")
+    return names
+
+
+def run(args: argparse.Namespace) -> int:
+    """Run the simulation described by ``args``; return the exit status."""
+    if args.list:
+        print('\n'.join(list_scenarios()))
+        return 0
+    overrides: dict = {}
+    for text in args.set:
+        node, name, value = parse_override(text)
+        overrides.setdefault(node, {})[name] = value
+    scenario = load_scenario(args.scenario, overrides, args.params_file)
+    observers = observer_list(args.observers, scenario.values[P.OBSERVER]['observer'])
+    result = run_closed_loop(scenario, observers, args.duration)
+    sim_t = result.t[-1]
+    print(f'scenario {scenario.name} ({", ".join(str(f) for f in scenario.files)})')
+    print(f'model {scenario.values[P.SIM]["model"]}: joints {result.joint_names}; '
+          f'{scenario.rate_hz:g} Hz; {sim_t:g} s simulated in {result.wall_time:.2f} s '
+          f'({sim_t / result.wall_time:.1f}x real time); observers {observers}')
+    events = events_from_params(scenario.values[P.SIM], len(result.joint_names))
+    tables = evaluate(result.joint_names, result.t, result.q_des, result.q_true, result.tau_d,
+                      result.tau_hat, events, result.collision)
+    for table in tables.values():
+        print()
+        print(table.to_text())
+    if args.out:
+        path = result.save(args.out)
+        print(f'\ntime series written to {path}')
+    if args.json:
+        Path(args.json).write_text(json.dumps(
+            {k: t.to_dict() for k, t in tables.items()}, indent=2))
+        print(f'metrics written to {args.json}')
+    if args.plot:
+        from .plotting import plot_run
+        files = plot_run(result, args.plot, title=scenario.name)
+        print(f'{len(files)} figures written to {args.plot}/')
+    return 0
+
+
+def main(argv: Optional[List[str]] = None) -> int:
+    """Console-script entry point."""
+    args = parse_args(argv)
+    try:
+        return run(args)
+    except AlmegaFtoError as exc:
+        print(f'simulate: error: {exc}', file=sys.stderr)
+        return 2
+
+
+if __name__ == '__main__':
+    sys.exit(main())
