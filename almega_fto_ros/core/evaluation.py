@@ -99,12 +99,13 @@ def evaluate(joint_names: Sequence[str], t: np.ndarray, q_des: np.ndarray, q: np
                 table.add(f'settle 2% {ev.name}', ts * 1e3, 'ms')
         tables[name] = table
     if collision is not None:
+        # Every event may legitimately raise the flag; it is latched, so a window lasts to
+        # the end of the run.
         table = metrics.MetricsTable(['all'], 'collision detection')
-        windows = [(ev.t_start, ev.t_end) for ev in events if ev.kind != 'step']
+        windows = [(ev.t_start, float(t[-1])) for ev in events]
         for ev in events:
-            if ev.kind != 'step':
-                delay = metrics.detection_delay(t, collision, ev.t_start)
-                table.add(f'delay {ev.name}', delay * 1e3, 'ms')
+            delay = metrics.detection_delay(t, collision, ev.t_start)
+            table.add(f'delay {ev.name}', delay * 1e3, 'ms')
         fp = metrics.false_positives(t, collision, windows)
         table.add('false positives', fp.count).add('flagged outside events', fp.duration, 's')
         tables['collision'] = table

@@ -1,0 +1,1 @@
+"""Thin rclpy adapters over the pure core: parameters, message conversion, publishing."""

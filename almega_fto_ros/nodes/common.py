@@ -1,0 +1,174 @@
+"""Shared node plumbing: parameters from the core schema, QoS, diagnostics, rejects, main()."""
+
+import math
+import sys
+from collections import Counter
+from typing import Callable, Dict, List, Optional
+
+import rclpy
+from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
+from rcl_interfaces.msg import (FloatingPointRange, IntegerRange, ParameterDescriptor,
+                                SetParametersResult)
+from rclpy.exceptions import (InvalidParameterTypeException, InvalidParameterValueException,
+                              ParameterException)
+from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
+from rclpy.node import Node
+from rclpy.qos import HistoryPolicy, QoSProfile, ReliabilityPolicy, qos_profile_sensor_data
+
+from ..core import params as P
+from ..core.disturbances import disturbance_fields
+from ..errors import AlmegaFtoError, ParameterError
+
+#: State, commands and estimates: reliable, keep-last, as `ros2 topic echo` subscribes.
+STATE_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=100,
+                       reliability=ReliabilityPolicy.RELIABLE)
+
+
+def qos(sensor_data: bool) -> QoSProfile:
+    """Return the state/estimate QoS: reliable depth 100, or sensor-data (best effort)."""
+    return qos_profile_sensor_data if sensor_data else STATE_QOS
+
+
+def _descriptor(spec: P.ParamSpec) -> ParameterDescriptor:
+    desc = ParameterDescriptor(name=spec.name, description=spec.description,
+                               read_only=spec.read_only, dynamic_typing=spec.per_joint)
+    if spec.choices:
+        desc.additional_constraints = f'one of {list(spec.choices)}'
+    elif spec.per_joint:
+        desc.additional_constraints = 'a number (every joint) or one number per joint'
+    lo = -math.inf if spec.minimum is None else spec.minimum
+    hi = math.inf if spec.maximum is None else spec.maximum
+    if not spec.per_joint and (spec.minimum is not None or spec.maximum is not None):
+        if isinstance(spec.default, float):
+            desc.floating_point_range = [FloatingPointRange(from_value=float(lo),
+                                                            to_value=float(hi), step=0.0)]
+        elif isinstance(spec.default, int) and not isinstance(spec.default, bool):
+            desc.integer_range = [IntegerRange(
+                from_value=int(lo) if math.isfinite(lo) else -2 ** 62,
+                to_value=int(hi) if math.isfinite(hi) else 2 ** 62, step=1)]
+    return desc
+
+
+def _declare(node: Node, name: str, default, desc: ParameterDescriptor, expected: str):
+    """Declare one parameter; turn rclpy's type/range errors into ParameterError."""
+    try:
+        return node.declare_parameter(name, default, desc).value
+    except (InvalidParameterTypeException, InvalidParameterValueException,
+            ParameterException) as exc:
+        override = node._parameter_overrides.get(name)  # the offending file/CLI value
+        value = override.value if override is not None else default
+        raise ParameterError(f'{node.get_name()}.{name}', value,
+                             f'{expected} ({type(exc).__name__})') from None
+
+
+def declare_schema(node: Node, key: str, extra: Optional[List[P.ParamSpec]] = None) -> dict:
+    """Declare every parameter of ``key``'s schema (plus ``extra``) and return the validated,
+    completed values (``{dotted_name: value}``).
+
+    Raises:
+        ParameterError: On a value of the wrong type, range or choice.
+    """
+    values = {}
+    for spec in P.SCHEMA[key] + list(extra or []):
+        expected = (spec.description if not spec.choices
+                    else f'one of {list(spec.choices)}')
+        values[spec.name] = _declare(node, spec.name, spec.default, _descriptor(spec),
+                                     f'{expected}; default {spec.default!r}')
+    if key == P.SIM:
+        for label in [d for d in values['disturbances'] if d]:
+            prefix = f'disturbance.{label}'
+            kind = _declare(node, f'{prefix}.type', '', ParameterDescriptor(
+                description=f'Type of disturbance {label}', read_only=True), 'a string')
+            values[f'{prefix}.type'] = kind
+            try:
+                fields = disturbance_fields(kind)
+            except ParameterError:
+                raise ParameterError(f'{node.get_name()}.{prefix}.type', kind,
+                                     'a disturbance type: sin, constant, step, pulse, '
+                                     'tool_force or payload') from None
+            for field, default in fields.items():
+                values[f'{prefix}.{field}'] = _declare(
+                    node, f'{prefix}.{field}', default,
+                    ParameterDescriptor(description=f'{kind} disturbance field {field}',
+                                        read_only=True, dynamic_typing=True),
+                    'a number or list of numbers')
+    schema = {s.name for s in P.SCHEMA[key]}
+    values.update(P.with_defaults(key, {k: v for k, v in values.items()
+                                        if k in schema or k.startswith('disturbance.')}))
+    return values
+
+
+class Rejects:
+    """Counts rejected inputs by reason and logs each reason at most once per second."""
+
+    def __init__(self, node: Node) -> None:
+        self._node = node
+        self.counts: Counter = Counter()
+
+    def __call__(self, what: str, reason: str) -> None:
+        """Count and log one rejected input."""
+        self.counts[f'{what}: {reason}'] += 1
+        self._node.get_logger().error(f'rejected {what}: {reason} '
+                                      f'({sum(self.counts.values())} rejected so far)',
+                                      throttle_duration_sec=1.0)
+
+    @property
+    def total(self) -> int:
+        """Return the number of rejected inputs."""
+        return sum(self.counts.values())
+
+
+def diagnostics_message(node: Node, level: int, message: str,
+                        values: Dict[str, object]) -> DiagnosticArray:
+    """Build a DiagnosticArray with one status named after the node."""
+    arr = DiagnosticArray()
+    arr.header.stamp = node.get_clock().now().to_msg()
+    status = DiagnosticStatus(level=bytes([level]), name=node.get_fully_qualified_name(),
+                              message=message, hardware_id='almega_fto_ros')
+    status.values = [KeyValue(key=str(k), value=str(v)) for k, v in values.items()]
+    arr.status = [status]
+    return arr
+
+
+OK, WARN, ERROR, STALE = (DiagnosticStatus.OK[0], DiagnosticStatus.WARN[0],
+                          DiagnosticStatus.ERROR[0], DiagnosticStatus.STALE[0])
+
+
+def reject_runtime_change(params, read_only: set) -> Optional[SetParametersResult]:
+    """Return a failed result if a structural parameter is being changed, else None."""
+    for p in params:
+        if p.name in read_only:
+            return SetParametersResult(successful=False,
+                                       reason=f'{p.name} is structural (read-only)')
+    return None
+
+
+def run_node(factory: Callable[[], Node], args=None) -> int:
+    """Jazzy-style main: init, build the node, spin until Ctrl-C/SIGTERM, clean up.
+
+    A configuration error (bad parameter, unloadable URDF) is printed with the node's name and
+    gives exit status 2.
+    """
+    rclpy.init(args=args)
+    node = None
+    code = 0
+    try:
+        node = factory()
+        executor = SingleThreadedExecutor()
+        executor.add_node(node)
+        executor.spin()
+    except (KeyboardInterrupt, ExternalShutdownException):
+        pass
+    except AlmegaFtoError as exc:
+        print(f'[ERROR] {exc}', file=sys.stderr, flush=True)
+        code = 2
+    except SystemExit as exc:
+        code = exc.code if isinstance(exc.code, int) else 1
+    finally:
+        if node is not None:
+            close = getattr(node, 'close', None)
+            if close is not None:
+                close()
+            node.destroy_node()
+        rclpy.try_shutdown()
+    return code

@@ -1,0 +1,164 @@
+"""``effort_controller``: joint-space tracking controller on ROS 2.
+
+Subscribes ``/joint_states`` (mapped by joint name) and, with ``compensate_disturbance``, the
+observer's stamped estimate ``/fto_observer/external_joint_torques``; publishes
+``/effort_controller/commands`` (Float64MultiArray in ``joint_names`` order, ros2_control's
+JointGroupEffortController convention).
+
+The compensation input is the stamped JointState rather than the unstamped Float64MultiArray
+``/fto_observer/external_torque``: the stamp lets the controller pair each state with the
+estimate computed from it (lockstep: it waits for exactly that estimate; real time: it uses the
+newest estimate not older than ``compensation_timeout``).
+"""
+
+from typing import Optional
+
+import numpy as np
+from diagnostic_msgs.msg import DiagnosticArray
+from rcl_interfaces.msg import SetParametersResult
+from rclpy.node import Node
+from sensor_msgs.msg import JointState
+from std_msgs.msg import Float64MultiArray, MultiArrayDimension
+
+from ..core import params as P
+from ..core.scenario import build_controller, build_model
+from ..errors import AlmegaFtoError, MessageError
+from .common import OK, STATE_QOS, WARN, Rejects, declare_schema, diagnostics_message, qos, \
+    reject_runtime_change, run_node
+from .conversions import NS, JointStateMapper, stamp_to_ns
+
+EXTRA = [
+    P.ParamSpec('mode', 'realtime', 'realtime or lockstep (pair each state with its estimate)',
+                True, choices=('realtime', 'lockstep')),
+    P.ParamSpec('compensation_timeout', 0.05, 'Real time: ignore estimates older than this '
+                '[s]', minimum=0.0),
+    P.ParamSpec('sensor_data_qos', False, 'Subscribe to the state best-effort', True),
+]
+
+
+class EffortController(Node):
+    """The controller node; see the module docstring."""
+
+    def __init__(self) -> None:
+        super().__init__('effort_controller')
+        self.p = declare_schema(self, P.CONTROLLER, EXTRA)
+        self.model = build_model(self.p)
+        self.ctrl = build_controller(self.p, self.model)
+        self.n = self.model.n
+        self.mapper = JointStateMapper(self.model.joint_names)
+        self.est_mapper = JointStateMapper(self.model.joint_names)
+        self.lockstep = self.p['mode'] == 'lockstep'
+        self.rejects = Rejects(self)
+        self.pub = self.create_publisher(Float64MultiArray, '/effort_controller/commands',
+                                         STATE_QOS)
+        self.pub_diag = self.create_publisher(DiagnosticArray, '/diagnostics', 10)
+        self.create_subscription(JointState, '/joint_states', self.on_state,
+                                 qos(self.p['sensor_data_qos']))
+        self.create_subscription(JointState, '/fto_observer/external_joint_torques',
+                                 self.on_estimate, STATE_QOS)
+        self.msg = Float64MultiArray()
+        self.msg.layout.dim = [MultiArrayDimension(label='joints', size=self.n, stride=self.n)]
+        self.pending: Optional[tuple] = None
+        self.estimates: dict = {}
+        self.last_estimate: Optional[tuple] = None
+        self.last_ns: Optional[int] = None
+        self.commands = 0
+        self.states = 0
+        self.add_on_set_parameters_callback(self.on_set_parameters)
+        self.create_timer(1.0, self.publish_diagnostics)
+
+    def on_state(self, msg: JointState) -> None:
+        """Compute and publish the command for a state (lockstep+compensation: once its
+        estimate is here)."""
+        try:
+            ns, q, v, _ = self.mapper.convert(msg)
+        except MessageError as exc:
+            self.rejects('joint_states', str(exc))
+            return
+        self.states += 1
+        if self.ctrl.compensate and self.lockstep:
+            self.pending = (ns, q, v)
+            self.try_pending()
+            return
+        tau_hat = None
+        if self.ctrl.compensate and self.last_estimate is not None:
+            est_ns, est = self.last_estimate
+            if 0 <= ns - est_ns <= self.p['compensation_timeout'] * NS:
+                tau_hat = est
+        self.command(ns, q, v, tau_hat)
+
+    def on_estimate(self, msg: JointState) -> None:
+        """Keep the newest estimate (and, in lockstep, match it to the pending state)."""
+        if not self.ctrl.compensate:
+            return
+        try:
+            ns = stamp_to_ns(msg.header.stamp)
+            idx = self.est_mapper.index(msg.name)
+            est = self.est_mapper.field(msg, 'effort', idx, True)
+        except MessageError as exc:
+            self.rejects('external_joint_torques', str(exc))
+            return
+        self.last_estimate = (ns, est)
+        if self.lockstep:
+            self.estimates[ns] = est
+            self.try_pending()
+
+    def try_pending(self) -> None:
+        """Lockstep: answer the pending state when its estimate has arrived."""
+        if self.pending is None:
+            return
+        ns, q, v = self.pending
+        est = self.estimates.pop(ns, None)
+        if est is None:
+            return
+        for old in [k for k in self.estimates if k < ns]:
+            del self.estimates[old]
+        self.pending = None
+        self.command(ns, q, v, est)
+
+    def command(self, ns: int, q, v, tau_hat) -> None:
+        """Run one controller cycle and publish the command."""
+        dt = 0.0 if self.last_ns is None else max(ns - self.last_ns, 0) / NS
+        self.last_ns = ns
+        tau = self.ctrl.cycle(ns / NS, q, v, dt, tau_hat)
+        self.msg.data = tau.tolist()
+        self.pub.publish(self.msg)
+        self.commands += 1
+
+    def on_set_parameters(self, params) -> SetParametersResult:
+        """Validate and apply run-time gain changes."""
+        failed = reject_runtime_change(params, {s.name for s in P.SCHEMA[P.CONTROLLER] + EXTRA
+                                                if s.read_only})
+        if failed:
+            return failed
+        gains = {p.name: p.value for p in params if p.name in ('kp', 'kd', 'ki')}
+        try:
+            if gains:
+                self.ctrl.set_gains(**gains)
+        except AlmegaFtoError as exc:
+            return SetParametersResult(successful=False, reason=str(exc))
+        for p in params:
+            if p.name == 'feedforward':
+                self.ctrl.feedforward = bool(p.value)
+            elif p.name == 'compensate_disturbance':
+                self.ctrl.compensate = bool(p.value)
+        return SetParametersResult(successful=True)
+
+    def publish_diagnostics(self) -> None:
+        """Publish the ~1 Hz status."""
+        level = WARN if self.rejects.total else OK
+        self.pub_diag.publish(diagnostics_message(self, level, 'running', {
+            'states_received': self.states, 'commands_published': self.commands,
+            'rejected_inputs': self.rejects.total,
+            'compensation': self.ctrl.compensate,
+            'kp': np.array2string(self.ctrl.kp, precision=4),
+        }))
+
+
+def main(args=None) -> int:
+    """Entry point of ``ros2 run almega_fto_ros effort_controller``."""
+    return run_node(EffortController, args)
+
+
+if __name__ == '__main__':
+    raise SystemExit(main())

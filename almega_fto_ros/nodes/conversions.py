@@ -1,0 +1,106 @@
+"""Message <-> array conversion by joint name, with validation (no rclpy import).
+
+Consumers map ``JointState`` by ``name``, never by order (INTERFACES.md). A message with
+unknown, missing or duplicated names, arrays of the wrong length or non-finite values is
+rejected with a :class:`MessageError` whose text says why; the caller counts and logs it.
+"""
+
+from typing import Dict, List, Optional, Sequence, Tuple
+
+import numpy as np
+
+from ..errors import MessageError
+
+NS = 1_000_000_000
+
+
+def stamp_to_ns(stamp) -> int:
+    """Return a ``builtin_interfaces/Time`` as integer nanoseconds."""
+    return int(stamp.sec) * NS + int(stamp.nanosec)
+
+
+def ns_to_stamp(ns: int, stamp) -> None:
+    """Write integer nanoseconds into a ``builtin_interfaces/Time`` in place."""
+    stamp.sec, stamp.nanosec = divmod(int(ns), NS)
+
+
+def seconds_to_ns(t: float) -> int:
+    """Return a time in seconds as integer nanoseconds (rounded)."""
+    return int(round(t * NS))
+
+
+class JointStateMapper:
+    """Map ``sensor_msgs/JointState`` fields to arrays in a fixed joint order.
+
+    Args:
+        joint_names: The order the arrays use (the model's actuated joints).
+    """
+
+    def __init__(self, joint_names: Sequence[str]) -> None:
+        self.joint_names = list(joint_names)
+        self._known = set(self.joint_names)
+        self._cache: Dict[Tuple[str, ...], List[int]] = {}
+
+    def index(self, names: Sequence[str]) -> List[int]:
+        key = tuple(names)
+        idx = self._cache.get(key)
+        if idx is not None:
+            return idx
+        if len(set(key)) != len(key):
+            dup = sorted({n for n in key if key.count(n) > 1})
+            raise MessageError(f'duplicated joint names {dup}')
+        missing = [n for n in self.joint_names if n not in key]
+        if missing:
+            raise MessageError(f'missing joints {missing} (got {list(key)})')
+        unknown = [n for n in key if n not in self._known]
+        if unknown:
+            raise MessageError(f'unknown joints {unknown} (expected {self.joint_names})')
+        idx = [key.index(n) for n in self.joint_names]
+        if len(self._cache) < 16:
+            self._cache[key] = idx
+        return idx
+
+    def field(self, msg, name: str, idx: List[int], required: bool) -> Optional[np.ndarray]:
+        """Return one field (position/velocity/effort) reordered, or None if empty.
+
+        Raises:
+            MessageError: If the field has the wrong length, is non-finite, or is empty while
+                required.
+        """
+        values = getattr(msg, name)
+        if len(values) == 0:
+            if required:
+                raise MessageError(f'empty {name}')
+            return None
+        if len(values) != len(msg.name):
+            raise MessageError(f'{name} has {len(values)} values for {len(msg.name)} names')
+        arr = np.asarray(values, dtype=float)[idx]
+        if not np.all(np.isfinite(arr)):
+            raise MessageError(f'non-finite {name}')
+        return arr
+
+    def convert(self, msg, need_effort: bool = False):
+        """Return (stamp [ns], q [rad], v [rad/s], effort [N·m] or None).
+
+        Raises:
+            MessageError: On any invalid content.
+        """
+        idx = self.index(msg.name)
+        q = self.field(msg, 'position', idx, True)
+        v = self.field(msg, 'velocity', idx, True)
+        effort = self.field(msg, 'effort', idx, need_effort)
+        return stamp_to_ns(msg.header.stamp), q, v, effort
+
+
+def check_command(data: Sequence[float], n: int) -> np.ndarray:
+    """Validate a Float64MultiArray effort command of ``n`` joints; return it as an array.
+
+    Raises:
+        MessageError: On a wrong length or a non-finite value.
+    """
+    if len(data) != n:
+        raise MessageError(f'command has {len(data)} values, expected {n}')
+    arr = np.asarray(data, dtype=float)
+    if not np.all(np.isfinite(arr)):
+        raise MessageError('non-finite command value')
+    return arr

@@ -1,0 +1,232 @@
+"""``fto_observer``: the disturbance observer and collision detector on ROS 2.
+
+Subscribes ``/joint_states`` (mapped by joint name) and ``/effort_controller/commands``;
+publishes, each stamped with the ``/joint_states`` stamp it was computed from:
+
+- ``~/external_torque`` (std_msgs/Float64MultiArray, ``layout.dim[0]`` labelled ``joints``);
+- ``~/external_joint_torques`` (sensor_msgs/JointState, effort only);
+- ``~/external_wrench`` (geometry_msgs/WrenchStamped, ``base_frame``: the wrench the
+  environment exerts on the robot at ``tool_frame``; force only for fewer than six axes);
+- ``~/collision`` (std_msgs/Bool, True while a collision is latched).
+
+Service ``~/reset`` (std_srvs/Trigger) re-initialises the observer from the next state and
+unlatches the detector. ``/diagnostics`` at 1 Hz: input rate, rejected inputs, last update
+age, collision state and isolated joints.
+
+Torque source (``torque_source``): ``effort`` uses JointState.effort (the torque applied over
+the interval that ended at the stamp); ``command`` uses the last command received (zero-order
+hold; saturation unknown). A stamp that goes backwards (simulator restarted) resets the
+observer; a gap of more than ``max_gap`` periods resets it too, a shorter gap is bridged with
+the held torque over the whole gap.
+"""
+
+import time
+from typing import Optional
+
+import numpy as np
+from diagnostic_msgs.msg import DiagnosticArray
+from geometry_msgs.msg import WrenchStamped
+from rcl_interfaces.msg import SetParametersResult
+from rclpy.node import Node
+from sensor_msgs.msg import JointState
+from std_msgs.msg import Bool, Float64MultiArray, MultiArrayDimension
+from std_srvs.srv import Trigger
+
+from ..core import params as P
+from ..core.scenario import OBSERVER_GAINS, build_detector, build_model, build_observer
+from ..core.wrench import WrenchEstimator
+from ..errors import AlmegaFtoError, MessageError
+from .common import (ERROR, OK, STALE, STATE_QOS, WARN, Rejects, declare_schema,
+                     diagnostics_message, qos, reject_runtime_change, run_node)
+from .conversions import NS, JointStateMapper, check_command
+
+EXTRA = [
+    P.ParamSpec('torque_source', 'effort', 'effort: JointState.effort; command: the last '
+                'command (zero-order hold)', True, choices=('effort', 'command')),
+    P.ParamSpec('input_timeout', 0.5, 'No state for this long -> diagnostics STALE [s]',
+                minimum=0.0),
+    P.ParamSpec('max_gap', 20, 'Reset instead of bridging a gap longer than this many periods',
+                minimum=1),
+    P.ParamSpec('mode', 'realtime', 'realtime or lockstep (informational)', True,
+                choices=('realtime', 'lockstep')),
+    P.ParamSpec('sensor_data_qos', False, 'Subscribe/publish best-effort', True),
+]
+
+GAIN_NAMES = {'K0', 'K1', 'K2', 'K3', 'alpha'}
+
+
+class FtoObserver(Node):
+    """The observer node; see the module docstring."""
+
+    def __init__(self) -> None:
+        super().__init__('fto_observer')
+        self.p = declare_schema(self, P.OBSERVER, EXTRA)
+        self.model = build_model(self.p)
+        self.n = self.model.n
+        self.names = list(self.model.joint_names)
+        self.observer = build_observer(self.p, self.model)
+        self.detector = build_detector(self.p, self.n)
+        self.wrench = WrenchEstimator(self.model, damping=self.p['wrench.damping'])
+        self.period_ns = int(round(NS / self.p['rate_hz']))
+        self.nominal_dt = 1.0 / self.p['rate_hz']
+        self.use_effort = self.p['torque_source'] == 'effort'
+        self.mapper = JointStateMapper(self.names)
+        self.rejects = Rejects(self)
+        out_qos = qos(self.p['sensor_data_qos'])
+        self.pub_torque = self.create_publisher(Float64MultiArray, '~/external_torque', out_qos)
+        self.pub_joint = self.create_publisher(JointState, '~/external_joint_torques', out_qos)
+        self.pub_wrench = self.create_publisher(WrenchStamped, '~/external_wrench', out_qos)
+        self.pub_collision = self.create_publisher(Bool, '~/collision', out_qos)
+        self.pub_diag = self.create_publisher(DiagnosticArray, '/diagnostics', 10)
+        self.create_subscription(JointState, '/joint_states', self.on_state,
+                                 qos(self.p['sensor_data_qos']))
+        self.create_subscription(Float64MultiArray, '/effort_controller/commands',
+                                 self.on_command, STATE_QOS)
+        self.create_service(Trigger, '~/reset', self.on_reset)
+        self.add_on_set_parameters_callback(self.on_set_parameters)
+        self.torque_msg = Float64MultiArray()
+        self.torque_msg.layout.dim = [MultiArrayDimension(label='joints', size=self.n,
+                                                          stride=self.n)]
+        self.joint_msg = JointState(name=self.names)
+        self.wrench_msg = WrenchStamped()
+        self.wrench_msg.header.frame_id = self.model.base_frame
+        self.collision_msg = Bool()
+        self.command: Optional[np.ndarray] = None
+        self.last_ns: Optional[int] = None
+        self.last_wall: Optional[float] = None
+        self.updates = 0
+        self.updates_at_diag = 0
+        self.resets = 0
+        self.state = self.detector.state
+        self.create_timer(1.0, self.publish_diagnostics)
+        self.get_logger().info(f"observer {self.p['observer']} on joints {self.names}")
+
+    # --- inputs ----------------------------------------------------------------------------
+
+    def on_command(self, msg: Float64MultiArray) -> None:
+        """Hold the last valid command (torque source ``command``)."""
+        try:
+            self.command = check_command(msg.data, self.n)
+        except MessageError as exc:
+            self.rejects('command', str(exc))
+
+    def reinit(self, why: str) -> None:
+        """Forget the observer state; the next state initialises it."""
+        self.last_ns = None
+        self.resets += 1
+        self.get_logger().warn(f'observer reset: {why}')
+
+    def on_state(self, msg: JointState) -> None:
+        """Update the observer from one state and publish the estimates."""
+        try:
+            ns, q, v, effort = self.mapper.convert(msg, need_effort=self.use_effort)
+        except MessageError as exc:
+            self.rejects('joint_states', str(exc))
+            return
+        if self.last_ns is not None and ns <= self.last_ns:
+            if ns == self.last_ns:
+                self.rejects('joint_states', 'repeated stamp')
+                return
+            self.reinit(f'stamp went backwards by {(self.last_ns - ns) / NS:g} s '
+                        '(simulator restarted?)')
+        if self.last_ns is not None and ns - self.last_ns > self.p['max_gap'] * self.period_ns:
+            self.reinit(f'gap of {(ns - self.last_ns) / NS:g} s in the state stream')
+        if self.last_ns is None:
+            self.observer.reset(q, v)
+        else:
+            tau = effort if self.use_effort else self.command
+            if tau is None:
+                self.rejects('joint_states', 'no command received yet (torque_source=command)')
+                return
+            periods = (ns - self.last_ns) / self.period_ns
+            dt = (round(periods) * self.nominal_dt if abs(periods - round(periods)) < 1e-6
+                  else (ns - self.last_ns) / NS)
+            self.observer.update(q, v, tau, dt)
+        self.last_ns = ns
+        self.last_wall = time.monotonic()
+        self.updates += 1
+        tau_hat = self.observer.tau_d_hat
+        self.state = self.detector.update(ns / NS, tau_hat)
+        self.publish(msg.header.stamp, q, tau_hat)
+
+    def publish(self, stamp, q, tau_hat) -> None:
+        """Publish the four outputs for one estimate."""
+        values = tau_hat.tolist()
+        self.torque_msg.data = values
+        self.pub_torque.publish(self.torque_msg)
+        self.joint_msg.header.stamp = stamp
+        self.joint_msg.effort = values
+        self.pub_joint.publish(self.joint_msg)
+        w = self.wrench.wrench(q, tau_hat)
+        wm = self.wrench_msg
+        wm.header.stamp = stamp
+        wm.wrench.force.x, wm.wrench.force.y, wm.wrench.force.z = (float(x) for x in w[:3])
+        wm.wrench.torque.x, wm.wrench.torque.y, wm.wrench.torque.z = (float(x) for x in w[3:])
+        self.pub_wrench.publish(wm)
+        self.collision_msg.data = bool(self.state.collision)
+        self.pub_collision.publish(self.collision_msg)
+
+    def on_reset(self, request, response):
+        """``~/reset``: re-initialise the observer and unlatch the collision flag."""
+        self.detector.reset()
+        self.state = self.detector.state
+        self.reinit('reset service')
+        response.success = True
+        response.message = 'observer re-initialises from the next state; collision unlatched'
+        return response
+
+    def on_set_parameters(self, params) -> SetParametersResult:
+        """Validate and apply run-time changes of gains, thresholds and damping."""
+        failed = reject_runtime_change(params, {s.name for s in P.SCHEMA[P.OBSERVER] + EXTRA
+                                                if s.read_only})
+        if failed:
+            return failed
+        values = {p.name: p.value for p in params}
+        try:
+            gains = {k: v for k, v in values.items()
+                     if k in GAIN_NAMES and k in OBSERVER_GAINS[self.p['observer']]}
+            if gains:
+                self.observer.set_gains(**gains)
+            th = {k.split('.', 1)[1]: v for k, v in values.items() if k.startswith('collision.')}
+            if th:
+                self.detector.set_thresholds(
+                    contact=th.get('contact_threshold'), collision=th.get('collision_threshold'),
+                    hysteresis_ratio=th.get('hysteresis_ratio'),
+                    min_duration=th.get('min_duration'))
+            if 'wrench.damping' in values:
+                self.wrench = WrenchEstimator(self.model, damping=values['wrench.damping'])
+        except AlmegaFtoError as exc:
+            return SetParametersResult(successful=False, reason=str(exc))
+        return SetParametersResult(successful=True)
+
+    def publish_diagnostics(self) -> None:
+        """Publish the ~1 Hz status."""
+        age = None if self.last_wall is None else time.monotonic() - self.last_wall
+        rate = self.updates - self.updates_at_diag
+        self.updates_at_diag = self.updates
+        if age is None or age > self.p['input_timeout']:
+            level, message = STALE, 'no fresh state'
+        elif self.state.collision:
+            level, message = ERROR, f'collision latched (joints {self.state.collision_joints})'
+        elif self.rejects.total:
+            level, message = WARN, f'{self.rejects.total} inputs rejected'
+        else:
+            level, message = OK, 'estimating'
+        self.pub_diag.publish(diagnostics_message(self, level, message, {
+            'observer': self.p['observer'], 'input_rate_hz': rate, 'updates': self.updates,
+            'rejected_inputs': self.rejects.total, 'resets': self.resets,
+            'last_update_age_s': 'never' if age is None else f'{age:.3f}',
+            'collision': self.state.collision, 'contact': self.state.contact,
+            'collision_joints': self.state.collision_joints,
+            'isolated_link': self.state.isolated_link,
+            **{f'rejected[{k}]': c for k, c in self.rejects.counts.items()},
+        }))
+
+
+def main(args=None) -> int:
+    """Entry point of ``ros2 run almega_fto_ros fto_observer``."""
+    return run_node(FtoObserver, args)
+
+
+if __name__ == '__main__':
+    raise SystemExit(main())
