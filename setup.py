@@ -26,6 +26,11 @@ setup(
     tests_require=['pytest'],
     entry_points={
         'console_scripts': [
+            f'almega_sim = {PACKAGE}.nodes.sim_node:main',
+            f'effort_controller = {PACKAGE}.nodes.controller_node:main',
+            f'fto_observer = {PACKAGE}.nodes.observer_node:main',
+            f'mcap_recorder = {PACKAGE}.nodes.recorder_node:main',
+            f'bringup = {PACKAGE}.cli.bringup:main',
             f'simulate = {PACKAGE}.cli.simulate:main',
         ],
     },

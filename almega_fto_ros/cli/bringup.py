@@ -43,6 +43,9 @@ NODES = {
 }
 RECORDER = ('mcap_recorder', 'almega_fto_ros.nodes.recorder_node')
 STOP_TIMEOUT = 2.5
+#: Default real-time rate [Hz]: what three rclpy processes sustain on two cores with margin
+#: (README, "Rates and CPU"); lockstep runs at the params file's rate (1 kHz).
+REALTIME_RATE = 250.0
 
 
 def parse_args(argv: Optional[List[str]] = None) -> argparse.Namespace:
@@ -52,7 +55,9 @@ def parse_args(argv: Optional[List[str]] = None) -> argparse.Namespace:
                     help='packaged scenario name or params file (default: paper_table1)')
     ap.add_argument('--params-file', help='system params file (default: the packaged one)')
     ap.add_argument('--mode', choices=('realtime', 'lockstep'), default='realtime')
-    ap.add_argument('--rate', type=float, help='control rate [Hz] (default: the params file)')
+    ap.add_argument('--rate', type=float,
+                    help=f'control rate [Hz] (default: {REALTIME_RATE:g} in real time, the '
+                         'params file in lockstep)')
     ap.add_argument('--duration', type=float, default=0.0,
                     help='stop after this long [s] (real time: wall clock; lockstep: sim '
                          'time, default the scenario duration); 0 = until Ctrl-C')
@@ -183,10 +188,11 @@ def child_commands(args: argparse.Namespace, workdir: str) -> Dict[str, List[str
     system = args.params_file or str(config_path(SYSTEM_FILE))
     scenario = str(scenario_path(args.scenario))
     per_node: Dict[str, Dict[str, object]] = {node: {} for node in NODES}
+    rate = args.rate or (REALTIME_RATE if args.mode == 'realtime' else None)
     for node in NODES:
         per_node[node]['mode'] = args.mode
-        if args.rate:
-            per_node[node]['rate_hz'] = float(args.rate)
+        if rate:
+            per_node[node]['rate_hz'] = float(rate)
     if args.mode == 'lockstep' and args.duration:
         per_node[P.SIM]['duration'] = float(args.duration)
     for text in args.set:
@@ -194,16 +200,18 @@ def child_commands(args: argparse.Namespace, workdir: str) -> Dict[str, List[str
         targets = NODES if node == '/**' else [node]
         for t in targets:
             per_node[t][name] = value
-    # Command-line values go into a params file given last: with rclpy here a params file
-    # wins over `-p name:=value`, while later params files win over earlier ones.
-    overrides = os.path.join(workdir, 'overrides.yaml')
-    with open(overrides, 'w') as f:
-        yaml.safe_dump({node: {'ros__parameters': values} for node, values in per_node.items()},
-                       f)
-    cmds = {}
-    for node, module in NODES.items():
-        cmds[node] = [sys.executable, '-m', module, '--ros-args', '--params-file', system,
-                      '--params-file', scenario, '--params-file', overrides]
+    # One merged params file per run: rcl keeps a parameter's first value when a later params
+    # file gives it another type (a per-joint list over a scalar), and `-p name:=value` loses
+    # to params files here; merging ourselves gives "later wins" for every value.
+    merged = {}
+    for node in NODES:
+        values = P.node_params([system, scenario], node, per_node[node])
+        merged[node] = {'ros__parameters': values}
+    params_file = os.path.join(workdir, 'params.yaml')
+    with open(params_file, 'w') as f:
+        yaml.safe_dump(merged, f)
+    cmds = {node: [sys.executable, '-m', module, '--ros-args', '--params-file', params_file]
+            for node, module in NODES.items()}
     if args.record:
         path = Path(args.record)
         if path.exists() and not args.overwrite:
@@ -287,10 +295,12 @@ def supervise(args: argparse.Namespace, cmds: Dict[str, List[str]], env: Dict[st
 
 
 def stop_all(children: Dict[str, Child]) -> None:
-    """SIGINT the nodes, then the recorder (so it records to the end); SIGKILL stragglers."""
-    nodes = [c for n, c in children.items() if n != RECORDER[0]]
-    recorder = [c for n, c in children.items() if n == RECORDER[0]]
-    for group in (nodes, recorder):
+    """SIGINT the simulator first (so the others do not see it starve), then the controller
+    and observer, the recorder last (so it records to the end); SIGKILL stragglers."""
+    order = [[children[n] for n in (P.SIM,) if n in children],
+             [children[n] for n in (P.CONTROLLER, P.OBSERVER) if n in children],
+             [children[n] for n in (RECORDER[0],) if n in children]]
+    for group in order:
         for child in group:
             child.stop(signal.SIGINT)
         deadline = time.monotonic() + STOP_TIMEOUT

@@ -45,7 +45,7 @@ EXTRA = [
                 'command (zero-order hold)', True, choices=('effort', 'command')),
     P.ParamSpec('input_timeout', 0.5, 'No state for this long -> diagnostics STALE [s]',
                 minimum=0.0),
-    P.ParamSpec('max_gap', 20, 'Reset instead of bridging a gap longer than this many periods',
+    P.ParamSpec('max_gap', 5, 'Reset instead of bridging a gap longer than this many periods',
                 minimum=1),
     P.ParamSpec('mode', 'realtime', 'realtime or lockstep (informational)', True,
                 choices=('realtime', 'lockstep')),
@@ -80,8 +80,9 @@ class FtoObserver(Node):
         self.pub_diag = self.create_publisher(DiagnosticArray, '/diagnostics', 10)
         self.create_subscription(JointState, '/joint_states', self.on_state,
                                  qos(self.p['sensor_data_qos']))
-        self.create_subscription(Float64MultiArray, '/effort_controller/commands',
-                                 self.on_command, STATE_QOS)
+        if not self.use_effort:  # each subscription costs ~0.3 ms of CPU per message
+            self.create_subscription(Float64MultiArray, '/effort_controller/commands',
+                                     self.on_command, STATE_QOS)
         self.create_service(Trigger, '~/reset', self.on_reset)
         self.add_on_set_parameters_callback(self.on_set_parameters)
         self.torque_msg = Float64MultiArray()
@@ -127,8 +128,11 @@ class FtoObserver(Node):
             if ns == self.last_ns:
                 self.rejects('joint_states', 'repeated stamp')
                 return
+            # A new stream (restarted simulator): a new observer and detection session.
+            latched = ' (collision latch cleared)' if self.state.collision else ''
+            self.detector.reset()
             self.reinit(f'stamp went backwards by {(self.last_ns - ns) / NS:g} s '
-                        '(simulator restarted?)')
+                        f'(simulator restarted?){latched}')
         if self.last_ns is not None and ns - self.last_ns > self.p['max_gap'] * self.period_ns:
             self.reinit(f'gap of {(ns - self.last_ns) / NS:g} s in the state stream')
         if self.last_ns is None:
@@ -146,7 +150,10 @@ class FtoObserver(Node):
         self.last_wall = time.monotonic()
         self.updates += 1
         tau_hat = self.observer.tau_d_hat
-        self.state = self.detector.update(ns / NS, tau_hat)
+        try:
+            self.state = self.detector.update(ns / NS, tau_hat)
+        except MessageError as exc:  # cannot happen with the checks above; never crash
+            self.rejects('detector input', str(exc))
         self.publish(msg.header.stamp, q, tau_hat)
 
     def publish(self, stamp, q, tau_hat) -> None:

@@ -32,8 +32,8 @@ from .common import OK, STATE_QOS, WARN, Rejects, declare_schema, diagnostics_me
     run_node
 from .conversions import check_command, ns_to_stamp, seconds_to_ns, stamp_to_ns
 
-#: Lockstep start: time all peers must stay matched before the first state is published [s].
-LOCKSTEP_SETTLE = 0.5
+#: Time all peers must stay matched before the first state is published [s].
+PEER_SETTLE = 0.5
 
 EXTRA = [
     P.ParamSpec('mode', 'realtime', 'realtime (wall-clock timer) or lockstep (sim time)', True,
@@ -44,8 +44,9 @@ EXTRA = [
                 choices=('zero', 'hold')),
     P.ParamSpec('lockstep_wait_observer', True, 'In lockstep, also wait for the observer '
                 'estimate of each state before stepping', True),
-    P.ParamSpec('lockstep_subscribers', 2, 'In lockstep, /joint_states subscribers to wait for '
-                'before the first state', True, minimum=0),
+    P.ParamSpec('wait_subscribers', 2, '/joint_states subscribers to wait for before the '
+                'first state (both modes; also waits for a command publisher)', True,
+                minimum=0),
     P.ParamSpec('exit_at_end', True, 'In lockstep, exit when duration is reached', True),
     P.ParamSpec('sensor_data_qos', False, 'Publish the state best-effort (sensor data QoS)',
                 True),
@@ -150,24 +151,28 @@ class AlmegaSim(Node):
         if self.sample.saturated.any():
             self.saturated_steps += 1
 
-    def try_start(self) -> None:
-        """Lockstep: publish the first state once every peer is matched, plus a settle time.
+    def peers_ready(self) -> bool:
+        """Return whether every peer has been matched for ``PEER_SETTLE`` seconds.
 
-        The settle time (``LOCKSTEP_SETTLE``) lets the other side of each match complete too:
-        a reliable, volatile message published before both ends are matched is lost, and in
-        lockstep a lost message stalls the run.
+        A reliable, volatile message published before both ends of a match exist is lost; in
+        lockstep a lost message stalls the run, in real time the first states would have no
+        estimate. So the first state waits for ``wait_subscribers`` subscribers of
+        ``/joint_states``, a command publisher and (lockstep) the observer's estimate
+        publisher, then a settle time that lets the other side of each match complete too.
         """
-        if self.started:
-            return
-        matched = (self.pub_state.get_subscription_count() >= self.p['lockstep_subscribers']
+        matched = (self.pub_state.get_subscription_count() >= self.p['wait_subscribers']
                    and self.sub_command.get_publisher_count() >= 1
                    and (self.sub_estimate is None or self.sub_estimate.get_publisher_count() >= 1))
         if not matched:
             self.matched_since = None
-            return
+            return False
         if self.matched_since is None:
             self.matched_since = time.monotonic()
-        if time.monotonic() - self.matched_since < LOCKSTEP_SETTLE:
+        return time.monotonic() - self.matched_since >= PEER_SETTLE
+
+    def try_start(self) -> None:
+        """Lockstep: publish the first state once every peer is matched."""
+        if self.started or not self.peers_ready():
             return
         self.started = True
         self.start_timer.cancel()
@@ -199,6 +204,11 @@ class AlmegaSim(Node):
 
     def on_tick(self) -> None:
         """Real time: one step with the latest command (watchdog applied), then publish."""
+        if not self.started:
+            if self.peers_ready():
+                self.started = True
+                self.publish_sample()
+            return
         timeout = self.p['watchdog_timeout']
         tau = self.command
         stale = (self.command_time is None
@@ -213,10 +223,6 @@ class AlmegaSim(Node):
                 tau = np.zeros(self.n)
         else:
             self.watchdog_active = False
-        if not self.started:
-            self.started = True
-            self.publish_sample()
-            return
         self.step(tau)
         self.publish_sample()
 

@@ -1,0 +1,119 @@
+"""Helpers for tests that start ROS processes: isolation, a collecting subscriber, cleanup.
+
+Every test gets its own ``ROS_DOMAIN_ID`` and ``ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST``, so
+concurrent runs never see each other; every process a test starts is stopped in a finally.
+"""
+
+import itertools
+import os
+import signal
+import subprocess
+import sys
+import threading
+import time
+from collections import defaultdict
+from pathlib import Path
+from typing import Dict, List, Optional
+
+ROOT = Path(__file__).resolve().parents[1]
+_counter = itertools.count()
+
+
+def unique_domain() -> int:
+    """Return a domain id (1..200) unlikely to be shared with a concurrent test run."""
+    return 1 + (os.getpid() * 13 + next(_counter) * 7) % 200
+
+
+def ros_env(domain: int) -> Dict[str, str]:
+    """Return an environment for child processes on ``domain``, localhost-only."""
+    env = dict(os.environ)
+    env['ROS_DOMAIN_ID'] = str(domain)
+    env['ROS_AUTOMATIC_DISCOVERY_RANGE'] = 'LOCALHOST'
+    env['PYTHONPATH'] = str(ROOT) + os.pathsep + env.get('PYTHONPATH', '')
+    env['ALMEGA_FTO_SHARE'] = str(ROOT)
+    env['PYTHONUNBUFFERED'] = '1'
+    return env
+
+
+def start(args: List[str], env: Dict[str, str], log: Path) -> subprocess.Popen:
+    """Start ``python -m ...`` with output to ``log`` (own process group)."""
+    fh = open(log, 'w')
+    return subprocess.Popen([sys.executable] + args, env=env, stdout=fh,
+                            stderr=subprocess.STDOUT, stdin=subprocess.DEVNULL,
+                            start_new_session=True)
+
+
+def stop(proc: subprocess.Popen, timeout: float = 5.0) -> Optional[int]:
+    """SIGINT the process group, then SIGKILL after ``timeout``; return the exit code."""
+    if proc.poll() is None:
+        try:
+            os.killpg(proc.pid, signal.SIGINT)
+            proc.wait(timeout)
+        except subprocess.TimeoutExpired:
+            os.killpg(proc.pid, signal.SIGKILL)
+            proc.wait()
+        except ProcessLookupError:
+            pass
+    # children that outlived their parent (none expected) are killed with the group
+    try:
+        os.killpg(proc.pid, signal.SIGKILL)
+    except ProcessLookupError:
+        pass
+    return proc.returncode
+
+
+class Collector:
+    """An rclpy node in its own context that records messages of the given topics.
+
+    Subscribes with reliable QoS (as ``ros2 topic echo`` does; deep history so a busy test
+    machine does not drop).
+    """
+
+    def __init__(self, domain: int, topics: Dict[str, type]) -> None:
+        os.environ['ROS_DOMAIN_ID'] = str(domain)
+        os.environ['ROS_AUTOMATIC_DISCOVERY_RANGE'] = 'LOCALHOST'
+        import rclpy
+        from rclpy.executors import SingleThreadedExecutor
+        from rclpy.qos import QoSProfile, ReliabilityPolicy
+        self.rclpy = rclpy
+        self.context = rclpy.Context()
+        rclpy.init(context=self.context)
+        self.node = rclpy.create_node('test_collector', context=self.context)
+        self.msgs: Dict[str, list] = defaultdict(list)
+        self.qos: Dict[str, object] = {}
+        self.lock = threading.Lock()
+        profile = QoSProfile(depth=20000, reliability=ReliabilityPolicy.RELIABLE)
+        self.subs = {}
+        for topic, mtype in topics.items():
+            self.subs[topic] = self.node.create_subscription(
+                mtype, topic, lambda m, t=topic: self._on(t, m), profile)
+        self.executor = SingleThreadedExecutor(context=self.context)
+        self.executor.add_node(self.node)
+        self.thread = threading.Thread(target=self._spin, daemon=True)
+        self.thread.start()
+
+    def _spin(self) -> None:
+        try:
+            self.executor.spin()
+        except Exception:  # noqa: BLE001  (context shut down)
+            pass
+
+    def _on(self, topic: str, msg) -> None:
+        with self.lock:
+            self.msgs[topic].append(msg)
+
+    def wait_for(self, topic: str, count: int, timeout: float) -> bool:
+        """Wait until ``count`` messages of ``topic`` arrived."""
+        end = time.monotonic() + timeout
+        while time.monotonic() < end:
+            with self.lock:
+                if len(self.msgs[topic]) >= count:
+                    return True
+            time.sleep(0.05)
+        return False
+
+    def close(self) -> None:
+        """Stop spinning and shut the context down."""
+        self.executor.shutdown(timeout_sec=2.0)
+        self.node.destroy_node()
+        self.rclpy.try_shutdown(context=self.context)

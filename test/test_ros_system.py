@@ -1,0 +1,125 @@
+"""The ROS 2 system through bringup: lockstep equals simulate, topics, real time, bad input."""
+
+import numpy as np
+import pytest
+from diagnostic_msgs.msg import DiagnosticArray
+from geometry_msgs.msg import WrenchStamped
+from rosgraph_msgs.msg import Clock
+from sensor_msgs.msg import JointState
+from std_msgs.msg import Bool, Float64MultiArray
+
+from almega_fto_ros.core.closed_loop import run_closed_loop
+from almega_fto_ros.core.scenario import load_scenario
+
+from rostest import Collector, ros_env, start, stop, unique_domain
+
+NS = 1_000_000_000
+TOPICS = {
+    '/joint_states': JointState,
+    '/effort_controller/commands': Float64MultiArray,
+    '/fto_observer/external_torque': Float64MultiArray,
+    '/fto_observer/external_joint_torques': JointState,
+    '/fto_observer/external_wrench': WrenchStamped,
+    '/fto_observer/collision': Bool,
+    '/almega_sim/true_disturbance': JointState,
+    '/diagnostics': DiagnosticArray,
+    '/clock': Clock,
+}
+
+
+def stamp_ns(msg) -> int:
+    """Return a message's header stamp in ns."""
+    return msg.header.stamp.sec * NS + msg.header.stamp.nanosec
+
+
+@pytest.fixture(scope='module')
+def lockstep_run(tmp_path_factory):
+    """One lockstep run of the paper scenario (1.5 s at 1 kHz) seen by a test subscriber."""
+    tmp = tmp_path_factory.mktemp('lockstep')
+    domain = unique_domain()
+    col = Collector(domain, TOPICS)
+    proc = start(['-m', 'almega_fto_ros.cli.bringup', '--mode', 'lockstep', '--duration', '1.5',
+                  '--no-status', '--set', 'almega_sim.wait_subscribers=3'],
+                 ros_env(domain), tmp / 'bringup.log')
+    try:
+        proc.wait(120)
+        col.wait_for('/fto_observer/external_joint_torques', 1501, 5.0)
+    finally:
+        code = stop(proc)
+        col.close()
+    return code, col.msgs, (tmp / 'bringup.log').read_text()
+
+
+def test_lockstep_run_completes(lockstep_run):
+    """bringup in lockstep ends by itself with exit status 0 and says so."""
+    code, _, log = lockstep_run
+    assert code == 0, log[-3000:]
+    assert 'lockstep run complete' in log
+
+
+def test_lockstep_estimates_equal_simulate_sample_for_sample(lockstep_run):
+    """Every estimate of the ROS run equals the offline simulate run of the same config to
+    1e-9 N·m, matched by stamp, for all 1501 samples (no loss, same numbers)."""
+    _, msgs, _ = lockstep_run
+    offline = run_closed_loop(load_scenario('paper_table1'), duration=1.5)
+    hat = offline.tau_hat[offline.primary]
+    est = {stamp_ns(m): np.array(m.effort) for m in msgs['/fto_observer/external_joint_torques']}
+    assert len(est) == len(offline.t) == 1501
+    worst = 0.0
+    for k, t in enumerate(offline.t):
+        worst = max(worst, np.abs(est[int(round(t * NS))] - hat[k]).max())
+    assert worst < 1e-9, worst
+    states = {stamp_ns(m): m for m in msgs['/joint_states']}
+    np.testing.assert_allclose(states[NS].position, offline.q[1000], atol=1e-9)
+    truth = {stamp_ns(m): m for m in msgs['/almega_sim/true_disturbance']}
+    np.testing.assert_allclose(truth[NS].effort, offline.tau_d[1000], atol=1e-12)
+
+
+def test_every_topic_has_the_right_type_names_and_stamps(lockstep_run):
+    """Each INTERFACES.md topic carries messages; names, layout, frame and stamps agree."""
+    _, msgs, _ = lockstep_run
+    for topic in TOPICS:
+        assert msgs[topic], f'no message on {topic}'
+    names = ['joint_1', 'joint_2', 'joint_3']
+    js = msgs['/joint_states']
+    assert all(list(m.name) == names for m in js)
+    assert all(len(m.position) == len(m.velocity) == len(m.effort) == 3 for m in js)
+    state_stamps = [stamp_ns(m) for m in js]
+    assert state_stamps == sorted(state_stamps) and len(set(state_stamps)) == len(js)
+    est_stamps = {stamp_ns(m) for m in msgs['/fto_observer/external_joint_torques']}
+    wrench_stamps = {stamp_ns(m) for m in msgs['/fto_observer/external_wrench']}
+    assert est_stamps == set(state_stamps) == wrench_stamps
+    assert all(m.header.frame_id == 'base_link' for m in msgs['/fto_observer/external_wrench'])
+    torque = msgs['/fto_observer/external_torque'][-1]
+    assert torque.layout.dim[0].label == 'joints' and torque.layout.dim[0].size == 3
+    assert len(msgs['/effort_controller/commands'][-1].data) == 3
+    assert msgs['/fto_observer/collision'][-1].data is False
+    assert msgs['/clock'][-1].clock.sec == 1
+    diag_names = {s.name for m in msgs['/diagnostics'] for s in m.status}
+    assert {'/almega_sim', '/effort_controller', '/fto_observer'} <= diag_names
+
+
+def test_realtime_collision_is_flagged_and_estimates_keep_up(tmp_path):
+    """Real time at the default rate: estimates for >= 99 % of the published states, and the
+    collision flag rises during the tool-force collision of the collision scenario."""
+    domain = unique_domain()
+    col = Collector(domain, {k: TOPICS[k] for k in ('/joint_states', '/fto_observer/collision',
+                                                    '/fto_observer/external_joint_torques')})
+    proc = start(['-m', 'almega_fto_ros.cli.bringup', '--scenario', 'collision',
+                  '--duration', '9', '--no-status', '--set', 'almega_sim.wait_subscribers=3'],
+                 ros_env(domain), tmp_path / 'bringup.log')
+    try:
+        proc.wait(60)
+    finally:
+        code = stop(proc)
+        col.close()
+    log = (tmp_path / 'bringup.log').read_text()
+    assert code == 0, log[-3000:]
+    states = {stamp_ns(m) for m in col.msgs['/joint_states']}
+    est = {stamp_ns(m) for m in col.msgs['/fto_observer/external_joint_torques']}
+    assert len(states) > 250 * 4, len(states)
+    assert len(est & states) >= 0.99 * len(states), (len(est & states), len(states))
+    flags = col.msgs['/fto_observer/collision']
+    first = next((i for i, m in enumerate(flags) if m.data), None)
+    assert first is not None, 'collision never flagged'
+    assert first > 0 and not flags[0].data
