@@ -39,7 +39,8 @@ def lockstep_run(tmp_path_factory):
     domain = unique_domain()
     col = Collector(domain, TOPICS)
     proc = start(['-m', 'almega_fto_ros.cli.bringup', '--mode', 'lockstep', '--duration', '1.5',
-                  '--no-status', '--set', 'almega_sim.wait_subscribers=3'],
+                  '--no-status', '--set', 'almega_sim.wait_subscribers=3',
+                  '--set', 'almega_sim.start_settle=2.0'],
                  ros_env(domain), tmp / 'bringup.log')
     try:
         proc.wait(120)
@@ -106,7 +107,8 @@ def test_realtime_collision_is_flagged_and_estimates_keep_up(tmp_path):
     col = Collector(domain, {k: TOPICS[k] for k in ('/joint_states', '/fto_observer/collision',
                                                     '/fto_observer/external_joint_torques')})
     proc = start(['-m', 'almega_fto_ros.cli.bringup', '--scenario', 'collision',
-                  '--duration', '9', '--no-status', '--set', 'almega_sim.wait_subscribers=3'],
+                  '--duration', '9', '--no-status', '--set', 'almega_sim.wait_subscribers=3',
+                  '--set', 'almega_sim.start_settle=2.0'],
                  ros_env(domain), tmp_path / 'bringup.log')
     try:
         proc.wait(60)

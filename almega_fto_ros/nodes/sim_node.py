@@ -32,9 +32,6 @@ from .common import OK, STATE_QOS, WARN, Rejects, declare_schema, diagnostics_me
     run_node
 from .conversions import check_command, ns_to_stamp, seconds_to_ns, stamp_to_ns
 
-#: Time all peers must stay matched before the first state is published [s].
-PEER_SETTLE = 0.5
-
 EXTRA = [
     P.ParamSpec('mode', 'realtime', 'realtime (wall-clock timer) or lockstep (sim time)', True,
                 choices=('realtime', 'lockstep')),
@@ -47,6 +44,8 @@ EXTRA = [
     P.ParamSpec('wait_subscribers', 2, '/joint_states subscribers to wait for before the '
                 'first state (both modes; also waits for a command publisher)', True,
                 minimum=0),
+    P.ParamSpec('start_settle', 0.5, 'Time every peer must stay matched before the first '
+                'state is published [s]', True, minimum=0.0),
     P.ParamSpec('exit_at_end', True, 'In lockstep, exit when duration is reached', True),
     P.ParamSpec('sensor_data_qos', False, 'Publish the state best-effort (sensor data QoS)',
                 True),
@@ -152,7 +151,7 @@ class AlmegaSim(Node):
             self.saturated_steps += 1
 
     def peers_ready(self) -> bool:
-        """Return whether every peer has been matched for ``PEER_SETTLE`` seconds.
+        """Return whether every peer has been matched for ``start_settle`` seconds.
 
         A reliable, volatile message published before both ends of a match exist is lost; in
         lockstep a lost message stalls the run, in real time the first states would have no
@@ -168,7 +167,7 @@ class AlmegaSim(Node):
             return False
         if self.matched_since is None:
             self.matched_since = time.monotonic()
-        return time.monotonic() - self.matched_since >= PEER_SETTLE
+        return time.monotonic() - self.matched_since >= self.p['start_settle']
 
     def try_start(self) -> None:
         """Lockstep: publish the first state once every peer is matched."""
