@@ -1,0 +1,349 @@
+"""Node ``mcap_recorder``: records topics to an MCAP bag in the rosbag2 layout.
+
+A stand-in for ``ros2 bag record -s mcap`` where rosbag2 is not installed (pip-only ROS). The
+node subscribes each recorded topic with ``raw=True`` (the CDR bytes as received, never
+deserialized) and appends them to a :class:`~almega_fto_ros.recording.writer.BagWriter`.
+
+Parameters (all read-only):
+    output (string): The ``.mcap`` file; empty for ``almega_<YYYYmmdd_HHMMSS>.mcap`` in the
+        working directory.
+    topics (string[]): Topics to record; empty for every topic that has a publisher.
+    overwrite (bool): Replace an existing output file (default false: refuse).
+    chunk_size (int): Chunk size [bytes of message records] (default 1 MiB).
+    max_chunk_interval (double): Write a chunk at least this often [s] (default 1.0): a
+        SIGKILL loses at most about this much.
+    discovery_period (double): How often to look for new topics [s] (default 0.5).
+    qos_depth (int): Keep-last depth of the recorder's subscriptions (default 1000, >= 100).
+    metadata (string[]): ``key=value`` strings stored in the bag's ``almega_fto_ros`` Metadata
+        record (e.g. the scenario's parameters, for the report).
+
+Subscriptions copy the publishers' reliability and durability (reliable only if every publisher
+is, transient-local only if every publisher is), as rosbag2 does, and the publishers' offered QoS
+is stored in the channel metadata ``offered_qos_profiles``. Topics that appear later are picked
+up every ``discovery_period``. Time stamps: ``log_time`` = reception time (the middleware's
+reception timestamp, or the ROS clock when ``use_sim_time`` is true), ``publish_time`` =
+``header.stamp`` for stamped types, else the DDS source timestamp.
+
+SIGINT and SIGTERM finish the file (last chunk, summary, footer) and print one line per topic,
+``<topic>: <count>``, to stdout.
+"""
+
+import signal
+import sys
+import time
+from typing import Callable, Dict, List, Optional, Set
+
+import rclpy
+from rcl_interfaces.msg import FloatingPointRange, IntegerRange, ParameterDescriptor
+from rclpy.duration import Duration
+from rclpy.exceptions import (InvalidParameterTypeException, InvalidParameterValueException,
+                              ParameterException)
+from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
+from rclpy.node import Node
+from rclpy.parameter import Parameter
+from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
+from rclpy.signals import SignalHandlerOptions
+from rclpy.topic_endpoint_info import TopicEndpointInfo
+
+from ..errors import AlmegaFtoError, ParameterError
+from ..recording.schema import SchemaError
+from ..recording.writer import (BagWriter, DEFAULT_CHUNK_SIZE, DEFAULT_MAX_CHUNK_INTERVAL,
+                                DURABILITY_POLICIES, DURATION_INFINITE_NS, HISTORY_POLICIES,
+                                LIVELINESS_POLICIES, OfferedQos, RELIABILITY_POLICIES)
+
+NODE_NAME = 'mcap_recorder'
+#: Smallest keep-last depth of the recorder's subscriptions.
+MIN_QOS_DEPTH = 100
+
+
+def default_output() -> str:
+    """Return ``almega_<YYYYmmdd_HHMMSS>.mcap`` (local time)."""
+    return time.strftime('almega_%Y%m%d_%H%M%S.mcap')
+
+
+def _policy_name(policy, allowed: tuple) -> str:
+    """Return the rmw name of an rclpy QoS policy enum (``RELIABLE`` -> ``reliable``)."""
+    name = getattr(policy, 'name', str(policy)).lower()
+    return name if name in allowed else 'unknown'
+
+
+def _duration_ns(duration: Duration) -> int:
+    nanoseconds = int(duration.nanoseconds)
+    return min(max(nanoseconds, 0), DURATION_INFINITE_NS)
+
+
+def offered_qos(info: TopicEndpointInfo) -> OfferedQos:
+    """Convert one publisher's endpoint info to the rosbag2 QoS record.
+
+    Args:
+        info: From ``Node.get_publishers_info_by_topic``.
+
+    Returns:
+        The offered QoS with rmw policy names and durations [ns].
+    """
+    qos = info.qos_profile
+    return OfferedQos(
+        history=_policy_name(qos.history, HISTORY_POLICIES),
+        depth=max(int(qos.depth), 0),
+        reliability=_policy_name(qos.reliability, RELIABILITY_POLICIES),
+        durability=_policy_name(qos.durability, DURABILITY_POLICIES),
+        deadline_ns=_duration_ns(qos.deadline),
+        lifespan_ns=_duration_ns(qos.lifespan),
+        liveliness=_policy_name(qos.liveliness, LIVELINESS_POLICIES),
+        liveliness_lease_duration_ns=_duration_ns(qos.liveliness_lease_duration),
+        avoid_ros_namespace_conventions=bool(qos.avoid_ros_namespace_conventions))
+
+
+def request_qos(publishers: List[TopicEndpointInfo], depth: int) -> QoSProfile:
+    """Return the subscription QoS that matches every publisher (rosbag2's adaptation).
+
+    Reliable only if every publisher is reliable, transient-local only if every publisher is;
+    keep-last ``depth``.
+
+    Args:
+        publishers: The publishers' endpoint info (may be empty: reliable, volatile).
+        depth: Keep-last depth.
+
+    Returns:
+        The QoS profile to subscribe with.
+    """
+    reliable = all(p.qos_profile.reliability == ReliabilityPolicy.RELIABLE for p in publishers)
+    latched = bool(publishers) and all(
+        p.qos_profile.durability == DurabilityPolicy.TRANSIENT_LOCAL for p in publishers)
+    return QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=depth,
+                      reliability=(ReliabilityPolicy.RELIABLE if reliable
+                                   else ReliabilityPolicy.BEST_EFFORT),
+                      durability=(DurabilityPolicy.TRANSIENT_LOCAL if latched
+                                  else DurabilityPolicy.VOLATILE))
+
+
+def parse_metadata(entries: List[str]) -> Dict[str, str]:
+    """Parse ``key=value`` strings into a dict.
+
+    Raises:
+        ParameterError: An entry without ``=`` or with an empty key.
+    """
+    result = {}
+    for entry in entries:
+        key, sep, value = entry.partition('=')
+        if not sep or not key.strip():
+            raise ParameterError(f'{NODE_NAME}.metadata', entry, "'key=value' strings")
+        result[key.strip()] = value
+    return result
+
+
+class McapRecorder(Node):
+    """Records topics (raw CDR) into an MCAP bag; see the module docstring.
+
+    Raises:
+        ParameterError: A parameter is out of range, or the output exists without overwrite.
+    """
+
+    writer: BagWriter
+
+    def __init__(self, **kwargs) -> None:
+        super().__init__(NODE_NAME, **kwargs)
+        output = self._declare('output', '', 'The .mcap file to write; empty for '
+                               'almega_<YYYYmmdd_HHMMSS>.mcap', 'a file path')
+        topics = self._declare('topics', [], 'Topics to record; empty for every topic',
+                               'a list of topic names', string_array=True)
+        overwrite = self._declare('overwrite', False, 'Replace an existing output file',
+                                  'true or false')
+        chunk_size = self._declare('chunk_size', DEFAULT_CHUNK_SIZE,
+                                   'Chunk size [bytes of message records]',
+                                   'an integer in [64, 2**31]', integer_range=(64, 2 ** 31))
+        interval = self._declare('max_chunk_interval', DEFAULT_MAX_CHUNK_INTERVAL,
+                                 'Write a chunk at least this often [s] (bounds the loss '
+                                 'of a SIGKILL)', 'a number in [0.01, 3600] [s]',
+                                 float_range=(0.01, 3600.0))
+        discovery = self._declare('discovery_period', 0.5,
+                                  'How often to look for new topics [s]',
+                                  'a number in [0.01, 3600] [s]', float_range=(0.01, 3600.0))
+        self._depth = self._declare('qos_depth', 1000,
+                                    'Keep-last depth of the recorder subscriptions',
+                                    f'an integer in [{MIN_QOS_DEPTH}, 100000]',
+                                    integer_range=(MIN_QOS_DEPTH, 100000))
+        metadata = parse_metadata(self._declare(
+            'metadata', [], "'key=value' strings stored in the bag's almega_fto_ros "
+            'Metadata record', "a list of 'key=value' strings", string_array=True))
+        self._wanted: Optional[Set[str]] = (
+            {self.resolve_topic_name(t) for t in topics} if topics else None)
+        self._sim_time = bool(self.get_parameter('use_sim_time').value)
+        self._clock = self.get_clock()
+        try:
+            self.writer = BagWriter(output or default_output(), overwrite=overwrite,
+                                    chunk_size=chunk_size, max_chunk_interval=interval,
+                                    metadata=metadata)
+        except ParameterError as exc:
+            raise ParameterError(f'{NODE_NAME}.output', exc.value, exc.expected) from None
+        self._recorded: Dict[str, object] = {}
+        self._ignored: Set[str] = set()
+        self.get_logger().info(
+            f'recording {"every topic" if self._wanted is None else sorted(self._wanted)} '
+            f'to {self.writer.path}')
+        self.discover()
+        self._discovery_timer = self.create_timer(discovery, self.discover)
+        self._flush_timer = self.create_timer(max(interval / 4.0, 0.01),
+                                              self.writer.flush_if_due)
+
+    def _declare(self, name: str, default, description: str, expected: str,
+                 string_array: bool = False, integer_range: Optional[tuple] = None,
+                 float_range: Optional[tuple] = None):
+        """Declare a read-only parameter; turn rclpy's type/range errors into ParameterError.
+
+        A string array is declared by type (an empty default list would be typed as a byte
+        array by rclpy, and a string-array override then refused); unset, it reads as ``[]``.
+        """
+        descriptor = ParameterDescriptor(name=name, description=description, read_only=True)
+        if integer_range is not None:
+            descriptor.integer_range = [IntegerRange(from_value=integer_range[0],
+                                                     to_value=integer_range[1], step=1)]
+        if float_range is not None:
+            descriptor.floating_point_range = [FloatingPointRange(
+                from_value=float_range[0], to_value=float_range[1], step=0.0)]
+        try:
+            if string_array:
+                value = self.declare_parameter(name, Parameter.Type.STRING_ARRAY,
+                                               descriptor).value
+                return list(value) if value is not None else list(default)
+            return self.declare_parameter(name, default, descriptor).value
+        except (InvalidParameterTypeException, InvalidParameterValueException,
+                ParameterException) as exc:
+            override = self._parameter_overrides.get(name)
+            value = override.value if override is not None else default
+            raise ParameterError(f'{NODE_NAME}.{name}', value,
+                                 f'{expected} ({type(exc).__name__})') from None
+
+    # -- discovery ---------------------------------------------------------------------------
+
+    def discover(self) -> None:
+        """Subscribe to every wanted topic that has a publisher and is not recorded yet."""
+        for topic, types in self.get_topic_names_and_types():
+            if topic in self._recorded or topic in self._ignored:
+                continue
+            if self._wanted is not None and topic not in self._wanted:
+                continue
+            if len(types) != 1:
+                self.get_logger().error(f'not recording {topic}: it has several types {types}')
+                self._ignored.add(topic)
+                continue
+            publishers = self.get_publishers_info_by_topic(topic)
+            if not publishers:
+                continue  # known only from a subscriber: wait for a publisher (and its QoS)
+            self._record(topic, types[0], publishers)
+
+    def _record(self, topic: str, type_name: str, publishers: List[TopicEndpointInfo]) -> None:
+        try:
+            msg_type = _import_type(type_name)
+            channel = self.writer.add_topic(
+                topic, type_name, [offered_qos(p) for p in publishers],
+                type_hash=str(getattr(publishers[0], 'topic_type_hash', '') or ''))
+        except (SchemaError, ImportError, AttributeError, ValueError) as exc:
+            self.get_logger().warning(f'not recording {topic} [{type_name}]: {exc}')
+            self._ignored.add(topic)
+            return
+        qos = request_qos(publishers, self._depth)
+        self._recorded[topic] = self.create_subscription(
+            msg_type, topic, self._callback(channel), qos, raw=True)
+        self.get_logger().info(
+            f'recording {topic} [{type_name}] ({qos.reliability.name.lower()}, '
+            f'{qos.durability.name.lower()}, {len(publishers)} publisher(s))')
+
+    def _callback(self, channel: int) -> Callable[[bytes, dict], None]:
+        """Return the hot-path callback of one channel: append the bytes, nothing else."""
+        write = self.writer.write_channel
+        if self._sim_time:
+            clock = self._clock
+
+            def on_message(data: bytes, info: dict) -> None:
+                write(channel, data, clock.now().nanoseconds, info['source_timestamp'],
+                      info['publication_sequence_number'] or 0)
+        else:
+            time_ns = time.time_ns
+
+            def on_message(data: bytes, info: dict) -> None:
+                write(channel, data, info['received_timestamp'] or time_ns(),
+                      info['source_timestamp'], info['publication_sequence_number'] or 0)
+        return on_message
+
+    # -- end ---------------------------------------------------------------------------------
+
+    def finish(self) -> Dict[str, int]:
+        """Close the bag (last chunk, summary, footer).
+
+        Returns:
+            ``{topic: messages recorded}`` for every recorded topic, and 0 for every topic of
+            the ``topics`` parameter that never had a publisher.
+        """
+        for timer in (self._discovery_timer, self._flush_timer):
+            timer.cancel()
+        self.writer.close()
+        counts = self.writer.topic_counts()
+        for topic in sorted(self._wanted or ()):
+            counts.setdefault(topic, 0)
+        return counts
+
+
+def _import_type(type_name: str):
+    """Return the Python message class of ``pkg/msg/Type`` (needed to create a subscription)."""
+    package, folder, name = type_name.split('/')
+    module = __import__(f'{package}.{folder}', fromlist=[name])
+    return getattr(module, name)
+
+
+class _StopRequest:
+    """Set by the SIGINT/SIGTERM handler; the spin loop checks it between callbacks.
+
+    A flag (instead of rclpy's KeyboardInterrupt) so that a signal never interrupts a write
+    half-way: the file stays consistent and is finished in ``main``'s ``finally``.
+    """
+
+    signum: int = 0
+
+    def __call__(self, signum: int, frame) -> None:
+        self.signum = signum
+
+
+def main(args: Optional[List[str]] = None) -> int:
+    """Run the recorder until SIGINT or SIGTERM, finish the bag, print per-topic counts.
+
+    Args:
+        args: Command-line arguments (``--ros-args -p output:=...``); None for ``sys.argv``.
+
+    Returns:
+        0 on success, 2 on a parameter error.
+    """
+    rclpy.init(args=args, signal_handler_options=SignalHandlerOptions.NO)
+    stop = _StopRequest()
+    signal.signal(signal.SIGINT, stop)
+    signal.signal(signal.SIGTERM, stop)
+    node: Optional[McapRecorder] = None
+    code = 0
+    try:
+        node = McapRecorder()
+        executor = SingleThreadedExecutor()
+        executor.add_node(node)
+        while not stop.signum and rclpy.ok():
+            executor.spin_once(timeout_sec=0.1)
+    except (KeyboardInterrupt, ExternalShutdownException):
+        pass
+    except AlmegaFtoError as exc:
+        print(f'{NODE_NAME}: {exc}', file=sys.stderr)
+        code = 2
+    finally:
+        if node is not None:
+            try:
+                counts = node.finish()
+                for topic, count in counts.items():
+                    print(f'{topic}: {count}')
+                sys.stdout.flush()
+                print(f'{NODE_NAME}: wrote {sum(counts.values())} messages in '
+                      f'{node.writer.chunk_count} chunks to {node.writer.path}', file=sys.stderr)
+            finally:
+                node.destroy_node()
+        rclpy.try_shutdown()
+    return code
+
+
+if __name__ == '__main__':
+    sys.exit(main())

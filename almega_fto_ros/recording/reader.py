@@ -1,0 +1,297 @@
+"""Reading MCAP bags with ``ros2msg`` schemas: ours, or rosbag2's (pure Python, no rclpy).
+
+The reader walks the file sequentially (mcap's streaming reader), so it needs neither the summary
+nor the indexes: a bag whose recorder was killed (SIGKILL, power cut) is read up to its last
+complete chunk, and :class:`ReadStats` tells how much was recovered. Messages are decoded by
+mcap-ros2-support from the schema stored in the bag (no message packages needed), and come in
+file order: the order the recorder wrote them, i.e. per topic the order of arrival.
+"""
+
+from dataclasses import dataclass, field
+import logging
+import os
+from pathlib import Path
+import struct
+from typing import (Any, Callable, Dict, Iterable, Iterator, List, NamedTuple, Optional, Set,
+                    Union)
+
+from mcap.exceptions import InvalidMagic, McapError
+from mcap.records import Channel, Chunk, Header, Message, Metadata, Schema, Statistics
+from mcap.stream_reader import breakup_chunk, StreamReader
+from mcap_ros2.decoder import DecoderFactory
+
+from ..errors import AlmegaFtoError
+
+_LOG = logging.getLogger(__name__)
+
+try:  # the zstd decompression error of a damaged chunk
+    from zstandard import ZstdError as _ZstdError
+except ImportError:  # pragma: no cover - mcap depends on zstandard
+    class _ZstdError(Exception):
+        pass
+
+# What reading a damaged or truncated data section can raise.
+_DAMAGE = (McapError, EOFError, struct.error, ValueError, _ZstdError)
+
+
+class BagError(AlmegaFtoError):
+    """A file is not an MCAP bag, or one of its messages cannot be decoded."""
+
+
+class BagMessage(NamedTuple):
+    """One decoded message of a bag.
+
+    Attributes:
+        topic: Topic name.
+        log_time_ns: Receive time [ns].
+        publish_time_ns: Publish time [ns] (``header.stamp`` for stamped types in our bags).
+        msg: The decoded message (attributes named like the .msg fields).
+    """
+
+    topic: str
+    log_time_ns: int
+    publish_time_ns: int
+    msg: Any
+
+
+@dataclass
+class ReadStats:
+    """What a read recovered.
+
+    Attributes:
+        profile: The MCAP header profile (``ros2`` for rosbag2 bags).
+        messages: Messages yielded (after the topic filter).
+        chunks: Complete chunks read.
+        complete: True when the footer was reached (the file was closed properly).
+        error: Why reading stopped early (empty when complete).
+        statistics: The Statistics record of the summary, when the file has one.
+        topics: ``{topic: message type}`` of every channel seen.
+        metadata: ``{name: {key: value}}`` of every Metadata record seen.
+    """
+
+    profile: str = ''
+    messages: int = 0
+    chunks: int = 0
+    complete: bool = False
+    error: str = ''
+    statistics: Optional[Statistics] = None
+    topics: Dict[str, str] = field(default_factory=dict)
+    metadata: Dict[str, Dict[str, str]] = field(default_factory=dict)
+
+
+def _records(stream: StreamReader, stats: ReadStats, path: Path) -> Iterator[Any]:
+    """Yield the records of the file, chunks broken up; stop quietly at damage past the header.
+
+    Raises:
+        BagError: The file does not start with the MCAP magic and a Header record.
+    """
+    iterator = iter(stream.records)
+    try:
+        first = next(iterator)
+    except (InvalidMagic, StopIteration) + _DAMAGE as exc:
+        raise BagError(f'{path} is not an MCAP bag ({type(exc).__name__}: {exc})') from None
+    if not isinstance(first, Header):
+        raise BagError(f'{path} is not an MCAP bag (first record {type(first).__name__})')
+    stats.profile = first.profile
+    while True:
+        try:
+            record = next(iterator)
+            inner = (breakup_chunk(record, validate_crc=True) if isinstance(record, Chunk)
+                     else None)
+        except StopIteration:
+            stats.complete = True
+            return
+        except _DAMAGE as exc:
+            stats.error = f'{type(exc).__name__}: {exc}'.rstrip(': ')
+            _LOG.warning('%s is truncated or damaged after %d complete chunks (%s); '
+                         'read what precedes', path, stats.chunks, stats.error)
+            return
+        if inner is None:
+            yield record
+        else:
+            stats.chunks += 1
+            yield from inner
+
+
+def _stream(file: Any) -> StreamReader:
+    """Return a streaming reader that hands chunks over whole (to count them)."""
+    return StreamReader(file, emit_chunks=True, record_size_limit=2 ** 32)
+
+
+class BagReader:
+    """Sequential reader of one MCAP bag with ``ros2msg``/``cdr`` channels.
+
+    Args:
+        path: The ``.mcap`` file.
+
+    Raises:
+        BagError: The path does not exist or is a directory.
+    """
+
+    path: Path
+    stats: ReadStats
+
+    def __init__(self, path: Union[str, os.PathLike]) -> None:
+        self.path = Path(path)
+        if not self.path.is_file():
+            raise BagError(f'{self.path} is not a file')
+        self.stats = ReadStats()
+
+    def messages(self, topics: Optional[Iterable[str]] = None,
+                 stats: Optional[ReadStats] = None) -> Iterator[BagMessage]:
+        """Yield every message (of ``topics``, if given), decoded, in file order.
+
+        A truncated file yields the messages of its complete chunks, then stops (a warning is
+        logged; :attr:`stats` says how many messages and chunks were recovered).
+
+        Args:
+            topics: Topic names to keep; None for all.
+            stats: Filled in as reading proceeds (also kept as :attr:`stats`); None for a new
+                one.
+
+        Yields:
+            :class:`BagMessage` tuples ``(topic, log_time_ns, publish_time_ns, msg)``.
+
+        Raises:
+            BagError: Not an MCAP bag, or a wanted channel whose messages cannot be decoded
+                (not ``cdr`` with a ``ros2msg`` schema, or a payload that does not match it).
+        """
+        wanted: Optional[Set[str]] = set(topics) if topics is not None else None
+        if stats is None:
+            stats = ReadStats()
+        self.stats = stats
+        schemas: Dict[int, Schema] = {}
+        channels: Dict[int, Channel] = {}
+        decoders: Dict[int, Callable[[bytes], Any]] = {}
+        factory = DecoderFactory()
+        with open(self.path, 'rb') as stream:
+            for record in _records(_stream(stream), stats,
+                                   self.path):
+                if isinstance(record, Message):
+                    channel = channels.get(record.channel_id)
+                    if channel is None:
+                        raise BagError(f'{self.path}: message on unknown channel '
+                                       f'{record.channel_id}')
+                    if wanted is not None and channel.topic not in wanted:
+                        continue
+                    decoder = decoders.get(record.channel_id)
+                    if decoder is None:
+                        decoder = self._decoder(factory, channel, schemas)
+                        decoders[record.channel_id] = decoder
+                    try:
+                        msg = decoder(record.data)
+                    except Exception as exc:  # the decoder raises assorted errors
+                        raise BagError(f'{self.path}: cannot decode a message on '
+                                       f'{channel.topic} ({type(exc).__name__}: {exc})') from None
+                    stats.messages += 1
+                    yield BagMessage(channel.topic, record.log_time, record.publish_time, msg)
+                elif isinstance(record, Channel):
+                    channels[record.id] = record
+                    schema = schemas.get(record.schema_id)
+                    stats.topics[record.topic] = schema.name if schema is not None else ''
+                elif isinstance(record, Schema):
+                    schemas[record.id] = record
+                elif isinstance(record, Metadata):
+                    stats.metadata[record.name] = dict(record.metadata)
+                elif isinstance(record, Statistics):
+                    stats.statistics = record
+
+    def _decoder(self, factory: DecoderFactory, channel: Channel,
+                 schemas: Dict[int, Schema]) -> Callable[[bytes], Any]:
+        schema = schemas.get(channel.schema_id)
+        try:
+            decoder = factory.decoder_for(channel.message_encoding, schema)
+        except Exception as exc:
+            raise BagError(f'{self.path}: schema of {channel.topic} cannot be parsed '
+                           f'({type(exc).__name__}: {exc})') from None
+        if decoder is None:
+            encoding = schema.encoding if schema is not None else 'none'
+            raise BagError(f'{self.path}: topic {channel.topic} has message encoding '
+                           f'{channel.message_encoding!r} and schema encoding {encoding!r}; '
+                           "only 'cdr' with 'ros2msg' can be decoded (pass topics= to skip it)")
+        return decoder
+
+    def scan(self) -> ReadStats:
+        """Read the whole file without decoding messages; return what it holds.
+
+        Returns:
+            The stats (topics, metadata, statistics, chunks; ``messages`` counts all messages).
+
+        Raises:
+            BagError: Not an MCAP bag.
+        """
+        self.stats = stats = ReadStats()
+        schemas: Dict[int, Schema] = {}
+        with open(self.path, 'rb') as stream:
+            for record in _records(_stream(stream), stats,
+                                   self.path):
+                if isinstance(record, Message):
+                    stats.messages += 1
+                elif isinstance(record, Schema):
+                    schemas[record.id] = record
+                elif isinstance(record, Channel):
+                    schema = schemas.get(record.schema_id)
+                    stats.topics[record.topic] = schema.name if schema is not None else ''
+                elif isinstance(record, Metadata):
+                    stats.metadata[record.name] = dict(record.metadata)
+                elif isinstance(record, Statistics):
+                    stats.statistics = record
+        return stats
+
+
+def read_bag(path: Union[str, os.PathLike], topics: Optional[Iterable[str]] = None,
+             stats: Optional[ReadStats] = None) -> Iterator[BagMessage]:
+    """Yield the decoded messages of an MCAP bag (ours or rosbag2's), in file order.
+
+    Robust to a truncated file: yields every message of every complete chunk, then logs a
+    warning naming how many chunks were recovered.
+
+    Args:
+        path: The ``.mcap`` file.
+        topics: Topic names to keep; None for all.
+        stats: If given, filled in as reading proceeds (messages, chunks, complete, error,
+            topics, metadata, statistics).
+
+    Yields:
+        :class:`BagMessage` tuples ``(topic, log_time_ns, publish_time_ns, msg)``.
+
+    Raises:
+        BagError: The file is not an MCAP bag, or a wanted message cannot be decoded.
+    """
+    return BagReader(path).messages(topics, stats)
+
+
+def read_metadata(path: Union[str, os.PathLike]) -> Dict[str, Dict[str, str]]:
+    """Return ``{name: {key: value}}`` of every Metadata record of a bag (truncated or not).
+
+    Raises:
+        BagError: The file is not an MCAP bag.
+    """
+    return BagReader(path).scan().metadata
+
+
+def count_messages(path: Union[str, os.PathLike]) -> Dict[str, int]:
+    """Return ``{topic: number of messages}`` by reading the whole bag (no decoding).
+
+    Raises:
+        BagError: The file is not an MCAP bag.
+    """
+    counts: Dict[str, int] = {}
+    channels: Dict[int, str] = {}
+    stats = ReadStats()
+    path = Path(path)
+    if not path.is_file():
+        raise BagError(f'{path} is not a file')
+    with open(path, 'rb') as stream:
+        for record in _records(_stream(stream), stats, path):
+            if isinstance(record, Channel):
+                channels[record.id] = record.topic
+                counts.setdefault(record.topic, 0)
+            elif isinstance(record, Message):
+                topic = channels.get(record.channel_id, f'<channel {record.channel_id}>')
+                counts[topic] = counts.get(topic, 0) + 1
+    return counts
+
+
+__all__: List[str] = ['BagError', 'BagMessage', 'BagReader', 'ReadStats', 'count_messages',
+                      'read_bag', 'read_metadata']
