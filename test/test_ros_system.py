@@ -1,5 +1,7 @@
 """The ROS 2 system through bringup: lockstep equals simulate, topics, real time, bad input."""
 
+import time
+
 import numpy as np
 import pytest
 from diagnostic_msgs.msg import DiagnosticArray
@@ -107,11 +109,19 @@ def test_realtime_collision_is_flagged_and_estimates_keep_up(tmp_path):
     col = Collector(domain, {k: TOPICS[k] for k in ('/joint_states', '/fto_observer/collision',
                                                     '/fto_observer/external_joint_torques')})
     proc = start(['-m', 'almega_fto_ros.cli.bringup', '--scenario', 'collision',
-                  '--duration', '9', '--no-status', '--set', 'almega_sim.wait_subscribers=3',
+                  '--no-status', '--set', 'almega_sim.wait_subscribers=3',
                   '--set', 'almega_sim.start_settle=2.0'],
                  ros_env(domain), tmp_path / 'bringup.log')
     try:
-        proc.wait(60)
+        # run until 4 s of simulated time (the collision is at 3.0-3.2 s), whatever the
+        # start-up time of the processes
+        end = time.monotonic() + 60
+        while time.monotonic() < end and proc.poll() is None:
+            with col.lock:
+                js = col.msgs['/joint_states']
+                if js and stamp_ns(js[-1]) >= 4 * NS:
+                    break
+            time.sleep(0.1)
     finally:
         code = stop(proc)
         col.close()
@@ -119,7 +129,7 @@ def test_realtime_collision_is_flagged_and_estimates_keep_up(tmp_path):
     assert code == 0, log[-3000:]
     states = {stamp_ns(m) for m in col.msgs['/joint_states']}
     est = {stamp_ns(m) for m in col.msgs['/fto_observer/external_joint_torques']}
-    assert len(states) > 250 * 4, len(states)
+    assert len(states) >= 250 * 4, len(states)
     assert len(est & states) >= 0.99 * len(states), (len(est & states), len(states))
     flags = col.msgs['/fto_observer/collision']
     first = next((i for i, m in enumerate(flags) if m.data), None)
