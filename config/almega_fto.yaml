@@ -57,9 +57,12 @@ fto_observer:
     K2: 10000.0
     K3: 1000000.0
     alpha: 0.7
+    # Chosen by measurement on the noise scenario (README, "Collision detection"): with the
+    # default sensor noise the alpha = 0.7 estimate's noise peaks at 10.7 N·m on axis 1 over
+    # 60 s; 12 N·m held for 2 ms gives no false positive and detects a 20 N·m step in 9 ms.
     collision:
-      contact_threshold: 5.0
-      collision_threshold: 10.0
+      contact_threshold: 8.0
+      collision_threshold: 12.0
       hysteresis_ratio: 0.8
       min_duration: 0.002
     wrench:
