@@ -79,6 +79,7 @@ def evaluate(joint_names: Sequence[str], t: np.ndarray, q_des: np.ndarray, q: np
         ``{'tracking': table, '<observer>': table, ...}``.
     """
     tables = {}
+    events = [ev for ev in events if ev.t_start <= t[-1]]  # events after the run's end
     tr = metrics.tracking_error_stats(t, q_des, q, t_from=0.0)
     tables['tracking'] = (metrics.MetricsTable(list(joint_names), 'tracking error q_des - q')
                           .add('rms', tr.rms, 'rad').add('max', tr.max_abs, 'rad')
@@ -91,8 +92,11 @@ def evaluate(joint_names: Sequence[str], t: np.ndarray, q_des: np.ndarray, q: np
             steady &= ~((t >= ev.t_start) & (t < ev.t_end + 0.1))
     for name, est in tau_hat.items():
         table = metrics.MetricsTable(list(joint_names), f'{name}: tau_hat_d - tau_d')
-        st = metrics.estimation_error_stats(t[steady], tau_d[steady], est[steady])
-        table.add('rms', st.rms, 'N·m').add('max', st.max_abs, 'N·m')
+        if steady.any():
+            st = metrics.estimation_error_stats(t[steady], tau_d[steady], est[steady])
+            table.add('rms', st.rms, 'N·m').add('max', st.max_abs, 'N·m')
+        else:  # a run shorter than the transient has no steady-state figure
+            table.add('rms', np.nan, 'N·m').add('max', np.nan, 'N·m')
         for ev in events:
             if ev.kind == 'step':
                 ts = metrics.settling_time(t, tau_d, est, ev.t_start, ev.size)

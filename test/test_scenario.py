@@ -1,0 +1,160 @@
+"""Scenarios, parameters, the simulate command and errors of the package's own hierarchy."""
+
+import json
+
+import numpy as np
+import pytest
+
+from almega_fto_ros.cli import simulate
+from almega_fto_ros.core.closed_loop import run_closed_loop
+from almega_fto_ros.core.params import check_value, read_params_file, with_defaults
+from almega_fto_ros.core.scenario import list_scenarios, load_scenario
+from almega_fto_ros.errors import ModelError, ParameterError, ScenarioError
+
+from conftest import DATA, ROOT
+
+
+def test_packaged_scenarios_load():
+    """Every packaged scenario loads and validates."""
+    names = list_scenarios()
+    assert {'paper_table1', 'paper_step', 'noise', 'collision', 'default'} <= set(names)
+    for name in names:
+        sc = load_scenario(name)
+        assert sc.values['almega_sim']['rate_hz'] == 1000.0
+
+
+def test_paper_table1_is_the_paper_exactly():
+    """config has the paper's Table 1 (K1 = 200, K2 = 10000, alpha = 1, q_d = tau_d = sin t),
+    and the package default uses alpha < 1."""
+    sc = load_scenario('paper_table1')
+    obs, sim, ctl = (sc.values[k] for k in ('fto_observer', 'almega_sim', 'effort_controller'))
+    assert (obs['K1'], obs['K2'], obs['alpha'], obs['observer']) == (200.0, 10000.0, 1.0,
+                                                                     'fto_momentum')
+    assert sim['disturbances'] == ['paper_sin']
+    assert sim['disturbance.paper_sin.type'] == 'sin'
+    assert (ctl['reference.type'], ctl['reference.amplitude'], ctl['reference.omega']) == \
+        ('sin', 1.0, 1.0)
+    assert sim['enforce_joint_limits'] is False  # sin t exceeds axis 3's -45 deg
+    assert load_scenario('default').values['fto_observer']['alpha'] < 1.0
+
+
+def test_foreign_urdf_loads_and_simulates_through_the_same_code(monkeypatch):
+    """A two-link planar arm (not the Almega) runs the closed loop, tracks, and its observers
+    estimate the disturbance and flag the tool-force collision."""
+    monkeypatch.chdir(ROOT)
+    sc = load_scenario(str(DATA / 'planar2_scenario.yaml'))
+    res = run_closed_loop(sc, ['fto_momentum', 'gmo'])
+    assert res.joint_names == ['shoulder', 'elbow']
+    assert np.abs(res.q_des - res.q_true)[res.t < 1.5].max() < 0.005
+    quiet = (res.t > 0.5) & (res.t < 1.5)
+    err = np.abs(res.tau_hat['fto_momentum'][quiet] - res.tau_d[quiet]).max()
+    assert err < 0.01, err
+    assert not res.collision[res.t < 1.5].any() and res.collision[res.t > 1.52].all()
+
+
+def test_unknown_scenario_is_refused():
+    """An unknown scenario name raises ScenarioError listing the packaged ones."""
+    with pytest.raises(ScenarioError, match="unknown scenario 'nope'.*paper_table1"):
+        load_scenario('nope')
+
+
+def test_unknown_parameter_is_refused():
+    """A parameter no node has is refused with its name and the known ones."""
+    with pytest.raises(ParameterError, match="fto_observer.K9"):
+        load_scenario('paper_table1', {'fto_observer': {'K9': 1.0}})
+
+
+@pytest.mark.parametrize('node,name,value,match', [
+    ('almega_sim', 'rate_hz', -5.0, ">= 1.0"),
+    ('almega_sim', 'integrator', 'rk45', "one of \\['rk4', 'euler'\\]"),
+    ('fto_observer', 'observer', 'kalman', 'one of'),
+    ('effort_controller', 'feedforward', 'yes', 'true or false'),
+    ('effort_controller', 'kp', 'high', 'number or a list'),
+])
+def test_invalid_values_are_refused_by_name(node, name, value, match):
+    """Type, range and choice violations name the node.parameter, the value and the rule."""
+    with pytest.raises(ParameterError, match=match) as info:
+        load_scenario('paper_table1', {node: {name: value}})
+    assert info.value.name == f'{node}.{name}'
+
+
+@pytest.mark.parametrize('over,exc,match', [
+    ({'fto_observer': {'K1': [200.0, 0.0, 200.0]}}, ParameterError, 'K1'),
+    ({'effort_controller': {'kp': [1.0, 2.0]}}, ParameterError, "kp.*3 numbers"),
+    ({'/**': {'joint_names': ['joint_1', 'joint_9']}}, ModelError, 'joint_9'),
+    ({'/**': {'urdf_path': '/nonexistent/robot.urdf', 'joint_names': ['a']}}, ModelError,
+     'cannot read URDF file'),
+    ({'almega_sim': {'disturbances': ['ghost']}}, ParameterError, 'missing'),
+    ({'fto_observer': {'alpha': 0.4}}, ParameterError, 'alpha'),
+])
+def test_bad_configuration_fails_when_building(over, exc, match):
+    """Wrong joint names, a missing URDF, a non-positive gain, a wrong-length array, an
+    undeclared disturbance, alpha out of range: each raises the package's own error."""
+    with pytest.raises(exc, match=match):
+        run_closed_loop(load_scenario('paper_table1', over), duration=0.01)
+
+
+def test_params_file_errors(tmp_path):
+    """A file that is not a ROS params file raises ScenarioError."""
+    bad = tmp_path / 'bad.yaml'
+    bad.write_text('fto_observer: {K1: 3}\n')
+    with pytest.raises(ScenarioError, match="no 'ros__parameters'"):
+        read_params_file(bad)
+    bad.write_text('- 1\n- 2\n')
+    with pytest.raises(ScenarioError, match='not a ROS params file'):
+        read_params_file(bad)
+
+
+def test_defaults_are_valid_for_every_node():
+    """The schema's own defaults validate."""
+    for node in ('almega_sim', 'effort_controller', 'fto_observer'):
+        values = with_defaults(node, {})
+        assert values['rate_hz'] == 1000.0
+    from almega_fto_ros.core.params import SCHEMA
+    for specs in SCHEMA.values():
+        for spec in specs:
+            check_value(spec, spec.default)
+
+
+def test_simulate_command_prints_summary_and_writes_series(tmp_path, capsys):
+    """simulate runs a scenario, prints per-joint tracking and estimation tables, writes the
+    time series (.npz and .csv) and the metrics JSON, and returns 0."""
+    out = tmp_path / 'run.npz'
+    code = simulate.main(['--scenario', 'paper_step', '--duration', '0.5', '--observers',
+                          'fto_momentum,gmo', '--out', str(out), '--json',
+                          str(tmp_path / 'm.json')])
+    text = capsys.readouterr().out
+    assert code == 0
+    assert 'tracking error' in text and 'fto_momentum: tau_hat_d - tau_d' in text
+    data = np.load(out)
+    assert data['t'].shape == (501,) and data['tau_hat/gmo'].shape == (501, 3)
+    tables = json.loads((tmp_path / 'm.json').read_text())
+    assert set(tables) >= {'tracking', 'fto_momentum', 'gmo', 'collision'}
+    csv = tmp_path / 'run.csv'
+    assert simulate.main(['--duration', '0.05', '--out', str(csv)]) == 0
+    header = csv.read_text().splitlines()[0].split(',')
+    assert header[:2] == ['t', 'q[0]'] and 'tau_hat/fto_momentum[2]' in header
+
+
+def test_simulate_plots_figures(tmp_path):
+    """--plot writes the paper's Figures 3-7 and the estimate and collision figures as PNG."""
+    assert simulate.main(['--duration', '0.3', '--observers', 'all', '--plot',
+                          str(tmp_path)]) == 0
+    names = {p.name for p in tmp_path.glob('*.png')}
+    assert {'fig3_tracking_error.png', 'fig4_desired_vs_real.png', 'fig5_control_torques.png',
+            'disturbance_estimates.png', 'collision_flag.png'} <= names
+    for p in tmp_path.glob('*.png'):
+        assert p.read_bytes()[:8] == b'\x89PNG\r\n\x1a\n' and p.stat().st_size > 10000
+
+
+@pytest.mark.parametrize('argv,match', [
+    (['--scenario', 'nope'], "unknown scenario 'nope'"),
+    (['--set', 'fto_observer.alpha=2.0'], "fto_observer.alpha"),
+    (['--observers', 'kalman'], "--observers"),
+    (['--set', 'alpha=0.7'], 'node.parameter=value'),
+])
+def test_simulate_exits_2_with_a_clear_message(argv, match, capsys):
+    """A bad scenario, parameter or argument: exit status 2 and one clear line on stderr."""
+    assert simulate.main(argv + ['--duration', '0.01']) == 2
+    err = capsys.readouterr().err
+    assert err.startswith('simulate: error:') and match in err
