@@ -48,6 +48,11 @@ class RunResult:
         collision: Latched collision flag, (N,).
         primary: Name of the observer that drives compensation and detection.
         wall_time: Wall-clock time of the run [s].
+        state_true: The quantity the primary observer's first state estimates, true value
+            (momentum forms: p = M q_dot [N·m·s]; reduced: q_dot [rad/s]; full: q [rad]);
+            the paper's Figures 6-7 compare it with its estimate.
+        state_hat: The primary observer's estimate of it (z1, or p_hat for the GMO).
+        state_label: Its name and unit.
     """
 
     joint_names: List[str]
@@ -65,6 +70,9 @@ class RunResult:
     collision: Optional[np.ndarray] = None
     primary: str = ''
     wall_time: float = 0.0
+    state_true: Optional[np.ndarray] = None
+    state_hat: Optional[np.ndarray] = None
+    state_label: str = ''
 
     SERIES = ('t', 'q', 'v', 'q_true', 'v_true', 'q_des', 'tau', 'tau_cmd', 'tau_d')
 
@@ -94,6 +102,15 @@ class RunResult:
             if path.suffix != '.npz':
                 path = path.with_name(path.name + '.npz')
         return path
+
+
+#: Per observer: (state key of its estimate of the observed quantity, label, truth).
+OBSERVED_STATE = {
+    'gmo': ('p_hat', 'momentum p [N·m·s]', 'p'),
+    'fto_momentum': ('z1', 'momentum p [N·m·s]', 'p'),
+    'fto_reduced': ('z1', 'velocity q_dot [rad/s]', 'v'),
+    'fto_full': ('z1', 'position q [rad]', 'q'),
+}
 
 
 def run_closed_loop(scenario: Scenario, observers: Sequence[str] = (),
@@ -129,6 +146,8 @@ def run_closed_loop(scenario: Scenario, observers: Sequence[str] = (),
     hat = {name: np.zeros((N, n)) for name in observers}
     contact = np.zeros(N, dtype=bool)
     collision = np.zeros(N, dtype=bool)
+    state_key, state_label, truth_kind = OBSERVED_STATE[primary]
+    state_hat = np.zeros((N, n))
 
     start = time.perf_counter()
     s = sim.reset(*initial_state(sim_v, n))
@@ -145,6 +164,7 @@ def run_closed_loop(scenario: Scenario, observers: Sequence[str] = (),
             rows[key][k] = val
         for name in observers:
             hat[name][k] = obs[name].tau_d_hat
+        state_hat[k] = obs[primary].state()[state_key]
         state = detector.update(s.t, obs[primary].tau_d_hat)
         contact[k], collision[k] = state.contact, state.collision
         if k == N - 1:
@@ -154,5 +174,12 @@ def run_closed_loop(scenario: Scenario, observers: Sequence[str] = (),
             o.update(s.q, s.v, s.tau, dt)
         tau_hat = obs[primary].tau_d_hat
     wall = time.perf_counter() - start
+    if truth_kind == 'p':
+        state_true = np.array([obs_model.momentum(q, v)
+                               for q, v in zip(rows['q_true'], rows['v_true'])])
+    else:
+        state_true = rows['q_true' if truth_kind == 'q' else 'v_true'].copy()
     return RunResult(list(sim.model.joint_names), t_arr, tau_hat=hat, contact=contact,
-                     collision=collision, primary=primary, wall_time=wall, **rows)
+                     collision=collision, primary=primary, wall_time=wall,
+                     state_true=state_true, state_hat=state_hat, state_label=state_label,
+                     **rows)
