@@ -32,6 +32,9 @@ setup(
             f'mcap_recorder = {PACKAGE}.nodes.recorder_node:main',
             f'bringup = {PACKAGE}.cli.bringup:main',
             f'simulate = {PACKAGE}.cli.simulate:main',
+            f'bench = {PACKAGE}.cli.bench:main',
+            f'report = {PACKAGE}.cli.report:main',
+            f'compare = {PACKAGE}.cli.compare:main',
         ],
     },
 )

@@ -112,8 +112,13 @@ class Collector:
             time.sleep(0.05)
         return False
 
+    def matched(self) -> bool:
+        """Return whether every subscription has at least one matched publisher."""
+        return all(sub.get_publisher_count() >= 1 for sub in self.subs.values())
+
     def close(self) -> None:
-        """Stop spinning and shut the context down."""
+        """Stop spinning, wait for the spin thread, and shut the context down."""
         self.executor.shutdown(timeout_sec=2.0)
+        self.thread.join(timeout=5.0)
         self.node.destroy_node()
         self.rclpy.try_shutdown(context=self.context)

@@ -104,14 +104,20 @@ def test_every_topic_has_the_right_type_names_and_stamps(lockstep_run):
 
 def test_realtime_collision_is_flagged_and_estimates_keep_up(tmp_path):
     """Real time at the default rate: estimates for >= 99 % of the published states, and the
-    collision flag rises during the tool-force collision of the collision scenario."""
+    collision flag rises during the tool-force collision of the collision scenario.
+
+    The simulator waits for the observer and the controller before its first state (so they
+    see every state). The test's own subscriber can be matched later by discovery (stalls of
+    ~2 s were seen on two busy cores), so states are counted from the first one published
+    after the test subscriber was matched to every publisher, plus 0.5 s.
+    """
     domain = unique_domain()
     col = Collector(domain, {k: TOPICS[k] for k in ('/joint_states', '/fto_observer/collision',
                                                     '/fto_observer/external_joint_torques')})
     proc = start(['-m', 'almega_fto_ros.cli.bringup', '--scenario', 'collision',
-                  '--no-status', '--set', 'almega_sim.wait_subscribers=3',
-                  '--set', 'almega_sim.start_settle=2.0'],
+                  '--no-status', '--set', 'almega_sim.wait_subscribers=3'],
                  ros_env(domain), tmp_path / 'bringup.log')
+    t_matched = None
     try:
         # run until 4 s of simulated time (the collision is at 3.0-3.2 s), whatever the
         # start-up time of the processes
@@ -119,17 +125,23 @@ def test_realtime_collision_is_flagged_and_estimates_keep_up(tmp_path):
         while time.monotonic() < end and proc.poll() is None:
             with col.lock:
                 js = col.msgs['/joint_states']
-                if js and stamp_ns(js[-1]) >= 4 * NS:
-                    break
-            time.sleep(0.1)
+                last = stamp_ns(js[-1]) if js else -1
+            if t_matched is None and col.matched():
+                t_matched = last
+            if last >= 4 * NS:
+                break
+            time.sleep(0.05)
     finally:
         code = stop(proc)
         col.close()
     log = (tmp_path / 'bringup.log').read_text()
     assert code == 0, log[-3000:]
-    states = {stamp_ns(m) for m in col.msgs['/joint_states']}
+    assert t_matched is not None and t_matched < 2.5 * NS, t_matched
+    # the writer side of a match completes a little after the reader side: 0.5 s margin
+    states = {stamp_ns(m) for m in col.msgs['/joint_states']
+              if stamp_ns(m) > t_matched + NS // 2}
     est = {stamp_ns(m) for m in col.msgs['/fto_observer/external_joint_torques']}
-    assert len(states) >= 250 * 4, len(states)
+    assert len(states) >= 250 * 1.5, len(states)
     assert len(est & states) >= 0.99 * len(states), (len(est & states), len(states))
     flags = col.msgs['/fto_observer/collision']
     first = next((i for i, m in enumerate(flags) if m.data), None)

@@ -11,6 +11,17 @@ simulator ends the run when the scenario's duration is reached.
 Children are started from argument lists (never through a shell). Discovery is limited to
 this machine (``ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST``) unless the caller set the variable.
 
+Recording (``--record PATH``): the recorder starts first, then the controller and the
+observer; the simulator only once the recorder has subscribed to their topics, and its first
+state waits for the recorder's ``/joint_states`` subscription too (``wait_subscribers`` + 1,
+``start_settle`` >= 2 s), so the bag holds every sample from the first (about 2 s more
+start-up). The bag is self-describing: its ``almega_fto_ros`` Metadata record holds the
+scenario, the mode, the rate and the merged parameters of the three nodes (see
+:data:`METADATA_KEYS`), from which ``report`` rebuilds the reference and the events. The
+recorder is stopped last and given :data:`RECORDER_STOP_TIMEOUT` to finish the file; bringup
+then checks the bag's summary (exit status 1 if the bag was left unfinished) and, in lockstep,
+that every per-sample topic has one message per state.
+
 Examples::
 
     bringup                                   # paper scenario, real time, until Ctrl-C
@@ -20,6 +31,7 @@ Examples::
 
 import argparse
 import os
+import re
 import signal
 import subprocess
 import sys
@@ -27,10 +39,11 @@ import tempfile
 import threading
 import time
 from pathlib import Path
-from typing import Dict, List, Optional
+from typing import Callable, Dict, List, Optional, Sequence
 
 import yaml
 
+from .. import __version__
 from ..core import params as P
 from ..core.scenario import SYSTEM_FILE, parse_override, scenario_path
 from ..errors import AlmegaFtoError, ParameterError
@@ -43,6 +56,28 @@ NODES = {
 }
 RECORDER = ('mcap_recorder', 'almega_fto_ros.nodes.recorder_node')
 STOP_TIMEOUT = 2.5
+#: The recorder gets longer to stop: it writes the last chunk, the summary and the footer [s].
+RECORDER_STOP_TIMEOUT = 15.0
+#: Recorder discovery period under bringup [s] (the node's default is 0.5 s).
+RECORD_DISCOVERY_PERIOD = 0.1
+#: Smallest simulator start_settle with --record [s]: many recorder discovery periods, and
+#: time for the recorder's subscriptions to match on the publisher side (DDS discovery here
+#: has second-long hiccups while processes start on two cores).
+RECORD_START_SETTLE = 2.0
+#: Topics of the controller and the observer the recorder must subscribe to before the
+#: simulator starts (INTERFACES.md), and how long to wait for that [s].
+RECORDED_BEFORE_START = ('/effort_controller/commands', '/fto_observer/external_torque',
+                         '/fto_observer/external_joint_torques', '/fto_observer/external_wrench',
+                         '/fto_observer/collision')
+RECORDER_READY_TIMEOUT = 30.0
+#: Topics with one message per sample in lockstep (checked in the bag after the run).
+PER_SAMPLE_TOPICS = ('/joint_states', '/almega_sim/true_disturbance', '/clock') + \
+    RECORDED_BEFORE_START
+#: Keys of the ``almega_fto_ros`` Metadata record of a ``--record`` bag (read by ``report``):
+#: scenario name and file, system params file, run mode, rate [Hz], --duration [s] (0: until
+#: stopped), primary observer form, the merged params of the three nodes (YAML), the writer.
+METADATA_KEYS = ('scenario', 'scenario_file', 'system_params_file', 'mode', 'rate_hz',
+                 'duration', 'observer', 'params_yaml', 'created_by')
 #: Default real-time rate [Hz]: what three rclpy processes sustain on two cores with margin
 #: (README, "Rates and CPU"); lockstep runs at the params file's rate (1 kHz).
 REALTIME_RATE = 250.0
@@ -62,7 +97,9 @@ def parse_args(argv: Optional[List[str]] = None) -> argparse.Namespace:
                     help='stop after this long [s] (real time: wall clock; lockstep: sim '
                          'time, default the scenario duration); 0 = until Ctrl-C')
     ap.add_argument('--domain-id', type=int, help='ROS_DOMAIN_ID for every node')
-    ap.add_argument('--record', metavar='PATH', help='record every topic to this MCAP file')
+    ap.add_argument('--record', metavar='PATH',
+                    help='record every topic to this MCAP file (self-describing: '
+                         'report PATH scores it)')
     ap.add_argument('--overwrite', action='store_true', help='let --record replace a file')
     ap.add_argument('--set', action='append', default=[], metavar='NODE.PARAM=VALUE',
                     help='override a node parameter, e.g. fto_observer.alpha=0.8')
@@ -75,8 +112,10 @@ def parse_args(argv: Optional[List[str]] = None) -> argparse.Namespace:
 class Child:
     """One child process with its output relayed line by line with a name prefix."""
 
-    def __init__(self, name: str, cmd: List[str], env: Dict[str, str]) -> None:
+    def __init__(self, name: str, cmd: List[str], env: Dict[str, str],
+                 on_line: Optional[Callable[[str], None]] = None) -> None:
         self.name, self.cmd, self.env = name, cmd, env
+        self.on_line = on_line
         self.proc: Optional[subprocess.Popen] = None
         self.restarts = 0
         self.start()
@@ -91,6 +130,8 @@ class Child:
     def _relay(self, proc: subprocess.Popen) -> None:
         for line in proc.stdout:
             print(f'[{self.name}] {line.rstrip()}', flush=True)
+            if self.on_line is not None:
+                self.on_line(line)
 
     def poll(self) -> Optional[int]:
         """Return the exit code, or None while running."""
@@ -100,6 +141,57 @@ class Child:
         """Ask the process to stop."""
         if self.proc.poll() is None:
             self.proc.send_signal(sig)
+
+
+class RecorderReady:
+    """Follows the recorder's log to tell when it subscribes to every expected topic.
+
+    The recorder logs ``recording <topic> [<type>] ...`` when it subscribes to a topic.
+
+    Args:
+        topics: The topics to wait for.
+    """
+
+    PATTERN = re.compile(r'\brecording (/\S+) \[')
+
+    def __init__(self, topics: Sequence[str]) -> None:
+        self.expected = set(topics)
+        self.seen: set = set()
+        self.event = threading.Event()
+
+    def feed(self, line: str) -> None:
+        """Take one line of the recorder's output (called from its relay thread)."""
+        match = self.PATTERN.search(line)
+        if match:
+            self.seen.add(match.group(1))
+            if self.expected <= self.seen:
+                self.event.set()
+
+    def wait(self, children: Dict[str, 'Child'], stopping: threading.Event,
+             timeout: float) -> bool:
+        """Wait until the recorder subscribes to every expected topic.
+
+        Args:
+            children: The children started so far (the wait ends if one exits).
+            stopping: Set by SIGINT/SIGTERM (ends the wait).
+            timeout: Give up after this long [s] (then the run starts anyway, with a warning).
+
+        Returns:
+            True when the recorder is ready.
+        """
+        start = time.monotonic()
+        while not self.event.wait(0.05):
+            if (stopping.is_set() or time.monotonic() - start > timeout
+                    or any(c.poll() is not None for c in children.values())):
+                missing = sorted(self.expected - self.seen)
+                if not stopping.is_set():
+                    print(f'[bringup] WARNING: the recorder has not subscribed to {missing} '
+                          f'after {time.monotonic() - start:.1f} s; starting the simulator '
+                          'anyway (the bag may miss their first messages)', flush=True)
+                return False
+        print(f'[bringup] recorder subscribed to {len(self.expected)} topics in '
+              f'{time.monotonic() - start:.1f} s; starting {P.SIM}', flush=True)
+        return True
 
 
 class Monitor:
@@ -183,6 +275,103 @@ class Monitor:
         self.rclpy.try_shutdown()
 
 
+def _schema_default(node: str, name: str):
+    """Return the schema default of parameter ``name`` of ``node``."""
+    return next(s.default for s in P.SCHEMA[node] if s.name == name)
+
+
+def _explicit(sets: List[str], node: str) -> set:
+    """Return the parameter names that ``--set`` gives ``node`` (directly or via ``/**``)."""
+    names = set()
+    for text in sets:
+        target, name, _ = parse_override(text)
+        if target in (node, '/**'):
+            names.add(name)
+    return names
+
+
+def recording_start_params(sim_values: Dict[str, object], sets: List[str]) -> None:
+    """Make the simulator wait for the recorder before its first state (in place).
+
+    The recorder subscribes to a topic only once it has a publisher, so it cannot be ready
+    before the nodes exist; what guarantees that the bag holds every sample is the simulator's
+    start handshake. With ``--record``, unless ``--set`` gives them:
+
+    - ``wait_subscribers`` is the configured value + 1 (the recorder is one more
+      ``/joint_states`` subscriber), so the first state waits for the recorder;
+    - ``start_settle`` is at least :data:`RECORD_START_SETTLE`, several recorder discovery
+      periods, so that the recorder's subscriptions to the other topics (found in the same or
+      the next discovery pass) are matched too.
+
+    An explicit ``wait_subscribers`` below that count is kept, with a warning on stderr.
+
+    Args:
+        sim_values: ``almega_sim``'s merged parameters (modified).
+        sets: The ``--set`` texts.
+    """
+    from ..nodes.sim_node import EXTRA  # the node's own defaults (imports rclpy)
+    defaults = {s.name: s.default for s in EXTRA}
+    explicit = _explicit(sets, P.SIM)
+    base = int(sim_values.get('wait_subscribers', defaults['wait_subscribers']))
+    if 'wait_subscribers' not in explicit:
+        sim_values['wait_subscribers'] = base + 1
+    elif base < defaults['wait_subscribers'] + 1:
+        print(f'bringup: warning: --record with almega_sim.wait_subscribers={base}: the '
+              'simulator may start before the recorder subscribed to /joint_states and the '
+              f'bag miss the first samples (with --record the default is '
+              f'{defaults["wait_subscribers"] + 1})', file=sys.stderr, flush=True)
+    if 'start_settle' not in explicit:
+        sim_values['start_settle'] = max(
+            float(sim_values.get('start_settle', defaults['start_settle'])), RECORD_START_SETTLE)
+
+
+def recorder_params(args: argparse.Namespace, merged: Dict[str, dict], scenario: str,
+                    system: str) -> Dict[str, object]:
+    """Return the ``mcap_recorder`` parameters of a ``--record`` run.
+
+    The bag is made self-describing: its ``almega_fto_ros`` Metadata record gets the keys of
+    :data:`METADATA_KEYS`, among them ``params_yaml``, the merged parameters of the three nodes
+    exactly as they were given (ROS params-file YAML), from which ``report`` rebuilds the
+    reference, the events and the primary observer.
+
+    Args:
+        args: The command line.
+        merged: ``{node: {'ros__parameters': values}}`` of the three nodes.
+        scenario: The scenario file.
+        system: The system params file.
+
+    Returns:
+        The recorder's parameters (``output``, ``overwrite``, ``discovery_period``,
+        ``metadata`` as ``key=value`` strings).
+
+    Raises:
+        ParameterError: The output exists and ``--overwrite`` was not given.
+    """
+    path = Path(args.record)
+    if path.exists() and not args.overwrite:
+        raise ParameterError('--record', str(path), 'a path that does not exist yet '
+                             '(or --overwrite)')
+    path.parent.mkdir(parents=True, exist_ok=True)
+    nodes = {node: merged[node] for node in NODES}
+    sim = merged[P.SIM]['ros__parameters']
+    observer = merged[P.OBSERVER]['ros__parameters'].get(
+        'observer', _schema_default(P.OBSERVER, 'observer'))
+    metadata = {
+        'scenario': Path(scenario).stem,
+        'scenario_file': str(scenario),
+        'system_params_file': str(system),
+        'mode': args.mode,
+        'rate_hz': repr(float(sim.get('rate_hz', _schema_default(P.SIM, 'rate_hz')))),
+        'duration': repr(float(args.duration)),
+        'observer': str(observer),
+        'params_yaml': yaml.safe_dump(nodes, sort_keys=True),
+        'created_by': f'bringup (almega_fto_ros {__version__})',
+    }
+    return {'output': str(path), 'overwrite': bool(args.overwrite),
+            'discovery_period': RECORD_DISCOVERY_PERIOD,
+            'metadata': [f'{key}={value}' for key, value in metadata.items()]}
+
+
 def child_commands(args: argparse.Namespace, workdir: str) -> Dict[str, List[str]]:
     """Return the command line of every child (writes an overrides file into workdir)."""
     system = args.params_file or str(config_path(SYSTEM_FILE))
@@ -207,20 +396,21 @@ def child_commands(args: argparse.Namespace, workdir: str) -> Dict[str, List[str
     for node in NODES:
         values = P.node_params([system, scenario], node, per_node[node])
         merged[node] = {'ros__parameters': values}
+    if args.record:
+        # The recorder's own section (output, discovery, the self-describing metadata) goes
+        # into the same file: a YAML string array carries multi-line values intact, a `-p`
+        # argument would not (and loses to --params-file anyway).
+        recording_start_params(merged[P.SIM]['ros__parameters'], args.set)
+        merged[RECORDER[0]] = {'ros__parameters': recorder_params(args, merged, scenario,
+                                                                  system)}
     params_file = os.path.join(workdir, 'params.yaml')
     with open(params_file, 'w') as f:
         yaml.safe_dump(merged, f)
     cmds = {node: [sys.executable, '-m', module, '--ros-args', '--params-file', params_file]
             for node, module in NODES.items()}
     if args.record:
-        path = Path(args.record)
-        if path.exists() and not args.overwrite:
-            raise ParameterError('--record', str(path), 'a path that does not exist yet '
-                                 '(or --overwrite)')
-        path.parent.mkdir(parents=True, exist_ok=True)
         cmds[RECORDER[0]] = [sys.executable, '-m', RECORDER[1], '--ros-args',
-                             '-p', f'output:={path}',
-                             '-p', f'overwrite:={"true" if args.overwrite else "false"}']
+                             '--params-file', params_file]
     return cmds
 
 
@@ -236,7 +426,53 @@ def run(args: argparse.Namespace) -> int:
     os.environ.update({k: env[k] for k in ('ROS_AUTOMATIC_DISCOVERY_RANGE', 'ROS_DOMAIN_ID')
                        if k in env})
     with tempfile.TemporaryDirectory(prefix='almega_bringup_') as workdir:
-        return supervise(args, child_commands(args, workdir), env)
+        code = supervise(args, child_commands(args, workdir), env)
+    if args.record and not check_bag(Path(args.record), args.mode == 'lockstep') and code == 0:
+        code = 1
+    return code
+
+
+def check_bag(path: Path, lockstep: bool = False) -> bool:
+    """Print what the recorded bag holds; return whether it was finished (has its summary).
+
+    Reads only the footer and the summary (mcap's seeking reader), so it is quick on any size.
+    In lockstep every sample has one message on each topic of :data:`PER_SAMPLE_TOPICS`; a
+    topic with fewer messages than ``/joint_states`` is named in a warning (the recorder
+    matched it late), which does not change the result.
+
+    Args:
+        path: The ``--record`` file.
+        lockstep: Whether the run was lockstep (check the per-sample counts).
+
+    Returns:
+        True when the file has a summary with a Statistics record (the recorder closed it).
+    """
+    from mcap.reader import make_reader
+    try:
+        with open(path, 'rb') as f:
+            summary = make_reader(f).get_summary()
+    except Exception as exc:  # noqa: BLE001  (mcap raises assorted errors on a bad file)
+        summary, why = None, f'{type(exc).__name__}: {exc}'
+    else:
+        why = 'no summary'
+    if summary is None or summary.statistics is None:
+        print(f'[bringup] WARNING: {path} is incomplete ({why}): the recorder did not finish '
+              'it; `report` reads what it holds', flush=True)
+        return False
+    st = summary.statistics
+    print(f'[bringup] recorded {path}: {st.message_count} messages on {st.channel_count} '
+          f'topics in {st.chunk_count} chunks, {path.stat().st_size / 1e6:.2f} MB, complete',
+          flush=True)
+    if lockstep:
+        counts = {c.topic: st.channel_message_counts.get(cid, 0)
+                  for cid, c in summary.channels.items()}
+        states = counts.get('/joint_states', 0)
+        short = {t: counts.get(t, 0) for t in PER_SAMPLE_TOPICS if counts.get(t, 0) < states}
+        if short:
+            print(f'[bringup] WARNING: {path} has {states} states but fewer messages on '
+                  + ', '.join(f'{t} ({n})' for t, n in short.items())
+                  + ': the recorder matched them late', flush=True)
+    return True
 
 
 def supervise(args: argparse.Namespace, cmds: Dict[str, List[str]], env: Dict[str, str]) -> int:
@@ -248,13 +484,20 @@ def supervise(args: argparse.Namespace, cmds: Dict[str, List[str]], env: Dict[st
     signal.signal(signal.SIGINT, on_signal)
     signal.signal(signal.SIGTERM, on_signal)
 
-    # The recorder first, so that it subscribes before the data flows.
-    order = [RECORDER[0]] * (RECORDER[0] in cmds) + list(NODES)
     children = {}
-    for name in order:
-        children[name] = Child(name, cmds[name], env)
-        if name == RECORDER[0]:
-            time.sleep(1.0)
+    if RECORDER[0] in cmds:
+        # The recorder first, then the nodes whose topics it must record from their first
+        # message; the simulator (whose first state starts the data flow) only once the
+        # recorder subscribes to every one of their topics. The simulator's own topics are
+        # covered by its start handshake (see recording_start_params).
+        ready = RecorderReady(RECORDED_BEFORE_START)
+        children[RECORDER[0]] = Child(RECORDER[0], cmds[RECORDER[0]], env, ready.feed)
+        for name in (P.CONTROLLER, P.OBSERVER):
+            children[name] = Child(name, cmds[name], env)
+        ready.wait(children, stopping, RECORDER_READY_TIMEOUT)
+    for name in NODES:
+        if name not in children and not stopping.is_set():
+            children[name] = Child(name, cmds[name], env)
     monitor = None if args.no_status else Monitor()
     started = ', '.join(f'{c.name} (pid {c.proc.pid})' for c in children.values())
     print(f'[bringup] started {started}; mode {args.mode}; '
@@ -300,15 +543,15 @@ def stop_all(children: Dict[str, Child]) -> None:
     order = [[children[n] for n in (P.SIM,) if n in children],
              [children[n] for n in (P.CONTROLLER, P.OBSERVER) if n in children],
              [children[n] for n in (RECORDER[0],) if n in children]]
-    for group in order:
+    for group, timeout in zip(order, (STOP_TIMEOUT, STOP_TIMEOUT, RECORDER_STOP_TIMEOUT)):
         for child in group:
             child.stop(signal.SIGINT)
-        deadline = time.monotonic() + STOP_TIMEOUT
+        deadline = time.monotonic() + timeout
         for child in group:
             try:
                 child.proc.wait(max(0.0, deadline - time.monotonic()))
             except subprocess.TimeoutExpired:
-                print(f'[bringup] {child.name} did not stop in {STOP_TIMEOUT} s: killing',
+                print(f'[bringup] {child.name} did not stop in {timeout} s: killing',
                       flush=True)
                 child.proc.kill()
                 child.proc.wait()
