@@ -1,7 +1,15 @@
 #!/usr/bin/env bash
-# The main job on the default configuration: the paper's Table 1 scenario, offline closed loop.
-# Usage: scripts/main.sh [extra arguments for simulate]
+# The main job on the default configuration: the ROS 2 system (simulated Almega 16, effort
+# controller, FTO observer) runs the paper's Table 1 scenario in lockstep for 10 s of
+# simulated time while every topic is recorded to an MCAP bag; then the report prints the
+# metrics from the bag and writes the figures.
+# Usage: scripts/main.sh [extra bringup arguments, e.g. --scenario collision]
 set -euo pipefail
 source "$(dirname "${BASH_SOURCE[0]}")/env.sh"
-python -m almega_fto_ros.cli.simulate --scenario paper_table1 --observers all \
-  --out out/paper_table1.npz --plot out/figures "$@"
+mkdir -p out
+bag="out/run_$(date +%Y%m%d_%H%M%S).mcap"
+python -m almega_fto_ros.cli.bringup --mode lockstep --scenario paper_table1 --record "$bag" "$@"
+python -m almega_fto_ros.cli.report "$bag" --out out/report
+echo
+echo "bag:     $bag"
+echo "figures: out/report/"
