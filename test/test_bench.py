@@ -6,7 +6,6 @@ No timing is asserted: the figures depend on the machine and its load.
 import json
 import math
 import re
-import time
 
 from almega_fto_ros.cli import bench
 
@@ -15,12 +14,10 @@ def test_quick_bench_writes_complete_tables(tmp_path):
     """Check that ``bench --quick`` writes bench.md and bench.json with every row finite.
 
     Every observer variant appears on both models next to that model's floor, both
-    closed-loop runs are there, each figure is a finite positive number, the header names
-    the machine, and the quick run takes less than 20 s.
+    closed-loop runs are there, each figure is a finite positive number and the header names
+    the machine. (The quick run takes about a second; nothing about time is asserted.)
     """
-    start = time.monotonic()
     assert bench.main(['--quick', '--out', str(tmp_path)]) == 0
-    assert time.monotonic() - start < 20.0
     md, js = tmp_path / 'bench.md', tmp_path / 'bench.json'
     assert md.is_file() and js.is_file()
     results = json.loads(js.read_text())

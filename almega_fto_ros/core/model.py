@@ -15,6 +15,11 @@ position (Pinocchio merges the locked subtree's inertia into its parent).
 
 Each :class:`RobotModel` owns one ``pinocchio.Data``: give the simulator and the observer their
 own instance.
+
+Per-sample users (observers, the simulator's integrator) call :meth:`RobotModel.sample_terms`
+and :meth:`RobotModel.forward_dynamics`: one Pinocchio call per term and as few numpy calls as
+possible, because on arms of 3-6 joints the Python and numpy call overhead (about 1 µs per
+call, whatever the length) costs more than the dynamics algorithms themselves.
 """
 
 from dataclasses import dataclass, field
@@ -110,6 +115,24 @@ class Friction:
         return self.coulomb * np.tanh(v / self.epsilon) + self.viscous * v
 
 
+class SampleTerms(NamedTuple):
+    """The terms of :class:`DynamicsTerms` at one sample plus, on request, M^-1.
+
+    Attributes:
+        M: Inertia matrix M(q), symmetric, shape (n, n) [kg·m²].
+        C: Coriolis/centripetal matrix C(q, q_dot) (Christoffel form), shape (n, n) [N·m·s].
+        G: Gravity torque G(q), shape (n,) [N·m].
+        tau_f: Friction torque tau_f(q_dot) of eq. (2), shape (n,) [N·m].
+        M_inv: M(q)^-1, symmetric, shape (n, n) [1/(kg·m²)], or None if not requested.
+    """
+
+    M: np.ndarray
+    C: np.ndarray
+    G: np.ndarray
+    tau_f: np.ndarray
+    M_inv: Optional[np.ndarray] = None
+
+
 class DynamicsTerms(NamedTuple):
     """The model terms at one state (q, q_dot), each for the n actuated joints.
 
@@ -160,6 +183,12 @@ class RobotModel:
     urdf_xml: str = field(repr=False, default='')
     _tool_id: int = field(repr=False, default=0)
     _base_id: int = field(repr=False, default=0)
+    _upper: Optional[np.ndarray] = field(repr=False, default=None)
+
+    def __post_init__(self) -> None:
+        """Build the mask that symmetrizes Pinocchio's upper-triangular M (once per model)."""
+        if self._upper is None:
+            self._upper = np.triu(np.ones((self.n, self.n), dtype=bool))
 
     @classmethod
     def from_urdf_xml(cls, urdf_xml: str, joint_names: Sequence[str],
@@ -264,8 +293,14 @@ class RobotModel:
 
     def mass_matrix(self, q: np.ndarray) -> np.ndarray:
         """Return M(q) of eq. (1), symmetric (n, n) [kg·m²]."""
-        M = pin.crba(self.pin_model, self.pin_data, q)
-        return np.triu(M) + np.triu(M, 1).T
+        return self._symmetric(pin.crba(self.pin_model, self.pin_data, q))
+
+    def _symmetric(self, upper: np.ndarray) -> np.ndarray:
+        """Return the symmetric matrix whose upper triangle is that of ``upper`` (a new array).
+
+        Pinocchio's CRBA fills only the upper triangle of M; the lower one is copied from it.
+        """
+        return np.where(self._upper, upper, upper.T)
 
     def coriolis_matrix(self, q: np.ndarray, v: np.ndarray) -> np.ndarray:
         """Return C(q, q_dot) of eq. (1) in Christoffel form (M_dot = C + C^T) [N·m·s]."""
@@ -283,6 +318,34 @@ class RobotModel:
         """Return M, C, G and tau_f at (q, q_dot) in one call."""
         return DynamicsTerms(self.mass_matrix(q), self.coriolis_matrix(q, v), self.gravity(q),
                              self.friction.torque(v))
+
+    def sample_terms(self, q: np.ndarray, v: np.ndarray, inverse: bool = False) -> SampleTerms:
+        """Return M, C, G, tau_f (and M^-1) at (q, q_dot), one Pinocchio call each.
+
+        The same values as :meth:`terms`, for callers that evaluate the model once per sample:
+        ``q`` and ``v`` are not validated (the caller has), and no array is copied twice.
+        M^-1 comes from Pinocchio's sparse Cholesky factorization of the M just computed
+        (``pinocchio.cholesky``), equal to ``np.linalg.inv(M)`` to roundoff at a fifth of the
+        cost.
+
+        Args:
+            q: Joint positions [rad], a float array of shape (n,).
+            v: Joint velocities [rad/s], a float array of shape (n,).
+            inverse: Also return M^-1(q).
+
+        Returns:
+            The :class:`SampleTerms` (``M_inv`` None unless ``inverse``).
+        """
+        model, data = self.pin_model, self.pin_data
+        M = pin.crba(model, data, q)
+        M_inv = None
+        if inverse:
+            pin.cholesky.decompose(model, data)
+            M_inv = pin.cholesky.computeMinv(model, data)
+        return SampleTerms(self._symmetric(M),
+                           pin.computeCoriolisMatrix(model, data, q, v),
+                           pin.computeGeneralizedGravity(model, data, q),
+                           self.friction.torque(v), M_inv)
 
     def momentum(self, q: np.ndarray, v: np.ndarray) -> np.ndarray:
         """Return the generalized momentum p = M(q) q_dot of eq. (4) [N·m·s]."""

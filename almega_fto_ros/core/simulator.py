@@ -15,18 +15,29 @@ freely (the paper's simulation ignores joint limits).
 
 Sensor noise (optional, seeded): encoder quantization of q and additive Gaussian noise on
 q_dot. The observer and controller see the measured values; the samples also carry the truth.
+
+Cost: a control interval with RK4 evaluates eq. (1) four times per substep (``pin.aba`` plus
+friction) and the disturbance five times (four stages and the sample). A disturbance that
+depends on time only (:func:`time_only`) is evaluated once per distinct time within an
+interval (the two mid-point stages share one time, the last stage and the sample another),
+and RK4 combines the stages on the stacked state ``[q; q_dot]``: the same floating-point
+operations, in the same order, as stage by stage on q and q_dot, so the trajectory is the
+same to the last bit.
 """
 
+import math
 from dataclasses import dataclass
-from typing import Optional
+from typing import Dict, Optional
 
 import numpy as np
 
 from ..errors import ParameterError
-from .disturbances import Disturbance, Sum
+from .disturbances import Constant, Disturbance, Pulse, Sinusoid, Step, Sum
 from .model import RobotModel, as_vector
 
 INTEGRATORS = ('rk4', 'euler')
+#: Disturbance profiles whose torque depends on the time alone, not on (q, q_dot).
+TIME_ONLY_PROFILES = (Sinusoid, Constant, Step, Pulse)
 
 
 @dataclass
@@ -150,7 +161,21 @@ class Simulator:
 
     def external_torque(self, t: float, q: np.ndarray, v: np.ndarray) -> np.ndarray:
         """Return the true tau_d [N·m]: the profiles plus the joint-stop torque."""
-        tau_d = self.disturbance.torque(t, q, v, self.model)
+        return self._external_torque(t, q, v, None)
+
+    def _external_torque(self, t: float, q: np.ndarray, v: np.ndarray,
+                         cache: Optional[Dict[float, np.ndarray]]) -> np.ndarray:
+        """Return :meth:`external_torque`, the profiles' part taken from ``cache`` if there.
+
+        ``cache`` maps t to the profiles' torque within one interval, for a disturbance that
+        depends on time only (see :func:`time_only`); None: no reuse.
+        """
+        if cache is None:
+            tau_d = self.disturbance.torque(t, q, v, self.model)
+        else:
+            tau_d = cache.get(t)
+            if tau_d is None:
+                tau_d = cache[t] = self.disturbance.torque(t, q, v, self.model)
         if self.enforce_joint_limits:
             tau_d = tau_d + self.stops.torque(q, v, self.model.position_lower,
                                               self.model.position_upper)
@@ -159,7 +184,7 @@ class Simulator:
     def saturate(self, tau: np.ndarray):
         """Clip a command at the effort limits; return (torque [N·m], saturated mask)."""
         lim = self.model.effort_limit
-        clipped = np.clip(tau, -lim, lim)
+        clipped = np.minimum(np.maximum(tau, -lim), lim)     # np.clip, at a third of its cost
         return clipped, clipped != tau
 
     def reset(self, q0, v0=None, t0: float = 0.0) -> Sample:
@@ -174,41 +199,81 @@ class Simulator:
         self.k = 0
         return self._sample(np.zeros(self.model.n), np.zeros(self.model.n, dtype=bool))
 
-    def _accel(self, t, q, v, tau):
-        return self.model.forward_dynamics(q, v, tau + self.external_torque(t, q, v))
+    def _accel(self, t, q, v, tau, cache=None):
+        """Return q_ddot [rad/s²] of eq. (1) under ``tau`` plus the true disturbance at t."""
+        return self.model.forward_dynamics(q, v, tau + self._external_torque(t, q, v, cache))
 
     def step(self, tau_cmd) -> Sample:
         """Apply ``tau_cmd`` (held over one interval, saturated) and return the next sample.
 
+        RK4 stage by stage (h the substep, x = [q; q_dot], k_i = [q_dot_i; q_ddot_i])::
+
+            k1 = f(t, x),  k2 = f(t + h/2, x + h/2 k1),  k3 = f(t + h/2, x + h/2 k2),
+            k4 = f(t + h, x + h k3),  x <- x + h/6 (k1 + 2 k2 + 2 k3 + k4)
+
         Raises:
             ParameterError: On a wrong-length or non-finite command.
         """
-        tau, saturated = self.saturate(as_vector('tau', tau_cmd, self.model.n))
+        tau, saturated = self.saturate(_command(tau_cmd, self.model.n))
         h = self.dt / self.substeps
         q, v = self.q, self.v
         t0 = self.k * self.dt
+        cache: Optional[Dict[float, np.ndarray]] = {} if time_only(self.disturbance) else None
         for i in range(self.substeps):
             t = t0 + i * h
             if self.integrator == 'rk4':
-                a1 = self._accel(t, q, v, tau)
-                q2, v2 = q + 0.5 * h * v, v + 0.5 * h * a1
-                a2 = self._accel(t + 0.5 * h, q2, v2, tau)
-                q3, v3 = q + 0.5 * h * v2, v + 0.5 * h * a2
-                a3 = self._accel(t + 0.5 * h, q3, v3, tau)
-                q4, v4 = q + h * v3, v + h * a3
-                a4 = self._accel(t + h, q4, v4, tau)
-                q = q + h / 6.0 * (v + 2 * v2 + 2 * v3 + v4)
-                v = v + h / 6.0 * (a1 + 2 * a2 + 2 * a3 + a4)
+                x = np.array((q, v))
+                k1 = np.array((v, self._accel(t, q, v, tau, cache)))
+                x2 = x + 0.5 * h * k1
+                k2 = np.array((x2[1], self._accel(t + 0.5 * h, x2[0], x2[1], tau, cache)))
+                x3 = x + 0.5 * h * k2
+                k3 = np.array((x3[1], self._accel(t + 0.5 * h, x3[0], x3[1], tau, cache)))
+                x4 = x + h * k3
+                k4 = np.array((x4[1], self._accel(t + h, x4[0], x4[1], tau, cache)))
+                x = x + h / 6.0 * (k1 + 2 * k2 + 2 * k3 + k4)
+                q, v = x[0], x[1]
             else:
-                v = v + h * self._accel(t, q, v, tau)
+                v = v + h * self._accel(t, q, v, tau, cache)
                 q = q + h * v
         self.k += 1
         self.t = self.k * self.dt
         self.q, self.v = q, v
-        return self._sample(tau, saturated)
+        return self._sample(tau, saturated, cache)
 
-    def _sample(self, tau, saturated) -> Sample:
+    def _sample(self, tau, saturated, cache=None) -> Sample:
         qm, vm = (self.q, self.v) if self.noise is None else self.noise.measure(self.q, self.v)
         return Sample(t=self.t, q=qm.copy(), v=vm.copy(), tau=tau.copy(),
-                      tau_d=self.external_torque(self.t, self.q, self.v),
+                      tau_d=self._external_torque(self.t, self.q, self.v, cache),
                       q_true=self.q.copy(), v_true=self.v.copy(), saturated=saturated)
+
+
+def time_only(disturbance: Disturbance) -> bool:
+    """Return whether a disturbance's torque depends on the time alone (not on q, q_dot).
+
+    True for the profiles of :data:`TIME_ONLY_PROFILES` and sums of them; the simulator then
+    evaluates it once per distinct time of an interval. The result is the same: a profile
+    evaluated twice at the same time gives the same value.
+    """
+    if type(disturbance) is Sum:
+        return all(isinstance(part, TIME_ONLY_PROFILES) for part in disturbance.parts)
+    return isinstance(disturbance, TIME_ONLY_PROFILES)
+
+
+def _command(tau_cmd, n: int) -> np.ndarray:
+    """Return the command as a finite float vector of length n (see ``as_vector``).
+
+    A float array of that shape whose values are all finite is taken as it is (the simulator
+    only reads it): the sum of its values in Python floats is finite exactly then, or on
+    overflow of values near 1e308, which :func:`as_vector` then checks.
+
+    Raises:
+        ParameterError: Naming ``tau``, on a wrong length or a non-finite value.
+    """
+    if (type(tau_cmd) is np.ndarray and tau_cmd.dtype is _FLOAT and tau_cmd.shape == (n,)
+            and math.isfinite(sum(tau_cmd.tolist()))):
+        return tau_cmd
+    return as_vector('tau', tau_cmd, n)
+
+
+#: The dtype of a command that needs no conversion.
+_FLOAT = np.dtype(float)

@@ -11,8 +11,8 @@ name                class                           equations              tau_h
 
 ``base`` holds the interface (:class:`~.base.Observer`: ``reset``, ``update``, ``state``,
 ``set_gains``) and the sample convention; ``implicit`` the signed power of eq. (16) and the
-vectorized implicit solve used by the FTO discretizations. Each module's docstring states its
-discretization scheme.
+implicit solve (all joints in one call) used by the FTO discretizations. Each module's
+docstring states its discretization scheme.
 """
 
 from typing import Dict, Type

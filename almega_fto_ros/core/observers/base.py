@@ -11,21 +11,33 @@ actuator torque. One call of :meth:`Observer.update` processes one sample ``k``:
 - ``dt`` [s]: the length ``h = t_k - t_{k-1}`` of that interval.
 
 It returns ``tau_hat_d`` at ``t_k`` [N·m]. Each observer computes M, C, G and tau_f once per
-sample and keeps what the next interval's integration needs (the state-dependent terms at
-``t_{k-1}``), so a sample costs one evaluation of the model.
+sample (:meth:`RobotModel.sample_terms`) and keeps what the next interval's integration needs
+(the state-dependent terms at ``t_{k-1}``), so a sample costs one evaluation of the model.
+
+:meth:`Observer.update` runs at the sample rate (1 kHz and more), on vectors of 3-6 joints,
+where each numpy call costs about as much as the arithmetic of a whole sample: the checks of a
+sample are done with a handful of cheap tests (the full validation only runs to name what is
+wrong), and everything that depends only on the gains and the step ``h`` is computed once per
+``h`` (:meth:`Observer._for_step`), with the same floating-point operations as per sample.
 
 Tuning parameters ("gains") are given per joint; a scalar broadcasts to all joints. Each
 observer declares its parameters in :attr:`Observer.GAINS` with a default and a description;
 :meth:`Observer.set_gains` validates all the given values before it changes any.
 """
 
+import math
 from abc import ABC, abstractmethod
-from typing import ClassVar, Dict, NamedTuple, Tuple
+from typing import Any, ClassVar, Dict, NamedTuple, Tuple, Union
 
 import numpy as np
 
 from ...errors import ParameterError
-from ..model import as_vector, DynamicsTerms, RobotModel
+from ..model import as_vector, DynamicsTerms, RobotModel, SampleTerms
+
+#: The dtype of a sample vector that needs no conversion.
+_FLOAT = np.dtype(float)
+#: Number of step lengths whose derived coefficients are kept (see ``Observer._for_step``).
+_STEP_CACHE_SIZE = 8
 
 
 class GainSpec(NamedTuple):
@@ -85,9 +97,30 @@ def check_dt(dt) -> float:
         h = float(dt)
     except (TypeError, ValueError):
         raise ParameterError('dt', dt, 'a finite sample interval > 0 [s]') from None
-    if not (np.isfinite(h) and h > 0):
+    if not 0.0 < h < math.inf:          # also refuses NaN
         raise ParameterError('dt', dt, 'a finite sample interval > 0 [s]')
     return h
+
+
+def check_sample(n: int, q, v, tau) -> Tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Return ``q``, ``v``, ``tau`` as finite float vectors of length ``n``.
+
+    Float arrays of the right shape whose values are all finite are returned as they are (not
+    copied: the observers never modify or keep their inputs). Their finiteness is checked on
+    the sum of all values in Python floats: it is finite when every value is, and NaN or
+    infinite when one is not (or on overflow, for values near 1e308; then the full check
+    below decides). Anything else goes through :func:`as_vector`, which converts it or raises.
+
+    Raises:
+        ParameterError: Naming ``q``, ``v`` or ``tau`` (the first that is not a finite vector
+            of length n).
+    """
+    if (type(q) is np.ndarray and type(v) is np.ndarray and type(tau) is np.ndarray
+            and q.dtype is _FLOAT and v.dtype is _FLOAT and tau.dtype is _FLOAT
+            and q.shape == v.shape == tau.shape == (n,)
+            and math.isfinite(sum(q.tolist()) + sum(v.tolist()) + sum(tau.tolist()))):
+        return q, v, tau
+    return as_vector('q', q, n), as_vector('v', v, n), as_vector('tau', tau, n)
 
 
 class Observer(ABC):
@@ -105,6 +138,8 @@ class Observer(ABC):
 
     name: ClassVar[str] = ''
     GAINS: ClassVar[Dict[str, GainSpec]] = {}
+    #: Whether the form needs M^-1(q) (the velocity forms, eq. (13)-(21)).
+    USES_INVERSE: ClassVar[bool] = False
 
     model: RobotModel
     n: int
@@ -123,6 +158,7 @@ class Observer(ABC):
         self.model = model
         self.n = model.n
         self._gains: Dict[str, np.ndarray] = {}
+        self._per_step: Dict[float, Any] = {}
         defaults = {key: spec.default for key, spec in self.GAINS.items()}
         defaults.update(gains)
         self.set_gains(**defaults)
@@ -164,10 +200,28 @@ class Observer(ABC):
                 raise ParameterError(key, value, spec.expected)
             checked[key] = arr
         self._gains.update(checked)
+        self._per_step.clear()
         self._gains_changed()
 
     def _gains_changed(self) -> None:
         """Recompute quantities derived from the gains (hook for subclasses)."""
+
+    def _for_step(self, h: float) -> Any:
+        """Return :meth:`_step_coefficients` of step ``h``, computed once per ``h`` and gains.
+
+        A few step lengths are kept, so that an occasional longer interval (a dropped sample)
+        does not evict the nominal one.
+        """
+        coefficients = self._per_step.get(h)
+        if coefficients is None:
+            if len(self._per_step) >= _STEP_CACHE_SIZE:
+                self._per_step.clear()
+            coefficients = self._per_step[h] = self._step_coefficients(h)
+        return coefficients
+
+    def _step_coefficients(self, h: float) -> Any:
+        """Return what :meth:`_step` derives from the gains and ``h`` alone (hook)."""
+        return None
 
     # --- samples -----------------------------------------------------------------------
 
@@ -198,7 +252,7 @@ class Observer(ABC):
         q = as_vector('q', q, self.n)
         v = as_vector('v', v, self.n)
         tau_d0 = np.zeros(self.n) if tau_d0 is None else as_vector('tau_d0', tau_d0, self.n)
-        self._reset(q, v, tau_d0, self.model.terms(q, v))
+        self._reset(q, v, tau_d0, self.model.sample_terms(q, v, self.USES_INVERSE))
         self._initialized = True
 
     def update(self, q, v, tau, dt) -> np.ndarray:
@@ -223,10 +277,8 @@ class Observer(ABC):
                 finite vector of length n.
         """
         h = check_dt(dt)
-        q = as_vector('q', q, self.n)
-        v = as_vector('v', v, self.n)
-        tau = as_vector('tau', tau, self.n)
-        terms = self.model.terms(q, v)
+        q, v, tau = check_sample(self.n, q, v, tau)
+        terms = self.model.sample_terms(q, v, self.USES_INVERSE)
         if not self._initialized:
             self._reset(q, v, np.zeros(self.n), terms)
             self._initialized = True
@@ -240,16 +292,19 @@ class Observer(ABC):
 
     @abstractmethod
     def _reset(self, q: np.ndarray, v: np.ndarray, tau_d0: np.ndarray,
-               terms: DynamicsTerms) -> None:
+               terms: SampleTerms) -> None:
         """Set the state from a validated measured state and the model terms there."""
 
     @abstractmethod
     def _step(self, q: np.ndarray, v: np.ndarray, tau: np.ndarray, h: float,
-              terms: DynamicsTerms) -> None:
+              terms: SampleTerms) -> None:
         """Advance the state over one interval of length ``h`` and set ``_tau_d_hat``."""
 
 
-def momentum_terms(v: np.ndarray, terms: DynamicsTerms) -> Tuple[np.ndarray, np.ndarray]:
+Terms = Union[DynamicsTerms, SampleTerms]
+
+
+def momentum_terms(v: np.ndarray, terms: Terms) -> Tuple[np.ndarray, np.ndarray]:
     """Return ``p = M q_dot`` (eq. (4)) and ``phi = C^T q_dot - G - tau_f`` (eq. (23)).
 
     ``phi`` is the state-dependent part of the momentum rate ``p_dot = tau + phi + tau_d``,
@@ -258,18 +313,19 @@ def momentum_terms(v: np.ndarray, terms: DynamicsTerms) -> Tuple[np.ndarray, np.
     Returns:
         ``(p [N·m·s], phi [N·m])``, each shape (n,).
     """
-    M, C, G, tau_f = terms
-    return M @ v, C.T @ v - G - tau_f
+    return terms.M.dot(v), terms.C.T.dot(v) - terms.G - terms.tau_f
 
 
-def acceleration_terms(v: np.ndarray,
-                       terms: DynamicsTerms) -> Tuple[np.ndarray, np.ndarray]:
+def acceleration_terms(v: np.ndarray, terms: Terms) -> Tuple[np.ndarray, np.ndarray]:
     """Return ``M^-1(q)`` and ``b = C q_dot + G + tau_f``, so that ``M^-1 tau_a = M^-1 (tau - b)``.
 
-    ``tau_a = tau - C q_dot - G - tau_f`` is the known torque of eq. (21).
+    ``tau_a = tau - C q_dot - G - tau_f`` is the known torque of eq. (21). M^-1 is the one
+    the terms carry (:class:`SampleTerms` with ``inverse``), else ``np.linalg.inv(M)``.
 
     Returns:
         ``(M^-1 [1/(kg·m²)] shape (n, n), b [N·m] shape (n,))``.
     """
-    M, C, G, tau_f = terms
-    return np.linalg.inv(M), C @ v + G + tau_f
+    M_inv = getattr(terms, 'M_inv', None)
+    if M_inv is None:
+        M_inv = np.linalg.inv(terms.M)
+    return M_inv, terms.C.dot(v) + terms.G + terms.tau_f

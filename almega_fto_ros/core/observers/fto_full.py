@@ -45,8 +45,10 @@ Eliminating the states gives, per joint, for ``x = e_k``::
     x + h K1 ⌊x⌋^{alpha1} + theta h^2 K2 ⌊x⌋^{alpha2} + theta^2 h^3 K3 ⌊x⌋^{alpha3} = c_k,
     c_k = q_k - z1_{k-1} - h z2_{k-1} - dq_k - h^2/2 z3_{k-1}
 
-a strictly increasing three-term left side (``implicit.solve_signed_power_sum``); then z3_k,
-z2_k follow and ``z1_k = q_k - e_k``; ``tau_hat_d = M(q_k) z3_k``.
+a strictly increasing three-term left side (``implicit.SignedPowerSum``, built once per step
+length h; linear for alpha = 1); then z3_k, z2_k follow and ``z1_k = q_k - e_k``;
+``tau_hat_d = M(q_k) z3_k``. M^-1 comes with the model terms (``RobotModel.sample_terms``, a
+Cholesky factorization of M).
 
 The parasitic root matters even more here than in ``fto_momentum``: with theta = 0.5 this form
 chatters for alpha <= 0.75 (6.6 N·m after a 20 N·m step on the rotor test plant at
@@ -58,14 +60,23 @@ sign function: at 1 kHz a 20 N·m step then overshoots by several N·m (at alpha
 7-18 N·m on the rotor; less than 1 N·m at 20 kHz): reduce K3 for such alpha.
 """
 
-from typing import ClassVar, Dict
+from typing import ClassVar, Dict, NamedTuple
 
 import numpy as np
 
-from ..model import DynamicsTerms
+from ..model import SampleTerms
 from .base import (acceleration_terms, alpha_spec, FTO_THETA_DEFAULT, GainSpec, Observer,
                    positive_gain, theta_spec)
-from .implicit import signed_power, solve_signed_power_sum
+from .implicit import signed_power, SignedPowerSum
+
+
+class _StepCoefficients(NamedTuple):
+    """What the step derives from the gains and h alone (see ``Observer._for_step``)."""
+
+    h_K2: np.ndarray            # h K2 [1/s] (with alpha = 1)
+    h_K3: np.ndarray            # h K3 [1/s²] (with alpha = 1)
+    theta_h: np.ndarray         # theta h [s]
+    solver: SignedPowerSum      # x + h K1 ⌊x⌋^a1 + theta h^2 K2 ⌊x⌋^a2 + theta^2 h^3 K3 ⌊x⌋^a3 = c
 
 
 class FullFTO(Observer):
@@ -76,6 +87,7 @@ class FullFTO(Observer):
     """
 
     name: ClassVar[str] = 'fto_full'
+    USES_INVERSE: ClassVar[bool] = True
     GAINS: ClassVar[Dict[str, GainSpec]] = {
         'K1': positive_gain(300.0, 'gain K1 of eq. (13) (with alpha = 1 [1/s])'),
         'K2': positive_gain(3.0e4, 'gain K2 of eq. (14) (with alpha = 1 [1/s²])'),
@@ -90,42 +102,49 @@ class FullFTO(Observer):
         self._alpha1 = alpha
         self._alpha2 = 2.0 * alpha - 1.0
         self._alpha3 = 3.0 * alpha - 2.0
+        self._linear = bool(np.all(alpha == 1.0))   # then ⌊e⌋^{alpha2} = ⌊e⌋^{alpha3} = e
+
+    def _step_coefficients(self, h: float) -> _StepCoefficients:
+        """Return the gains times h and the implicit equation of step ``h`` (module docstring)."""
+        g = self._gains
+        K1, K2, K3, theta = g['K1'], g['K2'], g['K3'], g['theta']
+        solver = SignedPowerSum((h * K1, theta * h * h * K2, theta * theta * h ** 3 * K3),
+                                (self._alpha1, self._alpha2, self._alpha3), (self.n,))
+        return _StepCoefficients(h * K2, h * K3, theta * h, solver)
 
     def _reset(self, q: np.ndarray, v: np.ndarray, tau_d0: np.ndarray,
-               terms: DynamicsTerms) -> None:
+               terms: SampleTerms) -> None:
         """Start with ``z1 = q`` (e = 0), ``z2 = q_dot`` and ``z3 = M^-1 tau_d0``."""
         Minv, b = acceleration_terms(v, terms)
         self._z1 = q.copy()
         self._z2 = v.copy()
         self._z3 = Minv @ tau_d0
         self._Minv, self._b = Minv, b
-        self._e = np.zeros(self.n)
         self._tau_d_hat = tau_d0.copy()
 
     def _step(self, q: np.ndarray, v: np.ndarray, tau: np.ndarray, h: float,
-              terms: DynamicsTerms) -> None:
+              terms: SampleTerms) -> None:
         """Advance eq. (13)-(15) over one interval (scheme in the module docstring)."""
-        g = self._gains
-        K1, K2, K3, theta = g['K1'], g['K2'], g['K3'], g['theta']
+        h_K2, h_K3, theta_h, solver = self._for_step(h)
         Minv, b = acceleration_terms(v, terms)
-        u_s = self._Minv @ (tau - self._b)
-        u_e = Minv @ (tau - b)
+        u_s = self._Minv.dot(tau - self._b)
+        u_e = Minv.dot(tau - b)
         dv = 0.5 * h * (u_s + u_e)
         dq = h * h * (u_s / 3.0 + u_e / 6.0)
         c = q - self._z1 - h * self._z2 - dq - 0.5 * h * h * self._z3
-        e = solve_signed_power_sum(
-            c, (h * K1, theta * h * h * K2, theta * theta * h ** 3 * K3),
-            (self._alpha1, self._alpha2, self._alpha3), guess=self._e)
-        s2 = signed_power(e, self._alpha2)
-        s3 = signed_power(e, self._alpha3)
-        z3 = self._z3 + h * K3 * s3
-        d2 = h * self._z3 + theta * h * (z3 - self._z3) + h * K2 * s2
+        e = solver.solve(c)
+        if self._linear:
+            s2 = s3 = e
+        else:
+            s2 = signed_power(e, self._alpha2)
+            s3 = signed_power(e, self._alpha3)
+        z3 = self._z3 + h_K3 * s3
+        d2 = h * self._z3 + theta_h * (z3 - self._z3) + h_K2 * s2
         self._z2 = self._z2 + dv + d2
         self._z3 = z3
         self._z1 = q - e
-        self._e = e
         self._Minv, self._b = Minv, b
-        self._tau_d_hat = terms.M @ z3
+        self._tau_d_hat = terms.M.dot(z3)
 
     def state(self) -> Dict[str, np.ndarray]:
         """Return the states of eq. (13)-(15) by name.

@@ -32,8 +32,9 @@ Eliminating z1_k and z2_k gives, per joint, the scalar equation for ``x = e_k``:
     x + h K1 ⌊x⌋^{alpha1} + theta h^2 K2 ⌊x⌋^{alpha2} = c_k,
     c_k = p_k - z1_{k-1} - h tau_k - h/2 (phi_{k-1} + phi_k) - h z2_{k-1}
 
-whose left side is strictly increasing: it is solved by ``implicit.solve_signed_power_sum``
-for all joints at once; then ``z2_k`` follows and ``z1_k = p_k - e_k``.
+whose left side is strictly increasing: it is solved by ``implicit.SignedPowerSum`` (built
+once per step length h; with alpha = 1 the equation is linear and its solution a quotient);
+then ``z2_k`` follows and ``z1_k = p_k - e_k``.
 
 Why this scheme (measured on a 1-DoF rotor, exact plant, h = 1 ms, K1 = 200, K2 = 10000;
 ``test/test_observers.py`` checks them; run it with ``pytest -s`` and grep ``FIGURE``):
@@ -55,14 +56,21 @@ Why this scheme (measured on a 1-DoF rotor, exact plant, h = 1 ms, K1 = 200, K2 
   white noise by ``1 / sqrt(2 theta - 1)`` (derived: 2.2 at theta = 0.6, 1 at theta = 1).
 """
 
-from typing import ClassVar, Dict
+from typing import ClassVar, Dict, NamedTuple
 
 import numpy as np
 
-from ..model import DynamicsTerms
+from ..model import SampleTerms
 from .base import (alpha_spec, FTO_THETA_DEFAULT, GainSpec, momentum_terms, Observer,
                    positive_gain, theta_spec)
-from .implicit import signed_power, solve_signed_power_sum
+from .implicit import signed_power, SignedPowerSum
+
+
+class _StepCoefficients(NamedTuple):
+    """What the step derives from the gains and h alone (see ``Observer._for_step``)."""
+
+    h_K2: np.ndarray            # h K2, the gain of ⌊e_k⌋^{alpha2} in z2 [1/s]
+    solver: SignedPowerSum      # x + h K1 ⌊x⌋^{alpha1} + theta h^2 K2 ⌊x⌋^{alpha2} = c
 
 
 class MomentumFTO(Observer):
@@ -86,28 +94,33 @@ class MomentumFTO(Observer):
         alpha = self._gains['alpha']
         self._alpha1 = alpha
         self._alpha2 = 2.0 * alpha - 1.0
+        self._linear = bool(np.all(alpha == 1.0))   # then ⌊e⌋^{alpha2} = e
+
+    def _step_coefficients(self, h: float) -> _StepCoefficients:
+        """Return ``h K2`` and the implicit equation of step ``h`` (module docstring)."""
+        K1, K2, theta = self._gains['K1'], self._gains['K2'], self._gains['theta']
+        return _StepCoefficients(h * K2, SignedPowerSum((h * K1, theta * h * h * K2),
+                                                        (self._alpha1, self._alpha2),
+                                                        (self.n,)))
 
     def _reset(self, q: np.ndarray, v: np.ndarray, tau_d0: np.ndarray,
-               terms: DynamicsTerms) -> None:
+               terms: SampleTerms) -> None:
         """Start with ``z1 = p`` (e = 0) and ``z2 = tau_d0``."""
         p, phi = momentum_terms(v, terms)
         self._z1 = p
         self._z2 = tau_d0.copy()
         self._phi = phi
-        self._e = np.zeros(self.n)
         self._tau_d_hat = self._z2.copy()
 
     def _step(self, q: np.ndarray, v: np.ndarray, tau: np.ndarray, h: float,
-              terms: DynamicsTerms) -> None:
+              terms: SampleTerms) -> None:
         """Advance eq. (24)-(25) over one interval (scheme in the module docstring)."""
-        K1, K2, theta = self._gains['K1'], self._gains['K2'], self._gains['theta']
+        h_K2, solver = self._for_step(h)
         p, phi = momentum_terms(v, terms)
         c = p - self._z1 - h * tau - 0.5 * h * (self._phi + phi) - h * self._z2
-        e = solve_signed_power_sum(c, (h * K1, theta * h * h * K2),
-                                   (self._alpha1, self._alpha2), guess=self._e)
-        self._z2 = self._z2 + h * K2 * signed_power(e, self._alpha2)
+        e = solver.solve(c)
+        self._z2 = self._z2 + h_K2 * (e if self._linear else signed_power(e, self._alpha2))
         self._z1 = p - e
-        self._e = e
         self._phi = phi
         self._tau_d_hat = self._z2.copy()
 

@@ -34,8 +34,9 @@ so that, per joint, ``x = e_k`` solves::
 
     x + h K1 ⌊x⌋^{alpha1} + theta h^2 K2 ⌊x⌋^{alpha2} = v_k - z1_{k-1} - dv_k - h z2_{k-1}
 
-(``implicit.solve_signed_power_sum``), then ``z1_k = v_k - e_k`` and
-``tau_hat_d = M(q_k) z2_k``.
+(``implicit.SignedPowerSum``, built once per step length h; linear for alpha = 1), then
+``z1_k = v_k - e_k`` and ``tau_hat_d = M(q_k) z2_k``. M^-1 comes with the model terms
+(``RobotModel.sample_terms``, a Cholesky factorization of M).
 
 Measured at h = 1 ms, K1 = 200, K2 = 10000 (``test/test_observers.py``): on the rotor test
 plant (constant M) alpha = 1 gives the momentum form's figures (RMS error 0.01421 N·m on
@@ -44,14 +45,21 @@ tau_d leaves a residual of about 0.18 N·m at alpha = 1, which is the continuous
 ``M^-1 tau_d`` to within 1e-3 N·m, and 0.0075 N·m at alpha = 0.7.
 """
 
-from typing import ClassVar, Dict
+from typing import ClassVar, Dict, NamedTuple
 
 import numpy as np
 
-from ..model import DynamicsTerms
+from ..model import SampleTerms
 from .base import (acceleration_terms, alpha_spec, FTO_THETA_DEFAULT, GainSpec, Observer,
                    positive_gain, theta_spec)
-from .implicit import signed_power, solve_signed_power_sum
+from .implicit import signed_power, SignedPowerSum
+
+
+class _StepCoefficients(NamedTuple):
+    """What the step derives from the gains and h alone (see ``Observer._for_step``)."""
+
+    h_K2: np.ndarray            # h K2, the gain of ⌊e_k⌋^{alpha2} in z2 [1/s]
+    solver: SignedPowerSum      # x + h K1 ⌊x⌋^{alpha1} + theta h^2 K2 ⌊x⌋^{alpha2} = c
 
 
 class ReducedFTO(Observer):
@@ -62,6 +70,7 @@ class ReducedFTO(Observer):
     """
 
     name: ClassVar[str] = 'fto_reduced'
+    USES_INVERSE: ClassVar[bool] = True
     GAINS: ClassVar[Dict[str, GainSpec]] = {
         'K1': positive_gain(200.0, 'gain K1 of eq. (18) (with alpha = 1 [1/s])'),
         'K2': positive_gain(10000.0, 'gain K2 of eq. (19) (with alpha = 1 [1/s²])'),
@@ -74,31 +83,36 @@ class ReducedFTO(Observer):
         alpha = self._gains['alpha']
         self._alpha1 = alpha
         self._alpha2 = 2.0 * alpha - 1.0
+        self._linear = bool(np.all(alpha == 1.0))   # then ⌊e⌋^{alpha2} = e
+
+    def _step_coefficients(self, h: float) -> _StepCoefficients:
+        """Return ``h K2`` and the implicit equation of step ``h`` (module docstring)."""
+        K1, K2, theta = self._gains['K1'], self._gains['K2'], self._gains['theta']
+        return _StepCoefficients(h * K2, SignedPowerSum((h * K1, theta * h * h * K2),
+                                                        (self._alpha1, self._alpha2),
+                                                        (self.n,)))
 
     def _reset(self, q: np.ndarray, v: np.ndarray, tau_d0: np.ndarray,
-               terms: DynamicsTerms) -> None:
+               terms: SampleTerms) -> None:
         """Start with ``z1 = q_dot`` (e = 0) and ``z2 = M^-1 tau_d0``."""
         Minv, b = acceleration_terms(v, terms)
         self._z1 = v.copy()
         self._z2 = Minv @ tau_d0
         self._Minv, self._b = Minv, b
-        self._e = np.zeros(self.n)
         self._tau_d_hat = tau_d0.copy()
 
     def _step(self, q: np.ndarray, v: np.ndarray, tau: np.ndarray, h: float,
-              terms: DynamicsTerms) -> None:
+              terms: SampleTerms) -> None:
         """Advance eq. (18)-(19) over one interval (scheme in the module docstring)."""
-        K1, K2, theta = self._gains['K1'], self._gains['K2'], self._gains['theta']
+        h_K2, solver = self._for_step(h)
         Minv, b = acceleration_terms(v, terms)
-        dv = 0.5 * h * (self._Minv @ (tau - self._b) + Minv @ (tau - b))
+        dv = 0.5 * h * (self._Minv.dot(tau - self._b) + Minv.dot(tau - b))
         c = v - self._z1 - dv - h * self._z2
-        e = solve_signed_power_sum(c, (h * K1, theta * h * h * K2),
-                                   (self._alpha1, self._alpha2), guess=self._e)
-        self._z2 = self._z2 + h * K2 * signed_power(e, self._alpha2)
+        e = solver.solve(c)
+        self._z2 = self._z2 + h_K2 * (e if self._linear else signed_power(e, self._alpha2))
         self._z1 = v - e
-        self._e = e
         self._Minv, self._b = Minv, b
-        self._tau_d_hat = terms.M @ self._z2
+        self._tau_d_hat = terms.M.dot(self._z2)
 
     def state(self) -> Dict[str, np.ndarray]:
         """Return ``{'z1': q_dot_hat [rad/s], 'z2': M^-1 tau_hat_d [rad/s²]}`` of eq. (18)-(19)."""

@@ -34,12 +34,20 @@ negative (a decaying sample-to-sample alternation) when ``(1 - theta) K0 h > 1``
 trapezoid that means K0 > 2 / h; raise theta towards 1 for such stiff gains.
 """
 
-from typing import ClassVar, Dict
+from typing import ClassVar, Dict, NamedTuple
 
 import numpy as np
 
-from ..model import DynamicsTerms
+from ..model import SampleTerms
 from .base import GainSpec, momentum_terms, Observer, positive_gain, theta_spec
+
+
+class _StepCoefficients(NamedTuple):
+    """What the GMO's step derives from the gains and h alone (see ``Observer._for_step``)."""
+
+    h_lag: np.ndarray       # h (1 - theta), weight of r_{k-1} [s]
+    h_theta: np.ndarray     # h theta, weight of r_k [s]
+    denominator: np.ndarray  # 1 + theta K0 h [-]
 
 
 class GMO(Observer):
@@ -67,8 +75,13 @@ class GMO(Observer):
             self._p_hat = self._p_hat + self._r / self._K0_used - self._r / K0
         self._K0_used = K0.copy()
 
+    def _step_coefficients(self, h: float) -> _StepCoefficients:
+        """Return the weights of the scheme (module docstring) for step ``h``."""
+        K0, theta = self._gains['K0'], self._gains['theta']
+        return _StepCoefficients(h * (1.0 - theta), h * theta, 1.0 + theta * K0 * h)
+
     def _reset(self, q: np.ndarray, v: np.ndarray, tau_d0: np.ndarray,
-               terms: DynamicsTerms) -> None:
+               terms: SampleTerms) -> None:
         """Start with ``r = tau_d0`` and ``p_hat = p - tau_d0 / K0`` (eq. (6) holds)."""
         p, phi = momentum_terms(v, terms)
         self._r = tau_d0.copy()
@@ -77,15 +90,14 @@ class GMO(Observer):
         self._tau_d_hat = self._r.copy()
 
     def _step(self, q: np.ndarray, v: np.ndarray, tau: np.ndarray, h: float,
-              terms: DynamicsTerms) -> None:
+              terms: SampleTerms) -> None:
         """Advance eq. (5)-(6) over one interval (scheme in the module docstring)."""
         K0 = self._gains['K0']
-        theta = self._gains['theta']
+        h_lag, h_theta, denominator = self._for_step(h)
         p, phi = momentum_terms(v, terms)
-        predicted = self._p_hat + h * tau + 0.5 * h * (self._phi + phi) \
-            + h * (1.0 - theta) * self._r
-        r = K0 * (p - predicted) / (1.0 + theta * K0 * h)
-        self._p_hat = predicted + h * theta * r
+        predicted = self._p_hat + h * tau + 0.5 * h * (self._phi + phi) + h_lag * self._r
+        r = K0 * (p - predicted) / denominator
+        self._p_hat = predicted + h_theta * r
         self._r = r
         self._phi = phi
         self._tau_d_hat = r.copy()
