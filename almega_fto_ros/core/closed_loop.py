@@ -155,8 +155,8 @@ def run_closed_loop(scenario: Scenario, observers: Sequence[str] = (),
         o.reset(s.q, s.v)
     tau_hat = np.zeros(n)
     for k in range(N):
-        q_des = ctrl.reference(s.t)[0]
         tau_cmd = ctrl.cycle(s.t, s.q, s.v, dt if k else 0.0, tau_hat)
+        q_des = ctrl.q_des
         t_arr[k] = s.t
         for key, val in (('q', s.q), ('v', s.v), ('q_true', s.q_true), ('v_true', s.v_true),
                          ('q_des', q_des), ('tau', s.tau), ('tau_cmd', tau_cmd),

@@ -208,6 +208,7 @@ class CollisionDetector:
         self._latched = np.zeros(self.n, dtype=bool)
         self._last_t: Optional[float] = None
         self._state = CollisionState()
+        self._quiet = True  # no level active or running (enables the fast path of update)
 
     @property
     def state(self) -> CollisionState:
@@ -251,6 +252,11 @@ class CollisionDetector:
             raise MessageError(f'collision detector: non-finite tau_hat {tau.tolist()}')
 
         mag = np.abs(tau)
+        if self._quiet and (mag <= self.contact_threshold).all():
+            # Fast path, exact: no level was active or running and no joint is above either
+            # threshold (contact <= collision), so nothing changes but the time.
+            self._last_t = t
+            return self._state
         c_since, c_active = self._contact.step(t, mag, self.contact_threshold,
                                                self.hysteresis_ratio, self.min_duration)
         k_since, k_active = self._collision.step(t, mag, self.collision_threshold,
@@ -260,6 +266,8 @@ class CollisionDetector:
         self._collision.since, self._collision.active = k_since, k_active
         self._latched |= k_active
         self._last_t = t
+        self._quiet = not (c_active.any() or k_active.any()) and bool(
+            np.isnan(c_since).all() and np.isnan(k_since).all())
 
         prev = self._state
         contact = bool(c_active.any())

@@ -91,6 +91,7 @@ class TrackingController:
         self.compensate = bool(compensate)
         self.set_gains(kp=kp, kd=kd, ki=ki, integral_limit=integral_limit)
         self.integral = np.zeros(model.n)
+        self.q_des = self.reference(0.0)[0]
 
     def set_gains(self, kp=None, kd=None, ki=None, integral_limit=None) -> None:
         """Set (and validate) any of the gains; omitted ones are kept.
@@ -106,6 +107,7 @@ class TrackingController:
                if integral_limit is not None else getattr(self, 'integral_limit',
                                                           self.model.effort_limit.copy()))
         self.kp, self.kd, self.ki, self.integral_limit = kp, kd, ki, lim
+        self._integrating = bool(np.any(ki > 0))
 
     def reset(self) -> None:
         """Clear the integral state."""
@@ -123,16 +125,21 @@ class TrackingController:
             tau_d_hat: The observer's disturbance estimate [N·m]; used when ``compensate``.
 
         Returns:
-            The saturated torque command, shape (n,).
+            The saturated torque command, shape (n,); the reference position used is kept in
+            :attr:`q_des` [rad].
         """
         q_d, v_d, a_d = self.reference(t)
+        self.q_des = q_d
         e = q_d - q
-        if np.any(self.ki > 0):
+        if self._integrating:
             self.integral = np.clip(self.integral + self.ki * e * dt, -self.integral_limit,
                                     self.integral_limit)
-        tau = self.model.gravity(q) + self.kp * e + self.kd * (v_d - v) + self.integral
         if self.feedforward:
-            tau = tau + self.model.mass_matrix(q) @ a_d + self.model.coriolis_matrix(q, v) @ v_d
+            terms = self.model.sample_terms(q, v)
+            tau = terms.G + terms.M @ a_d + terms.C @ v_d
+        else:
+            tau = self.model.gravity(q)
+        tau = tau + self.kp * e + self.kd * (v_d - v) + self.integral
         if self.compensate and tau_d_hat is not None:
             tau = tau - tau_d_hat
         lim = self.model.effort_limit

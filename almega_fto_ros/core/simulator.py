@@ -86,6 +86,8 @@ class JointStops:
     def torque(self, q: np.ndarray, v: np.ndarray, lower: np.ndarray,
                upper: np.ndarray) -> np.ndarray:
         """Return the stop torque [N·m] (zero inside the limits)."""
+        if all(lo <= x <= up for lo, x, up in zip(lower.tolist(), q.tolist(), upper.tolist())):
+            return np.zeros(q.shape)  # inside every limit: the common case (plain floats)
         over = np.maximum(q - upper, 0.0)
         under = np.minimum(q - lower, 0.0)
         outside = (over > 0) | (under < 0)
