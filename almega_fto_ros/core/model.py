@@ -115,24 +115,6 @@ class Friction:
         return self.coulomb * np.tanh(v / self.epsilon) + self.viscous * v
 
 
-class SampleTerms(NamedTuple):
-    """The terms of :class:`DynamicsTerms` at one sample plus, on request, M^-1.
-
-    Attributes:
-        M: Inertia matrix M(q), symmetric, shape (n, n) [kg·m²].
-        C: Coriolis/centripetal matrix C(q, q_dot) (Christoffel form), shape (n, n) [N·m·s].
-        G: Gravity torque G(q), shape (n,) [N·m].
-        tau_f: Friction torque tau_f(q_dot) of eq. (2), shape (n,) [N·m].
-        M_inv: M(q)^-1, symmetric, shape (n, n) [1/(kg·m²)], or None if not requested.
-    """
-
-    M: np.ndarray
-    C: np.ndarray
-    G: np.ndarray
-    tau_f: np.ndarray
-    M_inv: Optional[np.ndarray] = None
-
-
 class DynamicsTerms(NamedTuple):
     """The model terms at one state (q, q_dot), each for the n actuated joints.
 
@@ -141,12 +123,15 @@ class DynamicsTerms(NamedTuple):
         C: Coriolis/centripetal matrix C(q, q_dot) (Christoffel form), shape (n, n) [N·m·s].
         G: Gravity torque G(q), shape (n,) [N·m].
         tau_f: Friction torque tau_f(q_dot) of eq. (2), shape (n,) [N·m].
+        M_inv: M(q)^-1, symmetric, shape (n, n) [1/(kg·m²)], when requested from
+            :meth:`RobotModel.sample_terms`; else None.
     """
 
     M: np.ndarray
     C: np.ndarray
     G: np.ndarray
     tau_f: np.ndarray
+    M_inv: Optional[np.ndarray] = None
 
 
 @dataclass
@@ -319,7 +304,8 @@ class RobotModel:
         return DynamicsTerms(self.mass_matrix(q), self.coriolis_matrix(q, v), self.gravity(q),
                              self.friction.torque(v))
 
-    def sample_terms(self, q: np.ndarray, v: np.ndarray, inverse: bool = False) -> SampleTerms:
+    def sample_terms(self, q: np.ndarray, v: np.ndarray,
+                     inverse: bool = False) -> DynamicsTerms:
         """Return M, C, G, tau_f (and M^-1) at (q, q_dot), one Pinocchio call each.
 
         The same values as :meth:`terms`, for callers that evaluate the model once per sample:
@@ -334,7 +320,7 @@ class RobotModel:
             inverse: Also return M^-1(q).
 
         Returns:
-            The :class:`SampleTerms` (``M_inv`` None unless ``inverse``).
+            The :class:`DynamicsTerms` (``M_inv`` None unless ``inverse``).
         """
         model, data = self.pin_model, self.pin_data
         M = pin.crba(model, data, q)
@@ -342,10 +328,10 @@ class RobotModel:
         if inverse:
             pin.cholesky.decompose(model, data)
             M_inv = pin.cholesky.computeMinv(model, data)
-        return SampleTerms(self._symmetric(M),
-                           pin.computeCoriolisMatrix(model, data, q, v),
-                           pin.computeGeneralizedGravity(model, data, q),
-                           self.friction.torque(v), M_inv)
+        return DynamicsTerms(self._symmetric(M),
+                             pin.computeCoriolisMatrix(model, data, q, v),
+                             pin.computeGeneralizedGravity(model, data, q),
+                             self.friction.torque(v), M_inv)
 
     def momentum(self, q: np.ndarray, v: np.ndarray) -> np.ndarray:
         """Return the generalized momentum p = M(q) q_dot of eq. (4) [N·m·s]."""

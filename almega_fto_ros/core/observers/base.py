@@ -27,12 +27,12 @@ observer declares its parameters in :attr:`Observer.GAINS` with a default and a 
 
 import math
 from abc import ABC, abstractmethod
-from typing import Any, ClassVar, Dict, NamedTuple, Tuple, Union
+from typing import Any, ClassVar, Dict, NamedTuple, Tuple
 
 import numpy as np
 
 from ...errors import ParameterError
-from ..model import as_vector, DynamicsTerms, RobotModel, SampleTerms
+from ..model import as_vector, DynamicsTerms, RobotModel
 
 #: The dtype of a sample vector that needs no conversion.
 _FLOAT = np.dtype(float)
@@ -292,19 +292,16 @@ class Observer(ABC):
 
     @abstractmethod
     def _reset(self, q: np.ndarray, v: np.ndarray, tau_d0: np.ndarray,
-               terms: SampleTerms) -> None:
+               terms: DynamicsTerms) -> None:
         """Set the state from a validated measured state and the model terms there."""
 
     @abstractmethod
     def _step(self, q: np.ndarray, v: np.ndarray, tau: np.ndarray, h: float,
-              terms: SampleTerms) -> None:
+              terms: DynamicsTerms) -> None:
         """Advance the state over one interval of length ``h`` and set ``_tau_d_hat``."""
 
 
-Terms = Union[DynamicsTerms, SampleTerms]
-
-
-def momentum_terms(v: np.ndarray, terms: Terms) -> Tuple[np.ndarray, np.ndarray]:
+def momentum_terms(v: np.ndarray, terms: DynamicsTerms) -> Tuple[np.ndarray, np.ndarray]:
     """Return ``p = M q_dot`` (eq. (4)) and ``phi = C^T q_dot - G - tau_f`` (eq. (23)).
 
     ``phi`` is the state-dependent part of the momentum rate ``p_dot = tau + phi + tau_d``,
@@ -316,11 +313,12 @@ def momentum_terms(v: np.ndarray, terms: Terms) -> Tuple[np.ndarray, np.ndarray]
     return terms.M.dot(v), terms.C.T.dot(v) - terms.G - terms.tau_f
 
 
-def acceleration_terms(v: np.ndarray, terms: Terms) -> Tuple[np.ndarray, np.ndarray]:
+def acceleration_terms(v: np.ndarray, terms: DynamicsTerms) -> Tuple[np.ndarray, np.ndarray]:
     """Return ``M^-1(q)`` and ``b = C q_dot + G + tau_f``, so that ``M^-1 tau_a = M^-1 (tau - b)``.
 
     ``tau_a = tau - C q_dot - G - tau_f`` is the known torque of eq. (21). M^-1 is the one
-    the terms carry (:class:`SampleTerms` with ``inverse``), else ``np.linalg.inv(M)``.
+    the terms carry (``RobotModel.sample_terms(..., inverse=True)``), else
+    ``np.linalg.inv(M)``.
 
     Returns:
         ``(M^-1 [1/(kg·m²)] shape (n, n), b [N·m] shape (n,))``.

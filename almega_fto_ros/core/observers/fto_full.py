@@ -64,7 +64,7 @@ from typing import ClassVar, Dict, NamedTuple
 
 import numpy as np
 
-from ..model import SampleTerms
+from ..model import DynamicsTerms
 from .base import (acceleration_terms, alpha_spec, FTO_THETA_DEFAULT, GainSpec, Observer,
                    positive_gain, theta_spec)
 from .implicit import signed_power, SignedPowerSum
@@ -113,7 +113,7 @@ class FullFTO(Observer):
         return _StepCoefficients(h * K2, h * K3, theta * h, solver)
 
     def _reset(self, q: np.ndarray, v: np.ndarray, tau_d0: np.ndarray,
-               terms: SampleTerms) -> None:
+               terms: DynamicsTerms) -> None:
         """Start with ``z1 = q`` (e = 0), ``z2 = q_dot`` and ``z3 = M^-1 tau_d0``."""
         Minv, b = acceleration_terms(v, terms)
         self._z1 = q.copy()
@@ -123,7 +123,7 @@ class FullFTO(Observer):
         self._tau_d_hat = tau_d0.copy()
 
     def _step(self, q: np.ndarray, v: np.ndarray, tau: np.ndarray, h: float,
-              terms: SampleTerms) -> None:
+              terms: DynamicsTerms) -> None:
         """Advance eq. (13)-(15) over one interval (scheme in the module docstring)."""
         h_K2, h_K3, theta_h, solver = self._for_step(h)
         Minv, b = acceleration_terms(v, terms)

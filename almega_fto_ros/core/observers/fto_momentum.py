@@ -60,7 +60,7 @@ from typing import ClassVar, Dict, NamedTuple
 
 import numpy as np
 
-from ..model import SampleTerms
+from ..model import DynamicsTerms
 from .base import (alpha_spec, FTO_THETA_DEFAULT, GainSpec, momentum_terms, Observer,
                    positive_gain, theta_spec)
 from .implicit import signed_power, SignedPowerSum
@@ -104,7 +104,7 @@ class MomentumFTO(Observer):
                                                         (self.n,)))
 
     def _reset(self, q: np.ndarray, v: np.ndarray, tau_d0: np.ndarray,
-               terms: SampleTerms) -> None:
+               terms: DynamicsTerms) -> None:
         """Start with ``z1 = p`` (e = 0) and ``z2 = tau_d0``."""
         p, phi = momentum_terms(v, terms)
         self._z1 = p
@@ -113,7 +113,7 @@ class MomentumFTO(Observer):
         self._tau_d_hat = self._z2.copy()
 
     def _step(self, q: np.ndarray, v: np.ndarray, tau: np.ndarray, h: float,
-              terms: SampleTerms) -> None:
+              terms: DynamicsTerms) -> None:
         """Advance eq. (24)-(25) over one interval (scheme in the module docstring)."""
         h_K2, solver = self._for_step(h)
         p, phi = momentum_terms(v, terms)

@@ -49,7 +49,7 @@ from typing import ClassVar, Dict, NamedTuple
 
 import numpy as np
 
-from ..model import SampleTerms
+from ..model import DynamicsTerms
 from .base import (acceleration_terms, alpha_spec, FTO_THETA_DEFAULT, GainSpec, Observer,
                    positive_gain, theta_spec)
 from .implicit import signed_power, SignedPowerSum
@@ -93,7 +93,7 @@ class ReducedFTO(Observer):
                                                         (self.n,)))
 
     def _reset(self, q: np.ndarray, v: np.ndarray, tau_d0: np.ndarray,
-               terms: SampleTerms) -> None:
+               terms: DynamicsTerms) -> None:
         """Start with ``z1 = q_dot`` (e = 0) and ``z2 = M^-1 tau_d0``."""
         Minv, b = acceleration_terms(v, terms)
         self._z1 = v.copy()
@@ -102,7 +102,7 @@ class ReducedFTO(Observer):
         self._tau_d_hat = tau_d0.copy()
 
     def _step(self, q: np.ndarray, v: np.ndarray, tau: np.ndarray, h: float,
-              terms: SampleTerms) -> None:
+              terms: DynamicsTerms) -> None:
         """Advance eq. (18)-(19) over one interval (scheme in the module docstring)."""
         h_K2, solver = self._for_step(h)
         Minv, b = acceleration_terms(v, terms)

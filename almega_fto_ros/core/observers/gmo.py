@@ -38,7 +38,7 @@ from typing import ClassVar, Dict, NamedTuple
 
 import numpy as np
 
-from ..model import SampleTerms
+from ..model import DynamicsTerms
 from .base import GainSpec, momentum_terms, Observer, positive_gain, theta_spec
 
 
@@ -81,7 +81,7 @@ class GMO(Observer):
         return _StepCoefficients(h * (1.0 - theta), h * theta, 1.0 + theta * K0 * h)
 
     def _reset(self, q: np.ndarray, v: np.ndarray, tau_d0: np.ndarray,
-               terms: SampleTerms) -> None:
+               terms: DynamicsTerms) -> None:
         """Start with ``r = tau_d0`` and ``p_hat = p - tau_d0 / K0`` (eq. (6) holds)."""
         p, phi = momentum_terms(v, terms)
         self._r = tau_d0.copy()
@@ -90,7 +90,7 @@ class GMO(Observer):
         self._tau_d_hat = self._r.copy()
 
     def _step(self, q: np.ndarray, v: np.ndarray, tau: np.ndarray, h: float,
-              terms: SampleTerms) -> None:
+              terms: DynamicsTerms) -> None:
         """Advance eq. (5)-(6) over one interval (scheme in the module docstring)."""
         K0 = self._gains['K0']
         h_lag, h_theta, denominator = self._for_step(h)
