@@ -4,12 +4,30 @@ Starts ``almega_sim``, ``effort_controller`` and ``fto_observer`` (and with ``--
 ``mcap_recorder``) as child processes with the system params file and a scenario, prefixes each
 child's output with its name, prints a one-line status every second (sim time, state and
 estimate rates, RMS estimation error over the last second, collision), and stops everything
-cleanly on Ctrl-C / SIGTERM, after ``--duration``, or when a child dies (then it exits non-zero
-and names the child; with ``--restart`` it restarts the child instead). In lockstep mode the
+cleanly on Ctrl-C / SIGTERM, after ``--duration``, or when a child dies. In lockstep mode the
 simulator ends the run when the scenario's duration is reached.
+
+Supervision: a child that dies is named with its pid and how it ended (``exited with status N``
+or ``killed by signal SIGKILL``); bringup then stops everything and exits 1. With ``--restart``
+it restarts the child instead (``restarted <name> (pid N)``), at most ``--max-restarts`` times
+per child. A child that exits with status 2 refused its configuration (a bad parameter, an
+unreadable or unsuitable robot description): it is never restarted, and bringup exits 2. What a
+restart means for the others: a restarted simulator starts again from the initial state at
+t = 0 (the observer and the controller see the stamps go back and start a new session, the
+recorder records both sessions in one bag); a restarted observer re-initialises from the first
+state it receives and re-converges (its estimates are missing meanwhile; the controller
+compensates only with estimates younger than ``compensation_timeout``); while the controller
+is down the simulator's command watchdog applies zero torque (or holds).
+
+Exit status: 0 after Ctrl-C / SIGTERM / ``--duration`` / a complete lockstep run; 1 when a child
+died (without ``--restart``, or beyond ``--max-restarts``) or the bag was left unfinished; 2 on a
+configuration error (refused before any child starts, or reported by a child with status 2).
 
 Children are started from argument lists (never through a shell). Discovery is limited to
 this machine (``ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST``) unless the caller set the variable.
+File paths given as parameters are checked before any child starts: a ``urdf_path`` that is
+not a readable file, a ``--record`` path that exists (without ``--overwrite``), is a directory
+or cannot be created are refused with one line naming the parameter (exit status 2).
 
 Recording (``--record PATH``): the recorder starts first, then the controller and the
 observer; the simulator only once the recorder has subscribed to their topics, and its first
@@ -81,6 +99,8 @@ METADATA_KEYS = ('scenario', 'scenario_file', 'system_params_file', 'mode', 'rat
 #: Default real-time rate [Hz]: what three rclpy processes sustain on two cores with margin
 #: (README, "Rates and CPU"); lockstep runs at the params file's rate (1 kHz).
 REALTIME_RATE = 250.0
+#: Default ``--max-restarts``: restarts per child before bringup gives up.
+MAX_RESTARTS = 10
 
 
 def parse_args(argv: Optional[List[str]] = None) -> argparse.Namespace:
@@ -104,6 +124,9 @@ def parse_args(argv: Optional[List[str]] = None) -> argparse.Namespace:
     ap.add_argument('--set', action='append', default=[], metavar='NODE.PARAM=VALUE',
                     help='override a node parameter, e.g. fto_observer.alpha=0.8')
     ap.add_argument('--restart', action='store_true', help='restart a child that dies')
+    ap.add_argument('--max-restarts', type=int, default=MAX_RESTARTS, metavar='N',
+                    help='with --restart, give up (exit 1) when one child died more than N '
+                         f'times (default {MAX_RESTARTS})')
     ap.add_argument('--no-status', action='store_true',
                     help='no status line (saves the monitor subscriptions)')
     return ap.parse_args(argv)
@@ -132,6 +155,11 @@ class Child:
             print(f'[{self.name}] {line.rstrip()}', flush=True)
             if self.on_line is not None:
                 self.on_line(line)
+
+    @property
+    def pid(self) -> int:
+        """Return the pid of the current process."""
+        return self.proc.pid
 
     def poll(self) -> Optional[int]:
         """Return the exit code, or None while running."""
@@ -237,8 +265,10 @@ class Monitor:
         return msg.header.stamp.sec * 1_000_000_000 + msg.header.stamp.nanosec
 
     def on_truth(self, msg) -> None:
-        """Keep the true disturbance by stamp."""
+        """Keep the true disturbance by stamp (forgotten when the simulator restarts)."""
         ns = self._ns(msg)
+        if ns < self.sim_time * 1e9 - 0.5e9:  # stamps went back: a new session
+            self.truth.clear()
         self.truth[ns] = list(msg.effort)
         self.states += 1
         self.sim_time = ns / 1e9
@@ -273,6 +303,19 @@ class Monitor:
         self.executor.shutdown(timeout_sec=1.0)
         self.node.destroy_node()
         self.rclpy.try_shutdown()
+
+
+class NoAliasDumper(yaml.SafeDumper):
+    """A safe YAML dumper that writes a value given to several nodes out each time.
+
+    ``yaml.safe_dump`` writes a list object used twice (``--set /**.joint_names=[...]`` gives
+    every node the same list) as an anchor and an alias, which rcl's params-file parser refuses
+    ("Will not support aliasing"): every child would fail to start.
+    """
+
+    def ignore_aliases(self, data) -> bool:
+        """Never use anchors and aliases."""
+        return True
 
 
 def _schema_default(node: str, name: str):
@@ -348,10 +391,20 @@ def recorder_params(args: argparse.Namespace, merged: Dict[str, dict], scenario:
         ParameterError: The output exists and ``--overwrite`` was not given.
     """
     path = Path(args.record)
+    if path.is_dir():
+        raise ParameterError('--record', str(path), 'a file path, not a directory')
     if path.exists() and not args.overwrite:
         raise ParameterError('--record', str(path), 'a path that does not exist yet '
                              '(or --overwrite)')
-    path.parent.mkdir(parents=True, exist_ok=True)
+    blocking = next((p for p in path.parents if p.exists()), None)
+    if blocking is not None and not blocking.is_dir():
+        raise ParameterError('--record', str(path), f'a file in a directory ({blocking} is '
+                             'not a directory)')
+    try:
+        path.parent.mkdir(parents=True, exist_ok=True)
+    except OSError as exc:
+        raise ParameterError('--record', str(path), 'a file in a directory that exists or can '
+                             f'be created ({exc.strerror}: {exc.filename})') from None
     nodes = {node: merged[node] for node in NODES}
     sim = merged[P.SIM]['ros__parameters']
     observer = merged[P.OBSERVER]['ros__parameters'].get(
@@ -364,12 +417,43 @@ def recorder_params(args: argparse.Namespace, merged: Dict[str, dict], scenario:
         'rate_hz': repr(float(sim.get('rate_hz', _schema_default(P.SIM, 'rate_hz')))),
         'duration': repr(float(args.duration)),
         'observer': str(observer),
-        'params_yaml': yaml.safe_dump(nodes, sort_keys=True),
+        'params_yaml': yaml.dump(nodes, Dumper=NoAliasDumper, sort_keys=True),
         'created_by': f'bringup (almega_fto_ros {__version__})',
     }
     return {'output': str(path), 'overwrite': bool(args.overwrite),
             'discovery_period': RECORD_DISCOVERY_PERIOD,
             'metadata': [f'{key}={value}' for key, value in metadata.items()]}
+
+
+def check_paths(merged: Dict[str, dict]) -> None:
+    """Refuse a ``urdf_path`` that is not a readable file, before any child starts.
+
+    Args:
+        merged: ``{node: {'ros__parameters': values}}`` of the nodes.
+
+    Raises:
+        ParameterError: Naming the node's parameter and the path.
+    """
+    for node, section in merged.items():
+        path = section['ros__parameters'].get('urdf_path')
+        if not path or section['ros__parameters'].get('robot_description'):
+            continue  # robot_description wins over urdf_path (core.scenario.build_model)
+        if not isinstance(path, str):
+            raise ParameterError(f'{node}.urdf_path', path, 'a file path (string)')
+        if not os.path.isfile(path) or not os.access(path, os.R_OK):
+            why = 'no such file' if not os.path.exists(path) else 'not a readable file'
+            raise ParameterError(f'{node}.urdf_path', path, f'a readable URDF file ({why})')
+
+
+def describe_exit(code: int) -> str:
+    """Return how a child ended: ``exited with status N`` or ``killed by signal NAME (N)``."""
+    if code < 0:
+        try:
+            name = signal.Signals(-code).name
+        except ValueError:
+            name = f'signal {-code}'
+        return f'killed by signal {name} ({-code})'
+    return f'exited with status {code}'
 
 
 def child_commands(args: argparse.Namespace, workdir: str) -> Dict[str, List[str]]:
@@ -396,6 +480,7 @@ def child_commands(args: argparse.Namespace, workdir: str) -> Dict[str, List[str
     for node in NODES:
         values = P.node_params([system, scenario], node, per_node[node])
         merged[node] = {'ros__parameters': values}
+    check_paths(merged)
     if args.record:
         # The recorder's own section (output, discovery, the self-describing metadata) goes
         # into the same file: a YAML string array carries multi-line values intact, a `-p`
@@ -405,7 +490,7 @@ def child_commands(args: argparse.Namespace, workdir: str) -> Dict[str, List[str
                                                                   system)}
     params_file = os.path.join(workdir, 'params.yaml')
     with open(params_file, 'w') as f:
-        yaml.safe_dump(merged, f)
+        yaml.dump(merged, f, Dumper=NoAliasDumper)
     cmds = {node: [sys.executable, '-m', module, '--ros-args', '--params-file', params_file]
             for node, module in NODES.items()}
     if args.record:
@@ -421,6 +506,8 @@ def run(args: argparse.Namespace) -> int:
     if args.domain_id is not None:
         if not 0 <= args.domain_id <= 232:
             raise ParameterError('--domain-id', args.domain_id, '0..232')
+    if args.max_restarts < 0:
+        raise ParameterError('--max-restarts', args.max_restarts, 'an integer >= 0')
         env['ROS_DOMAIN_ID'] = str(args.domain_id)
     env['PYTHONUNBUFFERED'] = '1'
     os.environ.update({k: env[k] for k in ('ROS_AUTOMATIC_DISCOVERY_RANGE', 'ROS_DOMAIN_ID')
@@ -508,6 +595,8 @@ def supervise(args: argparse.Namespace, cmds: Dict[str, List[str]], env: Dict[st
     try:
         while not stopping.is_set():
             time.sleep(0.05)
+            if stopping.is_set():  # a Ctrl-C reaches the children too: not a death
+                break
             now = time.monotonic()
             if args.mode == 'realtime' and args.duration and now - t0 >= args.duration:
                 break
@@ -517,14 +606,22 @@ def supervise(args: argparse.Namespace, cmds: Dict[str, List[str]], env: Dict[st
                 if child.name == P.SIM and rc == 0 and args.mode == 'lockstep':
                     print('[bringup] lockstep run complete', flush=True)
                     break
-                if args.restart:
+                what = f'{child.name} (pid {child.pid}) {describe_exit(rc)}'
+                if rc == 2:
+                    print(f'[bringup] {what}: it refused its configuration (see its message '
+                          'above); stopping everything', flush=True)
+                    code = 2
+                    break
+                if args.restart and child.restarts < args.max_restarts:
                     child.restarts += 1
-                    print(f'[bringup] {child.name} exited with {rc}; restarting '
-                          f'(restart {child.restarts})', flush=True)
                     child.start()
+                    print(f'[bringup] {what}; restarted {child.name} (pid {child.pid}) '
+                          f'(restart {child.restarts} of at most {args.max_restarts})',
+                          flush=True)
                     continue
-                print(f'[bringup] {child.name} exited with {rc}; stopping everything',
-                      flush=True)
+                if args.restart:
+                    what += f' after {child.restarts} restarts (--max-restarts)'
+                print(f'[bringup] {what}; stopping everything', flush=True)
                 code = 1
                 break
             if monitor is not None and now - last >= 1.0:
@@ -539,7 +636,11 @@ def supervise(args: argparse.Namespace, cmds: Dict[str, List[str]], env: Dict[st
 
 def stop_all(children: Dict[str, Child]) -> None:
     """SIGINT the simulator first (so the others do not see it starve), then the controller
-    and observer, the recorder last (so it records to the end); SIGKILL stragglers."""
+    and observer, the recorder last (so it records to the end); SIGKILL stragglers.
+
+    Prints one line with how each child ended and how long the stop took.
+    """
+    t0 = time.monotonic()
     order = [[children[n] for n in (P.SIM,) if n in children],
              [children[n] for n in (P.CONTROLLER, P.OBSERVER) if n in children],
              [children[n] for n in (RECORDER[0],) if n in children]]
@@ -555,6 +656,10 @@ def stop_all(children: Dict[str, Child]) -> None:
                       flush=True)
                 child.proc.kill()
                 child.proc.wait()
+    if children:
+        ended = ', '.join(f'{c.name} {c.proc.returncode}' for c in children.values())
+        print(f'[bringup] stopped every child in {time.monotonic() - t0:.2f} s '
+              f'(exit codes: {ended})', flush=True)
 
 
 def main(argv: Optional[List[str]] = None) -> int:

@@ -1,7 +1,10 @@
-"""Shared node plumbing: parameters from the core schema, QoS, diagnostics, rejects, main()."""
+"""Shared node plumbing: parameters from the core schema, QoS, diagnostics, rejects, deadline
+accounting, main()."""
 
 import math
+import signal
 import sys
+import time
 from collections import Counter
 from typing import Callable, Dict, List, Optional
 
@@ -130,6 +133,66 @@ def diagnostics_message(node: Node, level: int, message: str,
     return arr
 
 
+class TickMonitor:
+    """Deadline accounting of a periodic wall-clock loop (the real-time simulator's timer).
+
+    Tick k's nominal start is the previous tick's nominal start plus one period. A tick that
+    starts more than one period after its nominal start is an *overrun*: at least one period
+    passed without a step (rcl's timer skips the periods it missed, so the simulation time
+    stays exact and the wall-clock rate drops). After an overrun the nominal time is re-anchored
+    on the late start, so one stall counts once, not for every later tick.
+
+    Args:
+        period: The loop period [s].
+        clock: Monotonic clock [s] (injectable for tests).
+    """
+
+    period: float
+    ticks: int
+    overruns: int
+    missed_periods: int
+    max_lateness: float
+
+    def __init__(self, period: float, clock: Callable[[], float] = time.monotonic) -> None:
+        self.period = float(period)
+        self._clock = clock
+        self._nominal: Optional[float] = None
+        self.first: Optional[float] = None
+        self.ticks = 0
+        self.overruns = 0
+        self.missed_periods = 0
+        self.max_lateness = 0.0
+
+    def tick(self) -> bool:
+        """Record the start of one tick; return whether it was an overrun."""
+        now = self._clock()
+        self.ticks += 1
+        if self._nominal is None:
+            self._nominal = self.first = now
+            return False
+        self._nominal += self.period
+        late = now - self._nominal
+        self.max_lateness = max(self.max_lateness, late)
+        if late > self.period:
+            self.overruns += 1
+            self.missed_periods += int(late // self.period)
+            self._nominal = now
+            return True
+        return False
+
+    @property
+    def overrun_rate(self) -> float:
+        """Return the fraction of ticks (after the first) that were overruns."""
+        return self.overruns / (self.ticks - 1) if self.ticks > 1 else 0.0
+
+    def wall_rate(self) -> float:
+        """Return the ticks per second of wall-clock time since the first tick [Hz]."""
+        if self.first is None or self.ticks < 2:
+            return 0.0
+        elapsed = self._clock() - self.first
+        return (self.ticks - 1) / elapsed if elapsed > 0 else 0.0
+
+
 OK, WARN, ERROR, STALE = (DiagnosticStatus.OK[0], DiagnosticStatus.WARN[0],
                           DiagnosticStatus.ERROR[0], DiagnosticStatus.STALE[0])
 
@@ -143,20 +206,52 @@ def reject_runtime_change(params, read_only: set) -> Optional[SetParametersResul
     return None
 
 
-def run_node(factory: Callable[[], Node], args=None) -> int:
-    """Jazzy-style main: init, build the node, spin until Ctrl-C/SIGTERM, clean up.
+class _StopRequest:
+    """SIGINT/SIGTERM handler that only records the signal; the spin loop checks it.
 
-    A configuration error (bad parameter, unloadable URDF) is printed with the node's name and
-    gives exit status 2.
+    rclpy's own handler raises KeyboardInterrupt wherever the main thread is, so a callback
+    could be cut half-way (a state published but not counted, its ground truth never sent).
+    With this flag the executor finishes the callback it is in and the loop ends between
+    callbacks, so the final counters are exact.
     """
-    rclpy.init(args=args)
+
+    signum: int = 0
+
+    def __call__(self, signum: int, frame) -> None:
+        self.signum = signum
+
+
+#: Longest wait of one executor pass: the stop latency after SIGINT/SIGTERM [s].
+SPIN_PERIOD = 0.1
+
+
+def run_node(factory: Callable[[], Node], args=None) -> int:
+    """Jazzy-style main: init, build the node, spin until SIGINT/SIGTERM, clean up.
+
+    The signals end the spin between callbacks (see :class:`_StopRequest`); the node's
+    ``close()`` (if any) then runs while the context is still valid (its last log line reaches
+    ``/rosout``), then the node is destroyed. A configuration error (bad parameter, unloadable
+    URDF, a params file rcl cannot parse) is printed in one line and gives exit status 2.
+    """
+    from rclpy.impl.implementation_singleton import rclpy_implementation
+    from rclpy.signals import SignalHandlerOptions
+    try:
+        rclpy.init(args=args, signal_handler_options=SignalHandlerOptions.NO)
+    except rclpy_implementation.RCLError as exc:  # e.g. a params file rcl cannot parse
+        print(f'[ERROR] cannot initialise ROS (bad --ros-args?): {exc}', file=sys.stderr,
+              flush=True)
+        return 2
+    stop = _StopRequest()
+    signal.signal(signal.SIGINT, stop)
+    signal.signal(signal.SIGTERM, stop)
     node = None
     code = 0
     try:
         node = factory()
         executor = SingleThreadedExecutor()
         executor.add_node(node)
-        executor.spin()
+        while not stop.signum and rclpy.ok():
+            executor.spin_once(timeout_sec=SPIN_PERIOD)
     except (KeyboardInterrupt, ExternalShutdownException):
         pass
     except AlmegaFtoError as exc:

@@ -9,6 +9,11 @@ The compensation input is the stamped JointState rather than the unstamped Float
 ``/fto_observer/external_torque``: the stamp lets the controller pair each state with the
 estimate computed from it (lockstep: it waits for exactly that estimate; real time: it uses the
 newest estimate not older than ``compensation_timeout``).
+
+A state whose stamp is earlier than the previous one starts a new session (a restarted
+simulator begins again at t = 0): the controller clears its integral state and every held
+estimate (an estimate of the old session must never compensate a state of the new one), logs
+it and counts it in diagnostics (``restarts_detected``).
 """
 
 from typing import Optional
@@ -64,6 +69,7 @@ class EffortController(Node):
         self.last_ns: Optional[int] = None
         self.commands = 0
         self.states = 0
+        self.restarts_detected = 0
         self.add_on_set_parameters_callback(self.on_set_parameters)
         self.create_timer(1.0, self.publish_diagnostics)
 
@@ -76,6 +82,8 @@ class EffortController(Node):
             self.rejects('joint_states', str(exc))
             return
         self.states += 1
+        if self.last_ns is not None and ns < self.last_ns:
+            self.new_session(ns)
         if self.ctrl.compensate and self.lockstep:
             self.pending = (ns, q, v)
             self.try_pending()
@@ -86,6 +94,25 @@ class EffortController(Node):
             if 0 <= ns - est_ns <= self.p['compensation_timeout'] * NS:
                 tau_hat = est
         self.command(ns, q, v, tau_hat)
+
+    def new_session(self, ns: int) -> None:
+        """Forget the old stream: integral state, held estimates, the previous stamp.
+
+        Args:
+            ns: Stamp of the first state of the new session [ns].
+        """
+        self.restarts_detected += 1
+        self.get_logger().warn(
+            f'state stamp went back from {self.last_ns / NS:g} s to {ns / NS:g} s '
+            '(simulator restarted?): controller state and held estimates cleared')
+        self.ctrl.reset()
+        # Estimates stamped after the new state belong to the old session; one of the new
+        # session (the observer may answer the new state before this callback) is kept.
+        self.estimates = {k: v for k, v in self.estimates.items() if k <= ns}
+        if self.last_estimate is not None and self.last_estimate[0] > ns:
+            self.last_estimate = None
+        self.pending = None
+        self.last_ns = None
 
     def on_estimate(self, msg: JointState) -> None:
         """Keep the newest estimate (and, in lockstep, match it to the pending state)."""
@@ -150,6 +177,7 @@ class EffortController(Node):
         self.pub_diag.publish(diagnostics_message(self, level, 'running', {
             'states_received': self.states, 'commands_published': self.commands,
             'rejected_inputs': self.rejects.total,
+            'restarts_detected': self.restarts_detected,
             'compensation': self.ctrl.compensate,
             'kp': np.array2string(self.ctrl.kp, precision=4),
         }))

@@ -11,13 +11,24 @@ publishes, each stamped with the ``/joint_states`` stamp it was computed from:
 
 Service ``~/reset`` (std_srvs/Trigger) re-initialises the observer from the next state and
 unlatches the detector. ``/diagnostics`` at 1 Hz: input rate, rejected inputs, last update
-age, collision state and isolated joints.
+age, collision state and isolated joints, and the stream accounting below. The level is STALE
+when no valid state arrived for ``input_timeout`` (the node publishes estimates only when a
+state arrives, so none is published until fresh data comes).
 
 Torque source (``torque_source``): ``effort`` uses JointState.effort (the torque applied over
 the interval that ended at the stamp); ``command`` uses the last command received (zero-order
 hold; saturation unknown). A stamp that goes backwards (simulator restarted) resets the
 observer; a gap of more than ``max_gap`` periods resets it too, a shorter gap is bridged with
 the held torque over the whole gap.
+
+Stream accounting (diagnostics): ``updates`` (valid states used), ``gaps`` (stamp steps of
+more than one period, bridged or not), ``states_missed`` (the periods missing in those gaps:
+states lost in the DDS queues when the input outruns the node, or never sent),
+``gap_resets`` (gaps longer than ``max_gap``), ``restarts_detected`` (stamps that went
+backwards) and ``resets`` (all re-initialisations, the reset service included). For a stream
+of consecutive stamps, ``updates + states_missed`` equals the number of periods from the first
+to the last state received (+1): what the middleware dropped is counted, never queued without
+bound (the subscription's keep-last depth bounds the queue).
 """
 
 import time
@@ -98,6 +109,10 @@ class FtoObserver(Node):
         self.updates = 0
         self.updates_at_diag = 0
         self.resets = 0
+        self.gaps = 0
+        self.states_missed = 0
+        self.gap_resets = 0
+        self.restarts_detected = 0
         self.state = self.detector.state
         self.create_timer(1.0, self.publish_diagnostics)
         self.get_logger().info(f"observer {self.p['observer']} on joints {self.names}")
@@ -131,12 +146,22 @@ class FtoObserver(Node):
             # A new stream (restarted simulator): a new observer and detection session.
             latched = ' (collision latch cleared)' if self.state.collision else ''
             self.detector.reset()
+            self.restarts_detected += 1
             self.reinit(f'stamp went backwards by {(self.last_ns - ns) / NS:g} s '
                         f'(simulator restarted?){latched}')
-        if self.last_ns is not None and ns - self.last_ns > self.p['max_gap'] * self.period_ns:
-            self.reinit(f'gap of {(ns - self.last_ns) / NS:g} s in the state stream')
+        if self.last_ns is not None and ns - self.last_ns > self.period_ns * 3 // 2:
+            missed = max(int(round((ns - self.last_ns) / self.period_ns)) - 1, 1)
+            self.gaps += 1
+            self.states_missed += missed
+            if ns - self.last_ns > self.p['max_gap'] * self.period_ns:
+                self.gap_resets += 1
+                self.reinit(f'gap of {(ns - self.last_ns) / NS:g} s ({missed} states missing) '
+                            f'in the state stream, more than max_gap = {self.p["max_gap"]} '
+                            'periods')
         if self.last_ns is None:
             self.observer.reset(q, v)
+            self.get_logger().info(f'observer initialised from the state at t = {ns / NS:g} s',
+                                   throttle_duration_sec=1.0)
         else:
             tau = effort if self.use_effort else self.command
             if tau is None:
@@ -222,6 +247,8 @@ class FtoObserver(Node):
         self.pub_diag.publish(diagnostics_message(self, level, message, {
             'observer': self.p['observer'], 'input_rate_hz': rate, 'updates': self.updates,
             'rejected_inputs': self.rejects.total, 'resets': self.resets,
+            'gaps': self.gaps, 'states_missed': self.states_missed,
+            'gap_resets': self.gap_resets, 'restarts_detected': self.restarts_detected,
             'last_update_age_s': 'never' if age is None else f'{age:.3f}',
             'collision': self.state.collision, 'contact': self.state.contact,
             'collision_joints': self.state.collision_joints,

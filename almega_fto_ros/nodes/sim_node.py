@@ -8,11 +8,29 @@ interval that ended at ``header.stamp``), the ground truth ``/almega_sim/true_di
 Modes (parameter ``mode``):
 
 - ``realtime``: a wall-clock timer steps the simulator at ``rate_hz`` with the latest command
-  held (zero-order hold). A watchdog applies zero torque (or holds the last command) when no
-  command arrived for ``watchdog_timeout`` seconds.
+  held (zero-order hold); the first step waits for the first command (the arm is held at its
+  initial state until its controller answers). A watchdog applies zero torque (or holds the
+  last command) when no command arrived for ``watchdog_timeout`` seconds of wall-clock time
+  *and* for as many periods of steps: a stall of the simulator itself (its commands are still
+  queued, unread, when its late tick runs) is not taken for a dead controller.
 - ``lockstep``: the simulator publishes state k, then advances only after the command
   answering it arrived (and, with ``lockstep_wait_observer``, after the observer's estimate for
   state k), so a run is deterministic whatever the load and equals ``simulate``.
+
+Diagnostics (``/diagnostics``, 1 Hz) count what a supervisor needs: ``states_published``,
+``commands_received``, ``command_publishers`` (WARN when more than one node commands the
+arm), ``rejected_commands``, ``watchdog_trips`` (WARN while the watchdog is active, and once
+after a trip shorter than the report period), ``saturated_steps`` (steps in which a command
+beyond the URDF effort limit was clipped), ``start_republished`` and, in real time, the
+deadline figures of :class:`~almega_fto_ros.nodes.common.TickMonitor`
+(``overruns``: ticks that started more than one period late, ``missed_periods``,
+``max_lateness_ms``, ``wall_rate_hz``). At shutdown the node logs the same counters once
+(``final counts: states_published=N ...``), so that a supervisor can compare them with what
+was received or recorded.
+
+A (re)started simulator always starts from the initial state (``initial_position``,
+``initial_velocity``) at t = 0: after a restart the stamps go backwards and consumers start a
+new session (the observer and the controller reset).
 """
 
 import time
@@ -28,9 +46,13 @@ from diagnostic_msgs.msg import DiagnosticArray
 from ..core import params as P
 from ..core.scenario import build_model, build_simulator, initial_state
 from ..errors import MessageError
-from .common import OK, STATE_QOS, WARN, Rejects, declare_schema, diagnostics_message, qos, \
-    run_node
+from .common import OK, STATE_QOS, WARN, Rejects, TickMonitor, declare_schema, \
+    diagnostics_message, qos, run_node
 from .conversions import check_command, ns_to_stamp, seconds_to_ns, stamp_to_ns
+
+#: Real time: while no command answered the first state, the initial state is published again
+#: this often [s] (the arm is held until the first command).
+START_REPUBLISH = 0.5
 
 EXTRA = [
     P.ParamSpec('mode', 'realtime', 'realtime (wall-clock timer) or lockstep (sim time)', True,
@@ -85,6 +107,13 @@ class AlmegaSim(Node):
         self.publishers_seen = 0
         self.watchdog_trips = 0
         self.watchdog_active = False
+        self.watchdog_since = 0.0
+        self.watchdog_reported = True  # every trip is reported by one WARN status at least
+        self.steps_since_command = 0
+        self.held_since = 0.0
+        self.start_republished = 0
+        self.watchdog_steps = max(1, int(np.ceil(self.p['watchdog_timeout']
+                                                 * self.p['rate_hz'] - 1e-9)))
         self.saturated_steps = 0
         self.published = 0
         self.started = False
@@ -95,6 +124,7 @@ class AlmegaSim(Node):
         self.state_msg = JointState(name=self.names)
         self.truth_msg = JointState(name=self.names)
         period = 1.0 / self.p['rate_hz']
+        self.ticks = TickMonitor(period)
         if self.lockstep:
             self.start_timer = self.create_timer(0.05, self.try_start)
         else:
@@ -114,7 +144,12 @@ class AlmegaSim(Node):
             self.rejects('command', str(exc))
             return
         self.commands_received += 1
+        if self.command_time is None and self.started and not self.lockstep:
+            self.get_logger().info('first command, '
+                                   f'{time.monotonic() - self.held_since:.3f} s after the first '
+                                   'state: stepping')
         self.command_time = time.monotonic()
+        self.steps_since_command = 0
         self.command_pending = True
         if self.lockstep:
             self.try_advance()
@@ -176,7 +211,15 @@ class AlmegaSim(Node):
         self.started = True
         self.start_timer.cancel()
         self.command_pending = False
+        self.log_start()
         self.publish_sample()
+
+    def log_start(self) -> None:
+        """Log the start of the data flow (first state) with the matched peers."""
+        self.get_logger().info(
+            f'first state published: {self.pub_state.get_subscription_count()} /joint_states '
+            f'subscriber(s), {self.sub_command.get_publisher_count()} command publisher(s); '
+            f'initial state at t = {self.sample.t:g} s')
 
     def try_advance(self) -> None:
         """Lockstep: step once the command (and estimate) for the current state arrived."""
@@ -202,28 +245,77 @@ class AlmegaSim(Node):
         raise SystemExit(0)
 
     def on_tick(self) -> None:
-        """Real time: one step with the latest command (watchdog applied), then publish."""
+        """Real time: one step with the latest command (watchdog applied), then publish.
+
+        Until the first command answers the first state, the arm is held at its initial state
+        (no step: like a robot whose brakes open when its controller is active), so that a
+        late first command (a restarted simulator, a busy machine) never lets it fall under
+        zero torque first. The initial state is published again every
+        :data:`START_REPUBLISH` seconds meanwhile, in case the first one was lost.
+        """
         if not self.started:
             if self.peers_ready():
                 self.started = True
+                self.ticks.tick()
+                self.log_start()
+                self.publish_sample()
+                self.held_since = time.monotonic()
+            return
+        self.ticks.tick()
+        if self.command_time is None:
+            waited = time.monotonic() - self.held_since
+            if waited >= START_REPUBLISH * (self.start_republished + 1):
+                self.start_republished += 1
+                self.get_logger().warn(f'no command {waited:.2f} s after the first state: '
+                                       'publishing the initial state again')
                 self.publish_sample()
             return
         timeout = self.p['watchdog_timeout']
         tau = self.command
-        stale = (self.command_time is None
-                 or (timeout > 0 and time.monotonic() - self.command_time > timeout))
+        self.steps_since_command += 1
+        stale = (timeout > 0 and time.monotonic() - self.command_time > timeout
+                 and self.steps_since_command > self.watchdog_steps)
         if stale:
-            if self.command_time is not None and not self.watchdog_active:
+            if not self.watchdog_active:
+                self.watchdog_active = True
                 self.watchdog_trips += 1
+                self.watchdog_reported = False
+                self.watchdog_since = time.monotonic()
                 self.get_logger().warn('command watchdog: no command for '
                                        f'{timeout:g} s, applying {self.p["watchdog_action"]}')
-            self.watchdog_active = self.command_time is not None
-            if self.p['watchdog_action'] == 'zero' or self.command_time is None:
+            if self.p['watchdog_action'] == 'zero':
                 tau = np.zeros(self.n)
-        else:
+        elif self.watchdog_active:
             self.watchdog_active = False
+            self.get_logger().info('command watchdog cleared: commands again after '
+                                   f'{time.monotonic() - self.watchdog_since:.3f} s')
         self.step(tau)
         self.publish_sample()
+
+    def counters(self) -> dict:
+        """Return the run's counters (diagnostics values and the final log line)."""
+        values = {
+            'steps': self.sim.k, 'states_published': self.published,
+            'commands_received': self.commands_received,
+            'rejected_commands': self.rejects.total,
+            'watchdog_trips': self.watchdog_trips, 'saturated_steps': self.saturated_steps,
+        }
+        if not self.lockstep:
+            values['start_republished'] = self.start_republished
+            ticks = self.ticks
+            values.update({
+                'ticks': ticks.ticks, 'overruns': ticks.overruns,
+                'overrun_rate': f'{ticks.overrun_rate:.4f}',
+                'missed_periods': ticks.missed_periods,
+                'max_lateness_ms': f'{ticks.max_lateness * 1e3:.2f}',
+                'wall_rate_hz': f'{ticks.wall_rate():.1f}',
+            })
+        return values
+
+    def close(self) -> None:
+        """Log the final counters once (called by ``run_node`` at shutdown)."""
+        text = ' '.join(f'{k}={v}' for k, v in self.counters().items())
+        self.get_logger().info(f'final counts: {text}')
 
     def publish_diagnostics(self) -> None:
         """Publish the ~1 Hz status."""
@@ -232,17 +324,18 @@ class AlmegaSim(Node):
         message = 'running'
         if self.watchdog_active:
             level, message = WARN, 'command watchdog active'
+        elif not self.watchdog_reported:  # a trip shorter than one report period
+            level, message = WARN, 'command watchdog tripped since the last report'
         elif pubs > 1:
             level, message = WARN, f'{pubs} publishers on /effort_controller/commands'
         elif self.finished:
             message = 'run complete'
         self.pub_diag.publish(diagnostics_message(self, level, message, {
             'mode': self.p['mode'], 'sim_time': f'{self.sample.t:.3f}',
-            'steps': self.sim.k, 'states_published': self.published,
-            'commands_received': self.commands_received,
-            'command_publishers': pubs, 'rejected_commands': self.rejects.total,
-            'watchdog_trips': self.watchdog_trips, 'saturated_steps': self.saturated_steps,
+            'command_publishers': pubs, 'watchdog_active': self.watchdog_active,
+            **self.counters(),
         }))
+        self.watchdog_reported = True
 
 
 def main(args=None) -> int:
