@@ -42,8 +42,10 @@ effort_controller:
       amplitude: 1.0
       omega: 1.0
       offset: 0.0
-    kp: [40000.0, 40000.0, 20000.0]
-    kd: [2000.0, 2000.0, 1000.0]
+    # Stable at both 1 kHz (offline, lockstep) and the 250 Hz real-time default: axis 3's
+    # small inertia limits kd h / M (kd 1000 oscillated at 250 Hz).
+    kp: [40000.0, 40000.0, 10000.0]
+    kd: [2000.0, 2000.0, 400.0]
     ki: 0.0
     feedforward: true
     compensate_disturbance: false

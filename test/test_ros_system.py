@@ -36,20 +36,30 @@ def stamp_ns(msg) -> int:
 
 @pytest.fixture(scope='module')
 def lockstep_run(tmp_path_factory):
-    """One lockstep run of the paper scenario (1.5 s at 1 kHz) seen by a test subscriber."""
-    tmp = tmp_path_factory.mktemp('lockstep')
-    domain = unique_domain()
-    col = Collector(domain, TOPICS)
-    proc = start(['-m', 'almega_fto_ros.cli.bringup', '--mode', 'lockstep', '--duration', '1.5',
-                  '--no-status', '--set', 'almega_sim.wait_subscribers=3',
-                  '--set', 'almega_sim.start_settle=2.0'],
-                 ros_env(domain), tmp / 'bringup.log')
-    try:
-        proc.wait(120)
-        col.wait_for('/fto_observer/external_joint_torques', 1501, 5.0)
-    finally:
-        code = stop(proc)
-        col.close()
+    """One lockstep run of the paper scenario (1.5 s at 1 kHz) seen by a test subscriber.
+
+    The simulator waits for its peers, not for this test's subscriber, whose discovery can
+    stall for seconds on two busy cores; a run that the subscriber joined late (first
+    estimate not at t = 0) is repeated once on a fresh domain: the run is deterministic, so
+    this concerns only the test's view of it.
+    """
+    for attempt in range(2):
+        tmp = tmp_path_factory.mktemp('lockstep')
+        domain = unique_domain()
+        col = Collector(domain, TOPICS)
+        proc = start(['-m', 'almega_fto_ros.cli.bringup', '--mode', 'lockstep', '--duration',
+                      '1.5', '--no-status', '--set', 'almega_sim.wait_subscribers=3',
+                      '--set', 'almega_sim.start_settle=3.0'],
+                     ros_env(domain), tmp / 'bringup.log')
+        try:
+            proc.wait(120)
+            col.wait_for('/fto_observer/external_joint_torques', 1501, 5.0)
+        finally:
+            code = stop(proc)
+            col.close()
+        est = col.msgs['/fto_observer/external_joint_torques']
+        if est and stamp_ns(est[0]) == 0 and len(col.msgs['/joint_states']) == 1501:
+            break
     return code, col.msgs, (tmp / 'bringup.log').read_text()
 
 
