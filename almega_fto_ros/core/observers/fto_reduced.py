@@ -45,24 +45,18 @@ tau_d leaves a residual of about 0.18 N·m at alpha = 1, which is the continuous
 ``M^-1 tau_d`` to within 1e-3 N·m, and 0.0075 N·m at alpha = 0.7.
 """
 
-from typing import ClassVar, Dict, NamedTuple
+from typing import ClassVar, Dict
 
 import numpy as np
 
 from ..model import DynamicsTerms
-from .base import (acceleration_terms, alpha_spec, FTO_THETA_DEFAULT, GainSpec, Observer,
+from .base import (acceleration_terms, alpha_spec, FTO_THETA_DEFAULT, GainSpec,
                    positive_gain, theta_spec)
-from .implicit import signed_power, SignedPowerSum
+from .implicit import signed_power
+from .second_order import SecondOrderFTO
 
 
-class _StepCoefficients(NamedTuple):
-    """What the step derives from the gains and h alone (see ``Observer._for_step``)."""
-
-    h_K2: np.ndarray            # h K2, the gain of ⌊e_k⌋^{alpha2} in z2 [1/s]
-    solver: SignedPowerSum      # x + h K1 ⌊x⌋^{alpha1} + theta h^2 K2 ⌊x⌋^{alpha2} = c
-
-
-class ReducedFTO(Observer):
+class ReducedFTO(SecondOrderFTO):
     """Reduced-order FTO, eq. (18)-(20): ``tau_hat_d = M(q) z2``.
 
     Gains: ``K1``, ``K2`` (per joint, > 0; with alpha = 1 in [1/s] and [1/s²]), ``alpha``
@@ -77,20 +71,6 @@ class ReducedFTO(Observer):
         'alpha': alpha_spec(0.5, '1/2 < alpha <= 1 (eq. (18)-(19))'),
         'theta': theta_spec(FTO_THETA_DEFAULT),
     }
-
-    def _gains_changed(self) -> None:
-        """Derive the exponents alpha1 = alpha, alpha2 = 2 alpha - 1."""
-        alpha = self._gains['alpha']
-        self._alpha1 = alpha
-        self._alpha2 = 2.0 * alpha - 1.0
-        self._linear = bool(np.all(alpha == 1.0))   # then ⌊e⌋^{alpha2} = e
-
-    def _step_coefficients(self, h: float) -> _StepCoefficients:
-        """Return ``h K2`` and the implicit equation of step ``h`` (module docstring)."""
-        K1, K2, theta = self._gains['K1'], self._gains['K2'], self._gains['theta']
-        return _StepCoefficients(h * K2, SignedPowerSum((h * K1, theta * h * h * K2),
-                                                        (self._alpha1, self._alpha2),
-                                                        (self.n,)))
 
     def _reset(self, q: np.ndarray, v: np.ndarray, tau_d0: np.ndarray,
                terms: DynamicsTerms) -> None:
