@@ -1,0 +1,78 @@
+"""Smoke test of the ``bench_ros`` command: it runs, and its tables are complete and finite.
+
+No timing is asserted (not even whether a rate is sustained): the figures depend on the
+machine and on what else runs on it. The quick run takes about 40 s.
+"""
+
+import json
+import math
+import re
+
+from almega_fto_ros.cli import bench_ros
+
+FIGURES = ('window_s', 'steps', 'achieved_rate_hz', 'missed_ticks', 'machine_missed_ticks',
+           'excess_missed_fraction', 'overruns', 'machine_overruns', 'cpu_s', 'cores',
+           'cpu_per_step_ms', 'other_load_cores')
+
+
+def finite(value) -> bool:
+    """Return whether ``value`` is a finite int or float (not a bool)."""
+    return isinstance(value, (int, float)) and not isinstance(value, bool) \
+        and math.isfinite(value)
+
+
+def test_quick_bench_ros_writes_complete_tables(tmp_path):
+    """Check that ``bench_ros --quick`` writes bench_ros.md and bench_ros.json in which every
+    run was measured: ours and the floor in both layouts at 250 Hz with exact message counts,
+    the latency of the estimate and of the bare relay, one lockstep run; every figure finite,
+    every Markdown table row holding finite numbers only, the machine named in the header."""
+    assert bench_ros.main(['--quick', '--out', str(tmp_path)]) == 0
+    md, js = tmp_path / 'bench_ros.md', tmp_path / 'bench_ros.json'
+    assert md.is_file() and js.is_file()
+    results = json.loads(js.read_text())
+
+    machine = results['machine']
+    for key in ('cores', 'cpu', 'python', 'rclpy', 'numpy', 'pinocchio'):
+        assert machine[key], key
+
+    rows = results['realtime']
+    assert sorted((r['config'], r['kind']) for r in rows if not r.get('superseded')) == \
+        sorted((c, k) for c in ('processes', 'composed') for k in ('ours', 'floor'))
+    for row in rows:
+        assert row['rate_hz'] == 250.0
+        for key in FIGURES:
+            assert finite(row[key]), (row['config'], row['kind'], key, row.get('reason'))
+        assert row['steps'] > 0 and row['cpu_per_step_ms'] > 0
+        assert isinstance(row['lost'], int) and row['lost'] >= 0
+        counts = row['counts']
+        assert counts['states'] > 0 and counts['updates'] > 0, counts
+        assert isinstance(row['passed'], bool)
+    summary = results['realtime_summary']
+    assert [s['config'] for s in summary] == ['processes', 'composed']
+    for s in summary:
+        assert finite(s['cpu_ratio']) and s['cpu_ratio'] > 0, s
+
+    (latency,) = results['latency']
+    assert latency['ok'], latency.get('reason')
+    for path in ('estimate', 'relay', 'estimate_delivery', 'relay_delivery'):
+        stats = latency[path]
+        assert stats['count'] > 0, path
+        assert all(finite(stats[k]) for k in ('p50_ms', 'p90_ms', 'p99_ms', 'max_ms')), path
+    assert finite(latency['p99_ratio'])
+
+    (lockstep,) = results['lockstep']
+    assert lockstep['ok'], lockstep.get('reason')
+    assert finite(lockstep['x_real_time']) and lockstep['x_real_time'] > 0
+    assert finite(lockstep['steps_per_s']) and lockstep['steps'] == 1000
+
+    text = md.read_text()
+    assert machine['cpu'] in text and f"rclpy {machine['rclpy']}" in text
+    table_rows = [line for line in text.splitlines() if line.startswith('| ')
+                  and not line.startswith(('| configuration', '| layout', '| run |'))]
+    assert len(table_rows) == len(summary) + len(rows) + 2 + 1
+    for line in table_rows:
+        cells = [c.strip() for c in line.strip('|').split('|')]
+        assert not any(re.search(r'\b(nan|inf)\b', c) for c in cells), line
+        numbers = [c for c in cells if re.fullmatch(r'-?\d+(\.\d+)?', c)]
+        assert numbers, line
+        assert all(math.isfinite(float(c)) for c in numbers), line
