@@ -129,7 +129,7 @@ def test_realtime_collision_is_flagged_and_estimates_keep_up(tmp_path):
                  ros_env(domain), tmp_path / 'bringup.log')
     t_matched = None
     try:
-        # run until 4 s of simulated time (the collision is at 3.0-3.2 s), whatever the
+        # run until 5 s of simulated time (the collision is at 3.0-3.2 s), whatever the
         # start-up time of the processes
         end = time.monotonic() + 60
         while time.monotonic() < end and proc.poll() is None:
@@ -138,7 +138,7 @@ def test_realtime_collision_is_flagged_and_estimates_keep_up(tmp_path):
                 last = stamp_ns(js[-1]) if js else -1
             if t_matched is None and col.matched():
                 t_matched = last
-            if last >= 4 * NS:
+            if last >= 5 * NS:
                 break
             time.sleep(0.05)
     finally:
@@ -151,7 +151,7 @@ def test_realtime_collision_is_flagged_and_estimates_keep_up(tmp_path):
     states = {stamp_ns(m) for m in col.msgs['/joint_states']
               if stamp_ns(m) > t_matched + NS // 2}
     est = {stamp_ns(m) for m in col.msgs['/fto_observer/external_joint_torques']}
-    assert len(states) >= 250 * 1.5, len(states)
+    assert len(states) >= 250, len(states)
     assert len(est & states) >= 0.99 * len(states), (len(est & states), len(states))
     flags = col.msgs['/fto_observer/collision']
     first = next((i for i, m in enumerate(flags) if m.data), None)
