@@ -360,7 +360,8 @@ class Harness:
         probe: Subscribe the latency probe's topics.
     """
 
-    def __init__(self, domain: int, sim_name: str, probe: bool = False) -> None:
+    def __init__(self, domain: int, sim_name: str, probe: bool = False,
+                 priority: int = 0) -> None:
         import rclpy
         from diagnostic_msgs.msg import DiagnosticArray
         from rclpy.executors import SingleThreadedExecutor
@@ -389,10 +390,18 @@ class Harness:
                                               raw=True)
         self.executor = SingleThreadedExecutor(context=self.context)
         self.executor.add_node(self.node)
+        self.priority = priority
         self.thread = threading.Thread(target=self._spin, daemon=True)
         self.thread.start()
 
     def _spin(self) -> None:
+        if self.priority > 0:
+            # This thread only (Linux): the diagnostics and their CPU snapshots are handled
+            # without waiting behind the processes under test.
+            try:
+                os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(self.priority))
+            except (AttributeError, OSError):
+                pass
         try:
             self.executor.spin()
         except Exception:  # noqa: BLE001  (context shut down)
@@ -608,6 +617,7 @@ def stop_and_count(procs: List[Proc], harness: Harness, names: Dict[str, str],
     # Final counters while every process still runs (SIGUSR2: report now), asked again every
     # second for up to 15 s from the containers whose report has not arrived yet.
     t_stop = time.monotonic()
+    stop_ns = time.time_ns()  # a report asked for now carries a later stamp than any before
     wanted = dict(names, **({'recorder': '/floor_recorder'} if record and kind == 'floor'
                             else {}))
     final: Dict[str, Record] = {}
@@ -618,7 +628,7 @@ def stop_and_count(procs: List[Proc], harness: Harness, names: Dict[str, str],
         until = time.monotonic() + 1.0
         while len(final) < len(wanted) and time.monotonic() < until:
             for role, name in wanted.items():
-                recs = [r for r in harness.of(name) if r.recv >= t_stop]
+                recs = [r for r in harness.of(name) if r.stamp >= stop_ns]
                 if recs and role not in final:
                     final[role] = recs[0]
             time.sleep(0.02)
@@ -699,7 +709,8 @@ def realtime_run(kind: str, config: str, rate: float, window: float, warmup: flo
         workdir = Path(tmp)
         spec, names = realtime_spec(kind, layout, record, rate, workdir)
         env = child_env(domain)
-        harness = Harness(domain, names['sim'])
+        harness = Harness(domain, names['sim'],
+                          priority=SCHED['probe_priority'] if SCHED['prefix'] else 0)
         procs: List[Proc] = []
         probe: Optional[Proc] = None
         try:
@@ -864,6 +875,10 @@ def summarize_realtime(rows: List[Dict[str, object]], reference_rate: float) -> 
             'cpu_ratio': ref['ours'] / ref['floor'],
             'highest_rate_both_pass_hz': max(both) if both else 0.0,
             'cpu_ratio_by_rate': {f'{k:g}': v for k, v in sorted(by_rate.items())},
+            # The CPU of one run varies by +-20 % with the load of the host (see BENCHMARKS.md):
+            # the median over every rate both sides ran is the robust figure.
+            'cpu_ratio_median': float(np.median(list(by_rate.values()))) if by_rate
+            else math.nan,
             'tried_up_to_hz': max(r['rate_hz'] for r in mine),
         })
     return out
@@ -1265,15 +1280,16 @@ def to_markdown(results: Dict[str, object]) -> str:
                   f"CPU per step <= {t['cpu_ratio_max']:g} x the floor's, sustained rate >= "
                   f"{t['rate_ratio_min']:g} x the floor's.", '',
                   '| configuration | ours: max rate [Hz] | floor: max rate [Hz] | rate ratio | '
-                  'ours: CPU/step at ref [ms] | floor: CPU/step at ref [ms] | CPU ratio | '
-                  'CPU ratio at each rate |',
-                  '|---|---:|---:|---:|---:|---:|---:|---|']
+                  'ours: CPU/step at ref [ms] | floor: CPU/step at ref [ms] | CPU ratio at ref | '
+                  'CPU ratio, median over rates | CPU ratio at each rate |',
+                  '|---|---:|---:|---:|---:|---:|---:|---:|---|']
         for r in results['realtime_summary']:
             each = ', '.join(f'{k}: {v:.2f}' for k, v in r['cpu_ratio_by_rate'].items())
             lines.append(f"| {r['label']} | {r['ours_max_rate_hz']:.0f} | "
                          f"{r['floor_max_rate_hz']:.0f} | {_f(r['rate_ratio'], '.2f')} | "
                          f"{_f(r['ours_cpu_per_step_ms'])} | {_f(r['floor_cpu_per_step_ms'])} | "
-                         f"{_f(r['cpu_ratio'], '.2f')} | {each} |")
+                         f"{_f(r['cpu_ratio'], '.2f')} | {_f(r['cpu_ratio_median'], '.2f')} | "
+                         f"{each} |")
         lines += ['', '### Every run', '',
                   'missed: timer slots without a step (rate x window - steps), the simulator\'s '
                   'and the stall probe\'s; overruns: ticks that started more than one period '
@@ -1401,6 +1417,9 @@ def parse_args(argv: Optional[List[str]] = None) -> argparse.Namespace:
                     help='rates to try [Hz], comma-separated (default: '
                          + ','.join(f'{r:g}' for r in RATES) + ')')
     ap.add_argument('--window', type=float, help='measured window per run [s] (default 30)')
+    ap.add_argument('--render', type=Path, metavar='JSON',
+                    help='measure nothing: rewrite bench_ros.md next to this bench_ros.json '
+                         '(recomputing the summaries)')
     ap.add_argument('--nice', type=int, default=-10,
                     help='niceness of the processes under test (ours and the floor alike) and '
                          'of this tool (default -10: the machine is shared; 0 for none)')
@@ -1422,6 +1441,14 @@ def _terminate(signum, frame) -> None:
 def main(argv: Optional[List[str]] = None) -> int:
     """Console-script entry point."""
     args = parse_args(argv)
+    if args.render:
+        results = json.loads(args.render.read_text())
+        results['realtime_summary'] = summarize_realtime(
+            results['realtime'], results['settings']['reference_rate_hz'])
+        md, js = write_results(results, args.render.parent)
+        print(to_markdown(results))
+        print(f'written: {md}, {js}')
+        return 0
     sections = [x for x in args.sections.split(',') if x] if args.sections else \
         [x for x in SECTIONS if not (args.quick and x == 'profile')]
     configs = [x for x in args.configs.split(',') if x] if args.configs else \
