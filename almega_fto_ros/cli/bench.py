@@ -2,8 +2,9 @@
 
 Examples::
 
-    bench                          # full run, tables into out/bench/
-    bench --quick --out /tmp/b     # a few hundred calls only (smoke test)
+    bench                          # everything (~35 min), tables into out/bench/
+    bench --skip-ros               # the offline part only (~1 min)
+    bench --quick --out /tmp/b     # smoke test: a few hundred calls, the ROS part briefly
     python -m almega_fto_ros.cli.bench --calls 5000
 
 What is measured, each in one run (nothing of the environment is changed: the garbage
@@ -26,14 +27,23 @@ collector stays on, no CPU affinity, the timer is ``time.perf_counter_ns``):
    scenario with ``fto_observer.alpha = 0.7``. The wall time is the loop's own
    (``RunResult.wall_time``); the time to build the objects is reported beside it.
 
-The ROS pipeline is not benchmarked here. The results are written as ``bench.md`` (Markdown
-tables, the machine in the header) and ``bench.json`` into ``--out``.
+4. **The ROS pipeline** (real-time rates and CPU per step against a floor topology, latency
+   against a bare relay, lockstep throughput, a profile): :mod:`almega_fto_ros.cli.bench_ros`,
+   run by this command after the offline part (``--skip-ros``: not), with its defaults
+   (``--quick``: its smoke test). For a subset of it (one configuration, other rates) run
+   ``python -m almega_fto_ros.cli.bench_ros`` directly.
+
+The results are written into ``--out``: ``bench.md`` (the targets of the issue "Benchmarks"
+against what was measured, then every table, the machine in the header) and ``bench.json``
+(``offline``, ``ros``, ``targets``); the ROS part also as ``bench_ros.md`` and
+``bench_ros.json``.
 
 Exit status: 0 on success, 2 on a bad argument or parameter.
 """
 
 import argparse
 import json
+import math
 import os
 import platform
 import sys
@@ -317,12 +327,109 @@ def to_markdown(results: Dict[str, object]) -> str:
     return '\n'.join(lines) + '\n'
 
 
-def write_results(results: Dict[str, object], out: Path) -> Tuple[Path, Path]:
+#: Targets of the issue "Benchmarks" (ratios to the floor measured in the same run).
+TARGET_UPDATE_RATIO = 1.5
+TARGET_X_REAL_TIME = 20.0
+
+
+def _x(ratio: float) -> str:
+    return f'{ratio:.2f} x' if math.isfinite(ratio) else 'not measured'
+
+
+def _row(measure: str, target: str, measured: str, met: Optional[bool]) -> Dict[str, object]:
+    return {'measure': measure, 'target': target, 'measured': measured, 'met': met}
+
+
+def targets_table(offline: Dict[str, object],
+                  ros: Optional[Dict[str, object]]) -> List[Dict[str, object]]:
+    """Return one row per target of the issue: what was measured and whether it is met.
+
+    ``met`` is None where the issue sets no target (lockstep throughput) or where the figure
+    could not be measured.
+    """
+    rows = []
+    for r in offline['observers']:
+        if r['observer'].startswith('fto_momentum'):
+            rows.append(_row(f"momentum FTO update(), {r['observer'].split()[-1]}, "
+                             f"{r['model']}", f'<= {TARGET_UPDATE_RATIO:g} x floor (M, C, G)',
+                             f"{r['median_us']:.1f} µs = {r['ratio_to_floor']:.1f} x "
+                             f"{r['floor_median_us']:.1f} µs",
+                             r['ratio_to_floor'] <= TARGET_UPDATE_RATIO))
+    for r in offline['closed_loop']:
+        rows.append(_row(f"offline closed loop, {r['run']}, {r['rate_hz']:.0f} Hz",
+                         f'>= {TARGET_X_REAL_TIME:g} x real time',
+                         f"{r['x_real_time']:.1f} x", r['x_real_time'] >= TARGET_X_REAL_TIME))
+    if ros is None:
+        return rows
+    t = ros['targets']
+    for s in ros['realtime_summary']:
+        ratio = s['cpu_ratio_median']
+        rows.append(_row(f"ROS CPU per step, {s['label']} (median over rates)",
+                         f"<= {t['cpu_ratio_max']:g} x floor",
+                         f"{ratio:.2f} x (at {s['reference_rate_hz']:g} Hz: "
+                         f"{_x(s['cpu_ratio'])})" if math.isfinite(ratio) else 'not measured',
+                         ratio <= t['cpu_ratio_max'] if math.isfinite(ratio) else None))
+        rate = s['rate_ratio']
+        rows.append(_row(f"ROS sustained rate, {s['label']}",
+                         f">= {t['rate_ratio_min']:g} x floor",
+                         f"{s['ours_max_rate_hz']:.0f} Hz vs {s['floor_max_rate_hz']:.0f} Hz = "
+                         f"{rate:.2f} x" if math.isfinite(rate) else 'not measured',
+                         rate >= t['rate_ratio_min'] if math.isfinite(rate) else None))
+        if s['config'] == 'processes':
+            floor_1k = s['floor_max_rate_hz'] >= 1000.0
+            rows.append(_row('ROS 1 kHz without recording', '1 kHz sustained if the floor is',
+                             f"ours {s['ours_max_rate_hz']:.0f} Hz, floor "
+                             f"{s['floor_max_rate_hz']:.0f} Hz",
+                             s['ours_max_rate_hz'] >= 1000.0 if floor_1k else None))
+    for r in ros['latency']:
+        if r.get('ok'):
+            rows.append(_row(f"latency p99, {r['layout']} at 250 Hz",
+                             f"<= {t['latency_p99_ratio_max']:g} x bare relay",
+                             f"{r['estimate']['p99_ms']:.2f} ms vs {r['relay']['p99_ms']:.2f} ms"
+                             f" = {r['p99_ratio']:.2f} x",
+                             r['p99_ratio'] <= t['latency_p99_ratio_max']))
+    for r in ros['lockstep']:
+        if r.get('ok'):
+            rows.append(_row(f"lockstep throughput, {r['label']}", '(none)',
+                             f"{r['x_real_time']:.2f} x real time", None))
+    return rows
+
+
+def targets_markdown(rows: List[Dict[str, object]]) -> str:
+    """Return the targets table as Markdown."""
+    verdict = {True: 'met', False: '**missed**', None: '-'}
+    lines = ['| measure | target | measured | |', '|---|---|---|---|']
+    lines += [f"| {r['measure']} | {r['target']} | {r['measured']} | {verdict[r['met']]} |"
+              for r in rows]
+    return '\n'.join(lines) + '\n'
+
+
+def _demote(markdown: str) -> str:
+    """Return ``markdown`` with every heading one level deeper."""
+    return '\n'.join('#' + line if line.startswith('#') else line
+                     for line in markdown.splitlines()) + '\n'
+
+
+def combined_markdown(offline: Dict[str, object], ros: Optional[Dict[str, object]]) -> str:
+    """Return bench.md: the targets, then the offline and the ROS tables."""
+    from . import bench_ros
+    parts = ['# almega_fto_ros benchmarks', '',
+             f"{offline['machine']['cores']} cores, {offline['machine']['cpu']}; "
+             f"{offline['machine']['date']}", '', '## Targets', '',
+             targets_markdown(targets_table(offline, ros)), _demote(to_markdown(offline))]
+    if ros is not None:
+        parts.append(_demote(bench_ros.to_markdown(ros)))
+    return '\n'.join(parts)
+
+
+def write_results(offline: Dict[str, object], out: Path,
+                  ros: Optional[Dict[str, object]] = None) -> Tuple[Path, Path]:
     """Write ``bench.md`` and ``bench.json`` into ``out``; return their paths."""
     out.mkdir(parents=True, exist_ok=True)
     md, js = out / 'bench.md', out / 'bench.json'
-    md.write_text(to_markdown(results))
-    js.write_text(json.dumps(results, indent=2, ensure_ascii=False) + '\n')
+    md.write_text(combined_markdown(offline, ros))
+    doc = {'offline': offline, 'ros': ros, 'targets': targets_table(offline, ros)}
+    js.write_text(json.dumps(doc, indent=2, ensure_ascii=False, default=str) + '\n')
     return md, js
 
 
@@ -342,12 +449,25 @@ def parse_args(argv: Optional[List[str]] = None) -> argparse.Namespace:
                     help='untimed calls before them (default: 500)')
     ap.add_argument('--duration', type=float,
                     help='closed-loop run length [s] (default: the scenario, 10 s)')
+    ap.add_argument('--skip-ros', action='store_true',
+                    help='measure the offline part only (no bench_ros)')
+    ap.add_argument('--render', action='store_true',
+                    help='measure nothing: rewrite bench.md and bench.json from the '
+                         'bench.json and bench_ros.json already in --out')
     return ap.parse_args(argv)
 
 
 def main(argv: Optional[List[str]] = None) -> int:
     """Console-script entry point."""
     args = parse_args(argv)
+    if args.render:
+        offline = json.loads((args.out / 'bench.json').read_text())['offline']
+        ros_json = args.out / 'bench_ros.json'
+        ros = json.loads(ros_json.read_text()) if ros_json.is_file() else None
+        md, js = write_results(offline, args.out, ros)
+        print(md.read_text())
+        print(f'written: {md}, {js}')
+        return 0
     calls, warmup, duration = args.calls, args.warmup, args.duration
     if args.quick:
         calls, warmup, duration = min(calls, 200), min(warmup, 50), duration or 0.2
@@ -360,9 +480,16 @@ def main(argv: Optional[List[str]] = None) -> int:
     except AlmegaFtoError as exc:
         print(f'bench: error: {exc}', file=sys.stderr)
         return 2
-    md, js = write_results(results, args.out)
+    ros = None
+    if not args.skip_ros:
+        from . import bench_ros
+        code = bench_ros.main(['--out', str(args.out)] + (['--quick'] if args.quick else []))
+        if code != 0:
+            return code
+        ros = json.loads((args.out / 'bench_ros.json').read_text())
+    md, js = write_results(results, args.out, ros)
     print()
-    print(to_markdown(results))
+    print(targets_markdown(targets_table(results, ros)))
     print(f'written: {md}, {js}')
     return 0
 
