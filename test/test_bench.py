@@ -11,16 +11,20 @@ from almega_fto_ros.cli import bench
 
 
 def test_quick_bench_writes_complete_tables(tmp_path):
-    """Check that ``bench --quick`` writes bench.md and bench.json with every row finite.
+    """Check that ``bench --quick --skip-ros`` writes bench.md and bench.json, every row finite.
 
     Every observer variant appears on both models next to that model's floor, both
-    closed-loop runs are there, each figure is a finite positive number and the header names
-    the machine. (The quick run takes about a second; nothing about time is asserted.)
+    closed-loop runs are there, each figure is a finite positive number, the header names
+    the machine, and the targets table has a verdict for each momentum-FTO row and each
+    closed-loop run. (The quick offline run takes about a second; nothing about time is
+    asserted. ``test_bench_ros`` runs the whole command, the ROS part included.)
     """
-    assert bench.main(['--quick', '--out', str(tmp_path)]) == 0
+    assert bench.main(['--quick', '--skip-ros', '--out', str(tmp_path)]) == 0
     md, js = tmp_path / 'bench.md', tmp_path / 'bench.json'
     assert md.is_file() and js.is_file()
-    results = json.loads(js.read_text())
+    doc = json.loads(js.read_text())
+    assert doc['ros'] is None
+    results = doc['offline']
 
     machine = results['machine']
     for key in ('cores', 'cpu', 'python', 'numpy', 'pinocchio'):
@@ -45,10 +49,20 @@ def test_quick_bench_writes_complete_tables(tmp_path):
     for row in results['closed_loop']:
         positive(row, ('sim_s', 'wall_s', 'x_real_time', 'rate_hz'))
 
+    momentum = [r for r in results['observers'] if r['observer'].startswith('fto_momentum')]
+    targets = doc['targets']
+    assert len(targets) == len(momentum) + len(bench.CLOSED_LOOP)
+    for row, obs in zip(targets, momentum):
+        assert row['met'] == (obs['ratio_to_floor'] <= bench.TARGET_UPDATE_RATIO), row
+        assert f"{obs['ratio_to_floor']:.1f} x" in row['measured'], row
+    for row, run in zip(targets[len(momentum):], results['closed_loop']):
+        assert row['met'] == (run['x_real_time'] >= bench.TARGET_X_REAL_TIME), row
+
     text = md.read_text()
     assert machine['cpu'] in text and f"numpy {machine['numpy']}" in text
-    rows = [line for line in text.splitlines()
-            if line.startswith('| ') and not line.startswith(('| model', '| run'))]
+    assert text.count('| momentum FTO update()') == len(momentum)
+    rows = [line for line in text.splitlines() if line.startswith('| ')
+            and not line.startswith(('| model', '| run', '| measure', '| momentum', '| offline'))]
     expected = len(models) * (1 + len(labels)) + 2 * len(models) + len(bench.CLOSED_LOOP)
     assert len(rows) == expected
     for line in rows:

@@ -1,4 +1,5 @@
-"""Smoke test of the ``bench_ros`` command: it runs, and its tables are complete and finite.
+"""Smoke test of the whole ``bench`` command, its ROS part (``bench_ros``) in particular: it
+runs, and its tables are complete and finite.
 
 No timing is asserted (not even whether a rate is sustained): the figures depend on the
 machine and on what else runs on it. The quick run takes about 40 s.
@@ -8,7 +9,7 @@ import json
 import math
 import re
 
-from almega_fto_ros.cli import bench_ros
+from almega_fto_ros.cli import bench
 
 FIGURES = ('window_s', 'steps', 'achieved_rate_hz', 'missed_ticks', 'machine_missed_ticks',
            'excess_missed_fraction', 'overruns', 'machine_overruns', 'cpu_s', 'cores',
@@ -25,8 +26,9 @@ def test_quick_bench_ros_writes_complete_tables(tmp_path):
     """Check that ``bench_ros --quick`` writes bench_ros.md and bench_ros.json in which every
     run was measured: ours and the floor in both layouts at 250 Hz with exact message counts,
     the latency of the estimate and of the bare relay, one lockstep run; every figure finite,
-    every Markdown table row holding finite numbers only, the machine named in the header."""
-    assert bench_ros.main(['--quick', '--out', str(tmp_path)]) == 0
+    every Markdown table row holding finite numbers only, the machine named in the header;
+    and the combined bench.md/bench.json carry a verdict for every ROS target."""
+    assert bench.main(['--quick', '--out', str(tmp_path)]) == 0
     md, js = tmp_path / 'bench_ros.md', tmp_path / 'bench_ros.json'
     assert md.is_file() and js.is_file()
     results = json.loads(js.read_text())
@@ -76,3 +78,14 @@ def test_quick_bench_ros_writes_complete_tables(tmp_path):
         numbers = [c for c in cells if re.fullmatch(r'-?\d+(\.\d+)?', c)]
         assert numbers, line
         assert all(math.isfinite(float(c)) for c in numbers), line
+
+    doc = json.loads((tmp_path / 'bench.json').read_text())
+    assert doc['ros'] == results
+    ros_rows = [r for r in doc['targets'] if r['measure'].startswith(('ROS', 'latency'))]
+    # CPU and rate per configuration, 1 kHz for the 3-process one, one latency row.
+    assert len(ros_rows) == 2 * len(summary) + 1 + 1, ros_rows
+    for row in ros_rows:
+        assert row['measured'] and row['measured'] != 'not measured', row
+        assert row['met'] in (True, False, None), row
+    combined = (tmp_path / 'bench.md').read_text()
+    assert '## Targets' in combined and '### Latency' in combined

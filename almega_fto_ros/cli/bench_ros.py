@@ -12,8 +12,8 @@ a ``finally`` (Ctrl-C and SIGTERM included). The machine is shared (other users'
 loaded it with 0.5-1.5 cores during the first attempts), so the processes under test, ours and
 the floor alike, run at ``SCHED_FIFO`` priority ``--fifo`` (default 10, as a robot's control
 processes would; ``chrt -f``) and ``--nice`` (default -10), and in the full run each run waits
-up to 20 s for the other processes to use less than 0.25 core; a run that fails while they used
-more is run once more. No CPU affinity. What is measured (sections, ``--sections``):
+up to 20 s for the other processes to use less than 0.25 core; a failed run is run once
+more and the second run counts. No CPU affinity. What is measured (sections, ``--sections``):
 
 1. **realtime**: for each configuration, the highest rate of ``--rates`` at which the
    simulator, the controller and the observer (``processes``: three processes, as
@@ -817,7 +817,14 @@ def format_run(row: Dict[str, object]) -> str:
 def rate_search(config: str, rates: Sequence[float], window: float, warmup: float,
                 domains: Domains, log=print, quiet_timeout: float = 0.0,
                 drain: float = DRAIN) -> List[dict]:
-    """Run ours and the floor at ascending rates; each side stops at its first failure."""
+    """Run ours and the floor at ascending rates; each side stops at its first failure.
+
+    In the full run (``quiet_timeout > 0``) a failure counts only when it repeats: a failed
+    run is run once more (after waiting for a quiet machine) and the second run decides; both
+    rows are kept, the first marked ``superseded``. One 30 s window misses 1-2 % of its slots
+    to the host alone, with outliers near the 2 % criterion at any rate (the first full run
+    stopped ours with the recorder at 100 Hz on 2.3 %, with 0.6 core in use).
+    """
     rows = []
     going = {'floor': True, 'ours': True}
     for rate in rates:
@@ -825,13 +832,10 @@ def rate_search(config: str, rates: Sequence[float], window: float, warmup: floa
             if going[kind]:
                 row = realtime_run(kind, config, rate, window, warmup, domains, log,
                                    quiet_timeout, drain)
-                if (not row['passed'] and quiet_timeout > 0
-                        and row.get('other_load_cores', 0.0) > QUIET_LOAD):
-                    # Failed while other processes loaded the machine: once more, after
-                    # waiting for a quiet machine; both rows are kept, the second counts.
+                if not row['passed'] and quiet_timeout > 0:
                     row['superseded'] = True
                     rows.append(row)
-                    log('  (other load during the window: retrying once)')
+                    log('  (failed: once more, the second run counts)')
                     row = realtime_run(kind, config, rate, window, warmup, domains, log,
                                        quiet_timeout, drain)
                 rows.append(row)
@@ -1303,7 +1307,7 @@ def to_markdown(results: Dict[str, object]) -> str:
             if 'cpu_per_step_ms' in r and 'excess_missed_fraction' in r:
                 verdict = 'yes' if r['passed'] else 'no'
                 if r.get('superseded'):
-                    verdict = 'no (load; retried)'
+                    verdict = 'no (retried)'
                 lines.append(
                     f"| {r['label']} | {r['kind']} | {r['rate_hz']:.0f} | "
                     f"{verdict} | {r['achieved_rate_hz']:.1f} | "
