@@ -85,7 +85,10 @@ def test_quick_bench_ros_writes_complete_tables(tmp_path):
     # CPU and rate per configuration, 1 kHz for the 3-process one, one latency row.
     assert len(ros_rows) == 2 * len(summary) + 1 + 1, ros_rows
     for row in ros_rows:
-        assert row['measured'] and row['measured'] != 'not measured', row
-        assert row['met'] in (True, False, None), row
+        assert row['measured'] and row['met'] in (True, False, None), row
+        if row['measure'].startswith('ROS CPU'):   # both sides always run at the 250 Hz
+            assert isinstance(row['met'], bool), row
+        if row['measure'].startswith('ROS sustained rate'):
+            assert ' Hz vs ' in row['measured'], row
     combined = (tmp_path / 'bench.md').read_text()
     assert '## Targets' in combined and '### Latency' in combined

@@ -372,8 +372,9 @@ def targets_table(offline: Dict[str, object],
         rate = s['rate_ratio']
         rows.append(_row(f"ROS sustained rate, {s['label']}",
                          f">= {t['rate_ratio_min']:g} x floor",
-                         f"{s['ours_max_rate_hz']:.0f} Hz vs {s['floor_max_rate_hz']:.0f} Hz = "
-                         f"{rate:.2f} x" if math.isfinite(rate) else 'not measured',
+                         f"{s['ours_max_rate_hz']:.0f} Hz vs {s['floor_max_rate_hz']:.0f} Hz"
+                         + (f" = {rate:.2f} x" if math.isfinite(rate) else
+                            ' (the floor sustained none of the rates tried)'),
                          rate >= t['rate_ratio_min'] if math.isfinite(rate) else None))
         if s['config'] == 'processes':
             floor_1k = s['floor_max_rate_hz'] >= 1000.0
