@@ -116,6 +116,30 @@ class Collector:
         """Return whether every subscription has at least one matched publisher."""
         return all(sub.get_publisher_count() >= 1 for sub in self.subs.values())
 
+    def wait_matched(self, timeout: float) -> bool:
+        """Wait until :meth:`matched` (every subscription has a publisher)."""
+        end = time.monotonic() + timeout
+        while not self.matched():
+            if time.monotonic() > end:
+                return False
+            time.sleep(0.05)
+        return True
+
+    def trigger(self, service: str, timeout: float = 30.0):
+        """Call the std_srvs/Trigger ``service``; return its response (None on timeout)."""
+        from std_srvs.srv import Trigger
+        client = self.node.create_client(Trigger, service)
+        try:
+            if not client.wait_for_service(timeout_sec=timeout):
+                return None
+            future = client.call_async(Trigger.Request())
+            end = time.monotonic() + timeout
+            while not future.done() and time.monotonic() < end:
+                time.sleep(0.02)
+            return future.result() if future.done() else None
+        finally:
+            self.node.destroy_client(client)
+
     def close(self) -> None:
         """Stop spinning, wait for the spin thread, and shut the context down."""
         self.executor.shutdown(timeout_sec=2.0)

@@ -38,10 +38,11 @@ def stamp_ns(msg) -> int:
 def lockstep_run(tmp_path_factory):
     """One lockstep run of the paper scenario (1.5 s at 1 kHz) seen by a test subscriber.
 
-    The simulator waits for its peers, not for this test's subscriber, whose discovery can
-    stall for seconds on two busy cores; a run that the subscriber joined late (first
-    estimate not at t = 0) is repeated once on a fresh domain: the run is deterministic, so
-    this concerns only the test's view of it.
+    The simulator starts paused and this test releases it (``~/start``) once its own
+    subscriptions are matched to every publisher (discovery can stall for seconds on two busy
+    cores), plus the simulator's settle time for the publishers' side of those matches. A run
+    that the subscriber still joined late (first estimate not at t = 0) is repeated once on a
+    fresh domain: the run is deterministic, so this concerns only the test's view of it.
     """
     for attempt in range(2):
         tmp = tmp_path_factory.mktemp('lockstep')
@@ -49,9 +50,12 @@ def lockstep_run(tmp_path_factory):
         col = Collector(domain, TOPICS)
         proc = start(['-m', 'almega_fto_ros.cli.bringup', '--mode', 'lockstep', '--duration',
                       '1.5', '--no-status', '--set', 'almega_sim.wait_subscribers=3',
-                      '--set', 'almega_sim.start_settle=3.0'],
+                      '--set', 'almega_sim.start_paused=true',
+                      '--set', 'almega_sim.start_settle=1.0'],
                      ros_env(domain), tmp / 'bringup.log')
         try:
+            col.wait_matched(60.0)
+            col.trigger('/almega_sim/start')
             proc.wait(120)
             col.wait_for('/fto_observer/external_joint_torques', 1501, 5.0)
         finally:
@@ -117,18 +121,21 @@ def test_realtime_collision_is_flagged_and_estimates_keep_up(tmp_path):
     collision flag rises during the tool-force collision of the collision scenario.
 
     The simulator waits for the observer and the controller before its first state (so they
-    see every state). The test's own subscriber can be matched later by discovery (stalls of
-    ~2 s were seen on two busy cores), so states are counted from the first one published
-    after the test subscriber was matched to every publisher, plus 0.5 s.
+    see every state); it starts paused, and the test releases it (``~/start``) once its own
+    subscriber is matched to every publisher (discovery stalls of ~2 s were seen on two busy
+    cores), so the test sees the run from its first state.
     """
     domain = unique_domain()
     col = Collector(domain, {k: TOPICS[k] for k in ('/joint_states', '/fto_observer/collision',
                                                     '/fto_observer/external_joint_torques')})
     proc = start(['-m', 'almega_fto_ros.cli.bringup', '--scenario', 'collision',
-                  '--no-status', '--set', 'almega_sim.wait_subscribers=3'],
+                  '--no-status', '--set', 'almega_sim.wait_subscribers=3',
+                  '--set', 'almega_sim.start_paused=true'],
                  ros_env(domain), tmp_path / 'bringup.log')
-    t_matched = None
     try:
+        assert col.wait_matched(60.0), 'the test subscriber was not matched in 60 s'
+        response = col.trigger('/almega_sim/start')
+        assert response is not None and response.success, response
         # run until 5 s of simulated time (the collision is at 3.0-3.2 s), whatever the
         # start-up time of the processes
         end = time.monotonic() + 60
@@ -136,22 +143,19 @@ def test_realtime_collision_is_flagged_and_estimates_keep_up(tmp_path):
             with col.lock:
                 js = col.msgs['/joint_states']
                 last = stamp_ns(js[-1]) if js else -1
-            if t_matched is None and col.matched():
-                t_matched = last
             if last >= 5 * NS:
                 break
             time.sleep(0.05)
+        again = col.trigger('/almega_sim/start', 10.0)
     finally:
         code = stop(proc)
         col.close()
     log = (tmp_path / 'bringup.log').read_text()
     assert code == 0, log[-3000:]
-    assert t_matched is not None and t_matched < 2.5 * NS, t_matched
-    # the writer side of a match completes a little after the reader side: 0.5 s margin
-    states = {stamp_ns(m) for m in col.msgs['/joint_states']
-              if stamp_ns(m) > t_matched + NS // 2}
+    assert again is not None and not again.success and again.message == 'already started'
+    states = {stamp_ns(m) for m in col.msgs['/joint_states']}
     est = {stamp_ns(m) for m in col.msgs['/fto_observer/external_joint_torques']}
-    assert len(states) >= 250, len(states)
+    assert min(states) == 0 and len(states) >= 1000, (min(states), len(states))
     assert len(est & states) >= 0.99 * len(states), (len(est & states), len(states))
     flags = col.msgs['/fto_observer/collision']
     first = next((i for i, m in enumerate(flags) if m.data), None)

@@ -28,6 +28,11 @@ deadline figures of :class:`~almega_fto_ros.nodes.common.TickMonitor`
 (``final counts: states_published=N ...``), so that a supervisor can compare them with what
 was received or recorded.
 
+Service ``~/start`` (std_srvs/Trigger): with ``start_paused``, the first state waits for this
+call as well as for the peers (a tool or test that must see the run from its first message
+calls it once its own subscriptions are matched); without it the call only reports that the
+simulator is not paused.
+
 A (re)started simulator always starts from the initial state (``initial_position``,
 ``initial_velocity``) at t = 0: after a restart the stamps go backwards and consumers start a
 new session (the observer and the controller reset).
@@ -41,6 +46,7 @@ from rclpy.node import Node
 from rosgraph_msgs.msg import Clock
 from sensor_msgs.msg import JointState
 from std_msgs.msg import Float64MultiArray
+from std_srvs.srv import Trigger
 from diagnostic_msgs.msg import DiagnosticArray
 
 from ..core import params as P
@@ -68,6 +74,8 @@ EXTRA = [
                 minimum=0),
     P.ParamSpec('start_settle', 0.5, 'Time every peer must stay matched before the first '
                 'state is published [s]', True, minimum=0.0),
+    P.ParamSpec('start_paused', False, 'Publish the first state only after a ~/start call '
+                '(and the peers, as always)', True),
     P.ParamSpec('exit_at_end', True, 'In lockstep, exit when duration is reached', True),
     P.ParamSpec('sensor_data_qos', False, 'Publish the state best-effort (sensor data QoS)',
                 True),
@@ -99,6 +107,8 @@ class AlmegaSim(Node):
             self.sub_estimate = self.create_subscription(
                 JointState, '/fto_observer/external_joint_torques', self.on_estimate, STATE_QOS)
         self.matched_since: Optional[float] = None
+        self.start_requested = not self.p['start_paused']
+        self.create_service(Trigger, '~/start', self.on_start)
         self.command = np.zeros(self.n)
         self.command_time: Optional[float] = None
         self.command_pending = False
@@ -202,7 +212,22 @@ class AlmegaSim(Node):
             return False
         if self.matched_since is None:
             self.matched_since = time.monotonic()
-        return time.monotonic() - self.matched_since >= self.p['start_settle']
+        return (self.start_requested
+                and time.monotonic() - self.matched_since >= self.p['start_settle'])
+
+    def on_start(self, request, response):
+        """``~/start``: release a ``start_paused`` simulator (it starts once its peers are)."""
+        if self.started:
+            response.success, response.message = False, 'already started'
+        elif self.start_requested:
+            response.success = True
+            response.message = 'not paused: starting once every peer is matched'
+        else:
+            self.start_requested = True
+            self.matched_since = None   # start_settle counts from the call too
+            response.success, response.message = True, 'starting once every peer is matched'
+            self.get_logger().info('~/start called: starting once every peer is matched')
+        return response
 
     def try_start(self) -> None:
         """Lockstep: publish the first state once every peer is matched."""
