@@ -2,7 +2,7 @@
 
 Examples::
 
-    bench                          # everything (~35 min), tables into out/bench/
+    bench                          # everything (~40 min), tables into out/bench/
     bench --skip-ros               # the offline part only (~1 min)
     bench --quick --out /tmp/b     # smoke test: a few hundred calls, the ROS part briefly
     python -m almega_fto_ros.cli.bench --calls 5000
@@ -384,7 +384,7 @@ def targets_table(offline: Dict[str, object],
                              s['ours_max_rate_hz'] >= 1000.0 if floor_1k else None))
     for r in ros['latency']:
         if r.get('ok'):
-            rows.append(_row(f"latency p99, {r['layout']} at 250 Hz",
+            rows.append(_row(f"latency p99, {r['layout']} at {r['rate_hz']:g} Hz",
                              f"<= {t['latency_p99_ratio_max']:g} x bare relay",
                              f"{r['estimate']['p99_ms']:.2f} ms vs {r['relay']['p99_ms']:.2f} ms"
                              f" = {r['p99_ratio']:.2f} x",
