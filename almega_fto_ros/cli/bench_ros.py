@@ -111,7 +111,7 @@ ROOT = Path(__file__).resolve().parents[2]
 NS = 1_000_000_000
 CLK_TCK = os.sysconf('SC_CLK_TCK')
 #: Rates tried by the full run [Hz], ascending.
-RATES = (100.0, 200.0, 250.0, 300.0, 400.0, 500.0, 600.0, 750.0, 1000.0)
+RATES = (100.0, 200.0, 250.0, 300.0, 400.0, 500.0, 600.0, 750.0, 900.0, 1000.0)
 QUICK_RATES = (250.0,)
 #: Real-time rate of the latency section and of the CPU-per-step comparison [Hz].
 DEFAULT_RATE = float(bringup.REALTIME_RATE)
