@@ -307,10 +307,19 @@ def test_report_on_a_truncated_bag_reports_what_it_recovered(recorded, offline, 
     stats = ReadStats()
     messages = list(read_bag(bag, report.TOPICS, stats))
     assert not stats.complete and stats.chunks >= 1
-    est = {m.msg.header.stamp.sec * NS + m.msg.header.stamp.nanosec
-           for m in messages if m.topic == report.ESTIMATES}
-    k = len(est)
+
+    def stamps(topic):
+        return {m.msg.header.stamp.sec * NS + m.msg.header.stamp.nanosec
+                for m in messages if m.topic == topic}
+
+    # A sample needs its state, ground truth and estimate: each topic's recovered messages are
+    # a prefix of the run (the cut falls at a byte), so the common stamps are the first k.
+    # Within one step the recorder may have written the three in any order, so the counts
+    # per topic can differ by one at the cut.
+    common = stamps(report.ESTIMATES) & stamps(report.TRUTH) & stamps(report.STATES)
+    k = len(common)
     assert 100 < k < SAMPLES
+    assert common == {round(t * NS) for t in offline[1].t[:k]}
     code, out, err, _ = run_report(capsys, [str(bag), '--no-plot', '--t-from', '0.1',
                                             '--json', str(tmp_path / 'cut.json')])
     assert code == 3, err
