@@ -253,6 +253,28 @@ def test_restarts_are_bounded_by_max_restarts(capsys):
     assert 'restart 2 of at most 2' in out
 
 
+def test_domain_id_reaches_every_child(monkeypatch, tmp_path):
+    """``--domain-id N`` puts ``ROS_DOMAIN_ID=N`` into the children's environment (and this
+    process's, for the status monitor); out of range it is refused naming the option."""
+    from almega_fto_ros.cli import bringup
+    from almega_fto_ros.errors import ParameterError
+    seen = {}
+
+    def fake_supervise(args, cmds, env):
+        seen['env'] = env
+        return 0
+
+    monkeypatch.setattr(bringup, 'supervise', fake_supervise)
+    monkeypatch.setenv('ROS_DOMAIN_ID', '7')
+    monkeypatch.setenv('ROS_AUTOMATIC_DISCOVERY_RANGE', 'LOCALHOST')
+    assert bringup.run(bringup.parse_args(['--domain-id', '42', '--no-status'])) == 0
+    assert seen['env']['ROS_DOMAIN_ID'] == '42' and os.environ['ROS_DOMAIN_ID'] == '42'
+    with pytest.raises(ParameterError, match='--domain-id'):
+        bringup.run(bringup.parse_args(['--domain-id', '300']))
+    with pytest.raises(ParameterError, match='--max-restarts'):
+        bringup.run(bringup.parse_args(['--max-restarts', '-1']))
+
+
 # -- faults: a child killed with SIGKILL ------------------------------------------------------
 
 def test_killed_child_is_named_with_its_signal_and_bringup_exits_1(tmp_path):

@@ -506,9 +506,9 @@ def run(args: argparse.Namespace) -> int:
     if args.domain_id is not None:
         if not 0 <= args.domain_id <= 232:
             raise ParameterError('--domain-id', args.domain_id, '0..232')
+        env['ROS_DOMAIN_ID'] = str(args.domain_id)
     if args.max_restarts < 0:
         raise ParameterError('--max-restarts', args.max_restarts, 'an integer >= 0')
-        env['ROS_DOMAIN_ID'] = str(args.domain_id)
     env['PYTHONUNBUFFERED'] = '1'
     os.environ.update({k: env[k] for k in ('ROS_AUTOMATIC_DISCOVERY_RANGE', 'ROS_DOMAIN_ID')
                        if k in env})
