@@ -108,7 +108,11 @@ def parse_args(argv: Optional[List[str]] = None) -> argparse.Namespace:
     ap = argparse.ArgumentParser(prog='bringup', description=__doc__.split('\n\n')[0])
     ap.add_argument('--scenario', default='paper_table1',
                     help='packaged scenario name or params file (default: paper_table1)')
-    ap.add_argument('--params-file', help='system params file (default: the packaged one)')
+    ap.add_argument('--params-file', action='append', default=[], metavar='FILE',
+                    help='params file layered over the scenario (repeatable; later wins), '
+                         'e.g. the output of identify or calibrate')
+    ap.add_argument('--system-file',
+                    help='system params file under the scenario (default: the packaged one)')
     ap.add_argument('--mode', choices=('realtime', 'lockstep'), default='realtime')
     ap.add_argument('--rate', type=float,
                     help=f'control rate [Hz] (default: {REALTIME_RATE:g} in real time, the '
@@ -458,8 +462,11 @@ def describe_exit(code: int) -> str:
 
 def child_commands(args: argparse.Namespace, workdir: str) -> Dict[str, List[str]]:
     """Return the command line of every child (writes an overrides file into workdir)."""
-    system = args.params_file or str(config_path(SYSTEM_FILE))
+    system = args.system_file or str(config_path(SYSTEM_FILE))
     scenario = str(scenario_path(args.scenario))
+    for extra in args.params_file:
+        if not os.path.isfile(extra):
+            raise ParameterError('--params-file', extra, 'an existing params file')
     per_node: Dict[str, Dict[str, object]] = {node: {} for node in NODES}
     rate = args.rate or (REALTIME_RATE if args.mode == 'realtime' else None)
     for node in NODES:
@@ -478,7 +485,7 @@ def child_commands(args: argparse.Namespace, workdir: str) -> Dict[str, List[str
     # to params files here; merging ourselves gives "later wins" for every value.
     merged = {}
     for node in NODES:
-        values = P.node_params([system, scenario], node, per_node[node])
+        values = P.node_params([system, scenario, *args.params_file], node, per_node[node])
         merged[node] = {'ros__parameters': values}
     check_paths(merged)
     if args.record:

@@ -19,22 +19,19 @@ from typing import List, Optional
 from ..core import params as P
 from ..core.closed_loop import run_closed_loop
 from ..core.evaluation import evaluate, events_from_params
-from ..core.scenario import OBSERVER_GAINS, list_scenarios, load_scenario, parse_override
+from ..core.scenario import OBSERVER_GAINS, list_scenarios
 from ..errors import AlmegaFtoError, ParameterError
+from .config import add_config_arguments, scenario_from_args
 
 
 def parse_args(argv: Optional[List[str]] = None) -> argparse.Namespace:
     """Parse the command line."""
     ap = argparse.ArgumentParser(prog='simulate', description=__doc__.split('\n\n')[0])
-    ap.add_argument('--scenario', default='paper_table1',
-                    help='packaged scenario name or params file (default: paper_table1)')
     ap.add_argument('--observers', default='',
                     help="comma-separated observer forms, or 'all' (first = primary; default: "
                          'the configured fto_observer.observer)')
     ap.add_argument('--duration', type=float, help='run length [s] (default: the scenario)')
-    ap.add_argument('--set', action='append', default=[], metavar='NODE.PARAM=VALUE',
-                    help='override a parameter (YAML value), e.g. fto_observer.alpha=0.7')
-    ap.add_argument('--params-file', help='system params file (default: the packaged one)')
+    add_config_arguments(ap)
     ap.add_argument('--out', help='write the time series (.npz or .csv)')
     ap.add_argument('--json', help='write the metrics tables as JSON')
     ap.add_argument('--plot', metavar='DIR', help='write PNG figures into DIR')
@@ -59,23 +56,44 @@ def observer_list(text: str, configured: str) -> List[str]:
     return names
 
 
+def model_label(values: dict) -> str:
+    """Return which model a node's parameters select (robot_description, urdf_path, model)."""
+    if values['robot_description']:
+        return 'from robot_description'
+    return values['urdf_path'] or values['model']
+
+
+def plant_label(values: dict) -> str:
+    """Return how the simulator's plant differs from the nominal model ('' if it does not)."""
+    parts = []
+    if values['plant.urdf_path']:
+        parts.append(f"URDF {values['plant.urdf_path']}")
+    if values['plant.inertia_perturbation'] or values['plant.com_perturbation']:
+        parts.append(f"inertials perturbed ±{values['plant.inertia_perturbation']:g}, COM "
+                     f"±{values['plant.com_perturbation']:g} m (seed {values['plant.seed']})")
+    if values['plant.payload.mass']:
+        parts.append(f"payload {values['plant.payload.mass']:g} kg")
+    if values['friction.model'] != 'coulomb_viscous':
+        parts.append(f"{values['friction.model']} friction")
+    return '; '.join(parts)
+
+
 def run(args: argparse.Namespace) -> int:
     """Run the simulation described by ``args``; return the exit status."""
     if args.list:
         print('\n'.join(list_scenarios()))
         return 0
-    overrides: dict = {}
-    for text in args.set:
-        node, name, value = parse_override(text)
-        overrides.setdefault(node, {})[name] = value
-    scenario = load_scenario(args.scenario, overrides, args.params_file)
+    scenario = scenario_from_args(args)
     observers = observer_list(args.observers, scenario.values[P.OBSERVER]['observer'])
     result = run_closed_loop(scenario, observers, args.duration)
     sim_t = result.t[-1]
     print(f'scenario {scenario.name} ({", ".join(str(f) for f in scenario.files)})')
-    print(f'model {scenario.values[P.SIM]["model"]}: joints {result.joint_names}; '
+    print(f'model {model_label(scenario.values[P.OBSERVER])}: joints {result.joint_names}; '
           f'{scenario.rate_hz:g} Hz; {sim_t:g} s simulated in {result.wall_time:.2f} s '
           f'({sim_t / result.wall_time:.1f}x real time); observers {observers}')
+    plant = plant_label(scenario.values[P.SIM])
+    if plant:
+        print(f'plant differs from the model: {plant}')
     events = events_from_params(scenario.values[P.SIM], len(result.joint_names))
     tables = evaluate(result.joint_names, result.t, result.q_des, result.q_true, result.tau_d,
                       result.tau_hat, events, result.collision)

@@ -24,7 +24,8 @@ import numpy as np
 
 from ..errors import ParameterError
 from . import params as P
-from .scenario import (Scenario, build_controller, build_detector, build_model,
+from .estimation import EstimationStream
+from .scenario import (Scenario, build_controller, build_detector, build_model, build_plant,
                        build_observer, build_simulator, initial_state)
 
 
@@ -43,6 +44,10 @@ class RunResult:
         tau: Torque applied over the interval ending at t [N·m], (N, n) (row 0: zeros).
         tau_cmd: Command computed at t, applied over the next interval [N·m], (N, n).
         tau_d: True disturbance [N·m], (N, n).
+        effort: The torque as the effort sensor reports it [N·m], (N, n).
+        stamp: The stamp each state carries [s], (N,) (``t`` plus the stamp jitter).
+        received: Whether the state reached the observer (False: dropped from the stream),
+            (N,).
         tau_hat: Estimated disturbance per observer [N·m], each (N, n).
         contact: Contact level of the primary observer's detector, (N,).
         collision: Latched collision flag, (N,).
@@ -74,13 +79,20 @@ class RunResult:
     state_hat: Optional[np.ndarray] = None
     state_label: str = ''
 
-    SERIES = ('t', 'q', 'v', 'q_true', 'v_true', 'q_des', 'tau', 'tau_cmd', 'tau_d')
+    effort: Optional[np.ndarray] = None
+    stamp: Optional[np.ndarray] = None
+    received: Optional[np.ndarray] = None
+
+    SERIES = ('t', 'q', 'v', 'q_true', 'v_true', 'q_des', 'tau', 'tau_cmd', 'tau_d', 'effort')
 
     def save(self, path) -> Path:
         """Write the series to ``path`` (``.npz`` or ``.csv``) and return the path."""
         path = Path(path)
         series = {k: getattr(self, k) for k in self.SERIES}
         series.update({f'tau_hat/{k}': v for k, v in self.tau_hat.items()})
+        if self.stamp is not None:
+            series['stamp'] = self.stamp
+            series['received'] = self.received.astype(float)
         if self.collision is not None:
             series['contact'] = self.contact.astype(float)
             series['collision'] = self.collision.astype(float)
@@ -131,12 +143,16 @@ def run_closed_loop(scenario: Scenario, observers: Sequence[str] = (),
     if not (np.isfinite(duration) and duration > 0):
         raise ParameterError('duration', duration, 'a run length > 0 [s]')
     observers = list(observers) or [obs_v['observer']]
-    sim = build_simulator(sim_v, build_model(sim_v))
+    sim = build_simulator(sim_v, build_plant(sim_v))
     ctrl = build_controller(ctl_v, build_model(ctl_v))
     obs_model = build_model(obs_v)
     obs = {name: build_observer(obs_v, obs_model.copy(), name) for name in observers}
-    detector = build_detector(obs_v, obs_model.n)
     primary = observers[0]
+    streams = {name: EstimationStream(obs[name], build_detector(obs_v, obs_model.n),
+                                      sim_v['rate_hz'], obs_v['max_gap'],
+                                      obs_v['effort_scale'], obs_v['effort_offset'])
+               for name in observers}
+    detector = streams[primary].detector
     dt = sim.dt
     steps = int(round(duration / dt))
     n = sim.model.n
@@ -148,31 +164,42 @@ def run_closed_loop(scenario: Scenario, observers: Sequence[str] = (),
     collision = np.zeros(N, dtype=bool)
     state_key, state_label, truth_kind = OBSERVED_STATE[primary]
     state_hat = np.zeros((N, n))
+    stamp = np.zeros(N)
+    received = np.ones(N, dtype=bool)
 
     start = time.perf_counter()
     s = sim.reset(*initial_state(sim_v, n))
-    for o in obs.values():
-        o.reset(s.q, s.v)
     tau_hat = np.zeros(n)
+    jitter = sim.timing is not None
+    last_stamp = s.stamp
+    state = detector.state
     for k in range(N):
-        tau_cmd = ctrl.cycle(s.t, s.q, s.v, dt if k else 0.0, tau_hat)
+        # Each observer sees the states of the stream (stamps, drops) through the same rules
+        # as fto_observer; the controller (the drive) sees every sample.
+        if s.received:
+            ns = int(round(s.stamp * 1e9))
+            for name in observers:
+                streams[name].push(ns, s.q, s.v, s.effort)
+            state = detector.state
+        step = (s.stamp - last_stamp if jitter else dt) if k else 0.0
+        last_stamp = s.stamp
+        tau_hat = obs[primary].tau_d_hat
+        tau_cmd = ctrl.cycle(s.stamp, s.q, s.v, step, tau_hat)
         q_des = ctrl.q_des
         t_arr[k] = s.t
+        stamp[k] = s.stamp
+        received[k] = s.received
         for key, val in (('q', s.q), ('v', s.v), ('q_true', s.q_true), ('v_true', s.v_true),
                          ('q_des', q_des), ('tau', s.tau), ('tau_cmd', tau_cmd),
-                         ('tau_d', s.tau_d)):
+                         ('tau_d', s.tau_d), ('effort', s.effort)):
             rows[key][k] = val
         for name in observers:
             hat[name][k] = obs[name].tau_d_hat
         state_hat[k] = obs[primary].state()[state_key]
-        state = detector.update(s.t, obs[primary].tau_d_hat)
         contact[k], collision[k] = state.contact, state.collision
         if k == N - 1:
             break
         s = sim.step(tau_cmd)
-        for o in obs.values():
-            o.update(s.q, s.v, s.tau, dt)
-        tau_hat = obs[primary].tau_d_hat
     wall = time.perf_counter() - start
     if truth_kind == 'p':
         state_true = np.array([obs_model.momentum(q, v)
@@ -182,4 +209,4 @@ def run_closed_loop(scenario: Scenario, observers: Sequence[str] = (),
     return RunResult(list(sim.model.joint_names), t_arr, tau_hat=hat, contact=contact,
                      collision=collision, primary=primary, wall_time=wall,
                      state_true=state_true, state_hat=state_hat, state_label=state_label,
-                     **rows)
+                     stamp=stamp, received=received, **rows)

@@ -17,9 +17,10 @@ from typing import Optional
 import numpy as np
 
 from ..errors import ParameterError
+from .excitation import FourierTrajectory
 from .model import RobotModel, as_vector
 
-REFERENCE_TYPES = ('sin', 'constant')
+REFERENCE_TYPES = ('sin', 'constant', 'fourier')
 
 
 @dataclass
@@ -29,28 +30,53 @@ class Reference:
     With ``amplitude`` zero it is a constant reference at ``offset``. The paper's Table 1 uses
     q_d = sin t on every joint (amplitude 1 rad, omega 1 rad/s).
 
+    With ``fourier`` set (type 'fourier') it is that finite Fourier series instead, the
+    excitation trajectory of :mod:`.excitation` (fundamental ``omega`` [rad/s], mean position
+    ``offset``; ``amplitude`` is zero and ``phase`` unused).
+
     Attributes:
         amplitude: Per-joint amplitude [rad].
         omega: Angular frequency [rad/s].
         phase: Phase [rad].
         offset: Per-joint offset [rad].
+        fourier: The Fourier-series trajectory, or None for sin/constant.
     """
 
     amplitude: np.ndarray
     omega: float
     phase: float
     offset: np.ndarray
+    fourier: Optional[FourierTrajectory] = None
 
     @classmethod
     def from_params(cls, n: int, type: str = 'sin', amplitude=1.0, omega: float = 1.0,
-                    phase: float = 0.0, offset=0.0) -> 'Reference':
+                    phase: float = 0.0, offset=0.0, harmonics: int = 0, fourier_a=(),
+                    fourier_b=()) -> 'Reference':
         """Build and validate a reference from parameters (prefix ``reference.``).
 
+        Args:
+            n: Number of joints.
+            type: 'sin', 'constant' or 'fourier'.
+            amplitude: Per-joint amplitude [rad] (sin).
+            omega: Angular frequency [rad/s]; for 'fourier' the fundamental omega_f.
+            phase: Phase [rad] (sin).
+            offset: Per-joint offset [rad]; for 'fourier' the mean position q0.
+            harmonics: Harmonics H >= 1 per joint ('fourier' only; else ignored).
+            fourier_a: The n*H sine coefficients a_il [rad/s], row-major per joint (joint
+                0's H coefficients first) ('fourier' only).
+            fourier_b: The n*H cosine coefficients b_il [rad/s], same layout.
+
         Raises:
-            ParameterError: On an unknown type or an invalid value.
+            ParameterError: On an unknown type or an invalid value (for 'fourier': naming
+                ``reference.harmonics``, ``reference.fourier_a``, ``reference.fourier_b``,
+                ``reference.omega`` or ``reference.offset``).
         """
         if type not in REFERENCE_TYPES:
             raise ParameterError('reference.type', type, f'one of {list(REFERENCE_TYPES)}')
+        if type == 'fourier':
+            traj = FourierTrajectory.from_flat(n, omega, harmonics, fourier_a, fourier_b,
+                                               offset, prefix='reference.')
+            return cls(np.zeros(n), traj.omega_f, 0.0, traj.q0.copy(), traj)
         amp = as_vector('reference.amplitude', amplitude, n)
         if type == 'constant':
             amp = np.zeros(n)
@@ -59,7 +85,16 @@ class Reference:
         return cls(amp, float(omega), float(phase), as_vector('reference.offset', offset, n))
 
     def __call__(self, t: float):
-        """Return (q_d [rad], q_dot_d [rad/s], q_ddot_d [rad/s²]) at time t [s]."""
+        """Return (q_d [rad], q_dot_d [rad/s], q_ddot_d [rad/s²]) at time t [s].
+
+        ``t`` may also be an array: a column (N, 1) or a vector (N,) gives (N, n) arrays.
+        """
+        if self.fourier is not None:
+            if np.ndim(t) == 0:
+                return self.fourier(t)
+            t = np.asarray(t, dtype=float)
+            shape = (t.shape[:-1] if t.shape[-1] == 1 else t.shape) + (self.fourier.n,)
+            return tuple(x.reshape(shape) for x in self.fourier.sample(t.ravel()))
         s, c = np.sin(self.omega * t + self.phase), np.cos(self.omega * t + self.phase)
         return (self.offset + self.amplitude * s, self.amplitude * self.omega * c,
                 -self.amplitude * self.omega ** 2 * s)

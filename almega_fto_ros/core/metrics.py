@@ -150,6 +150,45 @@ def estimation_error_stats(t, tau_true, tau_hat, t_from: float = 0.0) -> ErrorSt
     return ErrorStats(np.sqrt(np.mean(e ** 2, axis=0)), np.max(np.abs(e), axis=0))
 
 
+class ResidualStats(NamedTuple):
+    """Per-joint statistics of an observer's residual on a contact-free motion.
+
+    The residual tau_hat_d there is the phantom external torque: model error and sensor noise
+    seen through the observer; its peak sets the collision thresholds.
+
+    Attributes:
+        rms: Root mean square per joint, shape (n,) [N·m].
+        max_abs: Maximum |tau_hat_d| per joint, shape (n,) [N·m].
+        p999: 99.9th percentile of |tau_hat_d| per joint, shape (n,) [N·m].
+        samples: Number of samples scored.
+    """
+
+    rms: np.ndarray
+    max_abs: np.ndarray
+    p999: np.ndarray
+    samples: int
+
+
+def residual_stats(residual) -> ResidualStats:
+    """Return RMS, max and 99.9th percentile of |residual| per joint (NaN rows skipped).
+
+    Args:
+        residual: The estimate on a contact-free motion, shape (N, n) [N·m].
+
+    Raises:
+        ParameterError: On a wrong shape or no finite row.
+    """
+    r = np.asarray(residual, dtype=float)
+    if r.ndim != 2:
+        raise ParameterError('residual', r.shape, 'an (N, n) array')
+    r = r[np.all(np.isfinite(r), axis=1)]
+    if not len(r):
+        raise ParameterError('residual', 'no finite sample', 'at least one scored sample')
+    a = np.abs(r)
+    return ResidualStats(np.sqrt(np.mean(r ** 2, axis=0)), a.max(axis=0),
+                         np.percentile(a, 99.9, axis=0), len(r))
+
+
 def settling_time(t, tau_true, tau_hat, t_step: float, step_size,
                   band: float = 0.02) -> np.ndarray:
     """Per joint, the time after a step until |error| stays within band x |step_size| for good.

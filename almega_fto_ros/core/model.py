@@ -31,6 +31,7 @@ import pinocchio as pin
 
 from ..errors import ModelError, ParameterError
 from ..resources import urdf_path
+from .friction import Friction
 
 #: Packaged robot descriptions selectable by name: name -> (URDF file, actuated joints).
 PACKAGED_MODELS = {
@@ -72,47 +73,6 @@ def as_vector(name: str, value, n: int, *, positive: bool = False,
     if nonnegative and not np.all(arr >= 0):
         raise ParameterError(name, value, 'every element >= 0')
     return arr
-
-
-@dataclass
-class Friction:
-    """Coulomb + viscous joint friction, eq. (2), with a smooth sign function.
-
-    ``tau_f = F_c * tanh(q_dot / epsilon) + F_v * q_dot``. The tanh replaces sgn(q_dot) so that
-    a fixed-step integrator does not chatter at q_dot = 0 (MATH.md); as ``epsilon -> 0`` it is
-    eq. (2) exactly.
-
-    Attributes:
-        coulomb: F_c, Coulomb friction per joint [N·m].
-        viscous: F_v, viscous friction per joint [N·m·s/rad].
-        epsilon: Velocity scale of the smooth sign [rad/s].
-    """
-
-    coulomb: np.ndarray
-    viscous: np.ndarray
-    epsilon: float = 0.01
-
-    @classmethod
-    def zero(cls, n: int) -> 'Friction':
-        """Return a friction model with no friction on ``n`` joints."""
-        return cls(np.zeros(n), np.zeros(n))
-
-    @classmethod
-    def from_params(cls, n: int, coulomb=0.0, viscous=0.0, epsilon: float = 0.01,
-                    prefix: str = 'friction') -> 'Friction':
-        """Build and validate from parameter values (scalars broadcast to ``n`` joints).
-
-        Raises:
-            ParameterError: On a negative coefficient, a wrong length or epsilon <= 0.
-        """
-        if not (np.isfinite(epsilon) and epsilon > 0):
-            raise ParameterError(f'{prefix}.epsilon', epsilon, 'a velocity scale > 0 [rad/s]')
-        return cls(as_vector(f'{prefix}.coulomb', coulomb, n, nonnegative=True),
-                   as_vector(f'{prefix}.viscous', viscous, n, nonnegative=True), float(epsilon))
-
-    def torque(self, v: np.ndarray) -> np.ndarray:
-        """Return tau_f(q_dot) of eq. (2) [N·m] for joint velocities ``v`` [rad/s]."""
-        return self.coulomb * np.tanh(v / self.epsilon) + self.viscous * v
 
 
 class DynamicsTerms(NamedTuple):
@@ -270,8 +230,7 @@ class RobotModel:
         """Return a model sharing the Pinocchio model but with its own data and friction."""
         other = RobotModel(**{k: getattr(self, k) for k in self.__dataclass_fields__})
         other.pin_data = self.pin_model.createData()
-        other.friction = Friction(self.friction.coulomb.copy(), self.friction.viscous.copy(),
-                                  self.friction.epsilon)
+        other.friction = self.friction.copy()
         return other
 
     # --- dynamics terms --------------------------------------------------------------------

@@ -20,6 +20,7 @@ Nested mappings flatten to dotted names (``disturbance.paper_sin.type``), as rcl
 files and later sections override earlier ones.
 """
 
+import math
 from dataclasses import dataclass, replace
 from pathlib import Path
 from typing import Any, Dict, Iterable, List, Optional, Sequence
@@ -75,6 +76,18 @@ COMMON = [
               '[N·m·s/rad]'),
     ParamSpec('friction.epsilon', 0.01, 'Velocity scale of the smooth sgn, tanh(v/eps) [rad/s]',
               minimum=1e-9),
+    ParamSpec('friction.model', 'coulomb_viscous', 'Friction model (core/friction.py): '
+              'coulomb_viscous (eq. (2)), stribeck, sigmoid (Gaz et al. 2019); friction.viscous '
+              'and friction.offset add to each', True,
+              choices=('coulomb_viscous', 'stribeck', 'sigmoid')),
+    ParamSpec('friction.static', 0.0, 'Stribeck static (breakaway) friction F_s per joint '
+              '[N·m]'),
+    ParamSpec('friction.stribeck_velocity', 0.1, 'Stribeck velocity v_s per joint [rad/s]'),
+    ParamSpec('friction.phi1', 0.0, 'Sigmoid friction level phi1 per joint [N·m]'),
+    ParamSpec('friction.phi2', 1.0, 'Sigmoid friction steepness phi2 per joint [s/rad]'),
+    ParamSpec('friction.phi3', 0.0, 'Sigmoid friction shift phi3 per joint [rad/s]'),
+    ParamSpec('friction.offset', 0.0, 'Constant friction torque per joint [N·m] (adds to any '
+              'model)'),
     ParamSpec('rate_hz', 1000.0, 'Control and sample rate [Hz]', True, minimum=1.0,
               maximum=20000.0),
 ]
@@ -97,13 +110,49 @@ SIM_PARAMS = [
     ParamSpec('noise.velocity_stddev', 1.0e-3, 'Velocity noise standard deviation [rad/s]',
               True, minimum=0.0),
     ParamSpec('noise.seed', 0, 'Noise seed', True, minimum=0),
+    ParamSpec('plant.urdf_path', '', "The plant's own URDF (a real arm differs from the "
+              "nominal model); empty: the nodes' model", True),
+    ParamSpec('plant.inertia_perturbation', 0.0, 'Relative perturbation of each body of the '
+              'plant: mass and rotational inertia scaled by a factor drawn uniformly in '
+              '[1 - p, 1 + p] [-]', True, minimum=0.0, maximum=0.9),
+    ParamSpec('plant.com_perturbation', 0.0, 'Shift of each body\'s centre of mass of the '
+              'plant, drawn uniformly in [-d, d] per axis [m]', True, minimum=0.0),
+    ParamSpec('plant.seed', 0, 'Seed of the plant perturbation', True, minimum=0),
+    ParamSpec('plant.payload.mass', 0.0, 'Payload at the tool frame that the nominal model '
+              'lacks [kg]', True, minimum=0.0),
+    ParamSpec('plant.payload.com', [0.0, 0.0, 0.0], 'Payload centre of mass in the tool '
+              'frame [m]', True),
+    ParamSpec('plant.payload.radius', 0.05, 'Payload modelled as a solid sphere of this '
+              'radius (rotational inertia 2/5 m r^2) [m]', True, minimum=0.0),
+    ParamSpec('effort_sensor.noise_stddev', 0.0, 'Torque sensor: standard deviation of '
+              'additive Gaussian noise on the reported effort [N·m]', True, minimum=0.0),
+    ParamSpec('effort_sensor.resolution', 0.0, 'Torque sensor quantum [N·m] (0: none)', True,
+              minimum=0.0),
+    ParamSpec('effort_sensor.bias', 0.0, 'Torque sensor bias per joint [N·m]', True),
+    ParamSpec('effort_sensor.scale', 1.0, 'Torque sensor scale per joint: effort = scale * '
+              'torque + bias + noise [-]', True),
+    ParamSpec('effort_sensor.seed', 1, 'Seed of the torque sensor noise', True, minimum=0),
+    ParamSpec('timing.stamp_jitter', 0.0, 'Standard deviation of the error of the state '
+              'stamps (the plant runs on its own regular clock) [s]', True, minimum=0.0),
+    ParamSpec('timing.drop_probability', 0.0, 'Probability that a gap in the logged state '
+              'stream starts at a sample [-]', True, minimum=0.0, maximum=0.5),
+    ParamSpec('timing.max_dropped', 8, 'Longest run of dropped samples of one gap (drawn '
+              'uniformly from 1 to this)', True, minimum=1),
+    ParamSpec('timing.seed', 2, 'Seed of the stamp jitter and the drops', True, minimum=0),
     ParamSpec('disturbances', [''], 'Names of the active disturbance profiles; each is '
               'configured under disturbance.<name>.* (type: sin, constant, step, pulse, '
               'tool_force, payload)', True),
 ]
 
 CONTROLLER_PARAMS = [
-    ParamSpec('reference.type', 'sin', 'Reference type', True, choices=('sin', 'constant')),
+    ParamSpec('reference.type', 'sin', 'Reference type (fourier: the excitation trajectory '
+              'of `excite`)', True, choices=('sin', 'constant', 'fourier')),
+    ParamSpec('reference.harmonics', 0, 'Harmonics H per joint of the fourier reference', True,
+              minimum=0),
+    ParamSpec('reference.fourier_a', [0.0], 'Fourier sine coefficients a_il, n*H numbers, '
+              'joint by joint [rad/s]', True),
+    ParamSpec('reference.fourier_b', [0.0], 'Fourier cosine coefficients b_il, n*H numbers, '
+              'joint by joint [rad/s]', True),
     ParamSpec('reference.amplitude', 1.0, 'Reference amplitude per joint [rad]', True),
     ParamSpec('reference.omega', 1.0, 'Reference angular frequency [rad/s]', True),
     ParamSpec('reference.phase', 0.0, 'Reference phase [rad]', True),
@@ -124,6 +173,11 @@ OBSERVER_PARAMS = [
     ParamSpec('K3', 1.0e6, 'Full-order FTO gain K3 per joint, eq. (15)'),
     ParamSpec('alpha', 0.7, 'FTO power alpha: 1/2 < alpha <= 1 (full order: 2/3 < alpha <= 1)',
               minimum=0.5, maximum=1.0),
+    ParamSpec('max_gap', 0.05, 'Re-initialise the observer instead of bridging a gap in the '
+              'state stamps longer than this [s] (core/estimation.py)', minimum=1e-6),
+    ParamSpec('effort_scale', 1.0, 'Torque from the input per joint: tau = effort_scale * '
+              'effort + effort_offset (e.g. motor current x torque constant x gear ratio) [-]'),
+    ParamSpec('effort_offset', 0.0, 'Offset of the torque input per joint [N·m]'),
     ParamSpec('collision.contact_threshold', 8.0, 'Contact level per joint [N·m]'),
     ParamSpec('collision.collision_threshold', 12.0, 'Collision level per joint [N·m]'),
     ParamSpec('collision.hysteresis_ratio', 0.8, 'Leave a level below ratio x threshold',
@@ -137,7 +191,10 @@ OBSERVER_PARAMS = [
 _PER_JOINT_NAMES = {
     'friction.coulomb', 'friction.viscous', 'initial_position', 'initial_velocity',
     'reference.amplitude', 'reference.offset', 'kp', 'kd', 'ki', 'K0', 'K1', 'K2', 'K3',
-    'collision.contact_threshold', 'collision.collision_threshold'
+    'collision.contact_threshold', 'collision.collision_threshold', 'friction.static',
+    'friction.stribeck_velocity', 'friction.phi1', 'friction.phi2', 'friction.phi3',
+    'friction.offset', 'effort_sensor.bias', 'effort_sensor.scale', 'effort_scale',
+    'effort_offset',
 }
 COMMON, SIM_PARAMS, CONTROLLER_PARAMS, OBSERVER_PARAMS = (
     [replace(s, per_joint=True) if s.name in _PER_JOINT_NAMES else s for s in group]
@@ -260,6 +317,12 @@ def check_value(spec: ParamSpec, value, prefix: str = ''):
             raise ParameterError(name, value, 'a string')
         if spec.choices is not None and value not in spec.choices:
             raise ParameterError(name, value, f'one of {list(spec.choices)}')
+    elif isinstance(default, list) and default and isinstance(default[0], float):
+        if not isinstance(value, (list, tuple)) or not all(
+                isinstance(x, (int, float)) and not isinstance(x, bool) and math.isfinite(x)
+                for x in value):
+            raise ParameterError(name, value, 'a list of finite numbers')
+        value = [float(x) for x in value]
     elif isinstance(default, list):
         if not isinstance(value, (list, tuple)) or not all(isinstance(x, str) for x in value):
             raise ParameterError(name, value, 'a list of strings')

@@ -7,7 +7,7 @@ parameters) and the offline ``simulate`` run, so both see identical objects.
 
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Dict, List, Optional
+from typing import Dict, List, Optional, Sequence
 
 from ..errors import ParameterError, ScenarioError
 from ..resources import config_path, share_dir
@@ -15,7 +15,9 @@ from . import params as P
 from .controller import Reference, TrackingController
 from .disturbances import Sum, disturbance_from_params
 from .model import Friction, RobotModel, as_vector
-from .simulator import JointStops, SensorNoise, Simulator
+from .plant import plant_model
+from .simulator import (EffortSensor, JointStops, SensorNoise, Simulator,
+                        StreamTiming)
 
 SYSTEM_FILE = 'almega_fto'
 
@@ -58,9 +60,7 @@ def build_model(values: dict) -> RobotModel:
         model = RobotModel.from_urdf_file(values['urdf_path'], joints, **kwargs)
     else:
         model = RobotModel.from_name(values['model'], joints, **kwargs)
-    model.friction = Friction.from_params(model.n, values['friction.coulomb'],
-                                          values['friction.viscous'],
-                                          values['friction.epsilon'])
+    model.friction = Friction.from_values(values, model.n)
     return model
 
 
@@ -77,17 +77,49 @@ def build_simulator(values: dict, model: RobotModel) -> Simulator:
     if values['noise.enabled']:
         noise = SensorNoise(values['noise.position_resolution'], values['noise.velocity_stddev'],
                             values['noise.seed'])
+    effort = None
+    if (values['effort_sensor.noise_stddev'] or values['effort_sensor.resolution']
+            or values['effort_sensor.bias'] != 0.0 or values['effort_sensor.scale'] != 1.0):
+        effort = EffortSensor(values['effort_sensor.noise_stddev'],
+                              values['effort_sensor.resolution'],
+                              as_vector('effort_sensor.bias', values['effort_sensor.bias'],
+                                        model.n),
+                              as_vector('effort_sensor.scale', values['effort_sensor.scale'],
+                                        model.n),
+                              values['effort_sensor.seed'])
+    timing = None
+    if values['timing.stamp_jitter'] or values['timing.drop_probability']:
+        timing = StreamTiming(values['timing.stamp_jitter'], values['timing.drop_probability'],
+                              values['timing.max_dropped'], values['timing.seed'])
     return Simulator(model, 1.0 / values['rate_hz'], values['substeps'], values['integrator'],
                      Sum(parts), values['enforce_joint_limits'],
                      JointStops(values['joint_stops.stiffness'], values['joint_stops.damping']),
-                     noise)
+                     noise, effort, timing)
+
+
+def build_plant(values: dict) -> RobotModel:
+    """Build the simulator's plant model from ``almega_sim`` parameters (core/plant.py).
+
+    The nominal model of the parameters, then ``plant.urdf_path`` (same joints and frames)
+    and the ``plant.*`` perturbation and payload; the friction is the simulator's.
+    """
+    nominal = build_model(values)
+    urdf_model = None
+    if values['plant.urdf_path']:
+        urdf_model = RobotModel.from_urdf_file(values['plant.urdf_path'], nominal.joint_names,
+                                               base_frame=values['base_frame'],
+                                               tool_frame=values['tool_frame'])
+    return plant_model(values, nominal, urdf_model)
 
 
 def build_controller(values: dict, model: RobotModel) -> TrackingController:
     """Build the tracking controller from ``effort_controller`` parameters."""
     ref = Reference.from_params(model.n, values['reference.type'], values['reference.amplitude'],
                                 values['reference.omega'], values['reference.phase'],
-                                values['reference.offset'])
+                                values['reference.offset'],
+                                harmonics=values['reference.harmonics'],
+                                fourier_a=values['reference.fourier_a'],
+                                fourier_b=values['reference.fourier_b'])
     return TrackingController(model, ref, values['kp'], values['kd'], values['ki'],
                               values['feedforward'], values['compensate_disturbance'])
 
@@ -152,13 +184,16 @@ class Scenario:
 
 def load_scenario(name_or_path: str = 'paper_table1',
                   overrides: Optional[Dict[str, dict]] = None,
-                  system_file: Optional[str] = None) -> Scenario:
+                  system_file: Optional[str] = None,
+                  extra_files: Sequence[str] = ()) -> Scenario:
     """Load a scenario layered over the system params file.
 
     Args:
         name_or_path: Packaged scenario name or a params file path.
         overrides: ``{node: {parameter: value}}`` applied last (``'/**'`` for every node).
         system_file: The system params file (default: the packaged ``almega_fto.yaml``).
+        extra_files: Params files layered over the scenario, in order (e.g. the output of
+            ``identify`` and ``calibrate``); later files win, as in ROS.
 
     Raises:
         ScenarioError: If a file cannot be found or read.
@@ -166,12 +201,17 @@ def load_scenario(name_or_path: str = 'paper_table1',
     """
     files = [Path(system_file) if system_file else config_path(SYSTEM_FILE),
              scenario_path(name_or_path)]
+    for extra in extra_files:
+        path = Path(extra)
+        if not path.is_file():
+            raise ScenarioError(f'params file {path} does not exist')
+        files.append(path)
     overrides = overrides or {}
     values = {}
     for node in P.NODES:
         node_over = {**overrides.get('/**', {}), **overrides.get(node, {})}
         values[node] = P.with_defaults(node, P.node_params(files, node, node_over))
-    return Scenario(files[-1].stem, files, values)
+    return Scenario(files[1].stem, files, values)
 
 
 def parse_override(text: str) -> tuple:
@@ -196,6 +236,6 @@ def initial_state(values: dict, n: int):
             as_vector('initial_velocity', values['initial_velocity'], n))
 
 
-__all__ = ['Scenario', 'load_scenario', 'build_model', 'build_simulator', 'build_controller',
-           'build_observer', 'build_detector', 'list_scenarios', 'parse_override',
-           'initial_state']
+__all__ = ['Scenario', 'load_scenario', 'build_model', 'build_plant', 'build_simulator',
+           'build_controller', 'build_observer', 'build_detector', 'list_scenarios',
+           'parse_override', 'initial_state']

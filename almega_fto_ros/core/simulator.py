@@ -27,7 +27,7 @@ same to the last bit.
 
 import math
 from dataclasses import dataclass
-from typing import Dict, Optional
+from typing import Dict, Optional, Tuple
 
 import numpy as np
 
@@ -72,6 +72,101 @@ class SensorNoise:
 
 
 @dataclass
+class EffortSensor:
+    """Measurement model of the reported joint torque (``JointState.effort``).
+
+    ``effort = scale * tau + bias + noise``, then quantized to ``resolution``: a link-side
+    torque sensor (noise, offset) or a torque computed from the motor current (the scale is the
+    error of the torque constant times the gear ratio). The observer converts back with its
+    ``effort_scale`` and ``effort_offset`` parameters.
+
+    Attributes:
+        noise_stddev: Standard deviation of the additive Gaussian noise [N·m].
+        resolution: Quantum of the reported value [N·m] (0: none).
+        bias: Per-joint offset [N·m], shape (n,).
+        scale: Per-joint scale [-], shape (n,).
+        seed: Seed of the noise generator.
+    """
+
+    noise_stddev: float = 0.0
+    resolution: float = 0.0
+    bias: Optional[np.ndarray] = None
+    scale: Optional[np.ndarray] = None
+    seed: int = 1
+
+    def __post_init__(self) -> None:
+        """Validate and create the generator."""
+        for name in ('noise_stddev', 'resolution'):
+            value = getattr(self, name)
+            if not (np.isfinite(value) and value >= 0):
+                raise ParameterError(f'effort_sensor.{name}', value, 'a number >= 0')
+        self._rng = np.random.default_rng(int(self.seed))
+
+    def measure(self, tau: np.ndarray) -> np.ndarray:
+        """Return the reported effort [N·m] for the applied torque ``tau`` [N·m]."""
+        out = tau if self.scale is None else self.scale * tau
+        if self.bias is not None:
+            out = out + self.bias
+        if self.noise_stddev > 0:
+            out = out + self._rng.normal(0.0, self.noise_stddev, size=tau.shape)
+        if self.resolution > 0:
+            out = np.round(out / self.resolution) * self.resolution
+        return out
+
+
+@dataclass
+class StreamTiming:
+    """Timing of the state stream as a logger or a driver delivers it (the plant keeps its
+    own regular clock).
+
+    - Stamp jitter: the stamp of sample k is ``t_k + e_k``, e_k Gaussian with standard
+      deviation ``stamp_jitter``, clipped to ±0.4 dt so that stamps keep increasing.
+    - Drops: at each sample a gap starts with probability ``drop_probability``; it removes
+      1 to ``max_dropped`` consecutive samples (uniform) from the stream. Real 1 kHz logs
+      show steps of 1 to 9 ms, i.e. up to 8 consecutive samples missing.
+
+    Attributes:
+        stamp_jitter: Standard deviation of the stamp error [s].
+        drop_probability: Probability that a gap starts at a sample [-].
+        max_dropped: Longest run of dropped samples.
+        seed: Seed of the generator.
+    """
+
+    stamp_jitter: float = 0.0
+    drop_probability: float = 0.0
+    max_dropped: int = 8
+    seed: int = 2
+
+    def __post_init__(self) -> None:
+        """Validate and create the generator."""
+        if not (np.isfinite(self.stamp_jitter) and self.stamp_jitter >= 0):
+            raise ParameterError('timing.stamp_jitter', self.stamp_jitter, 'a number >= 0 [s]')
+        if not 0 <= self.drop_probability <= 0.5:
+            raise ParameterError('timing.drop_probability', self.drop_probability,
+                                 'a probability in [0, 0.5]')
+        if int(self.max_dropped) < 1:
+            raise ParameterError('timing.max_dropped', self.max_dropped, 'an integer >= 1')
+        self._rng = np.random.default_rng(int(self.seed))
+        self._to_drop = 0
+
+    def next(self, t: float, dt: float, first: bool) -> Tuple[float, bool]:
+        """Return (stamp [s], received) of the sample at true time ``t`` [s]."""
+        stamp = t
+        if self.stamp_jitter > 0:
+            stamp = t + float(np.clip(self._rng.normal(0.0, self.stamp_jitter),
+                                      -0.4 * dt, 0.4 * dt))
+        if first:
+            return stamp, True
+        if self._to_drop == 0 and self.drop_probability > 0 \
+                and self._rng.random() < self.drop_probability:
+            self._to_drop = int(self._rng.integers(1, int(self.max_dropped) + 1))
+        if self._to_drop > 0:
+            self._to_drop -= 1
+            return stamp, False
+        return stamp, True
+
+
+@dataclass
 class JointStops:
     """Spring-damper model of the mechanical joint stops.
 
@@ -108,6 +203,10 @@ class Sample:
         q_true: True joint positions [rad].
         v_true: True joint velocities [rad/s].
         saturated: Which joints' commands were clipped at the effort limit.
+        effort: The torque as the effort sensor reports it [N·m] (``tau`` without a sensor
+            model).
+        stamp: The stamp the state carries [s] (``t`` without stamp jitter).
+        received: False when the sample is dropped from the state stream.
     """
 
     t: float
@@ -118,6 +217,9 @@ class Sample:
     q_true: np.ndarray
     v_true: np.ndarray
     saturated: np.ndarray
+    effort: Optional[np.ndarray] = None
+    stamp: Optional[float] = None
+    received: bool = True
 
 
 class Simulator:
@@ -133,6 +235,8 @@ class Simulator:
         enforce_joint_limits: Model the mechanical stops (see module docstring).
         stops: Stop parameters.
         noise: Sensor noise model (none if omitted).
+        effort_sensor: Model of the reported effort (exact if omitted).
+        timing: Stamp jitter and drops of the state stream (none if omitted).
 
     Raises:
         ParameterError: On a non-positive dt or substeps, or an unknown integrator.
@@ -141,7 +245,9 @@ class Simulator:
     def __init__(self, model: RobotModel, dt: float, substeps: int = 1,
                  integrator: str = 'rk4', disturbance: Optional[Disturbance] = None,
                  enforce_joint_limits: bool = False, stops: Optional[JointStops] = None,
-                 noise: Optional[SensorNoise] = None) -> None:
+                 noise: Optional[SensorNoise] = None,
+                 effort_sensor: Optional[EffortSensor] = None,
+                 timing: Optional[StreamTiming] = None) -> None:
         if not (np.isfinite(dt) and dt > 0):
             raise ParameterError('dt', dt, 'a control interval > 0 [s]')
         if int(substeps) != substeps or substeps < 1:
@@ -156,6 +262,8 @@ class Simulator:
         self.enforce_joint_limits = bool(enforce_joint_limits)
         self.stops = stops if stops is not None else JointStops()
         self.noise = noise
+        self.effort_sensor = effort_sensor
+        self.timing = timing
         self.t = 0.0
         self.k = 0
         self.q = np.zeros(model.n)
@@ -244,9 +352,13 @@ class Simulator:
 
     def _sample(self, tau, saturated, cache=None) -> Sample:
         qm, vm = (self.q, self.v) if self.noise is None else self.noise.measure(self.q, self.v)
+        effort = tau.copy() if self.effort_sensor is None else self.effort_sensor.measure(tau)
+        stamp, received = ((self.t, True) if self.timing is None
+                           else self.timing.next(self.t, self.dt, self.k == 0))
         return Sample(t=self.t, q=qm.copy(), v=vm.copy(), tau=tau.copy(),
                       tau_d=self._external_torque(self.t, self.q, self.v, cache),
-                      q_true=self.q.copy(), v_true=self.v.copy(), saturated=saturated)
+                      q_true=self.q.copy(), v_true=self.v.copy(), saturated=saturated,
+                      effort=effort, stamp=stamp, received=received)
 
 
 def time_only(disturbance: Disturbance) -> bool:

@@ -18,8 +18,10 @@ state arrives, so none is published until fresh data comes).
 Torque source (``torque_source``): ``effort`` uses JointState.effort (the torque applied over
 the interval that ended at the stamp); ``command`` uses the last command received (zero-order
 hold; saturation unknown). A stamp that goes backwards (simulator restarted) resets the
-observer; a gap of more than ``max_gap`` periods resets it too, a shorter gap is bridged with
-the held torque over the whole gap.
+observer; a gap of more than ``max_gap`` seconds resets it too, a shorter gap is bridged with
+the held torque over the whole gap (the rules live in
+:mod:`almega_fto_ros.core.estimation`, which ``replay`` shares). The effort input is converted
+to torque with ``effort_scale`` and ``effort_offset``.
 
 Stream accounting (diagnostics): ``updates`` (valid states used), ``gaps`` (stamp steps of
 more than one period, bridged or not), ``states_missed`` (the periods missing in those gaps:
@@ -44,6 +46,7 @@ from std_msgs.msg import Bool, Float64MultiArray, MultiArrayDimension
 from std_srvs.srv import Trigger
 
 from ..core import params as P
+from ..core.estimation import EstimationStream
 from ..core.scenario import OBSERVER_GAINS, build_detector, build_model, build_observer
 from ..core.wrench import WrenchEstimator
 from ..errors import AlmegaFtoError, MessageError
@@ -56,8 +59,6 @@ EXTRA = [
                 'command (zero-order hold)', True, choices=('effort', 'command')),
     P.ParamSpec('input_timeout', 0.5, 'No state for this long -> diagnostics STALE [s]',
                 minimum=0.0),
-    P.ParamSpec('max_gap', 5, 'Reset instead of bridging a gap longer than this many periods',
-                minimum=1),
     P.ParamSpec('mode', 'realtime', 'realtime or lockstep (informational)', True,
                 choices=('realtime', 'lockstep')),
     P.ParamSpec('sensor_data_qos', False, 'Subscribe/publish best-effort', True),
@@ -78,8 +79,9 @@ class FtoObserver(Node):
         self.observer = build_observer(self.p, self.model)
         self.detector = build_detector(self.p, self.n)
         self.wrench = WrenchEstimator(self.model, damping=self.p['wrench.damping'])
-        self.period_ns = int(round(NS / self.p['rate_hz']))
-        self.nominal_dt = 1.0 / self.p['rate_hz']
+        self.stream = EstimationStream(self.observer, self.detector, self.p['rate_hz'],
+                                       self.p['max_gap'], self.p['effort_scale'],
+                                       self.p['effort_offset'])
         self.use_effort = self.p['torque_source'] == 'effort'
         self.mapper = JointStateMapper(self.names)
         self.rejects = Rejects(self)
@@ -104,15 +106,8 @@ class FtoObserver(Node):
         self.wrench_msg.header.frame_id = self.model.base_frame
         self.collision_msg = Bool()
         self.command: Optional[np.ndarray] = None
-        self.last_ns: Optional[int] = None
         self.last_wall: Optional[float] = None
-        self.updates = 0
         self.updates_at_diag = 0
-        self.resets = 0
-        self.gaps = 0
-        self.states_missed = 0
-        self.gap_resets = 0
-        self.restarts_detected = 0
         self.state = self.detector.state
         self.create_timer(1.0, self.publish_diagnostics)
         self.get_logger().info(f"observer {self.p['observer']} on joints {self.names}")
@@ -126,12 +121,6 @@ class FtoObserver(Node):
         except MessageError as exc:
             self.rejects('command', str(exc))
 
-    def reinit(self, why: str) -> None:
-        """Forget the observer state; the next state initialises it."""
-        self.last_ns = None
-        self.resets += 1
-        self.get_logger().warn(f'observer reset: {why}')
-
     def on_state(self, msg: JointState) -> None:
         """Update the observer from one state and publish the estimates."""
         try:
@@ -139,47 +128,21 @@ class FtoObserver(Node):
         except MessageError as exc:
             self.rejects('joint_states', str(exc))
             return
-        if self.last_ns is not None and ns <= self.last_ns:
-            if ns == self.last_ns:
-                self.rejects('joint_states', 'repeated stamp')
-                return
-            # A new stream (restarted simulator): a new observer and detection session.
-            latched = ' (collision latch cleared)' if self.state.collision else ''
-            self.detector.reset()
-            self.restarts_detected += 1
-            self.reinit(f'stamp went backwards by {(self.last_ns - ns) / NS:g} s '
-                        f'(simulator restarted?){latched}')
-        if self.last_ns is not None and ns - self.last_ns > self.period_ns * 3 // 2:
-            missed = max(int(round((ns - self.last_ns) / self.period_ns)) - 1, 1)
-            self.gaps += 1
-            self.states_missed += missed
-            if ns - self.last_ns > self.p['max_gap'] * self.period_ns:
-                self.gap_resets += 1
-                self.reinit(f'gap of {(ns - self.last_ns) / NS:g} s ({missed} states missing) '
-                            f'in the state stream, more than max_gap = {self.p["max_gap"]} '
-                            'periods')
-        if self.last_ns is None:
-            self.observer.reset(q, v)
+        stream = self.stream
+        out = stream.push(ns, q, v, effort if self.use_effort else self.command,
+                          convert=self.use_effort)
+        for event in out.events:
+            self.get_logger().warn(f'observer reset: {event}')
+        if out.rejected:
+            self.rejects('joint_states', 'no command received yet (torque_source=command)'
+                         if out.rejected == 'no torque input yet' else out.rejected)
+            return
+        if out.initialised:
             self.get_logger().info(f'observer initialised from the state at t = {ns / NS:g} s',
                                    throttle_duration_sec=1.0)
-        else:
-            tau = effort if self.use_effort else self.command
-            if tau is None:
-                self.rejects('joint_states', 'no command received yet (torque_source=command)')
-                return
-            periods = (ns - self.last_ns) / self.period_ns
-            dt = (round(periods) * self.nominal_dt if abs(periods - round(periods)) < 1e-6
-                  else (ns - self.last_ns) / NS)
-            self.observer.update(q, v, tau, dt)
-        self.last_ns = ns
         self.last_wall = time.monotonic()
-        self.updates += 1
-        tau_hat = self.observer.tau_d_hat
-        try:
-            self.state = self.detector.update(ns / NS, tau_hat)
-        except MessageError as exc:  # cannot happen with the checks above; never crash
-            self.rejects('detector input', str(exc))
-        self.publish(msg.header.stamp, q, tau_hat)
+        self.state = out.detector
+        self.publish(msg.header.stamp, q, out.tau_hat)
 
     def publish(self, stamp, q, tau_hat) -> None:
         """Publish the four outputs for one estimate."""
@@ -200,9 +163,9 @@ class FtoObserver(Node):
 
     def on_reset(self, request, response):
         """``~/reset``: re-initialise the observer and unlatch the collision flag."""
-        self.detector.reset()
+        self.stream.reset()
         self.state = self.detector.state
-        self.reinit('reset service')
+        self.get_logger().warn('observer reset: reset service')
         response.success = True
         response.message = 'observer re-initialises from the next state; collision unlatched'
         return response
@@ -234,8 +197,9 @@ class FtoObserver(Node):
     def publish_diagnostics(self) -> None:
         """Publish the ~1 Hz status."""
         age = None if self.last_wall is None else time.monotonic() - self.last_wall
-        rate = self.updates - self.updates_at_diag
-        self.updates_at_diag = self.updates
+        st = self.stream
+        rate = st.updates - self.updates_at_diag
+        self.updates_at_diag = st.updates
         if age is None or age > self.p['input_timeout']:
             level, message = STALE, 'no fresh state'
         elif self.state.collision:
@@ -245,10 +209,10 @@ class FtoObserver(Node):
         else:
             level, message = OK, 'estimating'
         self.pub_diag.publish(diagnostics_message(self, level, message, {
-            'observer': self.p['observer'], 'input_rate_hz': rate, 'updates': self.updates,
-            'rejected_inputs': self.rejects.total, 'resets': self.resets,
-            'gaps': self.gaps, 'states_missed': self.states_missed,
-            'gap_resets': self.gap_resets, 'restarts_detected': self.restarts_detected,
+            'observer': self.p['observer'], 'input_rate_hz': rate, 'updates': st.updates,
+            'rejected_inputs': self.rejects.total, 'resets': st.resets,
+            'gaps': st.gaps, 'states_missed': st.states_missed,
+            'gap_resets': st.gap_resets, 'restarts_detected': st.restarts_detected,
             'last_update_age_s': 'never' if age is None else f'{age:.3f}',
             'collision': self.state.collision, 'contact': self.state.contact,
             'collision_joints': self.state.collision_joints,

@@ -1,7 +1,8 @@
 """``almega_sim``: the simulated Almega 16 (or any URDF arm) on ROS 2.
 
 Publishes ``/joint_states`` (position, velocity, and as effort the torque applied over the
-interval that ended at ``header.stamp``), the ground truth ``/almega_sim/true_disturbance``
+interval that ended at ``header.stamp``, as the ``effort_sensor.*`` model reports it; stamps
+with the ``timing.stamp_jitter`` error), the ground truth ``/almega_sim/true_disturbance``
 (JointState, effort only) and, in lockstep, ``/clock``; subscribes
 ``/effort_controller/commands`` (Float64MultiArray in ``joint_names`` order).
 
@@ -50,7 +51,7 @@ from std_srvs.srv import Trigger
 from diagnostic_msgs.msg import DiagnosticArray
 
 from ..core import params as P
-from ..core.scenario import build_model, build_simulator, initial_state
+from ..core.scenario import build_plant, build_simulator, initial_state
 from ..errors import MessageError
 from .common import OK, STATE_QOS, WARN, Rejects, TickMonitor, declare_schema, \
     diagnostics_message, qos, run_node
@@ -88,7 +89,11 @@ class AlmegaSim(Node):
     def __init__(self) -> None:
         super().__init__('almega_sim')
         self.p = declare_schema(self, P.SIM, EXTRA)
-        self.sim = build_simulator(self.p, build_model(self.p))
+        self.sim = build_simulator(self.p, build_plant(self.p))
+        if self.p['timing.drop_probability'] > 0:
+            self.get_logger().warn('timing.drop_probability applies to offline runs (simulate '
+                                   'and the bags it writes); this node publishes every state '
+                                   '(with the stamp jitter of timing.stamp_jitter)')
         self.n = self.sim.model.n
         self.names = list(self.sim.model.joint_names)
         self.lockstep = self.p['mode'] == 'lockstep'
@@ -174,10 +179,10 @@ class AlmegaSim(Node):
     def publish_sample(self) -> None:
         """Publish the current sample: state, ground truth and (lockstep) clock."""
         s = self.sample
-        ns = seconds_to_ns(s.t)
+        ns = seconds_to_ns(s.stamp)
         msg = self.state_msg
         ns_to_stamp(ns, msg.header.stamp)
-        msg.position, msg.velocity, msg.effort = s.q.tolist(), s.v.tolist(), s.tau.tolist()
+        msg.position, msg.velocity, msg.effort = s.q.tolist(), s.v.tolist(), s.effort.tolist()
         self.pub_state.publish(msg)
         truth = self.truth_msg
         truth.header.stamp = msg.header.stamp
@@ -250,7 +255,7 @@ class AlmegaSim(Node):
         """Lockstep: step once the command (and estimate) for the current state arrived."""
         if not self.started or self.finished or not self.command_pending:
             return
-        if self.wait_observer and self.estimate_ns < seconds_to_ns(self.sample.t):
+        if self.wait_observer and self.estimate_ns < seconds_to_ns(self.sample.stamp):
             return
         if self.steps_end is not None and self.sim.k >= self.steps_end:
             self.finish()

@@ -1,0 +1,50 @@
+"""Configuration options shared by the offline commands (simulate, replay, calibrate).
+
+The same files as the ROS nodes read: the packaged system params file, a scenario layered
+over it, then any ``--params-file`` (ROS 2 params format, e.g. what ``identify`` and
+``calibrate`` write), later files winning, then ``--set NODE.PARAM=VALUE``.
+"""
+
+import argparse
+from typing import Dict, Optional
+
+from ..core.scenario import Scenario, load_scenario, parse_override
+
+
+def add_config_arguments(parser: argparse.ArgumentParser,
+                         default_scenario: Optional[str] = 'paper_table1') -> None:
+    """Add ``--scenario``, ``--params-file``, ``--system-file`` and ``--set`` to ``parser``."""
+    default = f' (default: {default_scenario})' if default_scenario else ''
+    parser.add_argument('--scenario', default=default_scenario,
+                        help=f'packaged scenario name or params file{default}')
+    parser.add_argument('--params-file', action='append', default=[], metavar='FILE',
+                        help='params file layered over the scenario (repeatable; later wins), '
+                             'e.g. the output of identify or calibrate')
+    parser.add_argument('--system-file',
+                        help='system params file under the scenario (default: the packaged one)')
+    parser.add_argument('--set', action='append', default=[], metavar='NODE.PARAM=VALUE',
+                        help='override a parameter (YAML value), e.g. fto_observer.alpha=0.7')
+
+
+def overrides_from(texts) -> Dict[str, dict]:
+    """Return ``{node: {param: value}}`` of ``--set`` texts.
+
+    Raises:
+        ParameterError: On a text that is not ``node.param=value``.
+    """
+    overrides: Dict[str, dict] = {}
+    for text in texts:
+        node, name, value = parse_override(text)
+        overrides.setdefault(node, {})[name] = value
+    return overrides
+
+
+def scenario_from_args(args: argparse.Namespace, scenario: Optional[str] = None) -> Scenario:
+    """Load the scenario the options describe (``scenario`` replaces ``--scenario``).
+
+    Raises:
+        ScenarioError: A file cannot be found or read.
+        ParameterError: A value is invalid.
+    """
+    return load_scenario(scenario or args.scenario, overrides_from(args.set), args.system_file,
+                         args.params_file)

@@ -1,0 +1,243 @@
+"""The estimation pipeline of one state stream: observer + collision detector + stream rules.
+
+This is what ``fto_observer`` does with each joint state, without ROS, so that the node, the
+offline closed loop and ``replay`` of a recorded bag compute the same numbers from the same
+messages. Per state (stamp [ns], q [rad], q_dot [rad/s], torque [N·m]):
+
+1. The torque input is converted, ``tau = effort_scale * effort + effort_offset`` (a measured
+   link torque: scale 1; a motor current: the torque constant times the gear ratio).
+2. Stream rules, in seconds of stamp time:
+
+   - a repeated stamp is rejected (the state is not used);
+   - a stamp that goes backwards starts a new stream: the observer re-initialises from this
+     state and the collision latch is cleared (a restarted simulator or driver);
+   - a step longer than 1.5 nominal periods is a gap: counted (``gaps``, ``states_missed``);
+     a gap longer than ``max_gap`` [s] re-initialises the observer (``gap_resets``), a shorter
+     one is bridged: the observer integrates over the whole gap with this state's torque held.
+
+3. The observer's step h is the stamp difference; when the stamps lie on the nominal grid
+   (an integer number of periods to 1e-6) h is that integer times the nominal period, so a
+   lockstep run is bit-identical to the offline loop.
+4. The detector reads the estimate at the state's stamp.
+"""
+
+from dataclasses import dataclass, field
+from typing import List, Optional
+
+import numpy as np
+
+from ..errors import ParameterError
+from .collision import CollisionDetector, CollisionState
+from .model import as_vector
+from .observers.base import Observer
+
+NS = 1_000_000_000
+#: Default of ``max_gap`` [s]: real 1 kHz logs have steps of up to 9 ms; bridge those.
+DEFAULT_MAX_GAP = 0.05
+
+
+@dataclass
+class Outcome:
+    """What one state did to the stream.
+
+    Attributes:
+        used: The state updated (or initialised) the observer.
+        initialised: The observer (re)started from this state.
+        rejected: Why the state was not used ('' if it was).
+        events: Human-readable notes for the log (restart, gap reset).
+        tau_hat: The estimate at this state [N·m] (None if rejected).
+        detector: The detector's state after this state.
+    """
+
+    used: bool = False
+    initialised: bool = False
+    rejected: str = ''
+    events: List[str] = field(default_factory=list)
+    tau_hat: Optional[np.ndarray] = None
+    detector: Optional[CollisionState] = None
+
+
+class EstimationStream:
+    """Observer + detector over a stream of stamped states; see the module docstring.
+
+    Args:
+        observer: The disturbance observer (its model is the nominal one).
+        detector: The collision detector.
+        rate_hz: Nominal state rate [Hz] (gap counting and the on-grid step rule).
+        max_gap: Longest gap bridged without re-initialising [s].
+        effort_scale: Per-joint scale of the torque input [-].
+        effort_offset: Per-joint offset of the torque input [N·m].
+
+    Attributes:
+        updates: States used. resets: Re-initialisations (all causes, :meth:`reset`
+            included). gaps, states_missed, gap_resets, restarts_detected: see the module
+            docstring.
+    """
+
+    def __init__(self, observer: Observer, detector: CollisionDetector, rate_hz: float,
+                 max_gap: float = DEFAULT_MAX_GAP, effort_scale=1.0,
+                 effort_offset=0.0) -> None:
+        if not (np.isfinite(rate_hz) and rate_hz > 0):
+            raise ParameterError('rate_hz', rate_hz, 'a rate > 0 [Hz]')
+        if not (np.isfinite(max_gap) and max_gap > 0):
+            raise ParameterError('max_gap', max_gap, 'a duration > 0 [s]')
+        self.observer = observer
+        self.detector = detector
+        n = observer.n
+        self.effort_scale = as_vector('effort_scale', effort_scale, n)
+        self.effort_offset = as_vector('effort_offset', effort_offset, n)
+        self._identity = bool(np.all(self.effort_scale == 1.0)
+                              and np.all(self.effort_offset == 0.0))
+        self.period_ns = int(round(NS / rate_hz))
+        self.nominal_dt = 1.0 / rate_hz
+        self.max_gap_ns = int(round(max_gap * NS))
+        self.max_gap = float(max_gap)
+        self.last_ns: Optional[int] = None
+        self.updates = self.resets = self.gaps = self.states_missed = 0
+        self.gap_resets = self.restarts_detected = 0
+
+    def torque(self, effort: np.ndarray) -> np.ndarray:
+        """Return the joint torque [N·m] of an effort input (``effort_scale``, ``_offset``)."""
+        return effort if self._identity else self.effort_scale * effort + self.effort_offset
+
+    def reset(self, why: str = 'reset') -> None:
+        """Forget the observer state (the next state initialises it) and unlatch the flag."""
+        self.detector.reset()
+        self._reinit()
+
+    def _reinit(self) -> None:
+        self.last_ns = None
+        self.resets += 1
+
+    def push(self, ns: int, q: np.ndarray, v: np.ndarray, tau: Optional[np.ndarray],
+             convert: bool = True) -> Outcome:
+        """Process one state.
+
+        Args:
+            ns: Stamp [ns].
+            q: Joint positions [rad].
+            v: Joint velocities [rad/s].
+            tau: Torque input over the interval that ended at the stamp: an effort (converted
+                with ``effort_scale``/``effort_offset`` when ``convert``) or a torque; None
+                when none is known yet (the state is rejected unless it initialises).
+            convert: Apply the effort conversion.
+
+        Returns:
+            The :class:`Outcome`.
+        """
+        out = Outcome()
+        last = self.last_ns
+        if last is not None and ns <= last:
+            if ns == last:
+                out.rejected = 'repeated stamp'
+                return out
+            latched = ' (collision latch cleared)' if self.detector.state.collision else ''
+            self.detector.reset()
+            self.restarts_detected += 1
+            self._reinit()
+            out.events.append(f'stamp went backwards by {(last - ns) / NS:g} s (simulator '
+                              f'restarted?){latched}')
+            last = None
+        if last is not None and ns - last > self.period_ns * 3 // 2:
+            missed = max(int(round((ns - last) / self.period_ns)) - 1, 1)
+            self.gaps += 1
+            self.states_missed += missed
+            if ns - last > self.max_gap_ns:
+                self.gap_resets += 1
+                self._reinit()
+                out.events.append(f'gap of {(ns - last) / NS:g} s ({missed} states missing) in '
+                                  f'the state stream, more than max_gap = {self.max_gap:g} s')
+                last = None
+        if last is None:
+            self.observer.reset(q, v)
+            out.initialised = True
+        else:
+            if tau is None:
+                out.rejected = 'no torque input yet'
+                return out
+            if convert:
+                tau = self.torque(tau)
+            periods = (ns - last) / self.period_ns
+            dt = (round(periods) * self.nominal_dt if abs(periods - round(periods)) < 1e-6
+                  else (ns - last) / NS)
+            self.observer.update(q, v, tau, dt)
+        self.last_ns = ns
+        self.updates += 1
+        out.used = True
+        out.tau_hat = self.observer.tau_d_hat
+        out.detector = self.detector.update(ns / NS, out.tau_hat)
+        return out
+
+
+@dataclass
+class StreamResult:
+    """The estimates of a whole recorded stream (N states, n joints).
+
+    Attributes:
+        tau_hat: Estimate at each state [N·m], (N, n); NaN where the state was rejected.
+        used: Whether each state was used, (N,).
+        contact: Contact level after each state, (N,).
+        collision: Latched collision flag after each state, (N,).
+        counters: The stream's counters (updates, resets, gaps, states_missed, gap_resets,
+            restarts_detected).
+        rejected: Rejected states per reason.
+    """
+
+    tau_hat: np.ndarray
+    used: np.ndarray
+    contact: np.ndarray
+    collision: np.ndarray
+    counters: dict
+    rejected: dict
+
+
+def run_stream(stream: EstimationStream, stamp_ns: np.ndarray, q: np.ndarray, v: np.ndarray,
+               effort: np.ndarray, convert: bool = True) -> StreamResult:
+    """Push every state of a recording through ``stream`` (what ``fto_observer`` would do).
+
+    Args:
+        stream: The pipeline (observer, detector, rules).
+        stamp_ns: Stamps [ns], (N,) integers.
+        q: Positions [rad], (N, n).
+        v: Velocities [rad/s], (N, n).
+        effort: Torque input [N·m], (N, n) (converted when ``convert``).
+        convert: Apply ``effort_scale``/``effort_offset``.
+
+    Returns:
+        The :class:`StreamResult`.
+    """
+    N, n = q.shape
+    tau_hat = np.full((N, n), np.nan)
+    used = np.zeros(N, dtype=bool)
+    contact = np.zeros(N, dtype=bool)
+    collision = np.zeros(N, dtype=bool)
+    rejected: dict = {}
+    push = stream.push
+    state = stream.detector.state
+    stamps = [int(x) for x in stamp_ns]
+    for k in range(N):
+        out = push(stamps[k], q[k], v[k], effort[k], convert)
+        if out.rejected:
+            rejected[out.rejected] = rejected.get(out.rejected, 0) + 1
+        else:
+            tau_hat[k] = out.tau_hat
+            used[k] = True
+            state = out.detector
+        contact[k], collision[k] = state.contact, state.collision
+    counters = {k: getattr(stream, k) for k in ('updates', 'resets', 'gaps', 'states_missed',
+                                                'gap_resets', 'restarts_detected')}
+    return StreamResult(tau_hat, used, contact, collision, counters, rejected)
+
+
+def build_stream(values: dict, model, observer: str = '') -> EstimationStream:
+    """Build the pipeline of ``fto_observer`` parameters on ``model`` (its own instance).
+
+    Args:
+        values: The observer's completed parameters.
+        model: The nominal model (scenario.build_model of the same parameters).
+        observer: Observer form (default: the configured one).
+    """
+    from .scenario import build_detector, build_observer
+    return EstimationStream(build_observer(values, model, observer or None),
+                            build_detector(values, model.n), values['rate_hz'],
+                            values['max_gap'], values['effort_scale'], values['effort_offset'])
