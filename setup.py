@@ -35,6 +35,10 @@ setup(
             f'bench = {PACKAGE}.cli.bench:main',
             f'report = {PACKAGE}.cli.report:main',
             f'compare = {PACKAGE}.cli.compare:main',
+            f'replay = {PACKAGE}.cli.replay:main',
+            f'identify = {PACKAGE}.cli.identify:main',
+            f'excite = {PACKAGE}.cli.excite:main',
+            f'calibrate = {PACKAGE}.cli.calibrate:main',
         ],
     },
 )

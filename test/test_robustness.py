@@ -674,8 +674,8 @@ def test_observer_input_timeout_gap_bridging_and_long_gap_reset(feed):
     assert c2['states_missed'] - c1['states_missed'] == 499
     assert c2['gap_resets'] - c1['gap_resets'] == 1
     wait_matched(lambda: feed.last() == feed.k * 1_000_000, 5, 'last state')
-    assert 'gap of 0.5 s (499 states missing) in the state stream, more than max_gap = 5 ' \
-        'periods' in read(feed.log)
+    assert 'gap of 0.5 s (499 states missing) in the state stream, more than max_gap = ' \
+        '0.05 s' in read(feed.log)
     assert feed.proc.poll() is None
 
 

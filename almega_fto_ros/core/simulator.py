@@ -148,6 +148,7 @@ class StreamTiming:
             raise ParameterError('timing.max_dropped', self.max_dropped, 'an integer >= 1')
         self._rng = np.random.default_rng(int(self.seed))
         self._to_drop = 0
+        self._after_gap = False
 
     def next(self, t: float, dt: float, first: bool) -> Tuple[float, bool]:
         """Return (stamp [s], received) of the sample at true time ``t`` [s]."""
@@ -157,11 +158,15 @@ class StreamTiming:
                                       -0.4 * dt, 0.4 * dt))
         if first:
             return stamp, True
-        if self._to_drop == 0 and self.drop_probability > 0 \
-                and self._rng.random() < self.drop_probability:
-            self._to_drop = int(self._rng.integers(1, int(self.max_dropped) + 1))
         if self._to_drop > 0:
             self._to_drop -= 1
+            return stamp, False
+        if self._after_gap:              # the sample that ends a gap arrives
+            self._after_gap = False
+            return stamp, True
+        if self.drop_probability > 0 and self._rng.random() < self.drop_probability:
+            self._to_drop = int(self._rng.integers(1, int(self.max_dropped) + 1)) - 1
+            self._after_gap = True
             return stamp, False
         return stamp, True
 
