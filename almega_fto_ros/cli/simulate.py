@@ -16,6 +16,8 @@ import sys
 from pathlib import Path
 from typing import List, Optional
 
+import numpy as np
+
 from ..core import params as P
 from ..core.closed_loop import run_closed_loop
 from ..core.evaluation import evaluate, events_from_params
@@ -32,7 +34,13 @@ def parse_args(argv: Optional[List[str]] = None) -> argparse.Namespace:
                          'the configured fto_observer.observer)')
     ap.add_argument('--duration', type=float, help='run length [s] (default: the scenario)')
     add_config_arguments(ap)
-    ap.add_argument('--out', help='write the time series (.npz or .csv)')
+    ap.add_argument('--out', help='write the time series (.npz, .csv, or .mcap: a bag with the '
+                                  "ROS system's topics, as bringup --record writes)")
+    ap.add_argument('--export-plant', metavar='DIR',
+                    help="write the simulator's TRUE plant (URDF with its inertials, and a "
+                         'params file with its friction for fto_observer) into DIR: the '
+                         'floor an identified model is compared with')
+    ap.add_argument('--overwrite', action='store_true', help='replace existing outputs')
     ap.add_argument('--json', help='write the metrics tables as JSON')
     ap.add_argument('--plot', metavar='DIR', help='write PNG figures into DIR')
     ap.add_argument('--list', action='store_true', help='list the packaged scenarios and exit')
@@ -78,6 +86,44 @@ def plant_label(values: dict) -> str:
     return '; '.join(parts)
 
 
+def export_plant(scenario, directory: Path, overwrite: bool = False) -> List[Path]:
+    """Write the plant's URDF and a params file that gives it to ``fto_observer``.
+
+    Returns:
+        The two files (``plant.urdf``, ``plant.yaml``).
+
+    Raises:
+        ParameterError: A file exists and ``overwrite`` is false.
+    """
+    import yaml
+
+    from ..core.scenario import build_plant
+    from ..core.urdf_io import body_inertias, urdf_with_inertials
+    sim_v = scenario.values[P.SIM]
+    plant = build_plant(sim_v)
+    urdf, params = directory / 'plant.urdf', directory / 'plant.yaml'
+    for f in (urdf, params):
+        if f.exists() and not overwrite:
+            raise ParameterError('--export-plant', str(f), 'a file that does not exist (or '
+                                 '--overwrite)')
+    directory.mkdir(parents=True, exist_ok=True)
+    urdf.write_text(urdf_with_inertials(plant.urdf_xml, plant, body_inertias(plant)))
+    body = {'urdf_path': str(urdf.resolve()), 'robot_description': '',
+            'joint_names': list(plant.joint_names), 'base_frame': plant.base_frame,
+            'tool_frame': plant.tool_frame}
+    body.update(plant.friction.to_params())
+    # effort = scale tau + bias  =>  tau = effort / scale - bias / scale
+    bias = np.broadcast_to(np.asarray(sim_v['effort_sensor.bias'], float), (plant.n,))
+    scale = np.broadcast_to(np.asarray(sim_v['effort_sensor.scale'], float), (plant.n,))
+    body['effort_scale'] = [float(1.0 / x) for x in scale]
+    body['effort_offset'] = [float(-b / x) for b, x in zip(bias, scale)]
+    tree = {P.OBSERVER: {'ros__parameters': body}}
+    params.write_text(f'# The TRUE plant of scenario {scenario.name} (simulate --export-plant): '
+                      'its inertials, friction and effort sensor bias/scale.\n'
+                      + yaml.safe_dump(tree, sort_keys=False))
+    return [urdf, params]
+
+
 def run(args: argparse.Namespace) -> int:
     """Run the simulation described by ``args``; return the exit status."""
     if args.list:
@@ -100,9 +146,16 @@ def run(args: argparse.Namespace) -> int:
     for table in tables.values():
         print()
         print(table.to_text())
-    if args.out:
+    if args.out and Path(args.out).suffix == '.mcap':
+        from ..recording.run_bag import write_run_bag
+        path = write_run_bag(result, args.out, values=scenario.values, overwrite=args.overwrite)
+        print(f'\nbag written to {path}')
+    elif args.out:
         path = result.save(args.out)
         print(f'\ntime series written to {path}')
+    if args.export_plant:
+        files = export_plant(scenario, Path(args.export_plant), args.overwrite)
+        print(f"true plant written to {', '.join(str(f) for f in files)}")
     if args.json:
         Path(args.json).write_text(json.dumps(
             {k: t.to_dict() for k, t in tables.items()}, indent=2))
