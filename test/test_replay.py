@@ -61,7 +61,7 @@ def test_replay_of_the_offline_run_reproduces_its_estimates(real_bag, tmp_path, 
     assert len(est) == len(stamps)
     assert max(np.max(np.abs(est[int(s)] - e)) for s, e in zip(stamps, offline)) == 0.0
     # the figures are those of the estimates on the scored part (t >= 0.5 s)
-    t = result.t[rec] - result.t[rec][0]
+    t = result.stamp[rec] - result.stamp[rec][0]
     r = offline[t >= 0.5]
     assert fig['residual']['rms'] == pytest.approx(np.sqrt(np.mean(r ** 2, axis=0)).tolist(),
                                                    rel=1e-9)
@@ -92,14 +92,17 @@ def test_replay_equals_the_observer_node_message_for_message(real_bag, tmp_path,
             assert time.monotonic() < end, (tmp_path / 'observer.log').read_text()
             time.sleep(0.05)
         msg = JointState(name=list(stream.joint_names))
-        for k in range(len(stream.t)):
-            ns = int(stream.stamp_ns[k])
-            msg.header.stamp.sec, msg.header.stamp.nanosec = divmod(ns, NS)
-            msg.position = stream.q[k].tolist()
-            msg.velocity = stream.v[k].tolist()
-            msg.effort = stream.effort[k].tolist()
-            pub.publish(msg)
-            assert col.wait_for(OBSERVER_TOPIC, k + 1, timeout=30.0), \
+        batch = 40          # below the node's keep-last depth (100): nothing can be dropped
+        for first in range(0, len(stream.t), batch):
+            last = min(first + batch, len(stream.t))
+            for k in range(first, last):
+                ns = int(stream.stamp_ns[k])
+                msg.header.stamp.sec, msg.header.stamp.nanosec = divmod(ns, NS)
+                msg.position = stream.q[k].tolist()
+                msg.velocity = stream.v[k].tolist()
+                msg.effort = stream.effort[k].tolist()
+                pub.publish(msg)
+            assert col.wait_for(OBSERVER_TOPIC, last, timeout=60.0), \
                 (tmp_path / 'observer.log').read_text()
     finally:
         stop(proc)
@@ -141,7 +144,7 @@ def test_calibrate_writes_thresholds_that_replay_loads(real_bag, tmp_path, capsy
     (['--topic', '/nope'], '/nope'),
     (['--joints', 'joint_1,elbow'], 'elbow'),
     (['--from', '500'], '--from'),
-    (['--set', 'fto_observer.K0=-1'], 'K0'),
+    (['--set', 'fto_observer.observer=gmo', '--set', 'fto_observer.K0=-1'], 'K0'),
 ])
 def test_replay_bad_input_is_one_line_and_exit_2(real_bag, capsys, extra, message):
     path, _, _ = real_bag
