@@ -71,3 +71,34 @@ def config_path(name: str) -> Path:
     if not path.is_file():
         raise ScenarioError(f"packaged config '{name}' not found: no file {path}")
     return path
+
+
+def _package_share_dirs(package: str) -> list:
+    """Return candidate share directories of a package (ament index, pip and cmeel prefixes)."""
+    prefixes = [Path(p) for p in os.environ.get('AMENT_PREFIX_PATH', '').split(os.pathsep) if p]
+    prefixes.append(Path(sys.prefix))
+    for entry in sys.path:  # wheels of the cmeel kind (pin, example-robot-data) keep a prefix
+        if entry.endswith('site-packages'):
+            prefixes.append(Path(entry) / 'cmeel.prefix')
+    return [p / 'share' / package for p in prefixes]
+
+
+def resolve_package_uri(path: str) -> str:
+    """Resolve ``package://PKG/relative/path`` (the ROS convention) to a file path.
+
+    ``PKG``'s share directory is looked up in ``AMENT_PREFIX_PATH``, the interpreter's prefix
+    and the ``cmeel.prefix`` of site-packages (where the ``example-robot-data`` and
+    Pinocchio wheels install). Other paths are returned as they are.
+
+    Raises:
+        ScenarioError: A ``package://`` URI whose file is found nowhere.
+    """
+    if not path.startswith('package://'):
+        return path
+    package, _, rest = path[len('package://'):].partition('/')
+    candidates = [d / rest for d in _package_share_dirs(package)]
+    for candidate in candidates:
+        if candidate.is_file():
+            return str(candidate)
+    raise ScenarioError(f"cannot resolve {path}: no file {rest} in the share directory of "
+                        f"package '{package}' (looked in {[str(c.parent) for c in candidates]})")

@@ -64,8 +64,8 @@ import yaml
 from .. import __version__
 from ..core import params as P
 from ..core.scenario import SYSTEM_FILE, parse_override, scenario_path
-from ..errors import AlmegaFtoError, ParameterError
-from ..resources import config_path
+from ..errors import AlmegaFtoError, ParameterError, ScenarioError
+from ..resources import config_path, resolve_package_uri
 
 NODES = {
     P.SIM: 'almega_fto_ros.nodes.sim_node',
@@ -444,6 +444,10 @@ def check_paths(merged: Dict[str, dict]) -> None:
             continue  # robot_description wins over urdf_path (core.scenario.build_model)
         if not isinstance(path, str):
             raise ParameterError(f'{node}.urdf_path', path, 'a file path (string)')
+        try:
+            path = resolve_package_uri(path)
+        except ScenarioError as exc:
+            raise ParameterError(f'{node}.urdf_path', path, str(exc)) from None
         if not os.path.isfile(path) or not os.access(path, os.R_OK):
             why = 'no such file' if not os.path.exists(path) else 'not a readable file'
             raise ParameterError(f'{node}.urdf_path', path, f'a readable URDF file ({why})')

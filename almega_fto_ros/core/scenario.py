@@ -10,7 +10,7 @@ from pathlib import Path
 from typing import Dict, List, Optional, Sequence
 
 from ..errors import ParameterError, ScenarioError
-from ..resources import config_path, share_dir
+from ..resources import config_path, resolve_package_uri, share_dir
 from . import params as P
 from .controller import Reference, TrackingController
 from .disturbances import Sum, disturbance_from_params
@@ -57,7 +57,8 @@ def build_model(values: dict) -> RobotModel:
     elif values['urdf_path']:
         if not joints:
             raise ParameterError('joint_names', [], 'the actuated joints of urdf_path')
-        model = RobotModel.from_urdf_file(values['urdf_path'], joints, **kwargs)
+        model = RobotModel.from_urdf_file(resolve_package_uri(values['urdf_path']), joints,
+                                          **kwargs)
     else:
         model = RobotModel.from_name(values['model'], joints, **kwargs)
     model.friction = Friction.from_values(values, model.n)
@@ -106,7 +107,8 @@ def build_plant(values: dict) -> RobotModel:
     nominal = build_model(values)
     urdf_model = None
     if values['plant.urdf_path']:
-        urdf_model = RobotModel.from_urdf_file(values['plant.urdf_path'], nominal.joint_names,
+        urdf_model = RobotModel.from_urdf_file(resolve_package_uri(values['plant.urdf_path']),
+                                               nominal.joint_names,
                                                base_frame=values['base_frame'],
                                                tool_frame=values['tool_frame'])
     return plant_model(values, nominal, urdf_model)
