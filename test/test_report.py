@@ -7,11 +7,9 @@ report on. The run uses the paper's Table 1 scenario for 1 s with low collision 
 the collision columns compare something. Sensor noise is off in this scenario, so the measured
 q equals the true q and every column of ``report`` must equal ``simulate``'s to 1e-9.
 
-The pure tests (alignment, sample times, events from the metadata, the progress bar) need no
-ROS.
+The pure tests (alignment, sample times, events from the metadata) need no ROS.
 """
 
-import io
 import json
 from pathlib import Path
 import subprocess
@@ -36,7 +34,7 @@ from almega_fto_ros.core import params as P
 from almega_fto_ros.core.closed_loop import run_closed_loop
 from almega_fto_ros.core.evaluation import evaluate, events_from_params
 from almega_fto_ros.core.scenario import load_scenario
-from almega_fto_ros.recording import BagWriter, read_bag, ReadStats
+from almega_fto_ros.recording import BagWriter, read_bag, ReadStats, samples
 
 from rostest import ros_env, start, stop, unique_domain
 
@@ -208,7 +206,7 @@ def test_independent_readers_decode_every_message_and_match_offline(recorded, of
     total = 0
     for m in read_ros2_messages(str(recorded.bag)):
         total += 1
-        if m.channel.topic == report.ESTIMATES:
+        if m.channel.topic == samples.ESTIMATES:
             stamp = m.ros_msg.header.stamp.sec * NS + m.ros_msg.header.stamp.nanosec
             by_reader.setdefault('mcap_ros2', {})[stamp] = np.array(m.ros_msg.effort)
     with open(recorded.bag, 'rb') as f:
@@ -218,10 +216,10 @@ def test_independent_readers_decode_every_message_and_match_offline(recorded, of
         for connection, _, raw in reader.messages():
             msg = reader.deserialize(raw, connection.msgtype)
             decoded += 1
-            if connection.topic == report.ESTIMATES:
+            if connection.topic == samples.ESTIMATES:
                 stamp = msg.header.stamp.sec * NS + msg.header.stamp.nanosec
                 by_reader.setdefault('rosbags', {})[stamp] = np.asarray(msg.effort)
-            elif connection.topic == report.TRUTH:
+            elif connection.topic == samples.TRUTH:
                 stamp = msg.header.stamp.sec * NS + msg.header.stamp.nanosec
                 by_reader.setdefault('truth', {})[stamp] = np.asarray(msg.effort)
     assert decoded == total
@@ -287,7 +285,7 @@ def test_report_on_a_bag_without_the_estimates_exits_2(recorded, tmp_path, capsy
     naming that topic, before anything is decoded or plotted."""
     assert recorded.code == 0, recorded.log[-3000:]
     bag = tmp_path / 'no_estimates.mcap'
-    copy_bag(recorded.bag, bag, keep=lambda topic: topic != report.ESTIMATES)
+    copy_bag(recorded.bag, bag, keep=lambda topic: topic != samples.ESTIMATES)
     code, out, err, _ = run_report(capsys, [str(bag), '--out', str(tmp_path / 'fig')])
     assert code == 2 and out == ''
     assert 'lacks the topic(s) /fto_observer/external_joint_torques' in err
@@ -305,7 +303,7 @@ def test_report_on_a_truncated_bag_reports_what_it_recovered(recorded, offline, 
     bag = tmp_path / 'cut.mcap'
     bag.write_bytes(data[:int(len(data) * 0.6)])
     stats = ReadStats()
-    messages = list(read_bag(bag, report.TOPICS, stats))
+    messages = list(read_bag(bag, samples.TOPICS, stats))
     assert not stats.complete and stats.chunks >= 1
 
     def stamps(topic):
@@ -316,7 +314,7 @@ def test_report_on_a_truncated_bag_reports_what_it_recovered(recorded, offline, 
     # a prefix of the run (the cut falls at a byte), so the common stamps are the first k.
     # Within one step the recorder may have written the three in any order, so the counts
     # per topic can differ by one at the cut.
-    common = stamps(report.ESTIMATES) & stamps(report.TRUTH) & stamps(report.STATES)
+    common = stamps(samples.ESTIMATES) & stamps(samples.TRUTH) & stamps(samples.STATES)
     k = len(common)
     assert 100 < k < SAMPLES
     assert common == {round(t * NS) for t in offline[1].t[:k]}
@@ -347,10 +345,10 @@ def test_report_of_a_rosbag2_bag_without_metadata_uses_defaults(recorded, report
                                                storage_plugin=StoragePlugin.MCAP) as writer:
         connections = {}
         for schema, channel, message in make_reader(f).iter_messages():
-            if channel.topic not in report.TOPICS:
+            if channel.topic not in samples.TOPICS:
                 continue
             raw = message.data
-            if channel.topic == report.STATES:  # reorder the joints: the report maps by name
+            if channel.topic == samples.STATES:  # reorder the joints: the report maps by name
                 msg = JAZZY.deserialize_cdr(raw, schema.name)
                 for name in ('name', 'position', 'velocity', 'effort'):
                     value = getattr(msg, name)
@@ -391,11 +389,11 @@ def test_collision_flags_are_attributed_to_the_latest_estimate_received():
     stamps = np.array([0, 10, 20, 30, 40])
     estimates = [(100, 0), (200, 10), (300, 20), (400, 30), (500, 40)]
     flags = [(101, False), (201, False), (299, True), (401, True), (501, False)]
-    got = report.collision_at(stamps, estimates, flags)
+    got = samples.collision_at(stamps, estimates, flags)
     # the flag of stamp 20 (received at 299, before its estimate at 300) lands on stamp 10;
     # stamp 20 has no flag of its own and holds True
     assert got.tolist() == [False, True, True, True, False]
-    assert report.collision_at(stamps, estimates, [(50, True)]).tolist() == [False] * 5
+    assert samples.collision_at(stamps, estimates, [(50, True)]).tolist() == [False] * 5
 
 
 def test_sample_times_are_the_simulators_k_dt():
@@ -404,11 +402,11 @@ def test_sample_times_are_the_simulators_k_dt():
     k = np.arange(0, 5001)
     dt = 1.0 / 1000.0
     stamps = np.array([int(round(i * dt * NS)) for i in k], dtype=np.int64)
-    assert np.array_equal(report.sample_times(stamps, 1000.0), k * dt)
+    assert np.array_equal(samples.sample_times(stamps, 1000.0), k * dt)
     odd = stamps + 3
-    assert np.array_equal(report.sample_times(odd, 1000.0), odd / NS)
+    assert np.array_equal(samples.sample_times(odd, 1000.0), odd / NS)
     wall = stamps + 1_700_000_000 * NS
-    np.testing.assert_allclose(report.sample_times(wall, None), k * dt, atol=1e-9)
+    np.testing.assert_allclose(samples.sample_times(wall, None), k * dt, atol=1e-9)
 
 
 def test_events_and_reference_are_rebuilt_from_the_recorded_params(tmp_path):
@@ -439,25 +437,6 @@ def test_events_and_reference_are_rebuilt_from_the_recorded_params(tmp_path):
     # a state stream with the joints in another order gets the reference by name
     np.testing.assert_array_equal(report.reference_positions(config.controller,
                                                              names[::-1], t), q_des[:, ::-1])
-
-
-def test_progress_bar_prints_every_5_percent():
-    """The progress bar prints 21 plain lines (0 %, 5 %, ..., 100 %) for a known total, and
-    counts only for an unknown one."""
-    stream = io.StringIO()
-    bar = report.Progress(1000, stream, 'reading')
-    for i in range(1, 1001):
-        bar.update(i)
-    bar.close()
-    lines = stream.getvalue().splitlines()
-    assert len(lines) == 21
-    percents = [int(line.split(']')[1].split('%')[0]) for line in lines]
-    assert percents == list(range(0, 101, 5))
-    stream = io.StringIO()
-    bar = report.Progress(None, stream, 'reading', every=400)
-    for i in range(1, 1001):
-        bar.update(i)
-    assert stream.getvalue().splitlines() == ['reading: 400 messages', 'reading: 800 messages']
 
 
 def test_record_start_handshake_counts_the_recorder(capsys):

@@ -148,7 +148,7 @@ def run(args: argparse.Namespace) -> int:
         print(table.to_text())
     if args.out and Path(args.out).suffix == '.mcap':
         from ..recording.run_bag import write_run_bag
-        path = write_run_bag(result, args.out, values=scenario.values, overwrite=args.overwrite)
+        path = write_run_bag(result, args.out, values=scenario, overwrite=args.overwrite)
         print(f'\nbag written to {path}')
     elif args.out:
         path = result.save(args.out)

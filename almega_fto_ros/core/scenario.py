@@ -114,14 +114,19 @@ def build_plant(values: dict) -> RobotModel:
     return plant_model(values, nominal, urdf_model)
 
 
+def build_reference(values: dict, n: int) -> Reference:
+    """Build the reference trajectory q_d(t) from ``effort_controller`` parameters."""
+    return Reference.from_params(n, values['reference.type'], values['reference.amplitude'],
+                                 values['reference.omega'], values['reference.phase'],
+                                 values['reference.offset'],
+                                 harmonics=values['reference.harmonics'],
+                                 fourier_a=values['reference.fourier_a'],
+                                 fourier_b=values['reference.fourier_b'])
+
+
 def build_controller(values: dict, model: RobotModel) -> TrackingController:
     """Build the tracking controller from ``effort_controller`` parameters."""
-    ref = Reference.from_params(model.n, values['reference.type'], values['reference.amplitude'],
-                                values['reference.omega'], values['reference.phase'],
-                                values['reference.offset'],
-                                harmonics=values['reference.harmonics'],
-                                fourier_a=values['reference.fourier_a'],
-                                fourier_b=values['reference.fourier_b'])
+    ref = build_reference(values, model.n)
     return TrackingController(model, ref, values['kp'], values['kd'], values['ki'],
                               values['feedforward'], values['compensate_disturbance'])
 
@@ -239,5 +244,5 @@ def initial_state(values: dict, n: int):
 
 
 __all__ = ['Scenario', 'load_scenario', 'build_model', 'build_plant', 'build_simulator',
-           'build_controller', 'build_observer', 'build_detector', 'list_scenarios',
-           'parse_override', 'initial_state']
+           'build_reference', 'build_controller', 'build_observer', 'build_detector',
+           'list_scenarios', 'parse_override', 'initial_state']
