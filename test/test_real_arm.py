@@ -156,3 +156,15 @@ def test_real_arm_plant_differs_and_the_nominal_observer_sees_phantom_torque():
     # measured 2026-12-15: about 5 / 26 / 10 N·m RMS (model error, not noise)
     assert rms[1] > 15.0 and np.all(rms > 2.0), rms
     assert np.std(res.effort - res.tau) == pytest.approx(1.0, rel=0.05)
+
+
+def test_identification_runs_on_the_real_arm_plant():
+    """The identification scenario's plant is real_arm's: same perturbation, payload, friction,
+    sensors and timing (the scenarios repeat the block; this keeps them equal)."""
+    a = load_scenario('real_arm').values['almega_sim']
+    b = load_scenario('identification').values['almega_sim']
+    keys = [k for k in a if k.split('.')[0] in ('plant', 'friction', 'effort_sensor', 'timing',
+                                                 'noise')]
+    assert len(keys) > 20 and {k: a[k] for k in keys} == {k: b[k] for k in keys}
+    ident = load_scenario('identification').values['effort_controller']
+    assert ident['reference.type'] == 'fourier' and ident['reference.harmonics'] == 5
