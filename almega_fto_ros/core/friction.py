@@ -33,12 +33,12 @@ from typing import Optional
 import numpy as np
 
 from ..errors import ParameterError
+from .validation import as_vector
 
 FRICTION_MODELS = ('coulomb_viscous', 'stribeck', 'sigmoid')
 
 
 def _vector(name: str, value, n: int, nonnegative: bool = False) -> np.ndarray:
-    from .model import as_vector
     return as_vector(name, value, n, nonnegative=nonnegative)
 
 

@@ -32,6 +32,7 @@ import pinocchio as pin
 from ..errors import ModelError, ParameterError
 from ..resources import urdf_path
 from .friction import Friction
+from .validation import as_vector
 
 #: Packaged robot descriptions selectable by name: name -> (URDF file, actuated joints).
 PACKAGED_MODELS = {
@@ -39,40 +40,6 @@ PACKAGED_MODELS = {
                                    'joint_6']),
     'almega16_3axis': ('almega16_3axis.urdf', ['joint_1', 'joint_2', 'joint_3']),
 }
-
-
-def as_vector(name: str, value, n: int, *, positive: bool = False,
-              nonnegative: bool = False) -> np.ndarray:
-    """Convert a scalar or a length-``n`` sequence to a finite float vector of length ``n``.
-
-    Args:
-        name: Parameter name, for the error message.
-        value: A scalar (broadcast to all joints) or a sequence of ``n`` numbers.
-        n: Expected length (number of joints).
-        positive: Require every element > 0.
-        nonnegative: Require every element >= 0.
-
-    Returns:
-        A new float array of shape ``(n,)``.
-
-    Raises:
-        ParameterError: On a wrong length, a non-numeric, non-finite or out-of-sign value.
-    """
-    try:
-        arr = np.array(value, dtype=float)
-    except (TypeError, ValueError):
-        raise ParameterError(name, value, f'a number or a list of {n} numbers') from None
-    if arr.ndim == 0:
-        arr = np.full(n, float(arr))
-    if arr.shape != (n,):
-        raise ParameterError(name, value, f'a number or a list of {n} numbers (one per joint)')
-    if not np.all(np.isfinite(arr)):
-        raise ParameterError(name, value, 'finite numbers')
-    if positive and not np.all(arr > 0):
-        raise ParameterError(name, value, 'every element > 0')
-    if nonnegative and not np.all(arr >= 0):
-        raise ParameterError(name, value, 'every element >= 0')
-    return arr
 
 
 class DynamicsTerms(NamedTuple):
