@@ -1,0 +1,131 @@
+"""The path from a real arm's recording to a calibrated observer, end to end, on three arms.
+
+For the Almega 16 (the packaged ``identification`` and ``real_arm`` scenarios) and for a
+perturbed UR5 and Panda (public URDFs of the ``example-robot-data`` wheel, scenarios in
+``test/data``), with the commands a user runs:
+
+1. ``excite`` (UR5, Panda; the Almega's trajectory is packaged) -> an excitation trajectory;
+2. ``simulate --out ident.mcap`` on the realistic plant (model error, payload, sigmoid friction,
+   torque and velocity noise, stamp jitter, drops) -> the contact-free recording;
+3. ``identify`` -> identified URDF + params;
+4. ``replay --from 70%`` on the held-out part with the nominal, the identified and the TRUE
+   plant model (``simulate --export-plant``): the identified residual is within 1.2x of the
+   true model's (the floor the noise sets) and at least 5x below the nominal one, every joint;
+5. ``calibrate`` on another contact-free run (other noise seeds) -> thresholds;
+6. ``simulate`` contact-free, then a 150 N push on the tool, with the identified model and the
+   thresholds: no false positive, the push detected within 20 ms.
+"""
+
+import json
+from pathlib import Path
+
+import numpy as np
+import pytest
+import yaml
+
+from almega_fto_ros.cli import calibrate, excite, identify, replay, simulate
+
+pytest.importorskip('cmeel')
+ROOT_DATA = Path(__file__).resolve().parent / 'data'
+OTHER_SEEDS = ['--set', 'almega_sim.noise.seed=11', '--set', 'almega_sim.effort_sensor.seed=12',
+               '--set', 'almega_sim.timing.seed=13']
+OBSERVERS = ('gmo', 'fto_momentum')
+
+ARMS = {
+    'almega16': dict(scenario='real_arm', ident='identification',
+                     model=['--model', 'almega16_3axis'],
+                     ident_duration=60.0, free_duration=30.0, test_duration=60.5, push=60.0),
+    'ur5': dict(scenario=str(ROOT_DATA / 'ur5_real.yaml'), ident=None,
+                model=['--urdf', 'package://example-robot-data/robots/ur_description/urdf/'
+                       'ur5_robot.urdf', '--joints', 'shoulder_pan_joint,shoulder_lift_joint,'
+                       'elbow_joint,wrist_1_joint,wrist_2_joint,wrist_3_joint',
+                       '--tool-frame', 'tool0'],
+                ident_duration=40.0, free_duration=20.0, test_duration=20.5, push=20.0),
+    'panda': dict(scenario=str(ROOT_DATA / 'panda_real.yaml'), ident=None,
+                  model=['--urdf', 'package://example-robot-data/robots/panda_description/urdf/'
+                         'panda.urdf', '--joints', ','.join(f'panda_joint{i}'
+                                                            for i in range(1, 8)),
+                         '--base-frame', 'panda_link0', '--tool-frame', 'panda_hand_tcp'],
+                  ident_duration=40.0, free_duration=20.0, test_duration=20.5, push=20.0),
+}
+
+
+def _run(main, argv, capsys):
+    code = main(argv)
+    out = capsys.readouterr()
+    assert code == 0, f'{main.__module__} {argv}\n{out.out}\n{out.err}'
+    return out.out
+
+
+def _residual(bag, params, observer, tmp, capsys, name):
+    path = tmp / f'{name}_{observer}.json'
+    argv = [str(bag), '--no-progress', '--from', '70%', '--json', str(path),
+            '--set', f'fto_observer.observer={observer}']
+    for p in params:
+        argv += ['--params-file', str(p)]
+    _run(replay.main, argv, capsys)
+    return np.array(json.loads(path.read_text())['residual']['rms'])
+
+
+@pytest.fixture(scope='module', params=sorted(ARMS))
+def arm(request, tmp_path_factory):
+    return request.param, ARMS[request.param], tmp_path_factory.mktemp(request.param)
+
+
+def test_excite_record_identify_replay_calibrate_detect(arm, capsys):
+    name, cfg, tmp = arm
+    # 1. the excitation trajectory (the Almega's is packaged in the identification scenario)
+    ident_scenario = cfg['ident'] or cfg['scenario']
+    layers = []
+    if cfg['ident'] is None:
+        _run(excite.main, cfg['model'] + ['--harmonics', '4', '--restarts', '1',
+                                          '--max-iter', '40', '--out', str(tmp / 'exc')],
+             capsys)
+        exc = yaml.safe_load((tmp / 'exc' / 'excitation.yaml').read_text())
+        # contact-free identification run: no push
+        exc['almega_sim']['ros__parameters']['disturbances'] = ['']
+        (tmp / 'exc.yaml').write_text(yaml.safe_dump(exc))
+        layers = ['--params-file', str(tmp / 'exc.yaml')]
+    # 2. the contact-free recording on the realistic plant, and the true plant for the floor
+    ident = tmp / 'ident.mcap'
+    _run(simulate.main, ['--scenario', ident_scenario, *layers, '--duration',
+                         str(cfg['ident_duration']), '--out', str(ident),
+                         '--export-plant', str(tmp / 'plant')], capsys)
+    # 3. identification
+    out = _run(identify.main, [str(ident), *cfg['model'], '--out', str(tmp / 'id')], capsys)
+    assert 'condition' in out
+    identified = tmp / 'id' / 'identified.yaml'
+    # 4. the phantom torque on the held-out part: nominal, identified, true plant
+    for observer in OBSERVERS:
+        nominal = _residual(ident, [], observer, tmp, capsys, 'nominal')
+        ided = _residual(ident, [identified], observer, tmp, capsys, 'identified')
+        true = _residual(ident, [tmp / 'plant' / 'plant.yaml'], observer, tmp, capsys, 'true')
+        print(f'{name} {observer}: nominal {nominal}, identified {ided}, true {true}')
+        assert np.all(ided <= 1.2 * true), (observer, ided / true)
+        assert np.all(nominal >= 5.0 * ided), (observer, nominal / ided)
+    # 5. thresholds from another contact-free run with the identified model
+    free = tmp / 'free.mcap'
+    _run(simulate.main, ['--scenario', cfg['scenario'], '--params-file', str(identified),
+                         *OTHER_SEEDS, '--duration', str(cfg['free_duration']),
+                         '--out', str(free)], capsys)
+    thresholds = tmp / 'thresholds.yaml'
+    _run(calibrate.main, [str(free), '--no-progress', '--params-file', str(identified),
+                          '--out', str(thresholds)], capsys)
+    # 6. contact-free, then the 150 N push: identified model and calibrated thresholds
+    _run(simulate.main, ['--scenario', cfg['scenario'], '--params-file', str(identified),
+                         '--params-file', str(thresholds), '--duration',
+                         str(cfg['test_duration']), '--json', str(tmp / 'test.json')], capsys)
+    tables = json.loads((tmp / 'test.json').read_text())
+    col = tables['collision']
+    print(name, col)
+    assert _value(col, 'false positives') == 0
+    assert _value(col, 'delay push') <= 20.0
+
+
+def _value(table: dict, prefix: str) -> float:
+    """Return the 'all' row's value of the first column whose name starts with ``prefix``."""
+    for column, cell in table['columns'].items():
+        if column.startswith(prefix):
+            value = cell['values'][0]
+            return np.inf if value is None else float(value)
+    raise KeyError(f'{prefix} not in {list(table["columns"])}')
