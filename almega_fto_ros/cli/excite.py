@@ -85,7 +85,8 @@ def load_model(args: argparse.Namespace) -> RobotModel:
         joints = [j.strip() for j in (args.joints or '').split(',') if j.strip()]
         if not joints:
             raise ParameterError('--joints', args.joints, 'the actuated joints of --urdf')
-        return RobotModel.from_urdf_file(args.urdf, joints, **kwargs)
+        from ..resources import resolve_package_uri
+        return RobotModel.from_urdf_file(resolve_package_uri(args.urdf), joints, **kwargs)
     if args.joints:
         raise ParameterError('--joints', args.joints, 'used with --urdf only')
     return RobotModel.from_name(args.model or 'almega16_3axis', **kwargs)

@@ -4,6 +4,9 @@ Control law, per joint (e = q_d - q, e_dot = q_dot_d - q_dot)::
 
     tau_ctrl = G(q) + Kp e + Kd e_dot + Ki ∫e dt
                [+ M(q) q_ddot_d + C(q, q_dot) q_dot_d]     (feedforward, optional)
+
+or, with ``computed_torque``, tau_ctrl = M(q) (q_ddot_d + Kp e + Kd e_dot + Ki ∫e dt)
++ C(q, q_dot) q_dot + G(q) (gains then in 1/s², 1/s, 1/s³)
     tau      = sat(tau_ctrl - tau_hat_d)                    (compensation, the paper's Fig. 2)
 
 where tau_hat_d is the observer's disturbance estimate (compensation switchable) and sat clips
@@ -112,6 +115,10 @@ class TrackingController:
         feedforward: Add M(q) q_ddot_d + C(q, q_dot) q_dot_d.
         compensate: Subtract the observer's estimate, tau = tau_ctrl - tau_hat_d.
         integral_limit: Anti-windup clamp of Ki ∫e per joint [N·m].
+        computed_torque: Inertia-weighted gains instead (computed torque): tau = M(q)
+            (q_ddot_d + Kp e + Kd e_dot + Ki ∫e) + C(q, q_dot) q_dot + G(q), with kp [1/s²],
+            kd [1/s], ki [1/s³]: the joints are decoupled whatever the configuration (arms
+            whose joints couple strongly, e.g. the Panda's axes 1 and 3 at q2 = 0).
 
     Raises:
         ParameterError: On invalid gains.
@@ -119,8 +126,9 @@ class TrackingController:
 
     def __init__(self, model: RobotModel, reference: Reference, kp, kd, ki=0.0,
                  feedforward: bool = True, compensate: bool = False,
-                 integral_limit=None) -> None:
+                 integral_limit=None, computed_torque: bool = False) -> None:
         self.model = model
+        self.computed_torque = bool(computed_torque)
         self.reference = reference
         self.feedforward = bool(feedforward)
         self.compensate = bool(compensate)
@@ -169,12 +177,17 @@ class TrackingController:
         if self._integrating:
             self.integral = np.clip(self.integral + self.ki * e * dt, -self.integral_limit,
                                     self.integral_limit)
-        if self.feedforward:
+        if self.computed_torque:
             terms = self.model.sample_terms(q, v)
-            tau = terms.G + terms.M @ a_d + terms.C @ v_d
+            a = a_d + self.kp * e + self.kd * (v_d - v) + self.integral
+            tau = terms.M @ a + terms.C @ v + terms.G
         else:
-            tau = self.model.gravity(q)
-        tau = tau + self.kp * e + self.kd * (v_d - v) + self.integral
+            if self.feedforward:
+                terms = self.model.sample_terms(q, v)
+                tau = terms.G + terms.M @ a_d + terms.C @ v_d
+            else:
+                tau = self.model.gravity(q)
+            tau = tau + self.kp * e + self.kd * (v_d - v) + self.integral
         if self.compensate and tau_d_hat is not None:
             tau = tau - tau_d_hat
         lim = self.model.effort_limit

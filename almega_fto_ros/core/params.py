@@ -161,6 +161,8 @@ CONTROLLER_PARAMS = [
     ParamSpec('kd', 1.0e3, 'Derivative gain per joint [N·m·s/rad]'),
     ParamSpec('ki', 0.0, 'Integral gain per joint [N·m/(rad·s)]'),
     ParamSpec('feedforward', True, 'Add M(q) q_ddot_d + C(q, q_dot) q_dot_d'),
+    ParamSpec('computed_torque', False, 'Inertia-weighted gains: tau = M (q_ddot_d + kp e + kd '
+              'e_dot) + C q_dot + G (kp [1/s^2], kd [1/s])', True),
     ParamSpec('compensate_disturbance', False, 'tau = tau_ctrl - tau_hat_d (paper Fig. 2)'),
 ]
 

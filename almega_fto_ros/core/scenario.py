@@ -128,7 +128,8 @@ def build_controller(values: dict, model: RobotModel) -> TrackingController:
     """Build the tracking controller from ``effort_controller`` parameters."""
     ref = build_reference(values, model.n)
     return TrackingController(model, ref, values['kp'], values['kd'], values['ki'],
-                              values['feedforward'], values['compensate_disturbance'])
+                              values['feedforward'], values['compensate_disturbance'],
+                              computed_torque=values['computed_torque'])
 
 
 #: Gains each observer form takes.

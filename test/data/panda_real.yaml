@@ -3,9 +3,10 @@
 # guessed Coulomb + viscous friction. Plant: every body off by up to +-25 % (COM 1 cm), a 1 kg
 # payload at the TCP, sigmoid friction (the model Gaz et al., IEEE RA-L 2019, identified for
 # this arm; the values here are ours), link-torque-sensor noise 0.1 N·m, velocity noise,
-# stamp jitter and drops (the public 1 kHz logs show steps of 1 to 8.8 ms). Gains: kp = M_ii
-# w^2, kd = 2 M_ii w, w = 40 rad/s, M at the middle of the ranges. Motion about the "ready"
-# pose (joint 2 away from 0, where axes 1 and 3 align and fight).
+# stamp jitter and drops (the public 1 kHz logs show steps of 1 to 8.8 ms). Controller:
+# computed torque, kp = w^2, kd = 2 w with w = 40 rad/s (diagonal PD gains destabilize the
+# mode in which axes 1 and 3 counter-rotate, whose inertia is tiny near q2 = 0). Motion about
+# the "ready" pose.
 /**:
   ros__parameters:
     urdf_path: package://example-robot-data/robots/panda_description/urdf/panda.urdf
@@ -46,5 +47,6 @@ effort_controller:
   ros__parameters:
     reference: {type: sin, amplitude: [0.5, 0.5, 0.5, 0.5, 0.5, 0.5, 0.5], omega: 1.0,
                 offset: [0.0, -0.785, 0.0, -2.356, 0.0, 1.571, 0.785]}
-    kp: [1470.0, 4960.0, 1410.0, 1340.0, 93.0, 85.0, 10.7]
-    kd: [73.5, 248.0, 70.5, 67.2, 4.63, 4.24, 0.54]
+    computed_torque: true
+    kp: 1600.0
+    kd: 80.0
