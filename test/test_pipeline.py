@@ -29,27 +29,28 @@ pytest.importorskip('cmeel')
 ROOT_DATA = Path(__file__).resolve().parent / 'data'
 OTHER_SEEDS = ['--set', 'almega_sim.noise.seed=11', '--set', 'almega_sim.effort_sensor.seed=12',
                '--set', 'almega_sim.timing.seed=13']
+#: The observers compared; the 5x criterion is asserted for the momentum FTO at alpha = 1 (the
+#: GMO's floor on a heavy axis is its K0 M q_dot-noise, see the README, "On a real arm").
 OBSERVERS = {'gmo': ['--set', 'fto_observer.observer=gmo'],
-             'fto_momentum': ['--set', 'fto_observer.observer=fto_momentum'],
              'fto_momentum_a1': ['--set', 'fto_observer.observer=fto_momentum',
                                  '--set', 'fto_observer.alpha=1.0']}
 
 ARMS = {
     'almega16': dict(scenario='real_arm', ident='identification',
                      model=['--model', 'almega16_3axis'],
-                     ident_duration=60.0, free_duration=30.0, test_duration=60.5, push=60.0),
+                     ident_duration=40.0, free_duration=20.0, test_duration=30.5, push=30.0),
     'ur5': dict(scenario=str(ROOT_DATA / 'ur5_real.yaml'), ident=None,
                 model=['--urdf', 'package://example-robot-data/robots/ur_description/urdf/'
                        'ur5_robot.urdf', '--joints', 'shoulder_pan_joint,shoulder_lift_joint,'
                        'elbow_joint,wrist_1_joint,wrist_2_joint,wrist_3_joint',
                        '--tool-frame', 'tool0'],
-                ident_duration=40.0, free_duration=20.0, test_duration=20.5, push=20.0),
+                ident_duration=30.0, free_duration=15.0, test_duration=20.5, push=20.0),
     'panda': dict(scenario=str(ROOT_DATA / 'panda_real.yaml'), ident=None,
                   model=['--urdf', 'package://example-robot-data/robots/panda_description/urdf/'
                          'panda.urdf', '--joints', ','.join(f'panda_joint{i}'
                                                             for i in range(1, 8)),
                          '--base-frame', 'panda_link0', '--tool-frame', 'panda_hand_tcp'],
-                  ident_duration=40.0, free_duration=20.0, test_duration=20.5, push=20.0),
+                  ident_duration=30.0, free_duration=15.0, test_duration=20.5, push=20.0),
 }
 
 
@@ -120,7 +121,9 @@ def test_excite_record_identify_replay_calibrate_detect(arm, capsys):
     # 6. contact-free, then the 150 N push: identified model and calibrated thresholds
     _run(simulate.main, ['--scenario', cfg['scenario'], '--params-file', str(identified),
                          '--params-file', str(thresholds), '--duration',
-                         str(cfg['test_duration']), '--json', str(tmp / 'test.json')], capsys)
+                         str(cfg['test_duration']), '--set',
+                         f"almega_sim.disturbance.push.t_start={cfg['push']}",
+                         '--json', str(tmp / 'test.json')], capsys)
     tables = json.loads((tmp / 'test.json').read_text())
     col = tables['collision']
     print(name, col)

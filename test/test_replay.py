@@ -125,9 +125,9 @@ def test_calibrate_writes_thresholds_that_replay_loads(real_bag, tmp_path, capsy
     collision = np.array(tree['collision']['collision_threshold'])
     assert np.allclose(collision, 1.5 * contact, rtol=1e-3) and np.all(contact >= 0.5)
     assert 'contact [N·m]' in text
-    # the residual's peak on the same part, times the margin
+    # the residual's peak over the whole recording (calibrate's default), times the margin
     code, _, _ = _replay([str(path), '--no-progress', '--set', 'fto_observer.observer=gmo',
-                          '--json', str(tmp_path / 'g.json')], capsys)
+                          '--from', '0', '--json', str(tmp_path / 'g.json')], capsys)
     assert code == 0
     peak = np.array(json.loads((tmp_path / 'g.json').read_text())['residual']['max'])
     assert contact == pytest.approx(np.maximum(1.5 * peak, 0.5), rel=1e-3)

@@ -7,7 +7,9 @@ threshold; the collision threshold is a further factor above it::
     contact_i   = max(margin * peak_i, floor)
     collision_i = collision_ratio * contact_i
 
-(``--percentile P`` uses the P-th percentile of |residual| instead of the peak, for long
+The residual is taken over the whole recording by default (``--from 0``): the detector
+runs from the first state, start-up transients included. (``--percentile P`` uses the P-th
+percentile of |residual| instead of the peak, for long
 recordings with rare outliers that a user accepts as false alarms.) The recording is replayed
 exactly as ``replay`` does (same options: bag, topic, joints, configuration, scored part).
 Writes a ROS 2 params file with the observer, its gains and the thresholds, which
@@ -40,7 +42,7 @@ from .replay import Replay, add_stream_arguments, replay
 def parse_args(argv: Optional[List[str]] = None) -> argparse.Namespace:
     """Parse the command line."""
     ap = argparse.ArgumentParser(prog='calibrate', description=__doc__.split('\n\n')[0])
-    add_stream_arguments(ap)
+    add_stream_arguments(ap, default_from='0')
     ap.add_argument('--observer', default='', help='observer form (default: configured)')
     ap.add_argument('--margin', type=float, default=1.5,
                     help='contact threshold = margin x residual peak (default 1.5)')

@@ -23,7 +23,7 @@ writes the estimates as the observer's topics; ``--plot DIR`` writes figures.
 Examples::
 
     replay run.mcap
-    replay franka.mcap --params-file panda.yaml --set fto_observer.observer=gmo --from 0.7
+    replay franka.mcap --params-file panda.yaml --set fto_observer.observer=gmo --from 70%
     replay run.mcap --params-file out/ident/identified.yaml --json residual.json
 
 Exit status: 0 on success; 2 on bad input (no such bag, topic or joints, bad parameters).
@@ -52,7 +52,7 @@ from .config import add_config_arguments, scenario_from_args
 NS = 1_000_000_000
 
 
-def add_stream_arguments(ap: argparse.ArgumentParser) -> None:
+def add_stream_arguments(ap: argparse.ArgumentParser, default_from: str = '0.5') -> None:
     """Add the options that select the recorded stream and its scored part."""
     ap.add_argument('bag', help='MCAP file or rosbag2 directory')
     ap.add_argument('--topic', default='/joint_states', help='JointState topic')
@@ -64,9 +64,9 @@ def add_stream_arguments(ap: argparse.ArgumentParser) -> None:
                          '(zero-order hold), e.g. /effort_controller/commands')
     ap.add_argument('--rate', type=float,
                     help='nominal state rate [Hz] (default: from the stamps)')
-    ap.add_argument('--from', dest='t_from', default='0.5',
-                    help='start of the scored part: seconds (e.g. 12 or 12s) or a fraction '
-                         'of the bag (e.g. 0.7 or 70%%); default 0.5 s')
+    ap.add_argument('--from', dest='t_from', default=default_from,
+                    help='start of the scored part: seconds (12, 12s, 1500ms) or a percentage '
+                         f'of the recording (70%%); default {default_from} s')
     ap.add_argument('--to', dest='t_to', default='',
                     help='end of the scored part (same forms; default the end)')
     ap.add_argument('--no-progress', action='store_true', help='no progress bar')
