@@ -159,3 +159,19 @@ def test_replay_command_line_missing_bag_exits_2(tmp_path):
                            str(tmp_path / 'none.mcap')], capture_output=True, text=True,
                           cwd=ROOT, timeout=120)
     assert proc.returncode == 2 and 'replay: error:' in proc.stderr
+
+
+def test_configuration_from_a_bringup_bag_keeps_the_schema_parameters(tmp_path):
+    """A bag of ``bringup --record`` carries node-only parameters (mode, wait_subscribers) and
+    the recorder's section: replay takes the nodes' schema parameters from it."""
+    tree = {'almega_sim': {'ros__parameters': {'mode': 'lockstep', 'wait_subscribers': 3,
+                                               'rate_hz': 500.0}},
+            'fto_observer': {'ros__parameters': {'mode': 'lockstep', 'observer': 'gmo',
+                                                 'K0': 50.0}},
+            'mcap_recorder': {'ros__parameters': {'output': 'x.mcap'}}}
+    args = replay_cli.parse_args(['bag.mcap'])
+    sc = replay_cli.configuration(args, {'almega_fto_ros': {'params_yaml':
+                                                            yaml.safe_dump(tree)}})
+    obs = sc.values['fto_observer']
+    assert obs['observer'] == 'gmo' and obs['K0'] == 50.0
+    assert sc.values['almega_sim']['rate_hz'] == 500.0

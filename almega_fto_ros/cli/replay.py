@@ -39,6 +39,7 @@ from pathlib import Path
 from typing import Dict, List, Optional
 
 import numpy as np
+import yaml
 
 from ..core import params as P
 from ..core.estimation import StreamResult, build_stream, run_stream
@@ -115,19 +116,40 @@ def configuration(args: argparse.Namespace, metadata: Dict[str, Dict[str, str]])
     text = metadata.get(METADATA_NAME, {}).get('params_yaml')
     if not text:
         return scenario_from_args(args, 'default')
+    try:
+        tree = yaml.safe_load(text)
+    except yaml.YAMLError as exc:
+        raise ParameterError('bag metadata params_yaml', '...', f'a params file ({exc})') from None
+    if not isinstance(tree, dict):
+        raise ParameterError('bag metadata params_yaml', str(tree)[:40], 'a params file')
+    # The nodes' schema parameters only: node-only ones (mode, wait_subscribers, ...) and the
+    # recorder's section do not configure the observer.
+    kept = {}
+    for node in P.NODES:
+        flat = P.flatten((tree.get(node) or {}).get('ros__parameters', {}))
+        names = {spec.name for spec in P.SCHEMA[node]}
+        kept[node] = {'ros__parameters': {
+            k: v for k, v in flat.items()
+            if k in names or (node == P.SIM and k.startswith('disturbance.'))}}
     with tempfile.TemporaryDirectory(prefix='almega_replay_') as tmp:
         path = Path(tmp) / 'bag_params.yaml'
-        path.write_text(text)
+        path.write_text(yaml.safe_dump(kept))
         return scenario_from_args(args, str(path))
 
 
 def nominal_rate(stamp_ns: np.ndarray) -> float:
-    """Return the median rate of the stamps, rounded to 1 Hz [Hz]."""
-    steps = np.diff(stamp_ns)
+    """Return the rate of the stamps [Hz], rounded to 1 Hz.
+
+    The mean of the steps within 0.5..1.5 times the median step (gaps left out): with jittered
+    stamps the mean telescopes, so it is far more precise than the median.
+    """
+    steps = np.diff(np.asarray(stamp_ns, dtype=np.int64))
     steps = steps[steps > 0]
     if not len(steps):
         raise ParameterError('bag', 'one state', 'at least two states with increasing stamps')
-    return float(max(round(NS / float(np.median(steps))), 1))
+    median = float(np.median(steps))
+    regular = steps[(steps > 0.5 * median) & (steps < 1.5 * median)]
+    return float(max(round(NS / float(np.mean(regular))), 1))
 
 
 def replay(args: argparse.Namespace) -> Replay:
