@@ -104,8 +104,9 @@ def test_excite_record_identify_replay_calibrate_detect(arm, capsys):
         nominal = _residual(ident, [], sets, tmp, capsys, 'nominal')
         ided = _residual(ident, [identified], sets, tmp, capsys, 'identified')
         true = _residual(ident, [tmp / 'plant' / 'plant.yaml'], sets, tmp, capsys, 'true')
-        print(f'{name} {observer}: nominal {np.round(nominal, 3)}, identified '
-              f'{np.round(ided, 3)}, true {np.round(true, 3)}')
+        with capsys.disabled():     # the figures, for the record (pytest -s)
+            print(f'\n{name} {observer}: held-out residual RMS nominal {np.round(nominal, 3)}, '
+                  f'identified {np.round(ided, 3)}, true {np.round(true, 3)}')
         ratios[observer] = (ided / true, nominal / ided)
     for observer in OBSERVERS:
         assert np.all(ratios[observer][0] <= 1.2), (observer, ratios[observer])
@@ -126,7 +127,9 @@ def test_excite_record_identify_replay_calibrate_detect(arm, capsys):
                          '--json', str(tmp / 'test.json')], capsys)
     tables = json.loads((tmp / 'test.json').read_text())
     col = tables['collision']
-    print(name, col)
+    with capsys.disabled():
+        print(f"\n{name}: thresholds {yaml.safe_load(thresholds.read_text())}; "
+              f"collision {col['columns']}")
     assert _value(col, 'false positives') == 0
     assert _value(col, 'delay push') <= 20.0
 

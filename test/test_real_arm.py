@@ -163,8 +163,8 @@ def test_identification_runs_on_the_real_arm_plant():
     sensors and timing (the scenarios repeat the block; this keeps them equal)."""
     a = load_scenario('real_arm').values['almega_sim']
     b = load_scenario('identification').values['almega_sim']
-    keys = [k for k in a if k.split('.')[0] in ('plant', 'friction', 'effort_sensor', 'timing',
-                                                 'noise')]
+    groups = ('plant', 'friction', 'effort_sensor', 'timing', 'noise')
+    keys = [k for k in a if k.split('.')[0] in groups]
     assert len(keys) > 20 and {k: a[k] for k in keys} == {k: b[k] for k in keys}
     ident = load_scenario('identification').values['effort_controller']
     assert ident['reference.type'] == 'fourier' and ident['reference.harmonics'] == 5

@@ -35,7 +35,8 @@ import yaml
 
 from ..core import params as P
 from ..core.scenario import OBSERVER_GAINS
-from ..errors import AlmegaFtoError, ParameterError
+from .config import run_command
+from ..errors import ParameterError
 from .replay import Replay, add_stream_arguments, replay
 
 
@@ -126,12 +127,7 @@ def run(args: argparse.Namespace) -> int:
 
 def main(argv: Optional[List[str]] = None) -> int:
     """Console-script entry point."""
-    args = parse_args(argv)
-    try:
-        return run(args)
-    except AlmegaFtoError as exc:
-        print(f'calibrate: error: {exc}', file=sys.stderr)
-        return 2
+    return run_command('calibrate', parse_args, run, argv)
 
 
 if __name__ == '__main__':

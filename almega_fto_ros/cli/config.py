@@ -6,9 +6,11 @@ over it, then any ``--params-file`` (ROS 2 params format, e.g. what ``identify``
 """
 
 import argparse
-from typing import Dict, Optional
+import sys
+from typing import Callable, Dict, List, Optional
 
 from ..core.scenario import Scenario, load_scenario, parse_override
+from ..errors import AlmegaFtoError
 
 
 def add_config_arguments(parser: argparse.ArgumentParser,
@@ -48,3 +50,25 @@ def scenario_from_args(args: argparse.Namespace, scenario: Optional[str] = None)
     """
     return load_scenario(scenario or args.scenario, overrides_from(args.set), args.system_file,
                          args.params_file)
+
+
+def run_command(prog: str, parse: Callable[[Optional[List[str]]], argparse.Namespace],
+                run: Callable[[argparse.Namespace], int],
+                argv: Optional[List[str]] = None) -> int:
+    """Parse the arguments and run a command; a package error is one line and exit status 2.
+
+    Args:
+        prog: The command's name (the prefix of the error line, ``PROG: error: ...``).
+        parse: Its argument parser.
+        run: Its body, returning the exit status.
+        argv: The arguments (default: the process's).
+    """
+    args = parse(argv)
+    try:
+        return run(args)
+    except AlmegaFtoError as exc:
+        print(f'{prog}: error: {exc}', file=sys.stderr)
+        return 2
+    except OSError as exc:  # an output that cannot be written
+        print(f'{prog}: error: cannot write {exc.filename}: {exc.strerror}', file=sys.stderr)
+        return 2

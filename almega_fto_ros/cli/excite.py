@@ -32,7 +32,8 @@ import yaml
 from ..core import params as P
 from ..core.excitation import FourierTrajectory, optimize_excitation
 from ..core.model import RobotModel
-from ..errors import AlmegaFtoError, ParameterError
+from ..errors import ParameterError
+from .config import run_command
 
 CSV_NAME = 'excitation.csv'
 YAML_NAME = 'excitation.yaml'
@@ -175,15 +176,7 @@ def run(args: argparse.Namespace) -> int:
 
 def main(argv: Optional[List[str]] = None) -> int:
     """Console-script entry point."""
-    args = parse_args(argv)
-    try:
-        return run(args)
-    except AlmegaFtoError as exc:
-        print(f'excite: error: {exc}', file=sys.stderr)
-        return 2
-    except OSError as exc:
-        print(f'excite: error: cannot write {exc.filename}: {exc.strerror}', file=sys.stderr)
-        return 2
+    return run_command('excite', parse_args, run, argv)
 
 
 if __name__ == '__main__':

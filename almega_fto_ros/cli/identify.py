@@ -41,6 +41,7 @@ import yaml
 
 from ..errors import AlmegaFtoError, ParameterError
 from ..core.identification import Identification, identify, observer_residual
+from .config import run_command
 
 #: Observers the residual can be reported for.
 RESIDUAL_OBSERVERS = ('gmo', 'fto_momentum')
@@ -342,12 +343,7 @@ def run(args: argparse.Namespace) -> int:
 
 def main(argv: Optional[List[str]] = None) -> int:
     """Console-script entry point."""
-    args = parse_args(argv)
-    try:
-        return run(args)
-    except AlmegaFtoError as exc:
-        print(f'identify: error: {exc}', file=sys.stderr)
-        return 2
+    return run_command('identify', parse_args, run, argv)
 
 
 if __name__ == '__main__':

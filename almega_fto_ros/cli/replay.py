@@ -45,10 +45,10 @@ from ..core import params as P
 from ..core.estimation import StreamResult, build_stream, run_stream
 from ..core.metrics import MetricsTable, estimation_error_stats, residual_stats
 from ..core.scenario import Scenario, build_model
-from ..errors import AlmegaFtoError, ParameterError
+from ..errors import ParameterError
 from ..recording.samples import JointStream, parse_time_bound, read_joint_stream
 from ..recording.writer import METADATA_NAME
-from .config import add_config_arguments, scenario_from_args
+from .config import add_config_arguments, run_command, scenario_from_args
 
 NS = 1_000_000_000
 
@@ -327,12 +327,7 @@ def run(args: argparse.Namespace) -> int:
 
 def main(argv: Optional[List[str]] = None) -> int:
     """Console-script entry point."""
-    args = parse_args(argv)
-    try:
-        return run(args)
-    except AlmegaFtoError as exc:
-        print(f'replay: error: {exc}', file=sys.stderr)
-        return 2
+    return run_command('replay', parse_args, run, argv)
 
 
 if __name__ == '__main__':

@@ -22,8 +22,8 @@ from ..core import params as P
 from ..core.closed_loop import run_closed_loop
 from ..core.evaluation import evaluate, events_from_params
 from ..core.scenario import OBSERVER_GAINS, list_scenarios
-from ..errors import AlmegaFtoError, ParameterError
-from .config import add_config_arguments, scenario_from_args
+from ..errors import ParameterError
+from .config import add_config_arguments, run_command, scenario_from_args
 
 
 def parse_args(argv: Optional[List[str]] = None) -> argparse.Namespace:
@@ -169,12 +169,7 @@ def run(args: argparse.Namespace) -> int:
 
 def main(argv: Optional[List[str]] = None) -> int:
     """Console-script entry point."""
-    args = parse_args(argv)
-    try:
-        return run(args)
-    except AlmegaFtoError as exc:
-        print(f'simulate: error: {exc}', file=sys.stderr)
-        return 2
+    return run_command('simulate', parse_args, run, argv)
 
 
 if __name__ == '__main__':
