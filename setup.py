@@ -39,6 +39,7 @@ setup(
             f'identify = {PACKAGE}.cli.identify:main',
             f'excite = {PACKAGE}.cli.excite:main',
             f'calibrate = {PACKAGE}.cli.calibrate:main',
+            f'tune = {PACKAGE}.cli.tune:main',
         ],
     },
 )
