@@ -16,7 +16,8 @@ from rostest import ROOT, unique_domain
 
 COLCON = Path(sys.executable).parent / 'colcon'
 EXECUTABLES = ['almega_sim', 'effort_controller', 'fto_observer', 'mcap_recorder', 'bringup',
-               'simulate', 'report', 'compare', 'bench']
+               'simulate', 'report', 'compare', 'bench', 'replay', 'identify', 'excite',
+               'calibrate', 'tune']
 
 
 @pytest.fixture(scope='module')
@@ -68,7 +69,8 @@ def test_installed_tools_start(install):
     assert out.returncode == 0 and 'paper_table1' in out.stdout, out.stderr
     out = run_installed(install, [str(lib / 'simulate'), '--duration', '0.05'])
     assert out.returncode == 0 and 'tracking error' in out.stdout, out.stderr
-    for exe in ('bringup', 'report', 'compare', 'bench'):
+    for exe in ('bringup', 'report', 'compare', 'bench', 'replay', 'identify', 'excite',
+                'calibrate', 'tune'):
         out = run_installed(install, [str(lib / exe), '--help'])
         assert out.returncode == 0 and 'usage' in out.stdout, (exe, out.stderr)
 
