@@ -23,14 +23,8 @@ PACKAGE = 'almega_fto_ros'
 MAX_LINES = 600
 #: What a longer file's module docstring must contain, followed by the reason.
 LONG_FILE_MARK = 'Why this file is long:'
-#: Files being split by others while this test was written (issue 14): longer than
-#: MAX_LINES for now. The lead trims this list as each one is split.
-LONG_FILE_ALLOWED = {
-    'almega_fto_ros/recording/samples.py',
-    'almega_fto_ros/cli/report.py',
-    'almega_fto_ros/cli/bringup.py',
-    'almega_fto_ros/core/identification.py',
-}
+#: Files allowed above MAX_LINES without a written reason (none: keep it that way).
+LONG_FILE_ALLOWED: set = set()
 #: Import cycles known and not yet removed (none: keep it that way).
 KNOWN_CYCLES: list = []
 #: Commands that must stay a page long (argument parsing and calls into the library).

@@ -1,0 +1,235 @@
+"""Fast CDR decoders of the bag readers: JointState, Float64MultiArray and Bool payloads.
+
+The CDR payloads of ``sensor_msgs/JointState``, ``std_msgs/Float64MultiArray`` and
+``std_msgs/Bool`` (plain CDR, either byte order) are decoded here, straight into numpy arrays;
+any other encoding or type goes through mcap-ros2-support's decoder (from the schema in the
+bag), as :func:`~.reader.read_bag` does. :class:`_ChannelDecoder` picks the path per channel.
+Used by :mod:`.messages` (and through it :mod:`.samples` and :mod:`.contents`).
+"""
+
+import struct
+from pathlib import Path
+from typing import Any, Callable, Dict, NamedTuple, Optional, Tuple
+
+from mcap.records import Channel, Schema
+from mcap_ros2.decoder import DecoderFactory
+import numpy as np
+
+from .reader import BagError
+
+#: Nanoseconds per second.
+NS = 1_000_000_000
+
+JOINT_STATE = 'sensor_msgs/msg/JointState'
+FLOAT64_MULTI_ARRAY = 'std_msgs/msg/Float64MultiArray'
+BOOL = 'std_msgs/msg/Bool'
+
+
+class JointStateMsg(NamedTuple):
+    """A decoded ``sensor_msgs/JointState`` (arrays as read, not yet mapped by name).
+
+    Attributes:
+        stamp_ns: ``header.stamp`` [ns].
+        name: Joint names.
+        position: [rad], as in the message (possibly empty).
+        velocity: [rad/s], possibly empty.
+        effort: [N·m], possibly empty.
+    """
+
+    stamp_ns: int
+    name: Tuple[str, ...]
+    position: np.ndarray
+    velocity: np.ndarray
+    effort: np.ndarray
+
+
+_EMPTY = np.zeros(0)
+_LE = (struct.Struct('<I'), struct.Struct('<iI'), np.dtype('<f8'))
+_BE = (struct.Struct('>I'), struct.Struct('>iI'), np.dtype('>f8'))
+#: Second byte of the CDR encapsulation header -> big endian (plain CDR only).
+_PLAIN_CDR = {0x00: True, 0x01: False}
+_NAMES_CACHE_SIZE = 64
+
+
+def _align(pos: int, size: int) -> int:
+    """Return ``pos`` aligned to ``size`` relative to the payload start (byte 4)."""
+    return pos + (-(pos - 4) % size)
+
+
+def _float64s(data: bytes, pos: int, fmt: tuple) -> Tuple[np.ndarray, int]:
+    """Read a ``float64[]`` at ``pos``; return it and the position after it."""
+    pos = _align(pos, 4)
+    (count,) = fmt[0].unpack_from(data, pos)
+    pos += 4
+    if not count:
+        return _EMPTY, pos
+    pos = _align(pos, 8)
+    end = pos + 8 * count
+    if end > len(data):
+        raise ValueError('array past the end of the payload')
+    return np.frombuffer(data, fmt[2], count, pos), end
+
+
+def _string(data: bytes, pos: int, fmt: tuple) -> Tuple[str, int]:
+    pos = _align(pos, 4)
+    (size,) = fmt[0].unpack_from(data, pos)
+    pos += 4
+    end = pos + size
+    if end > len(data):
+        raise ValueError('string past the end of the payload')
+    return data[pos:end].rstrip(b'\x00').decode('utf-8'), end
+
+
+class _FastJointState:
+    """Decodes plain-CDR JointState payloads; caches the name lists (they rarely change)."""
+
+    def __init__(self) -> None:
+        self._names: Dict[bytes, Tuple[str, ...]] = {}
+
+    def __call__(self, data: bytes) -> JointStateMsg:
+        """Return the message; raise ValueError or struct.error on a malformed payload."""
+        u32, stamp, f8 = _BE if _PLAIN_CDR[data[1]] else _LE
+        unpack = u32.unpack_from
+        sec, nanosec = stamp.unpack_from(data, 4)
+        # Offsets are from the start of the buffer; CDR aligns from byte 4 (after the
+        # encapsulation header): to 4 bytes, (pos + 3) & ~3; to 8, ((pos + 3) & ~7) + 4.
+        start = pos = (16 + unpack(data, 12)[0] + 3) & ~3  # after header.frame_id
+        count = unpack(data, pos)[0]
+        pos += 4
+        for _ in range(count):  # skip the names; decode them once per distinct list
+            pos = (pos + 3) & ~3
+            pos += 4 + unpack(data, pos)[0]
+        size = len(data)
+        if pos > size:
+            raise ValueError('names past the end of the payload')
+        key = data[start:pos]
+        names = self._names.get(key)
+        if names is None:
+            names_list, at = [], start + 4
+            for _ in range(count):
+                text, at = _string(data, at, (u32, stamp, f8))
+                names_list.append(text)
+            names = tuple(names_list)
+            if len(self._names) < _NAMES_CACHE_SIZE:
+                self._names[key] = names
+        arrays = []
+        for _ in range(3):  # position, velocity, effort
+            pos = (pos + 3) & ~3
+            count = unpack(data, pos)[0]
+            pos += 4
+            if count:
+                pos = ((pos + 3) & ~7) + 4
+                end = pos + 8 * count
+                if end > size:
+                    raise ValueError('array past the end of the payload')
+                arrays.append(np.frombuffer(data, f8, count, pos))
+                pos = end
+            else:
+                arrays.append(_EMPTY)
+        return JointStateMsg(sec * NS + nanosec, names, arrays[0], arrays[1], arrays[2])
+
+
+def _fast_float64_multi_array(data: bytes) -> np.ndarray:
+    fmt = _BE if _PLAIN_CDR[data[1]] else _LE
+    u32 = fmt[0]
+    (dims,) = u32.unpack_from(data, 4)
+    pos = 8
+    for _ in range(dims):  # MultiArrayDimension: label, size, stride
+        _, pos = _string(data, pos, fmt)
+        pos = _align(pos, 4) + 8
+    pos = _align(pos, 4) + 4  # data_offset
+    values, _ = _float64s(data, pos, fmt)
+    return values
+
+
+def _fast_bool(data: bytes) -> bool:
+    if len(data) < 5:
+        raise ValueError('payload too short')
+    return data[4] != 0
+
+
+def _from_generic(type_name: str, msg: Any) -> Any:
+    """Convert a message decoded by mcap-ros2-support to what the fast decoders return."""
+    if type_name == JOINT_STATE:
+        stamp = msg.header.stamp
+        return JointStateMsg(int(stamp.sec) * NS + int(stamp.nanosec), tuple(msg.name),
+                             np.asarray(msg.position, dtype=float),
+                             np.asarray(msg.velocity, dtype=float),
+                             np.asarray(msg.effort, dtype=float))
+    if type_name == FLOAT64_MULTI_ARRAY:
+        return np.asarray(msg.data, dtype=float)
+    if type_name == BOOL:
+        return bool(msg.data)
+    return msg
+
+
+def _type_name(name: str) -> str:
+    """Return ``pkg/msg/Type`` for ``pkg/Type`` or ``pkg/msg/Type``."""
+    parts = name.split('/')
+    return f'{parts[0]}/msg/{parts[1]}' if len(parts) == 2 else name
+
+
+class _ChannelDecoder:
+    """Decodes one channel's payloads: the fast path for plain CDR, else mcap-ros2-support.
+
+    Args:
+        path: The file (for error messages).
+        channel: The channel.
+        schema: Its schema (None: schemaless, only the generic decoder may know it).
+    """
+
+    def __init__(self, path: Path, channel: Channel, schema: Optional[Schema]) -> None:
+        self.path = path
+        self.channel = channel
+        self.schema = schema
+        self.type_name = _type_name(schema.name) if schema is not None else ''
+        ros2 = (channel.message_encoding == 'cdr' and schema is not None
+                and schema.encoding == 'ros2msg')
+        fast: Optional[Callable[[bytes], Any]] = None
+        if ros2 and self.type_name == JOINT_STATE:
+            fast = _FastJointState()
+        elif ros2 and self.type_name == FLOAT64_MULTI_ARRAY:
+            fast = _fast_float64_multi_array
+        elif ros2 and self.type_name == BOOL:
+            fast = _fast_bool
+        self.fast = fast
+        self._generic: Optional[Callable[[bytes], Any]] = None
+
+    def _generic_decoder(self) -> Callable[[bytes], Any]:
+        if self._generic is None:
+            try:
+                decoder = DecoderFactory().decoder_for(self.channel.message_encoding,
+                                                       self.schema)
+            except Exception as exc:  # mcap_ros2 raises assorted errors on a bad schema
+                raise BagError(f'{self.path}: schema of {self.channel.topic} cannot be parsed '
+                               f'({type(exc).__name__}: {exc})') from None
+            if decoder is None:
+                encoding = self.schema.encoding if self.schema is not None else 'none'
+                raise BagError(f'{self.path}: topic {self.channel.topic} has message encoding '
+                               f'{self.channel.message_encoding!r} and schema encoding '
+                               f"{encoding!r}; only 'cdr' with 'ros2msg' can be decoded")
+            self._generic = decoder
+        return self._generic
+
+    def __call__(self, data: bytes) -> Any:
+        """Return the decoded payload.
+
+        Raises:
+            BagError: The payload cannot be decoded.
+        """
+        if self.fast is not None and len(data) >= 4 and data[0] == 0 and data[1] in _PLAIN_CDR:
+            try:
+                return self.fast(data)
+            except (struct.error, ValueError, IndexError, UnicodeDecodeError):
+                pass  # the generic decoder says what is wrong
+        try:
+            msg = self._generic_decoder()(data)
+        except BagError:
+            raise
+        except Exception as exc:  # the decoder raises assorted errors
+            raise BagError(f'{self.path}: cannot decode a message on {self.channel.topic} '
+                           f'({type(exc).__name__}: {exc})') from None
+        return _from_generic(self.type_name, msg)
+
+
+__all__ = ['BOOL', 'FLOAT64_MULTI_ARRAY', 'JOINT_STATE', 'JointStateMsg', 'NS']

@@ -1,0 +1,246 @@
+"""The merged params file of a ``bringup`` run and the command line of every child.
+
+One merged params file per run (:func:`child_commands`): the system params file, the
+scenario, the ``--params-file`` layers and the ``--set`` overrides merged here ("later wins"
+for every value), written without YAML aliases (:class:`NoAliasDumper`), every child started
+from an argument list (never through a shell) with that file. File paths given as parameters
+are checked before any child starts (:func:`check_paths`, and the ``--record`` path in
+:func:`recorder_params`): refused with one :class:`~almega_fto_ros.errors.ParameterError`
+naming the parameter.
+
+Recording (``--record PATH``): the simulator's first state waits for the recorder's
+``/joint_states`` subscription (``wait_subscribers`` + 1, ``start_settle`` >=
+:data:`RECORD_START_SETTLE`, :func:`recording_start_params`); the recorder's section of the
+params file makes the bag self-describing: its ``almega_fto_ros`` Metadata record holds the
+keys of :data:`METADATA_KEYS` (:func:`recorder_params`).
+"""
+
+import argparse
+import os
+import sys
+from pathlib import Path
+from typing import Dict, List
+
+import yaml
+
+from .. import __version__
+from ..core import params as P
+from ..core.scenario import SYSTEM_FILE, parse_override, scenario_path
+from ..errors import ParameterError, ScenarioError
+from ..resources import config_path, resolve_package_uri
+
+NODES = {
+    P.SIM: 'almega_fto_ros.nodes.sim_node',
+    P.CONTROLLER: 'almega_fto_ros.nodes.controller_node',
+    P.OBSERVER: 'almega_fto_ros.nodes.observer_node',
+}
+RECORDER = ('mcap_recorder', 'almega_fto_ros.nodes.recorder_node')
+#: Recorder discovery period under bringup [s] (the node's default is 0.5 s).
+RECORD_DISCOVERY_PERIOD = 0.1
+#: Smallest simulator start_settle with --record [s]: many recorder discovery periods, and
+#: time for the recorder's subscriptions to match on the publisher side (DDS discovery here
+#: has second-long hiccups while processes start on two cores).
+RECORD_START_SETTLE = 2.0
+#: Keys of the ``almega_fto_ros`` Metadata record of a ``--record`` bag (read by ``report``):
+#: scenario name and file, system params file, run mode, rate [Hz], --duration [s] (0: until
+#: stopped), primary observer form, the merged params of the three nodes (YAML), the writer.
+METADATA_KEYS = ('scenario', 'scenario_file', 'system_params_file', 'mode', 'rate_hz',
+                 'duration', 'observer', 'params_yaml', 'created_by')
+#: Default real-time rate [Hz]: what three rclpy processes sustain on two cores with margin
+#: (README, "Rates and CPU"); lockstep runs at the params file's rate (1 kHz).
+REALTIME_RATE = 250.0
+
+
+class NoAliasDumper(yaml.SafeDumper):
+    """A safe YAML dumper that writes a value given to several nodes out each time.
+
+    ``yaml.safe_dump`` writes a list object used twice (``--set /**.joint_names=[...]`` gives
+    every node the same list) as an anchor and an alias, which rcl's params-file parser refuses
+    ("Will not support aliasing"): every child would fail to start.
+    """
+
+    def ignore_aliases(self, data) -> bool:
+        """Never use anchors and aliases."""
+        return True
+
+
+def _schema_default(node: str, name: str):
+    """Return the schema default of parameter ``name`` of ``node``."""
+    return next(s.default for s in P.SCHEMA[node] if s.name == name)
+
+
+def _explicit(sets: List[str], node: str) -> set:
+    """Return the parameter names that ``--set`` gives ``node`` (directly or via ``/**``)."""
+    names = set()
+    for text in sets:
+        target, name, _ = parse_override(text)
+        if target in (node, '/**'):
+            names.add(name)
+    return names
+
+
+def recording_start_params(sim_values: Dict[str, object], sets: List[str]) -> None:
+    """Make the simulator wait for the recorder before its first state (in place).
+
+    The recorder subscribes to a topic only once it has a publisher, so it cannot be ready
+    before the nodes exist; what guarantees that the bag holds every sample is the simulator's
+    start handshake. With ``--record``, unless ``--set`` gives them:
+
+    - ``wait_subscribers`` is the configured value + 1 (the recorder is one more
+      ``/joint_states`` subscriber), so the first state waits for the recorder;
+    - ``start_settle`` is at least :data:`RECORD_START_SETTLE`, several recorder discovery
+      periods, so that the recorder's subscriptions to the other topics (found in the same or
+      the next discovery pass) are matched too.
+
+    An explicit ``wait_subscribers`` below that count is kept, with a warning on stderr.
+
+    Args:
+        sim_values: ``almega_sim``'s merged parameters (modified).
+        sets: The ``--set`` texts.
+    """
+    from ..nodes.sim_node import EXTRA  # the node's own defaults (imports rclpy)
+    defaults = {s.name: s.default for s in EXTRA}
+    explicit = _explicit(sets, P.SIM)
+    base = int(sim_values.get('wait_subscribers', defaults['wait_subscribers']))
+    if 'wait_subscribers' not in explicit:
+        sim_values['wait_subscribers'] = base + 1
+    elif base < defaults['wait_subscribers'] + 1:
+        print(f'bringup: warning: --record with almega_sim.wait_subscribers={base}: the '
+              'simulator may start before the recorder subscribed to /joint_states and the '
+              f'bag miss the first samples (with --record the default is '
+              f'{defaults["wait_subscribers"] + 1})', file=sys.stderr, flush=True)
+    if 'start_settle' not in explicit:
+        sim_values['start_settle'] = max(
+            float(sim_values.get('start_settle', defaults['start_settle'])), RECORD_START_SETTLE)
+
+
+def recorder_params(args: argparse.Namespace, merged: Dict[str, dict], scenario: str,
+                    system: str) -> Dict[str, object]:
+    """Return the ``mcap_recorder`` parameters of a ``--record`` run.
+
+    The bag is made self-describing: its ``almega_fto_ros`` Metadata record gets the keys of
+    :data:`METADATA_KEYS`, among them ``params_yaml``, the merged parameters of the three nodes
+    exactly as they were given (ROS params-file YAML), from which ``report`` rebuilds the
+    reference, the events and the primary observer.
+
+    Args:
+        args: The command line.
+        merged: ``{node: {'ros__parameters': values}}`` of the three nodes.
+        scenario: The scenario file.
+        system: The system params file.
+
+    Returns:
+        The recorder's parameters (``output``, ``overwrite``, ``discovery_period``,
+        ``metadata`` as ``key=value`` strings).
+
+    Raises:
+        ParameterError: The output exists and ``--overwrite`` was not given.
+    """
+    path = Path(args.record)
+    if path.is_dir():
+        raise ParameterError('--record', str(path), 'a file path, not a directory')
+    if path.exists() and not args.overwrite:
+        raise ParameterError('--record', str(path), 'a path that does not exist yet '
+                             '(or --overwrite)')
+    blocking = next((p for p in path.parents if p.exists()), None)
+    if blocking is not None and not blocking.is_dir():
+        raise ParameterError('--record', str(path), f'a file in a directory ({blocking} is '
+                             'not a directory)')
+    try:
+        path.parent.mkdir(parents=True, exist_ok=True)
+    except OSError as exc:
+        raise ParameterError('--record', str(path), 'a file in a directory that exists or can '
+                             f'be created ({exc.strerror}: {exc.filename})') from None
+    nodes = {node: merged[node] for node in NODES}
+    sim = merged[P.SIM]['ros__parameters']
+    observer = merged[P.OBSERVER]['ros__parameters'].get(
+        'observer', _schema_default(P.OBSERVER, 'observer'))
+    metadata = {
+        'scenario': Path(scenario).stem,
+        'scenario_file': str(scenario),
+        'system_params_file': str(system),
+        'mode': args.mode,
+        'rate_hz': repr(float(sim.get('rate_hz', _schema_default(P.SIM, 'rate_hz')))),
+        'duration': repr(float(args.duration)),
+        'observer': str(observer),
+        'params_yaml': yaml.dump(nodes, Dumper=NoAliasDumper, sort_keys=True),
+        'created_by': f'bringup (almega_fto_ros {__version__})',
+    }
+    return {'output': str(path), 'overwrite': bool(args.overwrite),
+            'discovery_period': RECORD_DISCOVERY_PERIOD,
+            'metadata': [f'{key}={value}' for key, value in metadata.items()]}
+
+
+def check_paths(merged: Dict[str, dict]) -> None:
+    """Refuse a ``urdf_path`` that is not a readable file, before any child starts.
+
+    Args:
+        merged: ``{node: {'ros__parameters': values}}`` of the nodes.
+
+    Raises:
+        ParameterError: Naming the node's parameter and the path.
+    """
+    for node, section in merged.items():
+        path = section['ros__parameters'].get('urdf_path')
+        if not path or section['ros__parameters'].get('robot_description'):
+            continue  # robot_description wins over urdf_path (core.scenario.build_model)
+        if not isinstance(path, str):
+            raise ParameterError(f'{node}.urdf_path', path, 'a file path (string)')
+        try:
+            path = resolve_package_uri(path)
+        except ScenarioError as exc:
+            raise ParameterError(f'{node}.urdf_path', path, str(exc)) from None
+        if not os.path.isfile(path) or not os.access(path, os.R_OK):
+            why = 'no such file' if not os.path.exists(path) else 'not a readable file'
+            raise ParameterError(f'{node}.urdf_path', path, f'a readable URDF file ({why})')
+
+
+def child_commands(args: argparse.Namespace, workdir: str) -> Dict[str, List[str]]:
+    """Return the command line of every child (writes an overrides file into workdir)."""
+    system = args.system_file or str(config_path(SYSTEM_FILE))
+    scenario = str(scenario_path(args.scenario))
+    for extra in args.params_file:
+        if not os.path.isfile(extra):
+            raise ParameterError('--params-file', extra, 'an existing params file')
+    per_node: Dict[str, Dict[str, object]] = {node: {} for node in NODES}
+    rate = args.rate or (REALTIME_RATE if args.mode == 'realtime' else None)
+    for node in NODES:
+        per_node[node]['mode'] = args.mode
+        if rate:
+            per_node[node]['rate_hz'] = float(rate)
+    if args.mode == 'lockstep' and args.duration:
+        per_node[P.SIM]['duration'] = float(args.duration)
+    for text in args.set:
+        node, name, value = parse_override(text)
+        targets = NODES if node == '/**' else [node]
+        for t in targets:
+            per_node[t][name] = value
+    # One merged params file per run: rcl keeps a parameter's first value when a later params
+    # file gives it another type (a per-joint list over a scalar), and `-p name:=value` loses
+    # to params files here; merging ourselves gives "later wins" for every value.
+    merged = {}
+    for node in NODES:
+        values = P.node_params([system, scenario, *args.params_file], node, per_node[node])
+        merged[node] = {'ros__parameters': values}
+    check_paths(merged)
+    if args.record:
+        # The recorder's own section (output, discovery, the self-describing metadata) goes
+        # into the same file: a YAML string array carries multi-line values intact, a `-p`
+        # argument would not (and loses to --params-file anyway).
+        recording_start_params(merged[P.SIM]['ros__parameters'], args.set)
+        merged[RECORDER[0]] = {'ros__parameters': recorder_params(args, merged, scenario,
+                                                                  system)}
+    params_file = os.path.join(workdir, 'params.yaml')
+    with open(params_file, 'w') as f:
+        yaml.dump(merged, f, Dumper=NoAliasDumper)
+    cmds = {node: [sys.executable, '-m', module, '--ros-args', '--params-file', params_file]
+            for node, module in NODES.items()}
+    if args.record:
+        cmds[RECORDER[0]] = [sys.executable, '-m', RECORDER[1], '--ros-args',
+                             '--params-file', params_file]
+    return cmds
+
+
+__all__ = ['METADATA_KEYS', 'NODES', 'NoAliasDumper', 'REALTIME_RATE', 'RECORDER',
+           'RECORD_DISCOVERY_PERIOD', 'RECORD_START_SETTLE', 'check_paths', 'child_commands',
+           'recorder_params', 'recording_start_params']
