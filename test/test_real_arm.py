@@ -127,6 +127,12 @@ def test_stream_rules_in_seconds():
     # effort conversion: tau = scale * effort + offset
     c = _stream(effort_scale=[2.0, 2.0, 2.0], effort_offset=[1.0, 0.0, 0.0])
     assert np.array_equal(c.torque(np.array([1.0, 2.0, 3.0])), [3.0, 4.0, 6.0])
+    # run-time changes (the node's parameter callback): validated before any is applied
+    with pytest.raises(ParameterError):
+        c.configure(max_gap=0.1, effort_scale=[1.0, 1.0])
+    assert c.max_gap == 0.05
+    c.configure(max_gap=0.1, effort_offset=0.0)
+    assert c.max_gap_ns == 100_000_000 and np.array_equal(c.torque(np.ones(3)), [2.0] * 3)
 
 
 def test_run_stream_equals_the_closed_loop_with_jitter_and_drops():

@@ -79,28 +79,42 @@ class EstimationStream:
                  effort_offset=0.0) -> None:
         if not (np.isfinite(rate_hz) and rate_hz > 0):
             raise ParameterError('rate_hz', rate_hz, 'a rate > 0 [Hz]')
-        if not (np.isfinite(max_gap) and max_gap > 0):
-            raise ParameterError('max_gap', max_gap, 'a duration > 0 [s]')
         self.observer = observer
         self.detector = detector
-        n = observer.n
-        self.effort_scale = as_vector('effort_scale', effort_scale, n)
-        self.effort_offset = as_vector('effort_offset', effort_offset, n)
-        self._identity = bool(np.all(self.effort_scale == 1.0)
-                              and np.all(self.effort_offset == 0.0))
         self.period_ns = int(round(NS / rate_hz))
         self.nominal_dt = 1.0 / rate_hz
-        self.max_gap_ns = int(round(max_gap * NS))
-        self.max_gap = float(max_gap)
+        self.configure(max_gap, effort_scale, effort_offset)
         self.last_ns: Optional[int] = None
         self.updates = self.resets = self.gaps = self.states_missed = 0
         self.gap_resets = self.restarts_detected = 0
+
+    def configure(self, max_gap: Optional[float] = None, effort_scale=None,
+                  effort_offset=None) -> None:
+        """Set (and validate) the gap rule and the effort conversion; None keeps a value.
+
+        All values are checked before any is applied.
+
+        Raises:
+            ParameterError: On a max_gap that is not > 0 [s] or a wrong-length conversion.
+        """
+        n = self.observer.n
+        if max_gap is not None and not (np.isfinite(max_gap) and max_gap > 0):
+            raise ParameterError('max_gap', max_gap, 'a duration > 0 [s]')
+        scale = (as_vector('effort_scale', effort_scale, n) if effort_scale is not None
+                 else self.effort_scale)
+        offset = (as_vector('effort_offset', effort_offset, n) if effort_offset is not None
+                  else self.effort_offset)
+        if max_gap is not None:
+            self.max_gap = float(max_gap)
+            self.max_gap_ns = int(round(max_gap * NS))
+        self.effort_scale, self.effort_offset = scale, offset
+        self._identity = bool(np.all(scale == 1.0) and np.all(offset == 0.0))
 
     def torque(self, effort: np.ndarray) -> np.ndarray:
         """Return the joint torque [N·m] of an effort input (``effort_scale``, ``_offset``)."""
         return effort if self._identity else self.effort_scale * effort + self.effort_offset
 
-    def reset(self, why: str = 'reset') -> None:
+    def reset(self) -> None:
         """Forget the observer state (the next state initialises it) and unlatch the flag."""
         self.detector.reset()
         self._reinit()

@@ -188,6 +188,10 @@ class FtoObserver(Node):
                     contact=th.get('contact_threshold'), collision=th.get('collision_threshold'),
                     hysteresis_ratio=th.get('hysteresis_ratio'),
                     min_duration=th.get('min_duration'))
+            stream = {k: values[k] for k in ('max_gap', 'effort_scale', 'effort_offset')
+                      if k in values}
+            if stream:
+                self.stream.configure(**stream)
             if 'wrench.damping' in values:
                 self.wrench = WrenchEstimator(self.model, damping=values['wrench.damping'])
         except AlmegaFtoError as exc:
