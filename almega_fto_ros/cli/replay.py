@@ -234,25 +234,19 @@ def write_estimates(rep: Replay, path: Path, overwrite: bool) -> Path:
 
     Each estimate carries the stamp of its state; log times are the stamps.
     """
-    from rclpy.serialization import serialize_message
-    from sensor_msgs.msg import JointState
-    from std_msgs.msg import Bool
-
+    from ..recording.run_bag import bool_cdr, joint_state_cdr
     from ..recording.writer import BagWriter
     tmp = path.with_name(path.name + '.partial')
+    names = list(rep.stream.joint_names)
     with BagWriter(tmp, overwrite=True, metadata={'created_by': 'replay',
                                                   'observer': rep.observer}) as bag:
         bag.add_topic('/fto_observer/external_joint_torques', 'sensor_msgs/msg/JointState')
         bag.add_topic('/fto_observer/collision', 'std_msgs/msg/Bool')
-        msg = JointState(name=list(rep.stream.joint_names))
-        flag = Bool()
         for k in np.flatnonzero(rep.result.used):
             ns = int(rep.stream.stamp_ns[k])
-            msg.header.stamp.sec, msg.header.stamp.nanosec = divmod(ns, NS)
-            msg.effort = rep.result.tau_hat[k].tolist()
-            bag.write('/fto_observer/external_joint_torques', serialize_message(msg), ns)
-            flag.data = bool(rep.result.collision[k])
-            bag.write('/fto_observer/collision', serialize_message(flag), ns)
+            bag.write('/fto_observer/external_joint_torques',
+                      joint_state_cdr(ns, names, effort=rep.result.tau_hat[k]), ns)
+            bag.write('/fto_observer/collision', bool_cdr(bool(rep.result.collision[k])), ns)
     if path.exists() and not overwrite:
         tmp.unlink()
         raise ParameterError('--out', str(path), 'a file that does not exist (or --overwrite)')
