@@ -52,19 +52,23 @@ effort_controller:
 
 fto_observer:
   ros__parameters:
-    # The package default: the momentum FTO, eq. (24)-(25), with alpha < 1 (finite time).
+    # The package default: the momentum FTO, eq. (24)-(25), observer gains and thresholds as
+    # the tuning step chose them on the realistic plant (README, "On a real arm"): `tune` over
+    # a 60 s contact-free real_arm recording with the identified model picked alpha = 1 with
+    # the paper's K1, K2 (worst delay 16 ms for +-20 N·m joint steps, 7 ms for 150 N tool
+    # forces, no false positive); alpha < 1 amplifies model error and sensor noise there. On
+    # an exact model without noise alpha < 1 is more accurate (paper_step with
+    # fto_observer.alpha=0.7). The same defaults on the `noise` scenario (exact model, sensor
+    # noise): no false positive in 60 s, a 20 N·m step detected in 8 ms.
     observer: fto_momentum
     K0: 100.0
     K1: 200.0
     K2: 10000.0
     K3: 1000000.0
-    alpha: 0.7
-    # Chosen by measurement on the noise scenario (README, "Collision detection"): with the
-    # default sensor noise the alpha = 0.7 estimate's noise peaks at 10.7 N·m on axis 1 over
-    # 60 s; 12 N·m held for 2 ms gives no false positive and detects a 20 N·m step in 9 ms.
+    alpha: 1.0
     collision:
-      contact_threshold: 8.0
-      collision_threshold: 12.0
+      contact_threshold: [4.14, 3.6, 1.58]
+      collision_threshold: [6.21, 5.41, 2.38]
       hysteresis_ratio: 0.8
       min_duration: 0.002
     wrench:

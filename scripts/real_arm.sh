@@ -14,9 +14,10 @@ OTHER_SEEDS=(--set almega_sim.noise.seed=21 --set almega_sim.effort_sensor.seed=
              --set almega_sim.timing.seed=23)
 step() { echo; echo "== $*"; }
 
-step "0. the nominal model on the realistic plant: 60 s contact-free, then a 150 N push"
+step "0. the nominal model on the realistic plant (the former defaults: alpha 0.7, 8/12 N·m)"
 python -m almega_fto_ros.cli.simulate --scenario real_arm --observers fto_momentum,gmo \
-  --json "$OUT/nominal.json" --overwrite
+  --set fto_observer.alpha=0.7 --set fto_observer.collision.contact_threshold=8.0 \
+  --set fto_observer.collision.collision_threshold=12.0 --json "$OUT/nominal.json" --overwrite
 
 step "1. an excitation trajectory (the identification scenario packages this one)"
 python -m almega_fto_ros.cli.excite --model almega16_3axis --out "$OUT/excite" --overwrite

@@ -25,7 +25,8 @@ def test_packaged_scenarios_load():
 
 def test_paper_table1_is_the_paper_exactly():
     """config has the paper's Table 1 (K1 = 200, K2 = 10000, alpha = 1, q_d = tau_d = sin t),
-    and the package default uses alpha < 1."""
+    and the package default is the tuning step's choice on the realistic plant (alpha = 1,
+    per-joint thresholds; README, "On a real arm")."""
     sc = load_scenario('paper_table1')
     obs, sim, ctl = (sc.values[k] for k in ('fto_observer', 'almega_sim', 'effort_controller'))
     assert (obs['K1'], obs['K2'], obs['alpha'], obs['observer']) == (200.0, 10000.0, 1.0,
@@ -35,7 +36,10 @@ def test_paper_table1_is_the_paper_exactly():
     assert (ctl['reference.type'], ctl['reference.amplitude'], ctl['reference.omega']) == \
         ('sin', 1.0, 1.0)
     assert sim['enforce_joint_limits'] is False  # sin t exceeds axis 3's -45 deg
-    assert load_scenario('default').values['fto_observer']['alpha'] < 1.0
+    default = load_scenario('default').values['fto_observer']
+    assert (default['observer'], default['alpha'], default['K1'], default['K2']) == \
+        ('fto_momentum', 1.0, 200.0, 10000.0)
+    assert default['collision.contact_threshold'] == [4.14, 3.6, 1.58]
 
 
 def test_foreign_urdf_loads_and_simulates_through_the_same_code(monkeypatch):

@@ -143,15 +143,16 @@ def test_evaluation_tables_report_the_same_figures(step_finite_time):
 
 
 def test_noise_no_false_positive_in_60_s_and_fast_detection():
-    """Default sensor noise, package default observer (momentum FTO, alpha = 0.7) and
-    thresholds: no collision flag over 60 s of the paper trajectory, and the 20 N·m step at
-    t = 60 s is detected within 10 ms."""
+    """Default sensor noise, package default observer (momentum FTO, alpha = 1, the tuning
+    step's choice on the realistic plant) and thresholds: no collision flag over 60 s of the
+    paper trajectory, and the 20 N·m step at t = 60 s is detected within 10 ms (measured
+    8 ms)."""
     sc = load_scenario('noise')
     res = run_closed_loop(sc)
-    assert sc.values['fto_observer']['alpha'] == 0.7
+    assert sc.values['fto_observer']['alpha'] == 1.0
     before = res.t < 60.0
     assert not res.collision[before].any(), res.t[before][res.collision[before]][:5]
     delay = metrics.detection_delay(res.t, res.collision, 60.0)
     assert delay <= 0.010, delay
     noise_rms = steady_rms(res, res.primary, t_until=60.0)
-    assert np.all(noise_rms < 3.0), noise_rms
+    assert np.all(noise_rms < 0.6), noise_rms   # measured 0.44 / 0.34 / 0.06 N·m

@@ -39,12 +39,13 @@ SUBSTEPS = 10
 
 
 def _exact(disturbance=None):
-    """The default scenario (exact model, no noise), 0.8 s, with an optional disturbance."""
+    """The default scenario (exact model, no noise), 0.8 s, with an optional disturbance; the
+    FTO at alpha = 0.7 (the finite-time form, whatever the package default)."""
     sim = {'duration': 0.8, 'disturbances': [''], 'substeps': SUBSTEPS}
     if disturbance:
         sim['disturbances'] = ['kick']
         sim.update({f'disturbance.kick.{k}': v for k, v in disturbance.items()})
-    return load_scenario('default', {'almega_sim': sim})
+    return load_scenario('default', {'almega_sim': sim, 'fto_observer': {'alpha': 0.7}})
 
 
 @pytest.fixture(scope='module')

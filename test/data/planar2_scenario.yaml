@@ -20,4 +20,5 @@ effort_controller:
     kd: [100.0, 50.0]
 fto_observer:
   ros__parameters:
+    alpha: 0.7        # exact model, no noise: the finite-time form (the test asserts 0.01 N·m)
     collision: {contact_threshold: 3.0, collision_threshold: 6.0}
