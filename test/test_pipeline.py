@@ -117,8 +117,9 @@ def test_excite_record_identify_replay_calibrate_detect(arm, capsys):
                          *OTHER_SEEDS, '--duration', str(cfg['free_duration']),
                          '--out', str(free)], capsys)
     thresholds = tmp / 'thresholds.yaml'
+    # margin 2 (calibrate's default is 1.5): the test's calibration runs are 15-20 s only
     _run(calibrate.main, [str(free), '--no-progress', '--params-file', str(identified),
-                          '--out', str(thresholds)], capsys)
+                          '--margin', '2.0', '--out', str(thresholds)], capsys)
     # 6. contact-free, then the 150 N push: identified model and calibrated thresholds
     _run(simulate.main, ['--scenario', cfg['scenario'], '--params-file', str(identified),
                          '--params-file', str(thresholds), '--duration',
@@ -126,6 +127,8 @@ def test_excite_record_identify_replay_calibrate_detect(arm, capsys):
                          f"almega_sim.disturbance.push.t_start={cfg['push']}",
                          '--json', str(tmp / 'test.json')], capsys)
     tables = json.loads((tmp / 'test.json').read_text())
+    if name == 'almega16':
+        _tune_picks_the_packaged_default(free, identified, tmp, capsys)
     col = tables['collision']
     with capsys.disabled():
         print(f"\n{name}: thresholds {yaml.safe_load(thresholds.read_text())}; "
@@ -141,3 +144,36 @@ def _value(table: dict, prefix: str) -> float:
             value = cell['values'][0]
             return np.inf if value is None else float(value)
     raise KeyError(f'{prefix} not in {list(table["columns"])}')
+
+
+#: The hand-picked candidates of the Almega's tune check (a part of tune's default grid).
+TUNE_GRID = ['gmo:K0=25,100', 'fto_momentum:alpha=0.7,0.9,1:K1/K2=100/2500,200/1e4']
+
+
+def _tune_picks_the_packaged_default(free, identified, tmp, capsys):
+    """Issue 16: on the realistic plant after identification, ``tune`` chooses a candidate
+    with no false positive and the shortest worst delay, and the packaged default (momentum
+    FTO, alpha = 1, K1 = 200, K2 = 1e4) is that choice or within 1 ms of it."""
+    from almega_fto_ros.cli import tune
+    from almega_fto_ros.core.scenario import load_scenario
+    grid = [arg for spec in TUNE_GRID for arg in ('--grid', spec)]
+    _run(tune.main, [str(free), '--no-progress', '--params-file', str(identified), *grid,
+                     '--out', str(tmp / 'tuned.yaml'), '--json', str(tmp / 'tune.json')],
+         capsys)
+    table = json.loads((tmp / 'tune.json').read_text())
+    rows = table['candidates']
+    assert len(rows) == 8
+    chosen = next(r for r in rows if r['chosen'])
+    admissible = [r for r in rows if r['admissible']]
+    assert chosen['false_positives'] == 0 and chosen['undetected'] == 0
+    assert chosen['worst_delay_s'] <= min(r['worst_delay_s'] for r in admissible) + 1e-6
+    default = load_scenario('default').values['fto_observer']
+    packaged = next(r for r in rows if r['observer'] == default['observer']
+                    and r['gains'].get('alpha') == default['alpha']
+                    and r['gains'].get('K1') == default['K1'])
+    with capsys.disabled():
+        print(f"\nalmega16 tune: chosen {chosen['label']} ({chosen['worst_delay_s'] * 1e3:.1f} "
+              f"ms), packaged default {packaged['label']} "
+              f"({packaged['worst_delay_s'] * 1e3:.1f} ms)")
+    assert packaged['admissible']
+    assert packaged['worst_delay_s'] <= chosen['worst_delay_s'] + 0.001

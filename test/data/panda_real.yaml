@@ -24,7 +24,7 @@ almega_sim:
     duration: 20.5
     enforce_joint_limits: true
     initial_position: [0.0, -0.785, 0.0, -2.356, 0.0, 1.571, 0.785]
-    initial_velocity: 0.0
+    initial_velocity: 0.5     # start on the reference (q_dot_d(0)), as the Almega scenarios
     noise: {enabled: true}
     plant:
       inertia_perturbation: 0.25
@@ -50,3 +50,7 @@ effort_controller:
     computed_torque: true
     kp: 1600.0
     kd: 80.0
+fto_observer:
+  ros__parameters:
+    # The packaged per-joint thresholds are the Almega's; `calibrate` sets this arm's.
+    collision: {contact_threshold: 8.0, collision_threshold: 12.0}

@@ -20,7 +20,7 @@ almega_sim:
     duration: 20.5
     enforce_joint_limits: true
     initial_position: 0.0
-    initial_velocity: 0.0
+    initial_velocity: [0.8, 0.6, 0.8, 0.8, 0.8, 0.8]     # start on the reference (q_dot_d(0)), as the Almega scenarios
     noise: {enabled: true}
     plant:
       inertia_perturbation: 0.25
@@ -44,3 +44,7 @@ effort_controller:
     reference: {type: sin, amplitude: [0.8, 0.6, 0.8, 0.8, 0.8, 0.8], omega: 1.0, offset: 0.0}
     kp: [7000.0, 6350.0, 1340.0, 386.0, 405.0, 27.4]
     kd: [350.0, 317.0, 67.0, 19.3, 20.3, 1.37]
+fto_observer:
+  ros__parameters:
+    # The packaged per-joint thresholds are the Almega's; `calibrate` sets this arm's.
+    collision: {contact_threshold: 8.0, collision_threshold: 12.0}
