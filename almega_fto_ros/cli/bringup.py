@@ -7,17 +7,10 @@ estimate rates, RMS estimation error over the last second, collision), and stops
 cleanly on Ctrl-C / SIGTERM, after ``--duration``, or when a child dies. In lockstep mode the
 simulator ends the run when the scenario's duration is reached.
 
-Supervision: a child that dies is named with its pid and how it ended (``exited with status N``
-or ``killed by signal SIGKILL``); bringup then stops everything and exits 1. With ``--restart``
-it restarts the child instead (``restarted <name> (pid N)``), at most ``--max-restarts`` times
-per child. A child that exits with status 2 refused its configuration (a bad parameter, an
-unreadable or unsuitable robot description): it is never restarted, and bringup exits 2. What a
-restart means for the others: a restarted simulator starts again from the initial state at
-t = 0 (the observer and the controller see the stamps go back and start a new session, the
-recorder records both sessions in one bag); a restarted observer re-initialises from the first
-state it receives and re-converges (its estimates are missing meanwhile; the controller
-compensates only with estimates younger than ``compensation_timeout``); while the controller
-is down the simulator's command watchdog applies zero torque (or holds).
+Supervision (a dead child is named; ``--restart``, ``--max-restarts``; a child exiting with
+status 2 refused its configuration and is never restarted; what a restart means for the
+others; start and stop order): :mod:`almega_fto_ros.system.supervisor`. The merged params
+file and the children's command lines: :mod:`almega_fto_ros.system.params`.
 
 Exit status: 0 after Ctrl-C / SIGTERM / ``--duration`` / a complete lockstep run; 1 when a child
 died (without ``--restart``, or beyond ``--max-restarts``) or the bag was left unfinished; 2 on a
