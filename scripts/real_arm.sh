@@ -80,7 +80,7 @@ for obs in ('fto_momentum', 'gmo'):
     print(f'nominal {obs}: phantom RMS {fmt(t["rms"]["values"])}, max {fmt(t["max"]["values"])} '
           'N·m over 60 s')
 col = nominal['collision']['columns']
-print(f"nominal, default thresholds: false positives {col['false positives']['values'][0]:g}, "
+print(f"nominal, former default thresholds 8/12 N·m: false positives {col['false positives']['values'][0]:g}, "
       f"flagged {col['flagged outside events']['values'][0]:.1f} s of 60")
 print('held-out residual RMS [N·m]     nominal | identified | true plant | id/true | nom/id')
 for tag in ('gmo', 'fto_momentum_a1.0', 'fto_momentum_a0.7'):
