@@ -40,17 +40,22 @@ from ..errors import ParameterError
 from .replay import Replay, add_stream_arguments, replay
 
 
-def parse_args(argv: Optional[List[str]] = None) -> argparse.Namespace:
-    """Parse the command line."""
-    ap = argparse.ArgumentParser(prog='calibrate', description=__doc__.split('\n\n')[0])
-    add_stream_arguments(ap, default_from='0')
-    ap.add_argument('--observer', default='', help='observer form (default: configured)')
+def add_threshold_arguments(ap: argparse.ArgumentParser) -> None:
+    """Add ``--margin``, ``--collision-ratio`` and ``--floor`` (calibrate and tune)."""
     ap.add_argument('--margin', type=float, default=1.5,
                     help='contact threshold = margin x residual peak (default 1.5)')
     ap.add_argument('--collision-ratio', type=float, default=1.5,
                     help='collision threshold = ratio x contact threshold (default 1.5)')
     ap.add_argument('--floor', type=float, default=0.5,
                     help='smallest contact threshold [N·m] (default 0.5)')
+
+
+def parse_args(argv: Optional[List[str]] = None) -> argparse.Namespace:
+    """Parse the command line."""
+    ap = argparse.ArgumentParser(prog='calibrate', description=__doc__.split('\n\n')[0])
+    add_stream_arguments(ap, default_from='0')
+    ap.add_argument('--observer', default='', help='observer form (default: configured)')
+    add_threshold_arguments(ap)
     ap.add_argument('--percentile', type=float,
                     help='use this percentile of |residual| instead of the peak (e.g. 99.99)')
     ap.add_argument('--out', required=True, help='the params YAML to write')

@@ -36,7 +36,7 @@ import tempfile
 import time
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Dict, List, Optional
+from typing import Dict, List, Optional, Tuple
 
 import numpy as np
 import yaml
@@ -44,6 +44,7 @@ import yaml
 from ..core import params as P
 from ..core.estimation import StreamResult, build_stream, run_stream
 from ..core.metrics import MetricsTable, estimation_error_stats, residual_stats
+from ..core.model import RobotModel
 from ..core.scenario import Scenario, build_model
 from ..errors import ParameterError
 from ..recording.samples import JointStream, parse_time_bound, read_joint_stream
@@ -152,8 +153,12 @@ def nominal_rate(stamp_ns: np.ndarray) -> float:
     return float(max(round(NS / float(np.mean(regular))), 1))
 
 
-def replay(args: argparse.Namespace) -> Replay:
-    """Read the bag, configure the observer and run it over every state.
+def load(args: argparse.Namespace) -> Tuple[JointStream, Scenario, dict, RobotModel]:
+    """Read the bag and configure the observer's model (replay, calibrate and tune).
+
+    Returns:
+        (the stream mapped to the model's joints, the scenario, the observer's completed
+        parameters with ``joint_names`` and ``rate_hz`` set, the nominal model).
 
     Raises:
         AlmegaFtoError: Bad bag, topic, joints or parameters (one-line message).
@@ -172,8 +177,17 @@ def replay(args: argparse.Namespace) -> Replay:
     if list(model.joint_names) != list(probe.joint_names):
         stream = read_joint_stream(args.bag, args.topic, list(model.joint_names), args.torque,
                                    progress=not args.no_progress)
-    rate = args.rate or nominal_rate(stream.stamp_ns)
-    values['rate_hz'] = float(rate)
+    values['rate_hz'] = float(args.rate or nominal_rate(stream.stamp_ns))
+    return stream, scenario, values, model
+
+
+def replay(args: argparse.Namespace) -> Replay:
+    """Read the bag, configure the observer and run it over every state.
+
+    Raises:
+        AlmegaFtoError: Bad bag, topic, joints or parameters (one-line message).
+    """
+    stream, scenario, values, model = load(args)
     observer = args.observer if getattr(args, 'observer', '') else values['observer']
     pipeline = build_stream(values, model, observer)
     start = time.perf_counter()
@@ -187,7 +201,7 @@ def replay(args: argparse.Namespace) -> Replay:
     if not scored.any():
         raise ParameterError('--from/--to', f'{args.t_from}..{args.t_to or "end"}',
                              f'a part of the {duration:g} s recording with states')
-    return Replay(stream, scenario, observer, float(rate), result, scored, seconds)
+    return Replay(stream, scenario, observer, values['rate_hz'], result, scored, seconds)
 
 
 def figures(rep: Replay) -> dict:

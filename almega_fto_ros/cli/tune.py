@@ -50,15 +50,14 @@ from typing import List, Optional, Tuple
 import numpy as np
 import yaml
 
-from ..core import params as P
 from ..core import tuning as T
 from ..core.model import as_vector
-from ..core.scenario import build_model
 from ..errors import ParameterError
-from ..recording.samples import JointStream, parse_time_bound, read_joint_stream
-from .calibrate import thresholds
+from ..recording.samples import JointStream, parse_time_bound
+from .calibrate import add_threshold_arguments, thresholds
 from .config import run_command
-from .replay import add_stream_arguments, configuration, nominal_rate
+from .replay import add_stream_arguments
+from .replay import load as replay_load
 
 #: The figure ``--plot`` writes.
 FIGURE = 'tune_delay_vs_threshold.png'
@@ -71,12 +70,7 @@ def parse_args(argv: Optional[List[str]] = None) -> argparse.Namespace:
     ap.add_argument('--grid', action='append', metavar='SPEC',
                     help='candidates: OBSERVER:GAIN=V1,V2[:G1/G2=V1/W1,...] (repeatable; '
                          'default: ' + ' '.join(T.DEFAULT_GRID) + ')')
-    ap.add_argument('--margin', type=float, default=1.5,
-                    help='contact threshold = margin x residual peak (default 1.5)')
-    ap.add_argument('--collision-ratio', type=float, default=1.5,
-                    help='collision threshold = ratio x contact threshold (default 1.5)')
-    ap.add_argument('--floor', type=float, default=0.5,
-                    help='smallest contact threshold [N·m] (default 0.5)')
+    add_threshold_arguments(ap)
     ap.add_argument('--split', default='50%',
                     help='end of the threshold part, start of the validation part: seconds '
                          'or a percentage of --from..--to (default 50%%)')
@@ -115,21 +109,7 @@ def load(args: argparse.Namespace) -> Tuple[JointStream, dict, object, str]:
         (the stream, the observer's completed parameters with ``rate_hz`` set, the model,
         a label of the configuration: the scenario and the params files).
     """
-    joints = [j.strip() for j in args.joints.split(',') if j.strip()] or None
-    probe = read_joint_stream(args.bag, args.topic, joints, args.torque,
-                              progress=not args.no_progress)
-    scenario = configuration(args, probe.metadata)
-    values = dict(scenario.values[P.OBSERVER])
-    if joints:
-        values['joint_names'] = joints
-    elif not values['joint_names'] and (values['urdf_path'] or values['robot_description']):
-        values['joint_names'] = list(probe.joint_names)
-    model = build_model(values)
-    stream = probe
-    if list(model.joint_names) != list(probe.joint_names):
-        stream = read_joint_stream(args.bag, args.topic, list(model.joint_names), args.torque,
-                                   progress=not args.no_progress)
-    values['rate_hz'] = float(args.rate or nominal_rate(stream.stamp_ns))
+    stream, scenario, values, model = replay_load(args)
     label = ' + '.join([scenario.name] + [Path(f).name for f in args.params_file])
     return stream, values, model, label
 
