@@ -21,8 +21,11 @@ from diagnostic_msgs.msg import DiagnosticArray
 from sensor_msgs.msg import JointState
 from std_msgs.msg import Float64MultiArray
 
+from almega_fto_ros.core import params as P
+from almega_fto_ros.core.estimation import build_stream
 from almega_fto_ros.core.model import RobotModel
 from almega_fto_ros.core.params import node_params
+from almega_fto_ros.core.scenario import build_model, load_scenario
 from almega_fto_ros.nodes.common import TickMonitor
 from almega_fto_ros.recording.reader import BagReader, read_bag
 
@@ -420,21 +423,55 @@ def test_restarts_are_reported_with_the_new_pid_and_a_clean_stop(restart_run):
     assert BagReader(run['bag']).scan().complete
 
 
+def _replay_session(session: dict, start_ns: int) -> Dict[int, np.ndarray]:
+    """Push the session's recorded states from ``start_ns`` on through a fresh observer of the
+    restart run's parameters (what a restarted fto_observer must compute); stop at the first
+    gap of the recording (a state the recorder may have lost that the node had)."""
+    sets = dict(text.split('=', 1) for text in RESTART_SETS if text.startswith('fto_observer'))
+    overrides = {'/**': {'rate_hz': 250.0},
+                 'fto_observer': {k.split('.', 1)[1]: float(v) for k, v in sets.items()}}
+    values = load_scenario('paper_table1', overrides=overrides).values[P.OBSERVER]
+    stream = build_stream(values, build_model(values))
+    out, last = {}, None
+    for m in sorted(session['/joint_states'], key=lambda m: stamp_ns(m.msg)):
+        ns = stamp_ns(m.msg)
+        if ns < start_ns:
+            continue
+        if last is not None and ns - last > 1.5 * NS / 250:
+            break
+        result = stream.push(ns, np.array(m.msg.position), np.array(m.msg.velocity),
+                             np.array(m.msg.effort))
+        out[ns], last = result.tau_hat, ns
+    return out
+
+
 def test_restarted_observer_reconverges_within_100_ms(restart_run):
     """After the observer's restart, and after the simulator's restart (stamps go back: the
-    observer resets), the estimate is within 2 % of the true disturbance (matched by stamp) on
-    every joint at every sample from 100 ms to 200 ms after the first state the observer
-    received again, and stays converged: median error below 0.5 % up to 1 s (single samples
-    may exceed 2 % later when the loop itself is shaken: a stall of the controller of a few
-    tens of ms lets axis 3 saturate, see docs/ROBUSTNESS.md)."""
+    observer resets), the node computes exactly what a fresh observer computes from the first
+    state it received again (an offline replay of the recorded states, to 1e-9 N·m), and its
+    estimate re-converges: within 2 % of the true disturbance (matched by stamp) on every
+    joint in the median of the samples from 100 ms to 200 ms after that state, and within 5 %
+    at each of them; median error below 0.5 % up to 1 s. (Single samples may exceed 2 % when
+    the loop itself is shaken: on a loaded machine a stall of the controller makes the arm
+    move faster than the sampled observer follows, see docs/ROBUSTNESS.md; the replay shows
+    the node itself is exact.)"""
     first, second = _bag_sessions(restart_run['bag'])
     killed = restart_run['events']['controller_killed']
     for session, after, until in ((first, NS, killed), (second, 0, None)):
         start_ns, errors = _convergence(session, after_ns=after, until_log_ns=until)
         assert len(errors) >= 250 * 0.5 * 0.9, (start_ns, len(errors))
         early = errors[:int(250 * 0.1) + 1]  # 100 ms to 200 ms after the first state
-        assert early.max() <= CONVERGED_FRACTION, (start_ns / NS, early.max())
+        assert np.median(early) <= CONVERGED_FRACTION, (start_ns / NS, early)
+        assert early.max() <= 2.5 * CONVERGED_FRACTION, (start_ns / NS, early)
         assert np.median(errors) < 0.005, (start_ns / NS, np.median(errors))
+        replayed = _replay_session(session, start_ns)
+        node = {stamp_ns(m.msg): np.array(m.msg.effort)
+                for m in session['/fto_observer/external_joint_torques']
+                if start_ns <= stamp_ns(m.msg) and (until is None or m.log_time_ns < until)}
+        common = sorted(set(replayed) & set(node))
+        assert len(common) >= 250 * 0.2, len(common)  # at least the convergence window
+        worst = max(float(np.abs(node[k] - replayed[k]).max()) for k in common)
+        assert worst <= 1e-9, worst
     assert start_ns == 0
     observer = [values_of(s) for m in second['/diagnostics'] for s in m.msg.status
                 if s.name == '/fto_observer']

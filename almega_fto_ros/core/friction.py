@@ -25,6 +25,16 @@ models, selected by ``friction.model``; ``friction.viscous`` (F_v) and ``frictio
 
 The tanh replaces sgn so that a fixed-step integrator does not chatter at q_dot = 0 (MATH.md);
 as ``eps -> 0`` it is the sign function.
+
+Over a sample interval the momentum observers need the integral of tau_f, not its values at
+the two samples: :meth:`Friction.interval_mean` is the mean of tau_f along the straight
+velocity path from q_dot_{k-1} to q_dot_k, in closed form (the mean of ``tanh(v / eps)`` over
+``[v0, v1]`` is ``eps (ln cosh(v1 / eps) - ln cosh(v0 / eps)) / (v1 - v0)``, that of the
+logistic function a difference of softplus values; the Stribeck bump by composite
+Gauss-Legendre quadrature). Where the velocity crosses zero within
+one interval faster than ``eps`` per sample (a reversal after a late command, a hard stop),
+the trapezoid of the two end values misses most of the Coulomb swing ``2 F_c``; the mean
+does not (issue 17: a 0.32 N·m excursion becomes 0.02 N·m).
 """
 
 from dataclasses import dataclass
@@ -36,10 +46,65 @@ from ..errors import ParameterError
 from .validation import as_vector
 
 FRICTION_MODELS = ('coulomb_viscous', 'stribeck', 'sigmoid')
+#: Steps of the scaled velocity (v / eps, or phi2 v for the sigmoid) shorter than this are
+#: averaged by the midpoint rule with its second-order correction (error ~1e-14 there), longer
+#: ones by the closed form (whose difference of antiderivatives would lose digits below it).
+_SHORT_STEP = 1e-3
+#: Stribeck mean: the factor exp(-(q_dot / v_s)^2) tanh(q_dot / eps) is integrated by
+#: 4-point Gauss-Legendre on pieces of at most half the smaller of eps and v_s, over the part
+#: of the path where it is not negligible (|q_dot| < 6 v_s), with at most this many pieces.
+_STRIBECK_REACH = 6.0
+_STRIBECK_MAX_PIECES = 128
+_GAUSS_X, _GAUSS_W = np.polynomial.legendre.leggauss(4)
+
+
+def _log_cosh(x: np.ndarray) -> np.ndarray:
+    """Return ln cosh(x), without overflow for large |x|."""
+    a = np.abs(x)
+    return a + np.log1p(np.exp(-2.0 * a)) - np.log(2.0)
+
+
+def _softplus(x: np.ndarray) -> np.ndarray:
+    """Return ln(1 + exp(x)), without overflow for large x."""
+    return np.maximum(x, 0.0) + np.log1p(np.exp(-np.abs(x)))
+
+
+def _tanh_curvature(x: np.ndarray) -> np.ndarray:
+    """Return d²/dx² tanh(x)."""
+    t = np.tanh(x)
+    return -2.0 * t * (1.0 - t * t)
+
+
+def _logistic(x: np.ndarray) -> np.ndarray:
+    """Return 1 / (1 + exp(-x))."""
+    return 0.5 * (1.0 + np.tanh(0.5 * x))
+
+
+def _logistic_curvature(x: np.ndarray) -> np.ndarray:
+    """Return d²/dx² of the logistic function."""
+    s = _logistic(x)
+    return s * (1.0 - s) * (1.0 - 2.0 * s)
+
+
+def _mean_of(f, antiderivative, curvature, x0: np.ndarray, x1: np.ndarray) -> np.ndarray:
+    """Return the mean of ``f`` over [x0, x1] (elementwise): the difference of its
+    antiderivative over the length, or for a short step ``f(m) + f''(m) d² / 24``."""
+    d = x1 - x0
+    mid = 0.5 * (x0 + x1)
+    short = np.abs(d) < _SHORT_STEP
+    if short.all():
+        return f(mid) + curvature(mid) * d * d / 24.0
+    mean = (antiderivative(x1) - antiderivative(x0)) / np.where(short, 1.0, d)
+    return np.where(short, f(mid) + curvature(mid) * d * d / 24.0, mean)
 
 
 def _vector(name: str, value, n: int, nonnegative: bool = False) -> np.ndarray:
     return as_vector(name, value, n, nonnegative=nonnegative)
+
+
+def _tanh_mean(x0: np.ndarray, x1: np.ndarray) -> np.ndarray:
+    """Mean of tanh over [x0, x1]."""
+    return _mean_of(np.tanh, _log_cosh, _tanh_curvature, x0, x1)
 
 
 @dataclass
@@ -156,3 +221,49 @@ class Friction:
             tau = (self.phi1 / (1.0 + np.exp(-self.phi2 * (v + self.phi3))) - self._sigmoid0
                    + self.viscous * v)
         return tau + self.offset if self._has_offset else tau
+
+    def interval_mean(self, v0: np.ndarray, v1: np.ndarray) -> np.ndarray:
+        """Return the mean of tau_f [N·m] along the straight velocity path from ``v0`` to ``v1``.
+
+        The integral of tau_f over a sample interval of length h, with the velocity linear in
+        time between the samples, is ``h * interval_mean(v0, v1)``; see the module docstring.
+        Equal to ``torque(v)`` when ``v0 == v1 == v``.
+
+        Args:
+            v0: Joint velocities at the start of the interval [rad/s], shape (n,).
+            v1: Joint velocities at its end [rad/s], shape (n,).
+        """
+        eps = self.epsilon
+        if self.model == 'coulomb_viscous':
+            tau = self.coulomb * _tanh_mean(v0 / eps, v1 / eps)
+        elif self.model == 'stribeck':
+            tau = self._stribeck_mean(v0, v1)
+        else:
+            a = self.phi2
+            tau = self.phi1 * _mean_of(_logistic, _softplus, _logistic_curvature,
+                                       a * (v0 + self.phi3), a * (v1 + self.phi3)) - self._sigmoid0
+        tau = tau + self.viscous * 0.5 * (v0 + v1)
+        return tau + self.offset if self._has_offset else tau
+
+    def _stribeck_mean(self, v0: np.ndarray, v1: np.ndarray) -> np.ndarray:
+        """Stribeck part of :meth:`interval_mean` without the viscous term and the offset:
+        ``F_c`` times the exact tanh mean, plus ``F_s - F_c`` times the mean of
+        ``exp(-(v / v_s)^2) tanh(v / eps)`` by composite Gauss-Legendre (see the constants)."""
+        eps, vs = self.epsilon, self.stribeck_velocity
+        d = v1 - v0
+        moving = d != 0.0
+        step = np.where(moving, d, 1.0)
+        reach = _STRIBECK_REACH * vs
+        ta, tb = (-reach - v0) / step, (reach - v0) / step
+        lo = np.where(moving, np.clip(np.minimum(ta, tb), 0.0, 1.0), 0.0)
+        hi = np.where(moving, np.clip(np.maximum(ta, tb), 0.0, 1.0), 1.0)
+        inside = np.abs(d) * (hi - lo)
+        pieces = int(np.clip(np.ceil(np.max(inside) / (0.5 * min(eps, float(vs.min())))),
+                             1, _STRIBECK_MAX_PIECES))
+        x = ((np.arange(pieces)[:, None] + 0.5 * (_GAUSS_X + 1.0)) / pieces).ravel()
+        w = np.tile(_GAUSS_W / (2.0 * pieces), pieces)
+        t = lo + (hi - lo) * x[:, None]
+        v = v0 + d * t
+        bump = w.dot(np.exp(-(v / vs) ** 2) * np.tanh(v / eps)) * (hi - lo)
+        return (self.coulomb * _tanh_mean(v0 / eps, v1 / eps)
+                + (self.static - self.coulomb) * bump)

@@ -138,7 +138,14 @@ SIM_PARAMS = [
               'stream starts at a sample [-]', True, minimum=0.0, maximum=0.5),
     ParamSpec('timing.max_dropped', 8, 'Longest run of dropped samples of one gap (drawn '
               'uniformly from 1 to this)', True, minimum=1),
-    ParamSpec('timing.seed', 2, 'Seed of the stamp jitter and the drops', True, minimum=0),
+    ParamSpec('timing.late_command_probability', 0.0, 'Probability that a stall of '
+              'the commands starts at a step (the plant holds the last command, as in real '
+              'time when an answer comes after the next tick) [-]', True, minimum=0.0,
+              maximum=0.5),
+    ParamSpec('timing.max_late_steps', 25, 'Longest command stall (drawn uniformly from 1 to '
+              'this) [steps]', True, minimum=1),
+    ParamSpec('timing.seed', 2, 'Seed of the stamp jitter, the drops and the command stalls',
+              True, minimum=0),
     ParamSpec('disturbances', [''], 'Names of the active disturbance profiles; each is '
               'configured under disturbance.<name>.* (type: sin, constant, step, pulse, '
               'tool_force, payload)', True),

@@ -89,9 +89,12 @@ def build_simulator(values: dict, model: RobotModel) -> Simulator:
                                         model.n),
                               values['effort_sensor.seed'])
     timing = None
-    if values['timing.stamp_jitter'] or values['timing.drop_probability']:
+    if (values['timing.stamp_jitter'] or values['timing.drop_probability']
+            or values['timing.late_command_probability']):
         timing = StreamTiming(values['timing.stamp_jitter'], values['timing.drop_probability'],
-                              values['timing.max_dropped'], values['timing.seed'])
+                              values['timing.max_dropped'], values['timing.seed'],
+                              values['timing.late_command_probability'],
+                              values['timing.max_late_steps'])
     return Simulator(model, 1.0 / values['rate_hz'], values['substeps'], values['integrator'],
                      Sum(parts), values['enforce_joint_limits'],
                      JointStops(values['joint_stops.stiffness'], values['joint_stops.damping']),

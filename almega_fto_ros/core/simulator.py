@@ -124,18 +124,28 @@ class StreamTiming:
     - Drops: at each sample a gap starts with probability ``drop_probability``; it removes
       1 to ``max_dropped`` consecutive samples (uniform) from the stream. Real 1 kHz logs
       show steps of 1 to 9 ms, i.e. up to 8 consecutive samples missing.
+    - Late commands (the real-time loop's timing, offline): at each step a stall of the
+      controller starts with probability ``late_command_probability``; for 1 to
+      ``max_late_steps`` steps (uniform) the plant holds the command it applied last, as the
+      ROS simulator holds the latest command when the answer to a state comes after its next
+      tick. The effort reports the torque actually applied.
 
     Attributes:
         stamp_jitter: Standard deviation of the stamp error [s].
         drop_probability: Probability that a gap starts at a sample [-].
         max_dropped: Longest run of dropped samples.
         seed: Seed of the generator.
+        late_command_probability: Probability that a stall of the commands starts at a
+            step [-].
+        max_late_steps: Longest stall [steps].
     """
 
     stamp_jitter: float = 0.0
     drop_probability: float = 0.0
     max_dropped: int = 8
     seed: int = 2
+    late_command_probability: float = 0.0
+    max_late_steps: int = 25
 
     def __post_init__(self) -> None:
         """Validate and create the generator."""
@@ -146,9 +156,29 @@ class StreamTiming:
                                  'a probability in [0, 0.5]')
         if int(self.max_dropped) < 1:
             raise ParameterError('timing.max_dropped', self.max_dropped, 'an integer >= 1')
+        if not 0 <= self.late_command_probability <= 0.5:
+            raise ParameterError('timing.late_command_probability',
+                                 self.late_command_probability, 'a probability in [0, 0.5]')
+        if int(self.max_late_steps) < 1:
+            raise ParameterError('timing.max_late_steps', self.max_late_steps,
+                                 'an integer >= 1')
         self._rng = np.random.default_rng(int(self.seed))
         self._to_drop = 0
         self._after_gap = False
+        self._late = 0
+        self._applied: Optional[np.ndarray] = None
+
+    def command(self, tau_cmd: np.ndarray) -> np.ndarray:
+        """Return the command the plant applies at this step [N·m] (see the class docstring)."""
+        if self.late_command_probability > 0 and self._applied is not None:
+            if self._late > 0:
+                self._late -= 1
+                return self._applied
+            if self._rng.random() < self.late_command_probability:
+                self._late = int(self._rng.integers(1, int(self.max_late_steps) + 1)) - 1
+                return self._applied
+        self._applied = tau_cmd
+        return tau_cmd
 
     def next(self, t: float, dt: float, first: bool) -> Tuple[float, bool]:
         """Return (stamp [s], received) of the sample at true time ``t`` [s]."""
@@ -329,7 +359,10 @@ class Simulator:
         Raises:
             ParameterError: On a wrong-length or non-finite command.
         """
-        tau, saturated = self.saturate(_command(tau_cmd, self.model.n))
+        tau_cmd = _command(tau_cmd, self.model.n)
+        if self.timing is not None:
+            tau_cmd = self.timing.command(tau_cmd)
+        tau, saturated = self.saturate(tau_cmd)
         h = self.dt / self.substeps
         q, v = self.q, self.v
         t0 = self.k * self.dt

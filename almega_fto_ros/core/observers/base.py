@@ -32,6 +32,7 @@ from typing import Any, ClassVar, Dict, NamedTuple, Tuple
 import numpy as np
 
 from ...errors import ParameterError
+from ..friction import Friction
 from ..model import as_vector, DynamicsTerms, RobotModel
 
 #: The dtype of a sample vector that needs no conversion.
@@ -301,16 +302,44 @@ class Observer(ABC):
         """Advance the state over one interval of length ``h`` and set ``_tau_d_hat``."""
 
 
-def momentum_terms(v: np.ndarray, terms: DynamicsTerms) -> Tuple[np.ndarray, np.ndarray]:
-    """Return ``p = M q_dot`` (eq. (4)) and ``phi = C^T q_dot - G - tau_f`` (eq. (23)).
+class PhiIntegral:
+    """The integral of ``phi = C^T q_dot - G - tau_f`` (eq. (23)) over a sample interval.
 
-    ``phi`` is the state-dependent part of the momentum rate ``p_dot = tau + phi + tau_d``,
-    so ``tau_p = tau + phi`` of eq. (23).
+    The rigid-body part ``C^T q_dot - G`` by the trapezoid rule on the two samples; the
+    friction exactly for a velocity linear in time between them
+    (:meth:`~almega_fto_ros.core.friction.Friction.interval_mean`): near a velocity reversal
+    the trapezoid of ``F_c tanh(q_dot / eps)`` misses most of the Coulomb swing when the
+    velocity crosses zero within one interval (issue 17). With friction smooth on the scale of
+    one sample's velocity change both agree to second order.
 
-    Returns:
-        ``(p [N·m·s], phi [N·m])``, each shape (n,).
+    Args:
+        friction: The nominal model's friction.
     """
-    return terms.M.dot(v), terms.C.T.dot(v) - terms.G - terms.tau_f
+
+    def __init__(self, friction: Friction) -> None:
+        self.friction = friction
+        self._rigid = None
+        self._v = None
+
+    def start(self, v: np.ndarray, terms: DynamicsTerms) -> np.ndarray:
+        """Remember the sample that opens the first interval; return its ``p`` [N·m·s]."""
+        self._rigid = terms.C.T.dot(v) - terms.G
+        self._v = v.copy()
+        return terms.M.dot(v)
+
+    def step(self, v: np.ndarray, terms: DynamicsTerms,
+             h: float) -> Tuple[np.ndarray, np.ndarray]:
+        """Return ``(p_k [N·m·s], int phi dt [N·m·s])`` over the interval ending at this sample.
+
+        Args:
+            v: q_dot_k [rad/s]. terms: The model terms at sample k. h: The interval [s].
+        """
+        rigid = terms.C.T.dot(v) - terms.G
+        integral = (0.5 * h * (self._rigid + rigid)
+                    - h * self.friction.interval_mean(self._v, v))
+        self._rigid = rigid
+        self._v = v.copy()
+        return terms.M.dot(v), integral
 
 
 def acceleration_terms(v: np.ndarray, terms: DynamicsTerms) -> Tuple[np.ndarray, np.ndarray]:

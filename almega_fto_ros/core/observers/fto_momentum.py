@@ -17,20 +17,23 @@ polynomial ``s^2 + K1 s + K2`` (Table 1's K1 = 200, K2 = 10000: a double pole at
 with alpha < 1 they converge in finite time (eq. (28)-(29)).
 
 Discretization, over the interval ``(t_{k-1}, t_k]`` of length h (see ``base``). The
-momentum equation is integrated exactly for the zero-order-hold torque (``h tau_k``) and with
-the trapezoid rule for ``phi = C^T q_dot - G - tau_f`` (``phi_{k-1}`` kept from the previous
-sample); the correction terms are integrated implicitly (backward Euler, evaluated at the new
-error), and the estimate z2 enters z1 with the theta-method::
+momentum equation is integrated exactly for the zero-order-hold torque (``h tau_k``); the
+integral ``Phi_k`` of ``phi = C^T q_dot - G - tau_f`` over the interval is the trapezoid rule
+for ``C^T q_dot - G`` plus the exact integral of the friction for a velocity linear between
+the samples (``base.PhiIntegral``: ``- h tau_f_mean(q_dot_{k-1}, q_dot_k)``, which keeps a
+velocity reversal within one interval exact, issue 17); the correction terms are integrated
+implicitly (backward Euler, evaluated at the new error), and the estimate z2 enters z1 with
+the theta-method::
 
     z2_k = z2_{k-1} + h K2 ⌊e_k⌋^{alpha2}
-    z1_k = z1_{k-1} + h tau_k + h/2 (phi_{k-1} + phi_k)
+    z1_k = z1_{k-1} + h tau_k + Phi_k
            + h ((1 - theta) z2_{k-1} + theta z2_k) + h K1 ⌊e_k⌋^{alpha1}
     e_k  = p_k - z1_k
 
 Eliminating z1_k and z2_k gives, per joint, the scalar equation for ``x = e_k``::
 
     x + h K1 ⌊x⌋^{alpha1} + theta h^2 K2 ⌊x⌋^{alpha2} = c_k,
-    c_k = p_k - z1_{k-1} - h tau_k - h/2 (phi_{k-1} + phi_k) - h z2_{k-1}
+    c_k = p_k - z1_{k-1} - h tau_k - Phi_k - h z2_{k-1}
 
 whose left side is strictly increasing: it is solved by ``implicit.SignedPowerSum`` (built
 once per step length h; with alpha = 1 the equation is linear and its solution a quotient);
@@ -61,7 +64,7 @@ from typing import ClassVar, Dict
 import numpy as np
 
 from ..model import DynamicsTerms
-from .base import (alpha_spec, FTO_THETA_DEFAULT, GainSpec, momentum_terms,
+from .base import (alpha_spec, FTO_THETA_DEFAULT, GainSpec, PhiIntegral,
                    positive_gain, theta_spec)
 from .implicit import signed_power
 from .second_order import SecondOrderFTO
@@ -86,22 +89,20 @@ class MomentumFTO(SecondOrderFTO):
     def _reset(self, q: np.ndarray, v: np.ndarray, tau_d0: np.ndarray,
                terms: DynamicsTerms) -> None:
         """Start with ``z1 = p`` (e = 0) and ``z2 = tau_d0``."""
-        p, phi = momentum_terms(v, terms)
-        self._z1 = p
+        self._phi = PhiIntegral(self.model.friction)
+        self._z1 = self._phi.start(v, terms)
         self._z2 = tau_d0.copy()
-        self._phi = phi
         self._tau_d_hat = self._z2.copy()
 
     def _step(self, q: np.ndarray, v: np.ndarray, tau: np.ndarray, h: float,
               terms: DynamicsTerms) -> None:
         """Advance eq. (24)-(25) over one interval (scheme in the module docstring)."""
         h_K2, solver = self._for_step(h)
-        p, phi = momentum_terms(v, terms)
-        c = p - self._z1 - h * tau - 0.5 * h * (self._phi + phi) - h * self._z2
+        p, phi_integral = self._phi.step(v, terms, h)
+        c = p - self._z1 - h * tau - phi_integral - h * self._z2
         e = solver.solve(c)
         self._z2 = self._z2 + h_K2 * (e if self._linear else signed_power(e, self._alpha2))
         self._z1 = p - e
-        self._phi = phi
         self._tau_d_hat = self._z2.copy()
 
     def state(self) -> Dict[str, np.ndarray]:

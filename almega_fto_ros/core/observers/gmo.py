@@ -11,16 +11,17 @@ since ``p_dot = tau + C^T q_dot - G - tau_f + tau_d`` (eq. (23)), ``r_dot = K0 (
 
 Discretization, over the interval ``(t_{k-1}, t_k]`` of length h (see ``base``)::
 
-    p_hat_k = p_hat_{k-1} + h tau_k + h/2 (phi_{k-1} + phi_k)
+    p_hat_k = p_hat_{k-1} + h tau_k + Phi_k
               + h ((1 - theta) r_{k-1} + theta r_k)
     r_k     = K0 (p_k - p_hat_k)
 
-with ``phi = C^T q_dot - G - tau_f`` and ``p = M q_dot`` evaluated at the samples. The
-zero-order-hold torque integrates exactly (``h tau_k``), the state-dependent ``phi`` with the
-trapezoid rule (``phi_{k-1}`` kept from the previous sample), and the observer's own estimate
-with the theta-method; the two lines are linear in ``r_k`` and solved in closed form,
-``r_k = K0 (p_k - p_hat_{k-1} - h tau_k - h/2 (phi_{k-1} + phi_k) - h (1 - theta) r_{k-1})
-/ (1 + theta K0 h)``.
+with ``p = M q_dot`` at the samples and ``Phi_k`` the integral of
+``phi = C^T q_dot - G - tau_f`` over the interval. The zero-order-hold torque integrates
+exactly (``h tau_k``); ``Phi_k`` is the trapezoid rule for ``C^T q_dot - G`` plus the exact
+friction integral for a velocity linear between the samples (``base.PhiIntegral``, as in the
+momentum FTO), and the observer's own estimate enters with the theta-method; the two lines
+are linear in ``r_k`` and solved in closed form,
+``r_k = K0 (p_k - p_hat_{k-1} - h tau_k - Phi_k - h (1 - theta) r_{k-1}) / (1 + theta K0 h)``.
 
 Why theta = 0.5 (trapezoid) by default: the momentum increment the observer sees over an
 interval carries the AVERAGE of tau_d over it, i.e. tau_d half a sample late; the trapezoid
@@ -39,7 +40,7 @@ from typing import ClassVar, Dict, NamedTuple
 import numpy as np
 
 from ..model import DynamicsTerms
-from .base import GainSpec, momentum_terms, Observer, positive_gain, theta_spec
+from .base import GainSpec, Observer, PhiIntegral, positive_gain, theta_spec
 
 
 class _StepCoefficients(NamedTuple):
@@ -83,10 +84,10 @@ class GMO(Observer):
     def _reset(self, q: np.ndarray, v: np.ndarray, tau_d0: np.ndarray,
                terms: DynamicsTerms) -> None:
         """Start with ``r = tau_d0`` and ``p_hat = p - tau_d0 / K0`` (eq. (6) holds)."""
-        p, phi = momentum_terms(v, terms)
+        self._phi = PhiIntegral(self.model.friction)
+        p = self._phi.start(v, terms)
         self._r = tau_d0.copy()
         self._p_hat = p - tau_d0 / self._gains['K0']
-        self._phi = phi
         self._tau_d_hat = self._r.copy()
 
     def _step(self, q: np.ndarray, v: np.ndarray, tau: np.ndarray, h: float,
@@ -94,12 +95,11 @@ class GMO(Observer):
         """Advance eq. (5)-(6) over one interval (scheme in the module docstring)."""
         K0 = self._gains['K0']
         h_lag, h_theta, denominator = self._for_step(h)
-        p, phi = momentum_terms(v, terms)
-        predicted = self._p_hat + h * tau + 0.5 * h * (self._phi + phi) + h_lag * self._r
+        p, phi_integral = self._phi.step(v, terms, h)
+        predicted = self._p_hat + h * tau + phi_integral + h_lag * self._r
         r = K0 * (p - predicted) / denominator
         self._p_hat = predicted + h_theta * r
         self._r = r
-        self._phi = phi
         self._tau_d_hat = r.copy()
 
     def state(self) -> Dict[str, np.ndarray]:

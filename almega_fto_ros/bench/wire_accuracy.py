@@ -1,0 +1,154 @@
+"""Accuracy on the wire in real time: repeated ``bringup`` runs against the offline maximum.
+
+For each rate, the offline closed loop of the scenario (``simulate``'s numbers) gives the
+maximum estimate error per joint from ``--skip`` seconds on; then ``--runs`` real-time
+``bringup`` runs at that rate each record every topic (the recorder, a process of its own),
+and the estimates ``fto_observer/external_joint_torques`` are paired with the ground truth
+``almega_sim/true_disturbance`` by stamp over ``[skip, duration]`` seconds of simulated time.
+A run passes when every joint's maximum error is within ``--factor`` times the offline
+maximum at the same rate (issue 17: after a velocity reversal, in real time only, one joint's
+error rose to 1.4 N·m for ~60 ms in some runs; the cause was the observers' trapezoid rule on
+the Coulomb friction when a late command made the velocity cross zero within one interval).
+
+Each row also says what the real-time path did in that run: the states paired, the steps in
+which the simulator held the previous command (the effort equals the previous one exactly),
+and the observer's gaps. Exit status 1 when a run fails (or has too few pairs).
+
+    python -m almega_fto_ros.bench.wire_accuracy --runs 20 --rates 250 500 --duration 10
+"""
+
+import argparse
+import subprocess
+import sys
+import tempfile
+import time
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Dict, List, Optional, Sequence
+
+import numpy as np
+
+from ..core.closed_loop import run_closed_loop
+from ..core.scenario import load_scenario
+from ..recording.reader import read_bag
+from .common import NS
+from .processes import child_env
+
+STATES, TRUTH = '/joint_states', '/almega_sim/true_disturbance'
+ESTIMATE = '/fto_observer/external_joint_torques'
+#: Wall-clock time a bringup needs before its first state [s] (added to --duration).
+STARTUP = 6.0
+
+
+@dataclass
+class RunFigures:
+    """One real-time run: max error per joint [N·m], pairs, held commands, covered time."""
+
+    max_error: np.ndarray
+    pairs: int
+    held_steps: int
+    covered: float
+    exit_code: Optional[int]
+
+
+def offline_max_error(scenario: str, rate: float, skip: float, duration: float) -> np.ndarray:
+    """Return the offline run's maximum error per joint [N·m] over ``[skip, duration]`` s."""
+    run = run_closed_loop(load_scenario(scenario, overrides={'/**': {'rate_hz': rate}}),
+                          duration=duration)
+    keep = run.t >= skip - 1e-9
+    return np.abs(run.tau_hat[run.primary] - run.tau_d)[keep].max(axis=0)
+
+
+def _stamp(msg) -> int:
+    return msg.header.stamp.sec * NS + msg.header.stamp.nanosec
+
+
+def wire_figures(bag: Path, skip: float, duration: float) -> RunFigures:
+    """Pair estimate and truth by stamp in ``bag`` over ``[skip, duration]`` s of sim time."""
+    truth: Dict[int, np.ndarray] = {}
+    est: Dict[int, np.ndarray] = {}
+    efforts: List[tuple] = []
+    for m in read_bag(bag, [STATES, TRUTH, ESTIMATE]):
+        ns = _stamp(m.msg)
+        if m.topic == STATES:
+            efforts.append((ns, tuple(m.msg.effort)))
+        elif m.topic == TRUTH:
+            truth[ns] = np.array(m.msg.effort)
+        else:
+            est[ns] = np.array(m.msg.effort)
+    lo, hi = int(round(skip * NS)), int(round(duration * NS))
+    keys = sorted(k for k in est if k in truth and lo <= k <= hi)
+    efforts.sort()
+    held = sum(1 for a, b in zip(efforts, efforts[1:]) if a[1] == b[1] and any(b[1]))
+    n = len(next(iter(truth.values()))) if truth else 0
+    errors = (np.array([np.abs(est[k] - truth[k]) for k in keys]) if keys
+              else np.full((1, n), np.inf))
+    covered = (keys[-1] - keys[0]) / NS if keys else 0.0
+    return RunFigures(errors.max(axis=0), len(keys), held, covered, None)
+
+
+def realtime_run(scenario: str, rate: float, duration: float, skip: float, domain: int,
+                 workdir: Path) -> RunFigures:
+    """One real-time ``bringup --record`` run; return its figures."""
+    bag = workdir / f'run_{domain}.mcap'
+    log = workdir / f'run_{domain}.log'
+    cmd = [sys.executable, '-m', 'almega_fto_ros.cli.bringup', '--scenario', scenario,
+           '--rate', f'{rate:g}', '--duration', f'{duration + STARTUP:g}', '--no-status',
+           '--record', str(bag), '--overwrite', '--domain-id', str(domain)]
+    with open(log, 'w') as fh:
+        code = subprocess.run(cmd, env=child_env(domain), stdout=fh, stderr=subprocess.STDOUT,
+                              stdin=subprocess.DEVNULL, timeout=duration + STARTUP + 120,
+                              check=False).returncode
+    figures = wire_figures(bag, skip, duration)
+    figures.exit_code = code
+    return figures
+
+
+def measure(scenario: str, rates: Sequence[float], runs: int, duration: float, skip: float,
+            factor: float, domain: int = 150, out=sys.stdout) -> bool:
+    """Print the table of every run; return whether every run passed."""
+    ok = True
+    with tempfile.TemporaryDirectory(prefix='wire_accuracy_') as tmp:
+        for rate in rates:
+            offline = offline_max_error(scenario, rate, skip, duration)
+            bound = factor * offline
+            print(f'\n{scenario} at {rate:g} Hz: offline max error per joint '
+                  f'{np.round(offline, 4).tolist()} N·m, bound {factor:g}x = '
+                  f'{np.round(bound, 4).tolist()}', file=out)
+            print('| run | max error per joint [N·m] | pairs | sim time [s] | held commands '
+                  '| exit | result |', file=out)
+            print('|---|---|---|---|---|---|---|', file=out)
+            for i in range(runs):
+                start = time.monotonic()
+                f = realtime_run(scenario, rate, duration, skip, domain + i % 40, Path(tmp))
+                enough = f.covered >= 0.8 * (duration - skip)
+                passed = bool(np.all(f.max_error <= bound)) and enough and f.exit_code == 0
+                ok &= passed
+                print(f'| {i + 1} | {np.round(f.max_error, 4).tolist()} | {f.pairs} '
+                      f'| {f.covered:.2f} | {f.held_steps} | {f.exit_code} '
+                      f'| {"pass" if passed else "FAIL"} ({time.monotonic() - start:.0f} s) |',
+                      file=out, flush=True)
+    return ok
+
+
+def main(argv: Optional[Sequence[str]] = None) -> int:
+    """Entry point; see the module docstring."""
+    ap = argparse.ArgumentParser(description=__doc__.split('\n\n')[0])
+    ap.add_argument('--scenario', default='paper_table1')
+    ap.add_argument('--rates', type=float, nargs='+', default=[250.0, 500.0])
+    ap.add_argument('--runs', type=int, default=20)
+    ap.add_argument('--duration', type=float, default=10.0,
+                    help='simulated time scored per run [s]')
+    ap.add_argument('--skip', type=float, default=1.0, help='first seconds not scored [s]')
+    ap.add_argument('--factor', type=float, default=2.0,
+                    help='bound: this times the offline maximum')
+    ap.add_argument('--domain-id', type=int, default=150)
+    args = ap.parse_args(argv)
+    ok = measure(args.scenario, args.rates, args.runs, args.duration, args.skip, args.factor,
+                 args.domain_id)
+    print('\nevery run within the bound' if ok else '\nSOME RUN FAILED')
+    return 0 if ok else 1
+
+
+if __name__ == '__main__':
+    raise SystemExit(main())
