@@ -105,8 +105,10 @@ def realtime_run(scenario: str, rate: float, duration: float, skip: float, domai
 
 
 def measure(scenario: str, rates: Sequence[float], runs: int, duration: float, skip: float,
-            factor: float, domain: int = 150, out=sys.stdout) -> bool:
-    """Print the table of every run; return whether every run passed."""
+            factor: float, domain: int = 150, keep: Optional[Path] = None,
+            out=sys.stdout) -> bool:
+    """Print the table of every run; return whether every run passed. With ``keep``, the bag
+    and the log of every failed run are moved there."""
     ok = True
     with tempfile.TemporaryDirectory(prefix='wire_accuracy_') as tmp:
         for rate in rates:
@@ -124,6 +126,12 @@ def measure(scenario: str, rates: Sequence[float], runs: int, duration: float, s
                 enough = f.covered >= 0.8 * (duration - skip)
                 passed = bool(np.all(f.max_error <= bound)) and enough and f.exit_code == 0
                 ok &= passed
+                if keep is not None and not passed:
+                    keep.mkdir(parents=True, exist_ok=True)
+                    for suffix in ('mcap', 'log'):
+                        src = Path(tmp) / f'run_{domain + i % 40}.{suffix}'
+                        if src.exists():
+                            src.rename(keep / f'{rate:g}hz_run{i + 1}.{suffix}')
                 print(f'| {i + 1} | {np.round(f.max_error, 4).tolist()} | {f.pairs} '
                       f'| {f.covered:.2f} | {f.held_steps} | {f.exit_code} '
                       f'| {"pass" if passed else "FAIL"} ({time.monotonic() - start:.0f} s) |',
@@ -143,9 +151,10 @@ def main(argv: Optional[Sequence[str]] = None) -> int:
     ap.add_argument('--factor', type=float, default=2.0,
                     help='bound: this times the offline maximum')
     ap.add_argument('--domain-id', type=int, default=150)
+    ap.add_argument('--keep', type=Path, help='keep the bag and log of failed runs here')
     args = ap.parse_args(argv)
     ok = measure(args.scenario, args.rates, args.runs, args.duration, args.skip, args.factor,
-                 args.domain_id)
+                 args.domain_id, args.keep)
     print('\nevery run within the bound' if ok else '\nSOME RUN FAILED')
     return 0 if ok else 1
 
