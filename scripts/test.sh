@@ -1,8 +1,40 @@
 #!/usr/bin/env bash
 # Run the whole test suite (and flake8) in the project's environment.
-# Usage: scripts/test.sh [extra pytest arguments]
+# Usage: scripts/test.sh [--under-load] [--ci] [extra pytest arguments]
+#   --under-load  keep one core busy (a spinning process this script starts and stops) while
+#                 the tests run: a busy laptop or robot computer
+#   --ci          what CI runs: flake8, the offline tests, then the ROS tests (marker "ros")
+#                 once under that load
 set -euo pipefail
 source "$(dirname "${BASH_SOURCE[0]}")/env.sh"
+LOAD=0
+CI_MODE=0
+while [[ $# -gt 0 ]]; do
+  case "$1" in
+    --under-load) LOAD=1; shift ;;
+    --ci) CI_MODE=1; shift ;;
+    *) break ;;
+  esac
+done
+LOAD_PID=""
+start_load() {
+  python -c 'while True: pass' &
+  LOAD_PID=$!
+  echo "[test] load: pid $LOAD_PID keeps one core busy" >&2
+}
+stop_load() {
+  if [[ -n "$LOAD_PID" ]]; then kill "$LOAD_PID" 2>/dev/null || true; wait "$LOAD_PID" 2>/dev/null || true; LOAD_PID=""; fi
+}
+trap stop_load EXIT
 echo "[test] flake8" >&2
 python -m flake8 almega_fto_ros test urdf setup.py
+if [[ $CI_MODE == 1 ]]; then
+  echo "[test] offline tests" >&2
+  python -m pytest -q -m "not ros" "$@"
+  echo "[test] ROS tests under load" >&2
+  start_load
+  python -m pytest -q -m ros "$@"
+  exit 0
+fi
+[[ $LOAD == 1 ]] && start_load
 python -m pytest -q "$@"

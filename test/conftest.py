@@ -1,4 +1,9 @@
-"""Shared fixtures: test URDFs and models."""
+"""Shared fixtures: test URDFs and models; the ``ros`` marker.
+
+Every test of a module that starts ROS processes is marked ``ros`` (``pytest -m ros`` runs
+them, ``-m "not ros"`` the offline rest): CI runs the ROS tests with one core kept busy
+(``scripts/test.sh --ci``).
+"""
 
 from pathlib import Path
 
@@ -8,6 +13,19 @@ from almega_fto_ros.core.model import RobotModel
 
 DATA = Path(__file__).resolve().parent / 'data'
 ROOT = Path(__file__).resolve().parents[1]
+#: The modules whose tests start ROS processes (nodes, bringup, the recorder).
+ROS_MODULES = {'test_bench_ros', 'test_recording', 'test_replay', 'test_report',
+               'test_robustness', 'test_ros_inputs', 'test_ros_system', 'test_wire_accuracy'}
+
+
+def pytest_configure(config) -> None:
+    config.addinivalue_line('markers', 'ros: the test starts ROS processes')
+
+
+def pytest_collection_modifyitems(config, items) -> None:
+    for item in items:
+        if item.module.__name__.rsplit('.', 1)[-1] in ROS_MODULES:
+            item.add_marker(pytest.mark.ros)
 
 
 @pytest.fixture
