@@ -16,6 +16,10 @@ from pathlib import Path
 from typing import Dict, List, Optional
 
 ROOT = Path(__file__).resolve().parents[1]
+#: The progress topic of a gated :class:`Collector`, and the ``--set`` that gates a lockstep
+#: bringup run on it.
+GATE_TOPIC = '/test_collector/progress'
+GATE = f'almega_sim.lockstep_gates=[{GATE_TOPIC}]'
 _counter = itertools.count()
 
 
@@ -66,10 +70,15 @@ class Collector:
     """An rclpy node in its own context that records messages of the given topics.
 
     Subscribes with reliable QoS (as ``ros2 topic echo`` does; deep history so a busy test
-    machine does not drop).
+    machine does not drop). A deep reader history is not enough in lockstep: the publishers
+    keep the last 100 messages, and a reader that falls further behind loses them. With
+    ``progress_every`` the collector publishes ``/test_collector/progress`` (std_msgs/UInt64:
+    the ``/joint_states`` messages received) every that many states; a lockstep simulator
+    with ``lockstep_gates: [/test_collector/progress]`` then waits for it (:data:`GATE`).
     """
 
-    def __init__(self, domain: int, topics: Dict[str, type]) -> None:
+    def __init__(self, domain: int, topics: Dict[str, type], progress_every: int = 0,
+                 delay: float = 0.0) -> None:
         os.environ['ROS_DOMAIN_ID'] = str(domain)
         os.environ['ROS_AUTOMATIC_DISCOVERY_RANGE'] = 'LOCALHOST'
         import rclpy
@@ -84,6 +93,13 @@ class Collector:
         self.lock = threading.Lock()
         profile = QoSProfile(depth=20000, reliability=ReliabilityPolicy.RELIABLE)
         self.subs = {}
+        self.progress_every = progress_every
+        self.delay = delay
+        self.progress = None
+        if progress_every:
+            from std_msgs.msg import UInt64
+            self.progress = self.node.create_publisher(UInt64, GATE_TOPIC, 10)
+            self.progress_msg = UInt64()
         for topic, mtype in topics.items():
             self.subs[topic] = self.node.create_subscription(
                 mtype, topic, lambda m, t=topic: self._on(t, m), profile)
@@ -99,8 +115,19 @@ class Collector:
             pass
 
     def _on(self, topic: str, msg) -> None:
+        if self.delay:
+            time.sleep(self.delay)
         with self.lock:
             self.msgs[topic].append(msg)
+            count = len(self.msgs[topic])
+        if (self.progress is not None and topic == '/joint_states'
+                and count % self.progress_every == 0):
+            self.progress_msg.data = count
+            self.progress.publish(self.progress_msg)
+
+    def gate_matched(self) -> bool:
+        """Return whether the simulator subscribes to this collector's progress."""
+        return self.progress is None or self.progress.get_subscription_count() >= 1
 
     def wait_for(self, topic: str, count: int, timeout: float) -> bool:
         """Wait until ``count`` messages of ``topic`` arrived."""

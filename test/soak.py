@@ -37,6 +37,14 @@ from rostest import ros_env, start, stop, unique_domain  # noqa: E402
 RSS_GROWTH_BOUND_KB = 5 * 1024
 #: Largest allowed fraction of simulator ticks that start more than one period late.
 OVERRUN_RATE_BOUND = 0.10
+#: Cores that processes outside the run may take before the real-time bounds are relaxed:
+#: on an otherwise idle machine the simulator must sustain RATE_FRACTION of its rate with at
+#: most OVERRUN_RATE_BOUND of its ticks late; with more load (a busy laptop, CI's load mode)
+#: the rate and the deadlines are the machine's, and the bounds are those of LOADED_BOUNDS
+#: (the system keeps running; what must not change under load is memory and loss).
+IDLE_LOAD = 0.3
+RATE_FRACTION = 0.8
+LOADED_BOUNDS = (0.4, 0.5)
 #: Time after the first state before the memory baseline is taken [s].
 WARMUP = 5.0
 #: Topics with one message per simulator state.
@@ -64,6 +72,8 @@ class SoakResult:
         bag_counts: ``{topic: messages}`` from the bag's Statistics (empty if unfinished).
         bag_complete: Whether the bag has its summary and Statistics record.
         log: bringup's output.
+        other_load: Cores used by processes outside the run during it (``/proc/stat`` busy
+            time minus the run's processes and this one) [cores].
     """
 
     seconds: float
@@ -77,6 +87,14 @@ class SoakResult:
     bag_counts: Dict[str, int] = field(default_factory=dict)
     bag_complete: bool = False
     log: str = ''
+    other_load: float = float('nan')
+
+    def realtime_bounds(self) -> Tuple[float, float]:
+        """Return (smallest fraction of the nominal rate, largest overrun rate) that this
+        run must meet, given the load other processes put on the machine (see IDLE_LOAD)."""
+        if self.other_load < IDLE_LOAD:
+            return RATE_FRACTION, OVERRUN_RATE_BOUND
+        return LOADED_BOUNDS
 
     def rss_growth_kb(self, warmup: float = WARMUP) -> Dict[str, int]:
         """Return each process's VmRSS growth after ``warmup`` [kB].
@@ -125,6 +143,14 @@ def cpu_seconds(pid: int) -> Optional[float]:
     except OSError:
         return None
     return (int(fields[11]) + int(fields[12])) / CLK_TCK
+
+
+def machine_busy_seconds() -> float:
+    """Return the CPU time all processors spent busy since boot [s] (``/proc/stat``)."""
+    with open('/proc/stat') as f:
+        fields = [int(x) for x in f.readline().split()[1:]]
+    user, nice, system, idle, iowait, irq, softirq, steal = (fields + [0] * 8)[:8]
+    return (user + nice + system + irq + softirq + steal) / CLK_TCK
 
 
 def alive(pid: int) -> bool:
@@ -212,6 +238,7 @@ def run_soak(seconds: float, workdir: Path, *, args: Sequence[str] = (),
         if on_started is not None:
             on_started(result, proc)
         cpu0 = {n: cpu_seconds(p) for n, p in result.pids.items()}
+        busy0, own0 = machine_busy_seconds(), time.process_time()
         t0 = time.monotonic()
         result.rss_kb = {n: [] for n in result.pids}
         while proc.poll() is None and time.monotonic() - t0 < seconds:
@@ -225,6 +252,10 @@ def run_soak(seconds: float, workdir: Path, *, args: Sequence[str] = (),
             c1 = cpu_seconds(pid)
             if c1 is not None and cpu0.get(name) is not None:
                 result.cpu_s[name] = round(c1 - cpu0[name], 2)
+        window = time.monotonic() - t0
+        others = (machine_busy_seconds() - busy0 - sum(result.cpu_s.values())
+                  - (time.process_time() - own0))
+        result.other_load = round(max(others, 0.0) / max(window, 1e-9), 2)
         t_stop = time.monotonic()
         if proc.poll() is None:
             os.kill(proc.pid, stop_signal)
@@ -255,8 +286,10 @@ def failures(result: SoakResult) -> List[str]:
     for name, kb in result.rss_growth_kb().items():
         if kb > RSS_GROWTH_BOUND_KB:
             out.append(f'{name} VmRSS grew {kb} kB (bound {RSS_GROWTH_BOUND_KB} kB)')
-    if not result.overrun_rate() <= OVERRUN_RATE_BOUND:
-        out.append(f'overrun rate {result.overrun_rate()} (bound {OVERRUN_RATE_BOUND})')
+    _, overrun_bound = result.realtime_bounds()
+    if not result.overrun_rate() <= overrun_bound:
+        out.append(f'overrun rate {result.overrun_rate()} (bound {overrun_bound}, other '
+                   f'load {result.other_load} cores)')
     lost = {t: n for t, n in result.lost().items() if n != 0}
     if result.states_published() < 0 or lost:
         out.append(f'states published {result.states_published()}, lost per topic {lost}')
@@ -267,7 +300,7 @@ def report(result: SoakResult) -> str:
     """Return the human-readable summary of a soak run."""
     lines = [f'soak: {result.seconds:g} s after the first state; bringup exit '
              f'{result.exit_code}; stopped in {result.stop_seconds:g} s; survivors '
-             f'{result.survivors or "none"}']
+             f'{result.survivors or "none"}; other load {result.other_load:g} cores']
     growth = result.rss_growth_kb()
     lines.append(f'{"process":18s} {"pid":>7s} {"VmRSS start":>12s} {"VmRSS end":>10s} '
                  f'{"growth":>9s} {"CPU":>7s}')

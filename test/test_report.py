@@ -185,7 +185,10 @@ def test_bringup_record_leaves_a_complete_self_describing_bag(recorded):
 
 def test_no_message_is_lost(recorded):
     """Every per-sample topic holds exactly one message per sample (1001), as counted by the
-    bag's own statistics: the recorder was subscribed before the simulator's first state."""
+    bag's own statistics: the recorder was subscribed before the simulator's first state, and
+    the simulator never ran more than ``lockstep_window`` states ahead of it (issue 13: under
+    load the publishers' keep-last history would otherwise wrap before the recorder read it;
+    CI runs this test with one core kept busy)."""
     assert recorded.code == 0, recorded.log[-3000:]
     with open(recorded.bag, 'rb') as f:
         summary = make_reader(f).get_summary()
@@ -193,6 +196,11 @@ def test_no_message_is_lost(recorded):
               for cid, c in summary.channels.items()}
     assert {t: counts.get(t, 0) for t in bringup.PER_SAMPLE_TOPICS} == {
         t: SAMPLES for t in bringup.PER_SAMPLE_TOPICS}
+    # bringup counted it (the simulator's states_published against the bag's statistics),
+    # and the simulator was gated on the recorder's progress
+    assert (f'published = recorded: {SAMPLES} messages on each of the '
+            f'{len(bringup.PER_SAMPLE_TOPICS)} per-sample topics') in recorded.log
+    assert 'gate_waits=' in recorded.log
 
 
 def test_independent_readers_decode_every_message_and_match_offline(recorded, offline):
@@ -452,3 +460,21 @@ def test_record_start_handshake_counts_the_recorder(capsys):
                                          'almega_sim.start_settle=0.2'])
     assert sim == {'wait_subscribers': 2, 'start_settle': 0.2}
     assert 'wait_subscribers=2' in capsys.readouterr().err
+
+
+def test_lockstep_record_gates_the_simulator_on_the_recorder_and_bringup_counts():
+    """In lockstep, --record gates the simulator on the recorder's progress (kept beside any
+    gate the user gave) and makes the recorder report every few states; bringup reads the
+    simulator's final counts to compare published with recorded."""
+    sim, rec = {'lockstep_gates': ['/my_tool/progress']}, {}
+    bringup.lockstep_record_gate(sim, rec)
+    assert sim['lockstep_gates'] == ['/my_tool/progress', bringup.RECORDER_PROGRESS]
+    assert rec['progress_every'] == bringup.RECORD_PROGRESS_EVERY < 20  # the sim's window
+    sim = {}
+    bringup.lockstep_record_gate(sim, rec)
+    assert sim['lockstep_gates'] == [bringup.RECORDER_PROGRESS]
+    counts = bringup.SimCounts()
+    assert counts.states_published is None
+    counts.feed('[INFO] [1.0] [almega_sim]: final counts: steps=1000 states_published=1001 '
+                'commands_received=1001 gate_waits=3\n')
+    assert counts.states_published == 1001 and counts.values['gate_waits'] == '3'

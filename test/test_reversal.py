@@ -5,8 +5,10 @@ In real time a late answer of the controller makes the simulator hold the previo
 for a few ticks; at a reversal the arm then crosses q_dot = 0 within one 4 ms interval
 (|Δq_dot| up to 0.04 rad/s per sample against eps = 0.01 rad/s), and the trapezoid rule on
 ``F_c tanh(q_dot / eps)`` (F_c = 8 N·m) missed most of the Coulomb swing: excursions of
-0.25-0.3 N·m offline (seeds 0 and 3 below), 1.4 N·m seen on the wire. The observers now
-integrate the friction exactly for a velocity linear over the interval.
+0.2-0.3 N·m offline (seeds 0 and 3 below), 1.4 N·m seen on the wire. The observers now
+integrate the friction exactly for a velocity linear over the interval; and the plant
+integrates with steps of at most 1 ms (``max_substep``), so that its own numerical error at a
+4 ms control interval does not read as a phantom torque either.
 """
 
 import numpy as np
@@ -14,7 +16,7 @@ import pytest
 
 from almega_fto_ros.core.closed_loop import run_closed_loop
 from almega_fto_ros.core.friction import Friction
-from almega_fto_ros.core.scenario import load_scenario
+from almega_fto_ros.core.scenario import load_scenario, plant_substeps
 
 MODELS = {
     'coulomb_viscous': dict(coulomb=[8.0, 4.0], viscous=[6.0, 3.0], epsilon=0.01),
@@ -66,12 +68,25 @@ def test_late_commands_at_reversals_keep_the_estimate_within_twice_the_lockstep_
     """paper_table1 at 250 Hz with the controller's answers late as in real time (a stall
     starts at 2 % of the steps and holds the command for 1-20 steps, 4-80 ms; seeds 0 and 3
     put stalls on reversals): the momentum FTO stays within twice its maximum error of the
-    run without stalls on every joint (with the trapezoid friction rule: 0.249 and 0.285 N·m
-    on joint 3 against 2 x 0.046); the GMO within 2.5 times (0.63 and 0.75 before)."""
+    run without stalls (0.038 N·m) on every joint (with the trapezoid friction rule: 0.302
+    and 0.225 N·m on joint 3); the GMO within 2.5 times its own (0.77 and 0.60 before)."""
     _, ideal = _max_error(250.0)
     held, late = _max_error(250.0, **{'timing.late_command_probability': 0.02,
                                       'timing.max_late_steps': 20, 'timing.seed': seed})
     assert held > 300, held  # the stalls happened: hundreds of steps with a held command
     assert np.all(late['fto_momentum'] <= 2.0 * ideal['fto_momentum']), (late, ideal)
     assert np.all(late['gmo'] <= 2.5 * ideal['gmo']), (late, ideal)
-    assert ideal['fto_momentum'].max() < 0.05, ideal
+    assert ideal['fto_momentum'].max() < 0.045, ideal
+
+
+def test_the_plant_integrates_with_steps_of_at_most_max_substep():
+    """At 250 Hz the plant takes four RK4 steps of 1 ms per control interval (max_substep),
+    at 1 kHz one; max_substep = 0 leaves substeps as given; substeps above it win."""
+    def substeps(rate, **values):
+        sim = load_scenario('paper_table1', overrides={
+            '/**': {'rate_hz': rate}, 'almega_sim': values}).values['almega_sim']
+        return plant_substeps(sim)
+    assert substeps(250.0) == 4 and substeps(500.0) == 2 and substeps(1000.0) == 1
+    assert substeps(300.0) == 4  # ceil(3.33)
+    assert substeps(250.0, max_substep=0.0) == 1
+    assert substeps(1000.0, substeps=3) == 3

@@ -1,5 +1,6 @@
 """The ROS 2 system through bringup: lockstep equals simulate, topics, real time, bad input."""
 
+import re
 import time
 
 import numpy as np
@@ -13,7 +14,7 @@ from std_msgs.msg import Bool, Float64MultiArray
 from almega_fto_ros.core.closed_loop import run_closed_loop
 from almega_fto_ros.core.scenario import load_scenario
 
-from rostest import Collector, ros_env, start, stop, unique_domain
+from rostest import GATE, Collector, ros_env, start, stop, unique_domain
 
 NS = 1_000_000_000
 TOPICS = {
@@ -38,6 +39,10 @@ def stamp_ns(msg) -> int:
 def lockstep_run(tmp_path_factory):
     """One lockstep run of the paper scenario (1.5 s at 1 kHz) seen by a test subscriber.
 
+    The subscriber gates the run (``lockstep_gates``, issue 13): on a busy machine the
+    simulator waits for it as it waits for the controller and the observer, so it sees every
+    message of every topic.
+
     The simulator starts paused and this test releases it (``~/start``) once its own
     subscriptions are matched to every publisher (discovery can stall for seconds on two busy
     cores), plus the simulator's settle time for the publishers' side of those matches. A run
@@ -47,11 +52,11 @@ def lockstep_run(tmp_path_factory):
     for attempt in range(2):
         tmp = tmp_path_factory.mktemp('lockstep')
         domain = unique_domain()
-        col = Collector(domain, TOPICS)
+        col = Collector(domain, TOPICS, progress_every=5)
         proc = start(['-m', 'almega_fto_ros.cli.bringup', '--mode', 'lockstep', '--duration',
                       '1.5', '--no-status', '--set', 'almega_sim.wait_subscribers=3',
                       '--set', 'almega_sim.start_paused=true',
-                      '--set', 'almega_sim.start_settle=1.0'],
+                      '--set', 'almega_sim.start_settle=1.0', '--set', GATE],
                      ros_env(domain), tmp / 'bringup.log')
         try:
             col.wait_matched(60.0)
@@ -90,6 +95,42 @@ def test_lockstep_estimates_equal_simulate_sample_for_sample(lockstep_run):
     np.testing.assert_allclose(states[NS].position, offline.q[1000], atol=1e-9)
     truth = {stamp_ns(m): m for m in msgs['/almega_sim/true_disturbance']}
     np.testing.assert_allclose(truth[NS].effort, offline.tau_d[1000], atol=1e-12)
+
+
+def test_a_slow_gated_consumer_gets_every_message_of_a_lockstep_run(tmp_path):
+    """A consumer ten times slower than the system (2 ms per message, ~8 messages per state)
+    that gates the run (``lockstep_gates``) receives every message of every per-sample topic:
+    the simulator waited for it (``gate_waits`` > 0 in its final counts) instead of letting
+    the publishers' keep-last 100 history wrap."""
+    domain = unique_domain()
+    topics = {t: TOPICS[t] for t in ('/joint_states', '/almega_sim/true_disturbance',
+                                     '/effort_controller/commands',
+                                     '/fto_observer/external_joint_torques',
+                                     '/fto_observer/external_torque')}
+    col = Collector(domain, topics, progress_every=5, delay=0.002)
+    proc = start(['-m', 'almega_fto_ros.cli.bringup', '--mode', 'lockstep', '--duration',
+                  '0.3', '--no-status', '--set', 'almega_sim.wait_subscribers=3',
+                  '--set', 'almega_sim.start_paused=true', '--set', GATE],
+                 ros_env(domain), tmp_path / 'bringup.log')
+    try:
+        assert col.wait_matched(60.0), 'the test subscriber was not matched in 60 s'
+        response = col.trigger('/almega_sim/start')
+        assert response is not None and response.success, response
+        assert proc.wait(180) == 0
+        for topic in topics:
+            assert col.wait_for(topic, 301, 30.0), (topic, len(col.msgs[topic]))
+    finally:
+        code = stop(proc)
+        col.close()
+    log = (tmp_path / 'bringup.log').read_text()
+    assert code == 0, log[-3000:]
+    grid = [k * NS // 1000 for k in range(301)]
+    for topic in topics:
+        assert len(col.msgs[topic]) == 301, (topic, len(col.msgs[topic]))
+        if topics[topic] is JointState:  # stamped: every state, in order
+            assert [stamp_ns(m) for m in col.msgs[topic]] == grid, topic
+    waits = re.search(r'final counts: .*gate_waits=(\d+)', log)
+    assert waits and int(waits.group(1)) > 0, log[-2000:]
 
 
 def test_every_topic_has_the_right_type_names_and_stamps(lockstep_run):

@@ -18,6 +18,8 @@ and the observer's gaps. Exit status 1 when a run fails (or has too few pairs).
 """
 
 import argparse
+import os
+import signal
 import subprocess
 import sys
 import tempfile
@@ -96,9 +98,18 @@ def realtime_run(scenario: str, rate: float, duration: float, skip: float, domai
            '--rate', f'{rate:g}', '--duration', f'{duration + STARTUP:g}', '--no-status',
            '--record', str(bag), '--overwrite', '--domain-id', str(domain)]
     with open(log, 'w') as fh:
-        code = subprocess.run(cmd, env=child_env(domain), stdout=fh, stderr=subprocess.STDOUT,
-                              stdin=subprocess.DEVNULL, timeout=duration + STARTUP + 120,
-                              check=False).returncode
+        proc = subprocess.Popen(cmd, env=child_env(domain), stdout=fh, stderr=subprocess.STDOUT,
+                                stdin=subprocess.DEVNULL, start_new_session=True)
+        try:
+            code = proc.wait(duration + STARTUP + 120)
+        finally:  # Ctrl-C or a hung run: stop bringup and every node it started
+            if proc.poll() is None:
+                os.killpg(proc.pid, signal.SIGINT)
+                try:
+                    proc.wait(10)
+                except subprocess.TimeoutExpired:
+                    os.killpg(proc.pid, signal.SIGKILL)
+                    proc.wait()
     figures = wire_figures(bag, skip, duration)
     figures.exit_code = code
     return figures

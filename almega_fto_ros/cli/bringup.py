@@ -53,11 +53,12 @@ from ..errors import AlmegaFtoError, ParameterError
 from ..core.scenario import SYSTEM_FILE, parse_override, scenario_path  # noqa: F401
 from ..resources import config_path, resolve_package_uri  # noqa: F401
 from ..system.params import (check_paths, child_commands, METADATA_KEYS, NODES,  # noqa: F401
-                             NoAliasDumper, REALTIME_RATE, RECORD_DISCOVERY_PERIOD,
-                             RECORD_START_SETTLE, RECORDER, recorder_params,
+                             lockstep_record_gate, NoAliasDumper, REALTIME_RATE,
+                             RECORD_DISCOVERY_PERIOD, RECORD_PROGRESS_EVERY,
+                             RECORD_START_SETTLE, RECORDER, RECORDER_PROGRESS, recorder_params,
                              recording_start_params)
 from ..system.supervisor import (check_bag, Child, describe_exit, Monitor,  # noqa: F401
-                                 PER_SAMPLE_TOPICS, RECORDED_BEFORE_START,
+                                 PER_SAMPLE_TOPICS, RECORDED_BEFORE_START, SimCounts,
                                  RECORDER_READY_TIMEOUT, RECORDER_STOP_TIMEOUT, RecorderReady,
                                  STOP_TIMEOUT, stop_all, supervise)
 
@@ -111,9 +112,11 @@ def run(args: argparse.Namespace) -> int:
     env['PYTHONUNBUFFERED'] = '1'
     os.environ.update({k: env[k] for k in ('ROS_AUTOMATIC_DISCOVERY_RANGE', 'ROS_DOMAIN_ID')
                        if k in env})
+    sim_counts = SimCounts()
     with tempfile.TemporaryDirectory(prefix='almega_bringup_') as workdir:
-        code = supervise(args, child_commands(args, workdir), env)
-    if args.record and not check_bag(Path(args.record), args.mode == 'lockstep') and code == 0:
+        code = supervise(args, child_commands(args, workdir), env, sim_counts)
+    if (args.record and not check_bag(Path(args.record), args.mode == 'lockstep',
+                                      sim_counts.states_published) and code == 0):
         code = 1
     return code
 

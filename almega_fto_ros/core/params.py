@@ -93,8 +93,11 @@ COMMON = [
 ]
 
 SIM_PARAMS = [
-    ParamSpec('substeps', 1, 'Integrator steps per control interval', True, minimum=1,
-              maximum=1000),
+    ParamSpec('substeps', 1, 'Integrator steps per control interval (at least; see '
+              'max_substep)', True, minimum=1, maximum=1000),
+    ParamSpec('max_substep', 0.001, 'Longest integrator step [s]: the substeps are raised to '
+              'ceil(1 / (rate_hz * max_substep)) (0: substeps as given)', True, minimum=0.0,
+              maximum=1.0),
     ParamSpec('integrator', 'rk4', 'Fixed-step integrator', True, choices=('rk4', 'euler')),
     ParamSpec('duration', 10.0, 'Run length for simulate/bringup [s] (0: run until stopped)',
               minimum=0.0),

@@ -5,6 +5,7 @@ A scenario is a ROS 2 params file under ``config/scenarios/`` layered over the s
 parameters) and the offline ``simulate`` run, so both see identical objects.
 """
 
+import math
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Dict, List, Optional, Sequence
@@ -65,6 +66,22 @@ def build_model(values: dict) -> RobotModel:
     return model
 
 
+def plant_substeps(values: dict) -> int:
+    """Return the integrator steps per control interval of ``almega_sim`` parameters.
+
+    ``substeps``, raised so that no integrator step is longer than ``max_substep`` (default
+    1 ms): at 250 Hz one RK4 step of 4 ms does not resolve the friction's tanh near q_dot = 0
+    (stiffness F_c / eps, 400-800 N·m·s/rad) nor a high-gain loop's saturated swings, and the
+    plant's own numerical error then reads as a phantom torque (0.26 N·m on the wire in one of
+    20 real-time runs, issue 17); at 1 kHz nothing changes.
+    """
+    substeps = int(values['substeps'])
+    if values['max_substep'] > 0:
+        needed = math.ceil(1.0 / (values['rate_hz'] * values['max_substep']) - 1e-9)
+        substeps = max(substeps, needed)
+    return substeps
+
+
 def build_simulator(values: dict, model: RobotModel) -> Simulator:
     """Build the plant simulator from ``almega_sim`` parameters (``model``: its own copy)."""
     names = values['disturbances']
@@ -95,8 +112,8 @@ def build_simulator(values: dict, model: RobotModel) -> Simulator:
                               values['timing.max_dropped'], values['timing.seed'],
                               values['timing.late_command_probability'],
                               values['timing.max_late_steps'])
-    return Simulator(model, 1.0 / values['rate_hz'], values['substeps'], values['integrator'],
-                     Sum(parts), values['enforce_joint_limits'],
+    return Simulator(model, 1.0 / values['rate_hz'], plant_substeps(values),
+                     values['integrator'], Sum(parts), values['enforce_joint_limits'],
                      JointStops(values['joint_stops.stiffness'], values['joint_stops.damping']),
                      noise, effort, timing)
 

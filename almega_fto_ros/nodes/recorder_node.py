@@ -16,6 +16,12 @@ Parameters (all read-only):
     qos_depth (int): Keep-last depth of the recorder's subscriptions (default 1000, >= 100).
     metadata (string[]): ``key=value`` strings stored in the bag's ``almega_fto_ros`` Metadata
         record (e.g. the scenario's parameters, for the report).
+    progress_every (int): Publish ``~/progress`` (std_msgs/UInt64: the messages of
+        ``progress_topic`` recorded so far) every this many of them; 0 (default) for never.
+        A lockstep simulator with ``lockstep_gates: [/mcap_recorder/progress]`` then never
+        outruns the recorder (``bringup --record`` in lockstep sets both): the bag of a
+        lockstep run is complete whatever the load.
+    progress_topic (string): The topic counted for ``~/progress`` (default ``/joint_states``).
 
 Subscriptions copy the publishers' reliability and durability (reliable only if every publisher
 is, transient-local only if every publisher is), as rosbag2 does, and the publishers' offered QoS
@@ -44,6 +50,7 @@ from rclpy.parameter import Parameter
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
 from rclpy.signals import SignalHandlerOptions
 from rclpy.topic_endpoint_info import TopicEndpointInfo
+from std_msgs.msg import UInt64
 
 from ..errors import AlmegaFtoError, ParameterError
 from ..recording.schema import SchemaError
@@ -166,6 +173,14 @@ class McapRecorder(Node):
         metadata = parse_metadata(self._declare(
             'metadata', [], "'key=value' strings stored in the bag's almega_fto_ros "
             'Metadata record', "a list of 'key=value' strings", string_array=True))
+        self._progress_every = self._declare(
+            'progress_every', 0, 'Publish ~/progress every this many messages of '
+            'progress_topic (0: never)', 'an integer in [0, 1000]', integer_range=(0, 1000))
+        self._progress_topic = self.resolve_topic_name(self._declare(
+            'progress_topic', '/joint_states', 'The topic whose recorded messages ~/progress '
+            'counts', 'a topic name'))
+        self._progress = (self.create_publisher(UInt64, '~/progress', 10)
+                          if self._progress_every else None)
         self._wanted: Optional[Set[str]] = (
             {self.resolve_topic_name(t) for t in topics} if topics else None)
         self._sim_time = bool(self.get_parameter('use_sim_time').value)
@@ -243,8 +258,11 @@ class McapRecorder(Node):
             self._ignored.add(topic)
             return
         qos = request_qos(publishers, self._depth)
-        self._recorded[topic] = self.create_subscription(
-            msg_type, topic, self._callback(channel), qos, raw=True)
+        callback = self._callback(channel)
+        if self._progress is not None and topic == self._progress_topic:
+            callback = self._counting(callback)
+        self._recorded[topic] = self.create_subscription(msg_type, topic, callback, qos,
+                                                         raw=True)
         self.get_logger().info(
             f'recording {topic} [{type_name}] ({qos.reliability.name.lower()}, '
             f'{qos.durability.name.lower()}, {len(publishers)} publisher(s))')
@@ -264,6 +282,20 @@ class McapRecorder(Node):
             def on_message(data: bytes, info: dict) -> None:
                 write(channel, data, info['received_timestamp'] or time_ns(),
                       info['source_timestamp'], info['publication_sequence_number'] or 0)
+        return on_message
+
+    def _counting(self, callback: Callable[[bytes, dict], None]) -> Callable[[bytes, dict], None]:
+        """Wrap the progress topic's callback: count, and publish ``~/progress`` every
+        ``progress_every`` messages (after writing them)."""
+        every, publish, msg = self._progress_every, self._progress.publish, UInt64()
+        count = [0]
+
+        def on_message(data: bytes, info: dict) -> None:
+            callback(data, info)
+            count[0] += 1
+            if count[0] % every == 0:
+                msg.data = count[0]
+                publish(msg)
         return on_message
 
     # -- end ---------------------------------------------------------------------------------

@@ -16,7 +16,13 @@ Modes (parameter ``mode``):
   queued, unread, when its late tick runs) is not taken for a dead controller.
 - ``lockstep``: the simulator publishes state k, then advances only after the command
   answering it arrived (and, with ``lockstep_wait_observer``, after the observer's estimate for
-  state k), so a run is deterministic whatever the load and equals ``simulate``.
+  state k), so a run is deterministic whatever the load and equals ``simulate``. A consumer
+  that must see every message without being waited for each step (the recorder, a test
+  client) publishes its progress, the number of states it received (std_msgs/UInt64), on a
+  topic named in ``lockstep_gates``: the simulator then never runs more than
+  ``lockstep_window`` states ahead of it, so no writer history (keep-last 100) can wrap
+  before that consumer took its messages, whatever the load (the consumer must report at
+  least every ``lockstep_window`` states).
 
 Diagnostics (``/diagnostics``, 1 Hz) count what a supervisor needs: ``states_published``,
 ``commands_received``, ``command_publishers`` (WARN when more than one node commands the
@@ -46,7 +52,7 @@ import numpy as np
 from rclpy.node import Node
 from rosgraph_msgs.msg import Clock
 from sensor_msgs.msg import JointState
-from std_msgs.msg import Float64MultiArray
+from std_msgs.msg import Float64MultiArray, UInt64
 from std_srvs.srv import Trigger
 from diagnostic_msgs.msg import DiagnosticArray
 
@@ -70,6 +76,10 @@ EXTRA = [
                 choices=('zero', 'hold')),
     P.ParamSpec('lockstep_wait_observer', True, 'In lockstep, also wait for the observer '
                 'estimate of each state before stepping', True),
+    P.ParamSpec('lockstep_gates', [''], 'In lockstep, progress topics (std_msgs/UInt64: '
+                'states received) of consumers the run must not outpace', True),
+    P.ParamSpec('lockstep_window', 20, 'In lockstep, most states published ahead of the '
+                'slowest gate', True, minimum=1, maximum=90),
     P.ParamSpec('wait_subscribers', 2, '/joint_states subscribers to wait for before the '
                 'first state (both modes; also waits for a command publisher)', True,
                 minimum=0),
@@ -111,6 +121,14 @@ class AlmegaSim(Node):
         if self.wait_observer:
             self.sub_estimate = self.create_subscription(
                 JointState, '/fto_observer/external_joint_torques', self.on_estimate, STATE_QOS)
+        self.gates = {}
+        self.gate_progress = {}
+        if self.lockstep:
+            for topic in (t for t in self.p['lockstep_gates'] if t):
+                self.gate_progress[topic] = 0
+                self.gates[topic] = self.create_subscription(
+                    UInt64, topic, lambda msg, t=topic: self.on_gate(t, msg), STATE_QOS)
+        self.gate_waits = 0
         self.matched_since: Optional[float] = None
         self.start_requested = not self.p['start_paused']
         self.create_service(Trigger, '~/start', self.on_start)
@@ -169,6 +187,11 @@ class AlmegaSim(Node):
         if self.lockstep:
             self.try_advance()
 
+    def on_gate(self, topic: str, msg: UInt64) -> None:
+        """Note a gated consumer's progress (states received); lockstep pacing."""
+        self.gate_progress[topic] = max(self.gate_progress[topic], int(msg.data))
+        self.try_advance()
+
     def on_estimate(self, msg: JointState) -> None:
         """Note the stamp of the observer's latest estimate (lockstep pacing)."""
         self.estimate_ns = stamp_to_ns(msg.header.stamp)
@@ -211,7 +234,8 @@ class AlmegaSim(Node):
         """
         matched = (self.pub_state.get_subscription_count() >= self.p['wait_subscribers']
                    and self.sub_command.get_publisher_count() >= 1
-                   and (self.sub_estimate is None or self.sub_estimate.get_publisher_count() >= 1))
+                   and (self.sub_estimate is None or self.sub_estimate.get_publisher_count() >= 1)
+                   and all(g.get_publisher_count() >= 1 for g in self.gates.values()))
         if not matched:
             self.matched_since = None
             return False
@@ -256,6 +280,10 @@ class AlmegaSim(Node):
         if not self.started or self.finished or not self.command_pending:
             return
         if self.wait_observer and self.estimate_ns < seconds_to_ns(self.sample.stamp):
+            return
+        if self.gates and (self.published - min(self.gate_progress.values())
+                           >= self.p['lockstep_window']):
+            self.gate_waits += 1
             return
         if self.steps_end is not None and self.sim.k >= self.steps_end:
             self.finish()
@@ -330,6 +358,8 @@ class AlmegaSim(Node):
             'rejected_commands': self.rejects.total,
             'watchdog_trips': self.watchdog_trips, 'saturated_steps': self.saturated_steps,
         }
+        if self.gates:
+            values['gate_waits'] = self.gate_waits
         if not self.lockstep:
             values['start_republished'] = self.start_republished
             ticks = self.ticks

@@ -64,6 +64,11 @@ class NoAliasDumper(yaml.SafeDumper):
         return True
 
 
+#: The recorder's progress topic, and how often it reports in a lockstep run [states].
+RECORDER_PROGRESS = '/mcap_recorder/progress'
+RECORD_PROGRESS_EVERY = 5
+
+
 def _schema_default(node: str, name: str):
     """Return the schema default of parameter ``name`` of ``node``."""
     return next(s.default for s in P.SCHEMA[node] if s.name == name)
@@ -112,6 +117,18 @@ def recording_start_params(sim_values: Dict[str, object], sets: List[str]) -> No
     if 'start_settle' not in explicit:
         sim_values['start_settle'] = max(
             float(sim_values.get('start_settle', defaults['start_settle'])), RECORD_START_SETTLE)
+
+
+def lockstep_record_gate(sim_values: Dict[str, object],
+                         recorder_values: Dict[str, object]) -> None:
+    """Make a lockstep run wait for the recorder too (in place): the recorder reports its
+    progress every :data:`RECORD_PROGRESS_EVERY` states and the simulator gates on it
+    (``lockstep_gates``), so the bag of a lockstep run is complete on a busy machine."""
+    gates = [g for g in sim_values.get('lockstep_gates', ['']) if g]
+    if RECORDER_PROGRESS not in gates:
+        gates.append(RECORDER_PROGRESS)
+    sim_values['lockstep_gates'] = gates
+    recorder_values['progress_every'] = RECORD_PROGRESS_EVERY
 
 
 def recorder_params(args: argparse.Namespace, merged: Dict[str, dict], scenario: str,
@@ -230,6 +247,9 @@ def child_commands(args: argparse.Namespace, workdir: str) -> Dict[str, List[str
         recording_start_params(merged[P.SIM]['ros__parameters'], args.set)
         merged[RECORDER[0]] = {'ros__parameters': recorder_params(args, merged, scenario,
                                                                   system)}
+        if args.mode == 'lockstep':
+            lockstep_record_gate(merged[P.SIM]['ros__parameters'],
+                                 merged[RECORDER[0]]['ros__parameters'])
     params_file = os.path.join(workdir, 'params.yaml')
     with open(params_file, 'w') as f:
         yaml.dump(merged, f, Dumper=NoAliasDumper)
@@ -242,5 +262,6 @@ def child_commands(args: argparse.Namespace, workdir: str) -> Dict[str, List[str
 
 
 __all__ = ['METADATA_KEYS', 'NODES', 'NoAliasDumper', 'REALTIME_RATE', 'RECORDER',
-           'RECORD_DISCOVERY_PERIOD', 'RECORD_START_SETTLE', 'check_paths', 'child_commands',
+           'RECORD_DISCOVERY_PERIOD', 'RECORD_PROGRESS_EVERY', 'RECORD_START_SETTLE',
+           'RECORDER_PROGRESS', 'check_paths', 'child_commands', 'lockstep_record_gate',
            'recorder_params', 'recording_start_params']

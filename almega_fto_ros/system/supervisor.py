@@ -232,17 +232,46 @@ def describe_exit(code: int) -> str:
     return f'exited with status {code}'
 
 
-def check_bag(path: Path, lockstep: bool = False) -> bool:
+class SimCounts:
+    """Follows the simulator's output for its ``final counts: ...`` line (the last one wins).
+
+    Attributes:
+        values: ``{counter: value}`` of the last such line (empty until one arrives).
+    """
+
+    PATTERN = re.compile(r'final counts: (.*)$')
+
+    def __init__(self) -> None:
+        self.values: Dict[str, str] = {}
+
+    def feed(self, line: str) -> None:
+        """Take one line of the simulator's output (called from its relay thread)."""
+        match = self.PATTERN.search(line.rstrip())
+        if match:
+            self.values = dict(item.split('=', 1) for item in match.group(1).split()
+                               if '=' in item)
+
+    @property
+    def states_published(self) -> Optional[int]:
+        """Return the simulator's ``states_published`` (None before its final line)."""
+        value = self.values.get('states_published')
+        return int(value) if value is not None else None
+
+
+def check_bag(path: Path, lockstep: bool = False,
+              published: Optional[int] = None) -> bool:
     """Print what the recorded bag holds; return whether it was finished (has its summary).
 
     Reads only the footer and the summary (mcap's seeking reader), so it is quick on any size.
-    In lockstep every sample has one message on each topic of :data:`PER_SAMPLE_TOPICS`; a
-    topic with fewer messages than ``/joint_states`` is named in a warning (the recorder
-    matched it late), which does not change the result.
+    In lockstep every state has one message on each topic of :data:`PER_SAMPLE_TOPICS`: with
+    the simulator's ``published`` count, each topic's recorded count is compared with it and
+    the line says ``published = recorded`` or names every topic that differs (a warning,
+    which does not change the result); without it, with the ``/joint_states`` count.
 
     Args:
         path: The ``--record`` file.
         lockstep: Whether the run was lockstep (check the per-sample counts).
+        published: States the simulator published (its final counts), if known.
 
     Returns:
         True when the file has a summary with a Statistics record (the recorder closed it).
@@ -266,17 +295,24 @@ def check_bag(path: Path, lockstep: bool = False) -> bool:
     if lockstep:
         counts = {c.topic: st.channel_message_counts.get(cid, 0)
                   for cid, c in summary.channels.items()}
-        states = counts.get('/joint_states', 0)
-        short = {t: counts.get(t, 0) for t in PER_SAMPLE_TOPICS if counts.get(t, 0) < states}
+        states = counts.get('/joint_states', 0) if published is None else published
+        what = 'states published' if published is not None else 'states recorded'
+        short = {t: counts.get(t, 0) for t in PER_SAMPLE_TOPICS if counts.get(t, 0) != states}
         if short:
-            print(f'[bringup] WARNING: {path} has {states} states but fewer messages on '
+            print(f'[bringup] WARNING: {states} {what} but '
                   + ', '.join(f'{t} ({n})' for t, n in short.items())
-                  + ': the recorder matched them late', flush=True)
+                  + ' recorded', flush=True)
+        elif published is not None:
+            print(f'[bringup] published = recorded: {states} messages on each of the '
+                  f'{len(PER_SAMPLE_TOPICS)} per-sample topics', flush=True)
     return True
 
 
-def supervise(args: argparse.Namespace, cmds: Dict[str, List[str]], env: Dict[str, str]) -> int:
-    """Start the children, print the status, stop everything; return the exit status."""
+def supervise(args: argparse.Namespace, cmds: Dict[str, List[str]], env: Dict[str, str],
+              sim_counts: Optional[SimCounts] = None) -> int:
+    """Start the children, print the status, stop everything; return the exit status.
+
+    ``sim_counts`` (if given) follows the simulator's output for its final counts."""
     stopping = threading.Event()
 
     def on_signal(signum, frame):
@@ -297,7 +333,8 @@ def supervise(args: argparse.Namespace, cmds: Dict[str, List[str]], env: Dict[st
         ready.wait(children, stopping, RECORDER_READY_TIMEOUT)
     for name in NODES:
         if name not in children and not stopping.is_set():
-            children[name] = Child(name, cmds[name], env)
+            feed = sim_counts.feed if name == P.SIM and sim_counts is not None else None
+            children[name] = Child(name, cmds[name], env, feed)
     monitor = None if args.no_status else Monitor()
     started = ', '.join(f'{c.name} (pid {c.proc.pid})' for c in children.values())
     print(f'[bringup] started {started}; mode {args.mode}; '
@@ -377,4 +414,4 @@ def stop_all(children: Dict[str, Child]) -> None:
 
 __all__ = ['Child', 'Monitor', 'PER_SAMPLE_TOPICS', 'RECORDED_BEFORE_START',
            'RECORDER_READY_TIMEOUT', 'RECORDER_STOP_TIMEOUT', 'RecorderReady', 'STOP_TIMEOUT',
-           'check_bag', 'describe_exit', 'stop_all', 'supervise']
+           'SimCounts', 'check_bag', 'describe_exit', 'stop_all', 'supervise']
