@@ -12,7 +12,7 @@ import signal
 import sys
 import time
 from pathlib import Path
-from typing import Dict, List, Optional
+from typing import Dict, List, Tuple
 
 import numpy as np
 import pytest
@@ -397,27 +397,20 @@ def _bag_sessions(bag: Path):
     return sessions
 
 
-def _convergence(session: dict, after_ns: int = 0, until_log_ns: Optional[int] = None,
-                 window: float = 1.0):
-    """Return (the stamp of the first estimate at or after ``after_ns`` that follows a gap or
-    opens the session, the relative errors max_j |τ̂_j - τ_d,j| / |τ_d,j| of the estimates from
-    CONVERGENCE_TIME to ``window`` seconds later, in stamp order). Estimates recorded after
-    ``until_log_ns`` (wall clock [ns]: the next fault) are left out."""
-    truth = {stamp_ns(m.msg): np.array(m.msg.effort)
-             for m in session['/almega_sim/true_disturbance']}
-    est = sorted((stamp_ns(m.msg), np.array(m.msg.effort))
-                 for m in session['/fto_observer/external_joint_torques']
-                 if until_log_ns is None or m.log_time_ns < until_log_ns)
-    stamps = [s for s, _ in est]
-    start_ns = None
-    for i, s in enumerate(stamps):
-        if s >= after_ns and (i == 0 or s - stamps[i - 1] > 0.5 * NS):
-            start_ns = s
-            break
-    assert start_ns is not None, 'no (re)start of the estimates found'
-    errors = [float(np.max(np.abs(tau_hat - truth[s]) / np.abs(truth[s]))) for s, tau_hat in est
-              if start_ns + CONVERGENCE_TIME * NS <= s <= start_ns + window * NS and s in truth]
-    return start_ns, np.array(errors)
+def _initialised_at(log: str) -> List[int]:
+    """Return the stamps [ns] the observer says it (re)initialised from, in order."""
+    return [int(round(float(t) * 250)) * NS // 250 for t in
+            re.findall(r'\[fto_observer\].*observer initialised from the state at t = (\S+) s',
+                       log)]
+
+
+def _errors(estimates: Dict[int, np.ndarray], truth: Dict[int, np.ndarray], start_ns: int,
+            begin: float, end: float) -> np.ndarray:
+    """Return max_j |tau_hat_j - tau_d,j| / |tau_d,j| of the estimates stamped from ``begin``
+    to ``end`` seconds after ``start_ns``, in stamp order."""
+    return np.array([float(np.max(np.abs(estimates[k] - truth[k]) / np.abs(truth[k])))
+                     for k in sorted(estimates)
+                     if start_ns + begin * NS <= k <= start_ns + end * NS and k in truth])
 
 
 def test_restarts_are_reported_with_the_new_pid_and_a_clean_stop(restart_run):
@@ -433,56 +426,84 @@ def test_restarts_are_reported_with_the_new_pid_and_a_clean_stop(restart_run):
     assert BagReader(run['bag']).scan().complete
 
 
-def _replay_session(session: dict, start_ns: int) -> Dict[int, np.ndarray]:
+def _replay_session(session: dict, start_ns: int,
+                    node: Dict[int, np.ndarray]) -> Tuple[Dict[int, np.ndarray], int]:
     """Push the session's recorded states from ``start_ns`` on through a fresh observer of the
-    restart run's parameters (what a restarted fto_observer must compute); stop at the first
-    gap of the recording (a state the recorder may have lost that the node had)."""
+    restart run's parameters: what the restarted fto_observer computed from the states it got.
+    A state in the span of the node's recorded estimates without an estimate of its own is one
+    the node did not receive (a restarted node can miss a state while its match completes; it
+    bridges the gap): the replay leaves it out too. Stops at the first gap of the recording.
+    Returns (estimates by stamp, the states left out)."""
     sets = dict(text.split('=', 1) for text in RESTART_SETS if text.startswith('fto_observer'))
     overrides = {'/**': {'rate_hz': 250.0},
                  'fto_observer': {k.split('.', 1)[1]: float(v) for k, v in sets.items()}}
     values = load_scenario('paper_table1', overrides=overrides).values[P.OBSERVER]
     stream = build_stream(values, build_model(values))
-    out, last = {}, None
+    span = (min(node), max(node)) if node else (0, -1)
+    out, last, left_out = {}, None, 0
     for m in sorted(session['/joint_states'], key=lambda m: stamp_ns(m.msg)):
         ns = stamp_ns(m.msg)
         if ns < start_ns:
             continue
         if last is not None and ns - last > 1.5 * NS / 250:
             break
+        last = ns
+        if span[0] <= ns <= span[1] and ns not in node:
+            left_out += 1
+            continue
         result = stream.push(ns, np.array(m.msg.position), np.array(m.msg.velocity),
                              np.array(m.msg.effort))
-        out[ns], last = result.tau_hat, ns
-    return out
+        out[ns] = result.tau_hat
+    return out, left_out
+
+
+def _states_missed(session: dict) -> int:
+    """Return the observer's ``states_missed`` in its session's last diagnostics status."""
+    values = [values_of(s) for m in session['/diagnostics'] for s in m.msg.status
+              if s.name == '/fto_observer']
+    return int(values[-1]['states_missed'])
 
 
 def test_restarted_observer_reconverges_within_100_ms(restart_run):
     """After the observer's restart, and after the simulator's restart (stamps go back: the
-    observer resets), the node computes exactly what a fresh observer computes from the first
-    state it received again (an offline replay of the recorded states, to 1e-9 N·m), and its
+    observer resets), the node computes exactly what a fresh observer computes from the state
+    it says it initialised from (an offline replay of the recorded states, to 1e-9 N·m, on
+    every estimate the bag holds: the recorder sees a restarted node's first estimates only
+    once discovery matched its new publishers, up to ~1.5 s later under load), and that
     estimate re-converges: within 2 % of the true disturbance (matched by stamp) on every
-    joint in the median of the samples from 100 ms to 200 ms after that state, and within 5 %
-    at each of them; median error below 0.5 % up to 1 s. (Single samples may exceed 2 % when
-    the loop itself is shaken: on a loaded machine a stall of the controller makes the arm
-    move faster than the sampled observer follows, see docs/ROBUSTNESS.md; the replay shows
-    the node itself is exact.)"""
-    first, second = _bag_sessions(restart_run['bag'])
-    killed = restart_run['events']['controller_killed']
-    for session, after, until in ((first, NS, killed), (second, 0, None)):
-        start_ns, errors = _convergence(session, after_ns=after, until_log_ns=until)
-        assert len(errors) >= 250 * 0.5 * 0.9, (start_ns, len(errors))
+    joint in the median of the samples from 100 ms to 200 ms after that state, within 5 % at
+    each of them, median below 0.5 % up to 1 s. (Single samples may exceed 2 % when the loop
+    itself is shaken: on a loaded machine a stall of the controller makes the arm move faster
+    than the sampled observer follows, see docs/ROBUSTNESS.md.)"""
+    run = restart_run
+    first, second = _bag_sessions(run['bag'])
+    starts = _initialised_at(run['log'])
+    assert len(starts) == 3 and starts[2] == 0, starts  # start, observer restart, sim restart
+    missed_before = 0  # the restarted process counts from zero; session 2 adds to it
+    for session, start_ns in ((first, starts[1]), (second, 0)):
+        truth = {stamp_ns(m.msg): np.array(m.msg.effort)
+                 for m in session['/almega_sim/true_disturbance']}
+        node = {stamp_ns(m.msg): np.array(m.msg.effort)
+                for m in session['/fto_observer/external_joint_torques']
+                if start_ns <= stamp_ns(m.msg)}
+        replayed, left_out = _replay_session(session, start_ns, node)
+        missed = _states_missed(session)
+        # The replay saw what the node saw when the node's own count of missed states says
+        # so; a state missed before the recorder matched the node's new publishers (up to
+        # ~1.5 s under load) cannot be located: then only the span after the difference it
+        # made has decayed (0.5 s: double pole at -100 rad/s) is compared exactly.
+        exact_from = start_ns if missed - missed_before == left_out else start_ns + NS // 2
+        missed_before = missed
+        errors = _errors(replayed, truth, start_ns, CONVERGENCE_TIME, 1.0)
+        assert len(errors) >= 250 * 0.9 * 0.9, (start_ns, len(errors))
         early = errors[:int(250 * 0.1) + 1]  # 100 ms to 200 ms after the first state
         assert np.median(early) <= CONVERGED_FRACTION, (start_ns / NS, early)
         assert early.max() <= 2.5 * CONVERGED_FRACTION, (start_ns / NS, early)
         assert np.median(errors) < 0.005, (start_ns / NS, np.median(errors))
-        replayed = _replay_session(session, start_ns)
-        node = {stamp_ns(m.msg): np.array(m.msg.effort)
-                for m in session['/fto_observer/external_joint_torques']
-                if start_ns <= stamp_ns(m.msg) and (until is None or m.log_time_ns < until)}
-        common = sorted(set(replayed) & set(node))
-        assert len(common) >= 250 * 0.2, len(common)  # at least the convergence window
+        common = sorted(k for k in set(replayed) & set(node) if k >= exact_from)
+        assert len(common) >= 50, (start_ns, len(common), len(node))
         worst = max(float(np.abs(node[k] - replayed[k]).max()) for k in common)
-        assert worst <= 1e-9, worst
-    assert start_ns == 0
+        assert worst <= 1e-9, (start_ns, worst)
     observer = [values_of(s) for m in second['/diagnostics'] for s in m.msg.status
                 if s.name == '/fto_observer']
     assert observer and int(observer[-1]['restarts_detected']) == 1, observer[-1:]
