@@ -60,18 +60,25 @@ class Recorded(NamedTuple):
 
 @pytest.fixture(scope='module')
 def recorded(tmp_path_factory) -> Recorded:
-    """``bringup --mode lockstep --duration 1.0 --no-status --record BAG`` (thresholds set)."""
+    """``bringup --mode lockstep --duration 1.0 --no-status --record BAG`` (thresholds set),
+    recorded under load: a process of the test keeps one core busy for the whole run (the
+    recorder must still get every message: the simulator gates on its progress)."""
     tmp = tmp_path_factory.mktemp('record')
     bag = tmp / 'run.mcap'
     domain = unique_domain()
     begin = time.monotonic()
-    proc = start(['-m', 'almega_fto_ros.cli.bringup', '--mode', 'lockstep', '--duration',
-                  str(DURATION), '--no-status', '--record', str(bag)] + THRESHOLDS,
-                 ros_env(domain), tmp / 'bringup.log')
+    load = subprocess.Popen([sys.executable, '-c', 'while True: pass'])
     try:
-        proc.wait(120)
+        proc = start(['-m', 'almega_fto_ros.cli.bringup', '--mode', 'lockstep', '--duration',
+                      str(DURATION), '--no-status', '--record', str(bag)] + THRESHOLDS,
+                     ros_env(domain), tmp / 'bringup.log')
+        try:
+            proc.wait(180)
+        finally:
+            code = stop(proc)
     finally:
-        code = stop(proc)
+        load.kill()
+        load.wait()
     return Recorded(code, bag, (tmp / 'bringup.log').read_text(), tmp,
                     time.monotonic() - begin)
 
@@ -185,10 +192,10 @@ def test_bringup_record_leaves_a_complete_self_describing_bag(recorded):
 
 def test_no_message_is_lost(recorded):
     """Every per-sample topic holds exactly one message per sample (1001), as counted by the
-    bag's own statistics: the recorder was subscribed before the simulator's first state, and
-    the simulator never ran more than ``lockstep_window`` states ahead of it (issue 13: under
-    load the publishers' keep-last history would otherwise wrap before the recorder read it;
-    CI runs this test with one core kept busy)."""
+    bag's own statistics, in a run recorded with one core kept busy by another process: the
+    recorder was subscribed before the simulator's first state, and the simulator never ran
+    more than ``lockstep_window`` states ahead of it (issue 13: under load the publishers'
+    keep-last history would otherwise wrap before the recorder read it)."""
     assert recorded.code == 0, recorded.log[-3000:]
     with open(recorded.bag, 'rb') as f:
         summary = make_reader(f).get_summary()

@@ -1,6 +1,11 @@
 """The short version of the real-time accuracy benchmark (issue 17): one real-time bringup
-run at 250 Hz, the estimate on the wire (recorded) within twice the offline maximum error
-at the same rate on every joint. The 20-run version: scripts/wire_accuracy.sh."""
+run at 250 Hz, recorded. The node's estimates equal an offline replay of the states it
+received (the real-time path adds nothing to the observer), and the estimate error on the
+wire is within twice the offline maximum at the same rate on every joint, or, when other
+processes took more than 0.3 core meanwhile (CI runs the ROS tests with one core kept busy),
+within half the smallest packaged contact threshold: a loaded machine makes the controller's
+answers late, the high-gain loop rings, and the sampled observer lags that motion (up to
+~0.3 N·m measured). The 20-run version: scripts/wire_accuracy.sh."""
 
 from almega_fto_ros.bench import wire_accuracy as wa
 
@@ -14,4 +19,8 @@ def test_realtime_estimate_on_the_wire_stays_within_twice_the_offline_maximum(tm
     log = next(tmp_path.glob('*.log')).read_text()
     assert run.exit_code == 0, log[-3000:]
     assert run.covered >= 0.8 * 4.0 and run.pairs >= 0.8 * 4.0 * 250, (run, log[-2000:])
-    assert (run.max_error <= 2.0 * offline).all(), (run.max_error, offline)
+    assert run.replay_difference <= 1e-9, run
+    bound = wa.bound_for(offline, run.other_load)
+    print(f'\nwire accuracy: max error {run.max_error}, offline {offline}, other load '
+          f'{run.other_load} cores, held commands {run.held_steps}, bound {bound}')
+    assert (run.max_error <= bound).all(), (run, offline, bound)

@@ -12,7 +12,15 @@ the Coulomb friction when a late command made the velocity cross zero within one
 
 Each row also says what the real-time path did in that run: the states paired, the steps in
 which the simulator held the previous command (the effort equals the previous one exactly),
-and the observer's gaps. Exit status 1 when a run fails (or has too few pairs).
+the largest difference between the node's estimates and an offline replay of the states it
+received (``replay``: the real-time path adds nothing to the observer when it is ~1e-12), and
+the CPU that processes outside the run took meanwhile (``other load`` [cores]: ``/proc/stat``
+busy time minus this tool and the run's processes). Exit status 1 when a run fails (or has
+too few pairs).
+
+On a loaded machine the controller's answers are late more often and a high-gain loop at
+250-500 Hz rings (axis 3 saturates for a few samples); the sampled observer then lags that
+motion by up to ~0.3 N·m (issue 17's note). :func:`bound_for` is the bound a test applies.
 
     python -m almega_fto_ros.bench.wire_accuracy --runs 20 --rates 250 500 --duration 10
 """
@@ -30,8 +38,10 @@ from typing import Dict, List, Optional, Sequence
 
 import numpy as np
 
+from ..core import params as P
 from ..core.closed_loop import run_closed_loop
-from ..core.scenario import load_scenario
+from ..core.estimation import build_stream
+from ..core.scenario import build_model, load_scenario
 from ..recording.reader import read_bag
 from .common import NS
 from .processes import child_env
@@ -40,17 +50,41 @@ STATES, TRUTH = '/joint_states', '/almega_sim/true_disturbance'
 ESTIMATE = '/fto_observer/external_joint_torques'
 #: Wall-clock time a bringup needs before its first state [s] (added to --duration).
 STARTUP = 6.0
+#: Other load [cores] below which a run counts as on an idle machine (the bound is then
+#: ``factor`` times the offline maximum), and the bound above it [N·m]: half the smallest
+#: packaged contact threshold (1.58 N·m), so that the loaded loop's lag never flags a contact.
+IDLE_LOAD = 0.3
+LOADED_BOUND = 0.79
 
 
 @dataclass
 class RunFigures:
-    """One real-time run: max error per joint [N·m], pairs, held commands, covered time."""
+    """One real-time run.
+
+    Attributes:
+        max_error: Max |estimate - truth| per joint over the scored span [N·m].
+        pairs: Estimates paired with their truth.
+        held_steps: States whose effort repeats the previous one (a held command).
+        covered: Simulated time covered by the pairs [s].
+        exit_code: bringup's exit status.
+        replay_difference: Max |node estimate - offline replay| [N·m].
+        other_load: Cores used by processes outside the run meanwhile.
+    """
 
     max_error: np.ndarray
     pairs: int
     held_steps: int
     covered: float
     exit_code: Optional[int]
+    replay_difference: float = float('nan')
+    other_load: float = float('nan')
+
+
+def bound_for(offline: np.ndarray, other_load: float, factor: float = 2.0) -> np.ndarray:
+    """Return the per-joint error bound [N·m] of a run given the machine's other load."""
+    if other_load < IDLE_LOAD:
+        return factor * offline
+    return np.full_like(offline, LOADED_BOUND)
 
 
 def offline_max_error(scenario: str, rate: float, skip: float, duration: float) -> np.ndarray:
@@ -65,15 +99,43 @@ def _stamp(msg) -> int:
     return msg.header.stamp.sec * NS + msg.header.stamp.nanosec
 
 
-def wire_figures(bag: Path, skip: float, duration: float) -> RunFigures:
-    """Pair estimate and truth by stamp in ``bag`` over ``[skip, duration]`` s of sim time."""
+def replay_difference(states: list, est: Dict[int, np.ndarray], scenario: str,
+                      rate: float) -> float:
+    """Return max |node estimate - offline replay| [N·m] over the recorded estimates.
+
+    The replay pushes the recorded states through the observer of the scenario's parameters
+    (``core.estimation``, what fto_observer runs); a state without an estimate of its own
+    inside the span of the node's estimates is one the node did not receive, and the replay
+    leaves it out too. The states before the first estimate are the start-up's (the node
+    initialises from the first one it gets)."""
+    if not est:
+        return float('inf')
+    values = load_scenario(scenario, overrides={'/**': {'rate_hz': rate}}).values[P.OBSERVER]
+    stream = build_stream(values, build_model(values))
+    first, last = min(est), max(est)
+    worst = 0.0
+    for ns, q, v, effort in states:
+        if ns < first or ns > last or ns not in est:
+            continue
+        out = stream.push(ns, q, v, effort)
+        worst = max(worst, float(np.abs(out.tau_hat - est[ns]).max()))
+    return worst
+
+
+def wire_figures(bag: Path, skip: float, duration: float, scenario: str = '',
+                 rate: float = 0.0) -> RunFigures:
+    """Pair estimate and truth by stamp in ``bag`` over ``[skip, duration]`` s of sim time
+    (and, with ``scenario`` and ``rate``, compare the estimates with an offline replay)."""
     truth: Dict[int, np.ndarray] = {}
     est: Dict[int, np.ndarray] = {}
     efforts: List[tuple] = []
+    states: List[tuple] = []
     for m in read_bag(bag, [STATES, TRUTH, ESTIMATE]):
         ns = _stamp(m.msg)
         if m.topic == STATES:
             efforts.append((ns, tuple(m.msg.effort)))
+            states.append((ns, np.array(m.msg.position), np.array(m.msg.velocity),
+                           np.array(m.msg.effort)))
         elif m.topic == TRUTH:
             truth[ns] = np.array(m.msg.effort)
         else:
@@ -86,7 +148,25 @@ def wire_figures(bag: Path, skip: float, duration: float) -> RunFigures:
     errors = (np.array([np.abs(est[k] - truth[k]) for k in keys]) if keys
               else np.full((1, n), np.inf))
     covered = (keys[-1] - keys[0]) / NS if keys else 0.0
-    return RunFigures(errors.max(axis=0), len(keys), held, covered, None)
+    figures = RunFigures(errors.max(axis=0), len(keys), held, covered, None)
+    if scenario:
+        states.sort(key=lambda s: s[0])
+        figures.replay_difference = replay_difference(states, est, scenario, rate)
+    return figures
+
+
+def _machine_busy() -> float:
+    """Return the CPU time all processors spent busy since boot [s] (``/proc/stat``)."""
+    with open('/proc/stat') as f:
+        fields = [int(x) for x in f.readline().split()[1:]]
+    user, nice, system, _idle, _iowait, irq, softirq, steal = (fields + [0] * 8)[:8]
+    return (user + nice + system + irq + softirq + steal) / os.sysconf('SC_CLK_TCK')
+
+
+def _own_and_children() -> float:
+    """Return the CPU time of this process and its waited-for children [s]."""
+    t = os.times()
+    return t.user + t.system + t.children_user + t.children_system
 
 
 def realtime_run(scenario: str, rate: float, duration: float, skip: float, domain: int,
@@ -97,6 +177,7 @@ def realtime_run(scenario: str, rate: float, duration: float, skip: float, domai
     cmd = [sys.executable, '-m', 'almega_fto_ros.cli.bringup', '--scenario', scenario,
            '--rate', f'{rate:g}', '--duration', f'{duration + STARTUP:g}', '--no-status',
            '--record', str(bag), '--overwrite', '--domain-id', str(domain)]
+    busy0, ours0, t0 = _machine_busy(), _own_and_children(), time.monotonic()
     with open(log, 'w') as fh:
         proc = subprocess.Popen(cmd, env=child_env(domain), stdout=fh, stderr=subprocess.STDOUT,
                                 stdin=subprocess.DEVNULL, start_new_session=True)
@@ -110,8 +191,12 @@ def realtime_run(scenario: str, rate: float, duration: float, skip: float, domai
                 except subprocess.TimeoutExpired:
                     os.killpg(proc.pid, signal.SIGKILL)
                     proc.wait()
-    figures = wire_figures(bag, skip, duration)
+    # bringup waited for its nodes and this process for bringup: their CPU is in os.times()
+    others = (_machine_busy() - busy0) - (_own_and_children() - ours0)
+    other_load = max(others, 0.0) / max(time.monotonic() - t0, 1e-9)
+    figures = wire_figures(bag, skip, duration, scenario, rate)
     figures.exit_code = code
+    figures.other_load = round(other_load, 2)
     return figures
 
 
@@ -129,13 +214,14 @@ def measure(scenario: str, rates: Sequence[float], runs: int, duration: float, s
                   f'{np.round(offline, 4).tolist()} N·m, bound {factor:g}x = '
                   f'{np.round(bound, 4).tolist()}', file=out)
             print('| run | max error per joint [N·m] | pairs | sim time [s] | held commands '
-                  '| exit | result |', file=out)
-            print('|---|---|---|---|---|---|---|', file=out)
+                  '| replay [N·m] | other load | exit | result |', file=out)
+            print('|---|---|---|---|---|---|---|---|---|', file=out)
             for i in range(runs):
                 start = time.monotonic()
                 f = realtime_run(scenario, rate, duration, skip, domain + i % 40, Path(tmp))
                 enough = f.covered >= 0.8 * (duration - skip)
-                passed = bool(np.all(f.max_error <= bound)) and enough and f.exit_code == 0
+                passed = (bool(np.all(f.max_error <= bound)) and enough and f.exit_code == 0
+                          and f.replay_difference <= 1e-9)
                 ok &= passed
                 if keep is not None and not passed:
                     keep.mkdir(parents=True, exist_ok=True)
@@ -144,7 +230,8 @@ def measure(scenario: str, rates: Sequence[float], runs: int, duration: float, s
                         if src.exists():
                             src.rename(keep / f'{rate:g}hz_run{i + 1}.{suffix}')
                 print(f'| {i + 1} | {np.round(f.max_error, 4).tolist()} | {f.pairs} '
-                      f'| {f.covered:.2f} | {f.held_steps} | {f.exit_code} '
+                      f'| {f.covered:.2f} | {f.held_steps} | {f.replay_difference:.1e} '
+                      f'| {f.other_load:.2f} | {f.exit_code} '
                       f'| {"pass" if passed else "FAIL"} ({time.monotonic() - start:.0f} s) |',
                       file=out, flush=True)
     return ok
