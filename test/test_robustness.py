@@ -453,7 +453,8 @@ def _replay_session(session: dict, start_ns: int,
             continue
         result = stream.push(ns, np.array(m.msg.position), np.array(m.msg.velocity),
                              np.array(m.msg.effort))
-        out[ns] = result.tau_hat
+        if result.tau_hat is not None:  # None: a repeated stamp (the initial state published
+            out[ns] = result.tau_hat    # again while no command came), rejected as by the node
     return out, left_out
 
 

@@ -13,6 +13,7 @@ from std_msgs.msg import Bool, Float64MultiArray
 
 from almega_fto_ros.core.closed_loop import run_closed_loop
 from almega_fto_ros.core.scenario import load_scenario
+from almega_fto_ros.recording.reader import read_bag
 
 from rostest import GATE, Collector, ros_env, start, stop, unique_domain
 
@@ -202,3 +203,28 @@ def test_realtime_collision_is_flagged_and_estimates_keep_up(tmp_path):
     first = next((i for i, m in enumerate(flags) if m.data), None)
     assert first is not None, 'collision never flagged'
     assert first > 0 and not flags[0].data
+
+
+def test_almega16_lockstep_through_bringup_equals_simulate(tmp_path):
+    """The 6-axis scenario through the ROS system (issue 12, item 6): ``bringup --scenario
+    almega16`` in lockstep, recorded, gives the offline run's estimates on all six joints for
+    every one of its 301 samples (1e-9 N·m)."""
+    bag = tmp_path / 'almega16.mcap'
+    proc = start(['-m', 'almega_fto_ros.cli.bringup', '--scenario', 'almega16', '--mode',
+                  'lockstep', '--duration', '0.3', '--no-status', '--record', str(bag)],
+                 ros_env(unique_domain()), tmp_path / 'bringup.log')
+    try:
+        proc.wait(180)
+    finally:
+        code = stop(proc)
+    log = (tmp_path / 'bringup.log').read_text()
+    assert code == 0, log[-3000:]
+    assert 'published = recorded: 301 messages' in log, log[-2000:]
+    est = {stamp_ns(m.msg): np.array(m.msg.effort)
+           for m in read_bag(bag, ['/fto_observer/external_joint_torques'])}
+    offline = run_closed_loop(load_scenario('almega16'), duration=0.3)
+    hat = offline.tau_hat[offline.primary]
+    assert len(est) == len(offline.t) == 301 and hat.shape[1] == 6
+    worst = max(float(np.abs(est[int(round(t * NS))] - hat[k]).max())
+                for k, t in enumerate(offline.t))
+    assert worst < 1e-9, worst

@@ -7,6 +7,7 @@ import pytest
 
 from almega_fto_ros.cli import simulate
 from almega_fto_ros.core.closed_loop import run_closed_loop
+from almega_fto_ros.core.model import RobotModel
 from almega_fto_ros.core.params import check_value, read_params_file, with_defaults
 from almega_fto_ros.core.scenario import list_scenarios, load_scenario
 from almega_fto_ros.errors import ModelError, ParameterError, ScenarioError
@@ -162,3 +163,27 @@ def test_simulate_exits_2_with_a_clear_message(argv, match, capsys):
     assert simulate.main(argv + ['--duration', '0.01']) == 2
     err = capsys.readouterr().err
     assert err.startswith('simulate: error:') and match in err
+
+
+def test_almega16_scenario_runs_six_axes_inside_their_ranges(capsys):
+    """The 6-axis Almega 16 (issue 12, item 6): simulate accepts ``--scenario almega16`` and
+    names the model it used; over 10 s every joint stays inside its URDF range with a margin
+    (the joint stops, on, never act: tau_d is the scenario's disturbance alone), the momentum
+    FTO's error is below 2.5 % of each joint's disturbance amplitude (1 N·m on axes 1-3; 0.2,
+    0.2, 0.05 N·m on the wrist; measured 1.4-2.0 %), and nothing is flagged."""
+    scenario = load_scenario('almega16')
+    run = run_closed_loop(scenario)
+    assert run.joint_names == [f'joint_{i}' for i in range(1, 7)]
+    model = RobotModel.from_name('almega16')
+    margin = 0.05
+    assert np.all(run.q_true >= model.position_lower + margin), run.q_true.min(axis=0)
+    assert np.all(run.q_true <= model.position_upper - margin), run.q_true.max(axis=0)
+    amplitude = np.array([1.0, 1.0, 1.0, 0.2, 0.2, 0.05])
+    np.testing.assert_allclose(run.tau_d, amplitude * np.sin(run.t)[:, None], atol=1e-12)
+    error = np.abs(run.tau_hat['fto_momentum'] - run.tau_d).max(axis=0)
+    assert np.all(error < 0.025 * amplitude), error / amplitude
+    assert not run.collision.any() and not run.contact.any()
+    assert simulate.main(['--scenario', 'almega16', '--duration', '0.1']) == 0
+    out = capsys.readouterr().out
+    assert "model almega16: joints ['joint_1', 'joint_2', 'joint_3', 'joint_4', 'joint_5', " \
+        "'joint_6']" in out

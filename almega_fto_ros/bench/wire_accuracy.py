@@ -118,7 +118,8 @@ def replay_difference(states: list, est: Dict[int, np.ndarray], scenario: str,
         if ns < first or ns > last or ns not in est:
             continue
         out = stream.push(ns, q, v, effort)
-        worst = max(worst, float(np.abs(out.tau_hat - est[ns]).max()))
+        if out.tau_hat is not None:  # None: a repeated stamp (the initial state again)
+            worst = max(worst, float(np.abs(out.tau_hat - est[ns]).max()))
     return worst
 
 
