@@ -512,15 +512,21 @@ def test_restarted_observer_reconverges_within_100_ms(restart_run):
 
 def test_controller_kill_trips_the_watchdog_and_the_restart_clears_it(restart_run):
     """While the controller is down the simulator's watchdog applies zero torque (states with
-    effort exactly 0), reports WARN with ``watchdog_trips`` in diagnostics (also for a trip
-    shorter than the 1 s report period), and clears when the restarted controller commands
-    again."""
+    effort exactly 0, from 25 periods after the last command on; how many depends on how soon
+    the machine's load lets the restarted controller answer), reports WARN with
+    ``watchdog_trips`` in diagnostics (also for a trip shorter than the 1 s report period),
+    and clears when the restarted controller commands again."""
     first, _ = _bag_sessions(restart_run['bag'])
     killed = restart_run['events']['controller_killed']
     sim_killed = restart_run['events']['sim_killed']
-    zero = [m for m in first['/joint_states']
-            if m.log_time_ns > killed and not any(m.msg.effort)]
-    assert len(zero) >= 10, len(zero)
+    zero = sorted(stamp_ns(m.msg) for m in first['/joint_states']
+                  if m.log_time_ns > killed and not any(m.msg.effort))
+    assert zero, 'no state with zero torque after the controller was killed'
+    # before it, the last command was held for the watchdog's 25 periods (0.1 s at 250 Hz)
+    states = sorted(first['/joint_states'], key=lambda m: stamp_ns(m.msg))
+    before = [tuple(m.msg.effort) for m in states if stamp_ns(m.msg) < zero[0]]
+    held = next(i for i, e in enumerate(reversed(before)) if e != before[-1])
+    assert held >= 25, held
     sim = [(m.log_time_ns, s) for m in first['/diagnostics'] for s in m.msg.status
            if s.name == '/almega_sim' and m.log_time_ns < sim_killed]
     trips_before = int(values_of([s for t, s in sim if t < killed][-1])['watchdog_trips'])
