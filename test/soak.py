@@ -31,6 +31,7 @@ from typing import Dict, List, Optional, Sequence, Tuple
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 
+from almega_fto_ros.bench.accounting import machine_busy_s  # noqa: E402
 from rostest import ros_env, start, stop, unique_domain  # noqa: E402
 
 #: Resident-memory growth allowed per process after the warm-up [kB].
@@ -145,14 +146,6 @@ def cpu_seconds(pid: int) -> Optional[float]:
     return (int(fields[11]) + int(fields[12])) / CLK_TCK
 
 
-def machine_busy_seconds() -> float:
-    """Return the CPU time all processors spent busy since boot [s] (``/proc/stat``)."""
-    with open('/proc/stat') as f:
-        fields = [int(x) for x in f.readline().split()[1:]]
-    user, nice, system, idle, iowait, irq, softirq, steal = (fields + [0] * 8)[:8]
-    return (user + nice + system + irq + softirq + steal) / CLK_TCK
-
-
 def alive(pid: int) -> bool:
     """Return whether a process exists and is not a zombie."""
     try:
@@ -238,7 +231,7 @@ def run_soak(seconds: float, workdir: Path, *, args: Sequence[str] = (),
         if on_started is not None:
             on_started(result, proc)
         cpu0 = {n: cpu_seconds(p) for n, p in result.pids.items()}
-        busy0, own0 = machine_busy_seconds(), time.process_time()
+        busy0, own0 = sum(machine_busy_s()), time.process_time()
         t0 = time.monotonic()
         result.rss_kb = {n: [] for n in result.pids}
         while proc.poll() is None and time.monotonic() - t0 < seconds:
@@ -253,7 +246,7 @@ def run_soak(seconds: float, workdir: Path, *, args: Sequence[str] = (),
             if c1 is not None and cpu0.get(name) is not None:
                 result.cpu_s[name] = round(c1 - cpu0[name], 2)
         window = time.monotonic() - t0
-        others = (machine_busy_seconds() - busy0 - sum(result.cpu_s.values())
+        others = (sum(machine_busy_s()) - busy0 - sum(result.cpu_s.values())
                   - (time.process_time() - own0))
         result.other_load = round(max(others, 0.0) / max(window, 1e-9), 2)
         t_stop = time.monotonic()

@@ -43,6 +43,7 @@ from ..core.closed_loop import run_closed_loop
 from ..core.estimation import build_stream
 from ..core.scenario import build_model, load_scenario
 from ..recording.reader import read_bag
+from .accounting import machine_busy_s
 from .common import NS
 from .processes import child_env
 
@@ -129,12 +130,10 @@ def wire_figures(bag: Path, skip: float, duration: float, scenario: str = '',
     (and, with ``scenario`` and ``rate``, compare the estimates with an offline replay)."""
     truth: Dict[int, np.ndarray] = {}
     est: Dict[int, np.ndarray] = {}
-    efforts: List[tuple] = []
     states: List[tuple] = []
     for m in read_bag(bag, [STATES, TRUTH, ESTIMATE]):
         ns = _stamp(m.msg)
         if m.topic == STATES:
-            efforts.append((ns, tuple(m.msg.effort)))
             states.append((ns, np.array(m.msg.position), np.array(m.msg.velocity),
                            np.array(m.msg.effort)))
         elif m.topic == TRUTH:
@@ -143,25 +142,17 @@ def wire_figures(bag: Path, skip: float, duration: float, scenario: str = '',
             est[ns] = np.array(m.msg.effort)
     lo, hi = int(round(skip * NS)), int(round(duration * NS))
     keys = sorted(k for k in est if k in truth and lo <= k <= hi)
-    efforts.sort()
-    held = sum(1 for a, b in zip(efforts, efforts[1:]) if a[1] == b[1] and any(b[1]))
+    states.sort(key=lambda s: s[0])
+    held = sum(1 for a, b in zip(states, states[1:])
+               if np.array_equal(a[3], b[3]) and b[3].any())
     n = len(next(iter(truth.values()))) if truth else 0
     errors = (np.array([np.abs(est[k] - truth[k]) for k in keys]) if keys
               else np.full((1, n), np.inf))
     covered = (keys[-1] - keys[0]) / NS if keys else 0.0
     figures = RunFigures(errors.max(axis=0), len(keys), held, covered, None)
     if scenario:
-        states.sort(key=lambda s: s[0])
         figures.replay_difference = replay_difference(states, est, scenario, rate)
     return figures
-
-
-def _machine_busy() -> float:
-    """Return the CPU time all processors spent busy since boot [s] (``/proc/stat``)."""
-    with open('/proc/stat') as f:
-        fields = [int(x) for x in f.readline().split()[1:]]
-    user, nice, system, _idle, _iowait, irq, softirq, steal = (fields + [0] * 8)[:8]
-    return (user + nice + system + irq + softirq + steal) / os.sysconf('SC_CLK_TCK')
 
 
 def _own_and_children() -> float:
@@ -178,7 +169,7 @@ def realtime_run(scenario: str, rate: float, duration: float, skip: float, domai
     cmd = [sys.executable, '-m', 'almega_fto_ros.cli.bringup', '--scenario', scenario,
            '--rate', f'{rate:g}', '--duration', f'{duration + STARTUP:g}', '--no-status',
            '--record', str(bag), '--overwrite', '--domain-id', str(domain)]
-    busy0, ours0, t0 = _machine_busy(), _own_and_children(), time.monotonic()
+    busy0, ours0, t0 = sum(machine_busy_s()), _own_and_children(), time.monotonic()
     with open(log, 'w') as fh:
         proc = subprocess.Popen(cmd, env=child_env(domain), stdout=fh, stderr=subprocess.STDOUT,
                                 stdin=subprocess.DEVNULL, start_new_session=True)
@@ -193,7 +184,7 @@ def realtime_run(scenario: str, rate: float, duration: float, skip: float, domai
                     os.killpg(proc.pid, signal.SIGKILL)
                     proc.wait()
     # bringup waited for its nodes and this process for bringup: their CPU is in os.times()
-    others = (_machine_busy() - busy0) - (_own_and_children() - ours0)
+    others = (sum(machine_busy_s()) - busy0) - (_own_and_children() - ours0)
     other_load = max(others, 0.0) / max(time.monotonic() - t0, 1e-9)
     figures = wire_figures(bag, skip, duration, scenario, rate)
     figures.exit_code = code
