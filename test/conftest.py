@@ -14,8 +14,9 @@ from almega_fto_ros.core.model import RobotModel
 DATA = Path(__file__).resolve().parent / 'data'
 ROOT = Path(__file__).resolve().parents[1]
 #: The modules whose tests start ROS processes (nodes, bringup, the recorder).
-ROS_MODULES = {'test_bench_ros', 'test_recording', 'test_replay', 'test_report',
-               'test_robustness', 'test_ros_inputs', 'test_ros_system', 'test_wire_accuracy'}
+ROS_MODULES = {'test_bench_ros', 'test_deployment', 'test_recording', 'test_replay',
+               'test_report', 'test_robustness', 'test_ros_inputs', 'test_ros_system',
+               'test_wire_accuracy'}
 
 
 def pytest_configure(config) -> None:

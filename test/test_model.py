@@ -109,11 +109,12 @@ def test_missing_joint_names_are_refused():
         RobotModel.from_urdf_file(DATA / 'planar2.urdf', ['shoulder', 'wrist'])
 
 
-def test_duplicate_or_empty_joint_names_are_refused():
-    """joint_names must be non-empty and distinct."""
-    for names in ([], ['shoulder', 'shoulder']):
-        with pytest.raises(ParameterError, match='joint_names'):
-            RobotModel.from_urdf_file(DATA / 'planar2.urdf', names)
+def test_duplicate_joint_names_are_refused_and_empty_means_the_chain():
+    """joint_names must be distinct; empty means the URDF's movable joints to the tool."""
+    with pytest.raises(ParameterError, match='joint_names'):
+        RobotModel.from_urdf_file(DATA / 'planar2.urdf', ['shoulder', 'shoulder'])
+    model = RobotModel.from_urdf_file(DATA / 'planar2.urdf', [])
+    assert model.joint_names == ['shoulder', 'elbow']
 
 
 def test_joint_order_must_follow_the_chain():

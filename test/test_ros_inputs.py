@@ -76,9 +76,10 @@ def observer(tmp_path):
 
 
 def test_bad_states_are_rejected_counted_and_reordered_names_mapped(observer):
-    """NaN, wrong lengths, empty velocity, unknown/missing/duplicated names are rejected and
-    counted; reordered names are mapped (the estimate equals an in-order feed); the node keeps
-    running with finite estimates."""
+    """NaN, wrong lengths, missing/duplicated names are rejected and counted; reordered names
+    are mapped (the estimate equals an in-order feed); a state without velocities is taken (it
+    primes the position difference, test_deployment has such streams), not rejected; the node
+    keeps running with finite estimates."""
     col, pub, proc = observer
     q = [[0.1, 0.2, 0.3], [0.1001, 0.2002, 0.2999], [0.1002, 0.2004, 0.2998]]
     v = [[0.1, 0.2, -0.1], [0.1, 0.2, -0.1], [0.1, 0.2, -0.1]]
@@ -92,11 +93,11 @@ def test_bad_states_are_rejected_counted_and_reordered_names_mapped(observer):
         state(1, names=['joint_1', 'joint_2']),
         state(1, names=['joint_1', 'joint_1', 'joint_3']),
     ]
-    empty_v = state(1)
-    empty_v.velocity = []
-    bad.append(empty_v)
     for msg in bad:
         pub.publish(msg)
+    empty_v = state(1)
+    empty_v.velocity = []
+    pub.publish(empty_v)
     order = [2, 0, 1]  # names in another order: must be mapped, not rejected
     pub.publish(state(1, names=[NAMES[i] for i in order], q=[q[1][i] for i in order],
                       v=[v[1][i] for i in order], effort=[tau[1][i] for i in order]))

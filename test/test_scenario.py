@@ -114,7 +114,8 @@ def test_defaults_are_valid_for_every_node():
     """The schema's own defaults validate."""
     for node in ('almega_sim', 'effort_controller', 'fto_observer'):
         values = with_defaults(node, {})
-        assert values['rate_hz'] == 1000.0
+        # the observer takes its rate from the stamps unless told (core/estimation.py)
+        assert values['rate_hz'] == (0.0 if node == 'fto_observer' else 1000.0)
     from almega_fto_ros.core.params import SCHEMA
     for specs in SCHEMA.values():
         for spec in specs:

@@ -180,21 +180,19 @@ class FloorSim(_FloorNode):
 
 
 class FloorRelay(_FloorNode):
-    """Answers each state with a Float64MultiArray command; also receives the estimates."""
+    """Answers each state with a Float64MultiArray command (like effort_controller, which
+    subscribes to the estimates only while compensating, the default being off)."""
 
     def __init__(self) -> None:
         super().__init__('floor_relay')
         self.pub = self.create_publisher(Float64MultiArray, '/effort_controller/commands',
                                          STATE_QOS)
         self.create_subscription(JointState, '/joint_states', self.on_state, STATE_QOS)
-        self.create_subscription(JointState, '/fto_observer/external_joint_torques',
-                                 self.on_estimate, STATE_QOS)
         self.msg = Float64MultiArray()
         self.msg.layout.dim = [MultiArrayDimension(label='joints', size=self.n, stride=self.n)]
         self.msg.data = [0.0] * self.n
         self.states = 0
         self.commands = 0
-        self.estimates = 0
 
     def on_state(self, msg: JointState) -> None:
         """Publish the (constant) command."""
@@ -202,14 +200,9 @@ class FloorRelay(_FloorNode):
         self.pub.publish(self.msg)
         self.commands += 1
 
-    def on_estimate(self, msg: JointState) -> None:
-        """Count one estimate."""
-        self.estimates += 1
-
     def counters(self) -> Dict[str, object]:
-        """Return states received, commands published and estimates received."""
-        return {'states_received': self.states, 'commands_published': self.commands,
-                'estimates_received': self.estimates}
+        """Return states received and commands published."""
+        return {'states_received': self.states, 'commands_published': self.commands}
 
 
 class FloorObserver(_FloorNode):

@@ -52,7 +52,8 @@ from ..errors import AlmegaFtoError, ParameterError
 # ``run`` calls ``supervise`` through this module (so that a test can replace it here).
 from ..core.scenario import SYSTEM_FILE, parse_override, scenario_path  # noqa: F401
 from ..resources import config_path, resolve_package_uri  # noqa: F401
-from ..system.params import (check_paths, child_commands, METADATA_KEYS, NODES,  # noqa: F401
+from ..system.params import (check_namespace, check_paths, child_commands,  # noqa: F401
+                             METADATA_KEYS, NODES,
                              lockstep_record_gate, NoAliasDumper, REALTIME_RATE,
                              RECORD_DISCOVERY_PERIOD, RECORD_PROGRESS_EVERY,
                              RECORD_START_SETTLE, RECORDER, RECORDER_PROGRESS, recorder_params,
@@ -84,6 +85,9 @@ def parse_args(argv: Optional[List[str]] = None) -> argparse.Namespace:
                     help='stop after this long [s] (real time: wall clock; lockstep: sim '
                          'time, default the scenario duration); 0 = until Ctrl-C')
     ap.add_argument('--domain-id', type=int, help='ROS_DOMAIN_ID for every node')
+    ap.add_argument('--namespace', default='', metavar='NS',
+                    help='run the whole system in this namespace (e.g. /left_arm: topics '
+                         '/left_arm/joint_states, ...; /clock and /diagnostics stay global)')
     ap.add_argument('--record', metavar='PATH',
                     help='record every topic to this MCAP file (self-describing: '
                          'report PATH scores it)')
@@ -101,6 +105,7 @@ def parse_args(argv: Optional[List[str]] = None) -> argparse.Namespace:
 
 def run(args: argparse.Namespace) -> int:
     """Run the system; return the exit status."""
+    args.namespace = check_namespace(args.namespace)
     env = dict(os.environ)
     env.setdefault('ROS_AUTOMATIC_DISCOVERY_RANGE', 'LOCALHOST')
     if args.domain_id is not None:
@@ -116,7 +121,8 @@ def run(args: argparse.Namespace) -> int:
     with tempfile.TemporaryDirectory(prefix='almega_bringup_') as workdir:
         code = supervise(args, child_commands(args, workdir), env, sim_counts)
     if (args.record and not check_bag(Path(args.record), args.mode == 'lockstep',
-                                      sim_counts.states_published) and code == 0):
+                                      sim_counts.states_published, args.namespace)
+            and code == 0):
         code = 1
     return code
 

@@ -17,8 +17,21 @@ messages. Per state (stamp [ns], q [rad], q_dot [rad/s], torque [N·m]):
 
 3. The observer's step h is the stamp difference; when the stamps lie on the nominal grid
    (an integer number of periods to 1e-6) h is that integer times the nominal period, so a
-   lockstep run is bit-identical to the offline loop.
-4. The detector reads the estimate at the state's stamp.
+   lockstep run is bit-identical to the offline loop. Without a nominal rate (``rate_hz`` 0,
+   a driver's stream) the period is learned from the stamps: the median of the first
+   :data:`LEARN_STEPS` steps (robust to a few jittered or missing samples); until then no gap
+   is counted (``max_gap`` still applies, it is in seconds).
+4. A state without velocities (a driver that publishes positions only) gets q_dot from the
+   positions: the backward difference (q_k - q_{k-1}) / h through a first-order low-pass of
+   time constant ``velocity_filter`` T [s], discretized exactly::
+
+       v_k = a v_{k-1} + (1 - a) (q_k - q_{k-1}) / h,    a = exp(-h / T)   (a = 0 for T = 0)
+
+   Its lag behind the true velocity is h/2 + T for slow motion (the difference is the
+   velocity at the middle of the interval; the filter adds its time constant), so the
+   estimate lags by as much. The first state of a stream only primes the difference; the
+   observer starts on the second.
+5. The detector reads the estimate at the state's stamp.
 """
 
 from dataclasses import dataclass, field
@@ -34,6 +47,8 @@ from .observers.base import Observer
 NS = 1_000_000_000
 #: Default of ``max_gap`` [s]: real 1 kHz logs have steps of up to 9 ms; bridge those.
 DEFAULT_MAX_GAP = 0.05
+#: Stamp steps whose median is the learned period when no nominal rate is given.
+LEARN_STEPS = 11
 
 
 @dataclass
@@ -47,9 +62,11 @@ class Outcome:
         events: Human-readable notes for the log (restart, gap reset).
         tau_hat: The estimate at this state [N·m] (None if rejected).
         detector: The detector's state after this state.
+        primed: The state (without velocity) only primed the velocity difference.
     """
 
     used: bool = False
+    primed: bool = False
     initialised: bool = False
     rejected: str = ''
     events: List[str] = field(default_factory=list)
@@ -63,10 +80,13 @@ class EstimationStream:
     Args:
         observer: The disturbance observer (its model is the nominal one).
         detector: The collision detector.
-        rate_hz: Nominal state rate [Hz] (gap counting and the on-grid step rule).
+        rate_hz: Nominal state rate [Hz] (gap counting and the on-grid step rule); 0 or
+            None: learned from the stamps (module docstring).
         max_gap: Longest gap bridged without re-initialising [s].
         effort_scale: Per-joint scale of the torque input [-].
         effort_offset: Per-joint offset of the torque input [N·m].
+        velocity_filter: Time constant T of the velocity difference for states without
+            velocities [s] (module docstring).
 
     Attributes:
         updates: States used. resets: Re-initialisations (all causes, :meth:`reset`
@@ -74,15 +94,25 @@ class EstimationStream:
             docstring.
     """
 
-    def __init__(self, observer: Observer, detector: CollisionDetector, rate_hz: float,
-                 max_gap: float = DEFAULT_MAX_GAP, effort_scale=1.0,
-                 effort_offset=0.0) -> None:
-        if not (np.isfinite(rate_hz) and rate_hz > 0):
-            raise ParameterError('rate_hz', rate_hz, 'a rate > 0 [Hz]')
+    def __init__(self, observer: Observer, detector: CollisionDetector,
+                 rate_hz: Optional[float], max_gap: float = DEFAULT_MAX_GAP, effort_scale=1.0,
+                 effort_offset=0.0, velocity_filter: float = 0.0) -> None:
+        if rate_hz is not None and not (np.isfinite(rate_hz) and rate_hz >= 0):
+            raise ParameterError('rate_hz', rate_hz, 'a rate > 0 [Hz], or 0 to take it from '
+                                 'the stamps')
+        if not (np.isfinite(velocity_filter) and velocity_filter >= 0):
+            raise ParameterError('velocity_filter', velocity_filter, 'a time constant >= 0 [s]')
         self.observer = observer
         self.detector = detector
-        self.period_ns = int(round(NS / rate_hz))
-        self.nominal_dt = 1.0 / rate_hz
+        self.period_ns: Optional[int] = None
+        self.nominal_dt = 0.0
+        self._steps: List[int] = []
+        if rate_hz:
+            self._set_period(int(round(NS / rate_hz)))
+        self.velocity_filter = float(velocity_filter)
+        self._q_prev: Optional[np.ndarray] = None
+        self._q_prev_ns = 0
+        self._v_filt: Optional[np.ndarray] = None
         self.configure(max_gap, effort_scale, effort_offset)
         self.last_ns: Optional[int] = None
         self.updates = self.resets = self.gaps = self.states_missed = 0
@@ -110,6 +140,38 @@ class EstimationStream:
         self.effort_scale, self.effort_offset = scale, offset
         self._identity = bool(np.all(scale == 1.0) and np.all(offset == 0.0))
 
+    def _set_period(self, period_ns: int) -> None:
+        self.period_ns = period_ns
+        self.nominal_dt = period_ns / NS
+
+    @property
+    def rate_hz(self) -> float:
+        """Return the nominal (or learned) state rate [Hz]; 0 while not learned yet."""
+        return NS / self.period_ns if self.period_ns else 0.0
+
+    def _learn(self, step_ns: int) -> None:
+        """Collect a stamp step; set the period to the median of the first few."""
+        self._steps.append(step_ns)
+        if len(self._steps) >= LEARN_STEPS:
+            self._set_period(int(np.median(self._steps)))
+
+    def _velocity(self, ns: int, q: np.ndarray) -> Optional[np.ndarray]:
+        """Return q_dot from the positions (module docstring, 4); None on a stream's first
+        state."""
+        q_prev, last = self._q_prev, self._q_prev_ns
+        self._q_prev, self._q_prev_ns = q.copy(), ns
+        if q_prev is None or ns <= last:
+            self._v_filt = None
+            return None
+        h = (ns - last) / NS
+        diff = (q - q_prev) / h
+        if self._v_filt is None or self.velocity_filter == 0.0:
+            self._v_filt = diff
+        else:
+            a = np.exp(-h / self.velocity_filter)
+            self._v_filt = a * self._v_filt + (1.0 - a) * diff
+        return self._v_filt
+
     def torque(self, effort: np.ndarray) -> np.ndarray:
         """Return the joint torque [N·m] of an effort input (``effort_scale``, ``_offset``)."""
         return effort if self._identity else self.effort_scale * effort + self.effort_offset
@@ -121,16 +183,17 @@ class EstimationStream:
 
     def _reinit(self) -> None:
         self.last_ns = None
+        self._q_prev = None
         self.resets += 1
 
-    def push(self, ns: int, q: np.ndarray, v: np.ndarray, tau: Optional[np.ndarray],
+    def push(self, ns: int, q: np.ndarray, v: Optional[np.ndarray], tau: Optional[np.ndarray],
              convert: bool = True) -> Outcome:
         """Process one state.
 
         Args:
             ns: Stamp [ns].
             q: Joint positions [rad].
-            v: Joint velocities [rad/s].
+            v: Joint velocities [rad/s]; None: differentiated from the positions.
             tau: Torque input over the interval that ended at the stamp: an effort (converted
                 with ``effort_scale``/``effort_offset`` when ``convert``) or a torque; None
                 when none is known yet (the state is rejected unless it initialises).
@@ -152,16 +215,26 @@ class EstimationStream:
             out.events.append(f'stamp went backwards by {(last - ns) / NS:g} s (simulator '
                               f'restarted?){latched}')
             last = None
-        if last is not None and ns - last > self.period_ns * 3 // 2:
-            missed = max(int(round((ns - last) / self.period_ns)) - 1, 1)
+        if last is not None and self.period_ns is None:
+            self._learn(ns - last)
+        if last is not None and ns - last > self.max_gap_ns:
+            missed = (max(int(round((ns - last) / self.period_ns)) - 1, 1) if self.period_ns
+                      else 1)
             self.gaps += 1
             self.states_missed += missed
-            if ns - last > self.max_gap_ns:
-                self.gap_resets += 1
-                self._reinit()
-                out.events.append(f'gap of {(ns - last) / NS:g} s ({missed} states missing) in '
-                                  f'the state stream, more than max_gap = {self.max_gap:g} s')
-                last = None
+            self.gap_resets += 1
+            self._reinit()
+            out.events.append(f'gap of {(ns - last) / NS:g} s ({missed} states missing) in '
+                              f'the state stream, more than max_gap = {self.max_gap:g} s')
+            last = None
+        elif last is not None and self.period_ns and ns - last > self.period_ns * 3 // 2:
+            self.gaps += 1
+            self.states_missed += max(int(round((ns - last) / self.period_ns)) - 1, 1)
+        if v is None:
+            v = self._velocity(ns, q)
+            if v is None:
+                out.primed = True
+                return out
         if last is None:
             self.observer.reset(q, v)
             out.initialised = True
@@ -171,7 +244,7 @@ class EstimationStream:
                 return out
             if convert:
                 tau = self.torque(tau)
-            periods = (ns - last) / self.period_ns
+            periods = (ns - last) / self.period_ns if self.period_ns else 0.5
             dt = (round(periods) * self.nominal_dt if abs(periods - round(periods)) < 1e-6
                   else (ns - last) / NS)
             self.observer.update(q, v, tau, dt)
@@ -254,4 +327,5 @@ def build_stream(values: dict, model, observer: str = '') -> EstimationStream:
     from .scenario import build_detector, build_observer
     return EstimationStream(build_observer(values, model, observer or None),
                             build_detector(values, model.n), values['rate_hz'],
-                            values['max_gap'], values['effort_scale'], values['effort_offset'])
+                            values['max_gap'], values['effort_scale'], values['effort_offset'],
+                            values.get('velocity_filter', 0.0))

@@ -61,6 +61,27 @@ class DynamicsTerms(NamedTuple):
     M_inv: Optional[np.ndarray] = None
 
 
+def chain_joint_names(full: 'pin.Model', tool_frame: str) -> list:
+    """Return the default actuated joints of a URDF: its one-degree-of-freedom joints on the
+    chain from the root to ``tool_frame``, base first (a gripper's fingers on a side branch are
+    left out); every such joint, in tree order, when the URDF has no ``tool_frame``.
+
+    Args:
+        full: The URDF's full Pinocchio model.
+        tool_frame: The tool link name.
+    """
+    def one_dof(j: int) -> bool:
+        return full.joints[j].nv == 1 and full.joints[j].nq == 1
+
+    if full.existFrame(tool_frame):
+        chain, j = [], full.frames[full.getFrameId(tool_frame)].parentJoint
+        while j > 0:
+            chain.append(j)
+            j = full.parents[j]
+        return [full.names[j] for j in reversed(chain) if one_dof(j)]
+    return [full.names[j] for j in range(1, full.njoints) if one_dof(j)]
+
+
 @dataclass
 class RobotModel:
     """Joint-space dynamics of the actuated joints of a URDF robot.
@@ -103,7 +124,7 @@ class RobotModel:
             self._upper = np.triu(np.ones((self.n, self.n), dtype=bool))
 
     @classmethod
-    def from_urdf_xml(cls, urdf_xml: str, joint_names: Sequence[str],
+    def from_urdf_xml(cls, urdf_xml: str, joint_names: Optional[Sequence[str]],
                       base_frame: str = 'base_link', tool_frame: str = 'tool0',
                       friction: Optional[Friction] = None,
                       source: str = 'robot_description') -> 'RobotModel':
@@ -112,7 +133,9 @@ class RobotModel:
         Args:
             urdf_xml: URDF XML text.
             joint_names: Actuated joints, in command order; other movable joints are locked
-                at zero.
+                at zero. Empty or None: the movable joints from the root to ``tool_frame``
+                (every movable joint if there is no such frame), see
+                :func:`chain_joint_names`.
             base_frame: Link name used as the wrench frame.
             tool_frame: Link name of the tool point.
             friction: Friction model; none if omitted.
@@ -123,14 +146,14 @@ class RobotModel:
                 not a one-degree-of-freedom joint.
             ParameterError: If ``joint_names`` is empty or has duplicates.
         """
-        joint_names = list(joint_names)
-        if not joint_names or len(set(joint_names)) != len(joint_names):
-            raise ParameterError('joint_names', joint_names,
-                                 'a non-empty list of distinct joint names')
         try:
             full = pin.buildModelFromXML(urdf_xml)
         except (RuntimeError, ValueError) as exc:
             raise ModelError(f'cannot parse URDF from {source}: {exc}') from None
+        joint_names = list(joint_names or []) or chain_joint_names(full, tool_frame)
+        if not joint_names or len(set(joint_names)) != len(joint_names):
+            raise ParameterError('joint_names', joint_names,
+                                 'a non-empty list of distinct joint names')
         movable = [full.names[i] for i in range(1, full.njoints)]
         missing = [j for j in joint_names if j not in movable]
         if missing:
@@ -192,6 +215,19 @@ class RobotModel:
             raise ParameterError('model', name, f'one of {sorted(PACKAGED_MODELS)}')
         fname, default_joints = PACKAGED_MODELS[name]
         return cls.from_urdf_file(urdf_path(fname), joint_names or default_joints, **kwargs)
+
+    def set_gravity(self, gravity: Sequence[float]) -> None:
+        """Set the gravity vector in the base (world) frame [m/s²], e.g. (9.81, 0, 0) for an
+        arm mounted on a wall whose base z axis is horizontal.
+
+        Raises:
+            ParameterError: Unless three finite numbers.
+        """
+        g = np.asarray(gravity, dtype=float)
+        if g.shape != (3,) or not np.all(np.isfinite(g)):
+            raise ParameterError('gravity', list(gravity), 'three finite numbers [m/s²] in the '
+                                 'base frame, e.g. [0, 0, -9.81]')
+        self.pin_model.gravity.linear = g
 
     def copy(self) -> 'RobotModel':
         """Return a model sharing the Pinocchio model but with its own data and friction."""

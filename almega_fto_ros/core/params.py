@@ -30,6 +30,10 @@ import yaml
 from ..errors import ParameterError, ScenarioError
 
 SIM, CONTROLLER, OBSERVER = 'almega_sim', 'effort_controller', 'fto_observer'
+#: Default real-time rate of the simulator [Hz] (bringup, and a node started alone): what three
+#: rclpy processes sustain on two cores with margin (README, "Rates and CPU"); lockstep runs at
+#: the params file's rate (1 kHz).
+REALTIME_RATE = 250.0
 NODES = (SIM, CONTROLLER, OBSERVER)
 
 
@@ -62,13 +66,17 @@ class ParamSpec:
 COMMON = [
     ParamSpec('model', 'almega16_3axis', 'Packaged robot model (almega16 = six axes, '
               'almega16_3axis = the paper research model, wrist locked); ignored when '
-              'robot_description or urdf_path is set', True,
-              choices=('almega16', 'almega16_3axis')),
+              'robot_description or urdf_path is set. The controller and the observer take '
+              'the URDF from the robot_description topic when none of the three is given',
+              True, choices=('almega16', 'almega16_3axis')),
     ParamSpec('robot_description', '', 'URDF text (ROS convention); overrides urdf_path and '
               'model', True),
     ParamSpec('urdf_path', '', 'URDF file; overrides model', True),
     ParamSpec('joint_names', [''], 'Actuated joints in command order, base to tip (empty: the '
-              "model's default); other movable joints are locked at zero", True),
+              "packaged model's joints, or the URDF's movable joints from the root to "
+              'tool_frame); other movable joints are locked at zero', True),
+    ParamSpec('gravity', [0.0, 0.0, -9.81], 'Gravity vector in the base frame [m/s^2] (an '
+              'arm on a wall or a ceiling: its direction in base_frame)', True),
     ParamSpec('base_frame', 'base_link', 'Link the wrench is expressed in', True),
     ParamSpec('tool_frame', 'tool0', 'Tool point link', True),
     ParamSpec('friction.coulomb', 0.0, 'Coulomb friction F_c per joint, eq. (2) [N·m]'),
@@ -190,6 +198,9 @@ OBSERVER_PARAMS = [
     ParamSpec('effort_scale', 1.0, 'Torque from the input per joint: tau = effort_scale * '
               'effort + effort_offset (e.g. motor current x torque constant x gear ratio) [-]'),
     ParamSpec('effort_offset', 0.0, 'Offset of the torque input per joint [N·m]'),
+    ParamSpec('velocity_filter', 0.002, 'States without velocities: time constant of the '
+              'low-pass on the position difference [s] (lag h/2 + this; core/estimation.py)',
+              True, minimum=0.0),
     ParamSpec('collision.contact_threshold', 8.0, 'Contact level per joint [N·m]'),
     ParamSpec('collision.collision_threshold', 12.0, 'Collision level per joint [N·m]'),
     ParamSpec('collision.hysteresis_ratio', 0.8, 'Leave a level below ratio x threshold',
@@ -212,10 +223,14 @@ COMMON, SIM_PARAMS, CONTROLLER_PARAMS, OBSERVER_PARAMS = (
     [replace(s, per_joint=True) if s.name in _PER_JOINT_NAMES else s for s in group]
     for group in (COMMON, SIM_PARAMS, CONTROLLER_PARAMS, OBSERVER_PARAMS))
 
+#: The observer takes its step from the stamps; its rate_hz is the nominal grid (gap counting,
+#: the exact steps of a lockstep run) and 0 learns it from the stamps (core/estimation.py).
+OBSERVER_RATE = ParamSpec('rate_hz', 0.0, 'Nominal state rate [Hz]: gap counting and exact '
+                          'on-grid steps; 0: learned from the stamps', True, minimum=0.0)
 SCHEMA: Dict[str, List[ParamSpec]] = {
     SIM: COMMON + SIM_PARAMS,
     CONTROLLER: COMMON + CONTROLLER_PARAMS,
-    OBSERVER: COMMON + OBSERVER_PARAMS,
+    OBSERVER: [OBSERVER_RATE if s.name == 'rate_hz' else s for s in COMMON] + OBSERVER_PARAMS,
 }
 
 

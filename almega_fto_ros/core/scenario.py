@@ -56,12 +56,11 @@ def build_model(values: dict) -> RobotModel:
     if values['robot_description']:
         model = RobotModel.from_urdf_xml(values['robot_description'], joints or [], **kwargs)
     elif values['urdf_path']:
-        if not joints:
-            raise ParameterError('joint_names', [], 'the actuated joints of urdf_path')
         model = RobotModel.from_urdf_file(resolve_package_uri(values['urdf_path']), joints,
                                           **kwargs)
     else:
         model = RobotModel.from_name(values['model'], joints, **kwargs)
+    model.set_gravity(values['gravity'])
     model.friction = Friction.from_values(values, model.n)
     return model
 
@@ -131,6 +130,7 @@ def build_plant(values: dict) -> RobotModel:
                                                nominal.joint_names,
                                                base_frame=values['base_frame'],
                                                tool_frame=values['tool_frame'])
+        urdf_model.set_gravity(values['gravity'])
     return plant_model(values, nominal, urdf_model)
 
 

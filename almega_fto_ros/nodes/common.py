@@ -15,8 +15,11 @@ from rcl_interfaces.msg import (FloatingPointRange, IntegerRange, ParameterDescr
 from rclpy.exceptions import (InvalidParameterTypeException, InvalidParameterValueException,
                               ParameterException)
 from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
+from rclpy.clock import Clock, ClockType
 from rclpy.node import Node
-from rclpy.qos import HistoryPolicy, QoSProfile, ReliabilityPolicy, qos_profile_sensor_data
+from rclpy.qos import (DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy,
+                       qos_profile_sensor_data)
+from std_msgs.msg import String
 
 from ..core import params as P
 from ..core.disturbances import disturbance_fields
@@ -25,6 +28,17 @@ from ..errors import AlmegaFtoError, ParameterError
 #: State, commands and estimates: reliable, keep-last, as `ros2 topic echo` subscribes.
 STATE_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=100,
                        reliability=ReliabilityPolicy.RELIABLE)
+
+
+#: ``robot_description``: reliable, transient-local, depth 1, as robot_state_publisher offers it.
+DESCRIPTION_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=1,
+                             reliability=ReliabilityPolicy.RELIABLE,
+                             durability=DurabilityPolicy.TRANSIENT_LOCAL)
+#: The topic of the URDF (relative: ``/robot_description`` in the root namespace, as
+#: robot_state_publisher names it).
+DESCRIPTION_TOPIC = 'robot_description'
+#: How often a node waiting for ``robot_description`` says so [s].
+DESCRIPTION_LOG_PERIOD = 5.0
 
 
 def qos(sensor_data: bool) -> QoSProfile:
@@ -64,23 +78,53 @@ def _declare(node: Node, name: str, default, desc: ParameterDescriptor, expected
                              f'{expected} ({type(exc).__name__})') from None
 
 
+#: The scenario a node started without parameters runs, over the packaged system file: the
+#: same configuration as ``bringup --scenario default`` (a trajectory inside the joint ranges).
+NODE_SCENARIO = 'default'
+
+
+def packaged_defaults(node: Node, key: str) -> dict:
+    """Return the parameter defaults of a node: the packaged configuration.
+
+    A node started alone (``ros2 run almega_fto_ros almega_sim``, no arguments) runs what
+    ``bringup --scenario default`` runs: the system file ``config/almega_fto.yaml`` and the
+    :data:`NODE_SCENARIO` scenario over the schema defaults. Two values differ, as in bringup:
+    in real time the simulator runs at :data:`~almega_fto_ros.core.params.REALTIME_RATE`
+    (what three rclpy processes sustain on two cores), and the observer takes its rate from the
+    stamps. Every value a params file or ``-p`` gives wins over these.
+    """
+    from ..core.scenario import SYSTEM_FILE, scenario_path
+    from ..resources import config_path
+    values = P.node_params([config_path(SYSTEM_FILE), scenario_path(NODE_SCENARIO)], key)
+    if key == P.OBSERVER:
+        values.pop('rate_hz', None)
+    mode = node._parameter_overrides.get('mode')
+    if key == P.SIM and (mode is None or mode.value == 'realtime'):
+        values['rate_hz'] = P.REALTIME_RATE
+    return values
+
+
 def declare_schema(node: Node, key: str, extra: Optional[List[P.ParamSpec]] = None) -> dict:
-    """Declare every parameter of ``key``'s schema (plus ``extra``) and return the validated,
-    completed values (``{dotted_name: value}``).
+    """Declare every parameter of ``key``'s schema (plus ``extra``), with the packaged
+    defaults (:func:`packaged_defaults`), and return the validated, completed values
+    (``{dotted_name: value}``).
 
     Raises:
         ParameterError: On a value of the wrong type, range or choice.
     """
     values = {}
+    packaged = packaged_defaults(node, key)
     for spec in P.SCHEMA[key] + list(extra or []):
         expected = (spec.description if not spec.choices
                     else f'one of {list(spec.choices)}')
-        values[spec.name] = _declare(node, spec.name, spec.default, _descriptor(spec),
-                                     f'{expected}; default {spec.default!r}')
+        default = packaged.get(spec.name, spec.default)
+        values[spec.name] = _declare(node, spec.name, default, _descriptor(spec),
+                                     f'{expected}; default {default!r}')
     if key == P.SIM:
         for label in [d for d in values['disturbances'] if d]:
             prefix = f'disturbance.{label}'
-            kind = _declare(node, f'{prefix}.type', '', ParameterDescriptor(
+            kind = _declare(node, f'{prefix}.type', packaged.get(f'{prefix}.type', ''),
+                            ParameterDescriptor(
                 description=f'Type of disturbance {label}', read_only=True), 'a string')
             values[f'{prefix}.type'] = kind
             try:
@@ -91,7 +135,7 @@ def declare_schema(node: Node, key: str, extra: Optional[List[P.ParamSpec]] = No
                                      'tool_force or payload') from None
             for field, default in fields.items():
                 values[f'{prefix}.{field}'] = _declare(
-                    node, f'{prefix}.{field}', default,
+                    node, f'{prefix}.{field}', packaged.get(f'{prefix}.{field}', default),
                     ParameterDescriptor(description=f'{kind} disturbance field {field}',
                                         read_only=True, dynamic_typing=True),
                     'a number or list of numbers')
@@ -99,6 +143,53 @@ def declare_schema(node: Node, key: str, extra: Optional[List[P.ParamSpec]] = No
     values.update(P.with_defaults(key, {k: v for k, v in values.items()
                                         if k in schema or k.startswith('disturbance.')}))
     return values
+
+
+def model_source(node: Node, values: dict) -> dict:
+    """Return ``values`` with the robot model's source settled, and log where it comes from.
+
+    ``robot_description`` (URDF text), then ``urdf_path``, then ``model`` when one of them is
+    set (``model`` counts as set when the node was given it, by a params file or ``-p``).
+    With none of them the URDF comes from the ``robot_description`` topic (std_msgs/String,
+    transient-local, as robot_state_publisher publishes it, so a node started later still gets
+    it): the node waits for it, saying so every :data:`DESCRIPTION_LOG_PERIOD` seconds, and
+    ends cleanly on SIGINT/SIGTERM while it waits.
+    """
+    log = node.get_logger()
+    if values['robot_description']:
+        log.info(f"model from the robot_description parameter "
+                 f"({len(values['robot_description'])} characters)")
+        return values
+    if values['urdf_path']:
+        log.info(f"model from urdf_path {values['urdf_path']}")
+        return values
+    if 'model' in node._parameter_overrides:
+        log.info(f"model: the packaged {values['model']}")
+        return values
+    topic = node.resolve_topic_name(DESCRIPTION_TOPIC)
+    box: List[str] = []
+    sub = node.create_subscription(String, DESCRIPTION_TOPIC, lambda m: box.append(m.data),
+                                   DESCRIPTION_QOS)
+    executor = SingleThreadedExecutor()
+    executor.add_node(node)
+    t0 = time.monotonic()
+    next_log = t0
+    try:
+        while not box:
+            if STOP.signum:
+                raise KeyboardInterrupt
+            if time.monotonic() >= next_log:
+                log.info(f'waiting for the URDF on {topic} (std_msgs/String, transient-local, '
+                         'as robot_state_publisher publishes it); or set robot_description, '
+                         f'urdf_path or model ({time.monotonic() - t0:.0f} s so far)')
+                next_log += DESCRIPTION_LOG_PERIOD
+            executor.spin_once(timeout_sec=SPIN_PERIOD)
+    finally:
+        executor.remove_node(node)
+        node.destroy_subscription(sub)
+    log.info(f'model from the {topic} topic ({len(box[0])} characters, after '
+             f'{time.monotonic() - t0:.2f} s)')
+    return dict(values, robot_description=box[0])
 
 
 class Rejects:
@@ -197,6 +288,16 @@ OK, WARN, ERROR, STALE = (DiagnosticStatus.OK[0], DiagnosticStatus.WARN[0],
                           DiagnosticStatus.ERROR[0], DiagnosticStatus.STALE[0])
 
 
+def steady_timer(node: Node, period: float, callback: Callable[[], None]):
+    """Create a timer on the steady (wall) clock, whatever ``use_sim_time`` says.
+
+    With ``use_sim_time`` a node's own clock follows ``/clock``, which stands still until the
+    simulator publishes; the start handshake, the real-time step, the diagnostics and the
+    recorder's discovery must run on wall-clock time or the system would never start.
+    """
+    return node.create_timer(period, callback, clock=Clock(clock_type=ClockType.STEADY_TIME))
+
+
 def reject_runtime_change(params, read_only: set) -> Optional[SetParametersResult]:
     """Return a failed result if a structural parameter is being changed, else None."""
     for p in params:
@@ -221,6 +322,10 @@ class _StopRequest:
         self.signum = signum
 
 
+#: The process's stop request (one node per process).
+STOP = _StopRequest()
+
+
 #: Longest wait of one executor pass: the stop latency after SIGINT/SIGTERM [s].
 SPIN_PERIOD = 0.1
 
@@ -241,7 +346,7 @@ def run_node(factory: Callable[[], Node], args=None) -> int:
         print(f'[ERROR] cannot initialise ROS (bad --ros-args?): {exc}', file=sys.stderr,
               flush=True)
         return 2
-    stop = _StopRequest()
+    stop = STOP
     signal.signal(signal.SIGINT, stop)
     signal.signal(signal.SIGTERM, stop)
     node = None

@@ -1,9 +1,11 @@
 """``effort_controller``: joint-space tracking controller on ROS 2.
 
-Subscribes ``/joint_states`` (mapped by joint name) and, with ``compensate_disturbance``, the
-observer's stamped estimate ``/fto_observer/external_joint_torques``; publishes
-``/effort_controller/commands`` (Float64MultiArray in ``joint_names`` order, ros2_control's
-JointGroupEffortController convention).
+Subscribes ``joint_states`` (relative names: ``/joint_states`` in the root namespace; mapped
+by joint name) and, only while ``compensate_disturbance`` is on, the observer's stamped
+estimate ``estimate_topic`` (``fto_observer/external_joint_torques``); publishes
+``~/commands`` (``/effort_controller/commands``: Float64MultiArray in ``joint_names`` order,
+ros2_control's JointGroupEffortController convention). The model as the observer's
+(:func:`~almega_fto_ros.nodes.common.model_source`).
 
 The compensation input is the stamped JointState rather than the unstamped Float64MultiArray
 ``/fto_observer/external_torque``: the stamp lets the controller pair each state with the
@@ -29,7 +31,7 @@ from ..core import params as P
 from ..core.scenario import build_controller, build_model
 from ..errors import AlmegaFtoError, MessageError
 from .common import OK, STATE_QOS, WARN, Rejects, declare_schema, diagnostics_message, qos, \
-    reject_runtime_change, run_node
+    model_source, reject_runtime_change, run_node, steady_timer
 from .conversions import NS, JointStateMapper, stamp_to_ns
 
 EXTRA = [
@@ -38,6 +40,9 @@ EXTRA = [
     P.ParamSpec('compensation_timeout', 0.05, 'Real time: ignore estimates older than this '
                 '[s]', minimum=0.0),
     P.ParamSpec('sensor_data_qos', False, 'Subscribe to the state best-effort', True),
+    P.ParamSpec('estimate_topic', 'fto_observer/external_joint_torques', "The observer's "
+                'stamped estimate (sensor_msgs/JointState, effort) for compensate_disturbance',
+                True),
 ]
 
 
@@ -46,7 +51,7 @@ class EffortController(Node):
 
     def __init__(self) -> None:
         super().__init__('effort_controller')
-        self.p = declare_schema(self, P.CONTROLLER, EXTRA)
+        self.p = model_source(self, declare_schema(self, P.CONTROLLER, EXTRA))
         self.model = build_model(self.p)
         self.ctrl = build_controller(self.p, self.model)
         self.n = self.model.n
@@ -54,13 +59,13 @@ class EffortController(Node):
         self.est_mapper = JointStateMapper(self.model.joint_names)
         self.lockstep = self.p['mode'] == 'lockstep'
         self.rejects = Rejects(self)
-        self.pub = self.create_publisher(Float64MultiArray, '/effort_controller/commands',
+        self.pub = self.create_publisher(Float64MultiArray, '~/commands',
                                          STATE_QOS)
         self.pub_diag = self.create_publisher(DiagnosticArray, '/diagnostics', 10)
-        self.create_subscription(JointState, '/joint_states', self.on_state,
+        self.create_subscription(JointState, 'joint_states', self.on_state,
                                  qos(self.p['sensor_data_qos']))
-        self.create_subscription(JointState, '/fto_observer/external_joint_torques',
-                                 self.on_estimate, STATE_QOS)
+        self.sub_estimate = None  # only while compensating: a take costs ~0.3 ms per message
+        self.subscribe_estimates(self.ctrl.compensate)
         self.msg = Float64MultiArray()
         self.msg.layout.dim = [MultiArrayDimension(label='joints', size=self.n, stride=self.n)]
         self.pending: Optional[tuple] = None
@@ -71,7 +76,7 @@ class EffortController(Node):
         self.states = 0
         self.restarts_detected = 0
         self.add_on_set_parameters_callback(self.on_set_parameters)
-        self.create_timer(1.0, self.publish_diagnostics)
+        steady_timer(self, 1.0, self.publish_diagnostics)
 
     def on_state(self, msg: JointState) -> None:
         """Compute and publish the command for a state (lockstep+compensation: once its
@@ -169,7 +174,19 @@ class EffortController(Node):
                 self.ctrl.feedforward = bool(p.value)
             elif p.name == 'compensate_disturbance':
                 self.ctrl.compensate = bool(p.value)
+                self.subscribe_estimates(self.ctrl.compensate)
         return SetParametersResult(successful=True)
+
+    def subscribe_estimates(self, on: bool) -> None:
+        """Subscribe to the observer's stamped estimate while compensating, else not."""
+        if on and self.sub_estimate is None:
+            self.sub_estimate = self.create_subscription(
+                JointState, self.p['estimate_topic'], self.on_estimate, STATE_QOS)
+        elif not on and self.sub_estimate is not None:
+            self.destroy_subscription(self.sub_estimate)
+            self.sub_estimate = None
+            self.estimates.clear()
+            self.last_estimate = None
 
     def publish_diagnostics(self) -> None:
         """Publish the ~1 Hz status."""

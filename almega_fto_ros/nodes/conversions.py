@@ -1,8 +1,10 @@
 """Message <-> array conversion by joint name, with validation (no rclpy import).
 
-Consumers map ``JointState`` by ``name``, never by order (INTERFACES.md). A message with
-unknown, missing or duplicated names, arrays of the wrong length or non-finite values is
-rejected with a :class:`MessageError` whose text says why; the caller counts and logs it.
+Consumers map ``JointState`` by ``name``, never by order (INTERFACES.md). Joints the model does
+not actuate (a gripper's, a linear axis's) are ignored, as a driver's joint_states carry them.
+A message with missing or duplicated names, arrays of the wrong length or non-finite values
+(in the joints used) is rejected with a :class:`MessageError` whose text says why; the caller
+counts and logs it.
 """
 
 from typing import Dict, List, Optional, Sequence, Tuple
@@ -12,6 +14,21 @@ import numpy as np
 from ..errors import MessageError
 
 NS = 1_000_000_000
+#: Topics that stay global when a system runs in a namespace (INTERFACES.md): a namespaced
+#: recorder records them too. Not ``/clock``: two lockstep systems on one graph would fight
+#: over one simulation time, so ``bringup --namespace NS`` gives each its own ``NS/clock``.
+GLOBAL_TOPICS = ('/diagnostics', '/rosout', '/tf', '/tf_static')
+
+
+def in_namespace(topic: str, namespace: str = '') -> str:
+    """Return the name that ``topic`` (as seen in the root namespace) has in ``namespace``.
+
+    ``/joint_states`` in ``/left_arm`` is ``/left_arm/joint_states``, ``/clock`` is
+    ``/left_arm/clock`` (bringup remaps it); the names of :data:`GLOBAL_TOPICS` stay.
+    """
+    if not namespace or namespace == '/' or topic in GLOBAL_TOPICS:
+        return topic
+    return namespace.rstrip('/') + topic
 
 
 def stamp_to_ns(stamp) -> int:
@@ -52,9 +69,6 @@ class JointStateMapper:
         missing = [n for n in self.joint_names if n not in key]
         if missing:
             raise MessageError(f'missing joints {missing} (got {list(key)})')
-        unknown = [n for n in key if n not in self._known]
-        if unknown:
-            raise MessageError(f'unknown joints {unknown} (expected {self.joint_names})')
         idx = [key.index(n) for n in self.joint_names]
         if len(self._cache) < 16:
             self._cache[key] = idx
@@ -79,15 +93,15 @@ class JointStateMapper:
             raise MessageError(f'non-finite {name}')
         return arr
 
-    def convert(self, msg, need_effort: bool = False):
-        """Return (stamp [ns], q [rad], v [rad/s], effort [N·m] or None).
+    def convert(self, msg, need_effort: bool = False, need_velocity: bool = True):
+        """Return (stamp [ns], q [rad], v [rad/s] or None, effort [N·m] or None).
 
         Raises:
             MessageError: On any invalid content.
         """
         idx = self.index(msg.name)
         q = self.field(msg, 'position', idx, True)
-        v = self.field(msg, 'velocity', idx, True)
+        v = self.field(msg, 'velocity', idx, need_velocity)
         effort = self.field(msg, 'effort', idx, need_effort)
         return stamp_to_ns(msg.header.stamp), q, v, effort
 

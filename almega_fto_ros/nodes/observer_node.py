@@ -1,13 +1,20 @@
 """``fto_observer``: the disturbance observer and collision detector on ROS 2.
 
-Subscribes ``/joint_states`` (mapped by joint name) and ``/effort_controller/commands``;
-publishes, each stamped with the ``/joint_states`` stamp it was computed from:
+Subscribes ``joint_states`` (relative: ``/joint_states`` in the root namespace; mapped by
+joint name, other joints such as a gripper's ignored, velocities optional) and, with
+``torque_source: command``, ``command_topic`` (``effort_controller/commands``); publishes,
+each stamped with the state's stamp it was computed from:
 
-- ``~/external_torque`` (std_msgs/Float64MultiArray, ``layout.dim[0]`` labelled ``joints``);
-- ``~/external_joint_torques`` (sensor_msgs/JointState, effort only);
-- ``~/external_wrench`` (geometry_msgs/WrenchStamped, ``base_frame``: the wrench the
-  environment exerts on the robot at ``tool_frame``; force only for fewer than six axes);
-- ``~/collision`` (std_msgs/Bool, True while a collision is latched).
+- ``~/external_joint_torques`` (sensor_msgs/JointState, effort only), with every state;
+- ``~/external_torque`` (std_msgs/Float64MultiArray, ``layout.dim[0]`` labelled ``joints``)
+  and ``~/external_wrench`` (geometry_msgs/WrenchStamped, ``base_frame``: the wrench the
+  environment exerts on the robot at ``tool_frame``; force only for fewer than six axes), with
+  every state or at ``output_rate_hz``;
+- ``~/collision`` (std_msgs/Bool, True while a collision is latched), with every state or on
+  every change plus a ``collision_heartbeat``. The detector runs on every state either way.
+
+The model: ``robot_description``, ``urdf_path`` or ``model``, else the URDF published on the
+``robot_description`` topic (:func:`~almega_fto_ros.nodes.common.model_source`).
 
 Service ``~/reset`` (std_srvs/Trigger) re-initialises the observer from the next state and
 unlatches the detector. ``/diagnostics`` at 1 Hz: input rate, rejected inputs, last update
@@ -19,9 +26,11 @@ Torque source (``torque_source``): ``effort`` uses JointState.effort (the torque
 the interval that ended at the stamp); ``command`` uses the last command received (zero-order
 hold; saturation unknown). A stamp that goes backwards (simulator restarted) resets the
 observer; a gap of more than ``max_gap`` seconds resets it too, a shorter gap is bridged with
-the held torque over the whole gap (the rules live in
-:mod:`almega_fto_ros.core.estimation`, which ``replay`` shares). The effort input is converted
-to torque with ``effort_scale`` and ``effort_offset``.
+the held torque over the whole gap. The step is taken from the stamps; ``rate_hz`` 0 (the
+default) learns the nominal period from them. States without velocities get q_dot from the
+positions (``velocity_filter``). These rules live in :mod:`almega_fto_ros.core.estimation`,
+which ``replay`` shares. The effort input is converted to torque with ``effort_scale`` and
+``effort_offset``.
 
 Stream accounting (diagnostics): ``updates`` (valid states used), ``gaps`` (stamp steps of
 more than one period, bridged or not), ``states_missed`` (the periods missing in those gaps:
@@ -51,7 +60,8 @@ from ..core.scenario import OBSERVER_GAINS, build_detector, build_model, build_o
 from ..core.wrench import WrenchEstimator
 from ..errors import AlmegaFtoError, MessageError
 from .common import (ERROR, OK, STALE, STATE_QOS, WARN, Rejects, declare_schema,
-                     diagnostics_message, qos, reject_runtime_change, run_node)
+                     diagnostics_message, model_source, qos, reject_runtime_change,
+                     run_node, steady_timer)
 from .conversions import NS, JointStateMapper, check_command
 
 EXTRA = [
@@ -62,6 +72,14 @@ EXTRA = [
     P.ParamSpec('mode', 'realtime', 'realtime or lockstep (informational)', True,
                 choices=('realtime', 'lockstep')),
     P.ParamSpec('sensor_data_qos', False, 'Subscribe/publish best-effort', True),
+    P.ParamSpec('output_rate_hz', 0.0, 'Rate of ~/external_torque and ~/external_wrench by '
+                'the stamps [Hz] (0: with every state); ~/external_joint_torques and the '
+                'detection run on every state', True, minimum=0.0),
+    P.ParamSpec('collision_heartbeat', 0.0, '~/collision on every change and at least this '
+                'often by the stamps [s] (0: with every state)', True, minimum=0.0),
+    P.ParamSpec('command_topic', 'effort_controller/commands', 'Effort commands for '
+                "torque_source: command (ros2_control's <controller>/commands; relative to the "
+                'namespace)', True),
 ]
 
 GAIN_NAMES = {'K0', 'K1', 'K2', 'K3', 'alpha'}
@@ -72,7 +90,7 @@ class FtoObserver(Node):
 
     def __init__(self) -> None:
         super().__init__('fto_observer')
-        self.p = declare_schema(self, P.OBSERVER, EXTRA)
+        self.p = model_source(self, declare_schema(self, P.OBSERVER, EXTRA))
         self.model = build_model(self.p)
         self.n = self.model.n
         self.names = list(self.model.joint_names)
@@ -81,7 +99,7 @@ class FtoObserver(Node):
         self.wrench = WrenchEstimator(self.model, damping=self.p['wrench.damping'])
         self.stream = EstimationStream(self.observer, self.detector, self.p['rate_hz'],
                                        self.p['max_gap'], self.p['effort_scale'],
-                                       self.p['effort_offset'])
+                                       self.p['effort_offset'], self.p['velocity_filter'])
         self.use_effort = self.p['torque_source'] == 'effort'
         self.mapper = JointStateMapper(self.names)
         self.rejects = Rejects(self)
@@ -91,10 +109,10 @@ class FtoObserver(Node):
         self.pub_wrench = self.create_publisher(WrenchStamped, '~/external_wrench', out_qos)
         self.pub_collision = self.create_publisher(Bool, '~/collision', out_qos)
         self.pub_diag = self.create_publisher(DiagnosticArray, '/diagnostics', 10)
-        self.create_subscription(JointState, '/joint_states', self.on_state,
+        self.create_subscription(JointState, 'joint_states', self.on_state,
                                  qos(self.p['sensor_data_qos']))
         if not self.use_effort:  # each subscription costs ~0.3 ms of CPU per message
-            self.create_subscription(Float64MultiArray, '/effort_controller/commands',
+            self.create_subscription(Float64MultiArray, self.p['command_topic'],
                                      self.on_command, STATE_QOS)
         self.create_service(Trigger, '~/reset', self.on_reset)
         self.add_on_set_parameters_callback(self.on_set_parameters)
@@ -106,10 +124,18 @@ class FtoObserver(Node):
         self.wrench_msg.header.frame_id = self.model.base_frame
         self.collision_msg = Bool()
         self.command: Optional[np.ndarray] = None
+        self.velocity_note = False
+        rate = self.p['output_rate_hz']
+        # a state's stamp may come up to a tenth of a period early (jitter): still on time
+        self.output_period_ns = int(0.9e9 / rate) if rate > 0 else 0
+        self.heartbeat_ns = int(self.p['collision_heartbeat'] * NS)
+        self.next_output_ns = self.next_collision_ns = -1
+        self.last_stamp_ns = -1
+        self.published_collision: Optional[bool] = None
         self.last_wall: Optional[float] = None
         self.updates_at_diag = 0
         self.state = self.detector.state
-        self.create_timer(1.0, self.publish_diagnostics)
+        steady_timer(self, 1.0, self.publish_diagnostics)
         self.get_logger().info(f"observer {self.p['observer']} on joints {self.names}")
 
     # --- inputs ----------------------------------------------------------------------------
@@ -124,7 +150,8 @@ class FtoObserver(Node):
     def on_state(self, msg: JointState) -> None:
         """Update the observer from one state and publish the estimates."""
         try:
-            ns, q, v, effort = self.mapper.convert(msg, need_effort=self.use_effort)
+            ns, q, v, effort = self.mapper.convert(msg, need_effort=self.use_effort,
+                                                   need_velocity=False)
         except MessageError as exc:
             self.rejects('joint_states', str(exc))
             return
@@ -133,6 +160,13 @@ class FtoObserver(Node):
                           convert=self.use_effort)
         for event in out.events:
             self.get_logger().warn(f'observer reset: {event}')
+        if out.primed:
+            if not self.velocity_note:
+                self.velocity_note = True
+                self.get_logger().info('joint states without velocities: q_dot from the '
+                                       'positions (velocity_filter = '
+                                       f"{self.p['velocity_filter']:g} s)")
+            return
         if out.rejected:
             self.rejects('joint_states', 'no command received yet (torque_source=command)'
                          if out.rejected == 'no torque input yet' else out.rejected)
@@ -142,24 +176,34 @@ class FtoObserver(Node):
                                    throttle_duration_sec=1.0)
         self.last_wall = time.monotonic()
         self.state = out.detector
-        self.publish(msg.header.stamp, q, out.tau_hat)
+        self.publish(ns, msg.header.stamp, q, out.tau_hat)
 
-    def publish(self, stamp, q, tau_hat) -> None:
-        """Publish the four outputs for one estimate."""
+    def publish(self, ns: int, stamp, q, tau_hat) -> None:
+        """Publish the outputs of one estimate: ``~/external_joint_torques`` always, the array
+        and the wrench at ``output_rate_hz``, the flag per ``collision_heartbeat``."""
         values = tau_hat.tolist()
-        self.torque_msg.data = values
-        self.pub_torque.publish(self.torque_msg)
         self.joint_msg.header.stamp = stamp
         self.joint_msg.effort = values
         self.pub_joint.publish(self.joint_msg)
-        w = self.wrench.wrench(q, tau_hat)
-        wm = self.wrench_msg
-        wm.header.stamp = stamp
-        wm.wrench.force.x, wm.wrench.force.y, wm.wrench.force.z = (float(x) for x in w[:3])
-        wm.wrench.torque.x, wm.wrench.torque.y, wm.wrench.torque.z = (float(x) for x in w[3:])
-        self.pub_wrench.publish(wm)
-        self.collision_msg.data = bool(self.state.collision)
-        self.pub_collision.publish(self.collision_msg)
+        restarted = ns < self.last_stamp_ns
+        self.last_stamp_ns = ns
+        if ns >= self.next_output_ns or restarted:
+            self.next_output_ns = ns + self.output_period_ns
+            self.torque_msg.data = values
+            self.pub_torque.publish(self.torque_msg)
+            w = self.wrench.wrench(q, tau_hat)
+            wm = self.wrench_msg
+            wm.header.stamp = stamp
+            wm.wrench.force.x, wm.wrench.force.y, wm.wrench.force.z = (float(x) for x in w[:3])
+            wm.wrench.torque.x, wm.wrench.torque.y, wm.wrench.torque.z = (float(x)
+                                                                          for x in w[3:])
+            self.pub_wrench.publish(wm)
+        flag = bool(self.state.collision)
+        if flag != self.published_collision or ns >= self.next_collision_ns or restarted:
+            self.next_collision_ns = ns + self.heartbeat_ns
+            self.published_collision = flag
+            self.collision_msg.data = flag
+            self.pub_collision.publish(self.collision_msg)
 
     def on_reset(self, request, response):
         """``~/reset``: re-initialise the observer and unlatch the collision flag."""

@@ -7,7 +7,8 @@ deserialized) and appends them to a :class:`~almega_fto_ros.recording.writer.Bag
 Parameters (all read-only):
     output (string): The ``.mcap`` file; empty for ``almega_<YYYYmmdd_HHMMSS>.mcap`` in the
         working directory.
-    topics (string[]): Topics to record; empty for every topic that has a publisher.
+    topics (string[]): Topics to record; empty for every topic that has a publisher (in a
+        namespace: every topic under it, and the global ones of :data:`GLOBAL_TOPICS`).
     overwrite (bool): Replace an existing output file (default false: refuse).
     chunk_size (int): Chunk size [bytes of message records] (default 1 MiB).
     max_chunk_interval (double): Write a chunk at least this often [s] (default 1.0): a
@@ -57,6 +58,8 @@ from ..recording.schema import SchemaError
 from ..recording.writer import (BagWriter, DEFAULT_CHUNK_SIZE, DEFAULT_MAX_CHUNK_INTERVAL,
                                 DURABILITY_POLICIES, DURATION_INFINITE_NS, HISTORY_POLICIES,
                                 LIVELINESS_POLICIES, OfferedQos, RELIABILITY_POLICIES)
+from .common import steady_timer
+from .conversions import GLOBAL_TOPICS
 
 NODE_NAME = 'mcap_recorder'
 #: Smallest keep-last depth of the recorder's subscriptions.
@@ -177,12 +180,14 @@ class McapRecorder(Node):
             'progress_every', 0, 'Publish ~/progress every this many messages of '
             'progress_topic (0: never)', 'an integer in [0, 1000]', integer_range=(0, 1000))
         self._progress_topic = self.resolve_topic_name(self._declare(
-            'progress_topic', '/joint_states', 'The topic whose recorded messages ~/progress '
+            'progress_topic', 'joint_states', 'The topic whose recorded messages ~/progress '
             'counts', 'a topic name'))
         self._progress = (self.create_publisher(UInt64, '~/progress', 10)
                           if self._progress_every else None)
         self._wanted: Optional[Set[str]] = (
             {self.resolve_topic_name(t) for t in topics} if topics else None)
+        namespace = self.get_namespace()
+        self._prefix = namespace.rstrip('/') + '/' if namespace != '/' else None
         self._sim_time = bool(self.get_parameter('use_sim_time').value)
         self._clock = self.get_clock()
         try:
@@ -197,9 +202,9 @@ class McapRecorder(Node):
             f'recording {"every topic" if self._wanted is None else sorted(self._wanted)} '
             f'to {self.writer.path}')
         self.discover()
-        self._discovery_timer = self.create_timer(discovery, self.discover)
-        self._flush_timer = self.create_timer(max(interval / 4.0, 0.01),
-                                              self.writer.flush_if_due)
+        self._discovery_timer = steady_timer(self, discovery, self.discover)
+        self._flush_timer = steady_timer(self, max(interval / 4.0, 0.01),
+                                         self.writer.flush_if_due)
 
     def _declare(self, name: str, default, description: str, expected: str,
                  string_array: bool = False, integer_range: Optional[tuple] = None,
@@ -238,6 +243,9 @@ class McapRecorder(Node):
                 continue
             if self._wanted is not None and topic not in self._wanted:
                 continue
+            if (self._wanted is None and self._prefix is not None
+                    and not topic.startswith(self._prefix) and topic not in GLOBAL_TOPICS):
+                continue  # another namespace's system
             if len(types) != 1:
                 self.get_logger().error(f'not recording {topic}: it has several types {types}')
                 self._ignored.add(topic)

@@ -1,10 +1,14 @@
 """``almega_sim``: the simulated Almega 16 (or any URDF arm) on ROS 2.
 
-Publishes ``/joint_states`` (position, velocity, and as effort the torque applied over the
-interval that ended at ``header.stamp``, as the ``effort_sensor.*`` model reports it; stamps
-with the ``timing.stamp_jitter`` error), the ground truth ``/almega_sim/true_disturbance``
-(JointState, effort only) and, in lockstep, ``/clock``; subscribes
-``/effort_controller/commands`` (Float64MultiArray in ``joint_names`` order).
+Publishes ``joint_states`` (relative names: ``/joint_states`` in the root namespace;
+position, velocity, and as effort the torque applied over the interval that ended at
+``header.stamp``, as the ``effort_sensor.*`` model reports it; stamps with the
+``timing.stamp_jitter`` error), the ground truth ``~/true_disturbance`` (JointState, effort
+only), in lockstep ``/clock``, and once its nominal model's URDF on ``robot_description``
+(std_msgs/String, transient-local, as a robot's robot_state_publisher does: the controller and
+the observer started without a model take it from there); subscribes ``command_topic``
+(``effort_controller/commands``, Float64MultiArray in ``joint_names`` order). Its timers run
+on the wall clock whatever ``use_sim_time`` says (``common.steady_timer``).
 
 Modes (parameter ``mode``):
 
@@ -52,15 +56,16 @@ import numpy as np
 from rclpy.node import Node
 from rosgraph_msgs.msg import Clock
 from sensor_msgs.msg import JointState
-from std_msgs.msg import Float64MultiArray, UInt64
+from std_msgs.msg import Float64MultiArray, String, UInt64
 from std_srvs.srv import Trigger
 from diagnostic_msgs.msg import DiagnosticArray
 
 from ..core import params as P
-from ..core.scenario import build_plant, build_simulator, initial_state
+from ..core.scenario import build_model, build_plant, build_simulator, initial_state
 from ..errors import MessageError
-from .common import OK, STATE_QOS, WARN, Rejects, TickMonitor, declare_schema, \
-    diagnostics_message, qos, run_node
+from .common import (DESCRIPTION_QOS, DESCRIPTION_TOPIC, OK, STATE_QOS, WARN, Rejects,
+                     TickMonitor, declare_schema, diagnostics_message, qos, run_node,
+                     steady_timer)
 from .conversions import check_command, ns_to_stamp, seconds_to_ns, stamp_to_ns
 
 #: Real time: while no command answered the first state, the initial state is published again
@@ -90,6 +95,14 @@ EXTRA = [
     P.ParamSpec('exit_at_end', True, 'In lockstep, exit when duration is reached', True),
     P.ParamSpec('sensor_data_qos', False, 'Publish the state best-effort (sensor data QoS)',
                 True),
+    P.ParamSpec('command_topic', 'effort_controller/commands', 'Effort commands '
+                '(std_msgs/Float64MultiArray in joint_names order; relative to the namespace)',
+                True),
+    P.ParamSpec('publish_robot_description', True, "Publish the nominal model's URDF on "
+                'robot_description (std_msgs/String, transient-local), as a robot\'s '
+                'robot_state_publisher does', True),
+    P.ParamSpec('estimate_topic', 'fto_observer/external_joint_torques', 'In lockstep, the '
+                "observer's stamped estimate waited for (lockstep_wait_observer)", True),
 ]
 
 
@@ -100,6 +113,11 @@ class AlmegaSim(Node):
         super().__init__('almega_sim')
         self.p = declare_schema(self, P.SIM, EXTRA)
         self.sim = build_simulator(self.p, build_plant(self.p))
+        if self.p['publish_robot_description']:
+            # The catalogue model (the nominal one), never the plant's perturbed inertias.
+            self.pub_description = self.create_publisher(String, DESCRIPTION_TOPIC,
+                                                         DESCRIPTION_QOS)
+            self.pub_description.publish(String(data=build_model(self.p).urdf_xml))
         if self.p['timing.drop_probability'] > 0:
             self.get_logger().warn('timing.drop_probability applies to offline runs (simulate '
                                    'and the bags it writes); this node publishes every state '
@@ -108,19 +126,19 @@ class AlmegaSim(Node):
         self.names = list(self.sim.model.joint_names)
         self.lockstep = self.p['mode'] == 'lockstep'
         self.rejects = Rejects(self)
-        self.pub_state = self.create_publisher(JointState, '/joint_states',
+        self.pub_state = self.create_publisher(JointState, 'joint_states',
                                                qos(self.p['sensor_data_qos']))
-        self.pub_truth = self.create_publisher(JointState, '/almega_sim/true_disturbance',
+        self.pub_truth = self.create_publisher(JointState, '~/true_disturbance',
                                                STATE_QOS)
         self.pub_diag = self.create_publisher(DiagnosticArray, '/diagnostics', 10)
         self.pub_clock = self.create_publisher(Clock, '/clock', 10) if self.lockstep else None
         self.sub_command = self.create_subscription(
-            Float64MultiArray, '/effort_controller/commands', self.on_command, STATE_QOS)
+            Float64MultiArray, self.p['command_topic'], self.on_command, STATE_QOS)
         self.wait_observer = self.lockstep and self.p['lockstep_wait_observer']
         self.sub_estimate = None
         if self.wait_observer:
             self.sub_estimate = self.create_subscription(
-                JointState, '/fto_observer/external_joint_torques', self.on_estimate, STATE_QOS)
+                JointState, self.p['estimate_topic'], self.on_estimate, STATE_QOS)
         self.gates = {}
         self.gate_progress = {}
         if self.lockstep:
@@ -159,10 +177,10 @@ class AlmegaSim(Node):
         period = 1.0 / self.p['rate_hz']
         self.ticks = TickMonitor(period)
         if self.lockstep:
-            self.start_timer = self.create_timer(0.05, self.try_start)
+            self.start_timer = steady_timer(self, 0.05, self.try_start)
         else:
-            self.create_timer(period, self.on_tick)
-        self.create_timer(1.0, self.publish_diagnostics)
+            steady_timer(self, period, self.on_tick)
+        steady_timer(self, 1.0, self.publish_diagnostics)
         self.get_logger().info(
             f"{self.p['mode']} at {self.p['rate_hz']:g} Hz, joints {self.names}, "
             f"disturbances {self.p['disturbances']}")
@@ -297,7 +315,7 @@ class AlmegaSim(Node):
         self.finished = True
         self.get_logger().info(f'run complete: {self.sim.k} steps, t = {self.sample.t:g} s')
         if self.p['exit_at_end']:
-            self.create_timer(0.3, self._exit)
+            steady_timer(self, 0.3, self._exit)
 
     def _exit(self) -> None:
         raise SystemExit(0)
@@ -379,7 +397,7 @@ class AlmegaSim(Node):
 
     def publish_diagnostics(self) -> None:
         """Publish the ~1 Hz status."""
-        pubs = self.count_publishers('/effort_controller/commands')
+        pubs = self.count_publishers(self.sub_command.topic_name)
         level = OK
         message = 'running'
         if self.watchdog_active:

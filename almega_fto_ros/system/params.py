@@ -17,6 +17,7 @@ keys of :data:`METADATA_KEYS` (:func:`recorder_params`).
 
 import argparse
 import os
+import re
 import sys
 from pathlib import Path
 from typing import Dict, List
@@ -25,6 +26,7 @@ import yaml
 
 from .. import __version__
 from ..core import params as P
+from ..core.params import REALTIME_RATE
 from ..core.scenario import SYSTEM_FILE, parse_override, scenario_path
 from ..errors import ParameterError, ScenarioError
 from ..resources import config_path, resolve_package_uri
@@ -46,9 +48,6 @@ RECORD_START_SETTLE = 2.0
 #: stopped), primary observer form, the merged params of the three nodes (YAML), the writer.
 METADATA_KEYS = ('scenario', 'scenario_file', 'system_params_file', 'mode', 'rate_hz',
                  'duration', 'observer', 'params_yaml', 'created_by')
-#: Default real-time rate [Hz]: what three rclpy processes sustain on two cores with margin
-#: (README, "Rates and CPU"); lockstep runs at the params file's rate (1 kHz).
-REALTIME_RATE = 250.0
 
 
 class NoAliasDumper(yaml.SafeDumper):
@@ -65,7 +64,7 @@ class NoAliasDumper(yaml.SafeDumper):
 
 
 #: The recorder's progress topic, and how often it reports in a lockstep run [states].
-RECORDER_PROGRESS = '/mcap_recorder/progress'
+RECORDER_PROGRESS = 'mcap_recorder/progress'
 RECORD_PROGRESS_EVERY = 5
 
 
@@ -212,8 +211,34 @@ def check_paths(merged: Dict[str, dict]) -> None:
             raise ParameterError(f'{node}.urdf_path', path, f'a readable URDF file ({why})')
 
 
+#: A ROS namespace: one or more ``/token`` (letters, digits, underscores; no leading digit).
+NAMESPACE_RE = re.compile(r'^(/[A-Za-z_][A-Za-z0-9_]*)+$')
+
+
+def check_namespace(namespace: str) -> str:
+    """Return ``namespace`` absolute (``left_arm`` -> ``/left_arm``; '' stays '').
+
+    Raises:
+        ParameterError: If it is not a valid ROS namespace.
+    """
+    if not namespace or namespace == '/':
+        return ''
+    absolute = namespace if namespace.startswith('/') else '/' + namespace
+    if not NAMESPACE_RE.match(absolute):
+        raise ParameterError('--namespace', namespace, 'a ROS namespace such as /left_arm '
+                             '(tokens of letters, digits and underscores, not starting with '
+                             'a digit, separated by /)')
+    return absolute
+
+
 def child_commands(args: argparse.Namespace, workdir: str) -> Dict[str, List[str]]:
-    """Return the command line of every child (writes an overrides file into workdir)."""
+    """Return the command line of every child (writes an overrides file into workdir).
+
+    With ``args.namespace`` every child runs in it (``-r __ns:=NS``, and ``/clock`` remapped
+    to ``NS/clock`` so that two lockstep systems keep their own simulation time) and the
+    params file's sections are the nodes' fully qualified names (``/left_arm/almega_sim``).
+    """
+    namespace = getattr(args, 'namespace', '')
     system = args.system_file or str(config_path(SYSTEM_FILE))
     scenario = str(scenario_path(args.scenario))
     for extra in args.params_file:
@@ -252,16 +277,19 @@ def child_commands(args: argparse.Namespace, workdir: str) -> Dict[str, List[str
                                  merged[RECORDER[0]]['ros__parameters'])
     params_file = os.path.join(workdir, 'params.yaml')
     with open(params_file, 'w') as f:
-        yaml.dump(merged, f, Dumper=NoAliasDumper)
-    cmds = {node: [sys.executable, '-m', module, '--ros-args', '--params-file', params_file]
-            for node, module in NODES.items()}
+        yaml.dump({f'{namespace}/{node}' if namespace else node: section
+                   for node, section in merged.items()}, f, Dumper=NoAliasDumper)
+    ros_args = ['--ros-args', '--params-file', params_file]
+    if namespace:  # the whole system moves, its simulation time too (conversions.in_namespace)
+        ros_args += ['-r', f'__ns:={namespace}', '-r', f'/clock:={namespace}/clock']
+    cmds = {node: [sys.executable, '-m', module, *ros_args] for node, module in NODES.items()}
     if args.record:
-        cmds[RECORDER[0]] = [sys.executable, '-m', RECORDER[1], '--ros-args',
-                             '--params-file', params_file]
+        cmds[RECORDER[0]] = [sys.executable, '-m', RECORDER[1], *ros_args]
     return cmds
 
 
-__all__ = ['METADATA_KEYS', 'NODES', 'NoAliasDumper', 'REALTIME_RATE', 'RECORDER',
+__all__ = ['NAMESPACE_RE', 'check_namespace', 'METADATA_KEYS', 'NODES', 'NoAliasDumper',
+           'REALTIME_RATE', 'RECORDER',
            'RECORD_DISCOVERY_PERIOD', 'RECORD_PROGRESS_EVERY', 'RECORD_START_SETTLE',
            'RECORDER_PROGRESS', 'check_paths', 'child_commands', 'lockstep_record_gate',
            'recorder_params', 'recording_start_params']

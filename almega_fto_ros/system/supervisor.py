@@ -32,6 +32,7 @@ from pathlib import Path
 from typing import Callable, Dict, List, Optional, Sequence
 
 from ..core import params as P
+from ..nodes.conversions import in_namespace
 from .params import NODES, RECORDER
 
 STOP_TIMEOUT = 2.5
@@ -141,7 +142,7 @@ class RecorderReady:
 class Monitor:
     """Status-line figures from the topics (rclpy node ``bringup_monitor``, raw-free)."""
 
-    def __init__(self) -> None:
+    def __init__(self, namespace: str = '') -> None:
         import rclpy
         from rclpy.executors import SingleThreadedExecutor
         from rclpy.node import Node
@@ -151,7 +152,7 @@ class Monitor:
         from ..nodes.common import STATE_QOS
         rclpy.init(args=[])
         self.rclpy = rclpy
-        self.node = Node('bringup_monitor')
+        self.node = Node('bringup_monitor', namespace=namespace or '/')
         self.truth: Dict[int, list] = {}
         self.sq_err = 0.0
         self.count_err = 0
@@ -159,11 +160,11 @@ class Monitor:
         self.estimates = 0
         self.sim_time = 0.0
         self.collision = False
-        self.node.create_subscription(JointState, '/almega_sim/true_disturbance',
+        self.node.create_subscription(JointState, 'almega_sim/true_disturbance',
                                       self.on_truth, STATE_QOS)
-        self.node.create_subscription(JointState, '/fto_observer/external_joint_torques',
+        self.node.create_subscription(JointState, 'fto_observer/external_joint_torques',
                                       self.on_estimate, STATE_QOS)
-        self.node.create_subscription(Bool, '/fto_observer/collision', self.on_collision,
+        self.node.create_subscription(Bool, 'fto_observer/collision', self.on_collision,
                                       STATE_QOS)
         self.executor = SingleThreadedExecutor()
         self.executor.add_node(self.node)
@@ -259,7 +260,7 @@ class SimCounts:
 
 
 def check_bag(path: Path, lockstep: bool = False,
-              published: Optional[int] = None) -> bool:
+              published: Optional[int] = None, namespace: str = '') -> bool:
     """Print what the recorded bag holds; return whether it was finished (has its summary).
 
     Reads only the footer and the summary (mcap's seeking reader), so it is quick on any size.
@@ -272,6 +273,7 @@ def check_bag(path: Path, lockstep: bool = False,
         path: The ``--record`` file.
         lockstep: Whether the run was lockstep (check the per-sample counts).
         published: States the simulator published (its final counts), if known.
+        namespace: The system's namespace (``bringup --namespace``).
 
     Returns:
         True when the file has a summary with a Statistics record (the recorder closed it).
@@ -295,9 +297,10 @@ def check_bag(path: Path, lockstep: bool = False,
     if lockstep:
         counts = {c.topic: st.channel_message_counts.get(cid, 0)
                   for cid, c in summary.channels.items()}
-        states = counts.get('/joint_states', 0) if published is None else published
+        topics = [in_namespace(t, namespace) for t in PER_SAMPLE_TOPICS]
+        states = counts.get(topics[0], 0) if published is None else published
         what = 'states published' if published is not None else 'states recorded'
-        short = {t: counts.get(t, 0) for t in PER_SAMPLE_TOPICS if counts.get(t, 0) != states}
+        short = {t: counts.get(t, 0) for t in topics if counts.get(t, 0) != states}
         if short:
             print(f'[bringup] WARNING: {states} {what} but '
                   + ', '.join(f'{t} ({n})' for t, n in short.items())
@@ -326,7 +329,8 @@ def supervise(args: argparse.Namespace, cmds: Dict[str, List[str]], env: Dict[st
         # message; the simulator (whose first state starts the data flow) only once the
         # recorder subscribes to every one of their topics. The simulator's own topics are
         # covered by its start handshake (see recording_start_params).
-        ready = RecorderReady(RECORDED_BEFORE_START)
+        namespace = getattr(args, 'namespace', '')
+        ready = RecorderReady([in_namespace(t, namespace) for t in RECORDED_BEFORE_START])
         children[RECORDER[0]] = Child(RECORDER[0], cmds[RECORDER[0]], env, ready.feed)
         for name in (P.CONTROLLER, P.OBSERVER):
             children[name] = Child(name, cmds[name], env)
@@ -335,7 +339,7 @@ def supervise(args: argparse.Namespace, cmds: Dict[str, List[str]], env: Dict[st
         if name not in children and not stopping.is_set():
             feed = sim_counts.feed if name == P.SIM and sim_counts is not None else None
             children[name] = Child(name, cmds[name], env, feed)
-    monitor = None if args.no_status else Monitor()
+    monitor = None if args.no_status else Monitor(getattr(args, 'namespace', ''))
     started = ', '.join(f'{c.name} (pid {c.proc.pid})' for c in children.values())
     print(f'[bringup] started {started}; mode {args.mode}; '
           f'domain {env.get("ROS_DOMAIN_ID", "0")}', flush=True)
