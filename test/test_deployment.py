@@ -224,8 +224,8 @@ def test_each_node_started_alone_without_arguments(tmp_path):
         procs['sim_node'] = start(_alone('sim_node'), ros_env(domain), logs['sim_node'])
         _wait(lambda: len(col.msgs['/fto_observer/external_joint_torques']) >= 1250, 120.0,
               '1250 estimates (5 s)', logs['sim_node'])
-    finally:
-        for proc in procs.values():
+    finally:  # the simulator first: without its controller the arm would fall (watchdog)
+        for proc in reversed(list(procs.values())):
             stop(proc)
         col.close()
     sim_log = logs['sim_node'].read_text()
