@@ -222,8 +222,11 @@ def test_each_node_started_alone_without_arguments(tmp_path):
         _wait(lambda: 'waiting for the URDF' in logs['observer_node'].read_text(), 60.0,
               'the observer waiting for /robot_description', logs['observer_node'])
         procs['sim_node'] = start(_alone('sim_node'), ros_env(domain), logs['sim_node'])
-        _wait(lambda: len(col.msgs['/fto_observer/external_joint_torques']) >= 1250, 120.0,
-              '1250 estimates (5 s)', logs['sim_node'])
+        # the client's subscriptions may match seconds after the simulator started (it waits
+        # for its controller and observer only): count what the client has seen
+        _wait(lambda: min(len(col.msgs['/fto_observer/external_joint_torques']),
+                          len(col.msgs['/almega_sim/true_disturbance'])) >= 1250, 120.0,
+              '1250 estimates and truths (5 s)', logs['sim_node'])
     finally:  # the simulator first: without its controller the arm would fall (watchdog)
         for proc in reversed(list(procs.values())):
             stop(proc)
