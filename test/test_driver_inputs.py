@@ -152,3 +152,44 @@ def test_velocity_from_positions_and_its_lag(T):
     assert np.abs(got[late, 0] - expected[late]).max() < 2e-4 * (1 + 100 * T)
     assert np.abs(got[late, 0] - 0.4 * np.cos(t[late])).max() > 0.3 * 0.4 * lag
     np.testing.assert_allclose(stream.observer.tau_d_hat, tau_ext, atol=0.05 + 20 * T)
+
+
+def test_raw_outputs_decode_as_the_messages():
+    """The observer publishes its per-state outputs as CDR bytes (nodes.common.RawStamped):
+    they deserialize to the messages it used to publish, stamp and values included."""
+    from geometry_msgs.msg import WrenchStamped
+    from rclpy.serialization import deserialize_message
+    from std_msgs.msg import Float64MultiArray, MultiArrayDimension
+
+    from almega_fto_ros.nodes.common import RawStamped
+    names = ['joint_1', 'joint_2', 'joint_3']
+    raw = RawStamped(lambda x: JointState(name=names, effort=x), 3)
+    msg = deserialize_message(raw([1.5, -2.25, 3e-9], ns=12 * NS + 345), JointState)
+    assert list(msg.name) == names and list(msg.effort) == [1.5, -2.25, 3e-9]
+    assert (msg.header.stamp.sec, msg.header.stamp.nanosec) == (12, 345)
+    assert len(msg.position) == len(msg.velocity) == 0
+    state = RawStamped(lambda p, v, e: JointState(name=names, position=p, velocity=v, effort=e),
+                       3, blocks=3)
+    msg = deserialize_message(state([1, 2, 3], [4, 5, 6], [7, 8, 9], ns=NS), JointState)
+    assert (list(msg.position), list(msg.velocity), list(msg.effort)) == (
+        [1, 2, 3], [4, 5, 6], [7, 8, 9])
+
+    def wrench(x):
+        msg = WrenchStamped()
+        msg.header.frame_id = 'base_link'
+        f, t = msg.wrench.force, msg.wrench.torque
+        f.x, f.y, f.z, t.x, t.y, t.z = x
+        return msg
+    w = deserialize_message(RawStamped(wrench, 6)([1, 2, 3, 4, 5, 6], ns=7 * NS),
+                            WrenchStamped)
+    assert w.header.frame_id == 'base_link' and w.header.stamp.sec == 7
+    assert (w.wrench.force.x, w.wrench.force.z, w.wrench.torque.x, w.wrench.torque.z) == (
+        1, 3, 4, 6)
+
+    def array(x):
+        msg = Float64MultiArray(data=x)
+        msg.layout.dim = [MultiArrayDimension(label='joints', size=3, stride=3)]
+        return msg
+    a = deserialize_message(RawStamped(array, 3, stamped=False)([7.0, 8.0, 9.0]),
+                            Float64MultiArray)
+    assert list(a.data) == [7.0, 8.0, 9.0] and a.layout.dim[0].label == 'joints'

@@ -2,11 +2,12 @@
 
 A driver feeds ``fto_observer`` joint states (issue 12, item 5: "the observer alone, fed 1 kHz
 joint states, uses <= 0.5 core"). This tool is that driver: one rclpy node that publishes a
-pre-serialized ``/joint_states`` stream (q = 0.5 sin t on the packaged 3-axis model, effort =
-G(q), stamps on the rate's grid) from a wall-clock timer, and subscribes (raw, no decode) to
-the observer's four outputs so that every publish of the observer has a matched reader, as it
-would with a user's tools. The observer is ``python -m almega_fto_ros.nodes.observer_node``
-with the packaged system file and any ``--set name=value`` parameters.
+pre-serialized ``/joint_states`` stream (q = 0.5 sin t on the packaged 3-axis model, effort
+from its inverse dynamics and friction, stamps on the rate's grid) from a wall-clock timer,
+and subscribes (raw, no decode) to the observer's four outputs so that every publish of the
+observer has a matched reader, as it would with a user's tools. The observer is
+``python -m almega_fto_ros.nodes.observer_node`` with the packaged system file and any
+``--set name:=value`` parameters.
 
 Per rate: the observer's CPU (``utime + stime`` of its process over the window, divided by
 the window: cores), the states sent at the achieved rate, and the messages received per
@@ -31,7 +32,7 @@ from typing import Dict, List, Optional
 
 import numpy as np
 
-from ..core.model import RobotModel
+from ..core.scenario import build_model, load_scenario
 from ..resources import config_path
 from .accounting import proc_cpu_s
 from .processes import Proc, child_env
@@ -42,26 +43,30 @@ OUTPUTS = ('external_joint_torques', 'external_torque', 'external_wrench', 'coll
 
 
 def _states(rate: float, count: int) -> List[bytes]:
-    """Return ``count`` serialized JointState messages on the ``rate`` grid."""
+    """Return ``count`` serialized JointState messages on the ``rate`` grid: a contact-free
+    motion of the packaged model (effort = M q_ddot + C q_dot + G + tau_f, eq. 1 with the
+    packaged friction), so that the detector sees what it sees on a free motion."""
+    import pinocchio as pin
     from rclpy.serialization import serialize_message
     from sensor_msgs.msg import JointState
-    model = RobotModel.from_name('almega16_3axis')
+    model = build_model(load_scenario('default').values['fto_observer'])
     out = []
     msg = JointState(name=list(model.joint_names))
     for k in range(count):
         t = k / rate
-        q = 0.5 * np.sin(t) * np.ones(model.n)
+        q, v, a = (0.5 * f(t) * np.ones(model.n) for f in (np.sin, np.cos, lambda x: -np.sin(x)))
         msg.header.stamp.sec, msg.header.stamp.nanosec = divmod(int(round(t * NS)), NS)
-        msg.position = q.tolist()
-        msg.velocity = (0.5 * np.cos(t) * np.ones(model.n)).tolist()
-        msg.effort = model.gravity(q).tolist()
+        msg.position, msg.velocity = q.tolist(), v.tolist()
+        msg.effort = (pin.rnea(model.pin_model, model.pin_data, q, v, a)
+                      + model.friction_torque(v)).tolist()
         out.append(serialize_message(msg))
     return out
 
 
 def measure(rate: float, window: float, warmup: float, sets: List[str], domain: int,
-            workdir: Path) -> Dict[str, object]:
-    """Run the observer fed ``rate`` Hz for ``warmup + window`` seconds; return the figures."""
+            workdir: Path, profile: str = '') -> Dict[str, object]:
+    """Run the observer fed ``rate`` Hz for ``warmup + window`` seconds; return the figures
+    (``profile``: run it under cProfile, stats to this file)."""
     import rclpy
     from diagnostic_msgs.msg import DiagnosticArray
     from geometry_msgs.msg import WrenchStamped
@@ -73,7 +78,8 @@ def measure(rate: float, window: float, warmup: float, sets: List[str], domain: 
     types = {'external_joint_torques': JointState, 'external_torque': Float64MultiArray,
              'external_wrench': WrenchStamped, 'collision': Bool}
     states = _states(rate, int(math.ceil((warmup + window + 5.0) * rate)))
-    cmd = [sys.executable, '-m', 'almega_fto_ros.nodes.observer_node', '--ros-args',
+    cmd = [sys.executable, *(['-m', 'cProfile', '-o', profile] if profile else []),
+           '-m', 'almega_fto_ros.nodes.observer_node', '--ros-args',
            '--params-file', str(config_path('almega_fto')), '-p', f'rate_hz:={rate}']
     for s in sets:
         cmd += ['-p', s]
@@ -160,11 +166,14 @@ def main(argv: Optional[List[str]] = None) -> int:
                     help='an observer parameter (repeatable)')
     ap.add_argument('--domain-id', type=int, default=97)
     ap.add_argument('--json', metavar='FILE', help='also write the rows as JSON')
+    ap.add_argument('--profile', metavar='FILE', default='',
+                    help='run the observer under cProfile (the last rate), stats to FILE')
     args = ap.parse_args(argv)
     rows = []
     with tempfile.TemporaryDirectory(prefix='observer_alone_') as tmp:
         for rate in (float(r) for r in args.rates.split(',')):
-            row = measure(rate, args.window, args.warmup, args.set, args.domain_id, Path(tmp))
+            row = measure(rate, args.window, args.warmup, args.set, args.domain_id, Path(tmp),
+                          args.profile)
             rows.append(row)
             print(f"{rate:6g} Hz {' '.join(args.set) or '(defaults)'}: observer "
                   f"{row['observer_cores']:.3f} core ({row['cpu_per_state_ms']:.3f} ms/state), "

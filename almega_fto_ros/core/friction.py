@@ -37,6 +37,7 @@ the trapezoid of the two end values misses most of the Coulomb swing ``2 F_c``; 
 does not (issue 17: a 0.32 N·m excursion becomes 0.02 N·m).
 """
 
+import math
 from dataclasses import dataclass
 from typing import Optional
 
@@ -102,8 +103,27 @@ def _vector(name: str, value, n: int, nonnegative: bool = False) -> np.ndarray:
     return as_vector(name, value, n, nonnegative=nonnegative)
 
 
+#: Up to this many joints the tanh mean is computed joint by joint with ``math`` (a few
+#: microseconds; the numpy expression costs ~1 µs per operation whatever the length, ~25 µs).
+_SCALAR_MAX = 16
+_LN2 = math.log(2.0)
+
+
+def _tanh_mean_scalar(a: float, b: float) -> float:
+    """Mean of tanh over [a, b]: the formulas of :func:`_mean_of` for one joint."""
+    d = b - a
+    if abs(d) < _SHORT_STEP:
+        t = math.tanh(0.5 * (a + b))
+        return t + -2.0 * t * (1.0 - t * t) * d * d / 24.0
+    fa, fb = abs(a), abs(b)
+    return ((fb + math.log1p(math.exp(-2.0 * fb)) - _LN2)
+            - (fa + math.log1p(math.exp(-2.0 * fa)) - _LN2)) / d
+
+
 def _tanh_mean(x0: np.ndarray, x1: np.ndarray) -> np.ndarray:
-    """Mean of tanh over [x0, x1]."""
+    """Mean of tanh over [x0, x1] (elementwise)."""
+    if x0.ndim == 1 and x0.size <= _SCALAR_MAX:
+        return np.array([_tanh_mean_scalar(a, b) for a, b in zip(x0.tolist(), x1.tolist())])
     return _mean_of(np.tanh, _log_cosh, _tanh_curvature, x0, x1)
 
 

@@ -3,6 +3,7 @@ accounting, main()."""
 
 import math
 import signal
+import struct
 import sys
 import time
 from collections import Counter
@@ -328,6 +329,137 @@ STOP = _StopRequest()
 
 #: Longest wait of one executor pass: the stop latency after SIGINT/SIGTERM [s].
 SPIN_PERIOD = 0.1
+#: While a :class:`FastLane` stream flows, the executor serves the node's other entities
+#: (timers, services, other subscriptions) at least this often [s].
+FAST_SLICE = 0.01
+
+
+class FastLane:
+    """The per-sample entities of a node (its inputs, its step timer), served without the
+    executor.
+
+    rclpy's ``SingleThreadedExecutor`` rebuilds its wait set from every entity of the node
+    (subscriptions, timers, six parameter services, the reset service, the QoS event handlers
+    of every publisher) on each pass: at 1 kHz that bookkeeping costs more than the message
+    itself (README, "Rates and CPU"). The lane waits on a wait set holding only these
+    subscriptions and timers and calls their callbacks directly; :func:`run_node` lets the
+    executor serve everything else every :data:`FAST_SLICE` while the lane is busy, and
+    blocks on the whole node when it is idle. Every subscription whose messages come with
+    each sample belongs in the lane (one left to the executor would wait up to a slice).
+    Messages keep their order per topic (one queue, taken by one thread).
+
+    Args:
+        node: The node that owns the entities.
+        subscriptions: The subscriptions to take directly.
+        timers: The timers to fire directly (the simulator's step).
+    """
+
+    def __init__(self, node: Node, subscriptions: list, timers: list = ()) -> None:
+        self._context = node.context.handle
+        self.subscriptions = list(subscriptions)
+        self.timers = list(timers)
+        self._wait_set = None
+        self.taken = 0
+
+    def add(self, sub) -> None:
+        """Take ``sub`` in the lane from now on."""
+        self.subscriptions.append(sub)
+        self._wait_set = None
+
+    def remove(self, sub) -> None:
+        """Leave ``sub`` (before destroying it)."""
+        self.subscriptions.remove(sub)
+        self._wait_set = None
+
+    def wait(self, timeout: float) -> None:
+        """Block until a lane entity is ready or ``timeout`` [s] passed."""
+        from rclpy.impl.implementation_singleton import rclpy_implementation
+        ws = self._wait_set
+        if ws is None:
+            ws = self._wait_set = rclpy_implementation.WaitSet(
+                len(self.subscriptions), 0, len(self.timers), 0, 0, 0, self._context)
+        ws.clear_entities()
+        for sub in self.subscriptions:
+            ws.add_subscription(sub.handle)
+        for timer in self.timers:
+            ws.add_timer(timer.handle)
+        ws.wait(int(timeout * 1e9))
+
+    def drain(self, limit: int = 100) -> int:
+        """Fire the ready timers, take and handle up to ``limit`` waiting messages; return
+        how many callbacks ran."""
+        done = 0
+        for timer in self.timers:
+            with timer.handle:
+                if not timer.handle.is_timer_ready():
+                    continue
+                timer.handle.call_timer()
+            timer.callback()
+            done += 1
+        for sub in self.subscriptions:
+            while done < limit:
+                with sub.handle:
+                    info = sub.handle.take_message(sub.msg_type, sub.raw)
+                if info is None:
+                    break
+                sub.callback(info[0])
+                done += 1
+        self.taken += done
+        return done
+
+
+class RawStamped:
+    """Pre-serialized message whose last ``n`` float64 values and header stamp change.
+
+    Publishing CDR bytes skips rclpy's conversion of the Python message (its fields one by
+    one) and the serialization: the bytes of a template message are copied and the stamp
+    (bytes 4-12, after the encapsulation header, for a message that begins with a
+    std_msgs/Header) and blocks of ``n`` consecutive doubles are written in place. Where each
+    block is is found by serializing the template with marker values. For JointState (names
+    fixed; position, velocity, effort), Float64MultiArray (layout fixed, the data; no
+    stamp) and WrenchStamped (the six wrench components).
+
+    Args:
+        make: Returns the message with the fixed fields set and ``blocks`` lists of values.
+        n: The number of float64 values of each block.
+        stamped: Whether the message begins with a header.
+        blocks: How many blocks of ``n`` values.
+    """
+
+    def __init__(self, make: Callable[..., object], n: int, stamped: bool = True,
+                 blocks: int = 1) -> None:
+        from rclpy.serialization import serialize_message
+        self._values = struct.Struct(f'<{n}d')
+        markers = [[(b * n + k + 1) * 1.2345678901234567e-300 for k in range(n)]
+                   for b in range(blocks)]
+        self._buf = bytearray(serialize_message(make(*markers)))
+        if self._buf[:2] != b'\x00\x01':
+            raise RuntimeError('expected little-endian plain CDR')  # every x86/ARM host
+        self._at = [bytes(self._buf).find(self._values.pack(*m)) for m in markers]
+        if min(self._at) < 0:
+            raise RuntimeError('the values are not consecutive doubles of the message')
+        self._stamped = stamped
+
+    def __call__(self, *values, ns: int = 0) -> bytes:
+        """Return the bytes with the blocks ``values`` (lists of n floats) and the stamp
+        ``ns`` [ns]."""
+        buf = self._buf
+        if self._stamped:
+            _STAMP.pack_into(buf, 4, *divmod(ns, 1_000_000_000))
+        for at, block in zip(self._at, values):
+            self._values.pack_into(buf, at, *block)
+        return bytes(buf)
+
+
+_STAMP = struct.Struct('<iI')
+
+
+def quiet_events():
+    """Return publisher event callbacks without rclpy's default QoS-event handlers (each is
+    one more entity in every executor pass); for the per-state outputs, whose QoS is reliable
+    and volatile, which every subscriber can match."""
+    from rclpy.event_handler import PublisherEventCallbacks
+    return PublisherEventCallbacks(use_default_callbacks=False)
 
 
 def run_node(factory: Callable[[], Node], args=None) -> int:
@@ -355,8 +487,19 @@ def run_node(factory: Callable[[], Node], args=None) -> int:
         node = factory()
         executor = SingleThreadedExecutor()
         executor.add_node(node)
+        lane: Optional[FastLane] = getattr(node, 'fast_lane', None)
+        served = time.monotonic()
         while not stop.signum and rclpy.ok():
-            executor.spin_once(timeout_sec=SPIN_PERIOD)
+            if lane is None:
+                executor.spin_once(timeout_sec=SPIN_PERIOD)
+                continue
+            lane.wait(FAST_SLICE)
+            if not lane.drain():  # nothing flows: block on the whole node
+                executor.spin_once(timeout_sec=SPIN_PERIOD)
+                served = time.monotonic()
+            elif time.monotonic() - served >= FAST_SLICE:
+                executor.spin_once(timeout_sec=0.0)
+                served = time.monotonic()
     except (KeyboardInterrupt, ExternalShutdownException):
         pass
     except AlmegaFtoError as exc:

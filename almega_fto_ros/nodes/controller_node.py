@@ -18,6 +18,7 @@ estimate (an estimate of the old session must never compensate a state of the ne
 it and counts it in diagnostics (``restarts_detected``).
 """
 
+import struct
 from typing import Optional
 
 import numpy as np
@@ -25,13 +26,15 @@ from diagnostic_msgs.msg import DiagnosticArray
 from rcl_interfaces.msg import SetParametersResult
 from rclpy.node import Node
 from sensor_msgs.msg import JointState
-from std_msgs.msg import Float64MultiArray, MultiArrayDimension
+from std_msgs.msg import Float64MultiArray, MultiArrayDimension, MultiArrayLayout
 
 from ..core import params as P
 from ..core.scenario import build_controller, build_model
 from ..errors import AlmegaFtoError, MessageError
-from .common import OK, STATE_QOS, WARN, Rejects, declare_schema, diagnostics_message, qos, \
-    model_source, reject_runtime_change, run_node, steady_timer
+from .common import (OK, STATE_QOS, WARN, FastLane, RawStamped, Rejects, declare_schema,
+                     diagnostics_message, model_source, qos, quiet_events, reject_runtime_change,
+                     run_node, steady_timer)
+from ..recording.cdr import JointStateDecoder
 from .conversions import NS, JointStateMapper, stamp_to_ns
 
 EXTRA = [
@@ -59,15 +62,19 @@ class EffortController(Node):
         self.est_mapper = JointStateMapper(self.model.joint_names)
         self.lockstep = self.p['mode'] == 'lockstep'
         self.rejects = Rejects(self)
-        self.pub = self.create_publisher(Float64MultiArray, '~/commands',
-                                         STATE_QOS)
+        self.pub = self.create_publisher(Float64MultiArray, '~/commands', STATE_QOS,
+                                         event_callbacks=quiet_events())
         self.pub_diag = self.create_publisher(DiagnosticArray, '/diagnostics', 10)
-        self.create_subscription(JointState, 'joint_states', self.on_state,
-                                 qos(self.p['sensor_data_qos']))
+        self.decode = JointStateDecoder()  # raw states: arrays straight from the CDR bytes
+        self.fast_lane = FastLane(self, [self.create_subscription(
+            JointState, 'joint_states', self.on_state, qos(self.p['sensor_data_qos']),
+            raw=True)])
         self.sub_estimate = None  # only while compensating: a take costs ~0.3 ms per message
         self.subscribe_estimates(self.ctrl.compensate)
-        self.msg = Float64MultiArray()
-        self.msg.layout.dim = [MultiArrayDimension(label='joints', size=self.n, stride=self.n)]
+        dims = [MultiArrayDimension(label='joints', size=self.n, stride=self.n)]
+        self.raw_command = RawStamped(  # published as CDR bytes (common.RawStamped)
+            lambda x: Float64MultiArray(layout=MultiArrayLayout(dim=dims), data=x), self.n,
+            stamped=False)
         self.pending: Optional[tuple] = None
         self.estimates: dict = {}
         self.last_estimate: Optional[tuple] = None
@@ -78,11 +85,14 @@ class EffortController(Node):
         self.add_on_set_parameters_callback(self.on_set_parameters)
         steady_timer(self, 1.0, self.publish_diagnostics)
 
-    def on_state(self, msg: JointState) -> None:
-        """Compute and publish the command for a state (lockstep+compensation: once its
-        estimate is here)."""
+    def on_state(self, data: bytes) -> None:
+        """Compute and publish the command for a state (its CDR bytes; lockstep with
+        compensation: once its estimate is here)."""
         try:
-            ns, q, v, _ = self.mapper.convert(msg)
+            ns, q, v, _ = self.mapper.convert(self.decode(data))
+        except (ValueError, struct.error, IndexError, KeyError) as exc:
+            self.rejects('joint_states', f'malformed CDR payload ({exc})')
+            return
         except MessageError as exc:
             self.rejects('joint_states', str(exc))
             return
@@ -153,8 +163,7 @@ class EffortController(Node):
         dt = 0.0 if self.last_ns is None else max(ns - self.last_ns, 0) / NS
         self.last_ns = ns
         tau = self.ctrl.cycle(ns / NS, q, v, dt, tau_hat)
-        self.msg.data = tau.tolist()
-        self.pub.publish(self.msg)
+        self.pub.publish(self.raw_command(tau.tolist()))
         self.commands += 1
 
     def on_set_parameters(self, params) -> SetParametersResult:
@@ -182,7 +191,9 @@ class EffortController(Node):
         if on and self.sub_estimate is None:
             self.sub_estimate = self.create_subscription(
                 JointState, self.p['estimate_topic'], self.on_estimate, STATE_QOS)
+            self.fast_lane.add(self.sub_estimate)
         elif not on and self.sub_estimate is not None:
+            self.fast_lane.remove(self.sub_estimate)
             self.destroy_subscription(self.sub_estimate)
             self.sub_estimate = None
             self.estimates.clear()

@@ -7,7 +7,7 @@ A message with missing or duplicated names, arrays of the wrong length or non-fi
 counts and logs it.
 """
 
-from typing import Dict, List, Optional, Sequence, Tuple
+from typing import Dict, Optional, Sequence, Tuple
 
 import numpy as np
 
@@ -56,13 +56,18 @@ class JointStateMapper:
     def __init__(self, joint_names: Sequence[str]) -> None:
         self.joint_names = list(joint_names)
         self._known = set(self.joint_names)
-        self._cache: Dict[Tuple[str, ...], List[int]] = {}
+        self._cache: Dict[Tuple[str, ...], object] = {}
 
-    def index(self, names: Sequence[str]) -> List[int]:
+    def index(self, names: Sequence[str]):
+        """Return the positions of the model's joints in ``names`` (an index array, or None
+        when ``names`` is exactly the model's order), cached per name list.
+
+        Raises:
+            MessageError: On duplicated names or a missing joint.
+        """
         key = tuple(names)
-        idx = self._cache.get(key)
-        if idx is not None:
-            return idx
+        if key in self._cache:
+            return self._cache[key]
         if len(set(key)) != len(key):
             dup = sorted({n for n in key if key.count(n) > 1})
             raise MessageError(f'duplicated joint names {dup}')
@@ -70,11 +75,12 @@ class JointStateMapper:
         if missing:
             raise MessageError(f'missing joints {missing} (got {list(key)})')
         idx = [key.index(n) for n in self.joint_names]
+        idx = None if idx == list(range(len(key))) else np.array(idx, dtype=np.intp)
         if len(self._cache) < 16:
             self._cache[key] = idx
         return idx
 
-    def field(self, msg, name: str, idx: List[int], required: bool) -> Optional[np.ndarray]:
+    def field(self, msg, name: str, idx, required: bool) -> Optional[np.ndarray]:
         """Return one field (position/velocity/effort) reordered, or None if empty.
 
         Raises:
@@ -88,13 +94,17 @@ class JointStateMapper:
             return None
         if len(values) != len(msg.name):
             raise MessageError(f'{name} has {len(values)} values for {len(msg.name)} names')
-        arr = np.asarray(values, dtype=float)[idx]
-        if not np.all(np.isfinite(arr)):
+        arr = (np.array(values, dtype=float) if idx is None
+               else np.asarray(values, dtype=float)[idx])
+        if not np.isfinite(arr).all():
             raise MessageError(f'non-finite {name}')
         return arr
 
     def convert(self, msg, need_effort: bool = False, need_velocity: bool = True):
         """Return (stamp [ns], q [rad], v [rad/s] or None, effort [N·m] or None).
+
+        ``msg``: a ``sensor_msgs/JointState`` or a decoded
+        :class:`~almega_fto_ros.recording.cdr.JointStateMsg` (``stamp_ns``, numpy arrays).
 
         Raises:
             MessageError: On any invalid content.
@@ -103,7 +113,8 @@ class JointStateMapper:
         q = self.field(msg, 'position', idx, True)
         v = self.field(msg, 'velocity', idx, need_velocity)
         effort = self.field(msg, 'effort', idx, need_effort)
-        return stamp_to_ns(msg.header.stamp), q, v, effort
+        ns = msg.stamp_ns if hasattr(msg, 'stamp_ns') else stamp_to_ns(msg.header.stamp)
+        return ns, q, v, effort
 
 
 def check_command(data: Sequence[float], n: int) -> np.ndarray:

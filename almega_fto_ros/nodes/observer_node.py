@@ -42,16 +42,18 @@ to the last state received (+1): what the middleware dropped is counted, never q
 bound (the subscription's keep-last depth bounds the queue).
 """
 
+import struct
 import time
 from typing import Optional
 
 import numpy as np
 from diagnostic_msgs.msg import DiagnosticArray
-from geometry_msgs.msg import WrenchStamped
+from geometry_msgs.msg import Vector3, Wrench, WrenchStamped
 from rcl_interfaces.msg import SetParametersResult
 from rclpy.node import Node
+from rclpy.serialization import serialize_message
 from sensor_msgs.msg import JointState
-from std_msgs.msg import Bool, Float64MultiArray, MultiArrayDimension
+from std_msgs.msg import Bool, Float64MultiArray, Header, MultiArrayDimension, MultiArrayLayout
 from std_srvs.srv import Trigger
 
 from ..core import params as P
@@ -59,9 +61,11 @@ from ..core.estimation import EstimationStream
 from ..core.scenario import OBSERVER_GAINS, build_detector, build_model, build_observer
 from ..core.wrench import WrenchEstimator
 from ..errors import AlmegaFtoError, MessageError
-from .common import (ERROR, OK, STALE, STATE_QOS, WARN, Rejects, declare_schema,
+from .common import (ERROR, OK, STALE, STATE_QOS, WARN, FastLane, RawStamped, Rejects,
+                     declare_schema,
                      diagnostics_message, model_source, qos, reject_runtime_change,
-                     run_node, steady_timer)
+                     quiet_events, run_node, steady_timer)
+from ..recording.cdr import JointStateDecoder
 from .conversions import NS, JointStateMapper, check_command
 
 EXTRA = [
@@ -104,25 +108,38 @@ class FtoObserver(Node):
         self.mapper = JointStateMapper(self.names)
         self.rejects = Rejects(self)
         out_qos = qos(self.p['sensor_data_qos'])
-        self.pub_torque = self.create_publisher(Float64MultiArray, '~/external_torque', out_qos)
-        self.pub_joint = self.create_publisher(JointState, '~/external_joint_torques', out_qos)
-        self.pub_wrench = self.create_publisher(WrenchStamped, '~/external_wrench', out_qos)
-        self.pub_collision = self.create_publisher(Bool, '~/collision', out_qos)
+        quiet = quiet_events()
+        self.pub_torque = self.create_publisher(Float64MultiArray, '~/external_torque', out_qos,
+                                                event_callbacks=quiet)
+        self.pub_joint = self.create_publisher(JointState, '~/external_joint_torques', out_qos,
+                                               event_callbacks=quiet)
+        self.pub_wrench = self.create_publisher(WrenchStamped, '~/external_wrench', out_qos,
+                                                event_callbacks=quiet)
+        self.pub_collision = self.create_publisher(Bool, '~/collision', out_qos,
+                                                   event_callbacks=quiet)
         self.pub_diag = self.create_publisher(DiagnosticArray, '/diagnostics', 10)
-        self.create_subscription(JointState, 'joint_states', self.on_state,
-                                 qos(self.p['sensor_data_qos']))
+        # Raw: the arrays are decoded straight from the CDR bytes (no Python message object).
+        self.decode = JointStateDecoder()
+        self.fast_lane = FastLane(self, [self.create_subscription(
+            JointState, 'joint_states', self.on_state, qos(self.p['sensor_data_qos']),
+            raw=True)])
         if not self.use_effort:  # each subscription costs ~0.3 ms of CPU per message
-            self.create_subscription(Float64MultiArray, self.p['command_topic'],
-                                     self.on_command, STATE_QOS)
+            self.fast_lane.add(self.create_subscription(
+                Float64MultiArray, self.p['command_topic'], self.on_command, STATE_QOS))
         self.create_service(Trigger, '~/reset', self.on_reset)
         self.add_on_set_parameters_callback(self.on_set_parameters)
-        self.torque_msg = Float64MultiArray()
-        self.torque_msg.layout.dim = [MultiArrayDimension(label='joints', size=self.n,
-                                                          stride=self.n)]
-        self.joint_msg = JointState(name=self.names)
-        self.wrench_msg = WrenchStamped()
-        self.wrench_msg.header.frame_id = self.model.base_frame
-        self.collision_msg = Bool()
+        # The per-state outputs are published as CDR bytes (common.RawStamped).
+        dims = [MultiArrayDimension(label='joints', size=self.n, stride=self.n)]
+        self.raw_torque = RawStamped(
+            lambda x: Float64MultiArray(layout=MultiArrayLayout(dim=dims), data=x), self.n,
+            stamped=False)
+        self.raw_joint = RawStamped(lambda x: JointState(name=self.names, effort=x), self.n)
+        frame = self.model.base_frame
+        self.raw_wrench = RawStamped(lambda x: WrenchStamped(
+            header=Header(frame_id=frame),
+            wrench=Wrench(force=Vector3(x=x[0], y=x[1], z=x[2]),
+                          torque=Vector3(x=x[3], y=x[4], z=x[5]))), 6)
+        self.raw_collision = {flag: serialize_message(Bool(data=flag)) for flag in (False, True)}
         self.command: Optional[np.ndarray] = None
         self.velocity_note = False
         rate = self.p['output_rate_hz']
@@ -147,8 +164,13 @@ class FtoObserver(Node):
         except MessageError as exc:
             self.rejects('command', str(exc))
 
-    def on_state(self, msg: JointState) -> None:
-        """Update the observer from one state and publish the estimates."""
+    def on_state(self, data: bytes) -> None:
+        """Update the observer from one state (its CDR bytes) and publish the estimates."""
+        try:
+            msg = self.decode(data)
+        except (ValueError, struct.error, IndexError, KeyError) as exc:
+            self.rejects('joint_states', f'malformed CDR payload ({exc})')
+            return
         try:
             ns, q, v, effort = self.mapper.convert(msg, need_effort=self.use_effort,
                                                    need_velocity=False)
@@ -176,34 +198,25 @@ class FtoObserver(Node):
                                    throttle_duration_sec=1.0)
         self.last_wall = time.monotonic()
         self.state = out.detector
-        self.publish(ns, msg.header.stamp, q, out.tau_hat)
+        self.publish(ns, q, out.tau_hat)
 
-    def publish(self, ns: int, stamp, q, tau_hat) -> None:
+    def publish(self, ns: int, q, tau_hat) -> None:
         """Publish the outputs of one estimate: ``~/external_joint_torques`` always, the array
         and the wrench at ``output_rate_hz``, the flag per ``collision_heartbeat``."""
         values = tau_hat.tolist()
-        self.joint_msg.header.stamp = stamp
-        self.joint_msg.effort = values
-        self.pub_joint.publish(self.joint_msg)
+        self.pub_joint.publish(self.raw_joint(values, ns=ns))
         restarted = ns < self.last_stamp_ns
         self.last_stamp_ns = ns
         if ns >= self.next_output_ns or restarted:
             self.next_output_ns = ns + self.output_period_ns
-            self.torque_msg.data = values
-            self.pub_torque.publish(self.torque_msg)
-            w = self.wrench.wrench(q, tau_hat)
-            wm = self.wrench_msg
-            wm.header.stamp = stamp
-            wm.wrench.force.x, wm.wrench.force.y, wm.wrench.force.z = (float(x) for x in w[:3])
-            wm.wrench.torque.x, wm.wrench.torque.y, wm.wrench.torque.z = (float(x)
-                                                                          for x in w[3:])
-            self.pub_wrench.publish(wm)
+            self.pub_torque.publish(self.raw_torque(values))
+            self.pub_wrench.publish(self.raw_wrench(self.wrench.wrench(q, tau_hat).tolist(),
+                                                    ns=ns))
         flag = bool(self.state.collision)
         if flag != self.published_collision or ns >= self.next_collision_ns or restarted:
             self.next_collision_ns = ns + self.heartbeat_ns
             self.published_collision = flag
-            self.collision_msg.data = flag
-            self.pub_collision.publish(self.collision_msg)
+            self.pub_collision.publish(self.raw_collision[flag])
 
     def on_reset(self, request, response):
         """``~/reset``: re-initialise the observer and unlatch the collision flag."""

@@ -63,7 +63,8 @@ from diagnostic_msgs.msg import DiagnosticArray
 from ..core import params as P
 from ..core.scenario import build_model, build_plant, build_simulator, initial_state
 from ..errors import MessageError
-from .common import (DESCRIPTION_QOS, DESCRIPTION_TOPIC, OK, STATE_QOS, WARN, Rejects,
+from .common import (DESCRIPTION_QOS, DESCRIPTION_TOPIC, OK, STATE_QOS, WARN, FastLane,
+                     RawStamped, Rejects,
                      TickMonitor, declare_schema, diagnostics_message, qos, run_node,
                      steady_timer)
 from .conversions import check_command, ns_to_stamp, seconds_to_ns, stamp_to_ns
@@ -172,14 +173,19 @@ class AlmegaSim(Node):
         self.steps_end = (int(round(self.p['duration'] * self.p['rate_hz']))
                           if self.p['duration'] > 0 else None)
         self.sample = self.sim.reset(*initial_state(self.p, self.n))
-        self.state_msg = JointState(name=self.names)
-        self.truth_msg = JointState(name=self.names)
+        # published as CDR bytes (common.RawStamped)
+        self.raw_state = RawStamped(lambda p, v, e: JointState(
+            name=self.names, position=p, velocity=v, effort=e), self.n, blocks=3)
+        self.raw_truth = RawStamped(lambda e: JointState(name=self.names, effort=e), self.n)
         period = 1.0 / self.p['rate_hz']
         self.ticks = TickMonitor(period)
+        lane = [self.sub_command] + ([self.sub_estimate] if self.sub_estimate else []) + list(
+            self.gates.values())
         if self.lockstep:
             self.start_timer = steady_timer(self, 0.05, self.try_start)
+            self.fast_lane = FastLane(self, lane)
         else:
-            steady_timer(self, period, self.on_tick)
+            self.fast_lane = FastLane(self, lane, [steady_timer(self, period, self.on_tick)])
         steady_timer(self, 1.0, self.publish_diagnostics)
         self.get_logger().info(
             f"{self.p['mode']} at {self.p['rate_hz']:g} Hz, joints {self.names}, "
@@ -221,17 +227,12 @@ class AlmegaSim(Node):
         """Publish the current sample: state, ground truth and (lockstep) clock."""
         s = self.sample
         ns = seconds_to_ns(s.stamp)
-        msg = self.state_msg
-        ns_to_stamp(ns, msg.header.stamp)
-        msg.position, msg.velocity, msg.effort = s.q.tolist(), s.v.tolist(), s.effort.tolist()
-        self.pub_state.publish(msg)
-        truth = self.truth_msg
-        truth.header.stamp = msg.header.stamp
-        truth.effort = s.tau_d.tolist()
-        self.pub_truth.publish(truth)
+        self.pub_state.publish(self.raw_state(s.q.tolist(), s.v.tolist(), s.effort.tolist(),
+                                              ns=ns))
+        self.pub_truth.publish(self.raw_truth(s.tau_d.tolist(), ns=ns))
         if self.pub_clock is not None:
             clock = Clock()
-            clock.clock = msg.header.stamp
+            ns_to_stamp(ns, clock.clock)
             self.pub_clock.publish(clock)
         self.published += 1
 

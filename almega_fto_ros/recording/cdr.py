@@ -80,8 +80,12 @@ def _string(data: bytes, pos: int, fmt: tuple) -> Tuple[str, int]:
     return data[pos:end].rstrip(b'\x00').decode('utf-8'), end
 
 
-class _FastJointState:
-    """Decodes plain-CDR JointState payloads; caches the name lists (they rarely change)."""
+class JointStateDecoder:
+    """Decodes plain-CDR JointState payloads; caches the name lists (they rarely change).
+
+    Used by the bag readers and by ``fto_observer``'s raw state subscription (no Python
+    message object, the arrays straight from the bytes).
+    """
 
     def __init__(self) -> None:
         self._names: Dict[bytes, Tuple[str, ...]] = {}
@@ -187,7 +191,7 @@ class _ChannelDecoder:
                 and schema.encoding == 'ros2msg')
         fast: Optional[Callable[[bytes], Any]] = None
         if ros2 and self.type_name == JOINT_STATE:
-            fast = _FastJointState()
+            fast = JointStateDecoder()
         elif ros2 and self.type_name == FLOAT64_MULTI_ARRAY:
             fast = _fast_float64_multi_array
         elif ros2 and self.type_name == BOOL:
@@ -232,4 +236,5 @@ class _ChannelDecoder:
         return _from_generic(self.type_name, msg)
 
 
-__all__ = ['BOOL', 'FLOAT64_MULTI_ARRAY', 'JOINT_STATE', 'JointStateMsg', 'NS']
+__all__ = ['BOOL', 'FLOAT64_MULTI_ARRAY', 'JOINT_STATE', 'JointStateDecoder', 'JointStateMsg',
+           'NS']
