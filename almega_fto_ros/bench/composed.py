@@ -60,6 +60,7 @@ from rclpy.signals import SignalHandlerOptions
 from rclpy.utilities import remove_ros_args
 
 from ..errors import AlmegaFtoError
+from ..nodes.common import Spinner
 
 #: Node classes the container can load: short name -> ``module:Class``.
 NODE_CLASSES: Dict[str, str] = {
@@ -194,6 +195,7 @@ def main(argv: Optional[List[str]] = None) -> int:
         executor = SingleThreadedExecutor()
         for node in nodes:
             executor.add_node(node)
+        spinner = Spinner(executor, nodes)  # the nodes' fast lanes, as run_node spins them
         print(f'composed: {", ".join(n.get_name() for n in nodes)} in one process '
               '(SingleThreadedExecutor)', flush=True)
         quiesced = False
@@ -212,7 +214,7 @@ def main(argv: Optional[List[str]] = None) -> int:
             if signals.report:
                 signals.report = False
                 _report(nodes)
-            executor.spin_once(timeout_sec=SPIN_TIMEOUT)
+            spinner.spin_once(SPIN_TIMEOUT)
     except SystemExit as exc:  # the lockstep simulator ends the run
         code = exc.code if isinstance(exc.code, int) else (0 if exc.code is None else 1)
     except (KeyboardInterrupt, ExternalShutdownException):

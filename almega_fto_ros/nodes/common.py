@@ -336,67 +336,82 @@ FAST_SLICE = 0.01
 
 class FastLane:
     """The per-sample entities of a node (its inputs, its step timer), served without the
-    executor.
+    executor by a :class:`Spinner`.
 
     rclpy's ``SingleThreadedExecutor`` rebuilds its wait set from every entity of the node
     (subscriptions, timers, six parameter services, the reset service, the QoS event handlers
     of every publisher) on each pass: at 1 kHz that bookkeeping costs more than the message
-    itself (README, "Rates and CPU"). The lane waits on a wait set holding only these
-    subscriptions and timers and calls their callbacks directly; :func:`run_node` lets the
-    executor serve everything else every :data:`FAST_SLICE` while the lane is busy, and
-    blocks on the whole node when it is idle. Every subscription whose messages come with
-    each sample belongs in the lane (one left to the executor would wait up to a slice).
-    Messages keep their order per topic (one queue, taken by one thread).
+    itself (README, "Rates and CPU"). Every subscription whose messages come with each sample
+    belongs in the lane (one left to the executor would wait up to :data:`FAST_SLICE`).
 
     Args:
-        node: The node that owns the entities.
         subscriptions: The subscriptions to take directly.
         timers: The timers to fire directly (the simulator's step).
     """
 
-    def __init__(self, node: Node, subscriptions: list, timers: list = ()) -> None:
-        self._context = node.context.handle
+    def __init__(self, subscriptions: list, timers: list = ()) -> None:
         self.subscriptions = list(subscriptions)
         self.timers = list(timers)
-        self._wait_set = None
-        self.taken = 0
 
     def add(self, sub) -> None:
         """Take ``sub`` in the lane from now on."""
         self.subscriptions.append(sub)
-        self._wait_set = None
 
     def remove(self, sub) -> None:
         """Leave ``sub`` (before destroying it)."""
         self.subscriptions.remove(sub)
-        self._wait_set = None
 
-    def wait(self, timeout: float) -> None:
-        """Block until a lane entity is ready or ``timeout`` [s] passed."""
+
+class Spinner:
+    """Spins nodes: their :class:`FastLane` entities from a wait set of their own, everything
+    else through the executor.
+
+    One pass waits (up to :data:`FAST_SLICE`) on the lanes' subscriptions and timers only,
+    fires the ready timers and takes the waiting messages straight into their callbacks; the
+    executor serves the nodes' other entities (timers, services, other subscriptions) every
+    :data:`FAST_SLICE` while the lanes are busy, and blocks on everything (``timeout``) when
+    they are idle. Messages keep their order per topic (one queue, taken by one thread).
+    Without lanes a pass is ``executor.spin_once(timeout)``.
+
+    Args:
+        executor: The executor the nodes were added to.
+        nodes: The nodes (a node's lane is its ``fast_lane`` attribute, if any).
+    """
+
+    def __init__(self, executor, nodes: list) -> None:
+        self.executor = executor
+        self.lanes = [n.fast_lane for n in nodes if getattr(n, 'fast_lane', None)]
+        self._context = nodes[0].context.handle if nodes else None
+        self._wait_set = None
+        self._size = (0, 0)
+        self._served = time.monotonic()
+
+    def _wait(self, timeout: float, subs: list, timers: list) -> None:
         from rclpy.impl.implementation_singleton import rclpy_implementation
+        size = (len(subs), len(timers))
+        if self._wait_set is None or size != self._size:
+            self._wait_set = rclpy_implementation.WaitSet(size[0], 0, size[1], 0, 0, 0,
+                                                          self._context)
+            self._size = size
         ws = self._wait_set
-        if ws is None:
-            ws = self._wait_set = rclpy_implementation.WaitSet(
-                len(self.subscriptions), 0, len(self.timers), 0, 0, 0, self._context)
         ws.clear_entities()
-        for sub in self.subscriptions:
+        for sub in subs:
             ws.add_subscription(sub.handle)
-        for timer in self.timers:
+        for timer in timers:
             ws.add_timer(timer.handle)
         ws.wait(int(timeout * 1e9))
 
-    def drain(self, limit: int = 100) -> int:
-        """Fire the ready timers, take and handle up to ``limit`` waiting messages; return
-        how many callbacks ran."""
+    @staticmethod
+    def _drain(subs: list, timers: list, limit: int = 100) -> int:
         done = 0
-        for timer in self.timers:
+        for timer in timers:
             with timer.handle:
                 if not timer.handle.is_timer_ready():
                     continue
                 timer.handle.call_timer()
             timer.callback()
             done += 1
-        for sub in self.subscriptions:
+        for sub in subs:
             while done < limit:
                 with sub.handle:
                     info = sub.handle.take_message(sub.msg_type, sub.raw)
@@ -404,8 +419,22 @@ class FastLane:
                     break
                 sub.callback(info[0])
                 done += 1
-        self.taken += done
         return done
+
+    def spin_once(self, timeout: float = 0.1) -> None:
+        """One pass (see the class docstring); ``timeout`` [s] bounds an idle wait."""
+        if not self.lanes:
+            self.executor.spin_once(timeout_sec=timeout)
+            return
+        subs = [s for lane in self.lanes for s in lane.subscriptions]
+        timers = [t for lane in self.lanes for t in lane.timers]
+        self._wait(min(timeout, FAST_SLICE), subs, timers)
+        if not self._drain(subs, timers):  # nothing flows: block on the whole node
+            self.executor.spin_once(timeout_sec=timeout)
+            self._served = time.monotonic()
+        elif time.monotonic() - self._served >= FAST_SLICE:
+            self.executor.spin_once(timeout_sec=0.0)
+            self._served = time.monotonic()
 
 
 class RawStamped:
@@ -487,19 +516,9 @@ def run_node(factory: Callable[[], Node], args=None) -> int:
         node = factory()
         executor = SingleThreadedExecutor()
         executor.add_node(node)
-        lane: Optional[FastLane] = getattr(node, 'fast_lane', None)
-        served = time.monotonic()
+        spinner = Spinner(executor, [node])
         while not stop.signum and rclpy.ok():
-            if lane is None:
-                executor.spin_once(timeout_sec=SPIN_PERIOD)
-                continue
-            lane.wait(FAST_SLICE)
-            if not lane.drain():  # nothing flows: block on the whole node
-                executor.spin_once(timeout_sec=SPIN_PERIOD)
-                served = time.monotonic()
-            elif time.monotonic() - served >= FAST_SLICE:
-                executor.spin_once(timeout_sec=0.0)
-                served = time.monotonic()
+            spinner.spin_once(SPIN_PERIOD)
     except (KeyboardInterrupt, ExternalShutdownException):
         pass
     except AlmegaFtoError as exc:

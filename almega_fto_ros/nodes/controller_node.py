@@ -66,7 +66,7 @@ class EffortController(Node):
                                          event_callbacks=quiet_events())
         self.pub_diag = self.create_publisher(DiagnosticArray, '/diagnostics', 10)
         self.decode = JointStateDecoder()  # raw states: arrays straight from the CDR bytes
-        self.fast_lane = FastLane(self, [self.create_subscription(
+        self.fast_lane = FastLane([self.create_subscription(
             JointState, 'joint_states', self.on_state, qos(self.p['sensor_data_qos']),
             raw=True)])
         self.sub_estimate = None  # only while compensating: a take costs ~0.3 ms per message

@@ -120,7 +120,7 @@ class FtoObserver(Node):
         self.pub_diag = self.create_publisher(DiagnosticArray, '/diagnostics', 10)
         # Raw: the arrays are decoded straight from the CDR bytes (no Python message object).
         self.decode = JointStateDecoder()
-        self.fast_lane = FastLane(self, [self.create_subscription(
+        self.fast_lane = FastLane([self.create_subscription(
             JointState, 'joint_states', self.on_state, qos(self.p['sensor_data_qos']),
             raw=True)])
         if not self.use_effort:  # each subscription costs ~0.3 ms of CPU per message

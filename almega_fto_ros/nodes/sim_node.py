@@ -183,9 +183,9 @@ class AlmegaSim(Node):
             self.gates.values())
         if self.lockstep:
             self.start_timer = steady_timer(self, 0.05, self.try_start)
-            self.fast_lane = FastLane(self, lane)
+            self.fast_lane = FastLane(lane)
         else:
-            self.fast_lane = FastLane(self, lane, [steady_timer(self, period, self.on_tick)])
+            self.fast_lane = FastLane(lane, [steady_timer(self, period, self.on_tick)])
         steady_timer(self, 1.0, self.publish_diagnostics)
         self.get_logger().info(
             f"{self.p['mode']} at {self.p['rate_hz']:g} Hz, joints {self.names}, "
