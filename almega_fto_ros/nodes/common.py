@@ -444,9 +444,9 @@ class RawStamped:
     one) and the serialization: the bytes of a template message are copied and the stamp
     (bytes 4-12, after the encapsulation header, for a message that begins with a
     std_msgs/Header) and blocks of ``n`` consecutive doubles are written in place. Where each
-    block is is found by serializing the template with marker values. For JointState (names
-    fixed; position, velocity, effort), Float64MultiArray (layout fixed, the data; no
-    stamp) and WrenchStamped (the six wrench components).
+    block is is found by serializing the template with marker values; the last block must end
+    the message. For JointState (names fixed; position, velocity, effort), Float64MultiArray
+    (layout fixed, the data; no stamp) and WrenchStamped (the six wrench components).
 
     Args:
         make: Returns the message with the fixed fields set and ``blocks`` lists of values.
@@ -467,6 +467,9 @@ class RawStamped:
         self._at = [bytes(self._buf).find(self._values.pack(*m)) for m in markers]
         if min(self._at) < 0:
             raise RuntimeError('the values are not consecutive doubles of the message')
+        # rclpy's serialize_message returns its buffer with trailing bytes past the message
+        # (uninitialized); the last block ends the message of every type used here
+        del self._buf[max(self._at) + 8 * n:]
         self._stamped = stamped
 
     def __call__(self, *values, ns: int = 0) -> bytes:

@@ -9,9 +9,9 @@ each stamped with the state's stamp it was computed from:
 - ``~/external_torque`` (std_msgs/Float64MultiArray, ``layout.dim[0]`` labelled ``joints``)
   and ``~/external_wrench`` (geometry_msgs/WrenchStamped, ``base_frame``: the wrench the
   environment exerts on the robot at ``tool_frame``; force only for fewer than six axes), with
-  every state or at ``output_rate_hz``;
-- ``~/collision`` (std_msgs/Bool, True while a collision is latched), with every state or on
-  every change plus a ``collision_heartbeat``. The detector runs on every state either way.
+  each state, at most ``output_rate_hz`` (250 Hz: every state of the real-time default);
+- ``~/collision`` (std_msgs/Bool, True while a collision is latched), with those and on every
+  change. The detector runs on every state either way.
 
 The model: ``robot_description``, ``urdf_path`` or ``model``, else the URDF published on the
 ``robot_description`` topic (:func:`~almega_fto_ros.nodes.common.model_source`).
@@ -51,7 +51,6 @@ from diagnostic_msgs.msg import DiagnosticArray
 from geometry_msgs.msg import Vector3, Wrench, WrenchStamped
 from rcl_interfaces.msg import SetParametersResult
 from rclpy.node import Node
-from rclpy.serialization import serialize_message
 from sensor_msgs.msg import JointState
 from std_msgs.msg import Bool, Float64MultiArray, Header, MultiArrayDimension, MultiArrayLayout
 from std_srvs.srv import Trigger
@@ -68,6 +67,12 @@ from .common import (ERROR, OK, STALE, STATE_QOS, WARN, FastLane, RawStamped, Re
 from ..recording.cdr import JointStateDecoder
 from .conversions import NS, JointStateMapper, check_command
 
+#: Default ``output_rate_hz`` [Hz]: every output with every state up to the 250 Hz real-time
+#: default; at 1 kHz the array, the wrench and the flag (but not the stamped per-joint
+#: estimate, nor the detection) at 250 Hz keep the observer alone within half a core on two
+#: cores (README, "Rates and CPU": 0.61 core with every output with every state).
+OUTPUT_RATE = 250.0
+
 EXTRA = [
     P.ParamSpec('torque_source', 'effort', 'effort: JointState.effort; command: the last '
                 'command (zero-order hold)', True, choices=('effort', 'command')),
@@ -76,11 +81,10 @@ EXTRA = [
     P.ParamSpec('mode', 'realtime', 'realtime or lockstep (informational)', True,
                 choices=('realtime', 'lockstep')),
     P.ParamSpec('sensor_data_qos', False, 'Subscribe/publish best-effort', True),
-    P.ParamSpec('output_rate_hz', 0.0, 'Rate of ~/external_torque and ~/external_wrench by '
-                'the stamps [Hz] (0: with every state); ~/external_joint_torques and the '
-                'detection run on every state', True, minimum=0.0),
-    P.ParamSpec('collision_heartbeat', 0.0, '~/collision on every change and at least this '
-                'often by the stamps [s] (0: with every state)', True, minimum=0.0),
+    P.ParamSpec('output_rate_hz', OUTPUT_RATE, 'Most often ~/external_torque, '
+                '~/external_wrench and ~/collision are published, by the stamps [Hz] (0: with '
+                'every state); ~/collision also on every change; ~/external_joint_torques and '
+                'the detection run on every state', True, minimum=0.0),
     P.ParamSpec('command_topic', 'effort_controller/commands', 'Effort commands for '
                 "torque_source: command (ros2_control's <controller>/commands; relative to the "
                 'namespace)', True),
@@ -139,14 +143,14 @@ class FtoObserver(Node):
             header=Header(frame_id=frame),
             wrench=Wrench(force=Vector3(x=x[0], y=x[1], z=x[2]),
                           torque=Vector3(x=x[3], y=x[4], z=x[5]))), 6)
-        self.raw_collision = {flag: serialize_message(Bool(data=flag)) for flag in (False, True)}
+        # std_msgs/Bool: the encapsulation header (little-endian plain CDR) and one byte
+        self.raw_collision = {flag: b'\x00\x01\x00\x00' + bytes([flag]) for flag in (False, True)}
         self.command: Optional[np.ndarray] = None
         self.velocity_note = False
         rate = self.p['output_rate_hz']
         # a state's stamp may come up to a tenth of a period early (jitter): still on time
         self.output_period_ns = int(0.9e9 / rate) if rate > 0 else 0
-        self.heartbeat_ns = int(self.p['collision_heartbeat'] * NS)
-        self.next_output_ns = self.next_collision_ns = -1
+        self.next_output_ns = -1
         self.last_stamp_ns = -1
         self.published_collision: Optional[bool] = None
         self.last_wall: Optional[float] = None
@@ -201,20 +205,20 @@ class FtoObserver(Node):
         self.publish(ns, q, out.tau_hat)
 
     def publish(self, ns: int, q, tau_hat) -> None:
-        """Publish the outputs of one estimate: ``~/external_joint_torques`` always, the array
-        and the wrench at ``output_rate_hz``, the flag per ``collision_heartbeat``."""
+        """Publish the outputs of one estimate: ``~/external_joint_torques`` always, the array,
+        the wrench and the flag at ``output_rate_hz``, the flag also when it changes."""
         values = tau_hat.tolist()
         self.pub_joint.publish(self.raw_joint(values, ns=ns))
         restarted = ns < self.last_stamp_ns
         self.last_stamp_ns = ns
-        if ns >= self.next_output_ns or restarted:
+        flag = bool(self.state.collision)
+        due = ns >= self.next_output_ns or restarted
+        if due:
             self.next_output_ns = ns + self.output_period_ns
             self.pub_torque.publish(self.raw_torque(values))
             self.pub_wrench.publish(self.raw_wrench(self.wrench.wrench(q, tau_hat).tolist(),
                                                     ns=ns))
-        flag = bool(self.state.collision)
-        if flag != self.published_collision or ns >= self.next_collision_ns or restarted:
-            self.next_collision_ns = ns + self.heartbeat_ns
+        if due or flag != self.published_collision:
             self.published_collision = flag
             self.pub_collision.publish(self.raw_collision[flag])
 

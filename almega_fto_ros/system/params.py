@@ -264,6 +264,10 @@ def child_commands(args: argparse.Namespace, workdir: str) -> Dict[str, List[str
     for node in NODES:
         values = P.node_params([system, scenario, *args.params_file], node, per_node[node])
         merged[node] = {'ros__parameters': values}
+    if args.mode == 'lockstep':
+        # every output with every sample (the run waits for its consumers anyway): a lockstep
+        # bag has one message per state on each per-sample topic
+        merged[P.OBSERVER]['ros__parameters'].setdefault('output_rate_hz', 0.0)
     check_paths(merged)
     if args.record:
         # The recorder's own section (output, discovery, the self-describing metadata) goes
