@@ -77,9 +77,13 @@ def test_quick_bench_ros_writes_complete_tables(tmp_path):
 
     text = md.read_text()
     assert machine['cpu'] in text and f"rclpy {machine['rclpy']}" in text
+    (observer,) = results['observer']  # --quick: the observer alone at 1 kHz, its defaults
+    assert observer['rate_hz'] == 1000.0 and observer['states_sent'] > 0
+    assert 0 < observer['observer_cores'] < 2 and observer['per_output_hz'], observer
     table_rows = [line for line in text.splitlines() if line.startswith('| ')
-                  and not line.startswith(('| configuration', '| layout', '| run |'))]
-    assert len(table_rows) == len(summary) + len(rows) + 2 + 1
+                  and not line.startswith(('| configuration', '| layout', '| run |',
+                                           '| rate [Hz]'))]
+    assert len(table_rows) == len(summary) + len(rows) + 2 + 1 + 1
     for line in table_rows:
         cells = [c.strip() for c in line.strip('|').split('|')]
         assert not any(re.search(r'\b(nan|inf)\b', c) for c in cells), line
@@ -98,6 +102,8 @@ def test_quick_bench_ros_writes_complete_tables(tmp_path):
             assert isinstance(row['met'], bool), row
         if row['measure'].startswith('ROS sustained rate'):
             assert ' Hz vs ' in row['measured'], row
+    (alone,) = [r for r in doc['targets'] if r['measure'].startswith('observer alone')]
+    assert isinstance(alone['met'], bool) and 'core' in alone['measured'], alone
     combined = (tmp_path / 'bench.md').read_text()
     assert '## Targets' in combined and '### Latency' in combined
 

@@ -86,7 +86,7 @@ def measure(rate: float, window: float, warmup: float, sets: List[str], domain: 
     os.environ['ROS_DOMAIN_ID'] = str(domain)
     os.environ['ROS_AUTOMATIC_DISCOVERY_RANGE'] = 'LOCALHOST'
     proc = Proc('fto_observer', cmd, child_env(domain), workdir / f'observer_{rate:g}.log',
-                container=False, under_test=False)
+                container=False)
     context = rclpy.Context()
     rclpy.init(context=context)
     node = rclpy.create_node('observer_alone_driver', context=context)

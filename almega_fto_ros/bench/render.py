@@ -162,6 +162,16 @@ def ros_markdown(results: Dict[str, object]) -> str:
             else:
                 lines.append(f"| {r['label']} | {r['duration_s']:g} | failed: {r.get('reason')} "
                              '| - | - | - | - |')
+    if results.get('observer'):
+        lines += ['', '## The observer alone (fed joint states at a rate)', '',
+                  '| rate [Hz] | parameters | states sent [Hz] | observer [cores] | '
+                  'CPU/state [ms] | without estimate | outputs [Hz] |',
+                  '|---:|---|---:|---:|---:|---:|---|']
+        for r in results['observer']:
+            outs = ', '.join(f'{k} {v:g}' for k, v in r['per_output_hz'].items())
+            lines.append(f"| {r['rate_hz']:g} | {' '.join(r['set']) or 'defaults'} | "
+                         f"{r['sent_rate_hz']:g} | {r['observer_cores']:.3f} | "
+                         f"{r['cpu_per_state_ms']:.3f} | {r['lost']} | {outs} |")
     prof = results.get('profile')
     if prof and prof.get('ok'):
         b = prof['breakdown']

@@ -31,6 +31,8 @@ TARGET_X_REAL_TIME = 20.0
 TARGET_CPU_RATIO = 1.3
 TARGET_RATE_RATIO = 0.8
 TARGET_LATENCY_RATIO = 1.5
+#: The observer alone, fed 1 kHz joint states, uses at most this many cores (issue 12).
+TARGET_OBSERVER_CORES = 0.5
 MAX_MISSED_FRACTION = 1e-3
 #: The search's deadline criterion: slots missed beyond those the machine alone missed
 #: (stall probe, same window) [fraction of the slots]. See :mod:`.realtime` for why the
@@ -152,6 +154,14 @@ def targets_table(offline: Dict[str, object],
         if r.get('ok'):
             rows.append(_row(f"lockstep throughput, {r['label']}", '(none)',
                              f"{r['x_real_time']:.2f} x real time", None))
+    for r in ros.get('observer', []):
+        if r['rate_hz'] == 1000.0:
+            label = ' '.join(r['set']) or 'defaults'
+            rows.append(_row(f'observer alone fed 1 kHz joint states ({label})',
+                             f'<= {TARGET_OBSERVER_CORES:g} core' if not r['set'] else '(none)',
+                             f"{r['observer_cores']:.2f} core, {r['lost']} without estimate",
+                             r['observer_cores'] <= TARGET_OBSERVER_CORES and r['lost'] == 0
+                             if not r['set'] else None))
     return rows
 
 

@@ -16,7 +16,9 @@ each described in its module:
    (stall probe) subtracted;
 2. ``latency`` (:mod:`.latency`): state to estimate, against a bare one-hop relay;
 3. ``lockstep`` (:mod:`.lockstep`): ``bringup --mode lockstep`` throughput;
-4. ``profile`` (:mod:`.profiling`, full run only): cProfile of the composed container.
+4. ``profile`` (:mod:`.profiling`, full run only): cProfile of the composed container;
+5. ``observer`` (:mod:`.observer_alone`): ``fto_observer`` alone fed joint states at 250,
+   500 and 1000 Hz (its defaults), and at 1 kHz with every output with every state.
 
 Targets reported against (issue "Benchmarks", :mod:`.results`): CPU per step <= 1.3 x the
 floor's; sustained rate >= 0.8 x the floor's; 1 kHz without recording if the floor sustains
@@ -25,6 +27,7 @@ it; latency p99 <= 1.5 x the relay's.
 
 import os
 import signal
+import tempfile
 import sys
 import time
 from pathlib import Path
@@ -35,6 +38,7 @@ from .common import CONFIGS, DEFAULT_RATE, DRAIN, QUIET_LOAD
 from .latency import latency_run
 from .lockstep import LOCKSTEP_RUNS, lockstep_run
 from .machine import ros_machine_info
+from .observer_alone import measure as observer_alone
 from .processes import KEEP_LOGS, Domains, set_scheduling
 from .profiling import profile_run
 from .realtime import rate_search
@@ -43,7 +47,9 @@ from .results import ros_targets, summarize_realtime
 #: Rates tried by the full run [Hz], ascending.
 RATES = (100.0, 200.0, 250.0, 300.0, 400.0, 500.0, 600.0, 750.0, 900.0, 1000.0)
 QUICK_RATES = (250.0,)
-SECTIONS = ('realtime', 'latency', 'lockstep', 'profile')
+SECTIONS = ('realtime', 'latency', 'lockstep', 'profile', 'observer')
+#: The observer-alone runs: (rate [Hz], parameters) (``quick``: the first).
+OBSERVER_RUNS = ((1000.0, ()), (250.0, ()), (500.0, ()), (1000.0, ('output_rate_hz:=0.0',)))
 
 
 class Settings:
@@ -108,6 +114,7 @@ def run_bench_ros(settings: Settings,
         'machine': ros_machine_info(), 'settings': st.as_dict(),
         'targets': ros_targets(),
         'realtime': [], 'realtime_summary': [], 'latency': [], 'lockstep': [],
+        'observer': [],
     }
     t0 = time.monotonic()
 
@@ -133,6 +140,15 @@ def run_bench_ros(settings: Settings,
     if 'profile' in st.sections:
         quiet()
         results['profile'] = profile_run(st.window, st.warmup, domains, log)
+    if 'observer' in st.sections:
+        with tempfile.TemporaryDirectory(prefix='bench_observer_') as tmp:
+            for rate, sets in OBSERVER_RUNS[:1] if st.quick else OBSERVER_RUNS:
+                quiet()
+                row = observer_alone(rate, st.window, st.warmup, list(sets), domains(),
+                                     Path(tmp))
+                results['observer'].append(row)
+                log(f"observer alone {rate:g} Hz {' '.join(sets) or '(defaults)'}: "
+                    f"{row['observer_cores']:.3f} core, {row['lost']} lost")
     results['machine']['loadavg_end'] = os.getloadavg()[0]
     results['settings']['total_wall_s'] = time.monotonic() - t0
     return results
