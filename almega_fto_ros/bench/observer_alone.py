@@ -3,9 +3,10 @@
 A driver feeds ``fto_observer`` joint states (issue 12, item 5: "the observer alone, fed 1 kHz
 joint states, uses <= 0.5 core"). This tool is that driver: one rclpy node that publishes a
 pre-serialized ``/joint_states`` stream (q = 0.5 sin t on the packaged 3-axis model, effort
-from its inverse dynamics and friction, stamps on the rate's grid) from a wall-clock timer,
-and subscribes (raw, no decode) to the observer's four outputs so that every publish of the
-observer has a matched reader, as it would with a user's tools. The observer is
+from its inverse dynamics and friction, stamps on the rate's grid) from a wall-clock timer
+(a late tick sends every state due), and subscribes (raw, no decode) to the observer's four
+outputs so that every publish of the observer has a matched reader, as it would with a
+user's tools. The observer is
 ``python -m almega_fto_ros.nodes.observer_node`` with the packaged system file and any
 ``--set name:=value`` parameters.
 
@@ -109,9 +110,11 @@ def measure(rate: float, window: float, warmup: float, sets: List[str], domain: 
     executor = SingleThreadedExecutor(context=context)
     executor.add_node(node)
     sent = [0]
+    start = [0.0]
 
-    def tick():
-        if sent[0] < len(states):
+    def tick():  # every state due by the wall clock: a late timer catches up (as a driver's
+        due = min(int((time.monotonic() - start[0]) * rate) + 1, len(states))  # burst)
+        while sent[0] < due:
             pub.publish(states[sent[0]])
             sent[0] += 1
     try:
@@ -121,6 +124,7 @@ def measure(rate: float, window: float, warmup: float, sets: List[str], domain: 
             if time.monotonic() > end or not proc.alive():
                 raise RuntimeError(f'the observer did not match: {proc.text()[-2000:]}')
             executor.spin_once(timeout_sec=0.05)
+        start[0] = time.monotonic()
         timer = node.create_timer(1.0 / rate, tick)
         t0 = time.monotonic()
         while time.monotonic() - t0 < warmup:

@@ -1,7 +1,8 @@
 """What a ROS benchmark run starts: params files and the commands of ours and of the floor.
 
 Ours are configured as ``bringup`` configures them (its merged params file and its commands,
-:mod:`almega_fto_ros.cli.bringup`); the floor (:mod:`almega_fto_ros.bench.floor_nodes`) gets
+:mod:`almega_fto_ros.cli.bringup`), with every output of the observer with every state; the
+floor (:mod:`almega_fto_ros.bench.floor_nodes`) gets
 the same rate and the same start handshake. Every node runs in a
 :mod:`~almega_fto_ros.bench.composed` container: one per node in the ``processes`` layout, all
 in one in the ``composed`` layout; the recorder, when there is one, is ``bringup``'s
@@ -46,7 +47,9 @@ def realtime_spec(kind: str, layout: str, record: bool, rate: float,
     it) comes last, so its start handshake sees the others.
     """
     if kind == 'ours':
-        extra = ['--rate', repr(float(rate))]
+        # every output with every state (output_rate_hz 0): the floor's graph, message for
+        # message, whatever the rate (the observer's default lowers three outputs to 250 Hz)
+        extra = ['--rate', repr(float(rate)), '--set', 'fto_observer.output_rate_hz=0.0']
         if record:
             extra += ['--record', str(workdir / 'run.mcap')]
         params, cmds = our_params(workdir, extra)
