@@ -10,9 +10,11 @@ user's tools. The observer is
 ``python -m almega_fto_ros.nodes.observer_node`` with the packaged system file and any
 ``--set name:=value`` parameters.
 
-Per rate: the observer's CPU (``utime + stime`` of its process over the window, divided by
-the window: cores), the states sent at the achieved rate, and the messages received per
-output topic; ``lost`` = states sent in the window that produced no estimate.
+The observer runs at the normal scheduling policy, as a user's would (not the real-time
+section's SCHED_FIFO). Per rate: the observer's CPU (``utime + stime`` of its process over
+the window, divided by the window: cores), the states sent at the achieved rate, and the
+messages received per output topic; ``lost`` = states sent in the window that produced no
+estimate.
 
 Usage::
 
@@ -39,6 +41,8 @@ from .accounting import proc_cpu_s
 from .processes import Proc, child_env
 
 NS = 1_000_000_000
+#: Most states one late timer tick sends (a longer stall of the driver skips states).
+MAX_BURST = 5
 #: The observer's outputs the driver subscribes to (raw).
 OUTPUTS = ('external_joint_torques', 'external_torque', 'external_wrench', 'collision')
 
@@ -87,7 +91,7 @@ def measure(rate: float, window: float, warmup: float, sets: List[str], domain: 
     os.environ['ROS_DOMAIN_ID'] = str(domain)
     os.environ['ROS_AUTOMATIC_DISCOVERY_RANGE'] = 'LOCALHOST'
     proc = Proc('fto_observer', cmd, child_env(domain), workdir / f'observer_{rate:g}.log',
-                container=False)
+                container=False, under_test=False)
     context = rclpy.Context()
     rclpy.init(context=context)
     node = rclpy.create_node('observer_alone_driver', context=context)
@@ -112,11 +116,15 @@ def measure(rate: float, window: float, warmup: float, sets: List[str], domain: 
     sent = [0]
     start = [0.0]
 
-    def tick():  # every state due by the wall clock: a late timer catches up (as a driver's
-        due = min(int((time.monotonic() - start[0]) * rate) + 1, len(states))  # burst)
-        while sent[0] < due:
+    def tick():  # every state due by the wall clock: a late timer catches up with a short
+        due = min(int((time.monotonic() - start[0]) * rate) + 1, len(states))  # burst, as a
+        burst = 0  # driver's stamps jump after a stall; a longer stall skips states
+        while sent[0] < due and burst < MAX_BURST:
             pub.publish(states[sent[0]])
             sent[0] += 1
+            burst += 1
+        if sent[0] < due:
+            start[0] += (due - sent[0]) / rate
     try:
         end = time.monotonic() + 60.0
         while (pub.get_subscription_count() < 1
