@@ -15,6 +15,7 @@ from diagnostic_msgs.msg import DiagnosticArray
 from sensor_msgs.msg import JointState
 from std_msgs.msg import Bool, String
 
+from almega_fto_ros.cli import report
 from almega_fto_ros.core.closed_loop import run_closed_loop
 from almega_fto_ros.core.estimation import EstimationStream
 from almega_fto_ros.core.model import RobotModel
@@ -48,7 +49,8 @@ def _wait(predicate, timeout: float, what: str, log=None) -> None:
 def test_two_namespaces_side_by_side(tmp_path):
     """Two lockstep systems at once on one domain, ``bringup --namespace /left_arm`` and
     ``/right_arm`` with different disturbances, each recorded: each bag holds only its own
-    namespace's topics (its own /NS/clock, and the global /diagnostics), and each system's
+    namespace's topics (its own /NS/clock, and the global /diagnostics; ``report`` reads
+    it), and each system's
     estimates equal the offline run of its own configuration to 1e-9 N·m for every sample: no
     crosstalk. A
     test client on the same domain sees both systems' estimates under their namespaces."""
@@ -98,6 +100,10 @@ def test_two_namespaces_side_by_side(tmp_path):
     # the two systems' estimates differ as their disturbances do (3x), so the checks above
     # could tell one system's messages from the other's
     assert peaks['right_arm'] == pytest.approx(3 * peaks['left_arm'], rel=0.02), peaks
+    # report reads a namespaced bag (it finds the one system's namespace in it)
+    assert report.main([str(tmp_path / 'left_arm.mcap'), '--no-plot', '--no-progress',
+                        '--json', str(tmp_path / 'left.json')]) == 0
+    assert (tmp_path / 'left.json').is_file()
 
 
 # -- 2 + 3. the model from /robot_description, a driver's joint states --------------------------

@@ -58,6 +58,7 @@ class BagContents:
         stats: What the read recovered, summed over the files.
         metadata: The Metadata records of the files.
         seconds: Time spent reading [s].
+        namespace: The namespace of the system recorded (bringup --namespace), or ''.
     """
 
     joint_names: List[str] = field(default_factory=list)
@@ -71,9 +72,24 @@ class BagContents:
     stats: ReadStats = field(default_factory=ReadStats)
     metadata: Dict[str, Dict[str, str]] = field(default_factory=dict)
     seconds: float = 0.0
+    namespace: str = ''
 
 
-def read_contents(files: Sequence[Path], bar: Optional[tqdm] = None) -> BagContents:
+def bag_namespace(topics: Sequence[str]) -> str:
+    """Return the namespace of the one system a bag holds: '' for the root namespace, else
+    the prefix ``/NS`` under which every topic of :data:`REQUIRED` is (``bringup --namespace``).
+    ''  when there is none or more than one.
+    """
+    present = set(topics)
+    if all(t in present for t in REQUIRED):
+        return ''
+    found = {t[:-len(STATES)] for t in present if t.endswith(STATES) and t != STATES}
+    found = {ns for ns in found if all(ns + t in present for t in REQUIRED)}
+    return found.pop() if len(found) == 1 else ''
+
+
+def read_contents(files: Sequence[Path], bar: Optional[tqdm] = None,
+                  namespace: str = '') -> BagContents:
     """Read the estimates, truth, states and collision flags of a bag (the report's topics).
 
     The joints are those of the first estimate that names them (the observer's joints), else
@@ -82,6 +98,8 @@ def read_contents(files: Sequence[Path], bar: Optional[tqdm] = None) -> BagConte
     Args:
         files: The bag's MCAP files, in order (:func:`bag_files`).
         bar: Advanced by the number of messages read, if given (:func:`progress`).
+        namespace: The system's namespace (:func:`bag_namespace`): its topics are read under
+            their root-namespace names.
 
     Returns:
         The per-stamp series and what the read recovered.
@@ -92,15 +110,19 @@ def read_contents(files: Sequence[Path], bar: Optional[tqdm] = None) -> BagConte
     start = time.perf_counter()
     expected = {STATES: JOINT_STATE, TRUTH: JOINT_STATE, ESTIMATES: JOINT_STATE,
                 COLLISION: BOOL}
-    messages, stats, metadata = _read_files(files, TOPICS, bar, expected)
-    out = BagContents(counts={t: 0 for t in TOPICS}, stats=stats, metadata=metadata)
+    name = {namespace + t: t for t in TOPICS}
+    messages, stats, metadata = _read_files(files, list(name), bar,
+                                            {namespace + t: v for t, v in expected.items()})
+    out = BagContents(counts={t: 0 for t in TOPICS}, stats=stats, metadata=metadata,
+                      namespace=namespace)
     raw: Dict[str, List[Tuple[int, JointStateMsg]]] = {t: [] for t in REQUIRED}
     for m in messages:
-        out.counts[m.topic] += 1
-        if m.topic == COLLISION:
+        topic = name[m.topic]
+        out.counts[topic] += 1
+        if topic == COLLISION:
             out.flags.append((m.log_time_ns, bool(m.value)))
         else:
-            raw[m.topic].append((m.log_time_ns, m.value))
+            raw[topic].append((m.log_time_ns, m.value))
     named = next((list(msg.name) for topic in (ESTIMATES, STATES)
                   for _, msg in raw[topic] if msg.name), None)
     if named is None:
@@ -160,18 +182,20 @@ def load_contents(path: Union[str, os.PathLike], progress_enabled: Optional[bool
     """
     files = bag_files(path)
     counts, topics = summary_counts(files)
+    namespace = bag_namespace(topics) if counts is not None else ''
     if counts is not None:  # a complete bag: check the topics before decoding anything
-        missing = [t for t in REQUIRED if t not in counts]
+        missing = [t for t in REQUIRED if namespace + t not in counts]
         if missing:
             raise SampleError(missing_topics_message(missing, topics))
-    total = sum(counts.get(t, 0) for t in TOPICS) if counts is not None else None
+    total = (sum(counts.get(namespace + t, 0) for t in TOPICS) if counts is not None
+             else None)
     if progress_enabled is None:
         big = (total >= PROGRESS_MIN_MESSAGES if total is not None
                else sum(p.stat().st_size for p in files) >= PROGRESS_MIN_MESSAGES * 100)
         progress_enabled = None if big else False
     bar = progress(total, label, progress_enabled, file=file)
     try:
-        return files, read_contents(files, bar)
+        return files, read_contents(files, bar, namespace)
     finally:
         bar.close()
 
@@ -268,7 +292,7 @@ def check_topics(contents: BagContents) -> None:
     Raises:
         SampleError: Naming the missing topics and those the bag has.
     """
-    missing = [t for t in REQUIRED if t not in contents.stats.topics]
+    missing = [t for t in REQUIRED if contents.namespace + t not in contents.stats.topics]
     if missing:
         raise SampleError(missing_topics_message(missing, sorted(contents.stats.topics)))
 
