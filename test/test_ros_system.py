@@ -208,15 +208,23 @@ def test_realtime_collision_is_flagged_and_estimates_keep_up(tmp_path):
 def test_almega16_lockstep_through_bringup_equals_simulate(tmp_path):
     """The 6-axis scenario through the ROS system (issue 12, item 6): ``bringup --scenario
     almega16`` in lockstep, recorded, gives the offline run's estimates on all six joints for
-    every one of its 301 samples (1e-9 N·m)."""
+    every one of its 301 samples (1e-9 N·m); an independent client on the wire receives the
+    same six-joint estimates."""
     bag = tmp_path / 'almega16.mcap'
+    domain = unique_domain()
+    col = Collector(domain, {'/fto_observer/external_joint_torques': JointState})
     proc = start(['-m', 'almega_fto_ros.cli.bringup', '--scenario', 'almega16', '--mode',
-                  'lockstep', '--duration', '0.3', '--no-status', '--record', str(bag)],
-                 ros_env(unique_domain()), tmp_path / 'bringup.log')
-    try:
+                  'lockstep', '--duration', '0.3', '--no-status', '--record', str(bag),
+                  '--set', 'almega_sim.start_paused=true'],
+                 ros_env(domain), tmp_path / 'bringup.log')
+    try:  # the run starts once the client is matched to the observer
+        assert col.wait_matched(120.0), 'the client was not matched in 120 s'
+        response = col.trigger('/almega_sim/start', timeout=120.0)
+        assert response is not None and response.success, response
         proc.wait(180)
     finally:
         code = stop(proc)
+        col.close()
     log = (tmp_path / 'bringup.log').read_text()
     assert code == 0, log[-3000:]
     assert 'published = recorded: 301 messages' in log, log[-2000:]
@@ -228,3 +236,7 @@ def test_almega16_lockstep_through_bringup_equals_simulate(tmp_path):
     worst = max(float(np.abs(est[int(round(t * NS))] - hat[k]).max())
                 for k, t in enumerate(offline.t))
     assert worst < 1e-9, worst
+    seen = col.msgs['/fto_observer/external_joint_torques']
+    assert seen and all(len(m.effort) == 6 for m in seen), len(seen)
+    for m in seen:  # the client's view of the wire: the same numbers
+        np.testing.assert_allclose(m.effort, est[stamp_ns(m)], atol=1e-12)
