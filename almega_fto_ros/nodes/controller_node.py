@@ -18,7 +18,6 @@ estimate (an estimate of the old session must never compensate a state of the ne
 it and counts it in diagnostics (``restarts_detected``).
 """
 
-import struct
 from typing import Optional
 
 import numpy as np
@@ -34,7 +33,6 @@ from ..errors import AlmegaFtoError, MessageError
 from .common import (OK, STATE_QOS, WARN, FastLane, RawStamped, Rejects, declare_schema,
                      diagnostics_message, model_source, qos, quiet_events, reject_runtime_change,
                      run_node, steady_timer)
-from ..recording.cdr import JointStateDecoder
 from .conversions import NS, JointStateMapper, stamp_to_ns
 
 EXTRA = [
@@ -65,8 +63,7 @@ class EffortController(Node):
         self.pub = self.create_publisher(Float64MultiArray, '~/commands', STATE_QOS,
                                          event_callbacks=quiet_events())
         self.pub_diag = self.create_publisher(DiagnosticArray, '/diagnostics', 10)
-        self.decode = JointStateDecoder()  # raw states: arrays straight from the CDR bytes
-        self.fast_lane = FastLane([self.create_subscription(
+        self.fast_lane = FastLane([self.create_subscription(  # raw: JointStateMapper.convert_cdr
             JointState, 'joint_states', self.on_state, qos(self.p['sensor_data_qos']),
             raw=True)])
         self.sub_estimate = None  # only while compensating: a take costs ~0.3 ms per message
@@ -89,10 +86,7 @@ class EffortController(Node):
         """Compute and publish the command for a state (its CDR bytes; lockstep with
         compensation: once its estimate is here)."""
         try:
-            ns, q, v, _ = self.mapper.convert(self.decode(data))
-        except (ValueError, struct.error, IndexError, KeyError) as exc:
-            self.rejects('joint_states', f'malformed CDR payload ({exc})')
-            return
+            ns, q, v, _ = self.mapper.convert_cdr(data)
         except MessageError as exc:
             self.rejects('joint_states', str(exc))
             return

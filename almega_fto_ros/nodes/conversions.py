@@ -7,9 +7,12 @@ A message with missing or duplicated names, arrays of the wrong length or non-fi
 counts and logs it.
 """
 
+import struct
 from typing import Dict, Optional, Sequence, Tuple
 
 import numpy as np
+
+from ..recording.cdr import JointStateDecoder
 
 from ..errors import MessageError
 
@@ -57,6 +60,7 @@ class JointStateMapper:
         self.joint_names = list(joint_names)
         self._known = set(self.joint_names)
         self._cache: Dict[Tuple[str, ...], object] = {}
+        self._decode = JointStateDecoder()
 
     def index(self, names: Sequence[str]):
         """Return the positions of the model's joints in ``names`` (an index array, or None
@@ -115,6 +119,19 @@ class JointStateMapper:
         effort = self.field(msg, 'effort', idx, need_effort)
         ns = msg.stamp_ns if hasattr(msg, 'stamp_ns') else stamp_to_ns(msg.header.stamp)
         return ns, q, v, effort
+
+    def convert_cdr(self, data: bytes, need_effort: bool = False, need_velocity: bool = True):
+        """:meth:`convert` of a raw subscription's CDR bytes (decoded straight into arrays,
+        no Python message object).
+
+        Raises:
+            MessageError: On a malformed payload or any invalid content.
+        """
+        try:
+            msg = self._decode(data)
+        except (ValueError, struct.error, IndexError, KeyError) as exc:
+            raise MessageError(f'malformed CDR payload ({exc})') from None
+        return self.convert(msg, need_effort, need_velocity)
 
 
 def check_command(data: Sequence[float], n: int) -> np.ndarray:

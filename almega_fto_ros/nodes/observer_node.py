@@ -42,7 +42,6 @@ to the last state received (+1): what the middleware dropped is counted, never q
 bound (the subscription's keep-last depth bounds the queue).
 """
 
-import struct
 import time
 from typing import Optional
 
@@ -61,10 +60,8 @@ from ..core.scenario import OBSERVER_GAINS, build_detector, build_model, build_o
 from ..core.wrench import WrenchEstimator
 from ..errors import AlmegaFtoError, MessageError
 from .common import (ERROR, OK, STALE, STATE_QOS, WARN, FastLane, RawStamped, Rejects,
-                     declare_schema,
-                     diagnostics_message, model_source, qos, reject_runtime_change,
-                     quiet_events, run_node, steady_timer)
-from ..recording.cdr import JointStateDecoder
+                     declare_schema, diagnostics_message, model_source, qos, quiet_events,
+                     reject_runtime_change, run_node, steady_timer)
 from .conversions import NS, JointStateMapper, check_command
 
 #: Default ``output_rate_hz`` [Hz]: every output with every state up to the 250 Hz real-time
@@ -122,9 +119,7 @@ class FtoObserver(Node):
         self.pub_collision = self.create_publisher(Bool, '~/collision', out_qos,
                                                    event_callbacks=quiet)
         self.pub_diag = self.create_publisher(DiagnosticArray, '/diagnostics', 10)
-        # Raw: the arrays are decoded straight from the CDR bytes (no Python message object).
-        self.decode = JointStateDecoder()
-        self.fast_lane = FastLane([self.create_subscription(
+        self.fast_lane = FastLane([self.create_subscription(  # raw: JointStateMapper.convert_cdr
             JointState, 'joint_states', self.on_state, qos(self.p['sensor_data_qos']),
             raw=True)])
         if not self.use_effort:  # each subscription costs ~0.3 ms of CPU per message
@@ -171,13 +166,8 @@ class FtoObserver(Node):
     def on_state(self, data: bytes) -> None:
         """Update the observer from one state (its CDR bytes) and publish the estimates."""
         try:
-            msg = self.decode(data)
-        except (ValueError, struct.error, IndexError, KeyError) as exc:
-            self.rejects('joint_states', f'malformed CDR payload ({exc})')
-            return
-        try:
-            ns, q, v, effort = self.mapper.convert(msg, need_effort=self.use_effort,
-                                                   need_velocity=False)
+            ns, q, v, effort = self.mapper.convert_cdr(data, need_effort=self.use_effort,
+                                                       need_velocity=False)
         except MessageError as exc:
             self.rejects('joint_states', str(exc))
             return
