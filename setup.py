@@ -14,7 +14,7 @@ setup(
         ('share/ament_index/resource_index/packages', [f'resource/{PACKAGE}']),
         (f'share/{PACKAGE}', ['package.xml']),
         (f'share/{PACKAGE}/urdf', glob('urdf/*.urdf')),
-        (f'share/{PACKAGE}/config', glob('config/*.yaml')),
+        (f'share/{PACKAGE}/config', glob('config/*.yaml') + glob('config/*.json')),
         (f'share/{PACKAGE}/config/scenarios', glob('config/scenarios/*.yaml')),
     ],
     install_requires=['setuptools'],
@@ -40,6 +40,8 @@ setup(
             f'excite = {PACKAGE}.cli.excite:main',
             f'calibrate = {PACKAGE}.cli.calibrate:main',
             f'tune = {PACKAGE}.cli.tune:main',
+            f'live = {PACKAGE}.nodes.live_node:main',
+            f'foxglove_layout = {PACKAGE}.cli.layout:main',
         ],
     },
 )

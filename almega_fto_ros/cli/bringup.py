@@ -22,6 +22,12 @@ File paths given as parameters are checked before any child starts: a ``urdf_pat
 not a readable file, a ``--record`` path that exists (without ``--overwrite``), is a directory
 or cannot be created are refused with one line naming the parameter (exit status 2).
 
+Live view (``--live [PORT]``): the ``live`` node (:mod:`almega_fto_ros.nodes.live_node`)
+starts first and serves every topic of the system to Foxglove on ``--live-host`` (default
+127.0.0.1; another address is said loudly). Two hosts (``--only NODE[,NODE]``): only these
+children start; a part without the simulator runs until Ctrl-C (or ``--duration`` in real
+time); discovery then has to reach the other host (``ROS_AUTOMATIC_DISCOVERY_RANGE=SUBNET``).
+
 Recording (``--record PATH``): the recorder starts first, then the controller and the
 observer; the simulator only once the recorder has subscribed to their topics, and its first
 state waits for the recorder's ``/joint_states`` subscription too (``wait_subscribers`` + 1,
@@ -38,6 +44,9 @@ Examples::
     bringup                                   # paper scenario, real time, until Ctrl-C
     bringup --mode lockstep --duration 5 --record out/run.mcap
     bringup --scenario collision --rate 500 --domain-id 42
+    bringup --live                            # and open ws://localhost:8765 in Foxglove
+    bringup --only almega_sim,effort_controller   # this host's part; the other runs
+                                                  # --only fto_observer,mcap_recorder
 """
 
 import argparse
@@ -52,8 +61,9 @@ from ..errors import AlmegaFtoError, ParameterError
 # ``run`` calls ``supervise`` through this module (so that a test can replace it here).
 from ..core.scenario import SYSTEM_FILE, parse_override, scenario_path  # noqa: F401
 from ..resources import config_path, resolve_package_uri  # noqa: F401
+from ..nodes.live_node import DEFAULT_HOST, DEFAULT_PORT, is_loopback
 from ..system.params import (check_namespace, check_paths, child_commands,  # noqa: F401
-                             METADATA_KEYS, NODES,
+                             LIVE, METADATA_KEYS, NODES, selected,
                              lockstep_record_gate, NoAliasDumper, REALTIME_RATE,
                              RECORD_DISCOVERY_PERIOD, RECORD_PROGRESS_EVERY,
                              RECORD_START_SETTLE, RECORDER, RECORDER_PROGRESS, recorder_params,
@@ -98,6 +108,17 @@ def parse_args(argv: Optional[List[str]] = None) -> argparse.Namespace:
     ap.add_argument('--max-restarts', type=int, default=MAX_RESTARTS, metavar='N',
                     help='with --restart, give up (exit 1) when one child died more than N '
                          f'times (default {MAX_RESTARTS})')
+    ap.add_argument('--live', type=int, nargs='?', const=DEFAULT_PORT, metavar='PORT',
+                    help='serve every topic to Foxglove (WebSocket, foxglove-sdk) on '
+                         f'127.0.0.1:PORT (default {DEFAULT_PORT}); config/'
+                         'foxglove_layout.json plots the estimate against the truth')
+    ap.add_argument('--live-host', default=DEFAULT_HOST, metavar='HOST',
+                    help='address the live view binds to (default %(default)s: this machine '
+                         'only; 0.0.0.0 opens it to the network, without authentication)')
+    ap.add_argument('--only', metavar='NODE[,NODE]',
+                    help='start only these children (almega_sim, effort_controller, '
+                         'fto_observer, mcap_recorder, live): one part of the system on each '
+                         'of two hosts (see the README, "Two machines")')
     ap.add_argument('--no-status', action='store_true',
                     help='no status line (saves the monitor subscriptions)')
     return ap.parse_args(argv)
@@ -115,6 +136,10 @@ def run(args: argparse.Namespace) -> int:
     if args.max_restarts < 0:
         raise ParameterError('--max-restarts', args.max_restarts, 'an integer >= 0')
     env['PYTHONUNBUFFERED'] = '1'
+    if args.live is not None and not is_loopback(args.live_host):
+        print(f'[bringup] WARNING: the live view listens on {args.live_host}:{args.live}: '
+              'every topic of this system is readable from the network, without '
+              'authentication', flush=True)
     os.environ.update({k: env[k] for k in ('ROS_AUTOMATIC_DISCOVERY_RANGE', 'ROS_DOMAIN_ID')
                        if k in env})
     sim_counts = SimCounts()

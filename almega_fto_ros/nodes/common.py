@@ -18,6 +18,7 @@ from rclpy.exceptions import (InvalidParameterTypeException, InvalidParameterVal
 from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
 from rclpy.clock import Clock, ClockType
 from rclpy.node import Node
+from rclpy.parameter import Parameter
 from rclpy.qos import (DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy,
                        qos_profile_sensor_data)
 from std_msgs.msg import String
@@ -77,6 +78,35 @@ def _declare(node: Node, name: str, default, desc: ParameterDescriptor, expected
         value = override.value if override is not None else default
         raise ParameterError(f'{node.get_name()}.{name}', value,
                              f'{expected} ({type(exc).__name__})') from None
+
+
+def declare_plain(node: Node, name: str, default, description: str, expected: str,
+                  string_array: bool = False, integer_range: Optional[tuple] = None,
+                  float_range: Optional[tuple] = None):
+    """Declare one read-only parameter outside the core schema (the recorder's, the live
+    view's); turn rclpy's type/range errors into ParameterError.
+
+    A string array is declared by type (an empty default list would be typed as a byte array
+    by rclpy, and a string-array override then refused); unset, it reads as ``default``.
+    """
+    descriptor = ParameterDescriptor(name=name, description=description, read_only=True)
+    if integer_range is not None:
+        descriptor.integer_range = [IntegerRange(from_value=integer_range[0],
+                                                 to_value=integer_range[1], step=1)]
+    if float_range is not None:
+        descriptor.floating_point_range = [FloatingPointRange(
+            from_value=float_range[0], to_value=float_range[1], step=0.0)]
+    if not string_array:
+        return _declare(node, name, default, descriptor, expected)
+    try:
+        value = node.declare_parameter(name, Parameter.Type.STRING_ARRAY, descriptor).value
+    except (InvalidParameterTypeException, InvalidParameterValueException,
+            ParameterException) as exc:
+        override = node._parameter_overrides.get(name)
+        value = override.value if override is not None else default
+        raise ParameterError(f'{node.get_name()}.{name}', value,
+                             f'{expected} ({type(exc).__name__})') from None
+    return list(value) if value is not None else list(default)
 
 
 #: The scenario a node started without parameters runs, over the packaged system file: the

@@ -8,7 +8,8 @@ Parameters (all read-only):
     output (string): The ``.mcap`` file; empty for ``almega_<YYYYmmdd_HHMMSS>.mcap`` in the
         working directory.
     topics (string[]): Topics to record; empty for every topic that has a publisher (in a
-        namespace: every topic under it, and the global ones of :data:`GLOBAL_TOPICS`).
+        namespace: every topic under it, and the global ones of
+        :data:`~almega_fto_ros.nodes.conversions.GLOBAL_TOPICS`).
     overwrite (bool): Replace an existing output file (default false: refuse).
     chunk_size (int): Chunk size [bytes of message records] (default 1 MiB).
     max_chunk_interval (double): Write a chunk at least this often [s] (default 1.0): a
@@ -32,7 +33,9 @@ reception timestamp, or the ROS clock when ``use_sim_time`` is true), ``publish_
 ``header.stamp`` for stamped types, else the DDS source timestamp.
 
 SIGINT and SIGTERM finish the file (last chunk, summary, footer) and print one line per topic,
-``<topic>: <count>``, to stdout.
+``<topic>: <count>``, to stdout. Before that the recorder takes what has already arrived
+(until its subscriptions are quiet for :data:`DRAIN_QUIET`): the last messages of peers that
+stopped just before it are in the bag.
 """
 
 import signal
@@ -41,14 +44,9 @@ import time
 from typing import Callable, Dict, List, Optional, Set
 
 import rclpy
-from rcl_interfaces.msg import FloatingPointRange, IntegerRange, ParameterDescriptor
 from rclpy.duration import Duration
-from rclpy.exceptions import (InvalidParameterTypeException, InvalidParameterValueException,
-                              ParameterException)
 from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
 from rclpy.node import Node
-from rclpy.parameter import Parameter
-from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
 from rclpy.signals import SignalHandlerOptions
 from rclpy.topic_endpoint_info import TopicEndpointInfo
 from std_msgs.msg import UInt64
@@ -58,8 +56,8 @@ from ..recording.schema import SchemaError
 from ..recording.writer import (BagWriter, DEFAULT_CHUNK_SIZE, DEFAULT_MAX_CHUNK_INTERVAL,
                                 DURABILITY_POLICIES, DURATION_INFINITE_NS, HISTORY_POLICIES,
                                 LIVELINESS_POLICIES, OfferedQos, RELIABILITY_POLICIES)
-from .common import steady_timer
-from .conversions import GLOBAL_TOPICS
+from .common import declare_plain, steady_timer
+from .graph import GraphTopics, import_type, request_qos
 
 NODE_NAME = 'mcap_recorder'
 #: Smallest keep-last depth of the recorder's subscriptions.
@@ -102,29 +100,6 @@ def offered_qos(info: TopicEndpointInfo) -> OfferedQos:
         liveliness=_policy_name(qos.liveliness, LIVELINESS_POLICIES),
         liveliness_lease_duration_ns=_duration_ns(qos.liveliness_lease_duration),
         avoid_ros_namespace_conventions=bool(qos.avoid_ros_namespace_conventions))
-
-
-def request_qos(publishers: List[TopicEndpointInfo], depth: int) -> QoSProfile:
-    """Return the subscription QoS that matches every publisher (rosbag2's adaptation).
-
-    Reliable only if every publisher is reliable, transient-local only if every publisher is;
-    keep-last ``depth``.
-
-    Args:
-        publishers: The publishers' endpoint info (may be empty: reliable, volatile).
-        depth: Keep-last depth.
-
-    Returns:
-        The QoS profile to subscribe with.
-    """
-    reliable = all(p.qos_profile.reliability == ReliabilityPolicy.RELIABLE for p in publishers)
-    latched = bool(publishers) and all(
-        p.qos_profile.durability == DurabilityPolicy.TRANSIENT_LOCAL for p in publishers)
-    return QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=depth,
-                      reliability=(ReliabilityPolicy.RELIABLE if reliable
-                                   else ReliabilityPolicy.BEST_EFFORT),
-                      durability=(DurabilityPolicy.TRANSIENT_LOCAL if latched
-                                  else DurabilityPolicy.VOLATILE))
 
 
 def parse_metadata(entries: List[str]) -> Dict[str, str]:
@@ -184,10 +159,8 @@ class McapRecorder(Node):
             'counts', 'a topic name'))
         self._progress = (self.create_publisher(UInt64, '~/progress', 10)
                           if self._progress_every else None)
-        self._wanted: Optional[Set[str]] = (
-            {self.resolve_topic_name(t) for t in topics} if topics else None)
-        namespace = self.get_namespace()
-        self._prefix = namespace.rstrip('/') + '/' if namespace != '/' else None
+        self._graph = GraphTopics(self, topics)
+        self._wanted: Optional[Set[str]] = self._graph.wanted
         self._sim_time = bool(self.get_parameter('use_sim_time').value)
         self._clock = self.get_clock()
         try:
@@ -197,7 +170,6 @@ class McapRecorder(Node):
         except ParameterError as exc:
             raise ParameterError(f'{NODE_NAME}.output', exc.value, exc.expected) from None
         self._recorded: Dict[str, object] = {}
-        self._ignored: Set[str] = set()
         self.get_logger().info(
             f'recording {"every topic" if self._wanted is None else sorted(self._wanted)} '
             f'to {self.writer.path}')
@@ -206,64 +178,24 @@ class McapRecorder(Node):
         self._flush_timer = steady_timer(self, max(interval / 4.0, 0.01),
                                          self.writer.flush_if_due)
 
-    def _declare(self, name: str, default, description: str, expected: str,
-                 string_array: bool = False, integer_range: Optional[tuple] = None,
-                 float_range: Optional[tuple] = None):
-        """Declare a read-only parameter; turn rclpy's type/range errors into ParameterError.
-
-        A string array is declared by type (an empty default list would be typed as a byte
-        array by rclpy, and a string-array override then refused); unset, it reads as ``[]``.
-        """
-        descriptor = ParameterDescriptor(name=name, description=description, read_only=True)
-        if integer_range is not None:
-            descriptor.integer_range = [IntegerRange(from_value=integer_range[0],
-                                                     to_value=integer_range[1], step=1)]
-        if float_range is not None:
-            descriptor.floating_point_range = [FloatingPointRange(
-                from_value=float_range[0], to_value=float_range[1], step=0.0)]
-        try:
-            if string_array:
-                value = self.declare_parameter(name, Parameter.Type.STRING_ARRAY,
-                                               descriptor).value
-                return list(value) if value is not None else list(default)
-            return self.declare_parameter(name, default, descriptor).value
-        except (InvalidParameterTypeException, InvalidParameterValueException,
-                ParameterException) as exc:
-            override = self._parameter_overrides.get(name)
-            value = override.value if override is not None else default
-            raise ParameterError(f'{NODE_NAME}.{name}', value,
-                                 f'{expected} ({type(exc).__name__})') from None
+    def _declare(self, name: str, default, description: str, expected: str, **kwargs):
+        return declare_plain(self, name, default, description, expected, **kwargs)
 
     # -- discovery ---------------------------------------------------------------------------
 
     def discover(self) -> None:
         """Subscribe to every wanted topic that has a publisher and is not recorded yet."""
-        for topic, types in self.get_topic_names_and_types():
-            if topic in self._recorded or topic in self._ignored:
-                continue
-            if self._wanted is not None and topic not in self._wanted:
-                continue
-            if (self._wanted is None and self._prefix is not None
-                    and not topic.startswith(self._prefix) and topic not in GLOBAL_TOPICS):
-                continue  # another namespace's system
-            if len(types) != 1:
-                self.get_logger().error(f'not recording {topic}: it has several types {types}')
-                self._ignored.add(topic)
-                continue
-            publishers = self.get_publishers_info_by_topic(topic)
-            if not publishers:
-                continue  # known only from a subscriber: wait for a publisher (and its QoS)
-            self._record(topic, types[0], publishers)
+        for topic, type_name, publishers in self._graph.new():
+            self._record(topic, type_name, publishers)
 
     def _record(self, topic: str, type_name: str, publishers: List[TopicEndpointInfo]) -> None:
         try:
-            msg_type = _import_type(type_name)
+            msg_type = import_type(type_name)
             channel = self.writer.add_topic(
                 topic, type_name, [offered_qos(p) for p in publishers],
                 type_hash=str(getattr(publishers[0], 'topic_type_hash', '') or ''))
         except (SchemaError, ImportError, AttributeError, ValueError) as exc:
             self.get_logger().warning(f'not recording {topic} [{type_name}]: {exc}')
-            self._ignored.add(topic)
             return
         qos = request_qos(publishers, self._depth)
         callback = self._callback(channel)
@@ -324,11 +256,26 @@ class McapRecorder(Node):
         return counts
 
 
-def _import_type(type_name: str):
-    """Return the Python message class of ``pkg/msg/Type`` (needed to create a subscription)."""
-    package, folder, name = type_name.split('/')
-    module = __import__(f'{package}.{folder}', fromlist=[name])
-    return getattr(module, name)
+#: After SIGINT/SIGTERM the recorder still takes what has arrived, until nothing new has come for
+#: DRAIN_QUIET [s] (at most DRAIN_LIMIT [s]): the messages its peers sent before they stopped
+#: (bringup stops the recorder last) are in the bag.
+DRAIN_QUIET = 0.2
+DRAIN_LIMIT = 3.0
+
+
+def drain(executor, node: McapRecorder) -> int:
+    """Serve the recorder's subscriptions until they are quiet; return the messages taken."""
+    start = time.monotonic()
+    first = last = node.writer.message_count
+    quiet_since = start
+    while time.monotonic() - start < DRAIN_LIMIT:
+        executor.spin_once(timeout_sec=DRAIN_QUIET / 4)
+        count = node.writer.message_count
+        if count != last:
+            last, quiet_since = count, time.monotonic()
+        elif time.monotonic() - quiet_since >= DRAIN_QUIET:
+            break
+    return last - first
 
 
 class _StopRequest:
@@ -365,6 +312,8 @@ def main(args: Optional[List[str]] = None) -> int:
         executor.add_node(node)
         while not stop.signum and rclpy.ok():
             executor.spin_once(timeout_sec=0.1)
+        if stop.signum and rclpy.ok():
+            drain(executor, node)
     except (KeyboardInterrupt, ExternalShutdownException):
         pass
     except AlmegaFtoError as exc:

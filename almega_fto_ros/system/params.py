@@ -37,6 +37,7 @@ NODES = {
     P.OBSERVER: 'almega_fto_ros.nodes.observer_node',
 }
 RECORDER = ('mcap_recorder', 'almega_fto_ros.nodes.recorder_node')
+LIVE = ('live', 'almega_fto_ros.nodes.live_node')
 #: Recorder discovery period under bringup [s] (the node's default is 0.5 s).
 RECORD_DISCOVERY_PERIOD = 0.1
 #: Smallest simulator start_settle with --record [s]: many recorder discovery periods, and
@@ -215,6 +216,46 @@ def check_paths(merged: Dict[str, dict]) -> None:
 NAMESPACE_RE = re.compile(r'^(/[A-Za-z_][A-Za-z0-9_]*)+$')
 
 
+def live_params(args: argparse.Namespace) -> Dict[str, object]:
+    """Return the ``live`` node's parameters of a ``--live`` run (port, host; discovery as
+    fast as the recorder's under bringup).
+
+    Raises:
+        ParameterError: A port outside 0..65535.
+    """
+    if not 0 <= int(args.live) <= 65535:
+        raise ParameterError('--live', args.live, 'a TCP port in 0..65535 (0: any free port)')
+    return {'port': int(args.live), 'host': args.live_host,
+            'discovery_period': RECORD_DISCOVERY_PERIOD}
+
+
+def selected(args: argparse.Namespace, available: List[str]) -> List[str]:
+    """Return the children a run starts: ``--only``'s names, or every available one.
+
+    Args:
+        args: The command line (``only``: comma-separated node names, or None).
+        available: The children this run can start, in start order.
+
+    Raises:
+        ParameterError: An unknown name, or one whose option is missing (``mcap_recorder``
+            without ``--record``, ``live`` without ``--live``).
+    """
+    only = getattr(args, 'only', None)
+    if not only:
+        return list(available)
+    names = [n.strip() for n in only.split(',') if n.strip()]
+    known = list(NODES) + [RECORDER[0], LIVE[0]]
+    for name in names:
+        if name not in known:
+            raise ParameterError('--only', only, f'comma-separated names of {known}')
+        if name not in available:
+            option = '--record' if name == RECORDER[0] else '--live'
+            raise ParameterError('--only', only, f'{name} only with {option}')
+    if not names:
+        raise ParameterError('--only', only, f'comma-separated names of {known}')
+    return [n for n in available if n in names]
+
+
 def check_namespace(namespace: str) -> str:
     """Return ``namespace`` absolute (``left_arm`` -> ``/left_arm``; '' stays '').
 
@@ -234,6 +275,7 @@ def check_namespace(namespace: str) -> str:
 def child_commands(args: argparse.Namespace, workdir: str) -> Dict[str, List[str]]:
     """Return the command line of every child (writes an overrides file into workdir).
 
+    ``args.only`` (``--only``) keeps a part of them (the other part runs on another host).
     With ``args.namespace`` every child runs in it (``-r __ns:=NS``, and ``/clock`` remapped
     to ``NS/clock`` so that two lockstep systems keep their own simulation time) and the
     params file's sections are the nodes' fully qualified names (``/left_arm/almega_sim``).
@@ -279,6 +321,8 @@ def child_commands(args: argparse.Namespace, workdir: str) -> Dict[str, List[str
         if args.mode == 'lockstep':
             lockstep_record_gate(merged[P.SIM]['ros__parameters'],
                                  merged[RECORDER[0]]['ros__parameters'])
+    if getattr(args, 'live', None) is not None:
+        merged[LIVE[0]] = {'ros__parameters': live_params(args)}
     params_file = os.path.join(workdir, 'params.yaml')
     with open(params_file, 'w') as f:
         yaml.dump({f'{namespace}/{node}' if namespace else node: section
@@ -286,13 +330,17 @@ def child_commands(args: argparse.Namespace, workdir: str) -> Dict[str, List[str
     ros_args = ['--ros-args', '--params-file', params_file]
     if namespace:  # the whole system moves, its simulation time too (conversions.in_namespace)
         ros_args += ['-r', f'__ns:={namespace}', '-r', f'/clock:={namespace}/clock']
-    cmds = {node: [sys.executable, '-m', module, *ros_args] for node, module in NODES.items()}
+    modules = dict(NODES)
     if args.record:
-        cmds[RECORDER[0]] = [sys.executable, '-m', RECORDER[1], *ros_args]
-    return cmds
+        modules[RECORDER[0]] = RECORDER[1]
+    if getattr(args, 'live', None) is not None:
+        modules[LIVE[0]] = LIVE[1]
+    return {node: [sys.executable, '-m', modules[node], *ros_args]
+            for node in selected(args, list(modules))}
 
 
-__all__ = ['NAMESPACE_RE', 'check_namespace', 'METADATA_KEYS', 'NODES', 'NoAliasDumper',
+__all__ = ['NAMESPACE_RE', 'check_namespace', 'LIVE', 'live_params', 'METADATA_KEYS', 'NODES',
+           'NoAliasDumper', 'selected',
            'REALTIME_RATE', 'RECORDER',
            'RECORD_DISCOVERY_PERIOD', 'RECORD_PROGRESS_EVERY', 'RECORD_START_SETTLE',
            'RECORDER_PROGRESS', 'check_paths', 'child_commands', 'lockstep_record_gate',

@@ -33,7 +33,7 @@ from typing import Callable, Dict, List, Optional, Sequence
 
 from ..core import params as P
 from ..nodes.conversions import in_namespace
-from .params import NODES, RECORDER
+from .params import LIVE, NODES, RECORDER
 
 STOP_TIMEOUT = 2.5
 #: The recorder gets longer to stop: it writes the last chunk, the summary and the footer [s].
@@ -324,6 +324,8 @@ def supervise(args: argparse.Namespace, cmds: Dict[str, List[str]], env: Dict[st
     signal.signal(signal.SIGTERM, on_signal)
 
     children = {}
+    if LIVE[0] in cmds:  # first: a client sees the system from its first message
+        children[LIVE[0]] = Child(LIVE[0], cmds[LIVE[0]], env)
     if RECORDER[0] in cmds:
         # The recorder first, then the nodes whose topics it must record from their first
         # message; the simulator (whose first state starts the data flow) only once the
@@ -333,10 +335,12 @@ def supervise(args: argparse.Namespace, cmds: Dict[str, List[str]], env: Dict[st
         ready = RecorderReady([in_namespace(t, namespace) for t in RECORDED_BEFORE_START])
         children[RECORDER[0]] = Child(RECORDER[0], cmds[RECORDER[0]], env, ready.feed)
         for name in (P.CONTROLLER, P.OBSERVER):
-            children[name] = Child(name, cmds[name], env)
-        ready.wait(children, stopping, RECORDER_READY_TIMEOUT)
+            if name in cmds:
+                children[name] = Child(name, cmds[name], env)
+        if P.SIM in cmds:  # (with --only, the simulator may run on another host)
+            ready.wait(children, stopping, RECORDER_READY_TIMEOUT)
     for name in NODES:
-        if name not in children and not stopping.is_set():
+        if name in cmds and name not in children and not stopping.is_set():
             feed = sim_counts.feed if name == P.SIM and sim_counts is not None else None
             children[name] = Child(name, cmds[name], env, feed)
     monitor = None if args.no_status else Monitor(getattr(args, 'namespace', ''))
@@ -390,14 +394,15 @@ def supervise(args: argparse.Namespace, cmds: Dict[str, List[str]], env: Dict[st
 
 def stop_all(children: Dict[str, Child]) -> None:
     """SIGINT the simulator first (so the others do not see it starve), then the controller
-    and observer, the recorder last (so it records to the end); SIGKILL stragglers.
+    and observer, the recorder and the live view last (so they show the end); SIGKILL
+    stragglers.
 
     Prints one line with how each child ended and how long the stop took.
     """
     t0 = time.monotonic()
     order = [[children[n] for n in (P.SIM,) if n in children],
              [children[n] for n in (P.CONTROLLER, P.OBSERVER) if n in children],
-             [children[n] for n in (RECORDER[0],) if n in children]]
+             [children[n] for n in (RECORDER[0], LIVE[0]) if n in children]]
     for group, timeout in zip(order, (STOP_TIMEOUT, STOP_TIMEOUT, RECORDER_STOP_TIMEOUT)):
         for child in group:
             child.stop(signal.SIGINT)
