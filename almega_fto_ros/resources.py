@@ -66,7 +66,7 @@ def config_path(name: str) -> Path:
     Raises:
         ScenarioError: If the file does not exist.
     """
-    fname = name if name.endswith(('.yaml', '.yml')) else name + '.yaml'
+    fname = name if name.endswith(('.yaml', '.yml', '.json')) else name + '.yaml'
     path = share_dir() / 'config' / fname
     if not path.is_file():
         raise ScenarioError(f"packaged config '{name}' not found: no file {path}")

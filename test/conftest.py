@@ -16,7 +16,7 @@ ROOT = Path(__file__).resolve().parents[1]
 #: The modules whose tests start ROS processes (nodes, bringup, the recorder).
 ROS_MODULES = {'test_bench_ros', 'test_deployment', 'test_recording', 'test_replay',
                'test_report', 'test_robustness', 'test_ros_inputs', 'test_ros_system',
-               'test_wire_accuracy'}
+               'test_wire_accuracy', 'test_live', 'test_two_hosts'}
 
 
 def pytest_configure(config) -> None:

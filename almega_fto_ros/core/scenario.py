@@ -242,8 +242,13 @@ def load_scenario(name_or_path: str = 'paper_table1',
     return Scenario(files[1].stem, files, values)
 
 
-def parse_override(text: str) -> tuple:
+def parse_override(text: str, extra_nodes: tuple = ()) -> tuple:
     """Parse ``node.param=value`` (value in YAML syntax) into (node, param, value).
+
+    Args:
+        text: The override.
+        extra_nodes: Node names accepted besides the three of the schema (bringup's
+            ``mcap_recorder`` and ``live``).
 
     Raises:
         ParameterError: If the text is not of that form or the node is unknown.
@@ -253,8 +258,9 @@ def parse_override(text: str) -> tuple:
         raise ParameterError('--set', text, 'node.parameter=value')
     key, raw = text.split('=', 1)
     node, _, name = key.partition('.')
-    if node not in P.NODES + ('/**',) or not name:
-        raise ParameterError('--set', text, f'node.parameter=value with node one of {P.NODES}')
+    if node not in P.NODES + tuple(extra_nodes) + ('/**',) or not name:
+        raise ParameterError('--set', text, 'node.parameter=value with node one of '
+                             f'{P.NODES + tuple(extra_nodes)}')
     return node, name, yaml.safe_load(raw)
 
 

@@ -108,8 +108,10 @@ class SdkEvents(logging.Handler):
         elif client:
             self._log(logging.INFO, f'{client.group(1).lower()} client {client.group(2)} '
                       f'({len(self.clients)} connected)')
-        elif record.levelno >= logging.WARNING:
-            self._log(record.levelno, f'foxglove-sdk: {text}')
+        elif record.levelno >= logging.WARNING:  # a client that went away is no error here
+            level = logging.INFO if text.startswith('Error receiving from client') else \
+                record.levelno
+            self._log(level, f'foxglove-sdk: {text}')
 
 
 class LiveView:

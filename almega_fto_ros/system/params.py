@@ -294,11 +294,19 @@ def child_commands(args: argparse.Namespace, workdir: str) -> Dict[str, List[str
             per_node[node]['rate_hz'] = float(rate)
     if args.mode == 'lockstep' and args.duration:
         per_node[P.SIM]['duration'] = float(args.duration)
+    extra: Dict[str, Dict[str, object]] = {RECORDER[0]: {}, LIVE[0]: {}}
     for text in args.set:
-        node, name, value = parse_override(text)
+        node, name, value = parse_override(text, tuple(extra))
+        if node in extra:  # the recorder's and the live view's own parameters
+            extra[node][name] = value
+            continue
         targets = NODES if node == '/**' else [node]
         for t in targets:
             per_node[t][name] = value
+    for node, option in ((RECORDER[0], 'record'), (LIVE[0], 'live')):
+        if extra[node] and getattr(args, option, None) is None:
+            raise ParameterError('--set', f'{node}.{next(iter(extra[node]))}',
+                                 f'{node} parameters only with --{option}')
     # One merged params file per run: rcl keeps a parameter's first value when a later params
     # file gives it another type (a per-joint list over a scalar), and `-p name:=value` loses
     # to params files here; merging ourselves gives "later wins" for every value.
@@ -316,13 +324,13 @@ def child_commands(args: argparse.Namespace, workdir: str) -> Dict[str, List[str
         # into the same file: a YAML string array carries multi-line values intact, a `-p`
         # argument would not (and loses to --params-file anyway).
         recording_start_params(merged[P.SIM]['ros__parameters'], args.set)
-        merged[RECORDER[0]] = {'ros__parameters': recorder_params(args, merged, scenario,
-                                                                  system)}
+        merged[RECORDER[0]] = {'ros__parameters': {
+            **recorder_params(args, merged, scenario, system), **extra[RECORDER[0]]}}
         if args.mode == 'lockstep':
             lockstep_record_gate(merged[P.SIM]['ros__parameters'],
                                  merged[RECORDER[0]]['ros__parameters'])
     if getattr(args, 'live', None) is not None:
-        merged[LIVE[0]] = {'ros__parameters': live_params(args)}
+        merged[LIVE[0]] = {'ros__parameters': {**live_params(args), **extra[LIVE[0]]}}
     params_file = os.path.join(workdir, 'params.yaml')
     with open(params_file, 'w') as f:
         yaml.dump({f'{namespace}/{node}' if namespace else node: section
