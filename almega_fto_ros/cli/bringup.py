@@ -119,6 +119,10 @@ def parse_args(argv: Optional[List[str]] = None) -> argparse.Namespace:
                     help='start only these children (almega_sim, effort_controller, '
                          'fto_observer, mcap_recorder, live): one part of the system on each '
                          'of two hosts (see the README, "Two machines")')
+    ap.add_argument('--peer-recorder', action='store_true',
+                    help="with --only: this system's recorder runs on the other host (its "
+                         'bringup has --record); the simulator waits for it as for a local '
+                         'one (start handshake; in lockstep its progress gate)')
     ap.add_argument('--no-status', action='store_true',
                     help='no status line (saves the monitor subscriptions)')
     return ap.parse_args(argv)
@@ -136,6 +140,9 @@ def run(args: argparse.Namespace) -> int:
     if args.max_restarts < 0:
         raise ParameterError('--max-restarts', args.max_restarts, 'an integer >= 0')
     env['PYTHONUNBUFFERED'] = '1'
+    if args.peer_recorder and args.record:
+        raise ParameterError('--peer-recorder', True, 'either --record (the recorder runs '
+                             'here) or --peer-recorder (it runs on the other host)')
     if args.live is not None and not is_loopback(args.live_host):
         print(f'[bringup] WARNING: the live view listens on {args.live_host}:{args.live}: '
               'every topic of this system is readable from the network, without '

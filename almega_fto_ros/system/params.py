@@ -319,6 +319,12 @@ def child_commands(args: argparse.Namespace, workdir: str) -> Dict[str, List[str
         # bag has one message per state on each per-sample topic
         merged[P.OBSERVER]['ros__parameters'].setdefault('output_rate_hz', 0.0)
     check_paths(merged)
+    if getattr(args, 'peer_recorder', False):
+        # the recorder runs on another host (its own `bringup --only ... --record`): the
+        # simulator waits for it exactly as for a local one
+        recording_start_params(merged[P.SIM]['ros__parameters'], args.set)
+        if args.mode == 'lockstep':
+            lockstep_record_gate(merged[P.SIM]['ros__parameters'], {})
     if args.record:
         # The recorder's own section (output, discovery, the self-describing metadata) goes
         # into the same file: a YAML string array carries multi-line values intact, a `-p`
