@@ -83,7 +83,11 @@ def test_quick_bench_ros_writes_complete_tables(tmp_path):
     table_rows = [line for line in text.splitlines() if line.startswith('| ')
                   and not line.startswith(('| configuration', '| layout', '| run |',
                                            '| rate [Hz]'))]
-    assert len(table_rows) == len(summary) + len(rows) + 2 + 1 + 1
+    live = results['live']  # --quick: 250 Hz with the live view, one client then none
+    assert [r['phase'] for r in live] == ['1 client', 'no client']
+    assert all(0 < r['live_cores'] < 2 for r in live), live
+    assert live[0]['forwarded_per_s'] > 0 and live[1]['forwarded_per_s'] == 0, live
+    assert len(table_rows) == len(summary) + len(rows) + 2 + 1 + 1 + len(live)
     for line in table_rows:
         cells = [c.strip() for c in line.strip('|').split('|')]
         assert not any(re.search(r'\b(nan|inf)\b', c) for c in cells), line

@@ -172,6 +172,10 @@ def ros_markdown(results: Dict[str, object]) -> str:
             lines.append(f"| {r['rate_hz']:g} | {' '.join(r['set']) or 'defaults'} | "
                          f"{r['sent_rate_hz']:g} | {r['observer_cores']:.3f} | "
                          f"{r['cpu_per_state_ms']:.3f} | {r['lost']} | {outs} |")
+    if results.get('live'):
+        from .live_bridge import render as render_live
+        lines += ['', '## The live view (bringup --live, one Foxglove client)',
+                  '', render_live(results['live'])]
     prof = results.get('profile')
     if prof and prof.get('ok'):
         b = prof['breakdown']

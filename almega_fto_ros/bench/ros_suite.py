@@ -18,7 +18,10 @@ each described in its module:
 3. ``lockstep`` (:mod:`.lockstep`): ``bringup --mode lockstep`` throughput;
 4. ``profile`` (:mod:`.profiling`, full run only): cProfile of the composed container;
 5. ``observer`` (:mod:`.observer_alone`): ``fto_observer`` alone fed joint states at 250,
-   500 and 1000 Hz (its defaults), and at 1 kHz with every output with every state.
+   500 and 1000 Hz (its defaults), and at 1 kHz with every output with every state;
+6. ``live`` (:mod:`.live_bridge`): the live view's CPU with one Foxglove client and with
+   none, at 250 Hz and 1 kHz, next to the same system without it (``--quick``: 250 Hz, with
+   it only).
 
 Targets reported against (issue "Benchmarks", :mod:`.results`): CPU per step <= 1.3 x the
 floor's; sustained rate >= 0.8 x the floor's; 1 kHz without recording if the floor sustains
@@ -36,6 +39,7 @@ from typing import Callable, Dict, Optional, Sequence
 from .accounting import wait_quiet
 from .common import CONFIGS, DEFAULT_RATE, DRAIN, QUIET_LOAD
 from .latency import latency_run
+from .live_bridge import measure as live_bridge
 from .lockstep import LOCKSTEP_RUNS, lockstep_run
 from .machine import ros_machine_info
 from .observer_alone import measure as observer_alone
@@ -47,7 +51,9 @@ from .results import ros_targets, summarize_realtime
 #: Rates tried by the full run [Hz], ascending.
 RATES = (100.0, 200.0, 250.0, 300.0, 400.0, 500.0, 600.0, 750.0, 900.0, 1000.0)
 QUICK_RATES = (250.0,)
-SECTIONS = ('realtime', 'latency', 'lockstep', 'profile', 'observer')
+SECTIONS = ('realtime', 'latency', 'lockstep', 'profile', 'observer', 'live')
+#: The live-view runs' rates [Hz] (``quick``: the first).
+LIVE_RATES = (250.0, 1000.0)
 #: The observer-alone runs: (rate [Hz], parameters) (``quick``: the first).
 OBSERVER_RUNS = ((1000.0, ()), (250.0, ()), (500.0, ()), (1000.0, ('output_rate_hz:=0.0',)))
 
@@ -114,7 +120,7 @@ def run_bench_ros(settings: Settings,
         'machine': ros_machine_info(), 'settings': st.as_dict(),
         'targets': ros_targets(),
         'realtime': [], 'realtime_summary': [], 'latency': [], 'lockstep': [],
-        'observer': [],
+        'observer': [], 'live': [],
     }
     t0 = time.monotonic()
 
@@ -149,6 +155,17 @@ def run_bench_ros(settings: Settings,
                 results['observer'].append(row)
                 log(f"observer alone {rate:g} Hz {' '.join(sets) or '(defaults)'}: "
                     f"{row['observer_cores']:.3f} core, {row['lost']} lost")
+    if 'live' in st.sections:
+        with tempfile.TemporaryDirectory(prefix='bench_live_') as tmp:
+            for rate in LIVE_RATES[:1] if st.quick else LIVE_RATES:
+                for live in (True,) if st.quick else (False, True):
+                    quiet()
+                    rows = live_bridge(rate, st.window, st.warmup, domains(), Path(tmp), live)
+                    results['live'] += rows
+                    for row in rows:
+                        log(f"live view {rate:g} Hz, {row['phase']}: "
+                            f"{row['live_cores'] if live else '-'} core, machine "
+                            f"{row['machine_cores']} cores")
     results['machine']['loadavg_end'] = os.getloadavg()[0]
     results['settings']['total_wall_s'] = time.monotonic() - t0
     return results
