@@ -28,25 +28,33 @@ import tempfile
 import threading
 import time
 from pathlib import Path
-from typing import Dict, List, Optional
+from typing import Dict, List, Optional, Sequence
 
 from .accounting import machine_busy_s, proc_cpu_s
 from .processes import child_env
 
-_URL = re.compile(r'live view on (ws://127\.0\.0\.1:\d+)')
+URL = re.compile(r'live view on (ws://127\.0\.0\.1:\d+)')
 _PID = re.compile(r'live \(pid (\d+)\)')
 _HEADER = struct.Struct('<BIQ')
 
 
-class _Counter:
-    """A Foxglove WebSocket client that subscribes every channel and counts frames."""
+class LiveClient:
+    """A Foxglove WebSocket client that subscribes every channel and counts frames.
 
-    def __init__(self, url: str) -> None:
+    Args:
+        url: ``ws://host:port``.
+        keep: Topics whose payloads are kept (``payloads``; ``channels`` has their schemas).
+    """
+
+    def __init__(self, url: str, keep: Sequence[str] = ()) -> None:
         from websockets.sync.client import connect
         self.ws = connect(url, subprotocols=['foxglove.sdk.v1', 'foxglove.websocket.v1'],
                           compression=None, max_size=None, legacy=True)
         self.frames = 0
         self.states = 0
+        self.keep = set(keep)
+        self.channels: Dict[str, dict] = {}
+        self.payloads: Dict[str, List[bytes]] = {t: [] for t in self.keep}
         self._topics: Dict[int, str] = {}
         self._state_sub = -1
         self._next = 1
@@ -63,23 +71,41 @@ class _Counter:
                         subs = []
                         for ch in msg['channels']:
                             subs.append({'id': self._next, 'channelId': ch['id']})
+                            self.channels[ch['topic']] = ch
+                            self._topics[self._next] = ch['topic']
                             if ch['topic'].endswith('/joint_states'):
                                 self._state_sub = self._next
                             self._next += 1
                         self.ws.send(json.dumps({'op': 'subscribe', 'subscriptions': subs}))
                 elif frame[0] == 1:
                     self.frames += 1
-                    if _HEADER.unpack_from(frame)[1] == self._state_sub:
+                    sub = _HEADER.unpack_from(frame)[1]
+                    if sub == self._state_sub:
                         self.states += 1
+                    topic = self._topics.get(sub)
+                    if topic in self.keep:
+                        self.payloads[topic].append(bytes(frame[_HEADER.size:]))
         except Exception:  # noqa: BLE001  (closed)
             pass
 
+    def decoded(self, topic: str) -> list:
+        """Return the kept messages of ``topic``, decoded from the advertised ros2msg schema
+        (mcap_ros2's decoder)."""
+        from mcap.records import Schema
+        from mcap_ros2.decoder import DecoderFactory
+        ch = self.channels[topic]
+        decode = DecoderFactory().decoder_for('cdr', Schema(
+            id=1, name=ch['schemaName'], encoding='ros2msg', data=ch['schema'].encode()))
+        return [decode(p) for p in list(self.payloads[topic])]
+
     def close(self) -> None:
+        """Close the connection."""
         self.ws.close()
         self.thread.join(5.0)
 
 
-def _wait(log: Path, pattern: re.Pattern, timeout: float) -> re.Match:
+def wait_log(log: Path, pattern: re.Pattern, timeout: float) -> re.Match:
+    """Wait for ``pattern`` in the file ``log``; return the match."""
     end = time.monotonic() + timeout
     while time.monotonic() < end:
         match = pattern.search(log.read_text())
@@ -103,7 +129,7 @@ def measure(rate: float, window: float, warmup: float, domain: int,
     rows = []
     try:
         if not live:
-            _wait(log, re.compile(r'first command'), 120)
+            wait_log(log, re.compile(r'first command'), 120)
             time.sleep(warmup)
             busy0, t0 = sum(machine_busy_s()), time.monotonic()
             time.sleep(window)
@@ -112,9 +138,9 @@ def measure(rate: float, window: float, warmup: float, domain: int,
                                                 / (time.monotonic() - t0), 3),
                          'forwarded_per_s': None, 'states_per_s': None})
             return rows
-        url = _wait(log, _URL, 120).group(1)
-        pid = int(_wait(log, _PID, 120).group(1))
-        client = _Counter(url)
+        url = wait_log(log, URL, 120).group(1)
+        pid = int(wait_log(log, _PID, 120).group(1))
+        client = LiveClient(url)
         end = time.monotonic() + 60
         while client.states == 0 and time.monotonic() < end:  # subscribed, data flows
             time.sleep(0.05)
@@ -132,16 +158,16 @@ def measure(rate: float, window: float, warmup: float, domain: int,
                          'states_per_s': round((client.states - states0) / dt, 1)})
             if phase == '1 client':
                 client.close()
-                _wait(log, re.compile(r'unregistered client'), 30)
+                wait_log(log, re.compile(r'unregistered client'), 30)
     finally:
-        _stop(proc, fh)
+        stop_group(proc, fh)
         sim = re.search(r'wall_rate_hz=([\d.]+)', log.read_text())
         for row in rows:
             row['sim_wall_rate_hz'] = float(sim.group(1)) if sim else None
     return rows
 
 
-def _stop(proc: subprocess.Popen, fh) -> None:
+def stop_group(proc: subprocess.Popen, fh) -> None:
     """SIGINT the bringup's process group (SIGKILL after 30 s); close its log."""
     if proc.poll() is None:
         os.killpg(proc.pid, signal.SIGINT)
