@@ -115,7 +115,7 @@ def test_live_client_sees_the_bag_values(tmp_path):
 def test_live_reconnect_and_slow_client(tmp_path):
     """Real time at 250 Hz with ``--live``: a client that disconnects and reconnects mid-run
     gets the same session and channels and the stream from where it is now; a client that
-    stops reading (small receive window, with a 2 MB/s topic subscribed) is reported by the
+    stops reading (small receive window, with a 5 MB/s topic subscribed) is reported by the
     bridge as slow, with its address; meanwhile a third client receives every state without a
     gap and the simulator keeps its rate."""
     domain = unique_domain()
@@ -145,11 +145,11 @@ def test_live_reconnect_and_slow_client(tmp_path):
         after = [_stamp(m) for _, m in again.decode(ESTIMATE)]
         assert after[0] > before[-1]  # the live stream, not a replay of what it missed
         assert np.all(np.diff(after) > 0)
-        # -- a slow client: a bulk topic (2 MB/s) fills its buffers within seconds
+        # -- a slow client: a bulk topic (5 MB/s) fills its buffers within seconds
         bulk = Collector(domain, {})
         from std_msgs.msg import String
         pub = bulk.node.create_publisher(String, '/test_bulk', 10)
-        payload = String(data='x' * 20000)
+        payload = String(data='x' * 50000)
         slow = FoxgloveClient(url, ['/test_bulk', STATES], paused=True)
         clients.append(slow)
         end = time.monotonic() + 60
@@ -162,8 +162,14 @@ def test_live_reconnect_and_slow_client(tmp_path):
             pub.publish(payload)
             published[0] += 1
         timer = bulk.node.create_timer(0.01, publish_bulk)
-        match = _wait_log(log, r'client (127\.0\.0\.1:\d+) reads slower than the system '
-                          'publishes', 120, proc)
+        try:
+            match = _wait_log(log, r'client (127\.0\.0\.1:\d+) reads slower than the '
+                              'system publishes', 120, proc)
+        except AssertionError as exc:
+            raise AssertionError(f'{published[0]} bulk messages published, '
+                                 f"{slow.count('/test_bulk')} received by the slow client, "
+                                 f'{bulk.node.count_subscribers("/test_bulk")} ROS '
+                                 f'subscriber(s)\n{exc}') from None
         assert match.group(1) == f'127.0.0.1:{slow.local[1]}', match.group(0)
         timer.cancel()
         states_at_report = fast.count(STATES)
@@ -196,7 +202,8 @@ def test_live_reconnect_and_slow_client(tmp_path):
     assert got == sorted(got)
     assert slow.count('/test_bulk') < published[0], (slow.count('/test_bulk'), published)
     final = re.search(r'\[live\].*final counts: clients \d+, connections (\d+), channels '
-                      r'(\d+), received (\d+), forwarded (\d+), slow_client_events (\d+)', text)
+                      r'(\d+), forwarding \d+, received (\d+), forwarded (\d+), '
+                      r'slow_client_events (\d+)', text)
     assert final, text[-2000:]
     connections, channels, received, forwarded, slow_events = map(int, final.groups())
     assert connections == 4 and slow_events >= 1 and forwarded <= received

@@ -458,6 +458,9 @@ class Spinner:
             return
         subs = [s for lane in self.lanes for s in lane.subscriptions]
         timers = [t for lane in self.lanes for t in lane.timers]
+        if not subs and not timers:  # an empty lane (the live view while nobody watches)
+            self.executor.spin_once(timeout_sec=timeout)
+            return
         self._wait(min(timeout, FAST_SLICE), subs, timers)
         if not self._drain(subs, timers):  # nothing flows: block on the whole node
             self.executor.spin_once(timeout_sec=timeout)

@@ -23,9 +23,12 @@ Parameters (all read-only):
         then drops that client's oldest messages, and only its: the system and the other
         clients are unaffected, nothing waits for a client.
 
-The per-message path is a raw take and one ``Channel.log`` (the SDK copies the bytes and
-queues them per subscribed client, off the Python thread); a channel that no client subscribes
-is not sent at all. ``/diagnostics`` (every second): clients, channels, messages received and
+Every topic is advertised as soon as it has a publisher; the node subscribes it (raw, with the
+QoS that matches its publishers) only while at least one client subscribes its channel, and
+drops the subscription after the last one leaves, as foxglove_bridge does: a live view that
+nobody watches costs no DDS traffic. The per-message path is a raw take and one
+``Channel.log`` (the SDK copies the bytes and queues them per subscribed client, off the
+Python thread). ``/diagnostics`` (every second): clients, channels, messages received and
 forwarded, and ``slow_client_events``: the SDK reports a client whose buffer is full (it logs
 "outbox for client ... full", at most every 30 s per process); the node counts those reports and
 logs each with the client's address. The SDK exposes no per-message drop count, so the node does
@@ -33,6 +36,7 @@ not claim one (see the README, "Live view").
 """
 
 import ipaddress
+from collections import deque
 import logging
 import re
 import sys
@@ -54,6 +58,8 @@ NODE_NAME = 'live'
 DEFAULT_PORT = 8765
 DEFAULT_HOST = '127.0.0.1'
 DEFAULT_BACKLOG = 1024
+#: How often the node applies the clients' subscribe/unsubscribe requests [s].
+FOLLOW_PERIOD = 0.05
 #: The SDK's loggers (its Rust log records reach Python's logging under these names).
 SDK_LOGGER = 'foxglove'
 _SLOW = re.compile(r'outbox for client (\S+) full')
@@ -114,6 +120,22 @@ class SdkEvents(logging.Handler):
             self._log(level, f'foxglove-sdk: {text}')
 
 
+class Watchers:
+    """The SDK's server listener: which channels clients subscribe, queued for the node's
+    thread (the SDK calls from its own threads)."""
+
+    def __init__(self) -> None:
+        self.pending: deque = deque()
+
+    def on_subscribe(self, client, channel) -> None:
+        """A client subscribed ``channel``."""
+        self.pending.append((channel.topic, 1))
+
+    def on_unsubscribe(self, client, channel) -> None:
+        """A client unsubscribed ``channel`` (or went away)."""
+        self.pending.append((channel.topic, -1))
+
+
 class LiveView:
     """The Foxglove WebSocket server of a node and its channels (one per forwarded topic).
 
@@ -135,9 +157,11 @@ class LiveView:
         sdk_log.propagate = False
         sdk_log.addHandler(self.events)
         self.context = foxglove.Context()
+        self.watchers = Watchers()
         try:
             self.server = foxglove.start_server(
                 name=name, host=host, port=port, context=self.context,
+                server_listener=self.watchers,
                 message_backlog_size=backlog, supported_encodings=['cdr'])
         except Exception as exc:  # noqa: BLE001  (the SDK raises its own error types)
             sdk_log.removeHandler(self.events)
@@ -217,11 +241,14 @@ class LiveNode(Node):
         self.received: Dict[str, int] = {}
         self.forwarded: Dict[str, int] = {}
         self._subs: Dict[str, object] = {}
+        self._channels: Dict[str, tuple] = {}
+        self._watching: Dict[str, int] = {}
         self.fast_lane = FastLane([])
         self._diag = self.create_publisher(DiagnosticArray, '/diagnostics', 10)
         self.discover()
         self._discovery_timer = steady_timer(self, discovery, self.discover)
         self._diag_timer = steady_timer(self, 1.0, self.publish_diagnostics)
+        self._follow_timer = steady_timer(self, FOLLOW_PERIOD, self.follow_clients)
 
     def _log(self, level: int, text: str) -> None:
         logger = self.get_logger()
@@ -233,21 +260,41 @@ class LiveNode(Node):
             logger.info(text)
 
     def discover(self) -> None:
-        """Advertise and subscribe every wanted topic that has a publisher, once."""
-        for topic, type_name, publishers in self._graph.new():
+        """Advertise every wanted topic that has a publisher, once."""
+        for topic, type_name, _ in self._graph.new():
             try:
                 msg_type = import_type(type_name)
-                channel = self.view.advertise(topic, type_name)
+                self._channels[topic] = (msg_type, self.view.advertise(topic, type_name))
             except (SchemaError, ImportError, AttributeError, ValueError) as exc:
                 self.get_logger().warning(f'not forwarding {topic} [{type_name}]: {exc}')
                 continue
-            self.received[topic] = 0
-            self.forwarded[topic] = 0
-            sub = self.create_subscription(msg_type, topic, self._callback(topic, channel),
-                                           request_qos(publishers, self._depth), raw=True)
-            self._subs[topic] = sub
-            self.fast_lane.add(sub)
-            self.get_logger().info(f'forwarding {topic} [{type_name}]')
+            self.received.setdefault(topic, 0)
+            self.forwarded.setdefault(topic, 0)
+            self.get_logger().info(f'advertising {topic} [{type_name}]')
+
+    def follow_clients(self) -> None:
+        """Subscribe a topic while at least one client subscribes its channel (as
+        foxglove_bridge does: nobody watching costs nothing); unsubscribe after the last."""
+        pending = self.view.watchers.pending
+        while pending:
+            topic, change = pending.popleft()
+            if topic not in self._channels:
+                continue
+            count = self._watching.get(topic, 0) + change
+            self._watching[topic] = max(count, 0)
+            if count > 0 and topic not in self._subs:
+                msg_type, channel = self._channels[topic]
+                publishers = self.get_publishers_info_by_topic(topic)
+                sub = self.create_subscription(msg_type, topic, self._callback(topic, channel),
+                                               request_qos(publishers, self._depth), raw=True)
+                self._subs[topic] = sub
+                self.fast_lane.add(sub)
+                self.get_logger().info(f'forwarding {topic} (a client subscribed)')
+            elif count <= 0 and topic in self._subs:
+                sub = self._subs.pop(topic)
+                self.fast_lane.remove(sub)
+                self.destroy_subscription(sub)
+                self.get_logger().info(f'stopped forwarding {topic} (no client subscribes)')
 
     def _callback(self, topic: str, channel) -> Callable[[bytes], None]:
         """Return the hot path of one topic: count, and log the bytes if anyone listens."""
@@ -266,7 +313,8 @@ class LiveNode(Node):
         events = self.view.events
         with events.mutex:
             return {'url': self.url, 'clients': len(events.clients),
-                    'connections': events.connections, 'channels': len(self._subs),
+                    'connections': events.connections, 'channels': len(self._channels),
+                    'forwarding': len(self._subs),
                     'received': sum(self.received.values()),
                     'forwarded': sum(self.forwarded.values()),
                     'slow_client_events': events.slow_client_events,
@@ -282,7 +330,7 @@ class LiveNode(Node):
 
     def close(self) -> None:
         """Stop the server; print the counters (one line) to the log."""
-        for timer in (self._discovery_timer, self._diag_timer):
+        for timer in (self._discovery_timer, self._diag_timer, self._follow_timer):
             timer.cancel()
         values = self.counters()
         self.get_logger().info('final counts: ' + ', '.join(
