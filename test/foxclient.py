@@ -105,6 +105,13 @@ class FoxgloveClient:
                     subs.append({'id': sub, 'channelId': channel['id']})
             if subs:
                 self.ws.send(json.dumps({'op': 'subscribe', 'subscriptions': subs}))
+        elif msg.get('op') == 'unadvertise':  # (a channel advertised again: see the node)
+            gone = set(msg['channelIds'])
+            for channel_id in gone:
+                self.channels.pop(channel_id, None)
+            for sub, channel in list(self.subscribed.items()):
+                if channel['id'] in gone:
+                    del self.subscribed[sub]
 
     def _all_subscribed(self) -> bool:
         topics = {c['topic'] for c in self.subscribed.values()}

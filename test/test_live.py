@@ -229,3 +229,52 @@ def test_live_host_is_said(tmp_path, host, loud):
                  'host:=not an address'], env, tmp_path / 'bad.log')
     assert bad.wait(60) == 2
     assert "'live.host' = 'not an address'" in (tmp_path / 'bad.log').read_text()
+
+
+def test_a_refused_channel_is_advertised_again():
+    """foxglove-sdk 0.30 can refuse a subscription to a channel it has just advertised (a race
+    in its server, seen once in ten runs on a loaded machine): the node then advertises the
+    topic again under a new id, the client subscribes to that, and the messages flow."""
+    import logging
+    import os
+    import rclpy
+    from rclpy.executors import SingleThreadedExecutor
+    from rclpy.parameter import Parameter
+    from std_msgs.msg import String
+    from almega_fto_ros.nodes.common import Spinner
+    from almega_fto_ros.nodes.live_node import LiveNode
+    os.environ['ROS_DOMAIN_ID'] = str(unique_domain())
+    os.environ['ROS_AUTOMATIC_DISCOVERY_RANGE'] = 'LOCALHOST'
+    context = rclpy.Context()
+    rclpy.init(context=context)
+    node = LiveNode(context=context, parameter_overrides=[
+        Parameter('port', value=0), Parameter('topics', value=['/test_refused'])])
+    pub = node.create_publisher(String, '/test_refused', 10)
+    executor = SingleThreadedExecutor(context=context)
+    executor.add_node(node)
+    spinner = Spinner(executor, [node])
+    client = None
+
+    def spin_until(predicate, timeout=30.0):
+        end = time.monotonic() + timeout
+        while not predicate():
+            assert time.monotonic() < end, 'timed out'
+            spinner.spin_once(0.02)
+            pub.publish(String(data='hello'))
+    try:
+        client = FoxgloveClient(f'ws://127.0.0.1:{node.view.port}', ['/test_refused'])
+        spin_until(lambda: client.count('/test_refused') > 0)
+        first = client.advertised()['/test_refused']['id']
+        logging.getLogger('foxglove.websocket.server').error(
+            'Client 127.0.0.1:1 attempted to subscribe to unknown channel: %d', first)
+        spin_until(lambda: node.readvertised == 1)
+        spin_until(lambda: client.advertised()['/test_refused']['id'] != first)
+        spin_until(lambda: node.counters()['forwarding'] == 1)  # the client subscribed anew
+        count = client.count('/test_refused')
+        spin_until(lambda: client.count('/test_refused') > count + 5)
+    finally:
+        if client is not None:
+            client.close()
+        node.close()
+        node.destroy_node()
+        rclpy.try_shutdown(context=context)

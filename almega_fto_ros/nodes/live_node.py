@@ -64,6 +64,7 @@ FOLLOW_PERIOD = 0.05
 SDK_LOGGER = 'foxglove'
 _SLOW = re.compile(r'outbox for client (\S+) full')
 _CLIENT = re.compile(r'^(Registered|Unregistered) client (\S+)')
+_REFUSED = re.compile(r'attempted to subscribe to unknown channel: (\d+)')
 
 
 def is_loopback(host: str) -> bool:
@@ -91,12 +92,16 @@ class SdkEvents(logging.Handler):
         self.connections = 0
         self.slow_client_events = 0
         self.slow_clients: List[str] = []
+        self.refused: deque = deque()
 
     def emit(self, record: logging.LogRecord) -> None:
         """Count a record that matters; pass warnings and errors on to the node's log."""
         text = record.getMessage()
         slow = _SLOW.search(text)
         client = _CLIENT.search(text)
+        refused = _REFUSED.search(text)
+        if refused:  # advertised, yet refused: see LiveNode.follow_clients
+            self.refused.append(int(refused.group(1)))
         with self.mutex:
             if slow:
                 self.slow_client_events += 1
@@ -129,11 +134,11 @@ class Watchers:
 
     def on_subscribe(self, client, channel) -> None:
         """A client subscribed ``channel``."""
-        self.pending.append((channel.topic, 1))
+        self.pending.append((channel.topic, channel.id, 1))
 
     def on_unsubscribe(self, client, channel) -> None:
         """A client unsubscribed ``channel`` (or went away)."""
-        self.pending.append((channel.topic, -1))
+        self.pending.append((channel.topic, channel.id, -1))
 
 
 class LiveView:
@@ -243,6 +248,8 @@ class LiveNode(Node):
         self._subs: Dict[str, object] = {}
         self._channels: Dict[str, tuple] = {}
         self._watching: Dict[str, int] = {}
+        self._types: Dict[str, str] = {}
+        self.readvertised = 0
         self.fast_lane = FastLane([])
         self._diag = self.create_publisher(DiagnosticArray, '/diagnostics', 10)
         self.discover()
@@ -265,6 +272,7 @@ class LiveNode(Node):
             try:
                 msg_type = import_type(type_name)
                 self._channels[topic] = (msg_type, self.view.advertise(topic, type_name))
+                self._types[topic] = type_name
             except (SchemaError, ImportError, AttributeError, ValueError) as exc:
                 self.get_logger().warning(f'not forwarding {topic} [{type_name}]: {exc}')
                 continue
@@ -274,27 +282,58 @@ class LiveNode(Node):
 
     def follow_clients(self) -> None:
         """Subscribe a topic while at least one client subscribes its channel (as
-        foxglove_bridge does: nobody watching costs nothing); unsubscribe after the last."""
+        foxglove_bridge does: nobody watching costs nothing); unsubscribe after the last.
+
+        The SDK (0.30) can refuse a subscription to a channel it has just advertised ("attempted
+        to subscribe to unknown channel", a race inside its server, seen on a loaded machine):
+        such a channel is advertised once more under a new id, to which clients (Foxglove
+        among them) subscribe again.
+        """
         pending = self.view.watchers.pending
         while pending:
-            topic, change = pending.popleft()
-            if topic not in self._channels:
-                continue
-            count = self._watching.get(topic, 0) + change
-            self._watching[topic] = max(count, 0)
+            topic, channel_id, change = pending.popleft()
+            entry = self._channels.get(topic)
+            if entry is None or entry[1].id() != channel_id:
+                continue  # a channel advertised again since
+            count = max(self._watching.get(topic, 0) + change, 0)
+            self._watching[topic] = count
             if count > 0 and topic not in self._subs:
-                msg_type, channel = self._channels[topic]
+                msg_type, channel = entry
                 publishers = self.get_publishers_info_by_topic(topic)
                 sub = self.create_subscription(msg_type, topic, self._callback(topic, channel),
                                                request_qos(publishers, self._depth), raw=True)
                 self._subs[topic] = sub
                 self.fast_lane.add(sub)
                 self.get_logger().info(f'forwarding {topic} (a client subscribed)')
-            elif count <= 0 and topic in self._subs:
-                sub = self._subs.pop(topic)
-                self.fast_lane.remove(sub)
-                self.destroy_subscription(sub)
+            elif count == 0 and topic in self._subs:
+                self._unsubscribe(topic)
                 self.get_logger().info(f'stopped forwarding {topic} (no client subscribes)')
+        refused = self.view.events.refused
+        while refused:
+            channel_id = refused.popleft()
+            topic = next((t for t, (_, c) in self._channels.items()
+                          if c.id() == channel_id), None)
+            if topic is not None:
+                self._readvertise(topic)
+
+    def _unsubscribe(self, topic: str) -> None:
+        sub = self._subs.pop(topic)
+        self.fast_lane.remove(sub)
+        self.destroy_subscription(sub)
+
+    def _readvertise(self, topic: str) -> None:
+        """Close ``topic``'s channel and advertise it again (a new id)."""
+        msg_type, channel = self._channels[topic]
+        old_id = channel.id()
+        if topic in self._subs:
+            self._unsubscribe(topic)
+        self._watching[topic] = 0
+        channel.close()  # (first: the SDK keeps one channel per topic)
+        self._channels[topic] = (msg_type, self.view.advertise(topic, self._types[topic]))
+        self.readvertised += 1
+        self.get_logger().warning(
+            f'a client was refused channel {old_id} ({topic}) by foxglove-sdk: advertised '
+            f'again as channel {self._channels[topic][1].id()}')
 
     def _callback(self, topic: str, channel) -> Callable[[bytes], None]:
         """Return the hot path of one topic: count, and log the bytes if anyone listens."""
@@ -318,6 +357,7 @@ class LiveNode(Node):
                     'received': sum(self.received.values()),
                     'forwarded': sum(self.forwarded.values()),
                     'slow_client_events': events.slow_client_events,
+                    'readvertised': self.readvertised,
                     'slow_clients': ' '.join(events.slow_clients)}
 
     def publish_diagnostics(self) -> None:
