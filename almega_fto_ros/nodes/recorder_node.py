@@ -179,6 +179,7 @@ class McapRecorder(Node):
                                          self.writer.flush_if_due)
 
     def _declare(self, name: str, default, description: str, expected: str, **kwargs):
+        """Declare one of the recorder's read-only parameters (:func:`declare_plain`)."""
         return declare_plain(self, name, default, description, expected, **kwargs)
 
     # -- discovery ---------------------------------------------------------------------------

@@ -253,6 +253,10 @@ def selected(args: argparse.Namespace, available: List[str]) -> List[str]:
             raise ParameterError('--only', only, f'{name} only with {option}')
     if not names:
         raise ParameterError('--only', only, f'comma-separated names of {known}')
+    for name, option in ((RECORDER[0], '--record'), (LIVE[0], '--live')):
+        if name in available and name not in names:  # the option would do nothing
+            raise ParameterError('--only', only, f'{name} among them with {option} (or no '
+                                 f'{option} on this host)')
     return [n for n in available if n in names]
 
 
