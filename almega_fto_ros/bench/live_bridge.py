@@ -18,11 +18,8 @@ Usage::
 
 import argparse
 import json
-import os
 import re
-import signal
 import struct
-import subprocess
 import sys
 import tempfile
 import threading
@@ -31,7 +28,7 @@ from pathlib import Path
 from typing import Dict, List, Optional, Sequence
 
 from .accounting import machine_busy_s, proc_cpu_s
-from .processes import child_env
+from .processes import child_env, Proc
 
 URL = re.compile(r'live view on (ws://127\.0\.0\.1:\d+)')
 _PID = re.compile(r'live \(pid (\d+)\)')
@@ -120,12 +117,9 @@ def measure(rate: float, window: float, warmup: float, domain: int,
     """Run the system with ``--live`` at ``rate``; return a row per phase (client, none);
     without ``live``, one row of the system alone."""
     log = workdir / f'bringup_{rate:g}_{live}.log'
-    fh = open(log, 'w')
-    proc = subprocess.Popen(
-        [sys.executable, '-m', 'almega_fto_ros.cli.bringup', '--scenario', 'default',
-         '--rate', str(rate), '--no-status'] + (['--live', '0'] if live else []),
-        env=child_env(domain), stdout=fh, stderr=subprocess.STDOUT, stdin=subprocess.DEVNULL,
-        start_new_session=True)
+    proc = Proc('bringup', [sys.executable, '-m', 'almega_fto_ros.cli.bringup', '--scenario',
+                            'default', '--rate', str(rate), '--no-status']
+                + (['--live', '0'] if live else []), child_env(domain), log, container=False)
     rows = []
     try:
         if not live:
@@ -160,23 +154,11 @@ def measure(rate: float, window: float, warmup: float, domain: int,
                 client.close()
                 wait_log(log, re.compile(r'unregistered client'), 30)
     finally:
-        stop_group(proc, fh)
+        proc.kill_group()
         sim = re.search(r'wall_rate_hz=([\d.]+)', log.read_text())
         for row in rows:
             row['sim_wall_rate_hz'] = float(sim.group(1)) if sim else None
     return rows
-
-
-def stop_group(proc: subprocess.Popen, fh) -> None:
-    """SIGINT the bringup's process group (SIGKILL after 30 s); close its log."""
-    if proc.poll() is None:
-        os.killpg(proc.pid, signal.SIGINT)
-        try:
-            proc.wait(30)
-        except subprocess.TimeoutExpired:
-            os.killpg(proc.pid, signal.SIGKILL)
-            proc.wait()
-    fh.close()
 
 
 def render(rows: List[Dict[str, object]]) -> str:

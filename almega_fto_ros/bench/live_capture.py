@@ -15,7 +15,6 @@ Usage::
 """
 
 import argparse
-import subprocess
 import sys
 import tempfile
 import time
@@ -24,8 +23,8 @@ from typing import List, Optional
 
 import numpy as np
 
-from .live_bridge import LiveClient, stop_group, URL, wait_log
-from .processes import child_env
+from .live_bridge import LiveClient, URL, wait_log
+from .processes import child_env, Proc
 from ..cli.layout import COLLISION, ESTIMATE, TRUTH, WRENCH
 
 NS = 1e9
@@ -38,11 +37,9 @@ def _t(msg) -> float:
 def capture(scenario: str, duration: float, domain: int, workdir: Path) -> dict:
     """Run the system with ``--live`` and return the decoded series (t [s], values)."""
     log = workdir / 'bringup.log'
-    fh = open(log, 'w')
-    proc = subprocess.Popen(
-        [sys.executable, '-m', 'almega_fto_ros.cli.bringup', '--scenario', scenario,
-         '--live', '0', '--no-status'], env=child_env(domain), stdout=fh,
-        stderr=subprocess.STDOUT, stdin=subprocess.DEVNULL, start_new_session=True)
+    proc = Proc('bringup', [sys.executable, '-m', 'almega_fto_ros.cli.bringup', '--scenario',
+                            scenario, '--live', '0', '--no-status'], child_env(domain), log,
+                container=False)
     try:
         client = LiveClient(wait_log(log, URL, 120).group(1),
                             keep=(ESTIMATE, TRUTH, COLLISION, WRENCH))
@@ -54,7 +51,7 @@ def capture(scenario: str, duration: float, domain: int, workdir: Path) -> dict:
             time.sleep(0.1)
         client.close()
     finally:
-        stop_group(proc, fh)
+        proc.kill_group()
     est, truth = client.decoded(ESTIMATE), client.decoded(TRUTH)
     wrench = client.decoded(WRENCH)
     flags = client.decoded(COLLISION)
