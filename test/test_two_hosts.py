@@ -125,6 +125,7 @@ def test_two_hosts_same_estimates(two_hosts, tmp_path):
     log_a = (tmp_path / 'a.log').read_text()
     log_b = (tmp_path / 'b.log').read_text()
     assert 'lockstep run complete' in log_a, log_a[-2000:]
+    assert 'the peer recorder subscribes to 5 topics' in log_a, log_a[-2000:]
     assert 'fto_observer' not in log_a.split('[bringup] started')[1].split('\n')[0]
     assert 'almega_sim' not in log_b.split('[bringup] started')[1].split('\n')[0]
     assert 'WARNING' not in log_b, log_b[-2000:]

@@ -122,7 +122,8 @@ def parse_args(argv: Optional[List[str]] = None) -> argparse.Namespace:
     ap.add_argument('--peer-recorder', action='store_true',
                     help="with --only: this system's recorder runs on the other host (its "
                          'bringup has --record); the simulator waits for it as for a local '
-                         'one (start handshake; in lockstep its progress gate)')
+                         'one (its subscriptions in the graph, the start handshake; in '
+                         'lockstep its progress gate)')
     ap.add_argument('--no-status', action='store_true',
                     help='no status line (saves the monitor subscriptions)')
     return ap.parse_args(argv)

@@ -44,6 +44,9 @@ RECORDED_BEFORE_START = ('/effort_controller/commands', '/fto_observer/external_
                          '/fto_observer/external_joint_torques', '/fto_observer/external_wrench',
                          '/fto_observer/collision')
 RECORDER_READY_TIMEOUT = 30.0
+#: ``--peer-recorder``: subscribers each of those topics must have before the simulator starts
+#: (the recorder's; the simulator, which also takes the commands, is not started yet).
+PEER_RECORDER_SUBSCRIBERS = {t: 1 for t in RECORDED_BEFORE_START}
 #: Topics with one message per sample in lockstep (checked in the bag after the run).
 PER_SAMPLE_TOPICS = ('/joint_states', '/almega_sim/true_disturbance', '/clock') + \
     RECORDED_BEFORE_START
@@ -137,6 +140,44 @@ class RecorderReady:
         print(f'[bringup] recorder subscribed to {len(self.expected)} topics in '
               f'{time.monotonic() - start:.1f} s; starting {P.SIM}', flush=True)
         return True
+
+
+def wait_peer_recorder(namespace: str, children: Dict[str, 'Child'],
+                       stopping: threading.Event, timeout: float) -> bool:
+    """``--peer-recorder``: wait until the graph shows the other host's recorder (and observer)
+    subscribed to :data:`PEER_RECORDER_SUBSCRIBERS`, as :class:`RecorderReady` does for a local
+    recorder from its log (discovery across machines takes longer than on one, the more so on
+    a loaded one: without this wait the bag missed the first commands).
+
+    Returns:
+        True when they are; False after ``timeout`` [s] (a warning: the run starts anyway), on
+        SIGINT, or when a child exits.
+    """
+    import rclpy
+    context = rclpy.Context()
+    rclpy.init(context=context)
+    node = rclpy.create_node('bringup_peer_wait', context=context)
+    expected = {in_namespace(t, namespace): n for t, n in PEER_RECORDER_SUBSCRIBERS.items()}
+    start = time.monotonic()
+    try:
+        while True:
+            missing = {t: n for t, n in expected.items() if node.count_subscribers(t) < n}
+            if not missing:
+                print(f'[bringup] the peer recorder subscribes to {len(expected)} topics after '
+                      f'{time.monotonic() - start:.1f} s; starting {P.SIM}', flush=True)
+                return True
+            if (stopping.is_set() or time.monotonic() - start > timeout
+                    or any(c.poll() is not None for c in children.values())):
+                if not stopping.is_set():
+                    print(f'[bringup] WARNING: after {time.monotonic() - start:.1f} s these '
+                          f'topics lack the peer recorder\'s subscription: {sorted(missing)}; '
+                          'starting the simulator anyway (the bag may miss their first '
+                          'messages)', flush=True)
+                return False
+            time.sleep(0.05)
+    finally:
+        node.destroy_node()
+        rclpy.try_shutdown(context=context)
 
 
 class Monitor:
@@ -339,6 +380,12 @@ def supervise(args: argparse.Namespace, cmds: Dict[str, List[str]], env: Dict[st
                 children[name] = Child(name, cmds[name], env)
         if P.SIM in cmds:  # (with --only, the simulator may run on another host)
             ready.wait(children, stopping, RECORDER_READY_TIMEOUT)
+    elif getattr(args, 'peer_recorder', False) and P.SIM in cmds:
+        for name in (P.CONTROLLER, P.OBSERVER):
+            if name in cmds:
+                children[name] = Child(name, cmds[name], env)
+        wait_peer_recorder(getattr(args, 'namespace', ''), children, stopping,
+                           RECORDER_READY_TIMEOUT)
     for name in NODES:
         if name in cmds and name not in children and not stopping.is_set():
             feed = sim_counts.feed if name == P.SIM and sim_counts is not None else None
@@ -421,6 +468,7 @@ def stop_all(children: Dict[str, Child]) -> None:
               f'(exit codes: {ended})', flush=True)
 
 
-__all__ = ['Child', 'Monitor', 'PER_SAMPLE_TOPICS', 'RECORDED_BEFORE_START',
+__all__ = ['Child', 'Monitor', 'PEER_RECORDER_SUBSCRIBERS', 'PER_SAMPLE_TOPICS',
+           'RECORDED_BEFORE_START', 'wait_peer_recorder',
            'RECORDER_READY_TIMEOUT', 'RECORDER_STOP_TIMEOUT', 'RecorderReady', 'STOP_TIMEOUT',
            'SimCounts', 'check_bag', 'describe_exit', 'stop_all', 'supervise']
