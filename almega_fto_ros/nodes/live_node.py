@@ -42,7 +42,7 @@ import re
 import sys
 import threading
 import time
-from typing import Callable, Dict, List, Optional
+from typing import Callable, Dict, List, Optional, Set
 
 from diagnostic_msgs.msg import DiagnosticArray
 from rclpy.node import Node
@@ -88,7 +88,7 @@ class SdkEvents(logging.Handler):
         super().__init__(logging.INFO)
         self._log = log
         self.mutex = threading.Lock()
-        self.clients: Dict[str, float] = {}
+        self.clients: Set[str] = set()
         self.connections = 0
         self.slow_client_events = 0
         self.slow_clients: List[str] = []
@@ -108,9 +108,9 @@ class SdkEvents(logging.Handler):
                 self.slow_clients.append(slow.group(1))
             elif client and client.group(1) == 'Registered':
                 self.connections += 1
-                self.clients[client.group(2)] = time.monotonic()
+                self.clients.add(client.group(2))
             elif client:
-                self.clients.pop(client.group(2), None)
+                self.clients.discard(client.group(2))
         if slow:
             self._log(logging.WARNING,
                       f'client {slow.group(1)} reads slower than the system publishes: its '
@@ -172,7 +172,6 @@ class LiveView:
             sdk_log.removeHandler(self.events)
             raise ParameterError(f'{NODE_NAME}.port', port,
                                  f'a free TCP port on {host} ({exc})') from None
-        self.channels: Dict[str, object] = {}
         self._schemas = SchemaBuilder()
 
     @property
@@ -191,7 +190,6 @@ class LiveView:
             topic, message_encoding='cdr', context=self.context,
             schema=self._foxglove.Schema(name=schema.name, encoding='ros2msg',
                                          data=schema.text.encode()))
-        self.channels[topic] = channel
         return channel
 
     def close(self) -> None:
@@ -246,9 +244,8 @@ class LiveNode(Node):
         self.received: Dict[str, int] = {}
         self.forwarded: Dict[str, int] = {}
         self._subs: Dict[str, object] = {}
-        self._channels: Dict[str, tuple] = {}
+        self._channels: Dict[str, tuple] = {}  # topic: (message class, type name, channel)
         self._watching: Dict[str, int] = {}
-        self._types: Dict[str, str] = {}
         self.readvertised = 0
         self.fast_lane = FastLane([])
         self._diag = self.create_publisher(DiagnosticArray, '/diagnostics', 10)
@@ -271,8 +268,8 @@ class LiveNode(Node):
         for topic, type_name, _ in self._graph.new():
             try:
                 msg_type = import_type(type_name)
-                self._channels[topic] = (msg_type, self.view.advertise(topic, type_name))
-                self._types[topic] = type_name
+                self._channels[topic] = (msg_type, type_name,
+                                         self.view.advertise(topic, type_name))
             except (SchemaError, ImportError, AttributeError, ValueError) as exc:
                 self.get_logger().warning(f'not forwarding {topic} [{type_name}]: {exc}')
                 continue
@@ -293,12 +290,12 @@ class LiveNode(Node):
         while pending:
             topic, channel_id, change = pending.popleft()
             entry = self._channels.get(topic)
-            if entry is None or entry[1].id() != channel_id:
+            if entry is None or entry[2].id() != channel_id:
                 continue  # a channel advertised again since
             count = max(self._watching.get(topic, 0) + change, 0)
             self._watching[topic] = count
             if count > 0 and topic not in self._subs:
-                msg_type, channel = entry
+                msg_type, _, channel = entry
                 publishers = self.get_publishers_info_by_topic(topic)
                 sub = self.create_subscription(msg_type, topic, self._callback(topic, channel),
                                                request_qos(publishers, self._depth), raw=True)
@@ -311,7 +308,7 @@ class LiveNode(Node):
         refused = self.view.events.refused
         while refused:
             channel_id = refused.popleft()
-            topic = next((t for t, (_, c) in self._channels.items()
+            topic = next((t for t, (_, _, c) in self._channels.items()
                           if c.id() == channel_id), None)
             if topic is not None:
                 self._readvertise(topic)
@@ -323,17 +320,17 @@ class LiveNode(Node):
 
     def _readvertise(self, topic: str) -> None:
         """Close ``topic``'s channel and advertise it again (a new id)."""
-        msg_type, channel = self._channels[topic]
+        msg_type, type_name, channel = self._channels[topic]
         old_id = channel.id()
         if topic in self._subs:
             self._unsubscribe(topic)
         self._watching[topic] = 0
         channel.close()  # (first: the SDK keeps one channel per topic)
-        self._channels[topic] = (msg_type, self.view.advertise(topic, self._types[topic]))
+        self._channels[topic] = (msg_type, type_name, self.view.advertise(topic, type_name))
         self.readvertised += 1
         self.get_logger().warning(
             f'a client was refused channel {old_id} ({topic}) by foxglove-sdk: advertised '
-            f'again as channel {self._channels[topic][1].id()}')
+            f'again as channel {self._channels[topic][2].id()}')
 
     def _callback(self, topic: str, channel) -> Callable[[bytes], None]:
         """Return the hot path of one topic: count, and log the bytes if anyone listens."""
