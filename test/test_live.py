@@ -264,10 +264,13 @@ def test_a_refused_channel_is_advertised_again():
     try:
         client = FoxgloveClient(f'ws://127.0.0.1:{node.view.port}', ['/test_refused'])
         spin_until(lambda: client.count('/test_refused') > 0)
-        first = client.advertised()['/test_refused']['id']
+        # the channel as the node has it now (on a loaded machine the SDK's own race may
+        # already have made the node advertise it again)
+        first = node._channels['/test_refused'][2].id()
+        before = node.readvertised
         logging.getLogger('foxglove.websocket.server').error(
             'Client 127.0.0.1:1 attempted to subscribe to unknown channel: %d', first)
-        spin_until(lambda: node.readvertised == 1)
+        spin_until(lambda: node.readvertised > before)
         spin_until(lambda: client.advertised()['/test_refused']['id'] != first)
         spin_until(lambda: node.counters()['forwarding'] == 1)  # the client subscribed anew
         count = client.count('/test_refused')
