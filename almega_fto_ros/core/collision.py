@@ -12,6 +12,8 @@ joint:
   hovers around the threshold does not toggle the flag.
 
 The collision level is latched until :meth:`CollisionDetector.reset`; the contact level is not.
+A new stream of samples (a restarted driver, :meth:`CollisionDetector.new_stream`) restarts
+the levels and the time but keeps the latch: only an explicit reset releases it.
 
 Isolation (Haddadin, De Luca, Albu-Schaeffer, "Robot collisions: a survey on detection,
 isolation, and identification", IEEE T-RO 33(6), 2017): a contact force on link k can only
@@ -210,26 +212,27 @@ class CollisionDetector:
         self._state = CollisionState()
         self._quiet = True  # no level active or running (enables the fast path of update)
 
+    def new_stream(self) -> None:
+        """Start a new stream of samples (its times may start earlier): the levels and their
+        timers restart, the collision latch and its joints stay as they are."""
+        self._contact = _Level(self.n)
+        self._collision = _Level(self.n)
+        self._last_t = None
+        self._quiet = True
+        prev = self._state
+        joints = np.flatnonzero(self._latched).tolist()
+        self._state = CollisionState(False, bool(joints), [], joints,
+                                     joints[-1] if joints else None,
+                                     prev.first_detection_time, prev.collision_time)
+
     @property
     def state(self) -> CollisionState:
         """The state after the last :meth:`update` (all clear after construction or reset)."""
         return self._state
 
-    def update(self, t: float, tau_hat) -> CollisionState:
-        """Process one sample of the estimated external torque.
-
-        Args:
-            t: Sample time [s]; must not decrease between calls (until :meth:`reset`).
-            tau_hat: Estimated external joint torque tau_d_hat, shape (n,) [N·m].
-
-        Returns:
-            The new :class:`CollisionState` (also kept in :attr:`state`).
-
-        Raises:
-            MessageError: If ``t`` is non-finite or earlier than the previous sample, or
-                ``tau_hat`` has the wrong length or a non-finite value. The detector's state
-                is left unchanged.
-        """
+    def _checked(self, t, tau_hat) -> tuple:
+        """Return ``(t, tau_hat)`` as a float and a float array, or raise MessageError (see
+        :meth:`update`)."""
         try:
             t = float(t)
         except (TypeError, ValueError):
@@ -251,6 +254,24 @@ class CollisionDetector:
         if not np.all(np.isfinite(tau)):
             raise MessageError(f'collision detector: non-finite tau_hat {tau.tolist()}')
 
+        return t, tau
+
+    def update(self, t: float, tau_hat) -> CollisionState:
+        """Process one sample of the estimated external torque.
+
+        Args:
+            t: Sample time [s]; must not decrease between calls (until :meth:`reset`).
+            tau_hat: Estimated external joint torque tau_d_hat, shape (n,) [N·m].
+
+        Returns:
+            The new :class:`CollisionState` (also kept in :attr:`state`).
+
+        Raises:
+            MessageError: If ``t`` is non-finite or earlier than the previous sample, or
+                ``tau_hat`` has the wrong length or a non-finite value. The detector's state
+                is left unchanged.
+        """
+        t, tau = self._checked(t, tau_hat)
         mag = np.abs(tau)
         if self._quiet and (mag <= self.contact_threshold).all():
             # Fast path, exact: no level was active or running and no joint is above either

@@ -10,10 +10,22 @@ messages. Per state (stamp [ns], q [rad], q_dot [rad/s], torque [N·m]):
 
    - a repeated stamp is rejected (the state is not used);
    - a stamp that goes backwards starts a new stream: the observer re-initialises from this
-     state and the collision latch is cleared (a restarted simulator or driver);
+     state (a restarted simulator or driver); a latched collision stays latched (only
+     :meth:`EstimationStream.reset`, the node's ``~/reset``, releases it);
    - a step longer than 1.5 nominal periods is a gap: counted (``gaps``, ``states_missed``);
      a gap longer than ``max_gap`` [s] re-initialises the observer (``gap_resets``), a shorter
-     one is bridged: the observer integrates over the whole gap with this state's torque held.
+     one is bridged: the observer integrates over the whole gap with this state's torque held;
+   - **outlier stamps**: a state whose stamp would start a new stream (backwards, or more
+     than ``max_gap`` ahead) is held back until the next state decides what it was. If the
+     next stamp continues the old stream (later than the last used stamp and, for a jump
+     ahead, earlier than the held one), the held state was a corrupted stamp: it is rejected
+     (``stamp_outliers``) and the stream goes on as if it had not come. Otherwise the jump was
+     genuine (the stream continues from the new stamps): the held state is processed as a
+     restart or a long gap, then the next one. So at most one state is held, and only a
+     state that jumps: its estimate comes one state late (one period, the price of a restart
+     or a long gap, never of a regular state). A stamp outlier less than ``max_gap`` ahead is
+     bridged as a gap (it cannot be told from a short gap without holding every late state);
+     the state after it then goes backwards and is handled as above.
 
 3. The observer's step h is the stamp difference; when the stamps lie on the nominal grid
    (an integer number of periods to 1e-6) h is that integer times the nominal period, so a
@@ -41,6 +53,7 @@ import numpy as np
 
 from ..errors import ParameterError
 from .collision import CollisionDetector, CollisionState
+from .kernel import fused_step, run_batch
 from .model import as_vector
 from .observers.base import Observer
 
@@ -63,9 +76,21 @@ class Outcome:
         tau_hat: The estimate at this state [N·m] (None if rejected).
         detector: The detector's state after this state.
         primed: The state (without velocity) only primed the velocity difference.
+        held: The state's stamp jumps; it is held back until the next state decides (its
+            outcome then comes as that state's ``earlier``).
+        earlier: The outcome of the state held back before this one, decided now (None if
+            there was none).
+        ns: The state's stamp [ns].
+        q: The state's positions [rad] (what the outputs of this state are computed at).
+        new_stream: The stamp went backwards: the detector starts a new stream.
     """
 
     used: bool = False
+    held: bool = False
+    earlier: Optional['Outcome'] = None
+    ns: int = 0
+    q: Optional[np.ndarray] = None
+    new_stream: bool = False
     primed: bool = False
     initialised: bool = False
     rejected: str = ''
@@ -116,7 +141,11 @@ class EstimationStream:
         self.configure(max_gap, effort_scale, effort_offset)
         self.last_ns: Optional[int] = None
         self.updates = self.resets = self.gaps = self.states_missed = 0
-        self.gap_resets = self.restarts_detected = 0
+        self.gap_resets = self.restarts_detected = self.stamp_outliers = 0
+        #: A state held back because its stamp jumps: (ns, q, v, tau, convert) or None.
+        self._held: Optional[tuple] = None
+        #: The compiled observer + detector step of one state, when both are compiled.
+        self._fused = fused_step(observer, detector)
 
     def configure(self, max_gap: Optional[float] = None, effort_scale=None,
                   effort_offset=None) -> None:
@@ -179,6 +208,7 @@ class EstimationStream:
     def reset(self) -> None:
         """Forget the observer state (the next state initialises it) and unlatch the flag."""
         self.detector.reset()
+        self._held = None
         self._reinit()
 
     def _reinit(self) -> None:
@@ -200,16 +230,57 @@ class EstimationStream:
             convert: Apply the effort conversion.
 
         Returns:
-            The :class:`Outcome`.
+            The :class:`Outcome` of this state; when a held state was decided by it, that
+            state's outcome is its ``earlier``.
         """
-        out = Outcome()
+        held = self._held
+        earlier = None
+        if held is not None:
+            self._held = None
+            if self._is_outlier(held[0], ns):
+                self.stamp_outliers += 1
+                earlier = Outcome(rejected='outlier stamp', ns=held[0], q=held[1])
+            else:
+                earlier = self._process(*held, may_hold=False)
+        out = self._process(ns, q, v, tau, convert, may_hold=True)
+        out.earlier = earlier
+        return out
+
+    def flush(self) -> Optional[Outcome]:
+        """Decide a state still held back (the end of a recording): it is taken as genuine.
+
+        Returns:
+            Its :class:`Outcome`, or None if no state was held.
+        """
+        held, self._held = self._held, None
+        return None if held is None else self._process(*held, may_hold=False)
+
+    def _is_outlier(self, held_ns: int, ns: int) -> bool:
+        """Whether ``ns`` continues the stream the held stamp jumped away from (module
+        docstring, outlier stamps)."""
+        last = self.last_ns
+        return last is not None and ns > last and (held_ns < last or ns < held_ns)
+
+    def _jumps(self, ns: int) -> bool:
+        """Whether ``ns`` would start a new stream: backwards, or more than max_gap ahead."""
+        last = self.last_ns
+        return last is not None and (ns < last or ns - last > self.max_gap_ns)
+
+    def _admit(self, ns: int, out: Outcome) -> Optional[float]:
+        """Apply the stamp rules to a state that is not held; return the observer's step.
+
+        Returns:
+            0.0 when the state (re)initialises the observer, the step h [s] when it updates
+            it, None when it is rejected (``out.rejected``). Counters and notes
+            (``out.events``) are updated; ``last_ns`` is not (the caller commits the state).
+        """
         last = self.last_ns
         if last is not None and ns <= last:
             if ns == last:
                 out.rejected = 'repeated stamp'
-                return out
-            latched = ' (collision latch cleared)' if self.detector.state.collision else ''
-            self.detector.reset()
+                return None
+            latched = ' (collision latch kept)' if self.detector.state.collision else ''
+            out.new_stream = True
             self.restarts_detected += 1
             self._reinit()
             out.events.append(f'stamp went backwards by {(last - ns) / NS:g} s (simulator '
@@ -230,30 +301,126 @@ class EstimationStream:
         elif last is not None and self.period_ns and ns - last > self.period_ns * 3 // 2:
             self.gaps += 1
             self.states_missed += max(int(round((ns - last) / self.period_ns)) - 1, 1)
+        if last is None:
+            return 0.0
+        periods = (ns - last) / self.period_ns if self.period_ns else 0.5
+        return (round(periods) * self.nominal_dt if abs(periods - round(periods)) < 1e-6
+                else (ns - last) / NS)
+
+    def _process(self, ns: int, q: np.ndarray, v: Optional[np.ndarray],
+                 tau: Optional[np.ndarray], convert: bool, may_hold: bool) -> Outcome:
+        """Process one state that is not held back (see :meth:`push`)."""
+        out = Outcome(ns=ns, q=q)
+        if may_hold and self._jumps(ns):
+            self._held = (ns, q.copy(), None if v is None else v.copy(),
+                          None if tau is None else np.array(tau, dtype=float), convert)
+            out.held = True
+            return out
+        dt = self._admit(ns, out)
+        if out.new_stream:
+            self.detector.new_stream()
+        if dt is None:
+            return out
         if v is None:
             v = self._velocity(ns, q)
             if v is None:
                 out.primed = True
                 return out
-        if last is None:
+        if dt == 0.0:
             self.observer.reset(q, v)
             out.initialised = True
+            self._commit(ns, out)
+            out.tau_hat = self.observer.tau_d_hat
+            out.detector = self.detector.update(ns / NS, out.tau_hat)
+            return out
+        if tau is None:
+            out.rejected = 'no torque input yet'
+            return out
+        if convert:
+            tau = self.torque(tau)
+        self._commit(ns, out)
+        if self._fused is not None:
+            out.tau_hat, out.detector = self._fused(q, v, tau, dt, ns / NS)
         else:
-            if tau is None:
-                out.rejected = 'no torque input yet'
-                return out
-            if convert:
-                tau = self.torque(tau)
-            periods = (ns - last) / self.period_ns if self.period_ns else 0.5
-            dt = (round(periods) * self.nominal_dt if abs(periods - round(periods)) < 1e-6
-                  else (ns - last) / NS)
             self.observer.update(q, v, tau, dt)
+            out.tau_hat = self.observer.tau_d_hat
+            out.detector = self.detector.update(ns / NS, out.tau_hat)
+        return out
+
+    def _commit(self, ns: int, out: Outcome) -> None:
         self.last_ns = ns
         self.updates += 1
         out.used = True
-        out.tau_hat = self.observer.tau_d_hat
-        out.detector = self.detector.update(ns / NS, out.tau_hat)
-        return out
+
+    def plan(self, stamps: List[int]) -> 'Plan':
+        """Apply the stamp rules to a whole recording at once, without running the observer.
+
+        The same rules and counters as :meth:`push` state by state (states with velocities
+        and a torque input), for a batch run of the observer and the detector afterwards.
+
+        Args:
+            stamps: Stamps [ns] of the states, in arrival order.
+
+        Returns:
+            The :class:`Plan`.
+        """
+        N = len(stamps)
+        plan = Plan(np.zeros(N, dtype=np.int8), np.zeros(N, dtype=np.int8), np.zeros(N), {})
+
+        def decide(k: int) -> None:
+            out = Outcome()
+            dt = self._admit(stamps[k], out)
+            if out.new_stream:
+                plan.detector[k] = 1
+            if dt is None:
+                plan.rejected[out.rejected] = plan.rejected.get(out.rejected, 0) + 1
+                return
+            plan.action[k] = 1 if dt == 0.0 else 2
+            plan.h[k] = dt
+            self._commit(stamps[k], out)
+
+        held = None
+        for k, ns in enumerate(stamps):
+            if held is not None:
+                if self._is_outlier(stamps[held], ns):
+                    self.stamp_outliers += 1
+                    plan.rejected['outlier stamp'] = plan.rejected.get('outlier stamp', 0) + 1
+                else:
+                    decide(held)
+                held = None
+            if self._jumps(ns):
+                held = k
+            else:
+                decide(k)
+        if held is not None:
+            decide(held)
+        return plan
+
+    def counters(self) -> dict:
+        """Return the stream's counters by name (see the class docstring)."""
+        return {k: getattr(self, k) for k in COUNTERS}
+
+
+#: The counters of a stream (:meth:`EstimationStream.counters`).
+COUNTERS = ('updates', 'resets', 'gaps', 'states_missed', 'gap_resets', 'restarts_detected',
+            'stamp_outliers')
+
+
+@dataclass
+class Plan:
+    """The stamp rules' decisions for a recording (:meth:`EstimationStream.plan`).
+
+    Attributes:
+        action: Per state: 0 not used, 1 (re)initialises the observer, 2 updates it.
+        detector: Per state: 1 where the stream restarts (the detector's new stream).
+        h: The observer's step per updating state [s].
+        rejected: Rejected states per reason.
+    """
+
+    action: np.ndarray
+    detector: np.ndarray
+    h: np.ndarray
+    rejected: dict
 
 
 @dataclass
@@ -282,6 +449,10 @@ def run_stream(stream: EstimationStream, stamp_ns: np.ndarray, q: np.ndarray, v:
                effort: np.ndarray, convert: bool = True) -> StreamResult:
     """Push every state of a recording through ``stream`` (what ``fto_observer`` would do).
 
+    With the compiled kernel (:mod:`.kernel`) the stamp rules run first over all stamps and
+    the observer and the detector then run over the whole recording in one call; otherwise
+    state by state through :meth:`EstimationStream.push`. Both give the same result.
+
     Args:
         stream: The pipeline (observer, detector, rules).
         stamp_ns: Stamps [ns], (N,) integers.
@@ -293,27 +464,42 @@ def run_stream(stream: EstimationStream, stamp_ns: np.ndarray, q: np.ndarray, v:
     Returns:
         The :class:`StreamResult`.
     """
+    batch = run_batch(stream, stamp_ns, q, v, effort, convert)
+    if batch is not None:
+        tau_hat, used, contact, collision, rejected = batch
+        return StreamResult(tau_hat, used, contact, collision, stream.counters(), rejected)
     N, n = q.shape
     tau_hat = np.full((N, n), np.nan)
     used = np.zeros(N, dtype=bool)
     contact = np.zeros(N, dtype=bool)
     collision = np.zeros(N, dtype=bool)
     rejected: dict = {}
-    push = stream.push
     state = stream.detector.state
     stamps = [int(x) for x in stamp_ns]
-    for k in range(N):
-        out = push(stamps[k], q[k], v[k], effort[k], convert)
+    index = {}
+
+    def record(k: int, out: Outcome) -> None:
+        nonlocal state
         if out.rejected:
             rejected[out.rejected] = rejected.get(out.rejected, 0) + 1
-        else:
+        elif out.used:
             tau_hat[k] = out.tau_hat
             used[k] = True
             state = out.detector
         contact[k], collision[k] = state.contact, state.collision
-    counters = {k: getattr(stream, k) for k in ('updates', 'resets', 'gaps', 'states_missed',
-                                                'gap_resets', 'restarts_detected')}
-    return StreamResult(tau_hat, used, contact, collision, counters, rejected)
+
+    for k in range(N):
+        out = stream.push(stamps[k], q[k], v[k], effort[k], convert)
+        if out.earlier is not None:
+            record(index.pop('held'), out.earlier)
+        if out.held:
+            index['held'] = k
+        else:
+            record(k, out)
+    last = stream.flush()
+    if last is not None:
+        record(index.pop('held'), last)
+    return StreamResult(tau_hat, used, contact, collision, stream.counters(), rejected)
 
 
 def build_stream(values: dict, model, observer: str = '') -> EstimationStream:

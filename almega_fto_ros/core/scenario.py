@@ -176,9 +176,10 @@ def build_observer(values: dict, model: RobotModel, name: Optional[str] = None):
 
 
 def build_detector(values: dict, n: int):
-    """Build the collision detector from ``fto_observer`` parameters."""
-    from .collision import CollisionDetector
-    return CollisionDetector.from_params(
+    """Build the collision detector from ``fto_observer`` parameters (compiled when the
+    kernel is, :mod:`.kernel`)."""
+    from .kernel import detector_class
+    return detector_class().from_params(
         n, contact=values['collision.contact_threshold'],
         collision=values['collision.collision_threshold'],
         hysteresis_ratio=values['collision.hysteresis_ratio'],

@@ -44,7 +44,8 @@ def make_observer(name: str, model: RobotModel, **gains) -> Observer:
         **gains: Tuning parameters (see the class's ``GAINS``); scalars broadcast per joint.
 
     Returns:
-        A new, not yet reset observer.
+        A new, not yet reset observer: the compiled subclass of the registry's class where
+        the kernel has one and is built (:mod:`almega_fto_ros.core.kernel`).
 
     Raises:
         ParameterError: If the name is unknown or a gain is invalid.
@@ -52,7 +53,8 @@ def make_observer(name: str, model: RobotModel, **gains) -> Observer:
     cls = OBSERVERS.get(name)
     if cls is None:
         raise ParameterError('observer', name, f'one of {sorted(OBSERVERS)}')
-    return cls(model, **gains)
+    from ..kernel import observer_class    # here: the kernel's classes derive from these
+    return observer_class(name, cls)(model, **gains)
 
 
 __all__ = ['FullFTO', 'GMO', 'make_observer', 'MomentumFTO', 'Observer', 'OBSERVERS',
