@@ -45,7 +45,8 @@ def kernel_extensions() -> list:
                        ('BOOST_FUSION_INVOKE_MAX_ARITY', '12'),
                        ('PINOCCHIO_ENABLE_TEMPLATE_INSTANTIATION', None)],
         library_dirs=[lib], libraries=['pinocchio_default', 'boost_serialization'],
-        runtime_library_dirs=[lib], extra_compile_args=['-std=c++17', '-O2', '-g0', '-Wno-deprecated-declarations'],
+        runtime_library_dirs=[lib],
+        extra_compile_args=['-std=c++17', '-O2', '-g0', '-Wno-deprecated-declarations'],
         language='c++', optional=True)]
 
 

@@ -120,10 +120,16 @@ def test_stream_rules_in_seconds():
     assert s.push(1_000_000, q, v, G).rejected == 'repeated stamp'
     out = s.push(10_000_000, q, v, G)             # a 9 ms gap at 1 kHz: bridged
     assert out.used and not out.initialised and (s.gaps, s.states_missed) == (1, 8)
-    out = s.push(70_000_000, q, v, G)             # 60 ms > max_gap = 50 ms: re-initialised
-    assert out.initialised and s.gap_resets == 1 and 'max_gap = 0.05 s' in out.events[0]
-    out = s.push(5_000_000, q, v, tau)            # backwards: a new stream
-    assert out.initialised and s.restarts_detected == 1
+    out = s.push(70_000_000, q, v, G)             # 60 ms > max_gap = 50 ms: held back
+    assert out.held and s.gap_resets == 0
+    out = s.push(71_000_000, q, v, G)             # the stream goes on from it: re-initialised
+    held = out.earlier
+    assert held.initialised and s.gap_resets == 1 and 'max_gap = 0.05 s' in held.events[0]
+    assert held.ns == 70_000_000 and out.used
+    out = s.push(5_000_000, q, v, tau)            # backwards: held back
+    assert out.held
+    out = s.push(6_000_000, q, v, tau)            # the stream goes on from it: a new stream
+    assert out.earlier.initialised and s.restarts_detected == 1 and out.used
     # effort conversion: tau = scale * effort + offset
     c = _stream(effort_scale=[2.0, 2.0, 2.0], effort_offset=[1.0, 0.0, 0.0])
     assert np.array_equal(c.torque(np.array([1.0, 2.0, 3.0])), [3.0, 4.0, 6.0])

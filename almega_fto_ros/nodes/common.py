@@ -230,9 +230,9 @@ class Rejects:
         self._node = node
         self.counts: Counter = Counter()
 
-    def __call__(self, what: str, reason: str) -> None:
-        """Count and log one rejected input."""
-        self.counts[f'{what}: {reason}'] += 1
+    def __call__(self, what: str, reason: str, key: str = '') -> None:
+        """Count (under ``key``, by default the reason) and log one rejected input."""
+        self.counts[f'{what}: {key or reason}'] += 1
         self._node.get_logger().error(f'rejected {what}: {reason} '
                                       f'({sum(self.counts.values())} rejected so far)',
                                       throttle_duration_sec=1.0)

@@ -26,11 +26,14 @@ Torque source (``torque_source``): ``effort`` uses JointState.effort (the torque
 the interval that ended at the stamp); ``command`` uses the last command received (zero-order
 hold; saturation unknown). A stamp that goes backwards (simulator restarted) resets the
 observer; a gap of more than ``max_gap`` seconds resets it too, a shorter gap is bridged with
-the held torque over the whole gap. The step is taken from the stamps; ``rate_hz`` 0 (the
-default) learns the nominal period from them. States without velocities get q_dot from the
-positions (``velocity_filter``). These rules live in :mod:`almega_fto_ros.core.estimation`,
-which ``replay`` shares. The effort input is converted to torque with ``effort_scale`` and
-``effort_offset``.
+the held torque over the whole gap. A state whose stamp jumps so is held back until the next
+state shows whether the stream goes on from it (a restart, a gap) or from before it (one
+corrupted stamp: rejected as ``outlier stamp``, counted in ``stamp_outliers``). A latched
+collision is released only by ``~/reset``, never by a stamp, a gap or a restart. The step is
+taken from the stamps; ``rate_hz`` 0 (the default) learns the nominal period from them.
+States without velocities get q_dot from the positions (``velocity_filter``). These rules live
+in :mod:`almega_fto_ros.core.estimation`, which ``replay`` shares. The effort input is
+converted to torque with ``effort_scale`` and ``effort_offset``.
 
 Stream accounting (diagnostics): ``updates`` (valid states used), ``gaps`` (stamp steps of
 more than one period, bridged or not), ``states_missed`` (the periods missing in those gaps:
@@ -56,6 +59,7 @@ from std_srvs.srv import Trigger
 
 from ..core import params as P
 from ..core.estimation import EstimationStream
+from ..core.kernel import describe as describe_kernel
 from ..core.scenario import OBSERVER_GAINS, build_detector, build_model, build_observer
 from ..core.wrench import WrenchEstimator
 from ..errors import AlmegaFtoError, MessageError
@@ -152,7 +156,8 @@ class FtoObserver(Node):
         self.updates_at_diag = 0
         self.state = self.detector.state
         steady_timer(self, 1.0, self.publish_diagnostics)
-        self.get_logger().info(f"observer {self.p['observer']} on joints {self.names}")
+        self.get_logger().info(f"observer {self.p['observer']} on joints {self.names}: "
+                               f'{describe_kernel()}')
 
     # --- inputs ----------------------------------------------------------------------------
 
@@ -171,11 +176,18 @@ class FtoObserver(Node):
         except MessageError as exc:
             self.rejects('joint_states', str(exc))
             return
-        stream = self.stream
-        out = stream.push(ns, q, v, effort if self.use_effort else self.command,
-                          convert=self.use_effort)
+        out = self.stream.push(ns, q, v, effort if self.use_effort else self.command,
+                               convert=self.use_effort)
+        if out.earlier is not None:       # a state held back for its stamp, decided now
+            self.handle(out.earlier)
+        self.handle(out)
+
+    def handle(self, out) -> None:
+        """Log, count and publish what the stream did with one state (an ``Outcome``)."""
         for event in out.events:
             self.get_logger().warn(f'observer reset: {event}')
+        if out.held:
+            return
         if out.primed:
             if not self.velocity_note:
                 self.velocity_note = True
@@ -184,15 +196,17 @@ class FtoObserver(Node):
                                        f"{self.p['velocity_filter']:g} s)")
             return
         if out.rejected:
-            self.rejects('joint_states', 'no command received yet (torque_source=command)'
-                         if out.rejected == 'no torque input yet' else out.rejected)
+            reason = {'no torque input yet': 'no command received yet (torque_source=command)',
+                      'outlier stamp': f'outlier stamp {out.ns / NS:.9f} s (the next state '
+                      'continued the stream before it)'}.get(out.rejected, out.rejected)
+            self.rejects('joint_states', reason, key=out.rejected)
             return
         if out.initialised:
-            self.get_logger().info(f'observer initialised from the state at t = {ns / NS:g} s',
-                                   throttle_duration_sec=1.0)
+            self.get_logger().info(f'observer initialised from the state at t = '
+                                   f'{out.ns / NS:g} s', throttle_duration_sec=1.0)
         self.last_wall = time.monotonic()
         self.state = out.detector
-        self.publish(ns, q, out.tau_hat)
+        self.publish(out.ns, out.q, out.tau_hat)
 
     def publish(self, ns: int, q, tau_hat) -> None:
         """Publish the outputs of one estimate: ``~/external_joint_torques`` always, the array,
@@ -268,6 +282,7 @@ class FtoObserver(Node):
             'rejected_inputs': self.rejects.total, 'resets': st.resets,
             'gaps': st.gaps, 'states_missed': st.states_missed,
             'gap_resets': st.gap_resets, 'restarts_detected': st.restarts_detected,
+            'stamp_outliers': st.stamp_outliers,
             'last_update_age_s': 'never' if age is None else f'{age:.3f}',
             'collision': self.state.collision, 'contact': self.state.contact,
             'collision_joints': self.state.collision_joints,

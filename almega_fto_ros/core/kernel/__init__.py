@@ -34,7 +34,7 @@ from typing import Callable, Optional, Tuple
 
 import numpy as np
 
-from ...errors import MessageError, ParameterError
+from ...errors import MessageError
 from ..collision import CollisionDetector, CollisionState
 from ..friction import _GAUSS_W, _GAUSS_X, FRICTION_MODELS
 from ..model import RobotModel
@@ -49,6 +49,7 @@ except ImportError as exc:          # not built (no compiler, no headers): the P
     _kernel = None
     _IMPORT_ERROR = str(exc)
 
+_update = _kernel.update if _kernel is not None else None
 #: Environment variable that selects the path: ``python`` forces the Python reference.
 ENV = 'ALMEGA_FTO_KERNEL'
 _FLOAT = np.dtype(float)
@@ -136,37 +137,27 @@ class _Compiled:
         """Process one sample (see :meth:`Observer.update`): one call of the kernel."""
         if not self._initialized:
             self._sync()
-        n = self.n
-        if not (type(q) is np.ndarray and type(v) is np.ndarray and type(tau) is np.ndarray
-                and q.dtype is _FLOAT and v.dtype is _FLOAT and tau.dtype is _FLOAT
-                and q.shape == v.shape == tau.shape == (n,)):
-            q, v, tau = check_sample(n, q, v, tau)
-        if _kernel.process(self._k, None, q, v, tau, dt if type(dt) is float else check_dt(dt),
-                           0.0, self._out):
+        out = _update(self._k, None, q, v, tau, dt)
+        if out is None:             # not finite float vectors (or dt): convert, or raise
             check_dt(dt)
-            check_sample(n, q, v, tau)
-            raise ParameterError('q, v, tau', '...', 'finite vectors')   # not reached
+            out = _update(self._k, None, *check_sample(self.n, q, v, tau), float(dt))
         self._initialized = True
-        return self._out.copy()
+        return out
 
     def fused(self, detector: 'CompiledDetector') -> Callable:
         """Return ``step(q, v, tau, dt, t) -> (tau_hat, detector state)``: the observer's
         update and the detector's at time t [s] in one call (the EstimationStream's step)."""
-        det, out, n, process = detector, self._out, self.n, _kernel.process
-
         def step(q, v, tau, dt, t) -> Tuple[np.ndarray, CollisionState]:
-            if not (type(q) is np.ndarray and type(v) is np.ndarray and type(tau) is np.ndarray
-                    and q.dtype is _FLOAT and v.dtype is _FLOAT and tau.dtype is _FLOAT
-                    and q.shape == v.shape == tau.shape == (n,)):
-                q, v, tau = check_sample(n, q, v, tau)
-            code = process(self._k, det._k, q, v, tau, float(dt), t, out)
-            if code == 1:
+            res = _update(self._k, detector._k, q, v, tau, dt, t)
+            if res is None:
                 check_dt(dt)
-                check_sample(n, q, v, tau)
-            elif code:
-                det._raise(t, out)
+                res = _update(self._k, detector._k, *check_sample(self.n, q, v, tau),
+                              float(dt), t)
+            out, code = res
+            if code:
+                detector._raise(t, out)
             self._initialized = True
-            return out.copy(), det.state
+            return out, detector.state
         return step
 
     @property

@@ -62,6 +62,22 @@ double* mutable_of(Array& a, py::ssize_t n, const char* name) {
   return a.mutable_data();
 }
 
+// The data of a C-contiguous float64 vector of length n, or nullptr (anything else: the
+// caller then takes the Python path, which converts or raises).
+const double* vector_ptr(py::handle h, int n) {
+  if (!py::isinstance<py::array_t<double>>(h)) return nullptr;
+  auto a = py::reinterpret_borrow<py::array>(h);
+  if (a.ndim() != 1 || a.shape(0) != n || !(a.flags() & py::array::c_style)) return nullptr;
+  if (!a.dtype().is(py::dtype::of<double>())) return nullptr;
+  return static_cast<const double*>(a.data());
+}
+
+py::array_t<double> to_array(const Vec& x) {
+  py::array_t<double> a(x.size());
+  std::copy(x.data(), x.data() + x.size(), a.mutable_data());
+  return a;
+}
+
 bool all_finite(const double* x, int n) {
   for (int i = 0; i < n; ++i) {
     if (!std::isfinite(x[i])) return false;
@@ -682,6 +698,38 @@ int process(MomentumObserver& obs, Detector* det, const Array& q, const Array& v
   return code == 0 ? 0 : (code == 1 ? 2 : 3);
 }
 
+// One sample from Python objects: the estimate as a new array, or None when an input is not
+// a finite float64 vector of length n or h is not a finite float > 0 (nothing changed).
+// With a detector, also its update at time t; then (estimate, code) with code 0, 2 (time
+// before the last) or 3 (non-finite estimate), as process().
+py::object update_py(MomentumObserver& obs, Detector* det, py::handle q, py::handle v,
+                     py::handle tau, py::handle h_obj, double t) {
+  const int n = obs.n();
+  const double* qp = vector_ptr(q, n);
+  const double* vp = vector_ptr(v, n);
+  const double* tp = vector_ptr(tau, n);
+  if (qp == nullptr || vp == nullptr || tp == nullptr || !PyFloat_Check(h_obj.ptr())) {
+    return py::none();
+  }
+  const double h = PyFloat_AS_DOUBLE(h_obj.ptr());
+  if (!(0.0 < h && h < INFINITY) || !all_finite(qp, n) || !all_finite(vp, n) ||
+      !all_finite(tp, n)) {
+    return py::none();
+  }
+  if (!obs.initialized()) {
+    std::vector<double> zero(n, 0.0);
+    obs.reset_from(qp, vp, zero.data());
+  } else {
+    obs.step(qp, vp, tp, h);
+  }
+  py::array_t<double> out(n);
+  const Vec& th = obs.tau_hat();
+  std::copy(th.data(), th.data() + n, out.mutable_data());
+  if (det == nullptr) return std::move(out);
+  const int code = det->update(t, th.data());
+  return py::make_tuple(out, code == 0 ? 0 : (code == 1 ? 2 : 3));
+}
+
 // Stream actions of a batch (estimation.run_stream): per state 0 skip, 1 (re)initialise the
 // observer, 2 step; a detector flag per state: 1 new stream (restart), 2 reset (unlatch).
 py::tuple run_batch(MomentumObserver& obs, Detector& det, const Array& P, const Array& R,
@@ -797,9 +845,9 @@ PYBIND11_MODULE(_kernel, m) {
         const int n = o.n();
         o.reset_from(data_of(q, n, "q"), data_of(v, n, "v"), data_of(tau_d0, n, "tau_d0"));
       })
-      .def("tau_hat", [](const MomentumObserver& o) { return Vec(o.tau_hat()); })
+      .def("tau_hat", [](const MomentumObserver& o) { return to_array(o.tau_hat()); })
       .def("state", [](const MomentumObserver& o) {
-        return py::make_tuple(Vec(o.state_a()), Vec(o.state_b()));
+        return py::make_tuple(to_array(o.state_a()), to_array(o.state_b()));
       });
   py::class_<Detector>(m, "Detector")
       .def(py::init<int>())
@@ -817,6 +865,8 @@ PYBIND11_MODULE(_kernel, m) {
     return process(obs, det, q, v, tau, h, t, out);
   }, py::arg("observer"), py::arg("detector").none(true), py::arg("q"), py::arg("v"),
         py::arg("tau"), py::arg("h"), py::arg("t"), py::arg("out"));
+  m.def("update", &update_py, py::arg("observer"), py::arg("detector").none(true),
+        py::arg("q"), py::arg("v"), py::arg("tau"), py::arg("h"), py::arg("t") = 0.0);
   m.def("run_batch", &run_batch);
   m.def("terms_batch", &terms_batch);
 }
