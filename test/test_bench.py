@@ -64,7 +64,7 @@ def test_quick_bench_writes_complete_tables(tmp_path):
     for row in results['closed_loop']:
         positive(row, ('sim_s', 'wall_s', 'x_real_time', 'rate_hz'))
 
-    momentum = [r for r in results['observers'] if r['observer'].startswith('fto_momentum')]
+    momentum = [r for r in results['observers'] if model.target_label(r['observer'])]
     targets = doc['targets']
     assert len(targets) == len(momentum) + len(offline.CLOSED_LOOP)
     for row, obs in zip(targets, momentum):
@@ -75,9 +75,11 @@ def test_quick_bench_writes_complete_tables(tmp_path):
 
     text = md.read_text()
     assert machine['cpu'] in text and f"numpy {machine['numpy']}" in text
-    assert text.count('| momentum FTO update()') == len(momentum)
+    assert (text.count('| momentum FTO update()') + text.count('| GMO update()')
+            == len(momentum))
     rows = [line for line in text.splitlines() if line.startswith('| ')
-            and not line.startswith(('| model', '| run', '| measure', '| momentum', '| offline'))]
+            and not line.startswith(('| model', '| run', '| measure', '| momentum', '| offline',
+                                     '| GMO update()'))]
     expected = len(models) * (1 + len(labels)) + 2 * len(models) + len(offline.CLOSED_LOOP)
     assert len(rows) == expected
     for line in rows:

@@ -438,8 +438,11 @@ def test_observer_residual_follows_stream_rules():
     res = observer_residual(true_plant, t, q, v, tau, 'gmo', rate_hz=1000.0, K0=100.0)
     stream = EstimationStream(make_observer('gmo', true_plant.copy(), K0=100.0),
                               CollisionDetector(model.n, 1e9, 1e9), rate_hz=1000.0)
-    ref = np.array([stream.push(int(round(x * 1e9)), a, b, c).tau_hat
-                    for x, a, b, c in zip(t, q, v, tau)])
+    ref = []
+    for x, a, b, c in zip(t, q, v, tau):       # the gap's state is decided by the next one
+        out = stream.push(int(round(x * 1e9)), a, b, c)
+        ref += [o.tau_hat for o in (out.earlier, out) if o is not None and not o.held]
+    ref = np.array(ref)
     np.testing.assert_allclose(res.tau_hat, ref, atol=1e-9)
     assert res.resets == 2
 

@@ -34,22 +34,29 @@ from ..core.closed_loop import run_closed_loop
 from ..core.controller import Reference, TrackingController
 from ..core.disturbances import Sinusoid, Step, Sum
 from ..core.model import Friction, RobotModel
-from ..core.observers import make_observer
-from ..core.scenario import load_scenario
+from ..core.kernel import describe as describe_kernel
+from ..core.observers import make_observer, OBSERVERS
+from ..core.scenario import load_scenario, resolve_package_uri
 from ..core.simulator import Simulator
 from .machine import machine_info
 
-#: Models benchmarked: packaged name -> label.
-MODELS = {'almega16_3axis': '3-axis', 'almega16': '6-axis'}
-#: Observer variants benchmarked: (label, observer name, gains).
+#: Models benchmarked: name (packaged, or ``panda`` from example-robot-data) -> label.
+MODELS = {'almega16_3axis': '3-axis', 'almega16': '6-axis', 'panda': '7-axis (Panda)'}
+#: The Panda's URDF (a 7-axis arm; the package has none of its own).
+PANDA_URDF = 'package://example-robot-data/robots/panda_description/urdf/panda.urdf'
+#: Observer variants benchmarked: (label, observer name, gains); a label ending in
+#: ``(Python)`` times the Python reference class where the compiled kernel has one.
 VARIANTS: Tuple[Tuple[str, str, dict], ...] = (
     ('gmo', 'gmo', {}),
+    ('gmo (Python)', 'gmo', {}),
     ('fto_full α=1', 'fto_full', {'alpha': 1.0}),
     ('fto_full α=0.7', 'fto_full', {'alpha': 0.7}),
     ('fto_reduced α=1', 'fto_reduced', {'alpha': 1.0}),
     ('fto_reduced α=0.7', 'fto_reduced', {'alpha': 0.7}),
     ('fto_momentum α=1', 'fto_momentum', {'alpha': 1.0}),
     ('fto_momentum α=0.7', 'fto_momentum', {'alpha': 0.7}),
+    ('fto_momentum α=1 (Python)', 'fto_momentum', {'alpha': 1.0}),
+    ('fto_momentum α=0.7 (Python)', 'fto_momentum', {'alpha': 0.7}),
 )
 #: Closed-loop runs: (label, scenario, overrides).
 CLOSED_LOOP = (
@@ -60,16 +67,20 @@ CLOSED_LOOP = (
 DT = 1e-3
 #: Joint friction of the recorded plant and of the observers' model (the system params
 #: file's values for axes 1-3, smaller ones for the wrist) [N·m], [N·m·s/rad].
-COULOMB = (8.0, 8.0, 4.0, 2.0, 2.0, 1.0)
-VISCOUS = (6.0, 6.0, 3.0, 1.0, 1.0, 0.5)
+COULOMB = (8.0, 8.0, 4.0, 2.0, 2.0, 1.0, 1.0)
+VISCOUS = (6.0, 6.0, 3.0, 1.0, 1.0, 0.5, 0.5)
 
 
 # --- samples ---------------------------------------------------------------------------------
 
 
 def bench_model(name: str) -> RobotModel:
-    """Return packaged model ``name`` with the benchmark's joint friction."""
-    model = RobotModel.from_name(name)
+    """Return model ``name`` (see :data:`MODELS`) with the benchmark's joint friction."""
+    if name == 'panda':
+        model = RobotModel.from_urdf_file(resolve_package_uri(PANDA_URDF), [],
+                                          base_frame='panda_link0', tool_frame='panda_hand')
+    else:
+        model = RobotModel.from_name(name)
     model.friction = Friction(np.array(COULOMB[:model.n]), np.array(VISCOUS[:model.n]), 0.01)
     return model
 
@@ -149,12 +160,14 @@ def time_floor(model: RobotModel, Q: np.ndarray, V: np.ndarray,
 
 
 def time_observer(model: RobotModel, name: str, gains: dict, Q: np.ndarray, V: np.ndarray,
-                  TAU: np.ndarray, first: int) -> Dict[str, float]:
+                  TAU: np.ndarray, first: int, python: bool = False) -> Dict[str, float]:
     """Time ``update()`` along the samples; the first ``first`` calls are the warm-up.
 
     Args:
         model: Model of the observer (copied).
         name, gains: Observer name and gains for :func:`make_observer`.
+        python: Time the Python reference class (:data:`OBSERVERS`) even where
+            :func:`make_observer` gives the compiled kernel's.
         Q, V, TAU: Samples [rad], [rad/s], [N·m] (as :func:`record_trajectory`).
         first: Number of untimed calls.
 
@@ -164,7 +177,8 @@ def time_observer(model: RobotModel, name: str, gains: dict, Q: np.ndarray, V: n
     Raises:
         RuntimeError: The estimate is not finite at the end.
     """
-    obs = make_observer(name, model.copy(), **gains)
+    obs = (OBSERVERS[name](model.copy(), **gains) if python
+           else make_observer(name, model.copy(), **gains))
     obs.reset(Q[0], V[0])
     clock = time.perf_counter_ns
     update = obs.update
@@ -237,7 +251,7 @@ def run_offline(calls: int, warmup: int, duration: Optional[float],
         log: Called with one progress line per row.
     """
     results: Dict[str, object] = {
-        'machine': machine_info(),
+        'machine': dict(machine_info(), kernel=describe_kernel()),
         'settings': {'calls': calls, 'warmup': warmup, 'dt_s': DT,
                      'closed_loop_duration_s': duration},
         'floor': [], 'observers': [], 'components': [], 'closed_loop': [],
@@ -250,7 +264,8 @@ def run_offline(calls: int, warmup: int, duration: Optional[float],
         results['floor'].append(dict(model=label, n=model.n, **floor))
         log(f'{label}: floor {floor["median_us"]:.2f} µs')
         for variant, name, gains in VARIANTS:
-            stats = time_observer(model, name, gains, Q, V, TAU, warmup)
+            stats = time_observer(model, name, gains, Q, V, TAU, warmup,
+                                  python=variant.endswith('(Python)'))
             row = dict(model=label, n=model.n, observer=variant, **stats,
                        floor_median_us=floor['median_us'],
                        ratio_to_floor=stats['median_us'] / floor['median_us'])

@@ -101,6 +101,16 @@ def _row(measure: str, target: str, measured: str, met: Optional[bool]) -> Dict[
     return {'measure': measure, 'target': target, 'measured': measured, 'met': met}
 
 
+def target_label(variant: str) -> str:
+    """Return the target row's label of an observer variant of the offline table ('' for a
+    variant without a target: the other forms, and the Python reference rows)."""
+    if variant.endswith('(Python)'):
+        return ''
+    if variant.startswith('fto_momentum'):
+        return f'momentum FTO update(), {variant.split()[-1]}'
+    return 'GMO update()' if variant == 'gmo' else ''
+
+
 def targets_table(offline: Dict[str, object],
                   ros: Optional[Dict[str, object]]) -> List[Dict[str, object]]:
     """Return one row per target of the issue: what was measured and whether it is met.
@@ -110,9 +120,10 @@ def targets_table(offline: Dict[str, object],
     """
     rows = []
     for r in offline['observers']:
-        if r['observer'].startswith('fto_momentum'):
-            rows.append(_row(f"momentum FTO update(), {r['observer'].split()[-1]}, "
-                             f"{r['model']}", f'<= {TARGET_UPDATE_RATIO:g} x floor (M, C, G)',
+        label = target_label(r['observer'])
+        if label:
+            rows.append(_row(f"{label}, {r['model']}",
+                             f'<= {TARGET_UPDATE_RATIO:g} x floor (M, C, G)',
                              f"{r['median_us']:.1f} µs = {r['ratio_to_floor']:.1f} x "
                              f"{r['floor_median_us']:.1f} µs",
                              r['ratio_to_floor'] <= TARGET_UPDATE_RATIO))
