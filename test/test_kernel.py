@@ -120,10 +120,10 @@ def test_compiled_equals_python(arm_name, friction_model):
     for name, gains in CONFIGS:
         gains = gains_for(gains, n)
         ref = stream(OBSERVERS[name](model.copy(), **gains), n, False)
-        assert type(ref.observer) is OBSERVERS[name] and ref._fused is None
+        assert type(ref.observer) is OBSERVERS[name] and not ref._fused
         res_py = run_stream(ref, stamps, q, v, tau)
         comp = stream(make_observer(name, model.copy(), **gains), n, True)
-        assert isinstance(comp.observer, kernel.COMPILED[name]) and comp._fused is not None
+        assert isinstance(comp.observer, kernel.COMPILED[name]) and comp._fused
         res_c = run_stream(comp, stamps, q, v, tau)
         scale = np.nanmax(np.abs(res_py.tau_hat))
         assert scale > 10.0                      # the contact is seen

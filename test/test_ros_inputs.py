@@ -12,6 +12,8 @@ from diagnostic_msgs.msg import DiagnosticArray
 from sensor_msgs.msg import JointState
 from std_msgs.msg import Float64MultiArray
 
+from almega_fto_ros.core.collision import CollisionDetector
+from almega_fto_ros.core.estimation import EstimationStream
 from almega_fto_ros.core.params import node_params
 from almega_fto_ros.core.scenario import build_model, build_observer, load_scenario
 
@@ -130,6 +132,49 @@ def test_stamp_going_backwards_resets_the_observer(observer):
     assert int(values['resets']) == 1
     assert int(values['rejected_inputs']) == 0
     assert proc.poll() is None
+
+
+def test_one_outlier_stamp_is_rejected_and_the_latch_holds(observer, tmp_path):
+    """A state stamped 3.3 s ahead among 1 kHz states, after a push latched a collision: the
+    running node rejects that one state (``stamp_outliers``), resets nothing, keeps the latch,
+    and publishes for every other state what the offline stream computes."""
+    col, pub, proc = observer
+    sc = load_scenario('paper_table1')
+    values = sc.values['fto_observer']
+    model = build_model(values)
+    q = np.array([0.1, 0.2, 0.3])
+    G = model.gravity(q)
+    N, bad = 300, 200
+    stamps = [k * 1_000_000 for k in range(N)]
+    stamps[bad] += 3_300_000_000
+    efforts = [G - (np.array([0.0, 30.0, 0.0]) if 100 <= k < 150 else 0.0) for k in range(N)]
+    for k in range(N):
+        msg = state(0, q=q, v=[0.0, 0.0, 0.0], effort=efforts[k])
+        msg.header.stamp.sec, msg.header.stamp.nanosec = divmod(stamps[k], NS)
+        pub.publish(msg)
+        if k % 50 == 49:      # within the queues' depth (100): wait for the estimates
+            assert col.wait_for('/fto_observer/external_joint_torques', k - int(k > bad), 20.0)
+    assert col.wait_for('/fto_observer/external_joint_torques', N - 1, 20.0)
+    values_diag = wait_diag(col, '/fto_observer', 'stamp_outliers', lambda x: int(x) >= 1)
+    assert int(values_diag['stamp_outliers']) == 1, values_diag
+    for key in ('resets', 'gap_resets', 'restarts_detected'):
+        assert int(values_diag[key]) == 0, values_diag
+    assert values_diag['collision'] == 'True', values_diag
+    assert int(values_diag['rejected_inputs']) == 1
+    assert proc.poll() is None
+    est = col.msgs['/fto_observer/external_joint_torques']
+    got = [m.header.stamp.sec * NS + m.header.stamp.nanosec for m in est]
+    assert got == stamps[:bad] + stamps[bad + 1:]
+    ref = EstimationStream(build_observer(values, build_model(values)),
+                           CollisionDetector.from_params(3, 1e9, 1e9), values['rate_hz'],
+                           values['max_gap'])
+    expected = []
+    for k in range(N):
+        out = ref.push(stamps[k], q, np.zeros(3), efforts[k])
+        expected += [o.tau_hat for o in (out.earlier, out) if o is not None and o.used]
+    np.testing.assert_allclose([m.effort for m in est], expected, rtol=0, atol=1e-9)
+    log = (tmp_path / 'observer.log').read_text()
+    assert 'observer reset' not in log and 'outlier stamp' in log
 
 
 def test_simulator_rejects_bad_commands(tmp_path):

@@ -21,6 +21,7 @@ from almega_fto_ros.cli.calibrate import thresholds
 from almega_fto_ros.cli.simulate import export_plant
 from almega_fto_ros.core import tuning as T
 from almega_fto_ros.core.closed_loop import run_closed_loop
+from almega_fto_ros.core import kernel
 from almega_fto_ros.core.estimation import build_stream, run_stream
 from almega_fto_ros.core.scenario import build_model, load_scenario
 from almega_fto_ros.errors import ParameterError
@@ -171,9 +172,16 @@ def real_bag(tmp_path_factory):
     return bag, plant
 
 
-def test_estimates_are_replays_bit_for_bit(real_bag):
+@pytest.mark.parametrize('path', ['python', 'compiled'])
+def test_estimates_are_replays_bit_for_bit(real_bag, monkeypatch, path):
     """A candidate's residual in the tuning is what replay's pipeline computes (the shared
-    model terms change nothing), and a low threshold gives counted false positives."""
+    model terms change nothing), and a low threshold gives counted false positives; on the
+    Python path the candidates read the terms from the cache (the compiled kernel computes
+    them in C++ itself, cheaper than a lookup)."""
+    if path == 'python':
+        monkeypatch.setenv(kernel.ENV, 'python')
+    elif not kernel.available():
+        pytest.skip(kernel.describe())
     bag, plant = real_bag
     stream = read_joint_stream(bag, progress=False)
     values = dict(load_scenario('real_arm', extra_files=[str(plant)]).values['fto_observer'])
@@ -199,7 +207,8 @@ def test_estimates_are_replays_bit_for_bit(real_bag):
     # a second candidate reads every state's terms from the cache, windows included
     hits = cache.hits
     again = T.evaluate(cand, rec, cache, values, parts, contacts, settings)
-    assert cache.hits - hits >= len(rec)
+    if path == 'python':
+        assert cache.hits - hits >= len(rec)
     assert [o.delay for o in again.outcomes] == [o.delay for o in r.outcomes]
     assert np.array_equal(again.validation_peak, r.validation_peak)
 

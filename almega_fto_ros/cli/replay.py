@@ -43,6 +43,7 @@ import yaml
 
 from ..core import params as P
 from ..core.estimation import StreamResult, build_stream, run_stream
+from ..core.kernel import describe as describe_kernel
 from ..core.metrics import MetricsTable, estimation_error_stats, residual_stats
 from ..core.model import RobotModel
 from ..core.scenario import Scenario, build_model
@@ -98,7 +99,9 @@ class Replay:
         rate_hz: The nominal rate [Hz].
         result: The estimates.
         scored: Mask of the scored states (used and within --from/--to).
-        seconds: Wall time of the observer part [s].
+        seconds: Wall time from the start of the bag read to the last estimate [s]
+            (interpreter start and imports apart).
+        cpu_seconds: The process's CPU time over the same part [s].
     """
 
     stream: JointStream
@@ -108,6 +111,7 @@ class Replay:
     result: StreamResult
     scored: np.ndarray
     seconds: float
+    cpu_seconds: float = 0.0
 
 
 def configuration(args: argparse.Namespace, metadata: Dict[str, Dict[str, str]]) -> Scenario:
@@ -187,13 +191,13 @@ def replay(args: argparse.Namespace) -> Replay:
     Raises:
         AlmegaFtoError: Bad bag, topic, joints or parameters (one-line message).
     """
+    start, cpu = time.perf_counter(), time.process_time()
     stream, scenario, values, model = load(args)
     observer = args.observer if getattr(args, 'observer', '') else values['observer']
     pipeline = build_stream(values, model, observer)
-    start = time.perf_counter()
     result = run_stream(pipeline, stream.stamp_ns, stream.q, stream.v, stream.effort,
                         convert=args.torque == 'effort')
-    seconds = time.perf_counter() - start
+    seconds, cpu = time.perf_counter() - start, time.process_time() - cpu
     duration = float(stream.t[-1]) if len(stream.t) else 0.0
     t_from = parse_time_bound(args.t_from, duration) if args.t_from else 0.0
     t_to = parse_time_bound(args.t_to, duration) if args.t_to else np.inf
@@ -201,7 +205,7 @@ def replay(args: argparse.Namespace) -> Replay:
     if not scored.any():
         raise ParameterError('--from/--to', f'{args.t_from}..{args.t_to or "end"}',
                              f'a part of the {duration:g} s recording with states')
-    return Replay(stream, scenario, observer, values['rate_hz'], result, scored, seconds)
+    return Replay(stream, scenario, observer, values['rate_hz'], result, scored, seconds, cpu)
 
 
 def figures(rep: Replay) -> dict:
@@ -315,8 +319,10 @@ def run(args: argparse.Namespace) -> int:
     c = rep.result.counters
     print(f'observer {rep.observer} at nominal {rep.rate_hz:g} Hz: {c["updates"]} updates, '
           f'{c["gaps"]} gaps ({c["states_missed"]} states missing), {c["gap_resets"]} gap '
-          f'resets, {c["restarts_detected"]} restarts; {rep.seconds:.2f} s '
-          f'({s.t[-1] / max(rep.seconds, 1e-9):.0f}x real time)')
+          f'resets, {c["restarts_detected"]} restarts, {c["stamp_outliers"]} outlier stamps')
+    wall, cpu = max(rep.seconds, 1e-9), max(rep.cpu_seconds, 1e-9)
+    print(f'bag read to last estimate: {rep.seconds:.2f} s ({s.t[-1] / wall:.0f}x real time; '
+          f'{rep.cpu_seconds:.2f} s of CPU, {s.t[-1] / cpu:.0f}x); {describe_kernel()}')
     print(f'scored: {fig["samples"]} states')
     for table in tables(rep, fig):
         print()

@@ -53,7 +53,7 @@ import numpy as np
 
 from ..errors import ParameterError
 from .collision import CollisionDetector, CollisionState
-from .kernel import fused_step, run_batch
+from .kernel import fuses, run_batch
 from .model import as_vector
 from .observers.base import Observer
 
@@ -144,8 +144,8 @@ class EstimationStream:
         self.gap_resets = self.restarts_detected = self.stamp_outliers = 0
         #: A state held back because its stamp jumps: (ns, q, v, tau, convert) or None.
         self._held: Optional[tuple] = None
-        #: The compiled observer + detector step of one state, when both are compiled.
-        self._fused = fused_step(observer, detector)
+        #: Whether observer and detector are compiled (one kernel call per state).
+        self._fused = fuses(observer, detector)
 
     def configure(self, max_gap: Optional[float] = None, effort_scale=None,
                   effort_offset=None) -> None:
@@ -339,8 +339,9 @@ class EstimationStream:
         if convert:
             tau = self.torque(tau)
         self._commit(ns, out)
-        if self._fused is not None:
-            out.tau_hat, out.detector = self._fused(q, v, tau, dt, ns / NS)
+        if self._fused:
+            out.tau_hat, out.detector = self.observer.update_detect(self.detector, q, v, tau,
+                                                                    dt, ns / NS)
         else:
             self.observer.update(q, v, tau, dt)
             out.tau_hat = self.observer.tau_d_hat

@@ -179,10 +179,10 @@ class FtoObserver(Node):
         out = self.stream.push(ns, q, v, effort if self.use_effort else self.command,
                                convert=self.use_effort)
         if out.earlier is not None:       # a state held back for its stamp, decided now
-            self.handle(out.earlier)
-        self.handle(out)
+            self.on_outcome(out.earlier)
+        self.on_outcome(out)
 
-    def handle(self, out) -> None:
+    def on_outcome(self, out) -> None:
         """Log, count and publish what the stream did with one state (an ``Outcome``)."""
         for event in out.events:
             self.get_logger().warn(f'observer reset: {event}')

@@ -11,13 +11,16 @@ from dataclasses import dataclass, field
 import logging
 import os
 from pathlib import Path
+from io import BytesIO
 import struct
+import zlib
 from typing import (Any, Callable, Dict, Iterable, Iterator, List, NamedTuple, Optional, Set,
                     Union)
 
 from mcap.exceptions import InvalidMagic, McapError
 from mcap.records import Channel, Chunk, Header, Message, Metadata, Schema, Statistics
-from mcap.stream_reader import breakup_chunk, StreamReader
+from mcap.data_stream import ReadDataStream
+from mcap.stream_reader import CRCValidationError, StreamReader
 from mcap_ros2.decoder import DecoderFactory
 
 from ..errors import AlmegaFtoError
@@ -96,8 +99,7 @@ def _records(stream: StreamReader, stats: ReadStats, path: Path) -> Iterator[Any
     while True:
         try:
             record = next(iterator)
-            inner = (breakup_chunk(record, validate_crc=True) if isinstance(record, Chunk)
-                     else None)
+            inner = breakup(record) if isinstance(record, Chunk) else None
         except StopIteration:
             stats.complete = True
             return
@@ -111,6 +113,66 @@ def _records(stream: StreamReader, stats: ReadStats, path: Path) -> Iterator[Any
         else:
             stats.chunks += 1
             yield from inner
+
+
+#: Record header (opcode, length) and a Message record's fixed fields (MCAP specification).
+_RECORD = struct.Struct('<BQ')
+_MESSAGE = struct.Struct('<HIQQ')
+_OP_SCHEMA, _OP_CHANNEL, _OP_MESSAGE = 0x03, 0x04, 0x05
+
+
+def chunk_bytes(chunk: Chunk) -> bytes:
+    """Return a chunk's records, decompressed (zstd, lz4 or none), its CRC checked.
+
+    Raises:
+        McapError: A CRC mismatch or an unsupported compression.
+    """
+    if chunk.compression == 'zstd':
+        import zstandard
+        data = zstandard.decompress(chunk.data, chunk.uncompressed_size)
+    elif chunk.compression == 'lz4':
+        import lz4.frame
+        data = lz4.frame.decompress(chunk.data)
+    elif chunk.compression == '':
+        data = chunk.data
+    else:
+        raise McapError(f'unsupported chunk compression {chunk.compression!r}')
+    if chunk.uncompressed_crc != 0:
+        crc = zlib.crc32(data)
+        if crc != chunk.uncompressed_crc:
+            raise CRCValidationError(expected=chunk.uncompressed_crc, actual=crc, record=chunk)
+    return data
+
+
+def breakup(chunk: Chunk) -> List[Any]:
+    """Return the Schema, Channel and Message records of a chunk (as mcap's
+    ``breakup_chunk(chunk, validate_crc=True)``; other records are skipped).
+
+    The message records, nearly all of a bag, are read with one ``struct`` call each, not
+    through mcap's byte stream: that stream's per-field reads were most of a bag's read time.
+
+    Raises:
+        McapError, EOFError: A damaged chunk (CRC, a record past its end).
+    """
+    data = chunk_bytes(chunk)
+    records: List[Any] = []
+    append = records.append
+    header, fields = _RECORD.unpack_from, _MESSAGE.unpack_from
+    pos, end = 0, len(data)
+    while pos < end:
+        opcode, length = header(data, pos)
+        body = pos + 9
+        pos = body + length
+        if pos > end or (opcode == _OP_MESSAGE and length < 22):
+            raise EOFError('a record runs past the end of its chunk')
+        if opcode == _OP_MESSAGE:
+            channel_id, sequence, log_time, publish_time = fields(data, body)
+            append(Message(channel_id=channel_id, sequence=sequence, log_time=log_time,
+                           publish_time=publish_time, data=data[body + 22:pos]))
+        elif opcode in (_OP_SCHEMA, _OP_CHANNEL):
+            stream = ReadDataStream(BytesIO(data[body:pos]))
+            append((Schema if opcode == _OP_SCHEMA else Channel).read(stream))
+    return records
 
 
 def _stream(file: Any) -> StreamReader:

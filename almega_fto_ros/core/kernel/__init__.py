@@ -30,7 +30,7 @@ not ``python``; :func:`describe` says which (the observer node logs it at start)
 """
 
 import os
-from typing import Callable, Optional, Tuple
+from typing import Optional, Tuple
 
 import numpy as np
 
@@ -144,21 +144,19 @@ class _Compiled:
         self._initialized = True
         return out
 
-    def fused(self, detector: 'CompiledDetector') -> Callable:
-        """Return ``step(q, v, tau, dt, t) -> (tau_hat, detector state)``: the observer's
-        update and the detector's at time t [s] in one call (the EstimationStream's step)."""
-        def step(q, v, tau, dt, t) -> Tuple[np.ndarray, CollisionState]:
-            res = _update(self._k, detector._k, q, v, tau, dt, t)
-            if res is None:
-                check_dt(dt)
-                res = _update(self._k, detector._k, *check_sample(self.n, q, v, tau),
-                              float(dt), t)
-            out, code = res
-            if code:
-                detector._raise(t, out)
-            self._initialized = True
-            return out, detector.state
-        return step
+    def update_detect(self, detector: 'CompiledDetector', q, v, tau, dt,
+                      t: float) -> Tuple[np.ndarray, CollisionState]:
+        """The observer's update and the detector's at time t [s] in one kernel call (the
+        EstimationStream's step); returns ``(tau_hat, the detector's state)``."""
+        res = _update(self._k, detector._k, q, v, tau, dt, t)
+        if res is None:
+            check_dt(dt)
+            res = _update(self._k, detector._k, *check_sample(self.n, q, v, tau), float(dt), t)
+        out, code = res
+        if code:
+            detector._raise(t, out)
+        self._initialized = True
+        return out, detector.state
 
     @property
     def tau_d_hat(self) -> np.ndarray:
@@ -277,11 +275,10 @@ def detector_class() -> type:
     return CompiledDetector if available() else CollisionDetector
 
 
-def fused_step(observer, detector) -> Optional[Callable]:
-    """Return the one-call step of a compiled observer and detector pair, else None."""
-    if isinstance(observer, _Compiled) and isinstance(detector, CompiledDetector):
-        return observer.fused(detector)
-    return None
+def fuses(observer, detector) -> bool:
+    """Whether the observer and the detector are compiled: one kernel call does both
+    (:meth:`_Compiled.update_detect`)."""
+    return isinstance(observer, _Compiled) and isinstance(detector, CompiledDetector)
 
 
 # --- recordings ----------------------------------------------------------------------------
@@ -301,7 +298,7 @@ def run_batch(stream, stamp_ns: np.ndarray, q: np.ndarray, v: np.ndarray, effort
         ``(tau_hat, used, contact, collision, rejected)`` or None (see ``stream``; also when
         an input is not finite, where the state-by-state path raises its error).
     """
-    if stream._fused is None or stream._held is not None:
+    if not stream._fused or stream._held is not None:
         return None
     q = np.ascontiguousarray(q, dtype=float)
     v = np.ascontiguousarray(v, dtype=float)

@@ -833,7 +833,11 @@ PYBIND11_MODULE(_kernel, m) {
       .def("floor", [](Dynamics& d, const Array& q, const Array& v) {
         const int n = d.n();
         d.floor(data_of(q, n, "q"), data_of(v, n, "v"));
-      });
+      })
+      // A copy shares the model (immutable here) and its workspace: the terms are computed
+      // afresh on every call, so sharing is safe within one thread.
+      .def("__copy__", [](std::shared_ptr<Dynamics> d) { return d; })
+      .def("__deepcopy__", [](std::shared_ptr<Dynamics> d, py::dict) { return d; });
   py::class_<MomentumObserver>(m, "MomentumObserver")
       .def(py::init<std::shared_ptr<Dynamics>, int>())
       .def_property_readonly("n", &MomentumObserver::n)
@@ -848,6 +852,10 @@ PYBIND11_MODULE(_kernel, m) {
       .def("tau_hat", [](const MomentumObserver& o) { return to_array(o.tau_hat()); })
       .def("state", [](const MomentumObserver& o) {
         return py::make_tuple(to_array(o.state_a()), to_array(o.state_b()));
+      })
+      .def("__copy__", [](const MomentumObserver& o) { return MomentumObserver(o); })
+      .def("__deepcopy__", [](const MomentumObserver& o, py::dict) {
+        return MomentumObserver(o);
       });
   py::class_<Detector>(m, "Detector")
       .def(py::init<int>())
@@ -859,7 +867,9 @@ PYBIND11_MODULE(_kernel, m) {
       })
       .def_property_readonly("version", &Detector::version)
       .def("state", &Detector::state)
-      .def("internals", &Detector::internals);
+      .def("internals", &Detector::internals)
+      .def("__copy__", [](const Detector& d) { return Detector(d); })
+      .def("__deepcopy__", [](const Detector& d, py::dict) { return Detector(d); });
   m.def("process", [](MomentumObserver& obs, Detector* det, const Array& q, const Array& v,
                       const Array& tau, double h, double t, Array& out) {
     return process(obs, det, q, v, tau, h, t, out);
