@@ -2,7 +2,8 @@
 
 Every test of a module that starts ROS processes is marked ``ros`` (``pytest -m ros`` runs
 them, ``-m "not ros"`` the offline rest): CI runs the ROS tests with one core kept busy
-(``scripts/test.sh --ci``).
+(``scripts/test.sh --ci``). A test that bounds a wall-clock time is marked
+``deadline('<the requirement>')`` (test_structure.py refuses any other).
 """
 
 from pathlib import Path
@@ -21,6 +22,9 @@ ROS_MODULES = {'test_bench_ros', 'test_deployment', 'test_recording', 'test_repl
 
 def pytest_configure(config) -> None:
     config.addinivalue_line('markers', 'ros: the test starts ROS processes')
+    config.addinivalue_line('markers', 'deadline(requirement): the test asserts a wall-clock '
+                            'bound that is a stated requirement of the system (the only '
+                            'timed assertions allowed: test_structure.py)')
 
 
 def pytest_collection_modifyitems(config, items) -> None:

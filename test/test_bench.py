@@ -12,7 +12,7 @@ from pathlib import Path
 
 import pytest
 
-from almega_fto_ros.bench import offline, render
+from almega_fto_ros.bench import offline, render, tools
 from almega_fto_ros.bench import results as model
 from almega_fto_ros.cli import bench, bench_ros
 
@@ -31,7 +31,8 @@ def test_quick_bench_writes_complete_tables(tmp_path):
     Every observer variant appears on both models next to that model's floor, both
     closed-loop runs are there, each figure is a finite positive number, the header names
     the machine, and the targets table has a verdict for each momentum-FTO row and each
-    closed-loop run. (The quick offline run takes about a second; nothing about time is
+    closed-loop run, and the tools' rows (a short bag read, ``report``) are there, the report's
+    with its verdict. (The quick offline run takes a few seconds; nothing about time is
     asserted. ``test_bench_ros`` runs the whole command, the ROS part included.)
     """
     assert bench.main(['--quick', '--skip-ros', '--out', str(tmp_path)]) == 0
@@ -64,21 +65,34 @@ def test_quick_bench_writes_complete_tables(tmp_path):
     for row in results['closed_loop']:
         positive(row, ('sim_s', 'wall_s', 'x_real_time', 'rate_hz'))
 
+    # the tools: the quick read (a tenth of the states, no target) and the report (target)
+    assert [r['target_s'] for r in results['tools']] == [None, tools.TARGET_REPORT_S]
+    assert results['tools'][0]['tool'].startswith(f'read_joint_stream, {tools.READ_ROWS // 10} ')
+    for row in results['tools']:
+        positive(row, ('seconds', 'size_mb'))
+
     momentum = [r for r in results['observers'] if r['observer'].startswith('fto_momentum')]
     targets = doc['targets']
-    assert len(targets) == len(momentum) + len(offline.CLOSED_LOOP)
+    assert len(targets) == len(momentum) + len(offline.CLOSED_LOOP) + 1
     for row, obs in zip(targets, momentum):
         assert row['met'] == (obs['ratio_to_floor'] <= model.TARGET_UPDATE_RATIO), row
         assert f"{obs['ratio_to_floor']:.1f} x" in row['measured'], row
     for row, run in zip(targets[len(momentum):], results['closed_loop']):
         assert row['met'] == (run['x_real_time'] >= model.TARGET_X_REAL_TIME), row
+    report_row, report_target = results['tools'][1], targets[-1]
+    assert report_target['measure'] == report_row['tool']
+    assert report_target['measured'] == f"{report_row['seconds']:.2f} s"
+    assert report_target['met'] == (report_row['seconds'] < tools.TARGET_REPORT_S)
 
     text = md.read_text()
     assert machine['cpu'] in text and f"numpy {machine['numpy']}" in text
     assert text.count('| momentum FTO update()') == len(momentum)
     rows = [line for line in text.splitlines() if line.startswith('| ')
-            and not line.startswith(('| model', '| run', '| measure', '| momentum', '| offline'))]
-    expected = len(models) * (1 + len(labels)) + 2 * len(models) + len(offline.CLOSED_LOOP)
+            and not line.startswith(('| model', '| run', '| measure', '| momentum', '| offline',
+                                     '| tool |'))
+            and not line.endswith(('| met |', '| **missed** |'))]  # the targets table
+    expected = (len(models) * (1 + len(labels)) + 2 * len(models) + len(offline.CLOSED_LOOP)
+                + len(results['tools']))
     assert len(rows) == expected
     for line in rows:
         cells = [c.strip() for c in line.strip('|').split('|')]

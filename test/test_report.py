@@ -11,6 +11,7 @@ The pure tests (alignment, sample times, events from the metadata) need no ROS.
 """
 
 import json
+import re
 from pathlib import Path
 import subprocess
 import sys
@@ -383,13 +384,13 @@ def test_report_of_a_rosbag2_bag_without_metadata_uses_defaults(recorded, report
 
 
 def test_report_time_and_size_are_printed(recorded, reported):
-    """The report's first line gives the bag size, the messages read and the read time; the
-    whole report (figures included) takes a few seconds for the 1 s bag."""
+    """The report's first line gives the bag size, the messages read and the read time (how
+    long the report takes is a benchmark row: bench/tools.py)."""
     assert reported.code == 0, reported.err
     first = reported.out.splitlines()[0]
     size = recorded.bag.stat().st_size
     assert f'({size / 1e6:.2f} MB)' in first and f'{4 * SAMPLES} messages' in first
-    assert reported.seconds < 30, reported.seconds
+    assert re.search(r'read in \d+\.\d+ s', first), first
     print(f'\nbag {size} bytes; bringup {recorded.seconds:.1f} s; report {reported.seconds:.1f} '
           f's (subprocess, figures included); {first}')
 

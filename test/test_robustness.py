@@ -816,6 +816,7 @@ def soak_run(tmp_path_factory):
     return result, seen
 
 
+@pytest.mark.deadline('the real-time rate at 250 Hz with recording (README, Robustness)')
 def test_soak_memory_is_flat_nothing_is_lost_and_overruns_are_rare(soak_run):
     """At 250 Hz with recording: every process's VmRSS grows less than 5 MB after a 5 s
     warm-up; the bag holds every state the simulator published (its final counts). The
@@ -838,6 +839,7 @@ def test_soak_memory_is_flat_nothing_is_lost_and_overruns_are_rare(soak_run):
     assert soak.failures(result) == []
 
 
+@pytest.mark.deadline('every node stops within 3 s of SIGINT to bringup (docs/ROBUSTNESS.md)')
 def test_sigint_stops_every_node_within_3_s_and_finalizes_the_bag(soak_run):
     """SIGINT to bringup: every child ends, bringup exits 0 within 3 s, the bag has its
     Statistics record, and no child pid is left."""
@@ -867,6 +869,8 @@ def test_children_default_to_localhost_and_are_started_from_argument_lists(soak_
         assert cmd[3:5] == ['--ros-args', '--params-file'], cmd
 
 
+@pytest.mark.deadline('every node stops within 3 s of SIGTERM to the group (as systemd stops '
+                      'a service; docs/ROBUSTNESS.md)')
 def test_sigterm_to_the_process_group_stops_everything_cleanly(tmp_path):
     """SIGTERM to bringup's whole process group (as systemd stops a service): every node ends
     within 3 s, bringup exits 0, the bag is finalized, no child is left."""

@@ -19,7 +19,6 @@ import io
 import json
 from pathlib import Path
 import sys
-import time
 from types import SimpleNamespace
 from typing import List
 
@@ -31,6 +30,7 @@ from rosbags.highlevel import AnyReader
 from rosbags.rosbag2 import StoragePlugin, Writer
 from rosbags.typesys import get_typestore, Stores
 
+from almega_fto_ros.bench.tools import READ_JOINTS, READ_ROWS, write_long_bag
 from almega_fto_ros.cli import bringup, report
 from almega_fto_ros.core import params as P
 from almega_fto_ros.core.closed_loop import run_closed_loop
@@ -562,29 +562,17 @@ def test_progress_bar_is_tqdm_shown_when_forced_or_on_a_terminal():
     assert '5' in stream.getvalue()
 
 
-def big_bag(path: Path, rows: int = 60_000, joints: int = 7) -> Path:
-    """A bag of ``rows`` JointStates of ``joints`` joints (1 kHz stamps)."""
-    names = [f'joint_{i + 1}' for i in range(joints)]
-    k = np.arange(rows)[:, None]
-    q = np.sin(1e-3 * k + np.arange(joints))
-    with BagWriter(path, clock=lambda: 0.0) as writer:
-        channel = writer.add_topic('/joint_states', 'sensor_msgs/msg/JointState')
-        for i in range(rows):
-            writer.write_channel(channel, joint_state_cdr(i * 1_000_000, names, q[i], -q[i],
-                                                          0.5 * q[i]), i * 1_000_000 + 1)
-    return path
-
-
-def test_reading_60000_joint_states_of_7_joints_takes_a_few_seconds(tmp_path):
-    """60 000 JointStates of 7 joints (a minute at 1 kHz) read in well under 5 s."""
-    bag = big_bag(tmp_path / 'big.mcap')
-    begin = time.perf_counter()
+def test_reading_60000_joint_states_of_7_joints_gives_every_sample(tmp_path):
+    """60 000 JointStates of 7 joints (a minute at 1 kHz; the bag the benchmark times,
+    bench/tools.py): every sample read, in order, each value as written."""
+    bag = write_long_bag(tmp_path / 'long.mcap', READ_ROWS, READ_JOINTS)
     stream = read_joint_stream(bag)
-    seconds = time.perf_counter() - begin
     assert len(stream) == 60_000 and stream.q.shape == (60_000, 7)
+    k = np.arange(60_000)
+    np.testing.assert_array_equal(stream.stamp_ns, k * 1_000_000)
+    np.testing.assert_array_equal(stream.q, np.sin(1e-3 * k[:, None] + np.arange(7)))
     np.testing.assert_array_equal(stream.v, -stream.q)
-    print(f'\nread_joint_stream: 60000 JointStates of 7 joints in {seconds:.2f} s')
-    assert seconds < 5.0, seconds
+    np.testing.assert_array_equal(stream.effort, 0.5 * stream.q)
 
 
 def _golden_main(argv: List[str]) -> int:

@@ -9,6 +9,9 @@
   loaded only third-party libraries, so the check costs a few seconds, not a minute).
 - No file of the package is longer than :data:`MAX_LINES` unless its module docstring says
   why (a line containing :data:`LONG_FILE_MARK`), and the benchmark commands stay commands.
+- No test bounds a wall-clock time in an assertion (speed belongs in the benchmarks, bench/)
+  unless it is marked ``@pytest.mark.deadline('<the requirement>')``: a stated deadline of the
+  system, such as the 3 s stop after SIGINT (:func:`wall_clock_bounds`).
 """
 
 import ast
@@ -201,3 +204,196 @@ def test_benchmark_commands_are_thin():
         name = rel[:-len('.py')].replace('/', '.')
         commands = {m for m in graph[name] if m.startswith(f'{PACKAGE}.cli.')}
         assert not commands, (rel, commands)
+
+
+#: The clocks whose differences are wall-clock durations.
+CLOCKS = {'perf_counter', 'perf_counter_ns', 'monotonic', 'monotonic_ns', 'time', 'time_ns'}
+#: Log fields that report a wall-clock rate or duration (a name assigned from an expression
+#: that mentions one is wall-clock data).
+WALL_CLOCK_FIELDS = ('wall_rate_hz',)
+#: The marker that states a deadline requirement, and the test files the rule reads.
+DEADLINE_MARK = 'deadline'
+TEST_DIR = ROOT / 'test'
+
+
+def _is_clock_call(node: ast.AST) -> bool:
+    """Return whether ``node`` is ``time.<clock>()`` or ``<clock>()`` of :data:`CLOCKS`."""
+    if not isinstance(node, ast.Call):
+        return False
+    f = node.func
+    if isinstance(f, ast.Attribute):
+        return (f.attr in CLOCKS and isinstance(f.value, ast.Name) and f.value.id == 'time')
+    return isinstance(f, ast.Name) and f.id in CLOCKS - {'time'}
+
+
+_ARITH_CALLS = {'float', 'int', 'round', 'abs', 'min', 'max'}
+Leaf = Tuple[str, str]  # ('name', local name) or ('attr', attribute name)
+
+
+def _leaves(node: ast.AST) -> Set[Leaf]:
+    """Return the names and attribute names an arithmetic expression is made of: through
+    operators, float/int/round/abs/min/max and method calls (``match.group(1)``), not into
+    subscripts or other calls."""
+    if isinstance(node, ast.Name):
+        return {('name', node.id)}
+    if isinstance(node, ast.Attribute):
+        return {('attr', node.attr)}
+    if isinstance(node, ast.BinOp):
+        return _leaves(node.left) | _leaves(node.right)
+    if isinstance(node, ast.UnaryOp):
+        return _leaves(node.operand)
+    if isinstance(node, ast.Call):
+        if isinstance(node.func, ast.Name) and node.func.id in _ARITH_CALLS:
+            return set().union(*(_leaves(a) for a in node.args))
+        if isinstance(node.func, ast.Attribute):
+            return _leaves(node.func.value)
+    return set()
+
+
+def _clock_delta(node: ast.AST) -> bool:
+    """Return whether ``node`` contains a difference with a clock read."""
+    return any(isinstance(n, ast.BinOp) and isinstance(n.op, ast.Sub)
+               and any(_is_clock_call(m) for m in ast.walk(n)) for n in ast.walk(node))
+
+
+def _wall_field(node: ast.AST) -> bool:
+    """Return whether ``node`` is a call given a string that names a log field of
+    :data:`WALL_CLOCK_FIELDS` (``re.search(r'wall_rate_hz=...', log)``)."""
+    return isinstance(node, ast.Call) and any(
+        isinstance(a, ast.Constant) and isinstance(a.value, str)
+        and any(field in a.value for field in WALL_CLOCK_FIELDS) for a in node.args)
+
+
+class _Taint:
+    """Which identifiers hold wall-clock data: local names per function, attribute names
+    across every file (a fixture's ``Reported(..., seconds)`` is its test's
+    ``reported.seconds``, ``result.stop_seconds = <delta>`` in a helper is the test's)."""
+
+    def __init__(self, trees: List[ast.AST]) -> None:
+        self.attrs: Set[str] = set()
+        self.local: Dict[ast.AST, Set[str]] = {}
+        scopes = [n for t in trees for n in ast.walk(t)
+                  if isinstance(n, (ast.FunctionDef, ast.AsyncFunctionDef))]
+        scopes += trees
+        while True:
+            before = (len(self.attrs), sum(map(len, self.local.values())))
+            for scope in scopes:
+                self._scope(scope)
+            if (len(self.attrs), sum(map(len, self.local.values()))) == before:
+                return
+
+    def wall(self, node: ast.AST, scope: ast.AST) -> bool:
+        """Return whether ``node``, in ``scope``, is wall-clock data."""
+        if _clock_delta(node) or _wall_field(node):
+            return True
+        names = self.local.get(scope, set())
+        return any(kind == 'name' and v in names or kind == 'attr' and v in self.attrs
+                   for kind, v in _leaves(node))
+
+    def _scope(self, scope: ast.AST) -> None:
+        names = self.local.setdefault(scope, set())
+        body = [n for n in ast.walk(scope)] if not isinstance(scope, ast.Module) else [
+            n for stmt in scope.body if not isinstance(
+                stmt, (ast.FunctionDef, ast.AsyncFunctionDef, ast.ClassDef))
+            for n in ast.walk(stmt)]
+        for n in body:
+            if isinstance(n, (ast.Assign, ast.AnnAssign)) and n.value is not None:
+                if self.wall(n.value, scope):
+                    targets = n.targets if isinstance(n, ast.Assign) else [n.target]
+                    for t in targets:
+                        if isinstance(t, ast.Name):
+                            names.add(t.id)
+                        elif isinstance(t, ast.Attribute):
+                            self.attrs.add(t.attr)
+            elif isinstance(n, ast.Call):
+                self.attrs |= {k.arg for k in n.keywords
+                               if k.arg and self.wall(k.value, scope)}
+                self.attrs |= {a.id for a in n.args
+                               if isinstance(a, ast.Name) and a.id in names}
+
+
+def _deadline_marked(func: ast.AST) -> bool:
+    """Return whether ``func`` carries ``@pytest.mark.deadline('<a reason>')``."""
+    for d in getattr(func, 'decorator_list', []):
+        if (isinstance(d, ast.Call) and isinstance(d.func, ast.Attribute)
+                and d.func.attr == DEADLINE_MARK and d.args
+                and isinstance(d.args[0], ast.Constant) and str(d.args[0].value).strip()):
+            return True
+    return False
+
+
+def wall_clock_bounds(sources: Dict[str, str]) -> List[str]:
+    """Return ``'<file>:<line> <function>'`` for each assertion that compares wall-clock data
+    (:class:`_Taint`) with ``<``, ``<=``, ``>`` or ``>=`` outside a top-level function or
+    class marked with :data:`DEADLINE_MARK`. ``sources``: file name -> Python source."""
+    trees = {name: ast.parse(text, name) for name, text in sources.items()}
+    taint = _Taint(list(trees.values()))
+    found = []
+    for name, tree in trees.items():
+        for top in tree.body:
+            if _deadline_marked(top) or not isinstance(
+                    top, (ast.FunctionDef, ast.AsyncFunctionDef, ast.ClassDef)):
+                continue
+            funcs = [f for f in ast.walk(top)
+                     if isinstance(f, (ast.FunctionDef, ast.AsyncFunctionDef))]
+            for func in funcs:
+                inner = {id(n) for f in ast.walk(func) if f is not func and isinstance(
+                    f, (ast.FunctionDef, ast.AsyncFunctionDef)) for n in ast.walk(f)}
+                for node in ast.walk(func):
+                    if not isinstance(node, ast.Assert) or id(node) in inner:
+                        continue
+                    for cmp in (n for n in ast.walk(node.test) if isinstance(n, ast.Compare)):
+                        ordered = any(isinstance(op, (ast.Lt, ast.LtE, ast.Gt, ast.GtE))
+                                      for op in cmp.ops)
+                        if ordered and any(taint.wall(side, func) for side in
+                                           [cmp.left] + list(cmp.comparators)):
+                            found.append(f'{name}:{node.lineno} {func.name}')
+                            break
+    return found
+
+
+def test_no_wall_clock_bound_in_a_test_without_a_stated_deadline():
+    """Check that no test asserts a bound on a wall-clock duration or rate unless it is
+    marked as a stated deadline requirement (``@pytest.mark.deadline('...')``): a timed
+    assertion fails on a busy machine and belongs in a benchmark row."""
+    sources = {p.name: p.read_text() for p in sorted(TEST_DIR.glob('*.py'))}
+    assert len(sources) > 30, sorted(sources)
+    assert wall_clock_bounds(sources) == []
+
+
+def test_the_wall_clock_rule_finds_timed_assertions():
+    """Check the rule on small sources: a perf_counter delta, a fixture's timed field, a
+    propagated rate and a log's wall rate are found; a wait's timeout, a marked deadline and a
+    simulated duration are not."""
+    timed = {'a.py': (
+        'import time\n'
+        'def test_a():\n'
+        '    t0 = time.perf_counter()\n'
+        '    seconds = time.perf_counter() - t0\n'
+        '    assert seconds < 5.0\n'
+        'def fixture():\n'
+        '    begin = time.monotonic()\n'
+        '    return Reported(took=time.monotonic() - begin)\n'
+        'def test_b(reported, n):\n'
+        '    rate = n / reported.took\n'
+        '    assert rate > 100\n'
+        'def test_c(text):\n'
+        "    sim = re.search(r'wall_rate_hz=([\\d.]+)', text)\n"
+        '    assert float(sim.group(1)) > 200\n')}
+    assert [f.split()[1] for f in wall_clock_bounds(timed)] == ['test_a', 'test_b', 'test_c']
+    fine = {'b.py': (
+        'import time\n'
+        'import pytest\n'
+        'def test_wait(done):\n'
+        '    end = time.monotonic() + 30\n'
+        '    while not done():\n'
+        '        assert time.monotonic() < end\n'
+        "@pytest.mark.deadline('the 3 s stop')\n"
+        'def test_stop():\n'
+        '    t0 = time.monotonic()\n'
+        '    elapsed = time.monotonic() - t0\n'
+        '    assert elapsed < 3.0\n'
+        'def test_sim(run):\n'
+        '    duration = run.t[-1] - run.t[0]\n'
+        '    assert duration > 9.9\n')}
+    assert wall_clock_bounds(fine) == []

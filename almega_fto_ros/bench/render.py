@@ -58,6 +58,12 @@ def offline_markdown(results: Dict[str, object]) -> str:
     for r in results['closed_loop']:
         lines.append(f"| {r['run']} | {r['rate_hz']:.0f} | {r['sim_s']:.3f} | "
                      f"{r['wall_s']:.3f} | {r['setup_s']:.3f} | {r['x_real_time']:.1f} |")
+    if results.get('tools'):
+        lines += ['', '## Offline tools (wall time)', '',
+                  '| tool | bag [MB] | wall [s] | target [s] |', '|---|---:|---:|---:|']
+        for r in results['tools']:
+            lines.append(f"| {r['tool']} | {r['size_mb']:.1f} | {r['seconds']:.2f} | "
+                         f"{_f(r['target_s'], 'g')} |")
     return '\n'.join(lines) + '\n'
 
 

@@ -5,11 +5,12 @@ rendered by :mod:`.render`:
 
 - offline (:func:`almega_fto_ros.bench.offline.run_offline`): ``machine``, ``settings``
   (``calls``, ``warmup``, ``dt_s``, ``closed_loop_duration_s``), ``floor``, ``observers``,
-  ``components``, ``closed_loop`` (lists of rows; times in µs, durations in s);
+  ``components``, ``closed_loop`` (lists of rows; times in µs, durations in s), and from
+  :func:`almega_fto_ros.bench.tools.run_tools` ``tools`` (the offline tools' wall times [s]);
 - ROS (:func:`almega_fto_ros.bench.ros_suite.run_bench_ros`): ``machine``, ``settings``,
   ``targets`` (:func:`ros_targets`), ``realtime`` (one row per run), ``realtime_summary``
   (:func:`summarize_realtime`), ``latency``, ``lockstep`` (one row per run; ``ok`` and, when
-  not, ``reason``), ``profile`` (full run only);
+  not, ``reason``), ``profile`` (full run only), ``live`` (:mod:`.live_bridge`);
 - ``bench.json``: ``{'offline': ..., 'ros': ... or None, 'targets': targets_table(...)}``.
 """
 
@@ -34,6 +35,8 @@ TARGET_LATENCY_RATIO = 1.5
 #: The observer alone, fed 1 kHz joint states, uses at most this many cores (issue 12).
 TARGET_OBSERVER_CORES = 0.5
 MAX_MISSED_FRACTION = 1e-3
+#: The simulator keeps this fraction of its rate while the live view forwards to clients.
+TARGET_LIVE_RATE_FRACTION = 0.8
 #: The search's deadline criterion: slots missed beyond those the machine alone missed
 #: (stall probe, same window) [fraction of the slots]. See :mod:`.realtime` for why the
 #: issue's 0.1 % cannot be the criterion on this machine.
@@ -120,6 +123,10 @@ def targets_table(offline: Dict[str, object],
         rows.append(_row(f"offline closed loop, {r['run']}, {r['rate_hz']:.0f} Hz",
                          f'>= {TARGET_X_REAL_TIME:g} x real time',
                          f"{r['x_real_time']:.1f} x", r['x_real_time'] >= TARGET_X_REAL_TIME))
+    for r in offline.get('tools', []):
+        if r['target_s'] is not None:
+            rows.append(_row(r['tool'], f"< {r['target_s']:g} s", f"{r['seconds']:.2f} s",
+                             r['seconds'] < r['target_s']))
     if ros is None:
         return rows
     t = ros['targets']
@@ -162,6 +169,13 @@ def targets_table(offline: Dict[str, object],
                              f"{r['observer_cores']:.2f} core, {r['lost']} without estimate",
                              r['observer_cores'] <= TARGET_OBSERVER_CORES and r['lost'] == 0
                              if not r['set'] else None))
+    for r in ros.get('live', []):
+        if r['phase'] == '1 client' and r.get('sim_wall_rate_hz') is not None:
+            rows.append(_row(f"simulator rate over a --live run (a client, then none), "
+                             f"{r['rate_hz']:g} Hz",
+                             f">= {TARGET_LIVE_RATE_FRACTION:g} x {r['rate_hz']:g} Hz",
+                             f"{r['sim_wall_rate_hz']:.1f} Hz",
+                             r['sim_wall_rate_hz'] >= TARGET_LIVE_RATE_FRACTION * r['rate_hz']))
     return rows
 
 

@@ -8,7 +8,9 @@ Examples::
     python -m almega_fto_ros.cli.bench --calls 5000
 
 The offline part (observer update cost against a Pinocchio floor, the closed loop's
-components, the offline closed loop) is described in :mod:`almega_fto_ros.bench.offline`. The
+components, the offline closed loop) is described in :mod:`almega_fto_ros.bench.offline`,
+the offline tools' wall times (a long bag read, ``report``) in
+:mod:`almega_fto_ros.bench.tools`. The
 ROS pipeline (real-time rates and CPU per step against a floor topology, latency against a
 bare relay, lockstep throughput, a profile) is :mod:`almega_fto_ros.bench.ros_suite`, run by
 this command after the offline part (``--skip-ros``: not) with the defaults of
@@ -33,6 +35,7 @@ from ..bench.offline import run_offline
 from ..bench.render import ros_markdown, targets_markdown, write_results, write_ros_results
 from ..bench.results import load_saved, targets_table
 from ..bench.ros_suite import Settings, run_ros_benchmark
+from ..bench.tools import run_tools
 from ..errors import AlmegaFtoError
 
 
@@ -75,6 +78,7 @@ def main(argv: Optional[List[str]] = None) -> int:
         return 2
     try:
         results = run_offline(calls, warmup, duration)
+        results['tools'] = run_tools(args.quick)
     except AlmegaFtoError as exc:
         print(f'bench: error: {exc}', file=sys.stderr)
         return 2
