@@ -89,6 +89,10 @@ class Collector:
         rclpy.init(context=self.context)
         self.node = rclpy.create_node('test_collector', context=self.context)
         self.msgs: Dict[str, list] = defaultdict(list)
+        #: Per topic, the arrival number of each message (one count over every topic): the
+        #: order in which the collector received them.
+        self.arrival: Dict[str, list] = defaultdict(list)
+        self.arrivals = 0
         self.qos: Dict[str, object] = {}
         self.lock = threading.Lock()
         profile = QoSProfile(depth=20000, reliability=ReliabilityPolicy.RELIABLE)
@@ -119,6 +123,8 @@ class Collector:
             time.sleep(self.delay)
         with self.lock:
             self.msgs[topic].append(msg)
+            self.arrivals += 1
+            self.arrival[topic].append(self.arrivals)
             count = len(self.msgs[topic])
         if (self.progress is not None and topic == '/joint_states'
                 and count % self.progress_every == 0):

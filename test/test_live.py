@@ -13,6 +13,7 @@ from mcap.reader import make_reader
 from almega_fto_ros.cli.layout import layout_json, layout_topics
 from almega_fto_ros.resources import config_path
 
+import soak
 from foxclient import FoxgloveClient
 from rostest import Collector, ros_env, start, stop, unique_domain
 
@@ -117,7 +118,8 @@ def test_live_reconnect_and_slow_client(tmp_path):
     gets the same session and channels and the stream from where it is now; a client that
     stops reading (small receive window, with a 5 MB/s topic subscribed) is reported by the
     bridge as slow, with its address; meanwhile a third client receives every state without a
-    gap and the simulator keeps its rate."""
+    gap and the simulator goes on stepping (its rate with the live view is a benchmark row:
+    bench/live_bridge.py, a target of ``bench``'s table)."""
     domain = unique_domain()
     log = tmp_path / 'bringup.log'
     env = ros_env(domain)
@@ -208,8 +210,9 @@ def test_live_reconnect_and_slow_client(tmp_path):
     connections, channels, received, forwarded, slow_events = map(int, final.groups())
     assert connections == 4 and slow_events >= 1 and forwarded <= received
     assert channels >= 8
-    sim = re.search(r'wall_rate_hz=([\d.]+)', text)
-    assert sim and float(sim.group(1)) > 0.8 * 250, text[-2000:]
+    # the simulator's final counts: it stepped at least as often as the fast client saw states
+    counts = soak.parse_counts(text)
+    assert int(counts.get('states_published', -1)) >= len(stamps), text[-2000:]
 
 
 @pytest.mark.parametrize('host,loud', [('127.0.0.1', False), ('0.0.0.0', True)])

@@ -158,9 +158,14 @@ def test_every_topic_has_the_right_type_names_and_stamps(lockstep_run):
     assert {'/almega_sim', '/effort_controller', '/fto_observer'} <= diag_names
 
 
+#: The collision scenario's tool-force contact starts here [ns].
+CONTACT_NS = 3 * NS
+
+
 def test_realtime_collision_is_flagged_and_estimates_keep_up(tmp_path):
     """Real time at the default rate: estimates for >= 99 % of the published states, and the
-    collision flag rises during the tool-force collision of the collision scenario.
+    collision flag rises within 50 ms of the start of the collision scenario's tool-force
+    contact (at 3.0 s), not before.
 
     The simulator waits for the observer and the controller before its first state (so they
     see every state); it starts paused, and the test releases it (``~/start``) once its own
@@ -172,7 +177,7 @@ def test_realtime_collision_is_flagged_and_estimates_keep_up(tmp_path):
                                                     '/fto_observer/external_joint_torques')})
     proc = start(['-m', 'almega_fto_ros.cli.bringup', '--scenario', 'collision',
                   '--no-status', '--set', 'almega_sim.wait_subscribers=3',
-                  '--set', 'almega_sim.start_paused=true'],
+                  '--set', 'almega_sim.start_paused=true', '--set', 'fto_observer.collision.contact_threshold=0.3', '--set', 'fto_observer.collision.collision_threshold=0.5'],
                  ros_env(domain), tmp_path / 'bringup.log')
     try:
         assert col.wait_matched(60.0), 'the test subscriber was not matched in 60 s'
@@ -199,10 +204,19 @@ def test_realtime_collision_is_flagged_and_estimates_keep_up(tmp_path):
     est = {stamp_ns(m) for m in col.msgs['/fto_observer/external_joint_torques']}
     assert min(states) == 0 and len(states) >= 1000, (min(states), len(states))
     assert len(est & states) >= 0.99 * len(states), (len(est & states), len(states))
+    # each flag belongs to the latest estimate received before it (a flag published right
+    # after its estimate may overtake it by one: at most one sample early)
     flags = col.msgs['/fto_observer/collision']
+    topic = '/fto_observer/external_joint_torques'
+    estimates = list(zip(col.arrival[topic], (stamp_ns(m) for m in col.msgs[topic])))
+    at = [max((s for a, s in estimates if a < arrived), default=-1)
+          for arrived in col.arrival['/fto_observer/collision']]
+    assert len(flags) == len(at) > 1 and not flags[0].data, len(flags)
     first = next((i for i, m in enumerate(flags) if m.data), None)
     assert first is not None, 'collision never flagged'
-    assert first > 0 and not flags[0].data
+    assert not any(m.data for m in flags[:first])
+    # the contact starts at 3.0 s; the offline run at 250 Hz flags it at 3.008 s
+    assert CONTACT_NS <= at[first] <= CONTACT_NS + 50_000_000, (at[first], at[first - 1])
 
 
 def test_almega16_lockstep_through_bringup_equals_simulate(tmp_path):
@@ -215,7 +229,7 @@ def test_almega16_lockstep_through_bringup_equals_simulate(tmp_path):
     col = Collector(domain, {'/fto_observer/external_joint_torques': JointState})
     proc = start(['-m', 'almega_fto_ros.cli.bringup', '--scenario', 'almega16', '--mode',
                   'lockstep', '--duration', '0.3', '--no-status', '--record', str(bag),
-                  '--set', 'almega_sim.start_paused=true'],
+                  '--set', 'almega_sim.start_paused=true', '--set', 'fto_observer.collision.contact_threshold=0.3', '--set', 'fto_observer.collision.collision_threshold=0.5'],
                  ros_env(domain), tmp_path / 'bringup.log')
     try:  # the run starts once the client is matched to the observer
         assert col.wait_matched(120.0), 'the client was not matched in 120 s'
