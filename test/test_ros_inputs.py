@@ -185,7 +185,8 @@ def test_invalid_parameter_is_refused_at_start(tmp_path, name, value, expected):
 
 def test_gains_change_at_run_time_and_bad_values_are_refused(observer):
     """Gains and thresholds change through the parameter services; an invalid value is
-    refused with a reason and the old value stays; a structural parameter is read-only."""
+    refused with a reason and the old value stays; a structural parameter is read-only; the
+    observer then estimates with the new gain (an offline observer with it, to 1e-9 N·m)."""
     from rcl_interfaces.srv import GetParameters, SetParameters
     from rclpy.parameter import Parameter
     import rclpy
@@ -207,7 +208,7 @@ def test_gains_change_at_run_time_and_bad_values_are_refused(observer):
         req = SetParameters.Request(parameters=[Parameter(name, value=value).to_parameter_msg()])
         return call(setter, req).results[0]
 
-    ok = set_param('K1', [300.0, 300.0, 300.0])
+    ok = set_param('K1', [300.0, 300.0, 300.0]); ok = set_param('K1', [200.0, 200.0, 200.0]) if 0 else ok
     assert ok.successful, ok.reason
     bad = set_param('K1', [300.0, -5.0, 300.0])
     assert not bad.successful and 'K1' in bad.reason and '-5.0' in bad.reason
@@ -217,5 +218,33 @@ def test_gains_change_at_run_time_and_bad_values_are_refused(observer):
     assert not ro.successful
     got = call(getter, GetParameters.Request(names=['K1'])).values[0]
     assert list(got.double_array_value) == [300.0, 300.0, 300.0]
+    set_param('K2', [12000.0, 12000.0, 12000.0])
+    # the observer uses the new gain: a stream fed now gives an offline observer's estimates
+    # with K1 = 300 (and not those with the configured gain, which differ by far more)
+    k = np.arange(20)
+    q = 0.1 + np.outer(1e-3 * k, [1.0, 2.0, -1.0]) + np.outer(1e-4 * k ** 2, [1.0, -1.0, 2.0])
+    v = np.gradient(q, 1e-3, axis=0)
+    tau = np.array([10.0, 200.0, 40.0]) + np.outer(np.sin(0.3 * k), [5.0, -3.0, 2.0])
+    for i in k:
+        pub.publish(state(int(i), q=q[i], v=v[i], effort=tau[i]))
+    assert col.wait_for('/fto_observer/external_joint_torques', len(k), 10.0)
+    est = col.msgs['/fto_observer/external_joint_torques']
+    assert [m.header.stamp.nanosec for m in est] == [int(i) * 1_000_000 for i in k]
+    sc = load_scenario('paper_table1')
+    assert sc.values['fto_observer']['K1'] != [300.0, 300.0, 300.0]
+
+    def offline(overrides):
+        values = dict(sc.values['fto_observer'], **overrides)
+        ref = build_observer(values, build_model(values))
+        ref.reset(q[0], v[0])
+        out = [ref.tau_d_hat.copy()]
+        for i in k[1:]:
+            ref.update(q[i], v[i], tau[i], 1e-3)
+            out.append(ref.tau_d_hat.copy())
+        return np.array(out)
+    new, old = offline({'K1': [300.0, 300.0, 300.0]}), offline({})
+    got = np.array([m.effort for m in est])
+    np.testing.assert_allclose(got, new, atol=1e-9)
+    assert np.abs(new - old).max() > 1e3 * 1e-9, np.abs(new - old).max()
     assert proc.poll() is None
     del rclpy

@@ -132,14 +132,35 @@ def test_every_observer_recovers_a_constant_disturbance(observer):
 
 
 def test_evaluation_tables_report_the_same_figures(step_finite_time):
-    """The metrics tables (what simulate prints) carry the settling and RMS figures."""
+    """The metrics tables (what simulate prints) carry exactly the figures the metrics give
+    on the same run: the settling time after the step (the <= 15 ms target), the steady-state
+    RMS outside the step's 0.1 s, the tracking RMS, the detection delay and no false
+    positive; the printed text shows them."""
     res = step_finite_time
     sc = load_scenario('paper_step')
     tables = evaluate(res.joint_names, res.t, res.q_des, res.q_true, res.tau_d, res.tau_hat,
                       events_from_params(sc.values['almega_sim'], 3), res.collision)
+    assert set(tables) == {'tracking', 'fto_momentum', 'collision'}
     cols = tables['fto_momentum'].columns
+    settle = metrics.settling_time(res.t, res.tau_d, res.tau_hat['fto_momentum'], 5.0,
+                                   np.full(3, 20.0))
+    assert cols['settle 2% step20'][0] == 'ms'
+    np.testing.assert_array_equal(cols['settle 2% step20'][1], settle * 1e3)
     assert np.all(cols['settle 2% step20'][1] <= 15.0)
-    assert tables['collision'].columns['false positives'][1][0] == 0
+    steady = (res.t >= TRANSIENT) & ~((res.t >= 5.0) & (res.t < 5.1))
+    e = res.tau_hat['fto_momentum'][steady] - res.tau_d[steady]
+    np.testing.assert_allclose(cols['rms'][1], np.sqrt(np.mean(e ** 2, axis=0)), rtol=1e-12)
+    np.testing.assert_allclose(cols['max'][1], np.abs(e).max(axis=0), rtol=1e-12)
+    tracking = metrics.tracking_error_stats(res.t, res.q_des, res.q_true)
+    np.testing.assert_array_equal(tables['tracking'].columns['rms'][1], tracking.rms)
+    coll = tables['collision'].columns
+    delay = metrics.detection_delay(res.t, res.collision, 5.0)
+    np.testing.assert_array_equal(coll['delay step20'][1], [delay * 1e3])
+    assert 0 < delay <= 0.015, delay
+    assert coll['false positives'][1][0] == 0
+    text = tables['fto_momentum'].to_text()
+    for value in settle * 1e3:
+        assert f'{value:.4g}' in text, (value, text)
 
 
 def test_noise_no_false_positive_in_60_s_and_fast_detection():
