@@ -3,6 +3,7 @@
 ``use_sim_time``. Every check is made by an independent rclpy client (rostest.Collector).
 """
 
+import json
 import re
 import time
 from pathlib import Path
@@ -18,12 +19,14 @@ from std_msgs.msg import Bool, String
 from almega_fto_ros.cli import report
 from almega_fto_ros.core.closed_loop import run_closed_loop
 from almega_fto_ros.core.estimation import EstimationStream
+from almega_fto_ros.core.evaluation import evaluate, events_from_params
 from almega_fto_ros.core.model import RobotModel
 from almega_fto_ros.core.scenario import build_detector, build_observer, load_scenario
 from almega_fto_ros.nodes.common import DESCRIPTION_QOS
 from almega_fto_ros.recording.reader import read_bag
 from almega_fto_ros.resources import resolve_package_uri
 
+from metrics_json import compare_tables
 from rostest import Collector, ros_env, start, stop, unique_domain
 
 NS = 1_000_000_000
@@ -73,7 +76,7 @@ def test_two_namespaces_side_by_side(tmp_path):
         for proc in procs.values():
             stop(proc)
         col.close()
-    peaks = {}
+    peaks, offline_runs = {}, {}
     for arm, amplitude in arms.items():
         log = (tmp_path / f'{arm}.log').read_text()
         assert 'published = recorded: 501 messages' in log, log[-2000:]
@@ -87,6 +90,7 @@ def test_two_namespaces_side_by_side(tmp_path):
         sc = load_scenario('default', {'almega_sim': {
             'disturbance.paper_sin.amplitude': amplitude}})
         offline = run_closed_loop(sc, duration=0.5)
+        offline_runs[arm] = sc, offline
         hat = offline.tau_hat[offline.primary]
         peaks[arm] = float(np.abs(list(est.values())).max())
         assert len(est) == len(offline.t) == 501
@@ -101,9 +105,14 @@ def test_two_namespaces_side_by_side(tmp_path):
     # could tell one system's messages from the other's
     assert peaks['right_arm'] == pytest.approx(3 * peaks['left_arm'], rel=0.02), peaks
     # report reads a namespaced bag (it finds the one system's namespace in it)
+    # with the offline run's metrics (lockstep = offline)
     assert report.main([str(tmp_path / 'left_arm.mcap'), '--no-plot', '--no-progress',
                         '--json', str(tmp_path / 'left.json')]) == 0
-    assert (tmp_path / 'left.json').is_file()
+    sc, run = offline_runs['left_arm']
+    want = evaluate(run.joint_names, run.t, run.q_des, run.q_true, run.tau_d, run.tau_hat,
+                    events_from_params(sc.values['almega_sim'], 3), run.collision)
+    compare_tables(json.loads((tmp_path / 'left.json').read_text()),
+                   {name: table.to_dict() for name, table in want.items()})
 
 
 # -- 2 + 3. the model from /robot_description, a driver's joint states --------------------------

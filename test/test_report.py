@@ -16,7 +16,7 @@ from pathlib import Path
 import subprocess
 import sys
 import time
-from typing import Dict, List, NamedTuple
+from typing import List, NamedTuple
 import warnings
 
 from mcap.reader import make_reader
@@ -37,6 +37,7 @@ from almega_fto_ros.core.evaluation import evaluate, events_from_params
 from almega_fto_ros.core.scenario import load_scenario
 from almega_fto_ros.recording import BagWriter, read_bag, ReadStats, samples
 
+from metrics_json import compare_tables
 from rostest import ros_env, start, stop, unique_domain
 
 NS = 1_000_000_000
@@ -140,25 +141,6 @@ def copy_bag(source: Path, target: Path, keep=lambda topic: True, metadata=None,
             if writer.channel_id(channel.topic) is None:
                 writer.add_topic(channel.topic, schema.name)
             writer.write(channel.topic, message.data, message.log_time, message.publish_time)
-
-
-def compare_tables(got: dict, want: dict, rename: Dict[str, str] = None,
-                   atol: float = 1e-9) -> None:
-    """Assert two JSON metrics documents hold the same tables, columns and values."""
-    rename = rename or {}
-    assert sorted(rename.get(k, k) for k in got) == sorted(want)
-    for key, table in got.items():
-        other = want[rename.get(key, key)]
-        assert table['joints'] == other['joints'], key
-        assert list(table['columns']) == list(other['columns']), key
-        for name, column in table['columns'].items():
-            expected = other['columns'][name]
-            assert column['unit'] == expected['unit'], (key, name)
-            for a, b in zip(column['values'], expected['values']):
-                if a is None or b is None:
-                    assert a is b, (key, name, a, b)
-                else:
-                    assert abs(a - b) <= atol, (key, name, a, b)
 
 
 # -- bringup --record ----------------------------------------------------------------------

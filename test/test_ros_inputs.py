@@ -208,7 +208,7 @@ def test_gains_change_at_run_time_and_bad_values_are_refused(observer):
         req = SetParameters.Request(parameters=[Parameter(name, value=value).to_parameter_msg()])
         return call(setter, req).results[0]
 
-    ok = set_param('K1', [300.0, 300.0, 300.0]); ok = set_param('K1', [200.0, 200.0, 200.0]) if 0 else ok
+    ok = set_param('K1', [300.0, 300.0, 300.0])
     assert ok.successful, ok.reason
     bad = set_param('K1', [300.0, -5.0, 300.0])
     assert not bad.successful and 'K1' in bad.reason and '-5.0' in bad.reason
@@ -218,7 +218,6 @@ def test_gains_change_at_run_time_and_bad_values_are_refused(observer):
     assert not ro.successful
     got = call(getter, GetParameters.Request(names=['K1'])).values[0]
     assert list(got.double_array_value) == [300.0, 300.0, 300.0]
-    set_param('K2', [12000.0, 12000.0, 12000.0])
     # the observer uses the new gain: a stream fed now gives an offline observer's estimates
     # with K1 = 300 (and not those with the configured gain, which differ by far more)
     k = np.arange(20)

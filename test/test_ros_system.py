@@ -177,7 +177,7 @@ def test_realtime_collision_is_flagged_and_estimates_keep_up(tmp_path):
                                                     '/fto_observer/external_joint_torques')})
     proc = start(['-m', 'almega_fto_ros.cli.bringup', '--scenario', 'collision',
                   '--no-status', '--set', 'almega_sim.wait_subscribers=3',
-                  '--set', 'almega_sim.start_paused=true', '--set', 'fto_observer.collision.contact_threshold=0.3', '--set', 'fto_observer.collision.collision_threshold=0.5'],
+                  '--set', 'almega_sim.start_paused=true'],
                  ros_env(domain), tmp_path / 'bringup.log')
     try:
         assert col.wait_matched(60.0), 'the test subscriber was not matched in 60 s'
@@ -229,7 +229,7 @@ def test_almega16_lockstep_through_bringup_equals_simulate(tmp_path):
     col = Collector(domain, {'/fto_observer/external_joint_torques': JointState})
     proc = start(['-m', 'almega_fto_ros.cli.bringup', '--scenario', 'almega16', '--mode',
                   'lockstep', '--duration', '0.3', '--no-status', '--record', str(bag),
-                  '--set', 'almega_sim.start_paused=true', '--set', 'fto_observer.collision.contact_threshold=0.3', '--set', 'fto_observer.collision.collision_threshold=0.5'],
+                  '--set', 'almega_sim.start_paused=true'],
                  ros_env(domain), tmp_path / 'bringup.log')
     try:  # the run starts once the client is matched to the observer
         assert col.wait_matched(120.0), 'the client was not matched in 120 s'
