@@ -521,6 +521,7 @@ def test_cli_round_trip_needs_bag_reader(tmp_path, capsys):
     assert body['urdf_path'] == str(urdf.resolve()) and Path(body['urdf_path']).is_file()
     assert body['joint_names'] == ['joint_1', 'joint_2', 'joint_3']
     assert body['friction']['model'] in ('coulomb_viscous', 'stribeck', 'sigmoid')
+    first = (urdf.read_text(), doc)
     # An existing output without --overwrite, a missing topic, a too short bag: exit 2.
     assert main([str(bag), '--out', str(out)]) == 2
     assert capsys.readouterr().err.startswith('identify: error: ')
@@ -532,6 +533,14 @@ def test_cli_round_trip_needs_bag_reader(tmp_path, capsys):
     assert 'too short' in capsys.readouterr().err
     assert not (tmp_path / 'x').exists() or not any((tmp_path / 'x').iterdir())
     assert not (tmp_path / 'y').exists() or not any((tmp_path / 'y').iterdir())
+    # the packaged model as the nominal one (the bag's): the same identification, written
+    # again (--overwrite); the residuals reported for the observer asked for
+    capsys.readouterr()
     assert main([str(bag), '--out', str(out), '--overwrite', '--model', 'almega16_3axis',
                  '--observer', 'fto_momentum']) == 0
+    printed = capsys.readouterr().out
+    assert 'nominal model: packaged model almega16_3axis' in printed, printed
+    assert 'fto_momentum' in printed, printed
+    # (the same files but for the date in the YAML's comment)
+    assert (urdf.read_text(), yaml.safe_load((out / 'identified.yaml').read_text())) == first
     shutil.rmtree(out)
