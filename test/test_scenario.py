@@ -12,6 +12,7 @@ from almega_fto_ros.core.params import check_value, read_params_file, with_defau
 from almega_fto_ros.core.scenario import list_scenarios, load_scenario
 from almega_fto_ros.errors import ModelError, ParameterError, ScenarioError
 
+import plotted
 from conftest import DATA, ROOT
 
 
@@ -142,15 +143,31 @@ def test_simulate_command_prints_summary_and_writes_series(tmp_path, capsys):
     assert header[:2] == ['t', 'q[0]'] and 'tau_hat/fto_momentum[2]' in header
 
 
-def test_simulate_plots_figures(tmp_path):
-    """--plot writes the paper's Figures 3-7 and the estimate and collision figures as PNG."""
-    assert simulate.main(['--duration', '0.3', '--observers', 'all', '--plot',
-                          str(tmp_path)]) == 0
+def test_simulate_plots_figures(tmp_path, monkeypatch, capsys):
+    """--plot writes the paper's Figures 3-7 and the estimate and collision figures as PNG;
+    what they plot is the run's data: the same run offline gives every line's values."""
+    figures = plotted.capture(monkeypatch)
+    assert simulate.main(['--scenario', 'paper_table1', '--duration', '0.3', '--observers',
+                          'all', '--plot', str(tmp_path)]) == 0
+    capsys.readouterr()
     names = {p.name for p in tmp_path.glob('*.png')}
+    assert names == set(figures)
     assert {'fig3_tracking_error.png', 'fig4_desired_vs_real.png', 'fig5_control_torques.png',
-            'disturbance_estimates.png', 'collision_flag.png'} <= names
+            'fig6_real_vs_estimated_state.png', 'fig7_state_deviation.png',
+            'disturbance_estimates.png', 'collision_flag.png'} == names
     for p in tmp_path.glob('*.png'):
-        assert p.read_bytes()[:8] == b'\x89PNG\r\n\x1a\n' and p.stat().st_size > 10000
+        assert p.read_bytes()[:8] == b'\x89PNG\r\n\x1a\n'
+    sc = load_scenario('paper_table1')
+    run = run_closed_loop(sc, simulate.observer_list('all', sc.values['fto_observer'][
+        'observer']), 0.3)
+    assert len(run.tau_hat) == 4
+    plotted.check_run_figures(figures, run.t, run.q_des, run.q_true, run.tau, run.tau_d,
+                              run.tau_hat, atol=1e-12)
+    for i, axes in enumerate(figures['fig6_real_vs_estimated_state.png']):
+        np.testing.assert_allclose(axes[0][2], run.state_true[:, i], atol=1e-12)
+        np.testing.assert_allclose(axes[1][2], run.state_hat[:, i], atol=1e-12)
+    collision = figures['collision_flag.png'][1][0][2]
+    np.testing.assert_array_equal(collision, run.collision.astype(float))
 
 
 @pytest.mark.parametrize('argv,match', [
