@@ -37,6 +37,7 @@ from almega_fto_ros.core.evaluation import evaluate, events_from_params
 from almega_fto_ros.core.scenario import load_scenario
 from almega_fto_ros.recording import BagWriter, read_bag, ReadStats, samples
 
+import plotted
 from metrics_json import compare_tables
 from rostest import ros_env, start, stop, unique_domain
 
@@ -255,16 +256,26 @@ def test_report_metrics_equal_simulate(reported, tmp_path, capsys):
     assert reported.err == '', reported.err
 
 
-def test_report_writes_valid_png_figures(reported):
-    """The report writes the five figures of the run as valid PNG files of > 10 kB."""
+def test_report_writes_the_figures_of_the_run(recorded, reported, offline, tmp_path,
+                                              monkeypatch, capsys):
+    """The report writes the five figures of the run as PNG files, and they plot the
+    recorded run: the same report in-process plots, line by line, the offline run of the
+    same configuration (the lockstep run equals it)."""
     assert reported.code == 0, reported.err
     names = sorted(p.name for p in reported.figures.glob('*.png'))
     assert names == ['collision_flag.png', 'disturbance_estimates.png',
                      'fig3_tracking_error.png', 'fig4_desired_vs_real.png',
                      'fig5_control_torques.png']
     for name in names:
-        data = (reported.figures / name).read_bytes()
-        assert data[:8] == PNG_SIGNATURE and len(data) > 10_000, (name, len(data))
+        assert (reported.figures / name).read_bytes()[:8] == PNG_SIGNATURE, name
+    figures = plotted.capture(monkeypatch)
+    code, _, err, _ = run_report(capsys, [str(recorded.bag), '--no-progress',
+                                          '--out', str(tmp_path / 'figures')])
+    assert code == 0, err
+    assert sorted(figures) == names
+    _, run = offline
+    plotted.check_run_figures(figures, run.t, run.q_des, run.q_true, run.tau, run.tau_d,
+                              {run.primary: run.tau_hat[run.primary]}, atol=1e-6)
 
 
 def test_report_on_a_file_that_is_not_a_bag_exits_2(tmp_path, capsys):
