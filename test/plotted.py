@@ -63,3 +63,21 @@ def check_run_figures(figures: Dict[str, List[List[Line]]], t: np.ndarray, q_des
         for k, est in enumerate(tau_hat.values()):
             same(values[1 + k], est[:, i])
             same(errors[k], est[:, i] - tau_d[:, i])
+
+
+def capture_points(monkeypatch) -> Dict[str, List[np.ndarray]]:
+    """Record the scatter points of every figure saved with ``Figure.savefig``:
+    ``{file name: [(k, 2) array of the (x, y) points of each axes]}``."""
+    from matplotlib.figure import Figure
+    figures: Dict[str, List[np.ndarray]] = {}
+    savefig = Figure.savefig
+
+    def recording_savefig(fig, path, *args, **kwargs):
+        figures[Path(path).name] = [
+            np.concatenate([np.asarray(c.get_offsets(), dtype=float).reshape(-1, 2)
+                            for c in ax.collections] or [np.zeros((0, 2))])
+            for ax in fig.axes]
+        return savefig(fig, path, *args, **kwargs)
+
+    monkeypatch.setattr(Figure, 'savefig', recording_savefig)
+    return figures

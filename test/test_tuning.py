@@ -27,6 +27,8 @@ from almega_fto_ros.errors import ParameterError
 from almega_fto_ros.recording.run_bag import write_run_bag
 from almega_fto_ros.recording.samples import read_joint_stream
 
+import plotted
+
 #: A small grid for the command tests (5 candidates, both forms, alpha < 1 and = 1).
 GRID = ['--grid', 'gmo:K0=25,100,400', '--grid', 'fto_momentum:alpha=0.7,1:K1/K2=200/1e4']
 #: Exact-simulation check: contact at state K0 (0.5 s), watched W states (0.3 s).
@@ -204,8 +206,9 @@ def test_estimates_are_replays_bit_for_bit(real_bag):
     assert np.array_equal(again.validation_peak, r.validation_peak)
 
 
-def test_tune_command_on_the_real_arm(real_bag, tmp_path, capsys):
+def test_tune_command_on_the_real_arm(real_bag, tmp_path, capsys, monkeypatch):
     bag, plant = real_bag
+    points = plotted.capture_points(monkeypatch)
     out, js = tmp_path / 'tuned.yaml', tmp_path / 'tune.json'
     code = tune_cli.main([str(bag), '--no-progress', '--params-file', str(plant), *GRID,
                           '--out', str(out), '--json', str(js), '--plot', str(tmp_path)])
@@ -223,7 +226,18 @@ def test_tune_command_on_the_real_arm(real_bag, tmp_path, capsys):
     ok = [c['worst_delay_s'] for c in data['candidates'] if c['admissible']]
     assert chosen['worst_delay_s'] == min(ok)
     assert len(chosen['contacts']) == 5 * (6 + 4)
-    assert (tmp_path / tune_cli.FIGURE).stat().st_size > 10_000
+    # the figure plots each candidate's worst delay [ms] against its mean contact threshold
+    # (one point per candidate and reference kind, the chosen one ringed once more)
+    assert (tmp_path / tune_cli.FIGURE).read_bytes()[:8] == b'\x89PNG\r\n\x1a\n'
+    step_axes, tool_axes, _ = points[tune_cli.FIGURE]
+    for drawn, key in ((step_axes, 'worst_step_delay_s'), (tool_axes, 'worst_tool_delay_s')):
+        assert len(drawn) == len(data['candidates']) + 1, drawn
+        for c in data['candidates']:
+            x = np.mean(c['contact_threshold'])
+            at = drawn[np.isclose(drawn[:, 0], x, rtol=1e-12)]
+            assert len(at) == (2 if c['chosen'] else 1), (c['label'], at)
+            if c[key] is not None:
+                np.testing.assert_allclose(at[:, 1], 1e3 * c[key], rtol=1e-12)
     tree = yaml.safe_load(out.read_text())['fto_observer']['ros__parameters']
     assert tree['observer'] == chosen['observer']
     assert tree['collision']['collision_threshold'] == chosen['collision_threshold']
