@@ -26,22 +26,40 @@ def test_packaged_scenarios_load():
 
 
 def test_paper_table1_is_the_paper_exactly():
-    """config has the paper's Table 1 (K1 = 200, K2 = 10000, alpha = 1, q_d = tau_d = sin t),
-    and the package default is the tuning step's choice on the realistic plant (alpha = 1,
-    per-joint thresholds; README, "On a real arm")."""
+    """The paper's Table 1 is all the scenario sets: q_d = sin t, K1 = [200, 200, 200],
+    K2 = [10000, 10000, 10000], alpha = 1, tau_d = sin t on each joint (the observer form,
+    eq. (24)-(25), and the lifted joint stops are the only other settings). The paper gives
+    no detection threshold: the scenario sets none, so it runs with the package's."""
+    own = read_params_file(ROOT / 'config' / 'scenarios' / 'paper_table1.yaml')
+    assert own == {
+        'almega_sim': {'duration': 10.0, 'enforce_joint_limits': False,  # sin t < -45 deg
+                       'disturbances': ['paper_sin'], 'disturbance.paper_sin.type': 'sin',
+                       'disturbance.paper_sin.amplitude': 1.0,
+                       'disturbance.paper_sin.omega': 1.0},
+        'effort_controller': {'reference.type': 'sin', 'reference.amplitude': 1.0,
+                              'reference.omega': 1.0, 'reference.offset': 0.0},
+        'fto_observer': {'observer': 'fto_momentum', 'K1': 200.0, 'K2': 10000.0,
+                         'alpha': 1.0}}
     sc = load_scenario('paper_table1')
-    obs, sim, ctl = (sc.values[k] for k in ('fto_observer', 'almega_sim', 'effort_controller'))
-    assert (obs['K1'], obs['K2'], obs['alpha'], obs['observer']) == (200.0, 10000.0, 1.0,
-                                                                     'fto_momentum')
-    assert sim['disturbances'] == ['paper_sin']
-    assert sim['disturbance.paper_sin.type'] == 'sin'
-    assert (ctl['reference.type'], ctl['reference.amplitude'], ctl['reference.omega']) == \
-        ('sin', 1.0, 1.0)
-    assert sim['enforce_joint_limits'] is False  # sin t exceeds axis 3's -45 deg
+    obs, sim = sc.values['fto_observer'], sc.values['almega_sim']
+    assert (obs['K1'], obs['K2'], obs['alpha'], sim['disturbance.paper_sin.amplitude']) == (
+        200.0, 10000.0, 1.0, 1.0)
+    assert not any(k.startswith('collision.') for k in own['fto_observer'])
+    defaults = read_params_file(ROOT / 'config' / 'almega_fto.yaml')['fto_observer']
+    for key in ('collision.contact_threshold', 'collision.collision_threshold'):
+        assert obs[key] == defaults[key], key
+
+
+def test_package_default_is_the_tuning_steps_choice():
+    """The package default (config/almega_fto.yaml) is what the tuning step chose on the
+    realistic plant (README, "On a real arm"; not the paper's: it has no thresholds): the
+    momentum FTO with alpha = 1 and the paper's K1, K2, and per-joint contact and collision
+    thresholds [N·m], pinned here so that a change of the tuned values is deliberate."""
     default = load_scenario('default').values['fto_observer']
     assert (default['observer'], default['alpha'], default['K1'], default['K2']) == \
         ('fto_momentum', 1.0, 200.0, 10000.0)
     assert default['collision.contact_threshold'] == [4.14, 3.6, 1.58]
+    assert default['collision.collision_threshold'] == [6.21, 5.41, 2.38]
 
 
 def test_foreign_urdf_loads_and_simulates_through_the_same_code(monkeypatch):
