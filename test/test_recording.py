@@ -654,9 +654,11 @@ def test_recorder_killed_with_sigkill_leaves_every_completed_chunk_readable(tmp_
 
     The recorder writes a chunk at least every max_chunk_interval = 0.2 s (flush timer 0.05 s),
     so every message received more than 0.25 s before the kill is in a completed chunk. The
-    publisher sends 100 messages per topic, pauses 1.5 s (>> 0.25 s), then sends more until
-    the recorder is killed: at least those first 400 messages must be recovered, each topic's
-    messages must be an exact prefix of what was published, and at least 2 chunks.
+    publisher sends 100 messages per topic, pauses 3 s (>> 0.25 s: the test sees those 400
+    flushed), then sends more; once some of those are flushed too the recorder is killed
+    (others still in its open chunk): at least the first 400 messages must be recovered,
+    each topic's messages must be an exact prefix of what was published, and at least 2
+    chunks.
     """
     first, total, rate = 100, 400, 100.0
     env = ros_env(next(_DOMAINS))
@@ -664,16 +666,17 @@ def test_recorder_killed_with_sigkill_leaves_every_completed_chunk_readable(tmp_
     recorder = publisher = None
     try:
         publisher = start_publisher(env, '--count', str(total), '--rate', str(rate),
-                                    '--pause-after', str(first), '--pause', '1.5')
+                                    '--pause-after', str(first), '--pause', '3.0')
         recorder = start_recorder(env, path, 'max_chunk_interval:=0.2', 'chunk_size:=4096',
                                   'discovery_period:=0.2', f"topics:=[{', '.join(TOPICS)}]")
         wait_line(publisher, 'MATCHED', 30)
         wait_line(publisher, 'PAUSE', 30)
-        time.sleep(1.0)
+        assert wait_recorded(path, 4 * first, 15) == 4 * first  # flushed during the pause
         flushed = BagReader(path).scan()
         assert flushed.chunks >= 2 and flushed.messages == 4 * first
         wait_line(publisher, 'RESUME', 10)
-        time.sleep(0.5)  # about 50 more per topic, some of them not yet in a chunk
+        # some of the next messages in a completed chunk, the newest not yet
+        assert wait_recorded(path, 4 * first + 40, 15) >= 4 * first + 40
         recorder.send_signal(signal.SIGKILL)
         recorder.wait(timeout=10)
         assert recorder.returncode == -signal.SIGKILL
