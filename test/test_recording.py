@@ -832,7 +832,7 @@ def _bench_main(args) -> int:
         wall0 = time.monotonic()
         wait_line(publisher, 'DONE', 30 + args.seconds * 3)
         achieved = wait_line(publisher, 'RATE', 5)
-        time.sleep(0.5)
+        wait_recorded(path, 4 * count, 10)  # written (flushed), or what the recorder lost
         cpu = _cpu_seconds(recorder.pid) - cpu0
         wall = time.monotonic() - wall0
         recorder.send_signal(signal.SIGINT)

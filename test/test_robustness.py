@@ -40,6 +40,8 @@ CONFIG = [ROOT / 'config' / 'almega_fto.yaml',
 SOAK_SECONDS = float(os.environ.get('ALMEGA_SOAK_SECONDS', '15'))
 #: Stop deadline of every node after SIGINT/SIGTERM to bringup [s].
 STOP_DEADLINE = 3.0
+#: The simulator's line once the controller answered its first state (real time: stepping).
+FIRST_COMMAND = r'first command, [\d.]+ s after the first state: stepping'
 #: The restart run's settings: the paper scenario plus a constant 20 N·m bias on every joint
 #: (on the 1 N·m sine alone, 2 % is the observer's own lag error K1/K2·dτ_d/dt = 0.02 N·m),
 #: and the controller's damping lowered for 250 Hz (at 4 ms the packaged kd makes axis 3's
@@ -293,7 +295,8 @@ def test_killed_child_is_named_with_its_signal_and_bringup_exits_1(tmp_path):
         for name, (proc, log) in runs.items():
             assert wait_log(log, r'first state published', 60, proc), read(log)[-2000:]
             pids[name] = soak.child_pids(read(log))
-        time.sleep(1.0)  # states flowing
+        for name, (proc, log) in runs.items():  # the loop is closed: the arm steps
+            assert wait_log(log, FIRST_COMMAND, 60, proc), read(log)[-2000:]
         for name in runs:
             os.kill(pids[name][name], signal.SIGKILL)
         codes = {name: proc.wait(30) for name, (proc, _) in runs.items()}
@@ -639,11 +642,19 @@ class ObserverFeed:
         self.k = 0
 
     def wait_ready(self) -> None:
-        """Wait until both directions are matched."""
+        """Wait until both directions are matched and a state sent gets its estimate."""
         sub = self.col.subs['/fto_observer/external_joint_torques']
         wait_matched(lambda: self.pub.get_subscription_count() >= 1
                      and sub.get_publisher_count() >= 1, 30, read(self.log))
-        time.sleep(0.3)
+        # a probe state until its estimate comes back: the observer's reader has matched
+        # ours too (discovery is not symmetric in time); the tests start streams far later
+        end = time.monotonic() + 30
+        while self.last() < 0:
+            assert time.monotonic() < end, read(self.log)[-2000:]
+            self.send(self.k + 1)
+            probe_end = time.monotonic() + 0.5
+            while self.last() < 0 and time.monotonic() < probe_end:
+                time.sleep(0.02)
 
     def send(self, k: int) -> None:
         """Publish the state at sample k (stamp k ms)."""
@@ -879,7 +890,7 @@ def test_sigterm_to_the_process_group_stops_everything_cleanly(tmp_path):
     try:
         assert wait_log(log, r'first state published', 90, proc), read(log)[-3000:]
         pids = soak.child_pids(read(log))
-        time.sleep(1.0)
+        assert wait_log(log, FIRST_COMMAND, 60, proc), read(log)[-3000:]  # stepping
         t0 = time.monotonic()
         os.killpg(proc.pid, signal.SIGTERM)
         code = proc.wait(30)

@@ -43,6 +43,17 @@ def wait_diag(col, node, key, predicate, timeout=6.0):
     return diag_values(col, node)
 
 
+def wait_running(col, node: str, timeout: float = 30.0) -> bool:
+    """Wait for the first diagnostics status of ``node`` received by the test node."""
+    end = time.monotonic() + timeout
+    while time.monotonic() < end:
+        with col.lock:
+            if diag_values(col, node):
+                return True
+        time.sleep(0.05)
+    return False
+
+
 def state(k, names=NAMES, q=None, v=None, effort=None):
     """A JointState at sample k of a 1 kHz stream."""
     msg = JointState(name=list(names))
@@ -68,7 +79,9 @@ def observer(tmp_path):
                 '/fto_observer/external_joint_torques'].get_publisher_count():
             assert time.monotonic() < end, (tmp_path / 'observer.log').read_text()
             time.sleep(0.1)
-        time.sleep(0.5)
+        # the observer runs and its outputs reach the test: its first diagnostics (the test
+        # checks exact streams from stamp 0, so no probe state is sent)
+        assert wait_running(col, '/fto_observer'), (tmp_path / 'observer.log').read_text()
         yield col, pub, proc
     finally:
         stop(proc)
@@ -146,7 +159,7 @@ def test_simulator_rejects_bad_commands(tmp_path):
         while pub.get_subscription_count() < 1:
             assert time.monotonic() < end, (tmp_path / 'sim.log').read_text()
             time.sleep(0.1)
-        time.sleep(0.5)
+        assert wait_running(col, '/almega_sim'), (tmp_path / 'sim.log').read_text()
         for data in ([1.0, 2.0], [1.0, float('nan'), 0.0], [0.0, 0.0, 0.0, 0.0]):
             pub.publish(Float64MultiArray(data=data))
         pub.publish(Float64MultiArray(data=[0.0, 300.0, 50.0]))
