@@ -4,7 +4,9 @@
 #   --under-load  keep one core busy (a spinning process this script starts and stops) while
 #                 the tests run: a busy laptop or robot computer
 #   --ci          what CI runs: flake8, the offline tests, then the ROS tests (marker "ros")
-#                 once under that load
+#                 once under that load, then the idle stage: the tests whose claims are made
+#                 for an idle machine (IDLE_TESTS), once more with nothing else running,
+#                 ALMEGA_IDLE_STAGE=1 (they then assert that they measured it idle)
 set -euo pipefail
 source "$(dirname "${BASH_SOURCE[0]}")/env.sh"
 LOAD=0
@@ -17,6 +19,10 @@ while [[ $# -gt 0 ]]; do
   esac
 done
 LOAD_PID=""
+#: The idle claims: the short wire-accuracy run (within 2x the offline maximum) and the soak's
+#: real-time rate (80 % of 250 Hz, < 10 % of the ticks late).
+IDLE_TESTS=(test/test_wire_accuracy.py
+            "test/test_robustness.py::test_soak_memory_is_flat_nothing_is_lost_and_overruns_are_rare")
 start_load() {
   python -c 'while True: pass' &
   LOAD_PID=$!
@@ -34,6 +40,9 @@ if [[ $CI_MODE == 1 ]]; then
   echo "[test] ROS tests under load" >&2
   start_load
   python -m pytest -q -m ros "$@"
+  stop_load
+  echo "[test] idle stage: ${IDLE_TESTS[*]}" >&2
+  ALMEGA_IDLE_STAGE=1 python -m pytest -q "${IDLE_TESTS[@]}" "$@"
   exit 0
 fi
 [[ $LOAD == 1 ]] && start_load

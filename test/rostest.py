@@ -23,6 +23,16 @@ GATE = f'almega_sim.lockstep_gates=[{GATE_TOPIC}]'
 _counter = itertools.count()
 
 
+#: Set (to 1) by the idle stage of ``scripts/test.sh --ci``: the machine runs nothing else,
+#: and the tests that have an idle claim assert that they measured it idle.
+IDLE_STAGE = 'ALMEGA_IDLE_STAGE'
+
+
+def idle_stage() -> bool:
+    """Return whether this run is the idle stage (:data:`IDLE_STAGE` set to 1)."""
+    return os.environ.get(IDLE_STAGE, '') == '1'
+
+
 def unique_domain() -> int:
     """Return a domain id (1..200) unlikely to be shared with a concurrent test run."""
     return 1 + (os.getpid() * 13 + next(_counter) * 7) % 200

@@ -30,7 +30,7 @@ from almega_fto_ros.nodes.common import TickMonitor
 from almega_fto_ros.recording.reader import BagReader, read_bag
 
 import soak
-from rostest import ROOT, Collector, ros_env, start, stop, unique_domain
+from rostest import ROOT, Collector, idle_stage, ros_env, start, stop, unique_domain
 
 NS = 1_000_000_000
 NAMES = ['joint_1', 'joint_2', 'joint_3']
@@ -833,18 +833,21 @@ def test_soak_memory_is_flat_nothing_is_lost_and_overruns_are_rare(soak_run):
     real-time figures depend on the machine's other load (measured over the run): with less
     than 0.3 core taken by other processes, at least 80 % of the rate and fewer than 10 % of
     the ticks more than one period late; with more (CI's load mode keeps one core busy), 40 %
-    and 50 % (the system keeps running, nothing is lost, memory stays flat)."""
+    and 50 % (the system keeps running, nothing is lost, memory stays flat). In the idle stage
+    of ``scripts/test.sh --ci`` the idle bounds are asserted whatever the load measured."""
     result, _ = soak_run
     assert result.exit_code == 0, result.log[-3000:]
     growth = result.rss_growth_kb()
     assert len(growth) == 5, result.rss_kb
     assert max(growth.values()) < soak.RSS_GROWTH_BOUND_KB, growth
-    rate_fraction, _ = result.realtime_bounds()
+    # the idle stage asserts the idle bounds whatever the load measured (CI's machine is idle
+    # then; a failure names the load it ran with)
+    rate_fraction, bound = ((soak.RATE_FRACTION, soak.OVERRUN_RATE_BOUND) if idle_stage()
+                            else result.realtime_bounds())
     assert result.states_published() >= rate_fraction * 250 * SOAK_SECONDS, (
         result.sim_counts, result.other_load)
     assert result.lost() == {t: 0 for t in soak.PER_STATE_TOPICS}, (result.lost(),
                                                                     result.bag_counts)
-    bound = result.realtime_bounds()[1]
     assert result.overrun_rate() < bound, (result.sim_counts, result.other_load)
     assert soak.failures(result) == []
 

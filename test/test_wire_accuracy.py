@@ -5,11 +5,13 @@ wire is within twice the offline maximum at the same rate on every joint, or, wh
 processes took more than 0.3 core meanwhile (CI runs the ROS tests with one core kept busy),
 within half the smallest packaged contact threshold: a loaded machine makes the controller's
 answers late, the high-gain loop rings, and the sampled observer lags that motion (up to
-~0.3 N·m measured). The 20-run version: scripts/wire_accuracy.sh."""
+~0.3 N·m measured). In the idle stage of ``scripts/test.sh --ci`` the idle bound, twice the
+offline maximum, is asserted whatever the load measured. The 20-run
+version: scripts/wire_accuracy.sh."""
 
 from almega_fto_ros.bench import wire_accuracy as wa
 
-from rostest import unique_domain
+from rostest import idle_stage, unique_domain
 
 
 def test_realtime_estimate_on_the_wire_stays_within_twice_the_offline_maximum(tmp_path):
@@ -20,7 +22,9 @@ def test_realtime_estimate_on_the_wire_stays_within_twice_the_offline_maximum(tm
     assert run.exit_code == 0, log[-3000:]
     assert run.covered >= 0.8 * 4.0 and run.pairs >= 0.8 * 4.0 * 250, (run, log[-2000:])
     assert run.replay_difference <= 1e-9, run
-    bound = wa.bound_for(offline, run.other_load)
+    # the idle stage asserts the idle claim whatever the load measured (CI's machine is idle
+    # then; a failure names the load it ran with)
+    bound = wa.bound_for(offline, 0.0 if idle_stage() else run.other_load)
     print(f'\nwire accuracy: max error {run.max_error}, offline {offline}, other load '
           f'{run.other_load} cores, held commands {run.held_steps}, bound {bound}')
     assert (run.max_error <= bound).all(), (run, offline, bound)
