@@ -251,7 +251,8 @@ def test_each_node_started_alone_without_arguments(tmp_path):
     assert 'realtime at 250 Hz' in sim_log, sim_log[-2000:]
     assert 'model from the /robot_description topic' in obs_log, obs_log[-2000:]
     assert 'observer reset' not in obs_log, obs_log[-3000:]
-    assert not any(m.data for m in col.msgs['/fto_observer/collision'])
+    flags = col.msgs['/fto_observer/collision']
+    assert len(flags) >= 10 and not any(m.data for m in flags), len(flags)
     truth = {stamp_ns(m): np.array(m.effort) for m in col.msgs['/almega_sim/true_disturbance']}
     pairs = [(np.array(m.effort), truth[stamp_ns(m)])
              for m in col.msgs['/fto_observer/external_joint_torques']

@@ -309,6 +309,7 @@ def test_killed_child_is_named_with_its_signal_and_bringup_exits_1(tmp_path):
         pid = pids[name][name]
         assert (f'[bringup] {name} (pid {pid}) killed by signal SIGKILL (9); stopping '
                 'everything') in text, text[-2000:]
+        assert set(pids[name]) == {'almega_sim', 'effort_controller', 'fto_observer'}, pids
         assert all(not alive(p) for p in pids[name].values()), pids[name]
 
 
@@ -903,6 +904,7 @@ def test_sigterm_to_the_process_group_stops_everything_cleanly(tmp_path):
     text = read(log)
     assert code == 0, text[-3000:]
     assert elapsed < STOP_DEADLINE, elapsed
+    assert set(pids) == {'mcap_recorder', 'almega_sim', 'effort_controller', 'fto_observer'}, pids
     assert all(not alive(p) for p in pids.values()), pids
     stats = BagReader(bag).scan()
     assert stats.complete and stats.statistics is not None
