@@ -15,6 +15,7 @@ from contextlib import nullcontext
 import pytest
 
 from almega_fto_ros.bench import harness
+from almega_fto_ros.bench import results as model
 from almega_fto_ros.bench.common import BenchError
 from almega_fto_ros.bench.processes import KEEP_LOGS, Proc, group_pids
 from almega_fto_ros.cli import bench
@@ -108,6 +109,11 @@ def test_quick_bench_ros_writes_complete_tables(tmp_path):
             assert ' Hz vs ' in row['measured'], row
     (alone,) = [r for r in doc['targets'] if r['measure'].startswith('observer alone')]
     assert isinstance(alone['met'], bool) and 'core' in alone['measured'], alone
+    # the simulator's rate over the live run: a target row with its verdict
+    (sim_rate,) = [r for r in doc['targets'] if r['measure'].startswith('simulator rate')]
+    assert sim_rate['measured'] == f"{live[0]['sim_wall_rate_hz']:.1f} Hz", sim_rate
+    assert sim_rate['met'] == (live[0]['sim_wall_rate_hz']
+                               >= model.TARGET_LIVE_RATE_FRACTION * 250.0), sim_rate
     combined = (tmp_path / 'bench.md').read_text()
     assert '## Targets' in combined and '### Latency' in combined
 
