@@ -23,6 +23,16 @@ GATE = f'almega_sim.lockstep_gates=[{GATE_TOPIC}]'
 _counter = itertools.count()
 
 
+#: Set (to 1) by the idle stage of ``scripts/test.sh --ci``: the machine runs nothing else,
+#: and the tests that have an idle claim assert that they measured it idle.
+IDLE_STAGE = 'ALMEGA_IDLE_STAGE'
+
+
+def idle_stage() -> bool:
+    """Return whether this run is the idle stage (:data:`IDLE_STAGE` set to 1)."""
+    return os.environ.get(IDLE_STAGE, '') == '1'
+
+
 def unique_domain() -> int:
     """Return a domain id (1..200) unlikely to be shared with a concurrent test run."""
     return 1 + (os.getpid() * 13 + next(_counter) * 7) % 200
@@ -89,6 +99,10 @@ class Collector:
         rclpy.init(context=self.context)
         self.node = rclpy.create_node('test_collector', context=self.context)
         self.msgs: Dict[str, list] = defaultdict(list)
+        #: Per topic, the arrival number of each message (one count over every topic): the
+        #: order in which the collector received them.
+        self.arrival: Dict[str, list] = defaultdict(list)
+        self.arrivals = 0
         self.qos: Dict[str, object] = {}
         self.lock = threading.Lock()
         profile = QoSProfile(depth=20000, reliability=ReliabilityPolicy.RELIABLE)
@@ -119,6 +133,8 @@ class Collector:
             time.sleep(self.delay)
         with self.lock:
             self.msgs[topic].append(msg)
+            self.arrivals += 1
+            self.arrival[topic].append(self.arrivals)
             count = len(self.msgs[topic])
         if (self.progress is not None and topic == '/joint_states'
                 and count % self.progress_every == 0):

@@ -11,11 +11,12 @@ The pure tests (alignment, sample times, events from the metadata) need no ROS.
 """
 
 import json
+import re
 from pathlib import Path
 import subprocess
 import sys
 import time
-from typing import Dict, List, NamedTuple
+from typing import List, NamedTuple
 import warnings
 
 from mcap.reader import make_reader
@@ -36,6 +37,8 @@ from almega_fto_ros.core.evaluation import evaluate, events_from_params
 from almega_fto_ros.core.scenario import load_scenario
 from almega_fto_ros.recording import BagWriter, read_bag, ReadStats, samples
 
+import plotted
+from metrics_json import compare_tables
 from rostest import ros_env, start, stop, unique_domain
 
 NS = 1_000_000_000
@@ -139,25 +142,6 @@ def copy_bag(source: Path, target: Path, keep=lambda topic: True, metadata=None,
             if writer.channel_id(channel.topic) is None:
                 writer.add_topic(channel.topic, schema.name)
             writer.write(channel.topic, message.data, message.log_time, message.publish_time)
-
-
-def compare_tables(got: dict, want: dict, rename: Dict[str, str] = None,
-                   atol: float = 1e-9) -> None:
-    """Assert two JSON metrics documents hold the same tables, columns and values."""
-    rename = rename or {}
-    assert sorted(rename.get(k, k) for k in got) == sorted(want)
-    for key, table in got.items():
-        other = want[rename.get(key, key)]
-        assert table['joints'] == other['joints'], key
-        assert list(table['columns']) == list(other['columns']), key
-        for name, column in table['columns'].items():
-            expected = other['columns'][name]
-            assert column['unit'] == expected['unit'], (key, name)
-            for a, b in zip(column['values'], expected['values']):
-                if a is None or b is None:
-                    assert a is b, (key, name, a, b)
-                else:
-                    assert abs(a - b) <= atol, (key, name, a, b)
 
 
 # -- bringup --record ----------------------------------------------------------------------
@@ -272,16 +256,26 @@ def test_report_metrics_equal_simulate(reported, tmp_path, capsys):
     assert reported.err == '', reported.err
 
 
-def test_report_writes_valid_png_figures(reported):
-    """The report writes the five figures of the run as valid PNG files of > 10 kB."""
+def test_report_writes_the_figures_of_the_run(recorded, reported, offline, tmp_path,
+                                              monkeypatch, capsys):
+    """The report writes the five figures of the run as PNG files, and they plot the
+    recorded run: the same report in-process plots, line by line, the offline run of the
+    same configuration (the lockstep run equals it)."""
     assert reported.code == 0, reported.err
     names = sorted(p.name for p in reported.figures.glob('*.png'))
     assert names == ['collision_flag.png', 'disturbance_estimates.png',
                      'fig3_tracking_error.png', 'fig4_desired_vs_real.png',
                      'fig5_control_torques.png']
     for name in names:
-        data = (reported.figures / name).read_bytes()
-        assert data[:8] == PNG_SIGNATURE and len(data) > 10_000, (name, len(data))
+        assert (reported.figures / name).read_bytes()[:8] == PNG_SIGNATURE, name
+    figures = plotted.capture(monkeypatch)
+    code, _, err, _ = run_report(capsys, [str(recorded.bag), '--no-progress',
+                                          '--out', str(tmp_path / 'figures')])
+    assert code == 0, err
+    assert sorted(figures) == names
+    _, run = offline
+    plotted.check_run_figures(figures, run.t, run.q_des, run.q_true, run.tau, run.tau_d,
+                              {run.primary: run.tau_hat[run.primary]}, atol=1e-6)
 
 
 def test_report_on_a_file_that_is_not_a_bag_exits_2(tmp_path, capsys):
@@ -383,13 +377,13 @@ def test_report_of_a_rosbag2_bag_without_metadata_uses_defaults(recorded, report
 
 
 def test_report_time_and_size_are_printed(recorded, reported):
-    """The report's first line gives the bag size, the messages read and the read time; the
-    whole report (figures included) takes a few seconds for the 1 s bag."""
+    """The report's first line gives the bag size, the messages read and the read time (how
+    long the report takes is a benchmark row: bench/tools.py)."""
     assert reported.code == 0, reported.err
     first = reported.out.splitlines()[0]
     size = recorded.bag.stat().st_size
     assert f'({size / 1e6:.2f} MB)' in first and f'{4 * SAMPLES} messages' in first
-    assert reported.seconds < 30, reported.seconds
+    assert re.search(r'read in \d+\.\d+ s', first), first
     print(f'\nbag {size} bytes; bringup {recorded.seconds:.1f} s; report {reported.seconds:.1f} '
           f's (subprocess, figures included); {first}')
 

@@ -30,7 +30,7 @@ from almega_fto_ros.nodes.common import TickMonitor
 from almega_fto_ros.recording.reader import BagReader, read_bag
 
 import soak
-from rostest import ROOT, Collector, ros_env, start, stop, unique_domain
+from rostest import ROOT, Collector, idle_stage, ros_env, start, stop, unique_domain
 
 NS = 1_000_000_000
 NAMES = ['joint_1', 'joint_2', 'joint_3']
@@ -40,6 +40,8 @@ CONFIG = [ROOT / 'config' / 'almega_fto.yaml',
 SOAK_SECONDS = float(os.environ.get('ALMEGA_SOAK_SECONDS', '15'))
 #: Stop deadline of every node after SIGINT/SIGTERM to bringup [s].
 STOP_DEADLINE = 3.0
+#: The simulator's line once the controller answered its first state (real time: stepping).
+FIRST_COMMAND = r'first command, [\d.]+ s after the first state: stepping'
 #: The restart run's settings: the paper scenario plus a constant 20 N·m bias on every joint
 #: (on the 1 N·m sine alone, 2 % is the observer's own lag error K1/K2·dτ_d/dt = 0.02 N·m),
 #: and the controller's damping lowered for 250 Hz (at 4 ms the packaged kd makes axis 3's
@@ -293,7 +295,8 @@ def test_killed_child_is_named_with_its_signal_and_bringup_exits_1(tmp_path):
         for name, (proc, log) in runs.items():
             assert wait_log(log, r'first state published', 60, proc), read(log)[-2000:]
             pids[name] = soak.child_pids(read(log))
-        time.sleep(1.0)  # states flowing
+        for name, (proc, log) in runs.items():  # the loop is closed: the arm steps
+            assert wait_log(log, FIRST_COMMAND, 60, proc), read(log)[-2000:]
         for name in runs:
             os.kill(pids[name][name], signal.SIGKILL)
         codes = {name: proc.wait(30) for name, (proc, _) in runs.items()}
@@ -306,6 +309,7 @@ def test_killed_child_is_named_with_its_signal_and_bringup_exits_1(tmp_path):
         pid = pids[name][name]
         assert (f'[bringup] {name} (pid {pid}) killed by signal SIGKILL (9); stopping '
                 'everything') in text, text[-2000:]
+        assert set(pids[name]) == {'almega_sim', 'effort_controller', 'fto_observer'}, pids
         assert all(not alive(p) for p in pids[name].values()), pids[name]
 
 
@@ -597,9 +601,10 @@ def test_sim_watchdog_two_command_publishers_and_saturation(tmp_path):
         assert level_of(status) == 1 and values_of(status)['watchdog_trips'] == '1', status
         with col.lock:
             n = len(col.msgs['/joint_states'])
-        time.sleep(0.2)
+        assert col.wait_for('/joint_states', n + 20, 30), read(tmp_path / 'sim.log')[-2000:]
         with col.lock:
-            assert all(not any(m.effort) for m in col.msgs['/joint_states'][n:])
+            tripped = [list(m.effort) for m in col.msgs['/joint_states'][n:]]
+        assert len(tripped) >= 20 and all(e == [0.0, 0.0, 0.0] for e in tripped), tripped[:5]
         col.node.destroy_publisher(pub_b)
         end = time.monotonic() + 10
         while time.monotonic() < end:
@@ -638,11 +643,19 @@ class ObserverFeed:
         self.k = 0
 
     def wait_ready(self) -> None:
-        """Wait until both directions are matched."""
+        """Wait until both directions are matched and a state sent gets its estimate."""
         sub = self.col.subs['/fto_observer/external_joint_torques']
         wait_matched(lambda: self.pub.get_subscription_count() >= 1
                      and sub.get_publisher_count() >= 1, 30, read(self.log))
-        time.sleep(0.3)
+        # a probe state until its estimate comes back: the observer's reader has matched
+        # ours too (discovery is not symmetric in time); the tests start streams far later
+        end = time.monotonic() + 30
+        while self.last() < 0:
+            assert time.monotonic() < end, read(self.log)[-2000:]
+            self.send(self.k + 1)
+            probe_end = time.monotonic() + 0.5
+            while self.last() < 0 and time.monotonic() < probe_end:
+                time.sleep(0.02)
 
     def send(self, k: int) -> None:
         """Publish the state at sample k (stamp k ms)."""
@@ -757,11 +770,11 @@ def test_observer_input_timeout_gap_bridging_and_long_gap_reset(feed):
 
 
 def test_observer_burst_is_bounded_and_every_state_accounted_for(feed):
-    """5000 states published as fast as the test can: the observer keeps up or drops, never
-    queues without bound: its memory stays flat, the estimate of a state sent after the burst
-    comes back within 1.5 s (well under 0.5 s idle; 1.04 s seen once in CI with one core kept
-    busy), and ``updates`` + ``states_missed`` account for every state sent
-    (what the DDS queues dropped shows up as gaps)."""
+    """5000 states published as fast as the test can, then a sentinel state: the observer
+    keeps up or drops, never queues without bound: the sentinel's estimate comes back (every
+    state before it was used or dropped by then), its memory stays flat, and ``updates`` +
+    ``states_missed`` account for every state sent (what the DDS queues dropped shows up as
+    gaps). How long the burst takes to drain is printed, not bounded (a busy machine)."""
     c0 = _start_stream(feed)
     first = feed.k
     rss0 = soak.rss_kb(feed.proc.pid)
@@ -769,20 +782,18 @@ def test_observer_burst_is_bounded_and_every_state_accounted_for(feed):
     for k in range(first + 1, first + 5001):
         feed.send(k)
     burst = time.monotonic() - t0
-    time.sleep(2.0)
-    rss1 = soak.rss_kb(feed.proc.pid)
     sentinel = first + 5001
-    t1 = time.monotonic()
     feed.send(sentinel)
-    wait_matched(lambda: feed.last() == sentinel * 1_000_000, 5, 'sentinel')
-    latency = time.monotonic() - t1
+    wait_matched(lambda: feed.last() == sentinel * 1_000_000, 60, 'sentinel')
+    drained = time.monotonic() - t0
+    rss1 = soak.rss_kb(feed.proc.pid)
     c1 = counters(feed.diag_after(time.time_ns()))
     updates, missed = c1['updates'] - c0['updates'], c1['states_missed'] - c0['states_missed']
     print(f'burst of 5000 states in {burst:.2f} s: {updates} updates, {missed} missed in '
-          f'{c1["gaps"] - c0["gaps"]} gaps, sentinel latency {latency * 1e3:.0f} ms, VmRSS '
-          f'{rss0} -> {rss1} kB')
+          f'{c1["gaps"] - c0["gaps"]} gaps, sentinel back {drained:.2f} s after the first, '
+          f'VmRSS {rss0} -> {rss1} kB')
     assert updates + missed == sentinel - first, (updates, missed)
-    assert latency < 1.5
+    assert updates > 0 and feed.estimates()[-1] == sentinel * 1_000_000
     assert rss1 - rss0 < 20 * 1024, (rss0, rss1)
     assert feed.proc.poll() is None
 
@@ -816,28 +827,33 @@ def soak_run(tmp_path_factory):
     return result, seen
 
 
+@pytest.mark.deadline('the real-time rate at 250 Hz with recording (README, Robustness)')
 def test_soak_memory_is_flat_nothing_is_lost_and_overruns_are_rare(soak_run):
     """At 250 Hz with recording: every process's VmRSS grows less than 5 MB after a 5 s
     warm-up; the bag holds every state the simulator published (its final counts). The
     real-time figures depend on the machine's other load (measured over the run): with less
     than 0.3 core taken by other processes, at least 80 % of the rate and fewer than 10 % of
     the ticks more than one period late; with more (CI's load mode keeps one core busy), 40 %
-    and 50 % (the system keeps running, nothing is lost, memory stays flat)."""
+    and 50 % (the system keeps running, nothing is lost, memory stays flat). In the idle stage
+    of ``scripts/test.sh --ci`` the idle bounds are asserted whatever the load measured."""
     result, _ = soak_run
     assert result.exit_code == 0, result.log[-3000:]
     growth = result.rss_growth_kb()
     assert len(growth) == 5, result.rss_kb
     assert max(growth.values()) < soak.RSS_GROWTH_BOUND_KB, growth
-    rate_fraction, _ = result.realtime_bounds()
+    # the idle stage asserts the idle bounds whatever the load measured (CI's machine is idle
+    # then; a failure names the load it ran with)
+    rate_fraction, bound = ((soak.RATE_FRACTION, soak.OVERRUN_RATE_BOUND) if idle_stage()
+                            else result.realtime_bounds())
     assert result.states_published() >= rate_fraction * 250 * SOAK_SECONDS, (
         result.sim_counts, result.other_load)
     assert result.lost() == {t: 0 for t in soak.PER_STATE_TOPICS}, (result.lost(),
                                                                     result.bag_counts)
-    bound = result.realtime_bounds()[1]
     assert result.overrun_rate() < bound, (result.sim_counts, result.other_load)
     assert soak.failures(result) == []
 
 
+@pytest.mark.deadline('every node stops within 3 s of SIGINT to bringup (docs/ROBUSTNESS.md)')
 def test_sigint_stops_every_node_within_3_s_and_finalizes_the_bag(soak_run):
     """SIGINT to bringup: every child ends, bringup exits 0 within 3 s, the bag has its
     Statistics record, and no child pid is left."""
@@ -867,6 +883,8 @@ def test_children_default_to_localhost_and_are_started_from_argument_lists(soak_
         assert cmd[3:5] == ['--ros-args', '--params-file'], cmd
 
 
+@pytest.mark.deadline('every node stops within 3 s of SIGTERM to the group (as systemd stops '
+                      'a service; docs/ROBUSTNESS.md)')
 def test_sigterm_to_the_process_group_stops_everything_cleanly(tmp_path):
     """SIGTERM to bringup's whole process group (as systemd stops a service): every node ends
     within 3 s, bringup exits 0, the bag is finalized, no child is left."""
@@ -876,7 +894,7 @@ def test_sigterm_to_the_process_group_stops_everything_cleanly(tmp_path):
     try:
         assert wait_log(log, r'first state published', 90, proc), read(log)[-3000:]
         pids = soak.child_pids(read(log))
-        time.sleep(1.0)
+        assert wait_log(log, FIRST_COMMAND, 60, proc), read(log)[-3000:]  # stepping
         t0 = time.monotonic()
         os.killpg(proc.pid, signal.SIGTERM)
         code = proc.wait(30)
@@ -886,6 +904,7 @@ def test_sigterm_to_the_process_group_stops_everything_cleanly(tmp_path):
     text = read(log)
     assert code == 0, text[-3000:]
     assert elapsed < STOP_DEADLINE, elapsed
+    assert set(pids) == {'mcap_recorder', 'almega_sim', 'effort_controller', 'fto_observer'}, pids
     assert all(not alive(p) for p in pids.values()), pids
     stats = BagReader(bag).scan()
     assert stats.complete and stats.statistics is not None

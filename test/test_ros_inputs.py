@@ -45,6 +45,17 @@ def wait_diag(col, node, key, predicate, timeout=6.0):
     return diag_values(col, node)
 
 
+def wait_running(col, node: str, timeout: float = 30.0) -> bool:
+    """Wait for the first diagnostics status of ``node`` received by the test node."""
+    end = time.monotonic() + timeout
+    while time.monotonic() < end:
+        with col.lock:
+            if diag_values(col, node):
+                return True
+        time.sleep(0.05)
+    return False
+
+
 def state(k, names=NAMES, q=None, v=None, effort=None):
     """A JointState at sample k of a 1 kHz stream."""
     msg = JointState(name=list(names))
@@ -70,7 +81,9 @@ def observer(tmp_path):
                 '/fto_observer/external_joint_torques'].get_publisher_count():
             assert time.monotonic() < end, (tmp_path / 'observer.log').read_text()
             time.sleep(0.1)
-        time.sleep(0.5)
+        # the observer runs and its outputs reach the test: its first diagnostics (the test
+        # checks exact streams from stamp 0, so no probe state is sent)
+        assert wait_running(col, '/fto_observer'), (tmp_path / 'observer.log').read_text()
         yield col, pub, proc
     finally:
         stop(proc)
@@ -191,7 +204,7 @@ def test_simulator_rejects_bad_commands(tmp_path):
         while pub.get_subscription_count() < 1:
             assert time.monotonic() < end, (tmp_path / 'sim.log').read_text()
             time.sleep(0.1)
-        time.sleep(0.5)
+        assert wait_running(col, '/almega_sim'), (tmp_path / 'sim.log').read_text()
         for data in ([1.0, 2.0], [1.0, float('nan'), 0.0], [0.0, 0.0, 0.0, 0.0]):
             pub.publish(Float64MultiArray(data=data))
         pub.publish(Float64MultiArray(data=[0.0, 300.0, 50.0]))
@@ -230,7 +243,8 @@ def test_invalid_parameter_is_refused_at_start(tmp_path, name, value, expected):
 
 def test_gains_change_at_run_time_and_bad_values_are_refused(observer):
     """Gains and thresholds change through the parameter services; an invalid value is
-    refused with a reason and the old value stays; a structural parameter is read-only."""
+    refused with a reason and the old value stays; a structural parameter is read-only; the
+    observer then estimates with the new gain (an offline observer with it, to 1e-9 N·m)."""
     from rcl_interfaces.srv import GetParameters, SetParameters
     from rclpy.parameter import Parameter
     import rclpy
@@ -262,5 +276,32 @@ def test_gains_change_at_run_time_and_bad_values_are_refused(observer):
     assert not ro.successful
     got = call(getter, GetParameters.Request(names=['K1'])).values[0]
     assert list(got.double_array_value) == [300.0, 300.0, 300.0]
+    # the observer uses the new gain: a stream fed now gives an offline observer's estimates
+    # with K1 = 300 (and not those with the configured gain, which differ by far more)
+    k = np.arange(20)
+    q = 0.1 + np.outer(1e-3 * k, [1.0, 2.0, -1.0]) + np.outer(1e-4 * k ** 2, [1.0, -1.0, 2.0])
+    v = np.gradient(q, 1e-3, axis=0)
+    tau = np.array([10.0, 200.0, 40.0]) + np.outer(np.sin(0.3 * k), [5.0, -3.0, 2.0])
+    for i in k:
+        pub.publish(state(int(i), q=q[i], v=v[i], effort=tau[i]))
+    assert col.wait_for('/fto_observer/external_joint_torques', len(k), 10.0)
+    est = col.msgs['/fto_observer/external_joint_torques']
+    assert [m.header.stamp.nanosec for m in est] == [int(i) * 1_000_000 for i in k]
+    sc = load_scenario('paper_table1')
+    assert sc.values['fto_observer']['K1'] != [300.0, 300.0, 300.0]
+
+    def offline(overrides):
+        values = dict(sc.values['fto_observer'], **overrides)
+        ref = build_observer(values, build_model(values))
+        ref.reset(q[0], v[0])
+        out = [ref.tau_d_hat.copy()]
+        for i in k[1:]:
+            ref.update(q[i], v[i], tau[i], 1e-3)
+            out.append(ref.tau_d_hat.copy())
+        return np.array(out)
+    new, old = offline({'K1': [300.0, 300.0, 300.0]}), offline({})
+    got = np.array([m.effort for m in est])
+    np.testing.assert_allclose(got, new, atol=1e-9)
+    assert np.abs(new - old).max() > 1e3 * 1e-9, np.abs(new - old).max()
     assert proc.poll() is None
     del rclpy
