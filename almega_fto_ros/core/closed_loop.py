@@ -3,8 +3,8 @@
 Order of one control step k (the ROS lockstep mode follows the same order, so both produce the
 same numbers):
 
-1. the controller computes tau_k from the sample at t_k (and, with compensation, the primary
-   observer's estimate at t_k);
+1. the controller computes tau_k from the sample at t_k (and, with compensation or a reflex,
+   the primary observer's estimate at t_k; with a reaction, its collision flag at t_k);
 2. the simulator holds tau_k over (t_k, t_k+1] and returns the sample at t_k+1, whose
    ``tau`` is the torque applied over that interval;
 3. every observer updates from (q, q_dot, tau) of that sample; the collision detector reads the
@@ -25,8 +25,9 @@ import numpy as np
 from ..errors import ParameterError
 from . import params as P
 from .estimation import EstimationStream
-from .scenario import (Scenario, build_controller, build_detector, build_model, build_plant,
-                       build_observer, build_simulator, initial_state)
+from .reaction import MODES
+from .scenario import (Scenario, build_detector, build_model, build_observer, build_plant,
+                       build_reactive_controller, build_simulator, initial_state)
 
 
 @dataclass
@@ -58,6 +59,14 @@ class RunResult:
             the paper's Figures 6-7 compare it with its estimate.
         state_hat: The primary observer's estimate of it (z1, or p_hat for the GMO).
         state_label: Its name and unit.
+        contact_force: The contact body's force on the arm, base axes [N], (N, 3) (None
+            without a contact body).
+        contact_point: The arm's contact point [m], (N, 3).
+        penetration: The penetration delta [m], (N,).
+        reaction_mode: The controller's reaction state per sample, an index into
+            :data:`~.reaction.MODES`, (N,).
+        reaction_delay: The last reaction's flag-to-reaction time [s] (NaN: none).
+        reactions: Reactions during the run.
     """
 
     joint_names: List[str]
@@ -82,6 +91,12 @@ class RunResult:
     effort: Optional[np.ndarray] = None
     stamp: Optional[np.ndarray] = None
     received: Optional[np.ndarray] = None
+    contact_force: Optional[np.ndarray] = None
+    contact_point: Optional[np.ndarray] = None
+    penetration: Optional[np.ndarray] = None
+    reaction_mode: Optional[np.ndarray] = None
+    reaction_delay: float = float('nan')
+    reactions: int = 0
 
     SERIES = ('t', 'q', 'v', 'q_true', 'v_true', 'q_des', 'tau', 'tau_cmd', 'tau_d', 'effort')
 
@@ -96,6 +111,11 @@ class RunResult:
         if self.collision is not None:
             series['contact'] = self.contact.astype(float)
             series['collision'] = self.collision.astype(float)
+        if self.reaction_mode is not None:
+            series['reaction_mode'] = self.reaction_mode.astype(float)
+        if self.contact_force is not None:
+            series.update(contact_force=self.contact_force, contact_point=self.contact_point,
+                          penetration=self.penetration)
         if path.suffix == '.csv':
             cols, names = [], []
             for key, arr in series.items():
@@ -144,7 +164,7 @@ def run_closed_loop(scenario: Scenario, observers: Sequence[str] = (),
         raise ParameterError('duration', duration, 'a run length > 0 [s]')
     observers = list(observers) or [obs_v['observer']]
     sim = build_simulator(sim_v, build_plant(sim_v))
-    ctrl = build_controller(ctl_v, build_model(ctl_v))
+    ctrl = build_reactive_controller(ctl_v, build_model(ctl_v))
     obs_model = build_model(obs_v)
     obs = {name: build_observer(obs_v, obs_model.copy(), name) for name in observers}
     primary = observers[0]
@@ -166,6 +186,11 @@ def run_closed_loop(scenario: Scenario, observers: Sequence[str] = (),
     state_hat = np.zeros((N, n))
     stamp = np.zeros(N)
     received = np.ones(N, dtype=bool)
+    mode = np.zeros(N, dtype=np.int8)
+    touching = sim.contact is not None
+    force = np.zeros((N, 3)) if touching else None
+    point = np.zeros((N, 3)) if touching else None
+    depth = np.zeros(N) if touching else None
 
     start = time.perf_counter()
     s = sim.reset(*initial_state(sim_v, n))
@@ -184,8 +209,12 @@ def run_closed_loop(scenario: Scenario, observers: Sequence[str] = (),
         step = (s.stamp - last_stamp if jitter else dt) if k else 0.0
         last_stamp = s.stamp
         tau_hat = obs[primary].tau_d_hat
-        tau_cmd = ctrl.cycle(s.stamp, s.q, s.v, step, tau_hat)
+        tau_cmd = ctrl.cycle(s.stamp, s.q, s.v, step, tau_hat, state.collision)
         q_des = ctrl.q_des
+        mode[k] = MODES.index(ctrl.state.mode)
+        if touching:
+            force[k], point[k], depth[k] = (s.contact.force, s.contact.point,
+                                            s.contact.penetration)
         t_arr[k] = s.t
         stamp[k] = s.stamp
         received[k] = s.received
@@ -209,4 +238,6 @@ def run_closed_loop(scenario: Scenario, observers: Sequence[str] = (),
     return RunResult(list(sim.model.joint_names), t_arr, tau_hat=hat, contact=contact,
                      collision=collision, primary=primary, wall_time=wall,
                      state_true=state_true, state_hat=state_hat, state_label=state_label,
-                     stamp=stamp, received=received, **rows)
+                     stamp=stamp, received=received, contact_force=force,
+                     contact_point=point, penetration=depth, reaction_mode=mode,
+                     reaction_delay=ctrl.state.delay, reactions=ctrl.state.reactions, **rows)

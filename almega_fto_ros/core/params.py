@@ -367,3 +367,53 @@ def disturbance_groups(values: dict) -> Dict[str, dict]:
                 raise ParameterError(key, value, 'disturbance.<name>.<field>')
             groups.setdefault(parts[1], {})[parts[2]] = value
     return groups
+
+
+# --- The contact body (almega_sim) and the collision reaction (effort_controller) ----------
+# core/contact.py and core/reaction.py; appended to the two nodes' schemas.
+CONTACT_PARAMS = [
+    ParamSpec('contact.enabled', False, 'A spring-damper obstacle the arm can run into '
+              '(core/contact.py); its force is part of the true disturbance', True),
+    ParamSpec('contact.shape', 'plane', 'Obstacle shape', True, choices=('plane', 'sphere')),
+    ParamSpec('contact.position', [0.0, 0.0, 0.0], 'A point of the plane, or the sphere '
+              'centre, base frame [m]', True),
+    ParamSpec('contact.normal', [0.0, 0.0, 1.0], "The plane's outward normal, base axes [-]",
+              True),
+    ParamSpec('contact.radius', 0.1, "The sphere's radius [m]", True, minimum=1e-6),
+    ParamSpec('contact.region', 'lower_arm', 'ISO/TS 15066 body region (Annex A): its '
+              'spring constant when contact.stiffness is 0, its force limits in the metrics '
+              "('' : none)", True, choices=('', 'lower_arm', 'upper_arm', 'hand', 'chest')),
+    ParamSpec('contact.stiffness', 0.0, "Contact stiffness k [N/m] (0: the region's, "
+              'ISO/TS 15066 Table A.3)', True, minimum=0.0),
+    ParamSpec('contact.damping', 200.0, 'Contact damping d [N·s/m]', True, minimum=0.0),
+    ParamSpec('contact.frame', '', "The arm's contact point: this frame's origin ('' : "
+              'tool_frame)', True),
+]
+
+REACTION_PARAMS = [
+    ParamSpec('reaction.strategy', 'none', "What the controller does on the observer's "
+              'collision flag: none, stop (hold the position at the flag), float (gravity '
+              'and friction compensation only), reflex (tau = G + tau_f + K_R tau_hat_ext for '
+              'reflex_duration, then hold)', True, choices=('none', 'stop', 'float', 'reflex')),
+    ParamSpec('reaction.latched', True, 'Stay in the reaction until ~/reset (false: resume '
+              'tracking once the flag has been clear for resume_delay)', True),
+    ParamSpec('reaction.resume_delay', 0.5, 'Unlatched: time the flag must stay clear before '
+              'tracking resumes [s]', True, minimum=0.001),
+    ParamSpec('reaction.reflex_gain', 1.0, 'K_R per joint: retract torque per unit of the '
+              'estimated external torque [-]', True, per_joint=True),
+    ParamSpec('reaction.reflex_damping', 0.0, 'Joint damping during the reflex [N·m·s/rad]',
+              True, per_joint=True),
+    ParamSpec('reaction.reflex_duration', 0.2, 'Length of the reflex before the hold [s]',
+              True, minimum=0.001),
+    ParamSpec('reaction.flag_topic', 'fto_observer/collision', "The observer's collision "
+              'flag (std_msgs/Bool)', True),
+    ParamSpec('reaction.service', '', 'Real arm: a service called on the rising edge of the '
+              "flag (a driver's stop, a controller switch; '' : none)", True),
+    ParamSpec('reaction.service_type', 'trigger', 'Its type: std_srvs/srv/Trigger or '
+              'std_srvs/srv/SetBool', True, choices=('trigger', 'set_bool')),
+    ParamSpec('reaction.service_value', True, 'SetBool: the data field of the request', True),
+    ParamSpec('reaction.stop_topic', '', 'Real arm: a topic on which std_msgs/Empty is '
+              "published on the rising edge of the flag ('' : none)", True),
+]
+SCHEMA[SIM] = SCHEMA[SIM] + CONTACT_PARAMS
+SCHEMA[CONTROLLER] = SCHEMA[CONTROLLER] + REACTION_PARAMS

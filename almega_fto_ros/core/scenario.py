@@ -13,10 +13,12 @@ from typing import Dict, List, Optional, Sequence
 from ..errors import ParameterError, ScenarioError
 from ..resources import config_path, resolve_package_uri, share_dir
 from . import params as P
+from .contact import contact_from_params
 from .controller import Reference, TrackingController
 from .disturbances import Sum, disturbance_from_params
 from .model import Friction, RobotModel, as_vector
 from .plant import plant_model
+from .reaction import ReactionConfig, ReactiveController
 from .simulator import (EffortSensor, JointStops, SensorNoise, Simulator,
                         StreamTiming)
 
@@ -114,7 +116,7 @@ def build_simulator(values: dict, model: RobotModel) -> Simulator:
     return Simulator(model, 1.0 / values['rate_hz'], plant_substeps(values),
                      values['integrator'], Sum(parts), values['enforce_joint_limits'],
                      JointStops(values['joint_stops.stiffness'], values['joint_stops.damping']),
-                     noise, effort, timing)
+                     noise, effort, timing, contact_from_params(values))
 
 
 def build_plant(values: dict) -> RobotModel:
@@ -150,6 +152,12 @@ def build_controller(values: dict, model: RobotModel) -> TrackingController:
     return TrackingController(model, ref, values['kp'], values['kd'], values['ki'],
                               values['feedforward'], values['compensate_disturbance'],
                               computed_torque=values['computed_torque'])
+
+
+def build_reactive_controller(values: dict, model: RobotModel) -> ReactiveController:
+    """Build the tracking controller with its collision reaction (``reaction.*``)."""
+    return ReactiveController(build_controller(values, model),
+                              ReactionConfig.from_params(values, model.n))
 
 
 #: Gains each observer form takes.
@@ -271,5 +279,6 @@ def initial_state(values: dict, n: int):
 
 
 __all__ = ['Scenario', 'load_scenario', 'build_model', 'build_plant', 'build_simulator',
-           'build_reference', 'build_controller', 'build_observer', 'build_detector',
+           'build_reference', 'build_controller', 'build_reactive_controller',
+           'build_observer', 'build_detector',
            'list_scenarios', 'parse_override', 'initial_state']

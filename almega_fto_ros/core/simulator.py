@@ -13,6 +13,10 @@ That torque comes from the environment (the stop), so it is part of the true dis
 tau_d that the observer should see and that :class:`Sample` reports. Without it the joints move
 freely (the paper's simulation ignores joint limits).
 
+Contact (optional): a spring-damper obstacle (:class:`~.contact.ContactBody`) whose force
+depends on the state; its joint torque J_v^T F is part of the true tau_d as the stops' is, and
+each sample carries the contact's ground truth (force, point, penetration).
+
 Sensor noise (optional, seeded): encoder quantization of q and additive Gaussian noise on
 q_dot. The observer and controller see the measured values; the samples also carry the truth.
 
@@ -32,6 +36,7 @@ from typing import Dict, Optional, Tuple
 import numpy as np
 
 from ..errors import ParameterError
+from .contact import ContactBody, ContactState
 from .disturbances import Constant, Disturbance, Pulse, Sinusoid, Step, Sum
 from .model import RobotModel, as_vector
 
@@ -242,6 +247,7 @@ class Sample:
             model).
         stamp: The stamp the state carries [s] (``t`` without stamp jitter).
         received: False when the sample is dropped from the state stream.
+        contact: The contact's ground truth at t (None without an obstacle).
     """
 
     t: float
@@ -255,6 +261,7 @@ class Sample:
     effort: Optional[np.ndarray] = None
     stamp: Optional[float] = None
     received: bool = True
+    contact: Optional[ContactState] = None
 
 
 class Simulator:
@@ -272,6 +279,7 @@ class Simulator:
         noise: Sensor noise model (none if omitted).
         effort_sensor: Model of the reported effort (exact if omitted).
         timing: Stamp jitter and drops of the state stream (none if omitted).
+        contact: A spring-damper obstacle (none if omitted).
 
     Raises:
         ParameterError: On a non-positive dt or substeps, or an unknown integrator.
@@ -282,7 +290,8 @@ class Simulator:
                  enforce_joint_limits: bool = False, stops: Optional[JointStops] = None,
                  noise: Optional[SensorNoise] = None,
                  effort_sensor: Optional[EffortSensor] = None,
-                 timing: Optional[StreamTiming] = None) -> None:
+                 timing: Optional[StreamTiming] = None,
+                 contact: Optional[ContactBody] = None) -> None:
         if not (np.isfinite(dt) and dt > 0):
             raise ParameterError('dt', dt, 'a control interval > 0 [s]')
         if int(substeps) != substeps or substeps < 1:
@@ -299,13 +308,14 @@ class Simulator:
         self.noise = noise
         self.effort_sensor = effort_sensor
         self.timing = timing
+        self.contact = contact
         self.t = 0.0
         self.k = 0
         self.q = np.zeros(model.n)
         self.v = np.zeros(model.n)
 
     def external_torque(self, t: float, q: np.ndarray, v: np.ndarray) -> np.ndarray:
-        """Return the true tau_d [N·m]: the profiles plus the joint-stop torque."""
+        """Return the true tau_d [N·m]: the profiles, the joint stops and the contact."""
         return self._external_torque(t, q, v, None)
 
     def _external_torque(self, t: float, q: np.ndarray, v: np.ndarray,
@@ -324,6 +334,8 @@ class Simulator:
         if self.enforce_joint_limits:
             tau_d = tau_d + self.stops.torque(q, v, self.model.position_lower,
                                               self.model.position_upper)
+        if self.contact is not None:
+            tau_d = tau_d + self.contact.torque(q, v, self.model)
         return tau_d
 
     def saturate(self, tau: np.ndarray):
@@ -393,10 +405,12 @@ class Simulator:
         effort = tau.copy() if self.effort_sensor is None else self.effort_sensor.measure(tau)
         stamp, received = ((self.t, True) if self.timing is None
                            else self.timing.next(self.t, self.dt, self.k == 0))
+        contact = (None if self.contact is None
+                   else self.contact.evaluate(self.q, self.v, self.model)[0])
         return Sample(t=self.t, q=qm.copy(), v=vm.copy(), tau=tau.copy(),
                       tau_d=self._external_torque(self.t, self.q, self.v, cache),
                       q_true=self.q.copy(), v_true=self.v.copy(), saturated=saturated,
-                      effort=effort, stamp=stamp, received=received)
+                      effort=effort, stamp=stamp, received=received, contact=contact)
 
 
 def time_only(disturbance: Disturbance) -> bool:
