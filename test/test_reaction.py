@@ -53,17 +53,19 @@ def test_stop_holds_the_position_at_the_flag():
 
 
 def test_float_is_gravity_and_friction_compensation():
-    """strategy float: tau = G(q) + tau_f(q_dot), whatever the reference and the estimate."""
-    ctrl = controller(strategy='float')
+    """strategy float: tau = G(q) + tau_f(q_dot) - D q_dot, whatever the reference and the
+    estimate."""
+    ctrl = controller(strategy='float', damping=[5.0, 4.0, 1.0])
     tau = ctrl.cycle(0.5, Q, V, 0.001, TAU_HAT, True)
     m = ctrl.model
-    np.testing.assert_allclose(tau, m.gravity(Q) + m.friction_torque(V), rtol=1e-12)
+    np.testing.assert_allclose(tau, m.gravity(Q) + m.friction_torque(V)
+                               - np.array([5.0, 4.0, 1.0]) * V, rtol=1e-12)
     assert ctrl.state.mode == 'floating'
 
 
 def test_reflex_retracts_for_its_duration_then_holds():
     """reflex: G + tau_f + K_R tau_hat - D_R q_dot for reflex_duration, then a hold there."""
-    ctrl = controller(strategy='reflex', reflex_gain=[2.0, 1.0, 0.5], reflex_damping=10.0,
+    ctrl = controller(strategy='reflex', reflex_gain=[2.0, 1.0, 0.5], damping=10.0,
                       reflex_duration=0.01)
     m = ctrl.model
     tau = ctrl.cycle(1.0, Q, V, 0.001, TAU_HAT, True)
@@ -115,7 +117,7 @@ def test_a_flag_given_late_is_answered_on_the_next_state():
 
 @pytest.mark.parametrize('name, bad', [
     ('strategy', 'brake'), ('reflex_gain', -1.0), ('reflex_gain', [1.0, 2.0]),
-    ('reflex_damping', -0.5), ('reflex_duration', 0.0), ('resume_delay', -1.0),
+    ('damping', -0.5), ('reflex_duration', 0.0), ('resume_delay', -1.0),
     ('latched', 'yes'), ('service_type', 'empty'),
 ])
 def test_bad_reaction_parameters_are_refused_by_name(name, bad):
@@ -125,13 +127,10 @@ def test_bad_reaction_parameters_are_refused_by_name(name, bad):
         ReactionConfig.from_params(values, 3)
 
 
-def run_contact(strategy, scenario='contact', **over):
+def run_contact(strategy, scenario='contact'):
     """Run the contact scenario with a strategy; return (result, metrics)."""
-    overrides = {P.CONTROLLER: {'reaction.strategy': strategy}}
-    for key, value in over.items():
-        node, name = key.split('__')
-        overrides.setdefault(node, {})[name] = value
-    result = run_closed_loop(load_scenario(scenario, overrides))
+    result = run_closed_loop(load_scenario(scenario,
+                                           {P.CONTROLLER: {'reaction.strategy': strategy}}))
     m = contact_metrics(result.t, result.contact_force, result.penetration, result.collision,
                         result.reaction_delay)
     return result, m
@@ -144,13 +143,34 @@ def contact_runs():
 
 
 def test_reflex_and_float_halve_the_peak_force_and_shorten_the_contact(contact_runs):
-    """The issue's criterion: reflex and float peak <= 50 % of none, duration below none."""
+    """The issue's criterion (3-axis, fast): reflex and float peak <= 50 % of none, and the
+    contact at most half as long; stop brakes too but clamps (the contact lasts)."""
     none = contact_runs['none'][1]
-    assert none.peak_force > 0 and not math.isnan(none.detection_delay)
+    assert none.peak_force > 1000.0 and not math.isnan(none.detection_delay)
     for strategy in ('float', 'reflex'):
         m = contact_runs[strategy][1]
         assert m.peak_force <= 0.5 * none.peak_force, (strategy, m, none)
         assert m.duration < 0.5 * none.duration, (strategy, m, none)
+    stop = contact_runs['stop'][1]
+    assert stop.peak_force <= 0.5 * none.peak_force
+    assert stop.duration > none.duration        # held against the body to the end
+
+
+@pytest.mark.parametrize('scenario, omega', [('contact', 0.5), ('contact_almega16', 1.0)])
+def test_the_criterion_holds_at_the_slow_speed_and_on_six_axes(scenario, omega):
+    """The same criterion at the slow speed (3-axis) and on the 6-axis Almega."""
+    n = 3 if scenario == 'contact' else 6
+    runs = {}
+    for strategy in ('none', 'float', 'reflex'):
+        overrides = {P.CONTROLLER: {'reaction.strategy': strategy, 'reference.omega': omega},
+                     P.SIM: {'initial_velocity': [omega] + [0.0] * (n - 1)}}
+        r = run_closed_loop(load_scenario(scenario, overrides))
+        runs[strategy] = contact_metrics(r.t, r.contact_force, r.penetration, r.collision,
+                                         r.reaction_delay)
+    none = runs['none']
+    for strategy in ('float', 'reflex'):
+        assert runs[strategy].peak_force <= 0.5 * none.peak_force, (strategy, runs)
+        assert runs[strategy].duration < 0.7 * none.duration, (strategy, runs)
 
 
 def test_offline_reaction_is_on_the_flag_sample(contact_runs):

@@ -139,3 +139,36 @@ def plot_run(result, out_dir, title: str = '') -> List[Path]:
                        result.contact, getattr(result, 'state_true', None),
                        getattr(result, 'state_hat', None),
                        getattr(result, 'state_label', 'state'), title)
+
+
+def plot_contact(out_dir, t: np.ndarray, force: np.ndarray, title: str = '') -> Path:
+    """Write ``contact_force.png``: the contact force magnitude |F| [N] against time [s]."""
+    out = Path(out_dir)
+    out.mkdir(parents=True, exist_ok=True)
+    fig, ax = plt.subplots(figsize=(9, 3))
+    ax.plot(t, np.linalg.norm(force, axis=1))
+    ax.set_xlabel('t [s]')
+    ax.set_ylabel('|F| [N]')
+    ax.set_title(f'{title}: contact force' if title else 'contact force')
+    ax.grid(True)
+    return _save(fig, out / 'contact_force.png')
+
+
+def plot_contact_strategies(path, runs: Dict[str, tuple], limits: Dict[str, float],
+                            title: str = '') -> Path:
+    """Write one figure of |F| [N] vs t [s] per strategy (``runs``: name -> (t, force)),
+    with the ISO/TS 15066 limits (``limits``: label -> force [N]) as horizontal lines."""
+    fig, axes = plt.subplots(len(runs), 1, sharex=True, squeeze=False,
+                             figsize=(9, 1.7 * len(runs) + 0.8))
+    for ax, (name, (t, force)) in zip(axes[:, 0], runs.items()):
+        ax.plot(t, np.linalg.norm(force, axis=1), label=name)
+        for (label, value), style in zip(limits.items(), ('--', ':')):
+            ax.axhline(value, color='k', linestyle=style, linewidth=0.8, label=label)
+        ax.set_ylabel('|F| [N]')
+        ax.legend(loc='upper right', fontsize=7)
+        ax.grid(True)
+    axes[-1, 0].set_xlabel('t [s]')
+    fig.suptitle(title)
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    return _save(fig, path)

@@ -141,8 +141,18 @@ def run(args: argparse.Namespace) -> int:
     if plant:
         print(f'plant differs from the model: {plant}')
     events = events_from_params(scenario.values[P.SIM], len(result.joint_names))
+    contact = None
+    if result.contact_force is not None:
+        from ..core.contact import contact_event, contact_from_params, contact_metrics
+        metrics = contact_metrics(result.t, result.contact_force, result.penetration,
+                                  result.collision, result.reaction_delay)
+        contact = (metrics, contact_from_params(scenario.values[P.SIM]).limits)
+        events += contact_event(result.t, result.contact_force)
     tables = evaluate(result.joint_names, result.t, result.q_des, result.q_true, result.tau_d,
                       result.tau_hat, events, result.collision)
+    if contact is not None:
+        from ..core.contact import contact_table
+        tables['contact'] = contact_table(*contact)
     for table in tables.values():
         print()
         print(table.to_text())
@@ -163,6 +173,10 @@ def run(args: argparse.Namespace) -> int:
     if args.plot:
         from .plotting import plot_run
         files = plot_run(result, args.plot, title=scenario.name)
+        if result.contact_force is not None:
+            from .plotting import plot_contact
+            files.append(plot_contact(args.plot, result.t, result.contact_force,
+                                      title=scenario.name))
         print(f'{len(files)} figures written to {args.plot}/')
     return 0
 

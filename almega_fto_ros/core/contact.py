@@ -268,3 +268,34 @@ def contact_metrics(t: np.ndarray, force: np.ndarray, penetration: np.ndarray,
     return ContactMetrics(float(mag.max(initial=0.0)), impulse, float(dt[touching].sum()),
                           float(np.max(penetration, initial=-np.inf)), onset, delay,
                           float(reaction_delay))
+
+
+def contact_table(m: ContactMetrics, region: Optional[BodyRegion] = None):
+    """Return the metrics as a one-row table (``simulate`` and ``report`` print the same).
+
+    With the region, its ISO/TS 15066 limits and the peak force as a share of the transient
+    limit are columns too.
+    """
+    from .metrics import MetricsTable
+    table = (MetricsTable(['all'], 'contact (ground truth)')
+             .add('peak force', m.peak_force, 'N').add('impulse', m.impulse, 'N·s')
+             .add('duration', m.duration, 's').add('penetration', m.penetration * 1e3, 'mm')
+             .add('onset', m.onset, 's')
+             .add('detection delay', m.detection_delay * 1e3, 'ms')
+             .add('flag-to-reaction', m.reaction_delay * 1e3, 'ms'))
+    if region is not None:
+        table.add('quasi-static limit', region.quasi_static_force, 'N')
+        table.add('transient limit', region.transient_force, 'N')
+        table.add('peak / transient limit', 100.0 * m.peak_force / region.transient_force, '%')
+    return table
+
+
+def contact_event(t: np.ndarray, force: np.ndarray) -> list:
+    """Return the contact as an evaluation event (``[]`` without contact): from the first to
+    the last sample with a force, the window in which a collision flag is expected."""
+    from .evaluation import Event
+    touching = np.linalg.norm(np.asarray(force, dtype=float), axis=1) > 0
+    if not touching.any():
+        return []
+    idx = np.flatnonzero(touching)
+    return [Event('contact', 'contact', float(t[idx[0]]), float(t[idx[-1]]))]

@@ -393,15 +393,17 @@ CONTACT_PARAMS = [
 REACTION_PARAMS = [
     ParamSpec('reaction.strategy', 'none', "What the controller does on the observer's "
               'collision flag: none, stop (hold the position at the flag), float (gravity '
-              'and friction compensation only), reflex (tau = G + tau_f + K_R tau_hat_ext for '
-              'reflex_duration, then hold)', True, choices=('none', 'stop', 'float', 'reflex')),
+              'and friction compensation only, tau = G + tau_f - D q_dot), reflex (tau = G + '
+              'tau_f + K_R tau_hat_ext - D q_dot for reflex_duration, then hold)', True,
+              choices=('none', 'stop', 'float', 'reflex')),
     ParamSpec('reaction.latched', True, 'Stay in the reaction until ~/reset (false: resume '
               'tracking once the flag has been clear for resume_delay)', True),
     ParamSpec('reaction.resume_delay', 0.5, 'Unlatched: time the flag must stay clear before '
               'tracking resumes [s]', True, minimum=0.001),
     ParamSpec('reaction.reflex_gain', 1.0, 'K_R per joint: retract torque per unit of the '
               'estimated external torque [-]', True, per_joint=True),
-    ParamSpec('reaction.reflex_damping', 0.0, 'Joint damping during the reflex [N·m·s/rad]',
+    ParamSpec('reaction.damping', 0.0, 'Joint damping D during float and reflex '
+              '[N·m·s/rad]',
               True, per_joint=True),
     ParamSpec('reaction.reflex_duration', 0.2, 'Length of the reflex before the hold [s]',
               True, minimum=0.001),

@@ -8,10 +8,11 @@ the observer's estimate of the external torque, G and tau_f the controller's mod
 
 - ``none``: keep tracking (the baseline);
 - ``stop``: brake to a hold of the position at the flag, tau = G(q) + Kp (q_stop - q) - Kd q_dot;
-- ``float``: gravity and friction compensation only, tau = G(q) + tau_f(q_dot): the arm yields
-  to the contact force;
+- ``float``: gravity and friction compensation only, tau = G(q) + tau_f(q_dot) - D q_dot: the
+  arm yields to the contact force (D, ``damping``, small: it only keeps a light wrist from
+  drifting into its stops on the noise of the measured velocity);
 - ``reflex``: retract along the estimated external torque for ``reflex_duration`` [s],
-  tau = G(q) + tau_f(q_dot) + K_R tau_hat_ext - D_R q_dot, then hold the position reached, as
+  tau = G(q) + tau_f(q_dot) + K_R tau_hat_ext - D q_dot, then hold the position reached, as
   ``stop`` does.
 
 Latched (default): the reaction lasts until :meth:`ReactiveController.reset` (the node's
@@ -50,7 +51,7 @@ class ReactionConfig:
         latched: Stay in the reaction until reset.
         resume_delay: Unlatched: time the flag must stay clear before tracking resumes [s].
         reflex_gain: K_R per joint [-], shape (n,).
-        reflex_damping: D_R per joint [N·m·s/rad], shape (n,).
+        damping: D per joint, float and reflex [N·m·s/rad], shape (n,).
         reflex_duration: Length of the reflex [s].
     """
 
@@ -58,7 +59,7 @@ class ReactionConfig:
     latched: bool = True
     resume_delay: float = 0.5
     reflex_gain: Optional[np.ndarray] = None
-    reflex_damping: Optional[np.ndarray] = None
+    damping: Optional[np.ndarray] = None
     reflex_duration: float = 0.2
 
     @classmethod
@@ -81,7 +82,7 @@ class ReactionConfig:
                    float(values['reaction.resume_delay']),
                    as_vector('reaction.reflex_gain', values['reaction.reflex_gain'], n,
                              nonnegative=True),
-                   as_vector('reaction.reflex_damping', values['reaction.reflex_damping'], n,
+                   as_vector('reaction.damping', values['reaction.damping'], n,
                              nonnegative=True),
                    float(values['reaction.reflex_duration']))
 
@@ -125,8 +126,8 @@ class ReactiveController:
         self.config = config
         if config.reflex_gain is None:
             config.reflex_gain = np.ones(n)
-        if config.reflex_damping is None:
-            config.reflex_damping = np.zeros(n)
+        if config.damping is None:
+            config.damping = np.zeros(n)
         self.state = ReactionState()
         self.q_hold = np.zeros(n)
         self._since = math.nan      # start of the current reaction phase [s]
@@ -200,10 +201,10 @@ class ReactiveController:
         if st.mode in ('stopping', 'holding'):
             tau = terms.G + self.tracking.kp * (self.q_hold - q) - self.tracking.kd * v
         else:
-            tau = terms.G + terms.tau_f
+            tau = terms.G + terms.tau_f - cfg.damping * v
             if st.mode == 'retracting':
                 est = np.zeros(self.model.n) if tau_hat is None else tau_hat
-                tau = tau + cfg.reflex_gain * est - cfg.reflex_damping * v
+                tau = tau + cfg.reflex_gain * est
         lim = self.model.effort_limit
         return np.clip(tau, -lim, lim)
 

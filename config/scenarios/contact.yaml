@@ -28,5 +28,5 @@ effort_controller:
     reaction:
       strategy: none
       reflex_gain: 1.0
-      reflex_damping: [40.0, 40.0, 10.0]
+      damping: [40.0, 40.0, 10.0]
       reflex_duration: 0.3
