@@ -181,3 +181,14 @@ def test_offline_reaction_is_on_the_flag_sample(contact_runs):
         assert m.reaction_delay == 0.0
         first = int(np.argmax(result.reaction_mode != MODES.index('tracking')))
         assert result.collision[first] and not result.collision[first - 1]
+
+
+@pytest.mark.parametrize('strategy', ['none', 'stop'])
+def test_a_new_collision_is_reported_once_until_reset(strategy):
+    """flag() returns True once per collision (the real-arm action's edge): not again while
+    latched, even if the flag toggles; again after reset()."""
+    ctrl = controller(strategy=strategy)
+    edges = [ctrl.flag(0.001 * k, f) for k, f in enumerate((False, True, True, False, True))]
+    assert edges == [False, True, False, False, False]
+    ctrl.reset()
+    assert ctrl.flag(0.01, False) is False and ctrl.flag(0.011, True) is True

@@ -133,6 +133,7 @@ class ReactiveController:
         self._since = math.nan      # start of the current reaction phase [s]
         self._clear_since = math.nan
         self._pending_flag = math.nan  # flag time of a rising edge not yet answered
+        self.engaged = False
 
     @property
     def q_des(self) -> np.ndarray:
@@ -149,26 +150,36 @@ class ReactiveController:
     def reset(self) -> None:
         """Leave the reaction: track again from the next cycle (the node's ``~/reset``)."""
         self.state.mode = 'tracking'
+        self.engaged = False
+        self._pending_flag = math.nan
         self._since = self._clear_since = math.nan
         self.tracking.reset()
 
     def flag(self, t_flag: float, collision: bool) -> bool:
-        """Take the collision flag of the state stamped ``t_flag`` [s]; return a rising edge.
+        """Take the collision flag of the state stamped ``t_flag`` [s].
 
         The node calls this when the flag arrives (it may come after the state it belongs to);
         :meth:`cycle` calls it with the flag of the state it answers.
+
+        Returns:
+            True on a new collision: a rising edge while not engaged (engaged from a rising
+            edge until :meth:`reset`, or, unlatched, until tracking resumes), whatever the
+            strategy: the node's real-arm action (a service call) fires on it, once per
+            collision.
         """
         rising = bool(collision) and not self.state.flag
         self.state.flag = bool(collision)
-        if rising:
-            self.state.flag_time = float(t_flag)
-            if self.config.strategy != 'none' and not self.reacting:
-                self._pending_flag = float(t_flag)
-        if not collision and math.isnan(self._clear_since):
-            self._clear_since = float(t_flag)
-        elif collision:
+        if collision:
             self._clear_since = math.nan
-        return rising
+        elif math.isnan(self._clear_since):
+            self._clear_since = float(t_flag)
+        if not rising or self.engaged:
+            return False
+        self.engaged = True
+        self.state.flag_time = float(t_flag)
+        if self.config.strategy != 'none':
+            self._pending_flag = float(t_flag)
+        return True
 
     def cycle(self, t: float, q: np.ndarray, v: np.ndarray, dt: float,
               tau_hat: Optional[np.ndarray] = None,
@@ -189,7 +200,7 @@ class ReactiveController:
         st, cfg = self.state, self.config
         if not math.isnan(self._pending_flag):
             self._start(t, q)
-        elif (st.mode != 'tracking' and not cfg.latched and not st.flag
+        elif (self.engaged and not cfg.latched and not st.flag
               and t - self._clear_since >= cfg.resume_delay - 1e-9):
             self.reset()
         if st.mode == 'tracking':

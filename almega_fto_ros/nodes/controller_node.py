@@ -12,23 +12,42 @@ The compensation input is the stamped JointState rather than the unstamped Float
 estimate computed from it (lockstep: it waits for exactly that estimate; real time: it uses the
 newest estimate not older than ``compensation_timeout``).
 
+Collision reaction (core/reaction.py, ``reaction.*``): with a strategy other than ``none`` (or
+a real-arm action) the controller subscribes the observer's collision flag ``reaction.flag_topic``
+(``fto_observer/collision``, std_msgs/Bool) and, from the first state after its rising edge,
+answers with the strategy's law (the reflex also takes the stamped estimate). It publishes its
+reaction state on ``~/reaction`` (diagnostic_msgs/DiagnosticArray, stamped with the state that
+changed it: ``mode``, ``flag_time``, ``reaction_time``, ``flag_to_reaction_ms``, ``reactions``)
+on every change, and the same in ``/diagnostics``. Service ``~/reset`` (std_srvs/Trigger) ends
+a latched reaction.
+
+Real-arm action, on a new collision (the rising edge of the flag while not engaged: once per
+collision, not again until ``~/reset`` when latched): call ``reaction.service`` (a
+std_srvs/Trigger or SetBool, e.g. a driver's stop or a controller switch) and/or publish
+std_msgs/Empty on ``reaction.stop_topic``. The flag-to-reaction time is measured from the
+newest state received when the flag arrived to the state answered by the first reaction
+command. None of this is a safety function: it runs in a non-real-time process on a
+best-effort flag (README, "Collision reaction").
+
 A state whose stamp is earlier than the previous one starts a new session (a restarted
 simulator begins again at t = 0): the controller clears its integral state and every held
 estimate (an estimate of the old session must never compensate a state of the new one), logs
 it and counts it in diagnostics (``restarts_detected``).
 """
 
+import time
 from typing import Optional
 
 import numpy as np
-from diagnostic_msgs.msg import DiagnosticArray
+from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
 from rcl_interfaces.msg import SetParametersResult
 from rclpy.node import Node
 from sensor_msgs.msg import JointState
-from std_msgs.msg import Float64MultiArray, MultiArrayDimension, MultiArrayLayout
+from std_msgs.msg import Bool, Empty, Float64MultiArray, MultiArrayDimension, MultiArrayLayout
+from std_srvs.srv import SetBool, Trigger
 
 from ..core import params as P
-from ..core.scenario import build_controller, build_model
+from ..core.scenario import build_model, build_reactive_controller
 from ..errors import AlmegaFtoError, MessageError
 from .common import (OK, STATE_QOS, WARN, FastLane, RawStamped, Rejects, declare_schema,
                      diagnostics_message, model_source, qos, quiet_events, reject_runtime_change,
@@ -54,7 +73,9 @@ class EffortController(Node):
         super().__init__('effort_controller')
         self.p = model_source(self, declare_schema(self, P.CONTROLLER, EXTRA))
         self.model = build_model(self.p)
-        self.ctrl = build_controller(self.p, self.model)
+        self.ctrl = build_reactive_controller(self.p, self.model)
+        self.tracking = self.ctrl.tracking
+        self.strategy = self.ctrl.config.strategy
         self.n = self.model.n
         self.mapper = JointStateMapper(self.model.joint_names)
         self.est_mapper = JointStateMapper(self.model.joint_names)
@@ -67,7 +88,8 @@ class EffortController(Node):
             JointState, 'joint_states', self.on_state, qos(self.p['sensor_data_qos']),
             raw=True)])
         self.sub_estimate = None  # only while compensating: a take costs ~0.3 ms per message
-        self.subscribe_estimates(self.ctrl.compensate)
+        self.subscribe_estimates(self.wants_estimates())
+        self.setup_reaction()
         dims = [MultiArrayDimension(label='joints', size=self.n, stride=self.n)]
         self.raw_command = RawStamped(  # published as CDR bytes (common.RawStamped)
             lambda x: Float64MultiArray(layout=MultiArrayLayout(dim=dims), data=x), self.n,
@@ -93,12 +115,12 @@ class EffortController(Node):
         self.states += 1
         if self.last_ns is not None and ns < self.last_ns:
             self.new_session(ns)
-        if self.ctrl.compensate and self.lockstep:
+        if self.tracking.compensate and self.lockstep:
             self.pending = (ns, q, v)
             self.try_pending()
             return
         tau_hat = None
-        if self.ctrl.compensate and self.last_estimate is not None:
+        if self.wants_estimates() and self.last_estimate is not None:
             est_ns, est = self.last_estimate
             if 0 <= ns - est_ns <= self.p['compensation_timeout'] * NS:
                 tau_hat = est
@@ -125,7 +147,7 @@ class EffortController(Node):
 
     def on_estimate(self, msg: JointState) -> None:
         """Keep the newest estimate (and, in lockstep, match it to the pending state)."""
-        if not self.ctrl.compensate:
+        if not self.wants_estimates():
             return
         try:
             ns = stamp_to_ns(msg.header.stamp)
@@ -135,7 +157,7 @@ class EffortController(Node):
             self.rejects('external_joint_torques', str(exc))
             return
         self.last_estimate = (ns, est)
-        if self.lockstep:
+        if self.lockstep and self.tracking.compensate:
             self.estimates[ns] = est
             self.try_pending()
 
@@ -156,9 +178,106 @@ class EffortController(Node):
         """Run one controller cycle and publish the command."""
         dt = 0.0 if self.last_ns is None else max(ns - self.last_ns, 0) / NS
         self.last_ns = ns
+        mode = self.ctrl.state.mode
         tau = self.ctrl.cycle(ns / NS, q, v, dt, tau_hat)
         self.pub.publish(self.raw_command(tau.tolist()))
         self.commands += 1
+        if self.ctrl.state.mode != mode:
+            self.publish_reaction(ns)
+
+    def wants_estimates(self) -> bool:
+        """Return whether the estimate is needed: compensation, or the reflex."""
+        return self.tracking.compensate or self.strategy == 'reflex'
+
+    def setup_reaction(self) -> None:
+        """Create the flag subscription, ``~/reaction``, ``~/reset`` and the real-arm action."""
+        p = self.p
+        self.pub_reaction = self.create_publisher(DiagnosticArray, '~/reaction', 10)
+        self.create_service(Trigger, '~/reset', self.on_reset)
+        self.action_client = None
+        if p['reaction.service']:
+            kind = SetBool if p['reaction.service_type'] == 'set_bool' else Trigger
+            self.action_client = self.create_client(kind, p['reaction.service'])
+            self.action_request = kind.Request()
+            if kind is SetBool:
+                self.action_request.data = bool(p['reaction.service_value'])
+        self.pub_stop = (self.create_publisher(Empty, p['reaction.stop_topic'], 10)
+                         if p['reaction.stop_topic'] else None)
+        self.actions = {'sent': 0, 'failed': 0, 'succeeded': 0}
+        self.action_due: Optional[float] = None  # monotonic time of a call not yet made
+        if self.action_client is not None:
+            steady_timer(self, 0.01, self.retry_action)
+        self.sub_flag = None
+        if self.strategy != 'none' or self.action_client is not None or self.pub_stop:
+            self.sub_flag = self.create_subscription(Bool, p['reaction.flag_topic'],
+                                                     self.on_flag, 10)
+
+    def on_flag(self, msg: Bool) -> None:
+        """Take the observer's collision flag; on a new collision fire the real-arm action."""
+        stamp = self.last_ns if self.last_ns is not None else 0
+        if self.ctrl.flag(stamp / NS, bool(msg.data)):
+            self.get_logger().warn(f'collision flagged (state {stamp / NS:.6f} s): reaction '
+                                   f'{self.strategy}')
+            self.act()
+            self.publish_reaction(stamp)
+
+    def act(self) -> None:
+        """The real-arm action: call the service and/or publish the stop command."""
+        if self.pub_stop is not None:
+            self.pub_stop.publish(Empty())
+        if self.action_client is None:
+            return
+        if not self.action_client.service_is_ready():
+            if self.action_due is None:
+                self.get_logger().error(f"reaction service {self.p['reaction.service']} is "
+                                        'not available: calling it once it is')
+                self.action_due = time.monotonic()
+            return
+        self.action_due = None
+        self.actions['sent'] += 1
+        self.action_client.call_async(self.action_request).add_done_callback(self.on_acted)
+
+    def retry_action(self) -> None:
+        """Call a reaction service that was not available at the collision, once it is."""
+        if self.action_due is not None and self.action_client.service_is_ready():
+            self.act()
+
+    def on_acted(self, future) -> None:
+        """Log and count the answer of the reaction service."""
+        response = future.result()
+        ok = response is not None and response.success
+        self.actions['succeeded' if ok else 'failed'] += 1
+        if not ok:
+            self.get_logger().error(f"reaction service {self.p['reaction.service']} "
+                                    f"failed: {getattr(response, 'message', '')}")
+
+    def on_reset(self, request, response):
+        """``~/reset``: end the reaction (tracking from the next state)."""
+        self.ctrl.reset()
+        self.action_due = None
+        self.publish_reaction(self.last_ns or 0)
+        response.success = True
+        response.message = 'reaction ended: tracking from the next state'
+        return response
+
+    def reaction_values(self) -> dict:
+        """Return the reaction state as diagnostics key-values."""
+        st = self.ctrl.state
+        return {'reaction_strategy': self.strategy, 'reaction_mode': st.mode,
+                'reaction_flag': st.flag, 'flag_time': st.flag_time,
+                'reaction_time': st.reaction_time,
+                'flag_to_reaction_ms': st.delay * 1e3, 'reactions': st.reactions,
+                'reaction_latched': self.ctrl.config.latched,
+                **{f'actions_{k}': v for k, v in self.actions.items()}}
+
+    def publish_reaction(self, ns: int) -> None:
+        """Publish ``~/reaction``, stamped with the state ``ns`` [ns] that changed it."""
+        msg = DiagnosticArray()
+        msg.header.stamp.sec, msg.header.stamp.nanosec = divmod(int(ns), NS)
+        msg.status = [DiagnosticStatus(
+            level=OK, name=self.get_fully_qualified_name(), message=self.ctrl.state.mode,
+            values=[KeyValue(key=k, value=str(v)) for k, v in self.reaction_values().items()])]
+        self.pub_reaction.publish(msg)
 
     def on_set_parameters(self, params) -> SetParametersResult:
         """Validate and apply run-time gain changes."""
@@ -169,15 +288,15 @@ class EffortController(Node):
         gains = {p.name: p.value for p in params if p.name in ('kp', 'kd', 'ki')}
         try:
             if gains:
-                self.ctrl.set_gains(**gains)
+                self.tracking.set_gains(**gains)
         except AlmegaFtoError as exc:
             return SetParametersResult(successful=False, reason=str(exc))
         for p in params:
             if p.name == 'feedforward':
-                self.ctrl.feedforward = bool(p.value)
+                self.tracking.feedforward = bool(p.value)
             elif p.name == 'compensate_disturbance':
-                self.ctrl.compensate = bool(p.value)
-                self.subscribe_estimates(self.ctrl.compensate)
+                self.tracking.compensate = bool(p.value)
+                self.subscribe_estimates(self.wants_estimates())
         return SetParametersResult(successful=True)
 
     def subscribe_estimates(self, on: bool) -> None:
@@ -200,8 +319,9 @@ class EffortController(Node):
             'states_received': self.states, 'commands_published': self.commands,
             'rejected_inputs': self.rejects.total,
             'restarts_detected': self.restarts_detected,
-            'compensation': self.ctrl.compensate,
-            'kp': np.array2string(self.ctrl.kp, precision=4),
+            'compensation': self.tracking.compensate,
+            'kp': np.array2string(self.tracking.kp, precision=4),
+            **self.reaction_values(),
         }))
 
 

@@ -1,0 +1,137 @@
+"""The controller node's collision reaction on the wire: the real-arm action (a Trigger or
+SetBool service called on the flag's rising edge, once per collision, not again while latched),
+``~/reaction``, ``~/reset`` and the reaction's command.
+
+The controller runs as a real process; the test publishes the states and the observer's flag and
+serves the reaction service.
+"""
+
+import threading
+import time
+
+import numpy as np
+import pytest
+from diagnostic_msgs.msg import DiagnosticArray
+from sensor_msgs.msg import JointState
+from std_msgs.msg import Bool, Empty, Float64MultiArray
+from std_srvs.srv import SetBool, Trigger
+
+from rostest import ROOT, Collector, ros_env, start, stop, unique_domain
+
+NS = 1_000_000_000
+NAMES = ['joint_1', 'joint_2', 'joint_3']
+SERVICE = '/test_arm/stop'
+REACTION = '/effort_controller/reaction'
+COMMANDS = '/effort_controller/commands'
+
+
+def state(k):
+    """A JointState at sample k of a 1 kHz stream, the arm at rest at q = (0.1, 0.2, 0.3)."""
+    msg = JointState(name=list(NAMES))
+    msg.header.stamp.sec, msg.header.stamp.nanosec = divmod(k * 1_000_000, NS)
+    msg.position = [0.1, 0.2, 0.3]
+    msg.velocity = [0.0, 0.0, 0.0]
+    msg.effort = [0.0, 0.0, 0.0]
+    return msg
+
+
+def wait(predicate, timeout, what):
+    """Wait for an event (not for a time): ``predicate()`` true within ``timeout`` [s]."""
+    end = time.monotonic() + timeout
+    while not predicate():
+        assert time.monotonic() < end, what
+        time.sleep(0.02)
+
+
+def last_reaction(col):
+    """Return the key-values of the newest ``~/reaction`` message."""
+    msgs = col.msgs[REACTION]
+    return {kv.key: kv.value for kv in msgs[-1].status[0].values} if msgs else {}
+
+
+def diag(col):
+    """Return the newest key-values of the controller in /diagnostics."""
+    for msg in reversed(col.msgs['/diagnostics']):
+        for status in msg.status:
+            if status.name == '/effort_controller':
+                return {kv.key: kv.value for kv in status.values}
+    return {}
+
+
+@pytest.mark.parametrize('kind', ['trigger', 'set_bool'])
+def test_service_called_once_per_collision_and_not_again_while_latched(tmp_path, kind):
+    """Strategy stop with a real-arm service: the rising edge calls the service once and the
+    next command holds the position; the flag toggling while latched calls nothing; after
+    ~/reset a new collision calls it again; the stop topic gets one message per collision."""
+    domain = unique_domain()
+    col = Collector(domain, {REACTION: DiagnosticArray, COMMANDS: Float64MultiArray,
+                             '/diagnostics': DiagnosticArray, '/test_arm/stop_cmd': Empty})
+    calls = []
+    lock = threading.Lock()
+    srv_type = SetBool if kind == 'set_bool' else Trigger
+
+    def serve(request, response):
+        with lock:
+            calls.append(getattr(request, 'data', None))
+        response.success = True
+        return response
+
+    col.node.create_service(srv_type, SERVICE, serve)
+    pub_state = col.node.create_publisher(JointState, '/joint_states', 100)
+    pub_flag = col.node.create_publisher(Bool, '/fto_observer/collision', 10)
+    args = ['-m', 'almega_fto_ros.nodes.controller_node', '--ros-args',
+            '--params-file', str(ROOT / 'config' / 'almega_fto.yaml'),
+            '--params-file', str(ROOT / 'config' / 'scenarios' / 'paper_table1.yaml'),
+            '-p', 'reaction.strategy:=stop', '-p', f'reaction.service:={SERVICE}',
+            '-p', f'reaction.service_type:={kind}', '-p', 'reaction.service_value:=false',
+            '-p', 'reaction.stop_topic:=/test_arm/stop_cmd']
+    proc = start(args, ros_env(domain), tmp_path / 'controller.log')
+    log = tmp_path / 'controller.log'
+    k = [0]
+
+    def send_state():
+        n = len(col.msgs[COMMANDS])
+        pub_state.publish(state(k[0]))
+        k[0] += 1
+        wait(lambda: len(col.msgs[COMMANDS]) > n, 20, log.read_text())
+
+    def ncalls():
+        with lock:
+            return len(calls)
+
+    try:
+        wait(lambda: pub_state.get_subscription_count() >= 1
+             and pub_flag.get_subscription_count() >= 1 and col.matched(), 30,
+             log.read_text())
+        send_state()
+        tracking = np.array(col.msgs[COMMANDS][-1].data)
+        pub_flag.publish(Bool(data=True))
+        wait(lambda: ncalls() == 1, 20, log.read_text())
+        wait(lambda: last_reaction(col).get('reaction_flag') == 'True', 20, log.read_text())
+        send_state()
+        assert last_reaction(col)['reaction_mode'] == 'stopping'
+        assert float(last_reaction(col)['flag_to_reaction_ms']) == pytest.approx(1.0)
+        held = np.array(col.msgs[COMMANDS][-1].data)
+        assert not np.allclose(held, tracking)   # the hold, not the sin-t reference
+        if kind == 'set_bool':
+            assert calls == [False]
+        # the flag toggles while latched: no new call (wait until the node has seen both)
+        for flag in (False, True):
+            pub_flag.publish(Bool(data=flag))
+            wait(lambda: diag(col).get('reaction_flag') == str(flag), 20, log.read_text())
+        assert ncalls() == 1 and len(col.msgs['/test_arm/stop_cmd']) == 1
+        assert diag(col)['reaction_mode'] == 'stopping'
+        # ~/reset ends the reaction; the next collision calls again
+        assert col.trigger('/effort_controller/reset').success
+        wait(lambda: last_reaction(col).get('reaction_mode') == 'tracking', 20,
+             log.read_text())
+        pub_flag.publish(Bool(data=False))
+        wait(lambda: diag(col).get('reaction_flag') == 'False', 20, log.read_text())
+        pub_flag.publish(Bool(data=True))
+        wait(lambda: ncalls() == 2, 20, log.read_text())
+        wait(lambda: len(col.msgs['/test_arm/stop_cmd']) == 2, 20, log.read_text())
+        wait(lambda: diag(col).get('actions_succeeded') == '2', 20, log.read_text())
+        assert proc.poll() is None
+    finally:
+        stop(proc)
+        col.close()
