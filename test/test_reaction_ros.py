@@ -135,3 +135,49 @@ def test_service_called_once_per_collision_and_not_again_while_latched(tmp_path,
     finally:
         stop(proc)
         col.close()
+
+
+@pytest.mark.parametrize('strategy', ['none', 'stop', 'float', 'reflex'])
+def test_contact_lockstep_with_each_strategy_equals_simulate(tmp_path, strategy):
+    """``bringup --scenario contact`` in lockstep with each strategy, recorded: every command
+    and every contact force equals the offline simulate run to 1e-9 (the reaction is part of
+    the closed loop), and the reaction starts on the state that raised the flag."""
+    from almega_fto_ros.core.closed_loop import run_closed_loop
+    from almega_fto_ros.core.scenario import load_scenario
+    from almega_fto_ros.recording.reader import read_bag
+    bag = tmp_path / 'contact.mcap'
+    domain = unique_domain()
+    proc = start(['-m', 'almega_fto_ros.cli.bringup', '--scenario', 'contact', '--mode',
+                  'lockstep', '--duration', '1.3', '--no-status', '--record', str(bag),
+                  '--set', f'effort_controller.reaction.strategy={strategy}'],
+                 ros_env(domain), tmp_path / 'bringup.log')
+    try:
+        proc.wait(300)
+    finally:
+        code = stop(proc)
+    log = (tmp_path / 'bringup.log').read_text()
+    assert code == 0, log[-3000:]
+    offline = run_closed_loop(load_scenario(
+        'contact', {'effort_controller': {'reaction.strategy': strategy}}), duration=1.3)
+    commands = [np.array(m.msg.data) for m in read_bag(bag, [COMMANDS])]
+    assert len(commands) == len(offline.t) == 1301
+    worst = max(float(np.abs(c - offline.tau_cmd[k]).max()) for k, c in enumerate(commands))
+    assert worst < 1e-9, worst
+    force = {m.msg.header.stamp.sec * NS + m.msg.header.stamp.nanosec:
+             np.array([m.msg.wrench.force.x, m.msg.wrench.force.y, m.msg.wrench.force.z])
+             for m in read_bag(bag, ['/almega_sim/contact_wrench'])}
+    assert len(force) == 1301
+    worst = max(float(np.abs(force[int(round(t * NS))] - offline.contact_force[k]).max())
+                for k, t in enumerate(offline.t))
+    assert worst < 1e-9, worst
+    assert offline.contact_force[:, 0].any()     # the arm did run into the body
+    reactions = [{kv.key: kv.value for kv in m.msg.status[0].values}
+                 for m in read_bag(bag, [REACTION])]
+    if strategy == 'none':     # no reaction, no action: the flag is not even subscribed
+        assert not reactions
+    else:
+        flagged = float(offline.t[np.argmax(offline.collision)])
+        assert float(reactions[0]['flag_time']) == pytest.approx(flagged, abs=1e-12)
+        started = [r for r in reactions if r['reaction_mode'] != 'tracking']
+        assert float(started[0]['flag_to_reaction_ms']) == 0.0, started[0]
+        assert started[0]['reactions'] == '1'

@@ -171,18 +171,27 @@ class ContactBody:
                  model: RobotModel) -> Tuple[ContactState, np.ndarray]:
         """Return the contact state and its joint torque tau_d = J_v^T F [N·m]."""
         p, jv = self.kinematics(q, model)
+        u = self.normal_at(p)
         if self.shape == 'plane':
-            u = self.normal
             delta = -float(u @ (p - self.position))
         else:
-            r = p - self.position
-            dist = float(np.linalg.norm(r))
-            u = r / dist if dist > 0 else np.array([0.0, 0.0, 1.0])
-            delta = self.radius - dist
+            delta = self.radius - float(np.linalg.norm(p - self.position))
         rate = -float(u @ (jv @ v))
         magnitude = self.stiffness * delta + self.damping * rate if delta > 0 else 0.0
         force = max(magnitude, 0.0) * u
         return ContactState(force, p, delta, rate), jv.T @ force
+
+    def normal_at(self, point: np.ndarray) -> np.ndarray:
+        """Return the outward unit normal u at the arm's contact point ``point`` [m]."""
+        if self.shape == 'plane':
+            return self.normal
+        r = np.asarray(point, dtype=float) - self.position
+        dist = float(np.linalg.norm(r))
+        return r / dist if dist > 0 else np.array([0.0, 0.0, 1.0])
+
+    def penetration_vector(self, state: ContactState) -> np.ndarray:
+        """Return max(delta, 0) u [m]: the penetration along the outward normal."""
+        return max(state.penetration, 0.0) * self.normal_at(state.point)
 
     def torque(self, q: np.ndarray, v: np.ndarray, model: RobotModel) -> np.ndarray:
         """Return the contact's joint torque J_v(q)^T F [N·m] (zero out of contact)."""

@@ -36,6 +36,7 @@ it and counts it in diagnostics (``restarts_detected``).
 """
 
 import time
+from collections import deque
 from typing import Optional
 
 import numpy as np
@@ -115,7 +116,7 @@ class EffortController(Node):
         self.states += 1
         if self.last_ns is not None and ns < self.last_ns:
             self.new_session(ns)
-        if self.tracking.compensate and self.lockstep:
+        if self.lockstep and (self.tracking.compensate or self.sub_flag is not None):
             self.pending = (ns, q, v)
             self.try_pending()
             return
@@ -143,6 +144,7 @@ class EffortController(Node):
         if self.last_estimate is not None and self.last_estimate[0] > ns:
             self.last_estimate = None
         self.pending = None
+        self.flags.clear()
         self.last_ns = None
 
     def on_estimate(self, msg: JointState) -> None:
@@ -157,21 +159,34 @@ class EffortController(Node):
             self.rejects('external_joint_torques', str(exc))
             return
         self.last_estimate = (ns, est)
-        if self.lockstep and self.tracking.compensate:
+        if self.lockstep:
             self.estimates[ns] = est
             self.try_pending()
 
     def try_pending(self) -> None:
-        """Lockstep: answer the pending state when its estimate has arrived."""
+        """Lockstep: answer the pending state when its estimate (compensation, reflex) and its
+        collision flag (a reaction) have arrived.
+
+        A lockstep observer publishes the flag with every state, after its estimate
+        (``output_rate_hz`` 0, as bringup sets it): the i-th flag of a session is the i-th
+        state's, whichever of the two topics is delivered first.
+        """
         if self.pending is None:
             return
         ns, q, v = self.pending
-        est = self.estimates.pop(ns, None)
-        if est is None:
+        est = None
+        if self.wants_estimates():
+            est = self.estimates.get(ns)
+            if est is None:
+                return
+        if self.sub_flag is not None and not self.flags:
             return
+        self.estimates.pop(ns, None)
         for old in [k for k in self.estimates if k < ns]:
             del self.estimates[old]
         self.pending = None
+        if self.sub_flag is not None:
+            self.take_flag(ns, self.flags.popleft())
         self.command(ns, q, v, est)
 
     def command(self, ns: int, q, v, tau_hat) -> None:
@@ -208,18 +223,28 @@ class EffortController(Node):
         if self.action_client is not None:
             steady_timer(self, 0.01, self.retry_action)
         self.sub_flag = None
+        self.flags: deque = deque()   # lockstep: flags not yet paired with their state
         if self.strategy != 'none' or self.action_client is not None or self.pub_stop:
             self.sub_flag = self.create_subscription(Bool, p['reaction.flag_topic'],
                                                      self.on_flag, 10)
 
     def on_flag(self, msg: Bool) -> None:
-        """Take the observer's collision flag; on a new collision fire the real-arm action."""
-        stamp = self.last_ns if self.last_ns is not None else 0
-        if self.ctrl.flag(stamp / NS, bool(msg.data)):
-            self.get_logger().warn(f'collision flagged (state {stamp / NS:.6f} s): reaction '
+        """Take the observer's collision flag: lockstep, queued for its state; real time, for
+        the newest state received."""
+        if self.lockstep:
+            self.flags.append(bool(msg.data))
+            self.try_pending()
+            return
+        self.take_flag(self.last_ns if self.last_ns is not None else 0, bool(msg.data))
+
+    def take_flag(self, ns: int, flag: bool) -> None:
+        """Give the flag of the state stamped ``ns`` [ns] to the controller; on a new
+        collision fire the real-arm action."""
+        if self.ctrl.flag(ns / NS, flag):
+            self.get_logger().warn(f'collision flagged (state {ns / NS:.6f} s): reaction '
                                    f'{self.strategy}')
             self.act()
-            self.publish_reaction(stamp)
+            self.publish_reaction(ns)
 
     def act(self) -> None:
         """The real-arm action: call the service and/or publish the stop command."""

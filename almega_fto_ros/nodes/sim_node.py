@@ -4,7 +4,12 @@ Publishes ``joint_states`` (relative names: ``/joint_states`` in the root namesp
 position, velocity, and as effort the torque applied over the interval that ended at
 ``header.stamp``, as the ``effort_sensor.*`` model reports it; stamps with the
 ``timing.stamp_jitter`` error), the ground truth ``~/true_disturbance`` (JointState, effort
-only), in lockstep ``/clock``, and once its nominal model's URDF on ``robot_description``
+only), with a contact body (``contact.enabled``) its ground truth ``~/contact_wrench``
+(geometry_msgs/WrenchStamped: the force the body exerts on the arm, base axes, about the
+contact point), ``~/contact_point`` (geometry_msgs/PointStamped: the arm's contact point, base
+frame) and ``~/contact_penetration`` (geometry_msgs/Vector3Stamped: the penetration vector
+max(delta, 0) u along the body's outward normal u, its norm the penetration [m]), all stamped as
+the state, in lockstep ``/clock``, and once its nominal model's URDF on ``robot_description``
 (std_msgs/String, transient-local, as a robot's robot_state_publisher does: the controller and
 the observer started without a model take it from there); subscribes ``command_topic``
 (``effort_controller/commands``, Float64MultiArray in ``joint_names`` order). Its timers run
@@ -54,6 +59,7 @@ from typing import Optional
 
 import numpy as np
 from rclpy.node import Node
+from geometry_msgs.msg import PointStamped, Vector3Stamped, WrenchStamped
 from rosgraph_msgs.msg import Clock
 from sensor_msgs.msg import JointState
 from std_msgs.msg import Float64MultiArray, String, UInt64
@@ -131,6 +137,12 @@ class AlmegaSim(Node):
                                                qos(self.p['sensor_data_qos']))
         self.pub_truth = self.create_publisher(JointState, '~/true_disturbance',
                                                STATE_QOS)
+        self.pub_contact = None
+        if self.sim.contact is not None:
+            self.pub_contact = (
+                self.create_publisher(WrenchStamped, '~/contact_wrench', STATE_QOS),
+                self.create_publisher(PointStamped, '~/contact_point', STATE_QOS),
+                self.create_publisher(Vector3Stamped, '~/contact_penetration', STATE_QOS))
         self.pub_diag = self.create_publisher(DiagnosticArray, '/diagnostics', 10)
         self.pub_clock = self.create_publisher(Clock, '/clock', 10) if self.lockstep else None
         self.sub_command = self.create_subscription(
@@ -230,11 +242,28 @@ class AlmegaSim(Node):
         self.pub_state.publish(self.raw_state(s.q.tolist(), s.v.tolist(), s.effort.tolist(),
                                               ns=ns))
         self.pub_truth.publish(self.raw_truth(s.tau_d.tolist(), ns=ns))
+        if self.pub_contact is not None:
+            self.publish_contact(ns)
         if self.pub_clock is not None:
             clock = Clock()
             ns_to_stamp(ns, clock.clock)
             self.pub_clock.publish(clock)
         self.published += 1
+
+    def publish_contact(self, ns: int) -> None:
+        """Publish the contact's ground truth of the current sample, stamped ``ns`` [ns]."""
+        c = self.sample.contact
+        frame = self.p['base_frame']
+        wrench, point, depth = WrenchStamped(), PointStamped(), Vector3Stamped()
+        for msg in (wrench, point, depth):
+            ns_to_stamp(ns, msg.header.stamp)
+            msg.header.frame_id = frame
+        wrench.wrench.force.x, wrench.wrench.force.y, wrench.wrench.force.z = c.force.tolist()
+        point.point.x, point.point.y, point.point.z = c.point.tolist()
+        vec = self.sim.contact.penetration_vector(c)
+        depth.vector.x, depth.vector.y, depth.vector.z = vec.tolist()
+        for pub, msg in zip(self.pub_contact, (wrench, point, depth)):
+            pub.publish(msg)
 
     def step(self, tau) -> None:
         """Advance one control interval with ``tau`` held."""

@@ -17,7 +17,7 @@ almega_sim:
     initial_velocity: [1.0, 0.0, 0.0, 0.0, 0.0, 0.0]
     noise:
       enabled: true
-    disturbances: []
+    disturbances: ['']          # none: the contact body is the only external force
     contact:
       enabled: true
       shape: plane
