@@ -181,3 +181,54 @@ def test_contact_lockstep_with_each_strategy_equals_simulate(tmp_path, strategy)
         started = [r for r in reactions if r['reaction_mode'] != 'tracking']
         assert float(started[0]['flag_to_reaction_ms']) == 0.0, started[0]
         assert started[0]['reactions'] == '1'
+
+
+def test_realtime_contact_reacts_within_two_periods(tmp_path):
+    """Real time at the default 250 Hz, strategy stop: the controller's first stop command
+    answers a state at most two periods after the state that raised the flag. That state is
+    found by running the package's detector over the observer's stamped estimates as recorded
+    (the observer's own rule, replayed), so the figure does not rest on the controller's own
+    measurement, which is checked against the same bound."""
+    from almega_fto_ros.core.scenario import build_detector, load_scenario
+    domain = unique_domain()
+    topics = {'/joint_states': JointState, '/fto_observer/external_joint_torques': JointState,
+              REACTION: DiagnosticArray}
+    col = Collector(domain, topics)
+    proc = start(['-m', 'almega_fto_ros.cli.bringup', '--scenario', 'contact', '--no-status',
+                  '--set', 'effort_controller.reaction.strategy=stop',
+                  '--set', 'almega_sim.wait_subscribers=3',
+                  '--set', 'almega_sim.start_paused=true'],
+                 ros_env(domain), tmp_path / 'bringup.log')
+    try:
+        assert col.wait_matched(60.0), 'the test subscriber was not matched in 60 s'
+        response = col.trigger('/almega_sim/start')
+        assert response is not None and response.success, response
+
+        def past(t):
+            with col.lock:
+                js = col.msgs['/joint_states']
+                return bool(js) and js[-1].header.stamp.sec * NS + js[-1].header.stamp.nanosec \
+                    >= t * NS
+        wait(lambda: past(1.5) or proc.poll() is not None, 120, 'the run did not reach 1.5 s')
+    finally:
+        code = stop(proc)
+        col.close()
+    log = (tmp_path / 'bringup.log').read_text()
+    assert code == 0, log[-3000:]
+    period = 1.0 / 250.0
+    sc = load_scenario('contact')
+    detector = build_detector(sc.values['fto_observer'], 3)
+    t_flag = None
+    for m in sorted(col.msgs['/fto_observer/external_joint_torques'],
+                    key=lambda m: (m.header.stamp.sec, m.header.stamp.nanosec)):
+        t = m.header.stamp.sec + m.header.stamp.nanosec / NS
+        if detector.update(t, np.array(m.effort)).collision:
+            t_flag = t
+            break
+    assert t_flag is not None and 0.9 < t_flag < 1.0, t_flag
+    started = [{kv.key: kv.value for kv in m.status[0].values} for m in col.msgs[REACTION]]
+    started = [r for r in started if r['reaction_mode'] == 'stopping']
+    assert started, col.msgs[REACTION]
+    reaction_time = float(started[0]['reaction_time'])
+    assert 0.0 <= reaction_time - t_flag <= 2 * period + 1e-9, (reaction_time, t_flag)
+    assert 0.0 < float(started[0]['flag_to_reaction_ms']) <= 2e3 * period + 1e-6, started[0]

@@ -225,8 +225,10 @@ class EffortController(Node):
         self.sub_flag = None
         self.flags: deque = deque()   # lockstep: flags not yet paired with their state
         if self.strategy != 'none' or self.action_client is not None or self.pub_stop:
+            # in the fast lane: the flag must be taken before the next state is answered
             self.sub_flag = self.create_subscription(Bool, p['reaction.flag_topic'],
-                                                     self.on_flag, 10)
+                                                     self.on_flag, STATE_QOS)
+            self.fast_lane.add(self.sub_flag)
 
     def on_flag(self, msg: Bool) -> None:
         """Take the observer's collision flag: lockstep, queued for its state; real time, for
