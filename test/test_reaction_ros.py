@@ -6,6 +6,7 @@ The controller runs as a real process; the test publishes the states and the obs
 serves the reaction service.
 """
 
+import json
 import threading
 import time
 
@@ -171,6 +172,19 @@ def test_contact_lockstep_with_each_strategy_equals_simulate(tmp_path, strategy)
                 for k, t in enumerate(offline.t))
     assert worst < 1e-9, worst
     assert offline.contact_force[:, 0].any()     # the arm did run into the body
+    # report computes the contact metrics of simulate from the bag
+    from almega_fto_ros.cli import report
+    from almega_fto_ros.core.contact import contact_metrics
+    assert report.main([str(bag), '--no-plot', '--no-progress', '--json',
+                        str(tmp_path / 'm.json')]) == 0
+    table = json.loads((tmp_path / 'm.json').read_text())['contact']['columns']
+    m = contact_metrics(offline.t, offline.contact_force, offline.penetration,
+                        offline.collision, offline.reaction_delay)
+    for name, value, scale in (('peak force', m.peak_force, 1.0), ('impulse', m.impulse, 1.0),
+                               ('duration', m.duration, 1.0),
+                               ('penetration', m.penetration, 1e3),
+                               ('detection delay', m.detection_delay, 1e3)):
+        assert table[name]['values'][0] == pytest.approx(value * scale, rel=1e-9), name
     reactions = [{kv.key: kv.value for kv in m.msg.status[0].values}
                  for m in read_bag(bag, [REACTION])]
     if strategy == 'none':     # no reaction, no action: the flag is not even subscribed

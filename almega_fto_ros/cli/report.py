@@ -11,6 +11,12 @@ by joint name, the alignment by stamp, the attribution of the unstamped flags an
 times are :mod:`almega_fto_ros.recording.samples`'s (see there). The reference q_des is
 recomputed from the ``effort_controller`` parameters stored in the bag, at the sample times.
 
+With a contact body (``/almega_sim/contact_wrench`` recorded) the report adds the contact table
+of ``simulate`` (peak force, impulse, duration, penetration from
+``/almega_sim/contact_penetration``, detection delay, and the flag-to-reaction time of the
+controller's first reaction on ``/effort_controller/reaction``), against the ISO/TS 15066
+limits of the region in the bag's parameters.
+
 The bag's ``almega_fto_ros`` Metadata record (scenario, mode, rate, ``params_yaml``: the
 merged parameters of the three nodes) gives the reference, the scenario's events and the
 primary observer's name. A bag without it (e.g. rosbag2's) is reported with defaults: the
@@ -245,6 +251,56 @@ def metrics_tables(data: ReportData, t_from: float = TRANSIENT) -> Dict[str, Met
                           f'from --t-from {t_from:g} s: {exc}') from None
 
 
+#: The contact body's ground truth and the controller's reaction state (issue 27).
+CONTACT_WRENCH, CONTACT_PENETRATION = ('/almega_sim/contact_wrench',
+                                       '/almega_sim/contact_penetration')
+REACTION = '/effort_controller/reaction'
+
+
+def contact_series(files: Sequence[Path], data: ReportData) -> Optional[tuple]:
+    """Return the contact force (N, 3) [N], the penetration (N,) [m] at the sample stamps and
+    the first reaction's flag-to-reaction time [s], or None without a contact topic.
+
+    A sample without a contact message of its stamp counts as no contact.
+    """
+    from ..recording.reader import read_bag
+    wanted = (CONTACT_WRENCH, CONTACT_PENETRATION, REACTION)
+    force: Dict[int, tuple] = {}
+    depth: Dict[int, float] = {}
+    delay = float('nan')
+    for path in files:
+        for m in read_bag(path, wanted):
+            if m.topic == REACTION:
+                values = {kv.key: kv.value for kv in m.msg.status[0].values}
+                if np.isnan(delay) and values.get('reaction_mode') not in (None, 'tracking'):
+                    delay = float(values['flag_to_reaction_ms']) * 1e-3
+                continue
+            ns = m.msg.header.stamp.sec * 1_000_000_000 + m.msg.header.stamp.nanosec
+            if m.topic == CONTACT_WRENCH:
+                f = m.msg.wrench.force
+                force[ns] = (f.x, f.y, f.z)
+            else:
+                v = m.msg.vector
+                depth[ns] = float(np.sqrt(v.x * v.x + v.y * v.y + v.z * v.z))
+    if not force:
+        return None
+    stamps = data.samples.stamps_ns.tolist()
+    return (np.array([force.get(ns, (0.0, 0.0, 0.0)) for ns in stamps]),
+            np.array([depth.get(ns, 0.0) for ns in stamps]), delay)
+
+
+def contact_metrics_table(data: ReportData, force: np.ndarray, depth: np.ndarray,
+                          delay: float) -> MetricsTable:
+    """Return the contact table of the run (``simulate``'s, from the bag)."""
+    from ..core.contact import contact_from_params, contact_metrics, contact_table
+    region = None
+    if data.config.values is not None:
+        body = contact_from_params(data.config.values[P.SIM])
+        region = body.limits if body is not None else None
+    return contact_table(contact_metrics(data.t, force, depth, data.samples.collision, delay),
+                         region)
+
+
 # -- command line --------------------------------------------------------------------------
 
 
@@ -345,7 +401,13 @@ def run(args: argparse.Namespace, out: Optional[TextIO] = None,
               flush=True)
     try:
         data = align(contents)
+        contact = contact_series(files, data)
+        if contact is not None:
+            from ..core.contact import contact_event
+            data.events = list(data.events) + contact_event(data.t, contact[0])
         tables = metrics_tables(data, args.t_from)
+        if contact is not None:
+            tables['contact'] = contact_metrics_table(data, *contact)
     except (ReportError, SampleError) as exc:
         if truncated:
             raise type(exc)(f'{exc}, in what the truncated file holds') from None
