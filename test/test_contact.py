@@ -140,3 +140,14 @@ def test_contact_metrics_of_a_triangle():
     assert m.onset == pytest.approx(1.001, abs=1e-9)
     assert m.detection_delay == pytest.approx(0.009, abs=1e-9)
     assert m.penetration == pytest.approx(100.0 / 4e4, rel=1e-6)
+
+
+def test_a_run_saves_the_contact_and_the_reaction(tmp_path):
+    """simulate's time series carry the contact's ground truth and the reaction state."""
+    from almega_fto_ros.core.closed_loop import run_closed_loop
+    from almega_fto_ros.core.scenario import load_scenario
+    result = run_closed_loop(load_scenario('contact'), duration=0.05)
+    data = np.load(result.save(tmp_path / 'run.npz'))
+    assert data['contact_force'].shape == (51, 3) and data['penetration'].shape == (51,)
+    np.testing.assert_array_equal(data['contact_point'], result.contact_point)
+    assert data['penetration'][0] < 0 and not data['reaction_mode'].any()
