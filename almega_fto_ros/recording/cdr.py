@@ -80,24 +80,61 @@ def _string(data: bytes, pos: int, fmt: tuple) -> Tuple[str, int]:
     return data[pos:end].rstrip(b'\x00').decode('utf-8'), end
 
 
+class _Layout(NamedTuple):
+    """Where the fields of JointState payloads of one length and frame_id length lie, when
+    their names are ``names_bytes`` (the names region) and their array sizes ``counts``."""
+
+    names_end: int
+    names_bytes: bytes
+    names: Tuple[str, ...]
+    count_at: Tuple[int, int, int]
+    counts: Tuple[int, int, int]
+    array_at: Tuple[int, int, int]
+
+
 class JointStateDecoder:
     """Decodes plain-CDR JointState payloads; caches the name lists (they rarely change).
 
     Used by the bag readers and by ``fto_observer``'s raw state subscription (no Python
-    message object, the arrays straight from the bytes).
+    message object, the arrays straight from the bytes). The payloads of one stream nearly
+    always share their layout (same frame, names and array sizes): the offsets found for the
+    first one are kept, and a later payload of the same length and frame_id length whose names
+    region and array sizes match is read at those offsets directly.
     """
 
     def __init__(self) -> None:
         self._names: Dict[bytes, Tuple[str, ...]] = {}
+        self._layouts: Dict[Tuple[int, int, bool], _Layout] = {}
 
     def __call__(self, data: bytes) -> JointStateMsg:
         """Return the message; raise ValueError or struct.error on a malformed payload."""
-        u32, stamp, f8 = _BE if _PLAIN_CDR[data[1]] else _LE
+        big = _PLAIN_CDR[data[1]]
+        u32, stamp, f8 = _BE if big else _LE
         unpack = u32.unpack_from
         sec, nanosec = stamp.unpack_from(data, 4)
+        frame_len = unpack(data, 12)[0]
+        layout = self._layouts.get((len(data), frame_len, big))
+        if layout is not None:
+            start = (16 + frame_len + 3) & ~3
+            c0, c1, c2 = layout.count_at
+            if (data[start:layout.names_end] == layout.names_bytes
+                    and (unpack(data, c0)[0], unpack(data, c1)[0], unpack(data, c2)[0])
+                    == layout.counts):
+                a0, a1, a2 = layout.array_at
+                n0, n1, n2 = layout.counts
+                return JointStateMsg(sec * NS + nanosec, layout.names,
+                                     np.frombuffer(data, f8, n0, a0) if n0 else _EMPTY,
+                                     np.frombuffer(data, f8, n1, a1) if n1 else _EMPTY,
+                                     np.frombuffer(data, f8, n2, a2) if n2 else _EMPTY)
+        return self._decode(data, u32, stamp, f8, sec, nanosec, frame_len, big)
+
+    def _decode(self, data: bytes, u32, stamp, f8, sec: int, nanosec: int, frame_len: int,
+                big: bool) -> JointStateMsg:
+        """Decode field by field (and remember the layout, see the class docstring)."""
+        unpack = u32.unpack_from
         # Offsets are from the start of the buffer; CDR aligns from byte 4 (after the
         # encapsulation header): to 4 bytes, (pos + 3) & ~3; to 8, ((pos + 3) & ~7) + 4.
-        start = pos = (16 + unpack(data, 12)[0] + 3) & ~3  # after header.frame_id
+        start = pos = (16 + frame_len + 3) & ~3  # after header.frame_id
         count = unpack(data, pos)[0]
         pos += 4
         for _ in range(count):  # skip the names; decode them once per distinct list
@@ -116,10 +153,13 @@ class JointStateDecoder:
             names = tuple(names_list)
             if len(self._names) < _NAMES_CACHE_SIZE:
                 self._names[key] = names
-        arrays = []
+        names_end = pos
+        arrays, count_at, counts, array_at = [], [], [], []
         for _ in range(3):  # position, velocity, effort
             pos = (pos + 3) & ~3
             count = unpack(data, pos)[0]
+            count_at.append(pos)
+            counts.append(count)
             pos += 4
             if count:
                 pos = ((pos + 3) & ~7) + 4
@@ -127,9 +167,14 @@ class JointStateDecoder:
                 if end > size:
                     raise ValueError('array past the end of the payload')
                 arrays.append(np.frombuffer(data, f8, count, pos))
+                array_at.append(pos)
                 pos = end
             else:
                 arrays.append(_EMPTY)
+                array_at.append(pos)
+        if len(self._layouts) < _NAMES_CACHE_SIZE:
+            self._layouts[(size, frame_len, big)] = _Layout(
+                names_end, bytes(key), names, tuple(count_at), tuple(counts), tuple(array_at))
         return JointStateMsg(sec * NS + nanosec, names, arrays[0], arrays[1], arrays[2])
 
 

@@ -166,8 +166,9 @@ def iter_messages(path: Path, topics: Sequence[str], stats: ReadStats,
     schemas: Dict[int, Schema] = {}
     channels: Dict[int, Channel] = {}
     decoders: Dict[int, Optional[_ChannelDecoder]] = {}
+    unwanted: set = set()         # channels not decoded: the reader skips their messages
     with open(path, 'rb') as stream:
-        for record in _records(_stream(stream), stats, path):
+        for record in _records(_stream(stream), stats, path, unwanted):
             if isinstance(record, Message):
                 decoder = decoders.get(record.channel_id, False)
                 if decoder is False:
@@ -183,6 +184,8 @@ def iter_messages(path: Path, topics: Sequence[str], stats: ReadStats,
                             raise SampleError(f'{path}: topic {channel.topic} has type '
                                               f'{decoder.type_name or "unknown"}, not {want}')
                     decoders[record.channel_id] = decoder
+                    if decoder is None:
+                        unwanted.add(record.channel_id)
                 if decoder is None:
                     continue
                 value = decoder(record.data)

@@ -12,15 +12,17 @@ import logging
 import os
 from pathlib import Path
 from io import BytesIO
+import mmap
 import struct
 import zlib
-from typing import (Any, Callable, Dict, Iterable, Iterator, List, NamedTuple, Optional, Set,
-                    Union)
+from typing import (Any, Callable, Container, Dict, Iterable, Iterator, List, NamedTuple,
+                    Optional, Set, Union)
 
 from mcap.exceptions import InvalidMagic, McapError
-from mcap.records import Channel, Chunk, Header, Message, Metadata, Schema, Statistics
 from mcap.data_stream import ReadDataStream
-from mcap.stream_reader import CRCValidationError, StreamReader
+from mcap.records import (Channel, Chunk, DataEnd, Footer, Header, Message, Metadata, Schema,
+                          Statistics)
+from mcap.stream_reader import CRCValidationError
 from mcap_ros2.decoder import DecoderFactory
 
 from ..errors import AlmegaFtoError
@@ -82,8 +84,12 @@ class ReadStats:
     metadata: Dict[str, Dict[str, str]] = field(default_factory=dict)
 
 
-def _records(stream: StreamReader, stats: ReadStats, path: Path) -> Iterator[Any]:
+def _records(stream: '_FileRecords', stats: ReadStats, path: Path,
+             skip: Container[int] = ()) -> Iterator[Any]:
     """Yield the records of the file, chunks broken up; stop quietly at damage past the header.
+
+    Messages of the channels in ``skip`` (which the caller may fill while it reads) are left
+    out of the chunks they are in.
 
     Raises:
         BagError: The file does not start with the MCAP magic and a Header record.
@@ -99,7 +105,7 @@ def _records(stream: StreamReader, stats: ReadStats, path: Path) -> Iterator[Any
     while True:
         try:
             record = next(iterator)
-            inner = breakup(record) if isinstance(record, Chunk) else None
+            inner = breakup(record, skip) if isinstance(record, Chunk) else None
         except StopIteration:
             stats.complete = True
             return
@@ -144,9 +150,10 @@ def chunk_bytes(chunk: Chunk) -> bytes:
     return data
 
 
-def breakup(chunk: Chunk) -> List[Any]:
+def breakup(chunk: Chunk, skip: Container[int] = ()) -> List[Any]:
     """Return the Schema, Channel and Message records of a chunk (as mcap's
-    ``breakup_chunk(chunk, validate_crc=True)``; other records are skipped).
+    ``breakup_chunk(chunk, validate_crc=True)``; other records, and the messages of the
+    channels in ``skip``, are left out).
 
     The message records, nearly all of a bag, are read with one ``struct`` call each, not
     through mcap's byte stream: that stream's per-field reads were most of a bag's read time.
@@ -167,6 +174,8 @@ def breakup(chunk: Chunk) -> List[Any]:
             raise EOFError('a record runs past the end of its chunk')
         if opcode == _OP_MESSAGE:
             channel_id, sequence, log_time, publish_time = fields(data, body)
+            if channel_id in skip:
+                continue
             append(Message(channel_id=channel_id, sequence=sequence, log_time=log_time,
                            publish_time=publish_time, data=data[body + 22:pos]))
         elif opcode in (_OP_SCHEMA, _OP_CHANNEL):
@@ -175,9 +184,81 @@ def breakup(chunk: Chunk) -> List[Any]:
     return records
 
 
-def _stream(file: Any) -> StreamReader:
-    """Return a streaming reader that hands chunks over whole (to count them)."""
-    return StreamReader(file, emit_chunks=True, record_size_limit=2 ** 32)
+#: The MCAP magic that opens and closes a file.
+_MAGIC = b'\x89MCAP0\r\n'
+#: Top-level records read with mcap's record classes; the indexes, attachments and summary
+#: offsets are skipped (the readers here go through the data section in order).
+_READ = {0x01: Header, 0x02: Footer, 0x03: Schema, 0x04: Channel, 0x0B: Statistics,
+         0x0C: Metadata, 0x0F: DataEnd}
+_OP_CHUNK, _OP_FOOTER = 0x06, 0x02
+_CHUNK = struct.Struct('<QQQI')     # message start and end time, uncompressed size and CRC
+
+
+class _FileRecords:
+    """The records of an MCAP file, in order, chunks whole (what ``_records`` iterates).
+
+    A replacement of mcap's ``StreamReader(emit_chunks=True)`` that reads the file through a
+    memory map and parses the record framing with ``struct``, skipping the index records
+    (mcap's reader parses every MessageIndex entry, a fifth of a bag's read time).
+
+    Raises (while iterating):
+        InvalidMagic: The file does not start with the MCAP magic.
+        EOFError: A record runs past the end of the file (a truncated file).
+    """
+
+    def __init__(self, file: Any) -> None:
+        self._file = file
+
+    @property
+    def records(self) -> Iterator[Any]:
+        """Yield the records (see the class docstring)."""
+        try:
+            data = mmap.mmap(self._file.fileno(), 0, access=mmap.ACCESS_READ)
+        except ValueError:          # an empty file cannot be mapped
+            data = b''
+        try:
+            yield from self._walk(data)
+        finally:
+            if isinstance(data, mmap.mmap):
+                data.close()
+
+    @staticmethod
+    def _walk(data) -> Iterator[Any]:
+        if data[:8] != _MAGIC:
+            raise InvalidMagic(bytes(data[:8]))
+        header, size = _RECORD.unpack_from, len(data)
+        pos = 8
+        while True:
+            if pos + 9 > size:
+                raise EOFError('the file ends inside a record header')
+            opcode, length = header(data, pos)
+            body = pos + 9
+            pos = body + length
+            if pos > size:
+                raise EOFError('a record runs past the end of the file')
+            if opcode == _OP_CHUNK:
+                start, end, uncompressed_size, crc = _CHUNK.unpack_from(data, body)
+                at = body + 28
+                (name_len,) = struct.unpack_from('<I', data, at)
+                compression = bytes(data[at + 4:at + 4 + name_len]).decode()
+                at += 4 + name_len
+                (records_len,) = struct.unpack_from('<Q', data, at)
+                yield Chunk(compression=compression, data=bytes(data[at + 8:at + 8 + records_len]),
+                            message_start_time=start, message_end_time=end,
+                            uncompressed_crc=crc, uncompressed_size=uncompressed_size)
+            elif opcode == _OP_MESSAGE:
+                channel_id, sequence, log_time, publish_time = _MESSAGE.unpack_from(data, body)
+                yield Message(channel_id=channel_id, sequence=sequence, log_time=log_time,
+                              publish_time=publish_time, data=bytes(data[body + 22:pos]))
+            elif opcode in _READ:
+                yield _READ[opcode].read(ReadDataStream(BytesIO(data[body:pos])))
+                if opcode == _OP_FOOTER:
+                    return
+
+
+def _stream(file: Any) -> _FileRecords:
+    """Return the records of an open MCAP file, chunks whole (to count them)."""
+    return _FileRecords(file)
 
 
 class BagReader:
