@@ -353,7 +353,7 @@ class EstimationStream:
         self.updates += 1
         out.used = True
 
-    def plan(self, stamps: List[int]) -> 'Plan':
+    def plan(self, stamps: List[int], final: bool = True) -> 'Plan':
         """Apply the stamp rules to a whole recording at once, without running the observer.
 
         The same rules and counters as :meth:`push` state by state (states with velocities
@@ -361,6 +361,9 @@ class EstimationStream:
 
         Args:
             stamps: Stamps [ns] of the states, in arrival order.
+            final: The recording ends here: a last state whose stamp jumps is taken as
+                genuine (:meth:`flush`). Else it stays undecided (``Plan.held``) for the
+                states :meth:`push` gets next.
 
         Returns:
             The :class:`Plan`.
@@ -394,7 +397,10 @@ class EstimationStream:
             else:
                 decide(k)
         if held is not None:
-            decide(held)
+            if final:
+                decide(held)
+            else:
+                plan.held = held
         return plan
 
     def counters(self) -> dict:
@@ -416,12 +422,14 @@ class Plan:
         detector: Per state: 1 where the stream restarts (the detector's new stream).
         h: The observer's step per updating state [s].
         rejected: Rejected states per reason.
+        held: Index of a last state left undecided (``plan(final=False)``), else None.
     """
 
     action: np.ndarray
     detector: np.ndarray
     h: np.ndarray
     rejected: dict
+    held: Optional[int] = None
 
 
 @dataclass

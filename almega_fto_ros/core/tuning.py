@@ -49,8 +49,8 @@ from typing import Any, Callable, Dict, List, NamedTuple, Optional, Sequence, Tu
 import numpy as np
 
 from ..errors import ParameterError
-from .collision import CollisionDetector
 from .estimation import EstimationStream
+from .kernel import detector_class, run_batch
 from .model import DynamicsTerms, RobotModel
 from .scenario import OBSERVER_GAINS, build_observer
 
@@ -473,14 +473,19 @@ def evaluate(candidate: Candidate, rec: Recording, model: TermsCache, values: di
     start = time.perf_counter()
     n = len(rec.joint_names)
     observer = build_observer({**values, **candidate.gains}, model, candidate.observer)
-    detector = CollisionDetector(n, _UNREACHABLE, _UNREACHABLE,
-                                 values['collision.hysteresis_ratio'],
-                                 values['collision.min_duration'])
+    detector = detector_class()(n, _UNREACHABLE, _UNREACHABLE,
+                                values['collision.hysteresis_ratio'],
+                                values['collision.min_duration'])
     stream = EstimationStream(observer, detector, values['rate_hz'], values['max_gap'])
     est = np.full((parts.k_end, n), np.nan)
     push, stamps, qs, vs, taus = (stream.push, rec.stamps, rec.q_rows, rec.v_rows,
                                   rec.tau_rows)
-    for k in range(parts.k_split):
+    k = parts.k_split      # the threshold part in one kernel call where it is compiled
+    batch = run_batch(stream, np.asarray(stamps[:k], dtype=np.int64), rec.q[:k], rec.v[:k],
+                      rec.tau[:k], False, final=False)
+    if batch is not None:
+        est[:k] = batch[0]
+    for k in range(parts.k_split if batch is None else 0):
         out = push(stamps[k], qs[k], vs[k], taus[k], False)
         if out.used:
             est[k] = out.tau_hat

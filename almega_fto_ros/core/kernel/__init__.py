@@ -284,7 +284,8 @@ def fuses(observer, detector) -> bool:
 # --- recordings ----------------------------------------------------------------------------
 
 def run_batch(stream, stamp_ns: np.ndarray, q: np.ndarray, v: np.ndarray, effort: np.ndarray,
-              convert: bool, terms: Optional[Tuple[np.ndarray, np.ndarray]] = None):
+              convert: bool, terms: Optional[Tuple[np.ndarray, np.ndarray]] = None,
+              final: bool = True):
     """Run a whole recording through a compiled stream in one kernel call.
 
     Args:
@@ -293,6 +294,8 @@ def run_batch(stream, stamp_ns: np.ndarray, q: np.ndarray, v: np.ndarray, effort
         stamp_ns, q, v, effort, convert: As :func:`~almega_fto_ros.core.estimation.run_stream`.
         terms: ``(p, rigid)`` of every state from :func:`recording_terms` of the same model
             and states (shared by the candidates of a tuning grid), or None.
+        final: The recording ends here (see :meth:`EstimationStream.plan`); else a last
+            state whose stamp jumps stays held for the stream's next :meth:`push`.
 
     Returns:
         ``(tau_hat, used, contact, collision, rejected)`` or None (see ``stream``; also when
@@ -308,7 +311,7 @@ def run_batch(stream, stamp_ns: np.ndarray, q: np.ndarray, v: np.ndarray, effort
     tau = np.ascontiguousarray(tau)
     if not (np.isfinite(q).all() and np.isfinite(v).all() and np.isfinite(tau).all()):
         return None
-    plan = stream.plan([int(x) for x in stamp_ns])
+    plan = stream.plan([int(x) for x in stamp_ns], final)
     observer, detector = stream.observer, stream.detector
     observer._sync()
     if terms is None:
@@ -322,6 +325,10 @@ def run_batch(stream, stamp_ns: np.ndarray, q: np.ndarray, v: np.ndarray, effort
         raise MessageError(f'collision detector: non-finite estimate at state {done}')
     if (plan.action > 0).any():
         observer._initialized = True
+    if plan.held is not None:
+        k = plan.held
+        stream._held = (int(stamp_ns[k]), q[k].copy(), v[k].copy(), np.array(effort[k], float),
+                        convert)
     return tau_hat, plan.action > 0, contact, collision, plan.rejected
 
 
