@@ -66,7 +66,10 @@ def test_quick_bench_writes_complete_tables(tmp_path):
         positive(row, ('sim_s', 'wall_s', 'x_real_time', 'rate_hz'))
 
     # the tools: the quick read (a tenth of the states, no target) and the report (target)
-    assert [r['target_s'] for r in results['tools']] == [None, tools.TARGET_REPORT_S]
+    assert [r['target_s'] for r in results['tools']] == [None, tools.TARGET_REPORT_S, None,
+                                                         None, None]
+    assert [r['tool'].split(',')[0] for r in results['tools'][2:]] == [
+        'replay gmo', 'replay fto_momentum', 'tune']
     assert results['tools'][0]['tool'].startswith(f'read_joint_stream, {tools.READ_ROWS // 10} ')
     for row in results['tools']:
         positive(row, ('seconds', 'size_mb'))

@@ -60,10 +60,11 @@ def offline_markdown(results: Dict[str, object]) -> str:
                      f"{r['wall_s']:.3f} | {r['setup_s']:.3f} | {r['x_real_time']:.1f} |")
     if results.get('tools'):
         lines += ['', '## Offline tools (wall time)', '',
-                  '| tool | bag [MB] | wall [s] | target [s] |', '|---|---:|---:|---:|']
+                  '| tool | bag [MB] | wall [s] | CPU [s] | target [s] |',
+                  '|---|---:|---:|---:|---:|']
         for r in results['tools']:
             lines.append(f"| {r['tool']} | {r['size_mb']:.1f} | {r['seconds']:.2f} | "
-                         f"{_f(r['target_s'], 'g')} |")
+                         f"{_f(r.get('cpu_s'))} | {_f(r['target_s'], 'g')} |")
     return '\n'.join(lines) + '\n'
 
 

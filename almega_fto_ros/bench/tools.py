@@ -1,6 +1,7 @@
-"""The offline tools' wall times: reading a long bag, and ``report`` on a short one.
+"""The offline tools' wall times: reading a long bag, ``report`` on a short one, and
+``replay`` and ``tune`` on a minute of a 7-axis arm.
 
-Two rows, each timed on files written here (nothing is read from ``out/``):
+The rows, each timed on files written here (nothing is read from ``out/``):
 
 - ``read_joint_stream`` on a bag of 60 000 ``/joint_states`` of 7 joints (a minute at
   1 kHz, stamps 1 ms apart), written with :class:`~almega_fto_ros.recording.BagWriter`; the
@@ -9,17 +10,25 @@ Two rows, each timed on files written here (nothing is read from ``out/``):
 - ``report BAG --json FILE --out DIR`` as a subprocess (the console entry, Python start and
   the figures included) on the paper scenario's 1 s bag written by
   :func:`~almega_fto_ros.recording.run_bag.write_run_bag` from the offline closed loop [s]
-  (target :data:`TARGET_REPORT_S`).
+  (target :data:`TARGET_REPORT_S`);
+- ``replay`` (GMO and momentum FTO) and ``tune`` (the default grid) in-process on a bag of
+  :data:`ARM_SECONDS` of the perturbed Panda at 1 kHz (``test/data/panda_real.yaml``'s
+  scenario, written by the offline closed loop): from the start of the bag read to the last
+  estimate (what ``replay`` prints; imports and interpreter start apart), wall and CPU
+  [s] (targets: replay at least :data:`TARGET_REPLAY_X` times real time, tune within
+  :data:`TARGET_TUNE_S`).
 
 The tests check what these tools produce; how long they take is measured here only.
 """
 
+import contextlib
+import io
 import subprocess
 import sys
 import tempfile
 import time
 from pathlib import Path
-from typing import Dict, List
+from typing import Dict, List, Tuple
 
 import numpy as np
 
@@ -30,6 +39,10 @@ TARGET_REPORT_S = 30.0
 READ_ROWS, READ_JOINTS = 60_000, 7
 #: The report's run [s of simulated time].
 REPORT_DURATION = 1.0
+#: The 7-axis recording of replay and tune [s], the targets: x real time, and seconds.
+ARM_SECONDS = 60.0
+TARGET_REPLAY_X = 100.0
+TARGET_TUNE_S = 30.0
 
 
 def write_long_bag(path: Path, rows: int = READ_ROWS, joints: int = READ_JOINTS) -> Path:
@@ -84,8 +97,63 @@ def time_report(workdir: Path, duration: float = REPORT_DURATION) -> Dict[str, o
             'size_mb': bag.stat().st_size / 1e6}
 
 
+def arm_bag(workdir: Path, seconds: float) -> Tuple[Path, Path]:
+    """Write ``seconds`` of the perturbed Panda (the real-arm tests' scenario) as a bag;
+    return it and the scenario file."""
+    from ..core.closed_loop import run_closed_loop
+    from ..core.scenario import load_scenario
+    from ..recording.run_bag import write_run_bag
+    scenario_file = Path(__file__).resolve().parents[2] / 'test' / 'data' / 'panda_real.yaml'
+    if not scenario_file.is_file():
+        raise RuntimeError(f'{scenario_file}: the benchmark runs from a source checkout')
+    scenario = load_scenario(str(scenario_file))
+    bag = write_run_bag(run_closed_loop(scenario, duration=seconds), workdir / 'panda.mcap',
+                        values=scenario)
+    return bag, scenario_file
+
+
+def time_replay(bag: Path, scenario_file: Path, seconds: float,
+                target: bool) -> List[Dict[str, object]]:
+    """Return the rows of ``replay`` on ``bag``: GMO and the momentum FTO."""
+    from ..cli import replay
+    rows = []
+    for observer in ('gmo', 'fto_momentum'):
+        args = replay.parse_args([str(bag), '--params-file', str(scenario_file), '--set',
+                                  f'fto_observer.observer={observer}', '--no-progress'])
+        rep = replay.replay(args)
+        rows.append({'tool': f'replay {observer}, {seconds:g} s of a 7-axis arm at 1 kHz '
+                             '(bag read to last estimate)',
+                     'seconds': rep.seconds, 'cpu_s': rep.cpu_seconds,
+                     'target_s': seconds / TARGET_REPLAY_X if target else None,
+                     'x_real_time': seconds / rep.seconds,
+                     'size_mb': bag.stat().st_size / 1e6})
+    return rows
+
+
+def time_tune(bag: Path, scenario_file: Path, seconds: float, workdir: Path,
+              target: bool) -> Dict[str, object]:
+    """Return the row of ``tune`` (the default grid) on ``bag``."""
+    from ..cli import tune
+    begin, cpu = time.perf_counter(), time.process_time()
+    with contextlib.redirect_stdout(io.StringIO()):      # its table is not the benchmark's
+        code = tune.main([str(bag), '--params-file', str(scenario_file), '--no-progress',
+                          '--out', str(workdir / 'tuned.yaml'), '--overwrite'])
+    wall, cpu = time.perf_counter() - begin, time.process_time() - cpu
+    if code not in (0, 1):          # 1: no admissible candidate, a finding, not a failure
+        raise RuntimeError(f'tune exited {code}')
+    return {'tool': f'tune, default grid, {seconds:g} s of a 7-axis arm at 1 kHz',
+            'seconds': wall, 'cpu_s': cpu, 'target_s': TARGET_TUNE_S if target else None,
+            'size_mb': bag.stat().st_size / 1e6}
+
+
 def run_tools(quick: bool = False) -> List[Dict[str, object]]:
-    """Return the rows: the long read (``quick``: 6000 states, no target) and the report."""
+    """Return the rows: the long read (``quick``: 6000 states, no target), the report, and
+    replay and tune on the 7-axis recording (``quick``: 6 s, no targets)."""
     with tempfile.TemporaryDirectory(prefix='bench_tools_') as tmp:
-        return [time_read(Path(tmp), READ_ROWS // 10 if quick else READ_ROWS),
-                time_report(Path(tmp))]
+        work = Path(tmp)
+        rows = [time_read(work, READ_ROWS // 10 if quick else READ_ROWS), time_report(work)]
+        seconds = ARM_SECONDS / 10 if quick else ARM_SECONDS
+        bag, scenario_file = arm_bag(work, seconds)
+        rows += time_replay(bag, scenario_file, seconds, not quick)
+        rows.append(time_tune(bag, scenario_file, seconds, work, not quick))
+        return rows
