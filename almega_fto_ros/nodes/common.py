@@ -447,7 +447,10 @@ class Spinner:
                     info = sub.handle.take_message(sub.msg_type, sub.raw)
                 if info is None:
                     break
-                sub.callback(info[0])
+                if sub._callback_type is sub.CallbackType.MessageOnly:
+                    sub.callback(info[0])
+                else:                        # a callback of (message, message info)
+                    sub.callback(*info)
                 done += 1
         return done
 

@@ -56,7 +56,7 @@ from ..recording.schema import SchemaError
 from ..recording.writer import (BagWriter, DEFAULT_CHUNK_SIZE, DEFAULT_MAX_CHUNK_INTERVAL,
                                 DURABILITY_POLICIES, DURATION_INFINITE_NS, HISTORY_POLICIES,
                                 LIVELINESS_POLICIES, OfferedQos, RELIABILITY_POLICIES)
-from .common import declare_plain, steady_timer
+from .common import declare_plain, FastLane, Spinner, steady_timer
 from .graph import GraphTopics, import_type, request_qos
 
 NODE_NAME = 'mcap_recorder'
@@ -170,6 +170,8 @@ class McapRecorder(Node):
         except ParameterError as exc:
             raise ParameterError(f'{NODE_NAME}.output', exc.value, exc.expected) from None
         self._recorded: Dict[str, object] = {}
+        #: The recorded topics' raw subscriptions, taken outside the executor (a Spinner).
+        self.fast_lane = FastLane([])
         self.get_logger().info(
             f'recording {"every topic" if self._wanted is None else sorted(self._wanted)} '
             f'to {self.writer.path}')
@@ -204,6 +206,7 @@ class McapRecorder(Node):
             callback = self._counting(callback)
         self._recorded[topic] = self.create_subscription(msg_type, topic, callback, qos,
                                                          raw=True)
+        self.fast_lane.add(self._recorded[topic])
         self.get_logger().info(
             f'recording {topic} [{type_name}] ({qos.reliability.name.lower()}, '
             f'{qos.durability.name.lower()}, {len(publishers)} publisher(s))')
@@ -264,13 +267,13 @@ DRAIN_QUIET = 0.2
 DRAIN_LIMIT = 3.0
 
 
-def drain(executor, node: McapRecorder) -> int:
+def drain(spinner: Spinner, node: McapRecorder) -> int:
     """Serve the recorder's subscriptions until they are quiet; return the messages taken."""
     start = time.monotonic()
     first = last = node.writer.message_count
     quiet_since = start
     while time.monotonic() - start < DRAIN_LIMIT:
-        executor.spin_once(timeout_sec=DRAIN_QUIET / 4)
+        spinner.spin_once(DRAIN_QUIET / 4)
         count = node.writer.message_count
         if count != last:
             last, quiet_since = count, time.monotonic()
@@ -311,10 +314,11 @@ def main(args: Optional[List[str]] = None) -> int:
         node = McapRecorder()
         executor = SingleThreadedExecutor()
         executor.add_node(node)
+        spinner = Spinner(executor, [node])   # the recorded topics in the node's fast lane
         while not stop.signum and rclpy.ok():
-            executor.spin_once(timeout_sec=0.1)
+            spinner.spin_once(0.1)
         if stop.signum and rclpy.ok():
-            drain(executor, node)
+            drain(spinner, node)
     except (KeyboardInterrupt, ExternalShutdownException):
         pass
     except AlmegaFtoError as exc:

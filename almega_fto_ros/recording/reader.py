@@ -251,7 +251,10 @@ class _FileRecords:
                 yield Message(channel_id=channel_id, sequence=sequence, log_time=log_time,
                               publish_time=publish_time, data=bytes(data[body + 22:pos]))
             elif opcode in _READ:
-                yield _READ[opcode].read(ReadDataStream(BytesIO(data[body:pos])))
+                record = _READ[opcode].read(ReadDataStream(BytesIO(data[body:pos])))
+                if opcode == _OP_FOOTER and data[pos:pos + 8] != _MAGIC:
+                    raise EOFError('the file ends before its closing magic')
+                yield record
                 if opcode == _OP_FOOTER:
                     return
 
