@@ -28,11 +28,12 @@ def install(tmp_path_factory):
     tmp = tmp_path_factory.mktemp('colcon')
     src = tmp / 'src' / 'almega_fto_ros'
     shutil.copytree(ROOT, src, ignore=shutil.ignore_patterns(
-        '.git', '.venv', 'out', 'build', 'install', 'log', '__pycache__', '*.egg-info'))
+        '.git', '.venv', 'out', 'build', 'install', 'log', '__pycache__', '*.egg-info',
+        '*.so'))  # the kernel is compiled by colcon, not copied from an editable install
     proc = subprocess.run([str(COLCON), '--log-base', str(tmp / 'log'), 'build',
                            '--base-paths', str(tmp / 'src'), '--build-base', str(tmp / 'build'),
                            '--install-base', str(tmp / 'install')],
-                          cwd=tmp, capture_output=True, text=True, timeout=300)
+                          cwd=tmp, capture_output=True, text=True, timeout=1200)
     assert proc.returncode == 0, proc.stdout + proc.stderr
     return tmp / 'install'
 
@@ -60,6 +61,15 @@ def test_layout_of_the_install_space(install):
     assert (share / 'package.xml').is_file()
     assert (share / 'urdf' / 'almega16.urdf').is_file()
     assert (share / 'config' / 'scenarios' / 'paper_table1.yaml').is_file()
+
+
+def test_the_install_space_runs_the_compiled_kernel(install):
+    """colcon compiles the kernel (core/kernel/kernel.cpp) into the install space, and the
+    installed package runs it (what the observer node logs at start)."""
+    out = run_installed(install, [sys.executable, '-c', 'from almega_fto_ros.core import '
+                                  'kernel; print(kernel.describe(), kernel.__file__)'])
+    assert out.returncode == 0, out.stderr
+    assert out.stdout.startswith('compiled kernel') and str(install) in out.stdout, out.stdout
 
 
 def test_installed_tools_start(install):
