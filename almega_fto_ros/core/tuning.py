@@ -34,11 +34,10 @@ own stream rules (:class:`~.estimation.EstimationStream`):
    1 us); ties go to the larger margin, min over the joints of collision threshold /
    validation peak.
 
-Speed: the candidates run over the same states, so the model terms (M, C, G, tau_f) of each
-state are computed once (:class:`TermsCache`, the model the observers read them from; the
-numbers of ``RobotModel.sample_terms``, so a candidate's estimates are ``replay``'s, bit for
-bit), and a reference window stops at its first collision flag. Pure: no rclpy, no bag.
-"""
+Speed: compiled (:mod:`.kernel`), a candidate's threshold part is one call; in Python the
+terms of each state are computed once for all candidates (:class:`TermsCache`, the observers'
+model). Either way a candidate's estimates are ``replay``'s, bit for bit, and a reference
+window stops at its first collision flag. Pure: no rclpy, no bag."""
 import copy
 import itertools
 import math
@@ -481,14 +480,12 @@ def evaluate(candidate: Candidate, rec: Recording, model: TermsCache, values: di
     push, stamps, qs, vs, taus = (stream.push, rec.stamps, rec.q_rows, rec.v_rows,
                                   rec.tau_rows)
     k = parts.k_split      # the threshold part in one kernel call where it is compiled
-    batch = run_batch(stream, np.asarray(stamps[:k], dtype=np.int64), rec.q[:k], rec.v[:k],
-                      rec.tau[:k], False, final=False)
-    if batch is not None:
-        est[:k] = batch[0]
+    batch = run_batch(stream, rec.stamp_ns[:k], rec.q[:k], rec.v[:k], rec.tau[:k], False,
+                      final=False)
+    est[:k] = batch[0] if batch is not None else est[:k]
     for k in range(parts.k_split if batch is None else 0):
         out = push(stamps[k], qs[k], vs[k], taus[k], False)
-        if out.used:
-            est[k] = out.tau_hat
+        est[k] = out.tau_hat if out.used else est[k]
     peak, contact, collision = settings.thresholds(est[parts.k_from:parts.k_split])
     contact, collision = np.round(contact, 4), np.round(collision, 4)
     detector.set_thresholds(contact, collision)
