@@ -108,7 +108,7 @@ def test_two_namespaces_side_by_side(tmp_path):
     # with the offline run's metrics (lockstep = offline)
     assert report.main([str(tmp_path / 'left_arm.mcap'), '--no-plot', '--no-progress',
                         '--json', str(tmp_path / 'left.json')]) == 0
-    sc, run = offline_runs['right_arm']
+    sc, run = offline_runs['left_arm']
     want = evaluate(run.joint_names, run.t, run.q_des, run.q_true, run.tau_d, run.tau_hat,
                     events_from_params(sc.values['almega_sim'], 3), run.collision)
     compare_tables(json.loads((tmp_path / 'left.json').read_text()),

@@ -716,8 +716,11 @@ def feed(tmp_path_factory):
 
 def _start_stream(feed: ObserverFeed) -> Dict[str, int]:
     """Start a new stream far after the previous one; return the counters once its first
-    state was used (from a diagnostics status published after that)."""
+    states were used (from a diagnostics status published after that). The jump is decided
+    by the state after it (the stream goes on from it: a long gap, not an outlier stamp), so
+    two states start the stream."""
     feed.send(feed.k + 100_000)
+    feed.send(feed.k + 1)
     wait_matched(lambda: feed.last() == feed.k * 1_000_000, 10, 'first state')
     return counters(feed.diag_after(time.time_ns()))
 
