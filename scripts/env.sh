@@ -1,18 +1,22 @@
 #!/usr/bin/env bash
 # Create (first use) or reuse the project's virtual environment in .venv and activate it.
-# Sourced by scripts/main.sh and scripts/test.sh. Re-installs when requirements.txt changes.
+# Sourced by scripts/main.sh and scripts/test.sh. Installs requirements.txt and the package
+# itself, editable (its commands on the venv's PATH, the tree's code and files seen as they
+# change); re-installs both when requirements.txt, setup.py, setup.cfg or package.xml change.
+# A new terminal needs only `source .venv/bin/activate` afterwards.
 set -euo pipefail
 ROOT="$(cd "$(dirname "${BASH_SOURCE[0]}")/.." && pwd)"
 VENV="$ROOT/.venv"
 PY="${PYTHON:-python3.11}"
 command -v "$PY" >/dev/null 2>&1 || PY=python3
 stamp="$VENV/.requirements.sha256"
-want="$(sha256sum "$ROOT/requirements.txt" | cut -d' ' -f1)"
+want="$(cd "$ROOT" && cat requirements.txt setup.py setup.cfg package.xml | sha256sum | cut -d' ' -f1)"
 if [ ! -x "$VENV/bin/python" ] || [ "$(cat "$stamp" 2>/dev/null)" != "$want" ]; then
-  echo "[env] setting up $VENV (first use or requirements changed)" >&2
+  echo "[env] setting up $VENV (first use, or requirements or setup changed)" >&2
   "$PY" -m venv "$VENV"
   "$VENV/bin/python" -m pip install --quiet --upgrade pip >&2
   "$VENV/bin/python" -m pip install --quiet -r "$ROOT/requirements.txt" >&2
+  "$VENV/bin/python" -m pip install --quiet --no-deps -e "$ROOT" >&2
   echo "$want" > "$stamp"
 fi
 # shellcheck disable=SC1091
