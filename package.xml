@@ -11,6 +11,7 @@
   <maintainer email="maintainers@almega-fto-ros.invalid">almega_fto_ros maintainers</maintainer>
   <license>Apache-2.0</license>
 
+  <!-- ROS packages: every node -->
   <exec_depend>rclpy</exec_depend>
   <exec_depend>builtin_interfaces</exec_depend>
   <exec_depend>std_msgs</exec_depend>
@@ -20,13 +21,20 @@
   <exec_depend>diagnostic_msgs</exec_depend>
   <exec_depend>rosgraph_msgs</exec_depend>
   <exec_depend>rcl_interfaces</exec_depend>
+  <exec_depend>ament_index_python</exec_depend>
+  <!-- the model and the numerics: every node (ROS and Ubuntu keys) -->
   <exec_depend>pinocchio</exec_depend>
   <exec_depend>python3-numpy</exec_depend>
   <exec_depend>python3-yaml</exec_depend>
-  <exec_depend>python3-matplotlib</exec_depend>
-  <exec_depend>python3-mcap</exec_depend>
+  <!-- the offline tools (identify, calibrate, report, replay) -->
   <exec_depend>python3-scipy</exec_depend>
+  <exec_depend>python3-matplotlib</exec_depend>
   <exec_depend>python3-tqdm</exec_depend>
+  <!-- pip-only (no Ubuntu package): keys of rosdep's "-pip" convention, each the PyPI package
+       named in the comment; without a rosdep source that defines them, pip install them -->
+  <exec_depend>python3-mcap-pip</exec_depend>               <!-- mcap: the recorder node, the bag tools -->
+  <exec_depend>python3-mcap-ros2-support-pip</exec_depend>  <!-- mcap-ros2-support: the bag reader (tools only) -->
+  <exec_depend>python3-foxglove-sdk-pip</exec_depend>       <!-- foxglove-sdk: the live view (live node, layout) -->
 
   <test_depend>python3-pytest</test_depend>
   <test_depend>ament_flake8</test_depend>

@@ -9,17 +9,41 @@
   any robot's bag, mapped by joint name) and the report's series, aligned by stamp;
 - :mod:`.run_bag`: :func:`write_run_bag`, an offline closed-loop run as the bag the ROS system
   would have recorded.
+
+The names below are imported on first use (PEP 562): a node that needs only :mod:`.cdr`,
+:mod:`.schema` or :mod:`.writer` imports none of the bag reader's dependencies
+(mcap-ros2-support, tqdm) by importing this package.
 """
 
-from .reader import BagError, BagMessage, BagReader, read_bag, read_metadata, ReadStats
-from .run_bag import write_run_bag
-from .samples import (bag_files, JointMap, JointStream, parse_time_bound, progress,
-                      read_joint_stream, SampleError)
-from .schema import message_schema, MessageSchema, SchemaBuilder, SchemaError
-from .writer import BagWriter, header_stamp_ns, OfferedQos, offered_qos_yaml
+import importlib
+from typing import Any
 
-__all__ = ['BagError', 'BagMessage', 'BagReader', 'BagWriter', 'JointMap', 'JointStream',
-           'MessageSchema', 'OfferedQos', 'ReadStats', 'SampleError', 'SchemaBuilder',
-           'SchemaError', 'bag_files', 'header_stamp_ns', 'message_schema', 'offered_qos_yaml',
-           'parse_time_bound', 'progress', 'read_bag', 'read_joint_stream', 'read_metadata',
-           'write_run_bag']
+_WHERE = {
+    'BagError': 'reader', 'BagMessage': 'reader', 'BagReader': 'reader', 'read_bag': 'reader',
+    'read_metadata': 'reader', 'ReadStats': 'reader',
+    'write_run_bag': 'run_bag',
+    'bag_files': 'samples', 'JointMap': 'samples', 'JointStream': 'samples',
+    'parse_time_bound': 'samples', 'progress': 'samples', 'read_joint_stream': 'samples',
+    'SampleError': 'samples',
+    'message_schema': 'schema', 'MessageSchema': 'schema', 'SchemaBuilder': 'schema',
+    'SchemaError': 'schema',
+    'BagWriter': 'writer', 'header_stamp_ns': 'writer', 'OfferedQos': 'writer',
+    'offered_qos_yaml': 'writer',
+}
+
+__all__ = sorted(_WHERE)
+
+
+def __getattr__(name: str) -> Any:
+    """Import the submodule that defines ``name`` and return it (module attribute hook)."""
+    module = _WHERE.get(name)
+    if module is None:
+        raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
+    value = getattr(importlib.import_module(f'.{module}', __name__), name)
+    globals()[name] = value
+    return value
+
+
+def __dir__() -> list:
+    """List the lazily imported names with the module's own."""
+    return sorted(set(globals()) | set(_WHERE))

@@ -12,7 +12,6 @@ from pathlib import Path
 from typing import Any, Callable, Dict, NamedTuple, Optional, Tuple
 
 from mcap.records import Channel, Schema
-from mcap_ros2.decoder import DecoderFactory
 import numpy as np
 
 from .reader import BagError
@@ -201,6 +200,7 @@ class _ChannelDecoder:
 
     def _generic_decoder(self) -> Callable[[bytes], Any]:
         if self._generic is None:
+            from mcap_ros2.decoder import DecoderFactory  # the bag readers' only; nodes lack it
             try:
                 decoder = DecoderFactory().decoder_for(self.channel.message_encoding,
                                                        self.schema)

@@ -18,7 +18,6 @@ from typing import (Any, Callable, Dict, Iterable, Iterator, List, NamedTuple, O
 from mcap.exceptions import InvalidMagic, McapError
 from mcap.records import Channel, Chunk, Header, Message, Metadata, Schema, Statistics
 from mcap.stream_reader import breakup_chunk, StreamReader
-from mcap_ros2.decoder import DecoderFactory
 
 from ..errors import AlmegaFtoError
 
@@ -163,6 +162,8 @@ class BagReader:
         schemas: Dict[int, Schema] = {}
         channels: Dict[int, Channel] = {}
         decoders: Dict[int, Callable[[bytes], Any]] = {}
+        # imported here: a node that only needs BagError (through .cdr) must not need it
+        from mcap_ros2.decoder import DecoderFactory
         factory = DecoderFactory()
         with open(self.path, 'rb') as stream:
             for record in _records(_stream(stream), stats,
@@ -196,7 +197,7 @@ class BagReader:
                 elif isinstance(record, Statistics):
                     stats.statistics = record
 
-    def _decoder(self, factory: DecoderFactory, channel: Channel,
+    def _decoder(self, factory: Any, channel: Channel,
                  schemas: Dict[int, Schema]) -> Callable[[bytes], Any]:
         schema = schemas.get(channel.schema_id)
         try:
