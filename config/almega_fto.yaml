@@ -1,7 +1,7 @@
 # System parameters of almega_fto_ros (ROS 2 params-file format: `node: ros__parameters:`).
 # Every node reads this file; a scenario file under scenarios/ is layered over it (later wins).
 # Units: SI (rad, rad/s, N·m, s). Per-joint values are lists (one per joint) or a number that
-# applies to every joint.
+# applies to every joint; this file has numbers only, so it fits an arm of any number of joints.
 /**:
   ros__parameters:
     # The paper's research model: axes 1-3 actuated, wrist locked, its mass lumped on link 3.
@@ -9,12 +9,11 @@
     base_frame: base_link
     tool_frame: tool0
     rate_hz: 1000.0
-    # Joint friction, eq. (2), the same for the plant and the observer's nominal model unless a
-    # scenario overrides one of them. The paper gives no values; these are estimates for
-    # RV-reducer joints of a 6 kg-payload arm (link side): F_c a few % of rated torque.
+    # Joint friction, eq. (2): none known for an arm nobody has identified (the schema's
+    # F_c = F_v = 0). A guess fitted to one arm is wrong in size and sign of its error on another;
+    # with zero the friction shows in the residual, where `calibrate` measures it and `identify`
+    # replaces it with the arm's own fit. The Almega's values are in its scenarios.
     friction:
-      coulomb: [8.0, 8.0, 4.0]
-      viscous: [6.0, 6.0, 3.0]
       epsilon: 0.01
 
 almega_sim:
@@ -42,10 +41,8 @@ effort_controller:
       amplitude: 1.0
       omega: 1.0
       offset: 0.0
-    # Stable at both 1 kHz (offline, lockstep) and the 250 Hz real-time default: axis 3's
-    # small inertia limits kd h / M (kd 1000 oscillated at 250 Hz).
-    kp: [40000.0, 40000.0, 10000.0]
-    kd: [2000.0, 2000.0, 400.0]
+    # kp, kd: the schema's numbers for every joint; the Almega's per-joint gains are in its
+    # scenarios.
     ki: 0.0
     feedforward: true
     compensate_disturbance: false
@@ -66,9 +63,10 @@ fto_observer:
     K2: 10000.0
     K3: 1000000.0
     alpha: 1.0
+    # No collision thresholds: they belong to an arm, its model and the observer's gains
+    # (`calibrate` measures them). Without them the observer estimates with its detector off
+    # and says so (a WARN in its diagnostics). The Almega's are in its scenarios.
     collision:
-      contact_threshold: [4.14, 3.6, 1.58]
-      collision_threshold: [6.21, 5.41, 2.38]
       hysteresis_ratio: 0.8
       min_duration: 0.002
     wrench:

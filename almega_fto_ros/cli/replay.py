@@ -10,7 +10,8 @@ converted with ``effort_scale``/``effort_offset``. So replaying a bag gives exac
 Configuration (as ``simulate``): ``--scenario``, ``--params-file`` (repeatable, e.g. the output
 of ``identify`` and ``calibrate``), ``--set NODE.PARAM=VALUE``. Without ``--scenario`` the
 bag's own parameters are used when it carries them (bags of ``bringup --record`` and
-``simulate --out``), else the packaged ``default`` scenario. The observer's nominal rate (the
+``simulate --out``), else the packaged ``any_arm`` scenario (the system file's defaults,
+which fit any number of joints: no friction, no thresholds). The observer's nominal rate (the
 on-grid step rule and gap counting) is ``--rate``, by default the median step of the stamps
 rounded to 1 Hz.
 
@@ -45,7 +46,7 @@ from ..core import params as P
 from ..core.estimation import StreamResult, build_stream, run_stream
 from ..core.metrics import MetricsTable, estimation_error_stats, residual_stats
 from ..core.model import RobotModel
-from ..core.scenario import Scenario, build_model
+from ..core.scenario import ANY_ARM, Scenario, build_model
 from ..errors import ParameterError
 from ..recording.samples import JointStream, parse_time_bound, read_joint_stream
 from ..recording.writer import METADATA_NAME
@@ -116,7 +117,7 @@ def configuration(args: argparse.Namespace, metadata: Dict[str, Dict[str, str]])
         return scenario_from_args(args)
     text = metadata.get(METADATA_NAME, {}).get('params_yaml')
     if not text:
-        return scenario_from_args(args, 'default')
+        return scenario_from_args(args, ANY_ARM)
     try:
         tree = yaml.safe_load(text)
     except yaml.YAMLError as exc:

@@ -201,8 +201,10 @@ OBSERVER_PARAMS = [
     ParamSpec('velocity_filter', 0.002, 'States without velocities: time constant of the '
               'low-pass on the position difference [s] (lag h/2 + this; core/estimation.py)',
               True, minimum=0.0),
-    ParamSpec('collision.contact_threshold', 8.0, 'Contact level per joint [N·m]'),
-    ParamSpec('collision.collision_threshold', 12.0, 'Collision level per joint [N·m]'),
+    ParamSpec('collision.contact_threshold', 0.0, 'Contact level per joint [N·m]; 0: none for '
+              'this arm (the detector is off until calibrate gives them)'),
+    ParamSpec('collision.collision_threshold', 0.0, 'Collision level per joint [N·m]; 0: none '
+              'for this arm (the detector is off until calibrate gives them)'),
     ParamSpec('collision.hysteresis_ratio', 0.8, 'Leave a level below ratio x threshold',
               minimum=0.01, maximum=1.0),
     ParamSpec('collision.min_duration', 0.002, 'Time above a threshold before it counts [s]',

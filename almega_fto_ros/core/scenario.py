@@ -6,6 +6,7 @@ parameters) and the offline ``simulate`` run, so both see identical objects.
 """
 
 import math
+import sys
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Dict, List, Optional, Sequence
@@ -21,6 +22,8 @@ from .simulator import (EffortSensor, JointStops, SensorNoise, Simulator,
                         StreamTiming)
 
 SYSTEM_FILE = 'almega_fto'
+#: The scenario of an arm that is not the Almega: the system file's defaults alone.
+ANY_ARM = 'any_arm'
 
 
 def list_scenarios() -> List[str]:
@@ -175,9 +178,38 @@ def build_observer(values: dict, model: RobotModel, name: Optional[str] = None):
     return make_observer(name, model, **observer_gains(values, name))
 
 
+#: The thresholds of a detector that is off: no finite residual reaches them.
+OFF_THRESHOLD = sys.float_info.max
+
+
+def thresholds_set(values: dict) -> bool:
+    """Return whether ``fto_observer`` parameters give collision thresholds for the arm.
+
+    Both levels 0 (the schema default, a value a detector refuses) mean none: an arm nobody
+    has calibrated yet. One of the two alone is an error, reported by the detector.
+    """
+    return not all(_all_zero(values[f'collision.{level}_threshold'])
+                   for level in ('contact', 'collision'))
+
+
+def _all_zero(value) -> bool:
+    """Return whether a per-joint value is 0 (a number, or a list of zeros)."""
+    items = value if isinstance(value, (list, tuple)) else [value]
+    return all(isinstance(x, (int, float)) and x == 0 for x in items)
+
+
 def build_detector(values: dict, n: int):
-    """Build the collision detector from ``fto_observer`` parameters."""
+    """Build the collision detector from ``fto_observer`` parameters.
+
+    Without thresholds (:func:`thresholds_set`) the detector is built off: its levels are
+    :data:`OFF_THRESHOLD`, so it never flags, and the estimates are unaffected.
+    """
     from .collision import CollisionDetector
+    if not thresholds_set(values):
+        return CollisionDetector.from_params(
+            n, contact=OFF_THRESHOLD, collision=OFF_THRESHOLD,
+            hysteresis_ratio=values['collision.hysteresis_ratio'],
+            min_duration=values['collision.min_duration'])
     return CollisionDetector.from_params(
         n, contact=values['collision.contact_threshold'],
         collision=values['collision.collision_threshold'],
@@ -272,4 +304,4 @@ def initial_state(values: dict, n: int):
 
 __all__ = ['Scenario', 'load_scenario', 'build_model', 'build_plant', 'build_simulator',
            'build_reference', 'build_controller', 'build_observer', 'build_detector',
-           'list_scenarios', 'parse_override', 'initial_state']
+           'list_scenarios', 'parse_override', 'initial_state', 'thresholds_set']

@@ -112,6 +112,8 @@ def declare_plain(node: Node, name: str, default, description: str, expected: st
 #: The scenario a node started without parameters runs, over the packaged system file: the
 #: same configuration as ``bringup --scenario default`` (a trajectory inside the joint ranges).
 NODE_SCENARIO = 'default'
+#: Parameters that name the arm: given any of them, a node runs over the any-arm scenario.
+ARM_PARAMETERS = ('robot_description', 'urdf_path', 'joint_names')
 
 
 def packaged_defaults(node: Node, key: str) -> dict:
@@ -123,10 +125,19 @@ def packaged_defaults(node: Node, key: str) -> dict:
     in real time the simulator runs at :data:`~almega_fto_ros.core.params.REALTIME_RATE`
     (what three rclpy processes sustain on two cores), and the observer takes its rate from the
     stamps. Every value a params file or ``-p`` gives wins over these.
+
+    :data:`NODE_SCENARIO` is an Almega scenario (per-joint lists for its three joints). A node
+    whose parameters name the arm (any of :data:`ARM_PARAMETERS`: another robot's URDF or
+    joints) runs over :data:`~almega_fto_ros.core.scenario.ANY_ARM` instead, the system file's
+    defaults that fit any number of joints.
     """
-    from ..core.scenario import SYSTEM_FILE, scenario_path
+    from ..core.scenario import ANY_ARM, SYSTEM_FILE, scenario_path
     from ..resources import config_path
-    values = P.node_params([config_path(SYSTEM_FILE), scenario_path(NODE_SCENARIO)], key)
+    own = node._parameter_overrides
+    named = any(own.get(name) is not None and own[name].value not in ('', [''], [])
+                for name in ARM_PARAMETERS)
+    scenario = ANY_ARM if named else NODE_SCENARIO
+    values = P.node_params([config_path(SYSTEM_FILE), scenario_path(scenario)], key)
     if key == P.OBSERVER:
         values.pop('rate_hz', None)
     mode = node._parameter_overrides.get('mode')

@@ -56,9 +56,10 @@ from std_srvs.srv import Trigger
 
 from ..core import params as P
 from ..core.estimation import EstimationStream
-from ..core.scenario import OBSERVER_GAINS, build_detector, build_model, build_observer
+from ..core.scenario import (OBSERVER_GAINS, build_detector, build_model, build_observer,
+                             thresholds_set)
 from ..core.wrench import WrenchEstimator
-from ..errors import AlmegaFtoError, MessageError
+from ..errors import AlmegaFtoError, MessageError, ParameterError
 from .common import (ERROR, OK, STALE, STATE_QOS, WARN, FastLane, RawStamped, Rejects,
                      declare_schema, diagnostics_message, model_source, qos, quiet_events,
                      reject_runtime_change, run_node, steady_timer)
@@ -88,6 +89,8 @@ EXTRA = [
 ]
 
 GAIN_NAMES = {'K0', 'K1', 'K2', 'K3', 'alpha'}
+#: The diagnostics message (WARN) of an observer without collision thresholds.
+NO_THRESHOLDS = 'no collision thresholds for this arm: run calibrate'
 
 
 class FtoObserver(Node):
@@ -101,6 +104,7 @@ class FtoObserver(Node):
         self.names = list(self.model.joint_names)
         self.observer = build_observer(self.p, self.model)
         self.detector = build_detector(self.p, self.n)
+        self.detecting = thresholds_set(self.p)
         self.wrench = WrenchEstimator(self.model, damping=self.p['wrench.damping'])
         self.stream = EstimationStream(self.observer, self.detector, self.p['rate_hz'],
                                        self.p['max_gap'], self.p['effort_scale'],
@@ -153,6 +157,10 @@ class FtoObserver(Node):
         self.state = self.detector.state
         steady_timer(self, 1.0, self.publish_diagnostics)
         self.get_logger().info(f"observer {self.p['observer']} on joints {self.names}")
+        if not self.detecting:
+            self.get_logger().warning(f'{NO_THRESHOLDS}: estimating with the collision detector '
+                                      'off (collision.contact_threshold and '
+                                      'collision.collision_threshold are not set)')
 
     # --- inputs ----------------------------------------------------------------------------
 
@@ -235,10 +243,16 @@ class FtoObserver(Node):
                 self.observer.set_gains(**gains)
             th = {k.split('.', 1)[1]: v for k, v in values.items() if k.startswith('collision.')}
             if th:
+                if not self.detecting and not {'contact_threshold',
+                                               'collision_threshold'} <= set(th):
+                    raise ParameterError(
+                        'collision', sorted(th), 'contact_threshold and collision_threshold '
+                        'together: the detector is off (no thresholds for this arm yet)')
                 self.detector.set_thresholds(
                     contact=th.get('contact_threshold'), collision=th.get('collision_threshold'),
                     hysteresis_ratio=th.get('hysteresis_ratio'),
                     min_duration=th.get('min_duration'))
+                self.detecting = self.detecting or 'contact_threshold' in th
             stream = {k: values[k] for k in ('max_gap', 'effort_scale', 'effort_offset')
                       if k in values}
             if stream:
@@ -261,10 +275,13 @@ class FtoObserver(Node):
             level, message = ERROR, f'collision latched (joints {self.state.collision_joints})'
         elif self.rejects.total:
             level, message = WARN, f'{self.rejects.total} inputs rejected'
+        elif not self.detecting:
+            level, message = WARN, NO_THRESHOLDS
         else:
             level, message = OK, 'estimating'
         self.pub_diag.publish(diagnostics_message(self, level, message, {
-            'observer': self.p['observer'], 'input_rate_hz': rate, 'updates': st.updates,
+            'observer': self.p['observer'], 'detector': 'on' if self.detecting else 'off',
+            'input_rate_hz': rate, 'updates': st.updates,
             'rejected_inputs': self.rejects.total, 'resets': st.resets,
             'gaps': st.gaps, 'states_missed': st.states_missed,
             'gap_resets': st.gap_resets, 'restarts_detected': st.restarts_detected,

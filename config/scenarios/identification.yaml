@@ -4,6 +4,15 @@
 # condition number 3.9 of the base regressor), contact-free, 60 s. Record it, then identify:
 #   bringup --scenario identification --mode lockstep --record out/ident.mcap
 #   identify out/ident.mcap --model almega16_3axis --out out/ident
+/**:
+  ros__parameters:
+    # The Almega 16's joint friction, eq. (2), the same for the plant and the observer's
+    # nominal model unless a section below overrides one of them. The paper gives no values;
+    # these are estimates for RV-reducer joints of a 6 kg-payload arm (link side): F_c a few %
+    # of rated torque.
+    friction:
+      coulomb: [8.0, 8.0, 4.0]
+      viscous: [6.0, 6.0, 3.0]
 almega_sim:
   ros__parameters:
     duration: 60.0
@@ -34,6 +43,10 @@ almega_sim:
     disturbances: ['']
 effort_controller:
   ros__parameters:
+    # The Almega's gains: stable at both 1 kHz (offline, lockstep) and the 250 Hz real-time
+    # default: axis 3's small inertia limits kd h / M (kd 1000 oscillated at 250 Hz).
+    kp: [40000.0, 40000.0, 10000.0]
+    kd: [2000.0, 2000.0, 400.0]
     reference:
       type: fourier
       omega: 0.6283185307179586
@@ -48,3 +61,10 @@ effort_controller:
         -0.10903576176580869, 0.9422315722266132, 0.02311875395404277, 0.236378751510225,
         0.4415541260398206, 0.4150079774281285, 0.24430092021519723, -0.4024310743199055,
         -0.00986589457932679, -0.18815993231693906, 0.02245821146130988, -0.6105397822323544]
+fto_observer:
+  ros__parameters:
+    # The Almega's thresholds, as the tuning step chose them on the realistic plant (README,
+    # "On a real arm").
+    collision:
+      contact_threshold: [4.14, 3.6, 1.58]
+      collision_threshold: [6.21, 5.41, 2.38]

@@ -11,6 +11,15 @@
 #   as in real 1 kHz logs.
 # Motion: the paper trajectory kept inside the joint ranges (as in `collision`), contact-free
 # for 60 s (phantom torque, false positives), then a 150 N push on the tool for 0.2 s.
+/**:
+  ros__parameters:
+    # The Almega 16's joint friction, eq. (2), the same for the plant and the observer's
+    # nominal model unless a section below overrides one of them. The paper gives no values;
+    # these are estimates for RV-reducer joints of a 6 kg-payload arm (link side): F_c a few %
+    # of rated torque.
+    friction:
+      coulomb: [8.0, 8.0, 4.0]
+      viscous: [6.0, 6.0, 3.0]
 almega_sim:
   ros__parameters:
     duration: 60.5
@@ -43,4 +52,15 @@ almega_sim:
       push: {type: tool_force, force: [-150.0, 0.0, 0.0], t_start: 60.0, duration: 0.2}
 effort_controller:
   ros__parameters:
+    # The Almega's gains: stable at both 1 kHz (offline, lockstep) and the 250 Hz real-time
+    # default: axis 3's small inertia limits kd h / M (kd 1000 oscillated at 250 Hz).
+    kp: [40000.0, 40000.0, 10000.0]
+    kd: [2000.0, 2000.0, 400.0]
     reference: {type: sin, amplitude: [1.0, 1.0, 0.8], omega: 1.0, offset: [0.0, 0.0, 0.4]}
+fto_observer:
+  ros__parameters:
+    # The Almega's thresholds, as the tuning step chose them on the realistic plant (README,
+    # "On a real arm").
+    collision:
+      contact_threshold: [4.14, 3.6, 1.58]
+      collision_threshold: [6.21, 5.41, 2.38]
