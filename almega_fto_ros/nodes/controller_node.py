@@ -52,7 +52,7 @@ class EffortController(Node):
 
     def __init__(self) -> None:
         super().__init__('effort_controller')
-        self.p = model_source(self, declare_schema(self, P.CONTROLLER, EXTRA))
+        self.p = model_source(self, declare_schema(self, P.CONTROLLER, EXTRA), P.CONTROLLER)
         self.model = build_model(self.p)
         self.ctrl = build_controller(self.p, self.model)
         self.n = self.model.n

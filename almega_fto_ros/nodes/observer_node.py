@@ -98,7 +98,7 @@ class FtoObserver(Node):
 
     def __init__(self) -> None:
         super().__init__('fto_observer')
-        self.p = model_source(self, declare_schema(self, P.OBSERVER, EXTRA))
+        self.p = model_source(self, declare_schema(self, P.OBSERVER, EXTRA), P.OBSERVER)
         self.model = build_model(self.p)
         self.n = self.model.n
         self.names = list(self.model.joint_names)
