@@ -16,8 +16,8 @@ from rostest import ROOT, unique_domain
 
 COLCON = Path(sys.executable).parent / 'colcon'
 EXECUTABLES = ['almega_sim', 'effort_controller', 'fto_observer', 'mcap_recorder', 'bringup',
-               'simulate', 'report', 'compare', 'bench', 'replay', 'identify', 'excite',
-               'calibrate', 'tune']
+               'live', 'almega-fto']
+VERBS = ['report', 'compare', 'bench', 'replay', 'identify', 'excite', 'calibrate', 'tune']
 
 
 @pytest.fixture(scope='module')
@@ -65,14 +65,16 @@ def test_layout_of_the_install_space(install):
 def test_installed_tools_start(install):
     """The command-line tools run from the install space and find their share files."""
     lib = install / 'almega_fto_ros' / 'lib' / 'almega_fto_ros'
-    out = run_installed(install, [str(lib / 'simulate'), '--list'])
+    tool = str(lib / 'almega-fto')
+    out = run_installed(install, [tool, 'simulate', '--list'])
     assert out.returncode == 0 and 'paper_table1' in out.stdout, out.stderr
-    out = run_installed(install, [str(lib / 'simulate'), '--duration', '0.05'])
+    out = run_installed(install, [tool, 'simulate', '--duration', '0.05'])
     assert out.returncode == 0 and 'tracking error' in out.stdout, out.stderr
-    for exe in ('bringup', 'report', 'compare', 'bench', 'replay', 'identify', 'excite',
-                'calibrate', 'tune'):
-        out = run_installed(install, [str(lib / exe), '--help'])
-        assert out.returncode == 0 and 'usage' in out.stdout, (exe, out.stderr)
+    out = run_installed(install, [str(lib / 'bringup'), '--help'])
+    assert out.returncode == 0 and 'usage' in out.stdout, out.stderr
+    for verb in VERBS:
+        out = run_installed(install, [tool, verb, '--help'])
+        assert out.returncode == 0 and 'usage' in out.stdout, (verb, out.stderr)
 
 
 @pytest.mark.parametrize('exe,param', [

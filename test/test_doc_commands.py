@@ -26,6 +26,9 @@ ACTIVATE = Path(sys.prefix) / 'bin' / 'activate'
 ACTIVATION_LINE = 'source .venv/bin/activate'
 _FENCE = re.compile(r'^```(\w*)\s*$')
 _SHELLS = {'', 'bash', 'sh', 'shell', 'console'}
+#: The tools' old command names (now verbs of almega-fto): a page that still shows one fails.
+GENERIC = ('report', 'replay', 'tune', 'bench', 'simulate', 'compare', 'calibrate', 'excite',
+           'identify', 'layout', 'foxglove_layout')
 
 
 class DocCommand(NamedTuple):
@@ -103,7 +106,7 @@ def classify(where: str, line: str, scripts: List[str]) -> Optional[DocCommand]:
 
 def doc_commands() -> List[DocCommand]:
     """Return every package command of README.md and docs/*.md."""
-    scripts = console_scripts()
+    scripts = console_scripts() + list(GENERIC)
     found = []
     for page in PAGES:
         for number, line in shell_lines(page):
@@ -168,3 +171,20 @@ def test_doc_command_runs_as_written(command: DocCommand) -> None:
                                     f'{result.stdout[-1500:]}{result.stderr[-1500:]}')
     missing = [f for f in command.flags if not re.search(re.escape(f) + r'\b', result.stdout)]
     assert not missing, f'{command.where}: `{command.line}`: no flag {missing} in its --help'
+
+
+@pytest.mark.skipif(not ACTIVATE.is_file(), reason='the tests do not run in a venv')
+def test_one_command_for_the_tools() -> None:
+    """``almega-fto --help`` lists the verbs; no generic tool name is a console script."""
+    from almega_fto_ros.cli.main import VERBS
+    scripts = console_scripts()
+    assert 'almega-fto' in scripts and not set(GENERIC) & set(scripts), scripts
+    result = fresh_shell('almega-fto --help')
+    assert result.returncode == 0, result.stderr
+    for verb in ('simulate', 'replay', 'identify', 'calibrate', 'tune', 'excite', 'report',
+                 'compare', 'bench', 'layout'):
+        assert verb in VERBS and f'  {verb} ' in result.stdout, (verb, result.stdout)
+    result = fresh_shell('almega-fto calibrate --help')
+    assert result.returncode == 0 and '--percentile' in result.stdout, result.stderr
+    result = fresh_shell('almega-fto nosuchverb')
+    assert result.returncode == 2 and "unknown verb 'nosuchverb'" in result.stderr
