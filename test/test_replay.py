@@ -143,7 +143,8 @@ def test_calibrate_writes_thresholds_that_replay_loads(real_bag, tmp_path, capsy
 @pytest.mark.parametrize('extra, message', [
     (['--topic', '/nope'], '/nope'),
     (['--joints', 'joint_1,elbow'], 'elbow'),
-    (['--from', '500'], '--from'),
+    (['--from', '500s'], '--from'),
+    (['--from', '0.7'], "'0.7s' (seconds) or '70%'"),
     (['--set', 'fto_observer.observer=gmo', '--set', 'fto_observer.K0=-1'], 'K0'),
 ])
 def test_replay_bad_input_is_one_line_and_exit_2(real_bag, capsys, extra, message):

@@ -443,10 +443,14 @@ def test_a_truncated_bag_gives_what_its_complete_chunks_hold(paper, tmp_path):
 
 
 def test_parse_time_bound_seconds_or_percent():
-    """A number is seconds (with or without 's'; 'ms' for milliseconds), 'N%' a percentage of
-    the duration; negative, malformed and > 100 % are refused."""
-    assert parse_time_bound('12', 20.0) == 12.0
-    assert parse_time_bound('0.7', 20.0) == 0.7
+    """Typed text states its unit ('s', 'ms', or 'N%' of the duration); a bare number other
+    than 0 is refused with both readings offered; negative, malformed and > 100 % are
+    refused."""
+    assert parse_time_bound('0', 20.0) == 0.0
+    with pytest.raises(ParameterError, match=r"'0\.7s' \(seconds\) or '70%'"):
+        parse_time_bound('0.7', 20.0)
+    with pytest.raises(ParameterError, match=r"'12s' \(seconds\) or '12%'"):
+        parse_time_bound('12', 20.0)
     assert parse_time_bound('12s', 20.0) == parse_time_bound(' 12 s ', 20.0) == 12.0
     assert parse_time_bound('1500ms', 20.0) == 1.5
     assert parse_time_bound('70%', 20.0) == pytest.approx(14.0)

@@ -55,7 +55,7 @@ from .config import add_config_arguments, run_command, scenario_from_args
 NS = 1_000_000_000
 
 
-def add_stream_arguments(ap: argparse.ArgumentParser, default_from: str = '0.5') -> None:
+def add_stream_arguments(ap: argparse.ArgumentParser, default_from: str = '0.5s') -> None:
     """Add the options that select the recorded stream and its scored part."""
     ap.add_argument('bag', help='MCAP file or rosbag2 directory')
     ap.add_argument('--topic', default='/joint_states', help='JointState topic')
@@ -68,8 +68,9 @@ def add_stream_arguments(ap: argparse.ArgumentParser, default_from: str = '0.5')
     ap.add_argument('--rate', type=float,
                     help='nominal state rate [Hz] (default: from the stamps)')
     ap.add_argument('--from', dest='t_from', default=default_from,
-                    help='start of the scored part: seconds (12, 12s, 1500ms) or a percentage '
-                         f'of the recording (70%%); default {default_from} s')
+                    help='start of the scored part, with its unit: seconds (12s, 1500ms) or a '
+                         'percentage of the recording (70%%); a bare number other than 0 is '
+                         f'refused (0.7: 0.7s or 70%%?); default {default_from}')
     ap.add_argument('--to', dest='t_to', default='',
                     help='end of the scored part (same forms; default the end)')
     ap.add_argument('--no-progress', action='store_true', help='no progress bar')

@@ -71,10 +71,11 @@ _BOUND_RE = re.compile(r'^\s*([0-9]*\.?[0-9]+(?:[eE][-+]?[0-9]+)?)\s*(%|ms|s)?\s
 def parse_time_bound(text: Union[str, float, int], duration: float) -> float:
     """Return a time bound [s from the first sample] given as seconds or as a percentage.
 
-    The rule: a number is seconds, with or without the unit (``12``, ``12s``, ``0.7``: 0.7 s,
-    never a fraction, like every other time option of the package); ``ms`` gives milliseconds
-    (``1500ms``); a number followed by ``%`` is that percentage of ``duration`` (``70%``:
-    0.7 * duration). Bounds are non-negative; a percentage is at most 100.
+    The rule: typed text states its unit, so that ``0.7`` can be read neither as 0.7 s nor as
+    70 %: ``s`` for seconds (``12s``), ``ms`` for milliseconds (``1500ms``), ``%`` for that
+    percentage of ``duration`` (``70%``: 0.7 * duration). A bare number is refused, except 0
+    (the start, whatever the unit). A float or int passed by code is seconds. Bounds are
+    non-negative; a percentage is at most 100.
 
     Args:
         text: The bound as typed (a float or int is seconds).
@@ -86,8 +87,8 @@ def parse_time_bound(text: Union[str, float, int], duration: float) -> float:
     Raises:
         ParameterError: Not of those forms, negative, or a percentage above 100.
     """
-    expected = ("seconds ('12', '12s', '1500ms') or a percentage of the duration ('70%'), "
-                '>= 0')
+    expected = ("a time with its unit: seconds ('12s', '1500ms') or a percentage of the "
+                "recording ('70%'), >= 0")
     if isinstance(text, (int, float)) and not isinstance(text, bool):
         value = float(text)
         if not (math.isfinite(value) and value >= 0):
@@ -97,6 +98,9 @@ def parse_time_bound(text: Union[str, float, int], duration: float) -> float:
     if match is None:
         raise ParameterError('time bound', text, expected)
     value, unit = float(match.group(1)), match.group(2)
+    if unit is None and value != 0:
+        raise ParameterError('time bound', text, f"a unit: '{match.group(1)}s' (seconds) or "
+                             f"'{value * 100 if value <= 1 else value:g}%' (of the recording)")
     if unit == '%':
         if value > 100:
             raise ParameterError('time bound', text, 'a percentage of the duration <= 100%')
