@@ -173,3 +173,44 @@ def test_observer_without_thresholds_estimates_and_warns(tmp_path) -> None:
     tau = np.array([m.effort for m in col.msgs['/fto_observer/external_joint_torques']])
     assert tau.shape[1] == 6 and np.all(np.isfinite(tau))
     assert np.abs(tau[-50:]).max() < 0.5, np.abs(tau[-50:]).max(axis=0)
+
+
+def test_replay_json_counts_contact_and_collision_events(tmp_path) -> None:
+    """``replay --json`` on a UR5 bag with two pushes (a small one that only reaches the
+    contact level, then one above the collision level): one contact event per push, one
+    (latched) collision event, and the time at each level; ``detector: off`` without
+    thresholds."""
+    urdf = arm_urdf('ur5')
+    model = RobotModel.from_urdf_file(urdf, None)
+    stamps, q, v, effort = free_motion(model, seconds=3.0)
+    t = (stamps - stamps[0]) / NS
+    push = np.zeros_like(effort)
+    push[(t >= 1.0) & (t < 1.2), 1] = 6.0    # contact level only (5 < 6 < 10 N·m)
+    push[(t >= 2.0) & (t < 2.3), 1] = 30.0   # above the collision level
+    bag = tmp_path / 'pushes.mcap'
+    with BagWriter(bag, clock=lambda: 0.0) as writer:
+        writer.add_topic('/joint_states', 'sensor_msgs/msg/JointState')
+        for k in range(len(stamps)):
+            writer.write('/joint_states', joint_state_cdr(
+                int(stamps[k]), model.joint_names, q[k], v[k], effort[k] - push[k]),
+                int(stamps[k]))
+    from almega_fto_ros.cli import replay
+    base = [str(bag), '--no-progress', '--from', '0', '--set', f'/**.urdf_path={urdf}']
+    out = tmp_path / 'on.json'
+    assert replay.main(base + ['--set', 'fto_observer.collision.contact_threshold=5.0',
+                               '--set', 'fto_observer.collision.collision_threshold=10.0',
+                               '--json', str(out)]) == 0
+    col = json.loads(out.read_text())['collision']
+    assert col['detector'] == 'on'
+    contact, collision = col['levels']['contact'], col['levels']['collision']
+    assert contact['events'] == 2, contact
+    assert collision['events'] == 1 and collision['first_s'] == pytest.approx(2.0, abs=0.03)
+    # the contact level is held while the residual is above it: about the two pushes' 0.5 s
+    assert contact['flagged_s'] == pytest.approx(0.5, abs=0.05), contact
+    # the collision flag latches: from about 2.0 s to the end (3.0 s)
+    assert collision['flagged_s'] == pytest.approx(1.0, abs=0.05), collision
+    off = tmp_path / 'off.json'
+    assert replay.main(base + ['--json', str(off)]) == 0
+    col = json.loads(off.read_text())['collision']
+    assert col['detector'] == 'off' and col['levels']['collision']['events'] == 0
+    assert col['levels']['contact']['events'] == 0

@@ -46,7 +46,7 @@ from ..core import params as P
 from ..core.estimation import StreamResult, build_stream, run_stream
 from ..core.metrics import MetricsTable, estimation_error_stats, residual_stats
 from ..core.model import RobotModel
-from ..core.scenario import ANY_ARM, Scenario, build_model
+from ..core.scenario import ANY_ARM, Scenario, build_model, thresholds_set
 from ..errors import ParameterError
 from ..recording.samples import JointStream, parse_time_bound, read_joint_stream
 from ..recording.writer import METADATA_NAME
@@ -220,8 +220,34 @@ def figures(rep: Replay) -> dict:
                                          rep.result.tau_hat[mask])
             out['error'] = {'rms': err.rms.tolist(), 'max': err.max_abs.tolist()}
     out['collision'] = {'flagged_states': int(rep.result.collision[rep.scored].sum()),
-                        'first_flag_s': _first(rep.stream.t, rep.result.collision, rep.scored)}
+                        'first_flag_s': _first(rep.stream.t, rep.result.collision, rep.scored),
+                        'detector': 'on' if thresholds_set(rep.scenario.values[P.OBSERVER])
+                        else 'off',
+                        'levels': {'contact': _level(rep, rep.result.contact),
+                                   'collision': _level(rep, rep.result.collision)}}
     return out
+
+
+def _level(rep: Replay, flag: np.ndarray) -> dict:
+    """Return one detector level's figures over the scored part.
+
+    ``events``: how often the level was entered (a state flagged after one that was not, or
+    the first scored state flagged); ``flagged_s``: the time at the level [s], each flagged
+    state counting the interval that ended at its stamp (the first state: the median step);
+    ``flagged_states`` and ``first_s`` (None if never).
+    """
+    t = rep.stream.t
+    mask = rep.scored
+    on = np.asarray(flag, bool) & mask
+    idx = np.flatnonzero(mask)
+    scored_on = on[idx]
+    entered = int(scored_on[0]) + int(np.sum(scored_on[1:] & ~scored_on[:-1])) if len(idx) \
+        else 0
+    steps = np.diff(t, prepend=t[0]) if len(t) else np.zeros(0)
+    if len(t) > 1:
+        steps[0] = float(np.median(np.diff(t)))
+    return {'events': entered, 'flagged_s': round(float(steps[on].sum()), 6),
+            'flagged_states': int(on.sum()), 'first_s': _first(t, on, mask)}
 
 
 def _first(t: np.ndarray, flag: np.ndarray, mask: np.ndarray) -> Optional[float]:
@@ -320,6 +346,13 @@ def run(args: argparse.Namespace) -> int:
           f'resets, {c["restarts_detected"]} restarts; {rep.seconds:.2f} s '
           f'({s.t[-1] / max(rep.seconds, 1e-9):.0f}x real time)')
     print(f'scored: {fig["samples"]} states')
+    col = fig['collision']
+    if col['detector'] == 'off':
+        print('detector off: no collision thresholds for this arm (run calibrate)')
+    else:
+        print('detector: ' + '; '.join(
+            f"{level} level entered {v['events']} time(s), {v['flagged_s']:.3f} s flagged"
+            for level, v in col['levels'].items()))
     for table in tables(rep, fig):
         print()
         print(table.to_text())
