@@ -214,3 +214,34 @@ def test_replay_json_counts_contact_and_collision_events(tmp_path) -> None:
     col = json.loads(off.read_text())['collision']
     assert col['detector'] == 'off' and col['levels']['collision']['events'] == 0
     assert col['levels']['contact']['events'] == 0
+
+
+def test_identify_takes_params_file_and_set_like_the_other_commands(tmp_path, capsys) -> None:
+    """identify on a UR5 driver's bag (no parameters of ours) with the model from ``--set``
+    and the frames from ``--params-file``, as replay and calibrate take them: the params file
+    it writes names the UR5's six joints and the frames given; without any model, the error
+    says how to give one."""
+    from almega_fto_ros.cli import identify
+    from test_identification import recording
+    model, _, t, q, v, tau = recording('ur5')
+    bag = tmp_path / 'ur5.mcap'
+    stamps = np.round(t * NS).astype(np.int64) + 1_700_000_000 * NS
+    with BagWriter(bag, clock=lambda: 0.0) as writer:
+        writer.add_topic('/joint_states', 'sensor_msgs/msg/JointState')
+        for k in range(len(t)):
+            writer.write('/joint_states', joint_state_cdr(
+                int(stamps[k]), model.joint_names, q[k], v[k], tau[k]), int(stamps[k]))
+    frames = tmp_path / 'frames.yaml'
+    frames.write_text(yaml.safe_dump({'/**': {'ros__parameters': {
+        'base_frame': 'base_link', 'tool_frame': 'wrist_3_link'}}}))
+    out = tmp_path / 'ident'
+    assert identify.main([str(bag), '--out', str(out), '--params-file', str(frames),
+                          '--set', f"/**.urdf_path={arm_urdf('ur5')}"]) == 0
+    body = yaml.safe_load((out / 'identified.yaml').read_text())['fto_observer'][
+        'ros__parameters']
+    assert body['joint_names'] == list(model.joint_names) and len(body['joint_names']) == 6
+    assert body['tool_frame'] == 'wrist_3_link'
+    assert 'nominal model: the parameters' in capsys.readouterr().out
+    assert identify.main([str(bag), '--out', str(tmp_path / 'none')]) == 2
+    err = capsys.readouterr().err
+    assert '--params-file' in err and '--set /**.urdf_path=' in err, err

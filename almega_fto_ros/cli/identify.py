@@ -4,13 +4,18 @@ Examples::
 
     python -m almega_fto_ros.cli.identify run.mcap --out out/ident --model almega16_3axis
     python -m almega_fto_ros.cli.identify run.mcap --out out/ident \\
+        --set /**.urdf_path=panda.urdf --set /**.tool_frame=panda_link8
+    python -m almega_fto_ros.cli.identify run.mcap --out out/ident \\
         --urdf panda.urdf --joints panda_joint1,...,panda_joint7 --tool-frame panda_hand_tcp
 
 Reads the joint states of the bag (``--topic``, default ``/joint_states``: q, q_dot and the
-effort as the joint torque), takes the nominal model from ``--urdf`` or ``--model``, else from
-the ``fto_observer`` parameters the bag's metadata carries (``params_yaml``, as ``bringup
---record`` and the offline runs write it), runs :func:`~almega_fto_ros.core.identification.
-identify` (the last ``--holdout`` of the recording is kept out of the fit), and prints the
+effort as the joint torque), takes the nominal model from the ``fto_observer`` parameters: the
+bag's own (``params_yaml`` metadata, as ``bringup --record`` and the offline runs write it),
+then ``--params-file`` files, then ``--set`` (as every other command takes them; a foreign
+bag needs the model and the joints there), the shorthands ``--urdf``/``--model``,
+``--joints``, ``--base-frame``, ``--tool-frame`` winning over all; runs
+:func:`~almega_fto_ros.core.identification.identify` (the last ``--holdout`` of the recording
+is kept out of the fit), and prints the
 rank and condition number, the friction models, and the residual before (nominal model) and
 after (identified model) on the holdout part: of the inverse dynamics, and of the observer
 (``--observer``, the "phantom torque" it estimates on contact-free data).
@@ -75,6 +80,16 @@ def parse_args(argv: Optional[List[str]] = None) -> argparse.Namespace:
                          'model from the bag)')
     ap.add_argument('--holdout', type=float, default=0.3,
                     help='fraction of the recording (its end) kept out of the fit')
+    ap.add_argument('--params-file', action='append', default=[], metavar='FILE',
+                    help='params file (ROS 2 format) whose fto_observer and /** parameters give '
+                         'the nominal model (urdf_path, robot_description or model, '
+                         'joint_names, base_frame, tool_frame, friction.*), layered over the '
+                         "bag's own parameters (repeatable; later wins)")
+    ap.add_argument('--set', action='append', default=[], metavar='NODE.PARAM=VALUE',
+                    help='override a parameter (YAML value) after the files, as the other '
+                         'commands take it, e.g. /**.urdf_path=my_arm.urdf or '
+                         '/**.tool_frame=flange; --model, --urdf, --joints, --base-frame and '
+                         '--tool-frame are shorthands that win over both')
     ap.add_argument('--observer', default='gmo', choices=RESIDUAL_OBSERVERS,
                     help='observer whose residual is reported (gmo: K0 = 100 /s unless the '
                          'bag parameters set it)')
@@ -117,13 +132,27 @@ def bag_parameters(metadata) -> Optional[Dict[str, dict]]:
     return sections or None
 
 
-def _observer_values(sections: Optional[Dict[str, dict]]) -> Optional[dict]:
-    """Return the completed ``fto_observer`` parameters of the bag, or None."""
-    if not sections:
-        return None
+def _observer_values(sections: Optional[Dict[str, dict]], files: List[str] = (),
+                     sets: List[str] = ()) -> Optional[dict]:
+    """Return the completed ``fto_observer`` parameters of the bag, the params files and the
+    ``--set`` overrides (later wins), or None if none of them gives any.
+
+    Raises:
+        ScenarioError: A params file that does not exist or cannot be read.
+        ParameterError: A ``--set`` that is not ``node.param=value``, or an invalid value.
+    """
     from ..core import params as P
-    values = dict(sections.get('/**', {}))
-    values.update(sections.get(P.OBSERVER, {}))
+    from ..errors import ScenarioError
+    from .config import overrides_from
+    values = dict((sections or {}).get('/**', {}))
+    values.update((sections or {}).get(P.OBSERVER, {}))
+    for path in files:
+        if not Path(path).is_file():
+            raise ScenarioError(f'params file {path} does not exist')
+    values.update(P.node_params(list(files), P.OBSERVER))
+    overrides = overrides_from(sets)
+    values.update(overrides.get('/**', {}))
+    values.update(overrides.get(P.OBSERVER, {}))
     if not values:
         return None
     known = {s.name for s in P.SCHEMA[P.OBSERVER]}
@@ -142,7 +171,8 @@ def nominal_model(args: argparse.Namespace, bag_joints: List[str],
     joints = _joint_list(args.joints)
     from_bag = not (args.urdf or args.model)
     frames = {'base_frame': 'base_link', 'tool_frame': 'tool0'}
-    if from_bag and observer_values is not None:
+    configured = bool(getattr(args, 'params_file', None) or getattr(args, 'set', None))
+    if (from_bag or configured) and observer_values is not None:
         frames = dict(base_frame=observer_values['base_frame'],
                       tool_frame=observer_values['tool_frame'])
     if args.base_frame:
@@ -159,7 +189,8 @@ def nominal_model(args: argparse.Namespace, bag_joints: List[str],
                 f'packaged model {args.model}')
     if observer_values is None:
         raise UsageError('the bag carries no nominal model (no params_yaml metadata with '
-                         'fto_observer parameters): give --model or --urdf')
+                         'fto_observer parameters): give it with --params-file FILE or --set '
+                         '/**.urdf_path=URDF (or the shorthands --urdf, --model)')
     from ..core.scenario import build_model
     values = dict(observer_values, **frames)
     if joints:
@@ -167,10 +198,11 @@ def nominal_model(args: argparse.Namespace, bag_joints: List[str],
     try:
         model = build_model(values)
     except AlmegaFtoError as exc:
-        raise UsageError(f"the bag's fto_observer parameters do not give a model ({exc}): "
-                         'give --model or --urdf') from None
+        raise UsageError(f'the parameters do not give a model ({exc}): give it with '
+                         '--params-file FILE or --set /**.urdf_path=URDF (or --urdf, --model)'
+                         ) from None
     source = values['urdf_path'] or values['model']
-    return model, f'the bag parameters ({source})'
+    return model, f'the parameters ({source})'
 
 
 def robot_name(urdf_xml: str) -> str:
@@ -302,9 +334,9 @@ def run(args: argparse.Namespace) -> int:
                                torque='effort')
     sections = bag_parameters(getattr(stream, 'metadata', None))
     try:
-        observer_values = _observer_values(sections)
+        observer_values = _observer_values(sections, args.params_file, args.set)
     except AlmegaFtoError:
-        if not (args.model or args.urdf):
+        if not (args.model or args.urdf) or args.params_file or args.set:
             raise
         observer_values = None
     model, source = nominal_model(args, list(stream.joint_names), observer_values)
