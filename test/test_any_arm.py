@@ -241,7 +241,27 @@ def test_identify_takes_params_file_and_set_like_the_other_commands(tmp_path, ca
         'ros__parameters']
     assert body['joint_names'] == list(model.joint_names) and len(body['joint_names']) == 6
     assert body['tool_frame'] == 'wrist_3_link'
-    assert 'nominal model: the parameters' in capsys.readouterr().out
+    printed = capsys.readouterr().out
+    assert 'nominal model: the parameters' in printed
+    written = body['friction']['model']
+    assert f'friction model (written for every joint): {written}' in printed
+    for note in (line for line in printed.splitlines() if line.startswith('note: ')):
+        if 'friction model' in note:   # a note on friction names the model the file has
+            assert f'every joint: {written}' in note and ' used' not in note, note
     assert identify.main([str(bag), '--out', str(tmp_path / 'none')]) == 2
     err = capsys.readouterr().err
     assert '--params-file' in err and '--set /**.urdf_path=' in err, err
+
+
+def test_friction_notes_say_what_the_file_has() -> None:
+    """A joint whose best model is not the robot's is told the file's model and the form its
+    own fit is written in; never "X used" when the file says another model."""
+    from almega_fto_ros.core.identification import friction_notes
+    notes = friction_notes(['j1', 'j7'], ['sigmoid', 'coulomb_viscous'],
+                           ['sigmoid', 'coulomb_viscous'], 'sigmoid')
+    assert len(notes) == 1 and notes[0].startswith('j7: coulomb_viscous fits this joint best')
+    assert 'one friction model for every joint: sigmoid' in notes[0]
+    assert 'coulomb_viscous fit is written in sigmoid form' in notes[0]
+    assert friction_notes(['j1'], ['stribeck'], ['sigmoid'], 'sigmoid') == [
+        'j1: stribeck fits this joint best on its own, but the params file has one friction '
+        'model for every joint: sigmoid']

@@ -305,7 +305,8 @@ def report(result: Identification, before, after, observer: str, gains: dict) ->
     best = ', '.join(f'{j} {m}' for j, m in pairs)
     lines = [f'base parameters: {result.rank}; condition number {result.condition:.4g} '
              f'(with the friction columns {result.condition_with_friction:.4g})',
-             f'friction model: {result.friction_model}; best per joint: {best}',
+             f'friction model (written for every joint): {result.friction_model}; each '
+             f'joint on its own fits best: {best}',
              f'residual RMS on the holdout (t >= {result.t_split:.3f} s) [N·m]: inverse '
              f'dynamics, and the {observer} estimate ({gain_text or "default gains"})',
              f'  {"joint":24s} {"ID before":>10s} {"ID after":>10s} {"obs before":>11s} '

@@ -662,7 +662,10 @@ def identify(model: RobotModel, t, q, v, tau, *, holdout: float = 0.3,
     if slow:
         warnings.append(f'the physically consistent fit stopped at its evaluation limit '
                         f'({PHYSICAL_MAX_NFEV}) still improving: an optimum near the boundary of '
-                        'the physical set (a nearly degenerate body), approached slowly')
+                        'the physical set (a nearly degenerate body), approached slowly. The '
+                        'model written is physically consistent: use it if its holdout '
+                        'residual above beats the nominal one; else record a longer or richer '
+                        'excitation (excite --period, --harmonics) and identify again')
     if not free.all():
         names = [f'{j}.{k}' for j, ch in zip(model.joint_names, choices)
                  for k in LINEAR_COEFFICIENTS[ch.fit.model]]
@@ -705,11 +708,8 @@ def identify(model: RobotModel, t, q, v, tau, *, holdout: float = 0.3,
     unseen = 10 * n - base.rank
     warnings.append(f'{unseen} of the {10 * n} inertial parameter directions do not act on '
                     'the joint torques; they stay at the URDF values (regularization)')
-    for i, (j, best) in enumerate(zip(model.joint_names, result.friction_per_joint)):
-        used = choices[i].fit.model
-        if best != used:
-            warnings.append(f'{j}: friction model {best} fits best, but the robot\'s model is '
-                            f'{robot_model} (one for all joints): {used} used')
+    warnings += friction_notes(model.joint_names, result.friction_per_joint,
+                               [choice.fit.model for choice in choices], robot_model)
     if fit.stamp_mode == 'exact' and stamps == 'auto':
         warnings.append('the stamps are not a regular clock\'s ticks (one is h/2 or more off '
                         'the fitted grid): read as the exact sample times')
@@ -723,6 +723,27 @@ def identify(model: RobotModel, t, q, v, tau, *, holdout: float = 0.3,
                             f'{prep.discarded} samples in too short segments unused')
     seconds['report'] = time.perf_counter() - clock
     return result
+
+
+def friction_notes(joints: Sequence[str], best: Sequence[str], fitted: Sequence[str],
+                   robot_model: str) -> List[str]:
+    """Return the notes on joints whose best friction model is not the one written.
+
+    The params file has one friction model for every joint (``robot_model``). A joint's own fit
+    (``fitted``) is written in that model's form: a Coulomb-viscous fit in a sigmoid model as
+    phi1 = 2 F_c, phi2 = 2 / epsilon, phi3 = 0 (the same curve, Gaz et al. 2019's sigmoid
+    reducing to F_c tanh(q_dot / epsilon) + F_v q_dot). ``best`` is each joint's best model by
+    BIC on its own.
+    """
+    notes = []
+    for joint, own, used in zip(joints, best, fitted):
+        if own == robot_model:
+            continue
+        form = ('' if used == robot_model else
+                f'; its {used} fit is written in {robot_model} form (the same curve)')
+        notes.append(f'{joint}: {own} fits this joint best on its own, but the params file '
+                     f'has one friction model for every joint: {robot_model}{form}')
+    return notes
 
 
 def _stride_of(prepared: Prepared) -> int:
