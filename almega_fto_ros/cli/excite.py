@@ -44,8 +44,10 @@ def parse_args(argv: Optional[List[str]] = None) -> argparse.Namespace:
     ap = argparse.ArgumentParser(prog='excite', description=__doc__.split('\n\n')[0])
     src = ap.add_mutually_exclusive_group()
     src.add_argument('--model', help='packaged model name (default: almega16_3axis)')
-    src.add_argument('--urdf', help='URDF file (with --joints)')
-    ap.add_argument('--joints', help='comma-separated actuated joints of --urdf, base to tip')
+    src.add_argument('--urdf', help='URDF file')
+    ap.add_argument('--joints', help='comma-separated actuated joints of --urdf, base to tip '
+                                     "(default: the URDF's movable joints from its root to the "
+                                     'tool frame)')
     ap.add_argument('--base-frame', default='base_link', help='base link (default: base_link)')
     ap.add_argument('--tool-frame', default='tool0', help='tool link (default: tool0)')
     ap.add_argument('--harmonics', type=int, default=5, help='harmonics H (default: 5)')
@@ -84,10 +86,10 @@ def load_model(args: argparse.Namespace) -> RobotModel:
     kwargs = dict(base_frame=args.base_frame, tool_frame=args.tool_frame)
     if args.urdf:
         joints = [j.strip() for j in (args.joints or '').split(',') if j.strip()]
-        if not joints:
-            raise ParameterError('--joints', args.joints, 'the actuated joints of --urdf')
         from ..resources import resolve_package_uri
-        return RobotModel.from_urdf_file(resolve_package_uri(args.urdf), joints, **kwargs)
+        # without --joints: the URDF's movable joints from its root to the tool frame
+        return RobotModel.from_urdf_file(resolve_package_uri(args.urdf), joints or None,
+                                         **kwargs)
     if args.joints:
         raise ParameterError('--joints', args.joints, 'used with --urdf only')
     return RobotModel.from_name(args.model or 'almega16_3axis', **kwargs)
