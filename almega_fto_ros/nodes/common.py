@@ -2,7 +2,6 @@
 accounting, main()."""
 
 import math
-import re
 import signal
 import struct
 import sys
@@ -198,7 +197,7 @@ def model_source(node: Node, values: dict, key: str = '') -> dict:
     it): the node waits for it, saying so every :data:`DESCRIPTION_LOG_PERIOD` seconds, and
     ends cleanly on SIGINT/SIGTERM while it waits. With the node's schema ``key`` a URDF
     from the topic that is not the packaged model's gets the any-arm defaults
-    (:func:`fit_to_arm`).
+    (:func:`.arm.fit_to_arm`).
     """
     log = node.get_logger()
     if values['robot_description']:
@@ -235,44 +234,10 @@ def model_source(node: Node, values: dict, key: str = '') -> dict:
     log.info(f'model from the {topic} topic ({len(box[0])} characters, after '
              f'{time.monotonic() - t0:.2f} s)')
     values = dict(values, robot_description=box[0])
-    return fit_to_arm(node, key, values) if key else values
-
-
-def robot_name(urdf: str) -> str:
-    """Return the ``name`` of a URDF's ``<robot>`` element ('' if it has none)."""
-    found = re.search(r'<robot\b[^>]*?\bname\s*=\s*["\']([^"\']*)["\']', urdf)
-    return found.group(1) if found else ''
-
-
-def fit_to_arm(node: Node, key: str, values: dict) -> dict:
-    """Return ``values`` for the arm of a URDF from the topic, if it is not the packaged model.
-
-    A node with no parameter naming the arm took the Almega scenario's defaults
-    (:func:`packaged_defaults`); when the URDF that came is another robot's (its ``<robot
-    name>`` differs from the packaged model's), every value the node was not given that the
-    Almega scenario set is replaced by the any-arm one (per-joint lists of three joints would
-    not fit, and the Almega's friction and thresholds are not the arm's), and the node says
-    which in its log.
-    """
-    from ..core.scenario import ANY_ARM, SYSTEM_FILE, scenario_path
-    from ..resources import config_path, urdf_path
-    packaged = robot_name(urdf_path(values['model']).read_text())
-    if robot_name(values['robot_description']) == packaged:
+    if not key:
         return values
-    almega = packaged_defaults(node, key)
-    any_arm = P.node_params([config_path(SYSTEM_FILE), scenario_path(ANY_ARM)], key)
-    specs = {spec.name: spec for spec in P.SCHEMA[key]}
-    changed = {}
-    for name, value in almega.items():
-        if name in specs and name not in node._parameter_overrides:
-            fitted = any_arm.get(name, specs[name].default)
-            if fitted != value and values.get(name) == value:
-                changed[name] = fitted
-    if changed:
-        node.get_logger().info(
-            f"the URDF's robot is not the packaged {values['model']} ({packaged}): the "
-            f"any-arm defaults for {sorted(changed)} instead of the Almega's")
-    return dict(values, **changed)
+    from .arm import fit_to_arm
+    return fit_to_arm(node, key, values, packaged_defaults(node, key))
 
 
 class Rejects:
