@@ -173,3 +173,23 @@ class Collector:
         self.thread.join(timeout=5.0)
         self.node.destroy_node()
         self.rclpy.try_shutdown(context=self.context)
+
+
+def observer_on_description(domain: int, urdf: str, topics: Dict[str, type], log: Path,
+                            params: List[Path] = ()) -> tuple:
+    """Start ``fto_observer`` with only ``params`` files, the ``urdf`` published on
+    ``/robot_description`` (transient-local, as robot_state_publisher does), and a collector of
+    ``topics``; return (collector, its /joint_states publisher, the process)."""
+    from sensor_msgs.msg import JointState
+    from std_msgs.msg import String
+    from almega_fto_ros.nodes.common import DESCRIPTION_QOS
+    col = Collector(domain, topics)
+    desc = col.node.create_publisher(String, '/robot_description', DESCRIPTION_QOS)
+    desc.publish(String(data=urdf))
+    pub = col.node.create_publisher(JointState, '/joint_states', 100)
+    args = ['-m', 'almega_fto_ros.nodes.observer_node']
+    if params:
+        args.append('--ros-args')
+        for path in params:
+            args += ['--params-file', str(path)]
+    return col, pub, start(args, ros_env(domain), log)

@@ -13,7 +13,6 @@ import pytest
 import yaml
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus
 from sensor_msgs.msg import JointState
-from std_msgs.msg import String
 
 from almega_fto_ros.cli import calibrate
 from almega_fto_ros.core import params as P
@@ -21,12 +20,11 @@ from almega_fto_ros.core.estimation import build_stream
 from almega_fto_ros.core.model import RobotModel
 from almega_fto_ros.core.scenario import (ANY_ARM, SYSTEM_FILE, build_model, load_scenario,
                                           thresholds_set)
-from almega_fto_ros.nodes.common import DESCRIPTION_QOS
 from almega_fto_ros.recording import BagWriter
 from almega_fto_ros.recording.run_bag import joint_state_cdr
 from almega_fto_ros.resources import config_path, resolve_package_uri
 
-from rostest import Collector, ros_env, start, stop, unique_domain
+from rostest import observer_on_description, stop, unique_domain
 
 NS = 1_000_000_000
 ARMS = {
@@ -56,6 +54,16 @@ def free_motion(model: RobotModel, seconds: float = 2.0, rate_hz: float = 500.0)
     effort = np.array([pin.rnea(model.pin_model, model.pin_data, q[k], v[k], a[k])
                        for k in range(len(t))])
     return (1_700_000_000 * NS + np.round(t * NS).astype(np.int64)), q, v, effort
+
+
+def write_states(path: Path, names, stamps, q, v, effort) -> Path:
+    """Write the JointStates of a driver's log as a bag (no parameters of ours in it)."""
+    with BagWriter(path, clock=lambda: 0.0) as writer:
+        writer.add_topic('/joint_states', 'sensor_msgs/msg/JointState')
+        for k in range(len(stamps)):
+            writer.write('/joint_states', joint_state_cdr(
+                int(stamps[k]), names, q[k], v[k], effort[k]), int(stamps[k]))
+    return path
 
 
 def test_system_file_has_no_per_joint_list() -> None:
@@ -103,12 +111,7 @@ def test_calibrate_a_foreign_bag_without_thresholds(tmp_path, arm) -> None:
     urdf = arm_urdf(arm)
     model = RobotModel.from_urdf_file(urdf, None, **FRAMES[arm])
     stamps, q, v, effort = free_motion(model)
-    bag = tmp_path / 'free.mcap'
-    with BagWriter(bag, clock=lambda: 0.0) as writer:
-        writer.add_topic('/joint_states', 'sensor_msgs/msg/JointState')
-        for k in range(len(stamps)):
-            writer.write('/joint_states', joint_state_cdr(
-                int(stamps[k]), model.joint_names, q[k], v[k], effort[k]), int(stamps[k]))
+    bag = write_states(tmp_path / 'free.mcap', model.joint_names, stamps, q, v, effort)
     out = tmp_path / 'thresholds.yaml'
     frames = [a for k, v in FRAMES[arm].items() for a in ('--set', f'/**.{k}={v}')]
     code = calibrate.main([str(bag), '--set', f'/**.urdf_path={urdf}', *frames, '--out',
@@ -131,14 +134,10 @@ def test_observer_without_thresholds_estimates_and_warns(tmp_path) -> None:
     urdf = Path(urdf_file).read_text()
     model = RobotModel.from_urdf_xml(urdf, None)
     stamps, q, v, effort = free_motion(model, seconds=0.5)
-    domain = unique_domain()
-    col = Collector(domain, {'/fto_observer/external_joint_torques': JointState,
-                             '/diagnostics': DiagnosticArray})
-    desc = col.node.create_publisher(String, '/robot_description', DESCRIPTION_QOS)
-    desc.publish(String(data=urdf))
-    pub = col.node.create_publisher(JointState, '/joint_states', 100)
     log = tmp_path / 'observer.log'
-    proc = start(['-m', 'almega_fto_ros.nodes.observer_node'], ros_env(domain), log)
+    col, pub, proc = observer_on_description(
+        unique_domain(), urdf, {'/fto_observer/external_joint_torques': JointState,
+                                '/diagnostics': DiagnosticArray}, log)
 
     def observer_warns() -> bool:
         return any(s.level == DiagnosticStatus.WARN and s.message == NO_THRESHOLDS
@@ -187,13 +186,8 @@ def test_replay_json_counts_contact_and_collision_events(tmp_path) -> None:
     push = np.zeros_like(effort)
     push[(t >= 1.0) & (t < 1.2), 1] = 6.0    # contact level only (5 < 6 < 10 N·m)
     push[(t >= 2.0) & (t < 2.3), 1] = 30.0   # above the collision level
-    bag = tmp_path / 'pushes.mcap'
-    with BagWriter(bag, clock=lambda: 0.0) as writer:
-        writer.add_topic('/joint_states', 'sensor_msgs/msg/JointState')
-        for k in range(len(stamps)):
-            writer.write('/joint_states', joint_state_cdr(
-                int(stamps[k]), model.joint_names, q[k], v[k], effort[k] - push[k]),
-                int(stamps[k]))
+    bag = write_states(tmp_path / 'pushes.mcap', model.joint_names, stamps, q, v,
+                       effort - push)
     from almega_fto_ros.cli import replay
     base = [str(bag), '--no-progress', '--from', '0', '--set', f'/**.urdf_path={urdf}']
     out = tmp_path / 'on.json'
@@ -224,13 +218,8 @@ def test_identify_takes_params_file_and_set_like_the_other_commands(tmp_path, ca
     from almega_fto_ros.cli import identify
     from test_identification import recording
     model, _, t, q, v, tau = recording('ur5')
-    bag = tmp_path / 'ur5.mcap'
     stamps = np.round(t * NS).astype(np.int64) + 1_700_000_000 * NS
-    with BagWriter(bag, clock=lambda: 0.0) as writer:
-        writer.add_topic('/joint_states', 'sensor_msgs/msg/JointState')
-        for k in range(len(t)):
-            writer.write('/joint_states', joint_state_cdr(
-                int(stamps[k]), model.joint_names, q[k], v[k], tau[k]), int(stamps[k]))
+    bag = write_states(tmp_path / 'ur5.mcap', model.joint_names, stamps, q, v, tau)
     frames = tmp_path / 'frames.yaml'
     frames.write_text(yaml.safe_dump({'/**': {'ros__parameters': {
         'base_frame': 'base_link', 'tool_frame': 'wrist_3_link'}}}))

@@ -23,14 +23,13 @@ import numpy as np
 import pytest
 import yaml
 from sensor_msgs.msg import JointState
-from std_msgs.msg import Bool, String
+from std_msgs.msg import Bool
 
 from almega_fto_ros.cli.main import main as almega_fto
-from almega_fto_ros.nodes.common import DESCRIPTION_QOS
 from almega_fto_ros.recording.samples import read_joint_stream
 from almega_fto_ros.resources import resolve_package_uri
 
-from rostest import Collector, ros_env, start, stop, unique_domain
+from rostest import observer_on_description, stop, unique_domain
 
 pytestmark = pytest.mark.ros
 pytest.importorskip('cmeel')
@@ -106,17 +105,10 @@ def test_first_hour(arm, tmp_path, capsys) -> None:
 def observer_flags(stream, urdf: str, params, tmp_path: Path) -> list:
     """Start fto_observer with only ``params``, feed it the stream; return (state index,
     collision flag seen after publishing up to it) per batch of 10 states."""
-    domain = unique_domain()
-    col = Collector(domain, {'/fto_observer/external_joint_torques': JointState,
-                             '/fto_observer/collision': Bool})
-    desc = col.node.create_publisher(String, '/robot_description', DESCRIPTION_QOS)
-    desc.publish(String(data=urdf))
-    pub = col.node.create_publisher(JointState, '/joint_states', 100)
     log = tmp_path / 'observer.log'
-    args = ['-m', 'almega_fto_ros.nodes.observer_node', '--ros-args']
-    for path in params:
-        args += ['--params-file', str(path)]
-    proc = start(args, ros_env(domain), log)
+    col, pub, proc = observer_on_description(
+        unique_domain(), urdf, {'/fto_observer/external_joint_torques': JointState,
+                                '/fto_observer/collision': Bool}, log, params)
     names = list(stream.joint_names)
     estimates = col.msgs['/fto_observer/external_joint_torques']
     flags = []
