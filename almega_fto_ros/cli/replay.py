@@ -10,7 +10,8 @@ converted with ``effort_scale``/``effort_offset``. So replaying a bag gives exac
 Configuration (as ``simulate``): ``--scenario``, ``--params-file`` (repeatable, e.g. the output
 of ``identify`` and ``calibrate``), ``--set NODE.PARAM=VALUE``. Without ``--scenario`` the
 bag's own parameters are used when it carries them (bags of ``bringup --record`` and
-``simulate --out``), else the packaged ``default`` scenario. The observer's nominal rate (the
+``simulate --out``), else the packaged ``any_arm`` scenario (the system file's defaults,
+which fit any number of joints: no friction, no thresholds). The observer's nominal rate (the
 on-grid step rule and gap counting) is ``--rate``, by default the median step of the stamps
 rounded to 1 Hz.
 
@@ -46,7 +47,7 @@ from ..core.estimation import StreamResult, build_stream, run_stream
 from ..core.kernel import describe as describe_kernel
 from ..core.metrics import MetricsTable, estimation_error_stats, residual_stats
 from ..core.model import RobotModel
-from ..core.scenario import Scenario, build_model
+from ..core.scenario import ANY_ARM, Scenario, build_model, thresholds_set
 from ..errors import ParameterError
 from ..recording.samples import JointStream, parse_time_bound, read_joint_stream
 from ..recording.writer import METADATA_NAME
@@ -55,7 +56,7 @@ from .config import add_config_arguments, run_command, scenario_from_args
 NS = 1_000_000_000
 
 
-def add_stream_arguments(ap: argparse.ArgumentParser, default_from: str = '0.5') -> None:
+def add_stream_arguments(ap: argparse.ArgumentParser, default_from: str = '0.5s') -> None:
     """Add the options that select the recorded stream and its scored part."""
     ap.add_argument('bag', help='MCAP file or rosbag2 directory')
     ap.add_argument('--topic', default='/joint_states', help='JointState topic')
@@ -68,8 +69,9 @@ def add_stream_arguments(ap: argparse.ArgumentParser, default_from: str = '0.5')
     ap.add_argument('--rate', type=float,
                     help='nominal state rate [Hz] (default: from the stamps)')
     ap.add_argument('--from', dest='t_from', default=default_from,
-                    help='start of the scored part: seconds (12, 12s, 1500ms) or a percentage '
-                         f'of the recording (70%%); default {default_from} s')
+                    help='start of the scored part, with its unit: seconds (12s, 1500ms) or a '
+                         'percentage of the recording (70%%); a bare number other than 0 is '
+                         f'refused (0.7: 0.7s or 70%%?); default {default_from}')
     ap.add_argument('--to', dest='t_to', default='',
                     help='end of the scored part (same forms; default the end)')
     ap.add_argument('--no-progress', action='store_true', help='no progress bar')
@@ -120,7 +122,7 @@ def configuration(args: argparse.Namespace, metadata: Dict[str, Dict[str, str]])
         return scenario_from_args(args)
     text = metadata.get(METADATA_NAME, {}).get('params_yaml')
     if not text:
-        return scenario_from_args(args, 'default')
+        return scenario_from_args(args, ANY_ARM)
     try:
         tree = yaml.safe_load(text)
     except yaml.YAMLError as exc:
@@ -222,8 +224,34 @@ def figures(rep: Replay) -> dict:
                                          rep.result.tau_hat[mask])
             out['error'] = {'rms': err.rms.tolist(), 'max': err.max_abs.tolist()}
     out['collision'] = {'flagged_states': int(rep.result.collision[rep.scored].sum()),
-                        'first_flag_s': _first(rep.stream.t, rep.result.collision, rep.scored)}
+                        'first_flag_s': _first(rep.stream.t, rep.result.collision, rep.scored),
+                        'detector': 'on' if thresholds_set(rep.scenario.values[P.OBSERVER])
+                        else 'off',
+                        'levels': {'contact': _level(rep, rep.result.contact),
+                                   'collision': _level(rep, rep.result.collision)}}
     return out
+
+
+def _level(rep: Replay, flag: np.ndarray) -> dict:
+    """Return one detector level's figures over the scored part.
+
+    ``events``: how often the level was entered (a state flagged after one that was not, or
+    the first scored state flagged); ``flagged_s``: the time at the level [s], each flagged
+    state counting the interval that ended at its stamp (the first state: the median step);
+    ``flagged_states`` and ``first_s`` (None if never).
+    """
+    t = rep.stream.t
+    mask = rep.scored
+    on = np.asarray(flag, bool) & mask
+    idx = np.flatnonzero(mask)
+    scored_on = on[idx]
+    entered = int(scored_on[0]) + int(np.sum(scored_on[1:] & ~scored_on[:-1])) if len(idx) \
+        else 0
+    steps = np.diff(t, prepend=t[0]) if len(t) else np.zeros(0)
+    if len(t) > 1:
+        steps[0] = float(np.median(np.diff(t)))
+    return {'events': entered, 'flagged_s': round(float(steps[on].sum()), 6),
+            'flagged_states': int(on.sum()), 'first_s': _first(t, on, mask)}
 
 
 def _first(t: np.ndarray, flag: np.ndarray, mask: np.ndarray) -> Optional[float]:
@@ -324,6 +352,13 @@ def run(args: argparse.Namespace) -> int:
     print(f'bag read to last estimate: {rep.seconds:.2f} s ({s.t[-1] / wall:.0f}x real time; '
           f'{rep.cpu_seconds:.2f} s of CPU, {s.t[-1] / cpu:.0f}x); {describe_kernel()}')
     print(f'scored: {fig["samples"]} states')
+    col = fig['collision']
+    if col['detector'] == 'off':
+        print('detector off: no collision thresholds for this arm (run calibrate)')
+    else:
+        print('detector: ' + '; '.join(
+            f"{level} level entered {v['events']} time(s), {v['flagged_s']:.3f} s flagged"
+            for level, v in col['levels'].items()))
     for table in tables(rep, fig):
         print()
         print(table.to_text())

@@ -112,6 +112,8 @@ def declare_plain(node: Node, name: str, default, description: str, expected: st
 #: The scenario a node started without parameters runs, over the packaged system file: the
 #: same configuration as ``bringup --scenario default`` (a trajectory inside the joint ranges).
 NODE_SCENARIO = 'default'
+#: Parameters that name the arm: given any of them, a node runs over the any-arm scenario.
+ARM_PARAMETERS = ('robot_description', 'urdf_path', 'joint_names')
 
 
 def packaged_defaults(node: Node, key: str) -> dict:
@@ -123,10 +125,19 @@ def packaged_defaults(node: Node, key: str) -> dict:
     in real time the simulator runs at :data:`~almega_fto_ros.core.params.REALTIME_RATE`
     (what three rclpy processes sustain on two cores), and the observer takes its rate from the
     stamps. Every value a params file or ``-p`` gives wins over these.
+
+    :data:`NODE_SCENARIO` is an Almega scenario (per-joint lists for its three joints). A node
+    whose parameters name the arm (any of :data:`ARM_PARAMETERS`: another robot's URDF or
+    joints) runs over :data:`~almega_fto_ros.core.scenario.ANY_ARM` instead, the system file's
+    defaults that fit any number of joints.
     """
-    from ..core.scenario import SYSTEM_FILE, scenario_path
+    from ..core.scenario import ANY_ARM, SYSTEM_FILE, scenario_path
     from ..resources import config_path
-    values = P.node_params([config_path(SYSTEM_FILE), scenario_path(NODE_SCENARIO)], key)
+    own = node._parameter_overrides
+    named = any(own.get(name) is not None and own[name].value not in ('', [''], [])
+                for name in ARM_PARAMETERS)
+    scenario = ANY_ARM if named else NODE_SCENARIO
+    values = P.node_params([config_path(SYSTEM_FILE), scenario_path(scenario)], key)
     if key == P.OBSERVER:
         values.pop('rate_hz', None)
     mode = node._parameter_overrides.get('mode')
@@ -176,7 +187,7 @@ def declare_schema(node: Node, key: str, extra: Optional[List[P.ParamSpec]] = No
     return values
 
 
-def model_source(node: Node, values: dict) -> dict:
+def model_source(node: Node, values: dict, key: str = '') -> dict:
     """Return ``values`` with the robot model's source settled, and log where it comes from.
 
     ``robot_description`` (URDF text), then ``urdf_path``, then ``model`` when one of them is
@@ -184,7 +195,9 @@ def model_source(node: Node, values: dict) -> dict:
     With none of them the URDF comes from the ``robot_description`` topic (std_msgs/String,
     transient-local, as robot_state_publisher publishes it, so a node started later still gets
     it): the node waits for it, saying so every :data:`DESCRIPTION_LOG_PERIOD` seconds, and
-    ends cleanly on SIGINT/SIGTERM while it waits.
+    ends cleanly on SIGINT/SIGTERM while it waits. With the node's schema ``key`` a URDF
+    from the topic that is not the packaged model's gets the any-arm defaults
+    (:func:`.arm.fit_to_arm`).
     """
     log = node.get_logger()
     if values['robot_description']:
@@ -220,7 +233,11 @@ def model_source(node: Node, values: dict) -> dict:
         node.destroy_subscription(sub)
     log.info(f'model from the {topic} topic ({len(box[0])} characters, after '
              f'{time.monotonic() - t0:.2f} s)')
-    return dict(values, robot_description=box[0])
+    values = dict(values, robot_description=box[0])
+    if not key:
+        return values
+    from .arm import fit_to_arm
+    return fit_to_arm(node, key, values, packaged_defaults(node, key))
 
 
 class Rejects:

@@ -23,7 +23,6 @@ from mcap.data_stream import ReadDataStream
 from mcap.records import (Channel, Chunk, DataEnd, Footer, Header, Message, Metadata, Schema,
                           Statistics)
 from mcap.stream_reader import CRCValidationError
-from mcap_ros2.decoder import DecoderFactory
 
 from ..errors import AlmegaFtoError
 
@@ -309,6 +308,8 @@ class BagReader:
         schemas: Dict[int, Schema] = {}
         channels: Dict[int, Channel] = {}
         decoders: Dict[int, Callable[[bytes], Any]] = {}
+        # imported here: a node that only needs BagError (through .cdr) must not need it
+        from mcap_ros2.decoder import DecoderFactory
         factory = DecoderFactory()
         with open(self.path, 'rb') as stream:
             for record in _records(_stream(stream), stats,
@@ -342,7 +343,7 @@ class BagReader:
                 elif isinstance(record, Statistics):
                     stats.statistics = record
 
-    def _decoder(self, factory: DecoderFactory, channel: Channel,
+    def _decoder(self, factory: Any, channel: Channel,
                  schemas: Dict[int, Schema]) -> Callable[[bytes], Any]:
         schema = schemas.get(channel.schema_id)
         try:
