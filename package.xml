@@ -12,6 +12,12 @@
   <license>Apache-2.0</license>
 
   <!-- ROS packages: every node -->
+  <!-- the compiled kernel (core/kernel/kernel.cpp, optional: without it the Python reference
+       runs): Pinocchio's C++ headers and libraries, Eigen, pybind11 -->
+  <build_depend>pinocchio</build_depend>
+  <build_depend>eigen</build_depend>
+  <build_depend>pybind11-dev</build_depend>
+
   <exec_depend>rclpy</exec_depend>
   <exec_depend>builtin_interfaces</exec_depend>
   <exec_depend>std_msgs</exec_depend>

@@ -32,7 +32,8 @@ PROVIDER = {
     'scipy': 'python3-scipy', 'matplotlib': 'python3-matplotlib', 'tqdm': 'python3-tqdm',
     'mcap': 'python3-mcap-pip', 'mcap_ros2': 'python3-mcap-ros2-support-pip',
     'foxglove': 'python3-foxglove-sdk-pip',
-    'zstandard': 'python3-mcap-pip',  # mcap's own dependency (a damaged chunk's error)
+    'zstandard': 'python3-mcap-pip',  # mcap's own dependencies: a damaged chunk's error,
+    'lz4': 'python3-mcap-pip',        # and the chunk decompression of our bag reader
 }
 #: Imported only by the benchmarks and the tests' helpers, never by a command users run.
 NOT_RUNTIME = {'websockets', 'rosbags'}
