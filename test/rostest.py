@@ -76,6 +76,25 @@ def stop(proc: subprocess.Popen, timeout: float = 5.0) -> Optional[int]:
     return proc.returncode
 
 
+def start_paused_bringup(col: 'Collector', args: List[str], env: Dict[str, str],
+                         log: Path) -> subprocess.Popen:
+    """Start ``bringup ARGS`` with a paused real-time simulator that waits for the test's
+    subscriber too (three subscribers), wait until ``col`` is matched, then start the run with
+    ``/almega_sim/start``: the test sees the run from its first state. The process is stopped
+    if any of that fails; else the caller stops it."""
+    proc = start(['-m', 'almega_fto_ros.cli.bringup'] + args +
+                 ['--no-status', '--set', 'almega_sim.wait_subscribers=3',
+                  '--set', 'almega_sim.start_paused=true'], env, log)
+    try:
+        assert col.wait_matched(60.0), 'the test subscriber was not matched in 60 s'
+        response = col.trigger('/almega_sim/start')
+        assert response is not None and response.success, response
+    except BaseException:
+        stop(proc)
+        raise
+    return proc
+
+
 class Collector:
     """An rclpy node in its own context that records messages of the given topics.
 

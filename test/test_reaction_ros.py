@@ -17,7 +17,7 @@ from sensor_msgs.msg import JointState
 from std_msgs.msg import Bool, Empty, Float64MultiArray
 from std_srvs.srv import SetBool, Trigger
 
-from rostest import ROOT, Collector, ros_env, start, stop, unique_domain
+from rostest import ROOT, Collector, ros_env, start, start_paused_bringup, stop, unique_domain
 
 NS = 1_000_000_000
 NAMES = ['joint_1', 'joint_2', 'joint_3']
@@ -208,16 +208,10 @@ def test_realtime_contact_reacts_within_two_periods(tmp_path):
     topics = {'/joint_states': JointState, '/fto_observer/external_joint_torques': JointState,
               REACTION: DiagnosticArray}
     col = Collector(domain, topics)
-    proc = start(['-m', 'almega_fto_ros.cli.bringup', '--scenario', 'contact', '--no-status',
-                  '--set', 'effort_controller.reaction.strategy=stop',
-                  '--set', 'almega_sim.wait_subscribers=3',
-                  '--set', 'almega_sim.start_paused=true'],
-                 ros_env(domain), tmp_path / 'bringup.log')
+    proc = start_paused_bringup(col, ['--scenario', 'contact', '--set',
+                                      'effort_controller.reaction.strategy=stop'],
+                                ros_env(domain), tmp_path / 'bringup.log')
     try:
-        assert col.wait_matched(60.0), 'the test subscriber was not matched in 60 s'
-        response = col.trigger('/almega_sim/start')
-        assert response is not None and response.success, response
-
         def past(t):
             with col.lock:
                 js = col.msgs['/joint_states']

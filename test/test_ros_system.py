@@ -15,7 +15,7 @@ from almega_fto_ros.core.closed_loop import run_closed_loop
 from almega_fto_ros.core.scenario import load_scenario
 from almega_fto_ros.recording.reader import read_bag
 
-from rostest import GATE, Collector, ros_env, start, stop, unique_domain
+from rostest import GATE, Collector, ros_env, start, start_paused_bringup, stop, unique_domain
 
 NS = 1_000_000_000
 TOPICS = {
@@ -175,14 +175,9 @@ def test_realtime_collision_is_flagged_and_estimates_keep_up(tmp_path):
     domain = unique_domain()
     col = Collector(domain, {k: TOPICS[k] for k in ('/joint_states', '/fto_observer/collision',
                                                     '/fto_observer/external_joint_torques')})
-    proc = start(['-m', 'almega_fto_ros.cli.bringup', '--scenario', 'collision',
-                  '--no-status', '--set', 'almega_sim.wait_subscribers=3',
-                  '--set', 'almega_sim.start_paused=true'],
-                 ros_env(domain), tmp_path / 'bringup.log')
+    proc = start_paused_bringup(col, ['--scenario', 'collision'], ros_env(domain),
+                                tmp_path / 'bringup.log')
     try:
-        assert col.wait_matched(60.0), 'the test subscriber was not matched in 60 s'
-        response = col.trigger('/almega_sim/start')
-        assert response is not None and response.success, response
         # run until 5 s of simulated time (the collision is at 3.0-3.2 s), whatever the
         # start-up time of the processes
         end = time.monotonic() + 60
