@@ -26,12 +26,14 @@ def test_packaged_scenarios_load():
 
 
 def test_paper_table1_is_the_paper_exactly():
-    """The paper's Table 1 is all the scenario sets: q_d = sin t, K1 = [200, 200, 200],
-    K2 = [10000, 10000, 10000], alpha = 1, tau_d = sin t on each joint (the observer form,
-    eq. (24)-(25), and the lifted joint stops are the only other settings). The paper gives
-    no detection threshold: the scenario sets none, so it runs with the package's."""
+    """The paper's Table 1 is all the scenario sets of the paper: q_d = sin t, K1 = [200, 200,
+    200], K2 = [10000, 10000, 10000], alpha = 1, tau_d = sin t on each joint (the observer
+    form, eq. (24)-(25), and the lifted joint stops are the only other settings). The rest of
+    the file is the Almega's own (the system file fits any arm): its friction and gains, and
+    detection thresholds, which the paper does not give: those are the tuning step's choice
+    (the ``default`` scenario's), not the paper's."""
     own = read_params_file(ROOT / 'config' / 'scenarios' / 'paper_table1.yaml')
-    assert own == {
+    paper = {
         'almega_sim': {'duration': 10.0, 'enforce_joint_limits': False,  # sin t < -45 deg
                        'disturbances': ['paper_sin'], 'disturbance.paper_sin.type': 'sin',
                        'disturbance.paper_sin.amplitude': 1.0,
@@ -40,14 +42,21 @@ def test_paper_table1_is_the_paper_exactly():
                               'reference.omega': 1.0, 'reference.offset': 0.0},
         'fto_observer': {'observer': 'fto_momentum', 'K1': 200.0, 'K2': 10000.0,
                          'alpha': 1.0}}
+    almega = {'/**': {'friction.coulomb': [8.0, 8.0, 4.0], 'friction.viscous': [6.0, 6.0, 3.0]},
+              'effort_controller': {'kp': [40000.0, 40000.0, 10000.0],
+                                    'kd': [2000.0, 2000.0, 400.0]},
+              'fto_observer': {'collision.contact_threshold': [4.14, 3.6, 1.58],
+                               'collision.collision_threshold': [6.21, 5.41, 2.38]}}
+    assert set(own) == set(paper) | set(almega)
+    for node in own:
+        assert own[node] == {**paper.get(node, {}), **almega.get(node, {})}, node
     sc = load_scenario('paper_table1')
     obs, sim = sc.values['fto_observer'], sc.values['almega_sim']
     assert (obs['K1'], obs['K2'], obs['alpha'], sim['disturbance.paper_sin.amplitude']) == (
         200.0, 10000.0, 1.0, 1.0)
-    assert not any(k.startswith('collision.') for k in own['fto_observer'])
-    defaults = read_params_file(ROOT / 'config' / 'almega_fto.yaml')['fto_observer']
+    tuned = load_scenario('default').values['fto_observer']
     for key in ('collision.contact_threshold', 'collision.collision_threshold'):
-        assert obs[key] == defaults[key], key
+        assert obs[key] == tuned[key], key
 
 
 def test_package_default_is_the_tuning_steps_choice():
