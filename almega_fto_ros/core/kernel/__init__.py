@@ -41,6 +41,7 @@ from ..model import RobotModel
 from ..observers.base import check_dt, check_sample
 from ..observers.fto_momentum import MomentumFTO
 from ..observers.gmo import GMO
+from ..validation import as_vector
 
 try:
     from . import _kernel
@@ -109,7 +110,6 @@ class _Compiled:
     def __init__(self, model: RobotModel, **gains) -> None:
         self._dyn = dynamics_of(model)
         self._k = _kernel.MomentumObserver(self._dyn, self.KIND)
-        self._out = np.zeros(model.n)
         super().__init__(model, **gains)
 
     def _sync(self) -> None:
@@ -126,9 +126,9 @@ class _Compiled:
 
     def reset(self, q, v, tau_d0=None) -> None:
         """Initialise the state from a measured state (see :meth:`Observer.reset`)."""
-        q = _vector('q', q, self.n)
-        v = _vector('v', v, self.n)
-        tau_d0 = np.zeros(self.n) if tau_d0 is None else _vector('tau_d0', tau_d0, self.n)
+        q = as_vector('q', q, self.n)
+        v = as_vector('v', v, self.n)
+        tau_d0 = np.zeros(self.n) if tau_d0 is None else as_vector('tau_d0', tau_d0, self.n)
         self._sync()
         self._k.reset(q, v, tau_d0)
         self._initialized = True
@@ -162,11 +162,6 @@ class _Compiled:
     def tau_d_hat(self) -> np.ndarray:
         """Return a copy of the estimate tau_hat_d [N·m], shape (n,)."""
         return self._k.tau_hat() if self._initialized else np.zeros(self.n)
-
-
-def _vector(name: str, value, n: int) -> np.ndarray:
-    from ..validation import as_vector
-    return as_vector(name, value, n)
 
 
 class CompiledGMO(_Compiled, GMO):

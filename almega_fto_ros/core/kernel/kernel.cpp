@@ -54,14 +54,6 @@ const double* data_of(const Array& a, py::ssize_t n, const char* name) {
   return a.data();
 }
 
-double* mutable_of(Array& a, py::ssize_t n, const char* name) {
-  if (a.ndim() != 1 || a.shape(0) != n) {
-    throw std::invalid_argument(std::string(name) + ": expected a vector of length " +
-                                std::to_string(n));
-  }
-  return a.mutable_data();
-}
-
 // The data of a C-contiguous float64 vector of length n, or nullptr (anything else: the
 // caller then takes the Python path, which converts or raises).
 const double* vector_ptr(py::handle h, int n) {
@@ -215,14 +207,6 @@ class Dynamics {
       rigid[i] = ct - G[i];
       p[i] = mv;
     }
-  }
-
-  // M, C, G alone (the floor the benchmark compares with).
-  void floor(const double* q, const double* v) {
-    Eigen::Map<const Vec> qv(q, n_), vv(v, n_);
-    pinocchio::crba(model_, *data_, qv);
-    pinocchio::computeCoriolisMatrix(model_, *data_, qv, vv);
-    pinocchio::computeGeneralizedGravity(model_, *data_, qv);
   }
 
  private:
@@ -671,37 +655,10 @@ void set_friction(MomentumObserver& obs, int model, double eps, const Array& cou
   f.gauss_w.assign(gw, gw + 4);
 }
 
-// Observer update of one sample, then the detector at time t. Returns 0 on success; 1: a
-// non-finite input (nothing changed), 2: detector time went backwards, 3: non-finite estimate
-// for the detector (the observer has stepped, as in Python).
-int process(MomentumObserver& obs, Detector* det, const Array& q, const Array& v,
-            const Array& tau, double h, double t, Array& out) {
-  const int n = obs.n();
-  const double* qp = data_of(q, n, "q");
-  const double* vp = data_of(v, n, "v");
-  const double* tp = data_of(tau, n, "tau");
-  double* o = mutable_of(out, n, "out");
-  if (!(0.0 < h && h < INFINITY) || !all_finite(qp, n) || !all_finite(vp, n) ||
-      !all_finite(tp, n)) {
-    return 1;
-  }
-  if (!obs.initialized()) {
-    std::vector<double> zero(n, 0.0);
-    obs.reset_from(qp, vp, zero.data());
-  } else {
-    obs.step(qp, vp, tp, h);
-  }
-  const Vec& th = obs.tau_hat();
-  for (int i = 0; i < n; ++i) o[i] = th[i];
-  if (det == nullptr) return 0;
-  const int code = det->update(t, th.data());
-  return code == 0 ? 0 : (code == 1 ? 2 : 3);
-}
-
 // One sample from Python objects: the estimate as a new array, or None when an input is not
 // a finite float64 vector of length n or h is not a finite float > 0 (nothing changed).
 // With a detector, also its update at time t; then (estimate, code) with code 0, 2 (time
-// before the last) or 3 (non-finite estimate), as process().
+// before the last) or 3 (non-finite estimate; the observer has stepped, as in Python).
 py::object update_py(MomentumObserver& obs, Detector* det, py::handle q, py::handle v,
                      py::handle tau, py::handle h_obj, double t) {
   const int n = obs.n();
@@ -830,10 +787,6 @@ PYBIND11_MODULE(_kernel, m) {
         d.terms(data_of(q, n, "q"), data_of(v, n, "v"), p.mutable_data(), r.mutable_data());
         return py::make_tuple(p, r);
       })
-      .def("floor", [](Dynamics& d, const Array& q, const Array& v) {
-        const int n = d.n();
-        d.floor(data_of(q, n, "q"), data_of(v, n, "v"));
-      })
       // A copy shares the model (immutable here) and its workspace: the terms are computed
       // afresh on every call, so sharing is safe within one thread.
       .def("__copy__", [](std::shared_ptr<Dynamics> d) { return d; })
@@ -870,11 +823,6 @@ PYBIND11_MODULE(_kernel, m) {
       .def("internals", &Detector::internals)
       .def("__copy__", [](const Detector& d) { return Detector(d); })
       .def("__deepcopy__", [](const Detector& d, py::dict) { return Detector(d); });
-  m.def("process", [](MomentumObserver& obs, Detector* det, const Array& q, const Array& v,
-                      const Array& tau, double h, double t, Array& out) {
-    return process(obs, det, q, v, tau, h, t, out);
-  }, py::arg("observer"), py::arg("detector").none(true), py::arg("q"), py::arg("v"),
-        py::arg("tau"), py::arg("h"), py::arg("t"), py::arg("out"));
   m.def("update", &update_py, py::arg("observer"), py::arg("detector").none(true),
         py::arg("q"), py::arg("v"), py::arg("tau"), py::arg("h"), py::arg("t") = 0.0);
   m.def("run_batch", &run_batch);
