@@ -13,6 +13,8 @@ observer carries these differences, measured <= 2e-13 of the largest estimate. T
 1e-11 of it: far below any physical effect, far above roundoff.
 """
 
+import os
+
 import numpy as np
 import pytest
 
@@ -242,5 +244,7 @@ def test_python_path_is_selectable_and_said(monkeypatch):
 
 def test_the_kernel_is_built():
     """The set-up (pip install, colcon build) builds the kernel here: a silent fall-back to
-    Python would hide a broken build."""
+    Python would hide a broken build (unless the Python path is chosen: ALMEGA_FTO_KERNEL)."""
+    if os.environ.get(kernel.ENV, '').lower() == 'python':
+        pytest.skip(f'{kernel.ENV}=python: the Python reference is selected')
     assert kernel._kernel is not None, kernel.describe()
