@@ -178,8 +178,7 @@ def breakup(chunk: Chunk, skip: Container[int] = ()) -> List[Any]:
             append(Message(channel_id=channel_id, sequence=sequence, log_time=log_time,
                            publish_time=publish_time, data=data[body + 22:pos]))
         elif opcode in (_OP_SCHEMA, _OP_CHANNEL):
-            stream = ReadDataStream(BytesIO(data[body:pos]))
-            append((Schema if opcode == _OP_SCHEMA else Channel).read(stream))
+            append(_READ[opcode].read(ReadDataStream(BytesIO(data[body:pos]))))
     return records
 
 

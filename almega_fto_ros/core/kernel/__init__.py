@@ -301,9 +301,7 @@ def run_batch(stream, stamp_ns: np.ndarray, q: np.ndarray, v: np.ndarray, effort
     q = np.ascontiguousarray(q, dtype=float)
     v = np.ascontiguousarray(v, dtype=float)
     tau = np.asarray(effort, dtype=float)
-    if convert and not stream._identity:
-        tau = stream.effort_scale * tau + stream.effort_offset
-    tau = np.ascontiguousarray(tau)
+    tau = np.ascontiguousarray(stream.torque(tau) if convert else tau)
     if not (np.isfinite(q).all() and np.isfinite(v).all() and np.isfinite(tau).all()):
         return None
     plan = stream.plan([int(x) for x in stamp_ns], final)
