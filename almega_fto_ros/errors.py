@@ -40,6 +40,10 @@ class ScenarioError(AlmegaFtoError):
     """A scenario cannot be found or read."""
 
 
+class IdentificationError(AlmegaFtoError):
+    """A recording cannot be identified from: too short, not exciting, or no feasible fit."""
+
+
 class MessageError(AlmegaFtoError, ValueError):
     """An incoming message is malformed (wrong length, non-finite value, unknown names)."""
 

@@ -13,13 +13,14 @@ import yaml
 from almega_fto_ros.cli import excite
 from almega_fto_ros.core import params as P
 from almega_fto_ros.core.controller import Reference
-from almega_fto_ros.core.excitation import (FourierTrajectory, evaluate_excitation,
-                                            excitation_limits, optimize_excitation,
-                                            structural_base)
+from almega_fto_ros.core.identification.excitation import (evaluate_excitation,
+                                                           excitation_limits,
+                                                           optimize_excitation, structural_base)
 from almega_fto_ros.core.model import RobotModel
 from almega_fto_ros.core.regressor import (base_parameters, condition_number,
                                            joint_torque_regressor, model_parameters,
                                            parameter_names, set_model_parameters)
+from almega_fto_ros.core.trajectories import FourierTrajectory
 from almega_fto_ros.errors import ParameterError
 
 pytest.importorskip('scipy')

@@ -28,20 +28,21 @@ import pytest
 import yaml
 
 from almega_fto_ros.core.controller import TrackingController
-from almega_fto_ros.core.excitation import excitation_limits, FourierTrajectory
 from almega_fto_ros.core.friction import Friction
 from almega_fto_ros.core.identification import (friction_columns, identify,
-                                                IdentificationError, LINEAR_COEFFICIENTS,
-                                                log_cholesky_to_parameters,
-                                                observer_residual,
+                                                LINEAR_COEFFICIENTS, observer_residual,
+                                                prepare)
+from almega_fto_ros.core.identification.excitation import excitation_limits
+from almega_fto_ros.core.inertia_params import (log_cholesky_to_parameters,
                                                 parameters_to_log_cholesky,
-                                                physical_consistency, prepare, pseudo_inertia)
+                                                physical_consistency, pseudo_inertia)
 from almega_fto_ros.core.model import RobotModel
 from almega_fto_ros.core.regressor import model_parameters
 from almega_fto_ros.core.simulator import (EffortSensor, SensorNoise, Simulator,
                                            StreamTiming)
 from almega_fto_ros.core.urdf_io import body_inertias, urdf_with_inertials
-from almega_fto_ros.errors import ModelError, ParameterError
+from almega_fto_ros.core.trajectories import FourierTrajectory
+from almega_fto_ros.errors import IdentificationError, ModelError, ParameterError
 from almega_fto_ros.resources import resolve_package_uri
 
 ROBOTS = Path(resolve_package_uri('package://example-robot-data/robots/ur_description/urdf/'

@@ -1,7 +1,8 @@
 """``excite``: an optimal excitation trajectory for dynamic-parameter identification.
 
-Optimizes a finite Fourier series (Swevers et al. 1997, :mod:`..core.excitation`) for the
-condition number of the base regressor, inside the joint limits, and writes:
+Optimizes a finite Fourier series (Swevers et al. 1997,
+:mod:`..core.identification.excitation`) for the condition number of the base regressor,
+inside the joint limits, and writes:
 
 * ``DIR/excitation.csv``: t, q[i], qd[i], qdd[i] at ``--rate`` Hz over one period
   [s, rad, rad/s, rad/s²];
@@ -30,8 +31,9 @@ import numpy as np
 import yaml
 
 from ..core import params as P
-from ..core.excitation import FourierTrajectory, optimize_excitation
+from ..core.identification.excitation import optimize_excitation
 from ..core.model import RobotModel
+from ..core.trajectories import FourierTrajectory
 from ..errors import ParameterError
 from .config import run_command
 

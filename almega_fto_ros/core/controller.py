@@ -20,7 +20,7 @@ from typing import Optional
 import numpy as np
 
 from ..errors import ParameterError
-from .excitation import FourierTrajectory
+from .trajectories import FourierTrajectory
 from .model import RobotModel, as_vector
 
 REFERENCE_TYPES = ('sin', 'constant', 'fourier')

@@ -38,3 +38,14 @@ def as_vector(name: str, value, n: int, *, positive: bool = False,
     if nonnegative and not np.all(arr >= 0):
         raise ParameterError(name, value, 'every element >= 0')
     return arr
+
+
+def integer_at_least(name: str, value, least: int, expected: str) -> int:
+    """Return ``value`` as an int >= ``least`` (an integral float is accepted)."""
+    if isinstance(value, (bool, np.bool_)):
+        raise ParameterError(name, value, expected)
+    if isinstance(value, (float, np.floating)) and float(value).is_integer():
+        value = int(value)
+    if not isinstance(value, (int, np.integer)) or value < least:
+        raise ParameterError(name, value, expected)
+    return int(value)

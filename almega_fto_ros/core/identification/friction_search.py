@@ -1,26 +1,24 @@
-"""The friction search of :mod:`.identification`: columns, variable projection, model choice.
+"""Stage 6 of the identification: the friction search (columns, variable projection, BIC).
 
-Stage 6 of :mod:`.identification` (its docstring has the method): per joint and per model of
-:data:`.friction.FRICTION_MODELS`, the nonlinear parameters (eps; eps and v_s; phi2 and phi3)
+The package docstring has the method: per joint and per model of
+:data:`..friction.FRICTION_MODELS`, the nonlinear parameters (eps; eps and v_s; phi2 and phi3)
 are searched (:func:`_search`: a log-spaced grid, then a bounded scalar search or
 Nelder-Mead) for the least weighted RSS of the whole linear least squares
-(:class:`_Projection`, variable projection: every rigid-body base parameter and friction
-coefficient eliminated); models compare by BIC and :func:`_choose_friction` picks the
-robot-wide model (:class:`~.friction.Friction` holds one for all joints).
+(:class:`Projection`, variable projection: every rigid-body base parameter and friction
+coefficient eliminated); models compare by BIC and :func:`choose_friction` picks the
+robot-wide model (:class:`~..friction.Friction` holds one for all joints).
 :func:`friction_columns` is the regressor of one joint (velocities [rad/s], torques [N·m]).
-
-The identification's prepared rows and normal equations are used through the small
-protocols :class:`_Rows` and :class:`_Normal` (so that this module does not import
-:mod:`.identification`, which imports it).
 """
 
 import math
 from dataclasses import dataclass
-from typing import Callable, Dict, List, Optional, Protocol, Sequence, Tuple
+from typing import Callable, Dict, List, Optional, Sequence, Tuple
 
 import numpy as np
 
-from .friction import Friction
+from ..friction import Friction
+from .least_squares import NormalEquations
+from .samples import Prepared
 
 #: Linear coefficients of each friction model, in basis-column order.
 LINEAR_COEFFICIENTS = {
@@ -38,35 +36,6 @@ NONLINEAR_PARAMETERS = {
 EPSILON_RANGE = (1e-4, 1.0)
 
 
-class _Rows(Protocol):
-    """What the friction search uses of :class:`.identification.Prepared`."""
-
-    @property
-    def rows(self) -> int:
-        """Number of data rows M."""
-
-    def filtered(self, columns: Callable[[np.ndarray], np.ndarray]) -> np.ndarray:
-        """Return ``columns(v)`` of each segment's velocity [rad/s], filtered, at the rows."""
-
-
-class _Normal(Protocol):
-    """What the friction search uses of :class:`.identification._NormalEquations`.
-
-    Attributes:
-        W: Rigid-body base regressor at the rows, (M, n, p).
-        tau: Filtered torques at the rows, (M, n) [N·m].
-        WW: Per-joint Gram matrices of W, (n, p, p).
-        Wy: Per-joint W^T tau, (n, p).
-        yy: Per-joint tau^T tau, (n,) [N²·m²].
-    """
-
-    W: np.ndarray
-    tau: np.ndarray
-    WW: np.ndarray
-    Wy: np.ndarray
-    yy: np.ndarray
-
-
 def _sigmoid(x: np.ndarray) -> np.ndarray:
     """Return 1 / (1 + exp(-x)) without overflow warnings."""
     return 0.5 * (1.0 + np.tanh(0.5 * x))
@@ -76,7 +45,7 @@ def friction_columns(model_name: str, v: np.ndarray, params: Sequence[float]) ->
     """Return the friction regressor of one joint: tau_f = columns @ linear coefficients.
 
     Args:
-        model_name: One of :data:`.friction.FRICTION_MODELS`.
+        model_name: One of :data:`..friction.FRICTION_MODELS`.
         v: Joint velocity [rad/s], (L,).
         params: The nonlinear parameters (:data:`NONLINEAR_PARAMETERS` order).
 
@@ -94,7 +63,7 @@ def friction_columns(model_name: str, v: np.ndarray, params: Sequence[float]) ->
     return np.stack([_sigmoid(phi2 * (v + phi3)) - _sigmoid(phi2 * phi3), v, one], axis=-1)
 
 
-def _lower_bounds(model_name: str) -> np.ndarray:
+def lower_bounds(model_name: str) -> np.ndarray:
     """Return the lower bounds of a model's linear coefficients (the offset is free)."""
     return np.array([-np.inf if c == 'offset' else 0.0
                      for c in LINEAR_COEFFICIENTS[model_name]])
@@ -109,7 +78,7 @@ class FrictionFit:
         linear: Linear coefficients (:data:`LINEAR_COEFFICIENTS` order).
         nonlinear: Nonlinear parameters (:data:`NONLINEAR_PARAMETERS` order).
         rss: The joint's residual sum of squares over the fit rows [N²·m²].
-        bic: Bayesian information criterion (module docstring, 6).
+        bic: Bayesian information criterion (package docstring, stage 6).
     """
 
     model: str
@@ -129,10 +98,10 @@ def _bic(rss: float, n_eff: float, k: int) -> float:
     return n_eff * math.log(max(rss, 1e-300) / n_eff) + k * math.log(n_eff)
 
 
-class _FrictionData:
+class FrictionData:
     """One joint's friction data: its velocity per segment, filtered fixed columns."""
 
-    def __init__(self, prepared: _Rows, joint: int) -> None:
+    def __init__(self, prepared: Prepared, joint: int) -> None:
         self.prepared = prepared
         self.joint = joint
         # The v column does not depend on the nonlinear parameters (the constant column is
@@ -152,7 +121,7 @@ class _FrictionData:
         return np.column_stack([first, self.v, self.ones])
 
 
-class _Projection:
+class Projection:
     """Variable projection: the weighted RSS of the whole linear least squares.
 
     For given friction blocks (one per joint), the rigid-body base parameters and every
@@ -161,7 +130,7 @@ class _Projection:
     residual that earlier iterations biased.
     """
 
-    def __init__(self, normal: _Normal, sigma: np.ndarray,
+    def __init__(self, normal: NormalEquations, sigma: np.ndarray,
                  blocks: List[np.ndarray]) -> None:
         self.normal = normal
         self.w2 = 1.0 / sigma ** 2
@@ -277,7 +246,7 @@ def _search(cost: Callable[[Tuple[float, ...]], float], model_name: str,
     return min([start, to_params(res.x)], key=cost)
 
 
-def _fit_joint(projection: _Projection, data: _FrictionData, model_name: str, n_eff: float,
+def _fit_joint(projection: Projection, data: FrictionData, model_name: str, n_eff: float,
                start: Optional[Sequence[float]] = None) -> FrictionFit:
     """Fit one friction model at one joint against the whole linear model (variable proj.)."""
     i = data.joint
@@ -305,7 +274,7 @@ class _JointFriction:
     used_as: str
 
 
-def _robot_friction(choices: List[_JointFriction], model_name: str) -> Friction:
+def robot_friction(choices: List[_JointFriction], model_name: str) -> Friction:
     """Build the robot's :class:`Friction` (one model) from the per-joint fits."""
     n = len(choices)
     values = {k: np.zeros(n) for k in ('coulomb', 'viscous', 'static', 'phi1', 'phi3',
@@ -339,7 +308,7 @@ def _robot_friction(choices: List[_JointFriction], model_name: str) -> Friction:
                     offset=values['offset'])
 
 
-def _configuration(projection: _Projection, datas: List[_FrictionData],
+def _configuration(projection: Projection, datas: List[FrictionData],
                    fits: List[FrictionFit], n_eff: float) -> List[FrictionFit]:
     """Set every joint's block to ``fits`` and return them refitted together."""
     blocks = [d.columns(f.model, f.nonlinear) for d, f in zip(datas, fits)]
@@ -354,7 +323,7 @@ def _configuration(projection: _Projection, datas: List[_FrictionData],
     return out
 
 
-def _common_epsilon(projection: _Projection, datas: List[_FrictionData], model_name: str,
+def _common_epsilon(projection: Projection, datas: List[FrictionData], model_name: str,
                     fits: List[FrictionFit], n_eff: float) -> List[FrictionFit]:
     """Return the joints' fits of a tanh model with ONE eps for all (Friction holds one).
 
@@ -387,11 +356,11 @@ def _common_epsilon(projection: _Projection, datas: List[_FrictionData], model_n
     return _configuration(projection, datas, at(math.exp(best)), n_eff)
 
 
-def _choose_friction(projection: _Projection, datas: List[_FrictionData],
-                     models: Sequence[str], n_eff: float,
-                     previous: Optional[List[Dict[str, FrictionFit]]] = None
-                     ) -> Tuple[str, List[_JointFriction], List[Dict[str, FrictionFit]]]:
-    """Fit every model at every joint and choose the robot's model (module docstring, 6).
+def choose_friction(projection: Projection, datas: List[FrictionData],
+                    models: Sequence[str], n_eff: float,
+                    previous: Optional[List[Dict[str, FrictionFit]]] = None
+                    ) -> Tuple[str, List[_JointFriction], List[Dict[str, FrictionFit]]]:
+    """Fit every model at every joint and choose the robot's model (package docstring, stage 6).
 
     Joints are fitted one after the other, each against the whole linear model with the
     joints before it at their best fit so far; then each robot-wide model is evaluated with
