@@ -216,7 +216,7 @@ def test_identify_takes_params_file_and_set_like_the_other_commands(tmp_path, ca
     it writes names the UR5's six joints and the frames given; without any model, the error
     says how to give one."""
     from almega_fto_ros.cli import identify
-    from test_identification import recording
+    from arm_recordings import recording
     model, _, t, q, v, tau = recording('ur5')
     stamps = np.round(t * NS).astype(np.int64) + 1_700_000_000 * NS
     bag = write_states(tmp_path / 'ur5.mcap', model.joint_names, stamps, q, v, tau)

@@ -7,8 +7,11 @@
   component of more than one module).
 - Every module imports on its own, in a fresh interpreter (a forked child of one that has
   loaded only third-party libraries, so the check costs a few seconds, not a minute).
-- No file of the package is longer than :data:`MAX_LINES` unless its module docstring says
-  why (a line containing :data:`LONG_FILE_MARK`), and the benchmark commands stay commands.
+- Layers (:data:`LAYERS`): the core imports neither recording, nodes, system, offline, bench
+  nor cli; nothing outside cli imports cli (commands parse arguments and call the library);
+  neither the core nor recording imports rclpy, even inside a function (:data:`NO_ROS`).
+- No file of the package is longer than :data:`MAX_LINES` (split it instead), and the
+  benchmark commands stay commands.
 - No test bounds a wall-clock time in an assertion (speed belongs in the benchmarks, bench/)
   unless it is marked ``@pytest.mark.deadline('<the requirement>')``: a stated deadline of the
   system, such as the 3 s stop after SIGINT (:func:`wall_clock_bounds`).
@@ -22,12 +25,14 @@ from typing import Dict, List, Set, Tuple
 
 ROOT = Path(__file__).resolve().parents[1]
 PACKAGE = 'almega_fto_ros'
-#: Longest file without a reason in its docstring [lines].
+#: Longest file of the package [lines].
 MAX_LINES = 600
-#: What a longer file's module docstring must contain, followed by the reason.
-LONG_FILE_MARK = 'Why this file is long:'
-#: Files allowed above MAX_LINES without a written reason (none: keep it that way).
-LONG_FILE_ALLOWED: set = set()
+#: Per subpackage, the subpackages it must not import (a lower floor never imports a higher).
+LAYERS = {'core': ('recording', 'nodes', 'system', 'offline', 'bench', 'cli')}
+#: Only commands import commands: every subpackage but these must not import ``cli``.
+COMMANDS = 'cli'
+#: Subpackages that never import rclpy (usable without ROS).
+NO_ROS = ('core', 'recording')
 #: Import cycles known and not yet removed (none: keep it that way).
 KNOWN_CYCLES: list = []
 #: Commands that must stay a page long (argument parsing and calls into the library).
@@ -174,24 +179,71 @@ def test_every_module_imports_alone():
     assert proc.returncode == 0, proc.stdout[-4000:] + proc.stderr[-2000:]
 
 
-def module_docstring(path: Path) -> str:
-    """Return the module docstring of ``path`` ('' if none)."""
-    return ast.get_docstring(ast.parse(path.read_text(), str(path))) or ''
+def subpackage(module: str) -> str:
+    """Return the first-level subpackage of a module name (``core`` of ``PKG.core.x.y``)."""
+    parts = module.split('.')
+    return parts[1] if len(parts) > 1 else ''
+
+
+def layering_violations(graph: Dict[str, Set[str]]) -> List[str]:
+    """Return ``'<module> -> <module>'`` for each import that :data:`LAYERS` or the rule of
+    :data:`COMMANDS` refuses."""
+    found = []
+    for module, targets in sorted(graph.items()):
+        here = subpackage(module)
+        for target in sorted(targets):
+            there = subpackage(target)
+            if there in LAYERS.get(here, ()) or (there == COMMANDS and here != COMMANDS):
+                found.append(f'{module} -> {target}')
+    return found
+
+
+def external_imports(path: Path) -> Set[str]:
+    """Return the top-level names of the modules outside the package that ``path`` imports
+    (at module level or inside a function)."""
+    names: Set[str] = set()
+    for node in ast.walk(ast.parse(path.read_text(), str(path))):
+        if isinstance(node, ast.Import):
+            names.update(a.name.split('.')[0] for a in node.names)
+        elif isinstance(node, ast.ImportFrom) and not node.level and node.module:
+            names.add(node.module.split('.')[0])
+    return names - {PACKAGE}
+
+
+def test_layers_are_kept():
+    """Check that the core imports no higher floor and that nothing but a command imports a
+    command, counting imports inside functions."""
+    assert layering_violations(import_graph()) == []
+
+
+def test_the_layer_rule_finds_violations():
+    """Check the rule on a small graph: core -> recording and bench -> cli are found, cli ->
+    system and recording -> core are not."""
+    p = PACKAGE
+    graph = {f'{p}.core.a': {f'{p}.recording.b', f'{p}.core.c'}, f'{p}.bench.x': {f'{p}.cli.y'},
+             f'{p}.cli.y': {f'{p}.system.z'}, f'{p}.recording.b': {f'{p}.core.c'}}
+    assert layering_violations(graph) == [f'{p}.bench.x -> {p}.cli.y',
+                                          f'{p}.core.a -> {p}.recording.b']
+
+
+def test_core_and_recording_never_import_rclpy():
+    """Check that no module of :data:`NO_ROS` imports rclpy, even lazily: the core and the
+    bag tools run where ROS is not installed."""
+    offenders = [name for name, (path, _) in sorted(package_modules().items())
+                 if subpackage(name) in NO_ROS and 'rclpy' in external_imports(path)]
+    assert offenders == []
 
 
 def test_no_oversized_file():
-    """Check that no file of the package has more than MAX_LINES lines unless its module
-    docstring says why (LONG_FILE_MARK) or it is on the commented allow-list; print every
-    file's length, longest first, as information (``pytest -s``)."""
+    """Check that no file of the package has more than MAX_LINES lines; print every file's
+    length, longest first, as information (``pytest -s``)."""
     lengths = {}
     for path, _ in package_modules().values():
         lengths[path.relative_to(ROOT).as_posix()] = len(path.read_text().splitlines())
     for rel, n in sorted(lengths.items(), key=lambda kv: -kv[1]):
         print(f'{n:6d} {rel}')
-    too_long = [f'{rel} ({n} lines)' for rel, n in lengths.items()
-                if n > MAX_LINES and rel not in LONG_FILE_ALLOWED
-                and LONG_FILE_MARK not in module_docstring(ROOT / rel)]
-    assert not too_long, f'longer than {MAX_LINES} lines without a reason: {too_long}'
+    too_long = [f'{rel} ({n} lines)' for rel, n in lengths.items() if n > MAX_LINES]
+    assert not too_long, f'longer than {MAX_LINES} lines: {too_long}'
 
 
 def test_benchmark_commands_are_thin():
@@ -356,7 +408,7 @@ def test_no_wall_clock_bound_in_a_test_without_a_stated_deadline():
     """Check that no test asserts a bound on a wall-clock duration or rate unless it is
     marked as a stated deadline requirement (``@pytest.mark.deadline('...')``): a timed
     assertion fails on a busy machine and belongs in a benchmark row."""
-    sources = {p.name: p.read_text() for p in sorted(TEST_DIR.glob('*.py'))}
+    sources = {p.name: p.read_text() for p in sorted(TEST_DIR.rglob('*.py'))}
     assert len(sources) > 30, sorted(sources)
     assert wall_clock_bounds(sources) == []
 
