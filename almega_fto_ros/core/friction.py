@@ -34,7 +34,7 @@ logistic function a difference of softplus values; the Stribeck bump by composit
 Gauss-Legendre quadrature). Where the velocity crosses zero within
 one interval faster than ``eps`` per sample (a reversal after a late command, a hard stop),
 the trapezoid of the two end values misses most of the Coulomb swing ``2 F_c``; the mean
-does not (issue 17: a 0.32 N·m excursion becomes 0.02 N·m).
+does not (test_reversal.py checks the difference on such a reversal).
 """
 
 import math
@@ -103,8 +103,8 @@ def _vector(name: str, value, n: int, nonnegative: bool = False) -> np.ndarray:
     return as_vector(name, value, n, nonnegative=nonnegative)
 
 
-#: Up to this many joints the tanh mean is computed joint by joint with ``math`` (a few
-#: microseconds; the numpy expression costs ~1 µs per operation whatever the length, ~25 µs).
+#: Up to this many joints the tanh mean is computed joint by joint with ``math`` (the numpy
+#: expression pays a fixed cost per operation whatever the length; docs/BENCHMARKS.md).
 _SCALAR_MAX = 16
 _LN2 = math.log(2.0)
 

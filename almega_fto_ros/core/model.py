@@ -18,7 +18,7 @@ own instance.
 
 Per-sample users (observers, the simulator's integrator) call :meth:`RobotModel.sample_terms`
 and :meth:`RobotModel.forward_dynamics`: one Pinocchio call per term and as few numpy calls as
-possible, because on arms of 3-6 joints the Python and numpy call overhead (about 1 µs per
+possible, because on arms of 3-6 joints the Python and numpy call overhead (a fixed cost per
 call, whatever the length) costs more than the dynamics algorithms themselves.
 """
 

@@ -76,8 +76,7 @@ def plant_substeps(values: dict) -> int:
     ``substeps``, raised so that no integrator step is longer than ``max_substep`` (default
     1 ms): at 250 Hz one RK4 step of 4 ms does not resolve the friction's tanh near q_dot = 0
     (stiffness F_c / eps, 400-800 N·m·s/rad) nor a high-gain loop's saturated swings, and the
-    plant's own numerical error then reads as a phantom torque (0.26 N·m on the wire in one of
-    20 real-time runs, issue 17); at 1 kHz nothing changes.
+    plant's own numerical error then reads as a phantom torque; at 1 kHz nothing changes.
     """
     substeps = int(values['substeps'])
     if values['max_substep'] > 0:

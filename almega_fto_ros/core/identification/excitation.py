@@ -208,10 +208,6 @@ def optimize_excitation(model: RobotModel, harmonics: int = 5,
     limit there: the result is inside every limit at every instant. SLSQP's gradient is
     by finite differences (2nH + 1 objective evaluations per iteration).
 
-    Measured (2-core container, pinocchio 4.1, scipy 1.17, the defaults, H = 5, via
-    ``excite``): Panda (7 joints) 33 s, cond 6.8 (random start 78); UR5 21 s, cond 5.7
-    (214); Almega 3-axis 2.4 s, cond 3.9 (72).
-
     Args:
         model: The robot (its ``pin_data`` is used as workspace).
         harmonics: H >= 1.

@@ -309,7 +309,7 @@ class PhiIntegral:
     friction exactly for a velocity linear in time between them
     (:meth:`~almega_fto_ros.core.friction.Friction.interval_mean`): near a velocity reversal
     the trapezoid of ``F_c tanh(q_dot / eps)`` misses most of the Coulomb swing when the
-    velocity crosses zero within one interval (issue 17). With friction smooth on the scale of
+    velocity crosses zero within one interval. With friction smooth on the scale of
     one sample's velocity change both agree to second order.
 
     Args:

@@ -21,7 +21,7 @@ momentum equation is integrated exactly for the zero-order-hold torque (``h tau_
 integral ``Phi_k`` of ``phi = C^T q_dot - G - tau_f`` over the interval is the trapezoid rule
 for ``C^T q_dot - G`` plus the exact integral of the friction for a velocity linear between
 the samples (``base.PhiIntegral``: ``- h tau_f_mean(q_dot_{k-1}, q_dot_k)``, which keeps a
-velocity reversal within one interval exact, issue 17); the correction terms are integrated
+velocity reversal within one interval exact); the correction terms are integrated
 implicitly (backward Euler, evaluated at the new error), and the estimate z2 enters z1 with
 the theta-method::
 

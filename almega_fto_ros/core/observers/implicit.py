@@ -44,7 +44,7 @@ iteration, per joint:
 
 The joints are solved one after the other with Python floats and the ``math`` module: for the
 few joints of an arm that is several times faster than iterating numpy arrays, whose cost is
-the per-call overhead (about 1 µs per operation whatever the length), and every joint stops
+the per-call overhead (a fixed cost per operation whatever the length), and every joint stops
 as soon as it has converged.
 """
 
