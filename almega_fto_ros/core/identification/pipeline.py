@@ -7,7 +7,7 @@ Inputs are arrays (t, q, q_dot, tau) of a contact-free recording; the result
 import math
 import time
 from dataclasses import dataclass, field
-from typing import Dict, List, Optional, Sequence
+from typing import Dict, List, Optional, Sequence, Tuple
 
 import numpy as np
 
@@ -155,6 +155,96 @@ def identify(model: RobotModel, t, q, v, tau, *, holdout: float = 0.3,
     n = model.n
     if q.shape[1] != n:
         raise ParameterError('q', q.shape, f'{n} columns (the model\'s joints)')
+    models = _check_options(holdout, friction_models, max_condition, max_projection,
+                            min_duration, regularization, iterations)
+    urdf_xml = model.urdf_xml if urdf_xml is None else urdf_xml
+
+    # 1-3: split and prepare.
+    options = dict(cutoff=cutoff, max_gap=max_gap, stamps=stamps, torque_lag=torque_lag)
+    t_split, fit, hold = _split(t, q, v, tau, holdout, options)
+    seconds['prepare'] = time.perf_counter() - clock
+
+    # 4: excitation.
+    clock = time.perf_counter()
+    ex = _excitation(model, fit, min_duration, max_condition)
+    seconds['regressor'] = time.perf_counter() - clock
+
+    # 5-6: alternate friction and weighted least squares (unconstrained).
+    clock = time.perf_counter()
+    normal = NormalEquations(ex.W_fit, fit.tau)
+    n_eff = max(fit.rows * min(1.0, 2.0 * fit.cutoff * fit.period * stride_of(fit)), 10.0)
+    blocks = ex.blocks
+    sigma = normal.joint_rms(blocks, normal.solve(blocks, np.ones(n)))
+    fits = None
+    for _ in range(int(iterations)):
+        projection = Projection(normal, sigma, blocks)
+        robot_model, choices, fits = choose_friction(projection, ex.datas, models, n_eff, fits)
+        blocks = list(projection.blocks)
+        sigma = normal.joint_rms(blocks, normal.solve(blocks, sigma))
+    seconds['friction'] = time.perf_counter() - clock
+
+    # 7: physically consistent fit.
+    clock = time.perf_counter()
+    theta0 = model_parameters(model)
+    theta, c, free, slow = _physical(normal, blocks, sigma, choices, ex.base, theta0,
+                                     regularization, n)
+    seconds['physical'] = time.perf_counter() - clock
+
+    clock = time.perf_counter()
+    x_ols = normal.solve(blocks, sigma, free)
+    warnings = _fit_warnings(normal, blocks, sigma, np.concatenate([c, ex.base.base(theta)]),
+                             x_ols, max_projection, slow, free, model.joint_names, choices)
+
+    # The identified model and its URDF.
+    col = 0
+    for choice in choices:
+        k = len(choice.fit.linear)
+        choice.fit.linear = c[col:col + k].copy()
+        col += k
+    friction = robot_friction(choices, robot_model)
+    identified = set_model_parameters(model, theta)
+    identified.friction = friction
+    text = urdf_with_inertials(urdf_xml, identified, body_inertias(identified))
+    identified.urdf_xml = text
+
+    # Figures: inverse-dynamics residuals of the nominal and the identified model.
+    base = ex.base
+
+    def id_rms(prep: Optional[Prepared], W: Optional[np.ndarray], th: np.ndarray,
+               fr: Friction) -> np.ndarray:
+        if prep is None or prep.rows == 0:
+            return np.full(n, np.nan)
+        pred = (W @ base.base(th)).reshape(prep.rows, n) + prep.filtered(fr.torque)
+        return np.sqrt(np.mean((prep.tau - pred) ** 2, axis=0))
+
+    W_hold = (base.regressor(joint_torque_regressor(model, hold.q, hold.v, hold.a))
+              if hold is not None and hold.rows else None)
+    result = Identification(
+        model=identified, urdf_xml=text, theta=theta, theta_nominal=theta0,
+        base_names=ex.base_names, base_theta=base.base(theta), rank=base.rank,
+        condition=ex.condition, condition_with_friction=ex.cond_all,
+        friction_model=robot_model,
+        friction_per_joint=[min(f.values(), key=lambda ff: ff.bic).model for f in fits],
+        friction_fits=fits, rms_fit=id_rms(fit, ex.W_fit, theta, friction),
+        rms_holdout=id_rms(hold, W_hold, theta, friction),
+        rms_fit_nominal=id_rms(fit, ex.W_fit, theta0, model.friction),
+        rms_holdout_nominal=id_rms(hold, W_hold, theta0, model.friction),
+        rms_fit_unconstrained=normal.joint_rms(blocks, x_ols), sigma=sigma, t_split=t_split,
+        fit=fit, holdout=hold, warnings=warnings, seconds=seconds)
+    unseen = 10 * n - base.rank
+    warnings.append(f'{unseen} of the {10 * n} inertial parameter directions do not act on '
+                    'the joint torques; they stay at the URDF values (regularization)')
+    warnings += friction_notes(model.joint_names, result.friction_per_joint,
+                               [choice.fit.model for choice in choices], robot_model)
+    warnings += _sample_notes(fit, hold, stamps)
+    seconds['report'] = time.perf_counter() - clock
+    return result
+
+
+def _check_options(holdout: float, friction_models: Sequence[str], max_condition: float,
+                   max_projection: float, min_duration: float, regularization: float,
+                   iterations: int) -> List[str]:
+    """Validate :func:`identify`'s options; return the candidate friction models."""
     if not (math.isfinite(holdout) and 0 <= holdout <= 0.9):
         raise ParameterError('holdout', holdout, 'a fraction in [0, 0.9]')
     models = list(friction_models)
@@ -171,12 +261,14 @@ def identify(model: RobotModel, t, q, v, tau, *, holdout: float = 0.3,
         raise ParameterError('regularization', regularization, 'a weight > 0')
     if isinstance(iterations, bool) or int(iterations) != iterations or iterations < 1:
         raise ParameterError('iterations', iterations, 'an integer >= 1')
-    urdf_xml = model.urdf_xml if urdf_xml is None else urdf_xml
+    return models
 
-    # 1-3: split and prepare.
+
+def _split(t: np.ndarray, q: np.ndarray, v: np.ndarray, tau: np.ndarray, holdout: float,
+           options: dict) -> Tuple[float, Prepared, Optional[Prepared]]:
+    """Stages 1-3: return (t_split [s], the prepared fit part, the prepared holdout part)."""
     t_split = float(t[0] + (1.0 - holdout) * (t[-1] - t[0]))
     fit_mask = t < t_split if holdout > 0 else np.ones(t.size, dtype=bool)
-    options = dict(cutoff=cutoff, max_gap=max_gap, stamps=stamps, torque_lag=torque_lag)
     if np.count_nonzero(fit_mask) < 4:
         raise IdentificationError(f'recording too short: {t.size} samples over '
                                   f'{t[-1] - t[0]:.3g} s')
@@ -184,13 +276,28 @@ def identify(model: RobotModel, t, q, v, tau, *, holdout: float = 0.3,
     hold = None
     if holdout > 0 and np.count_nonzero(~fit_mask) >= 4:
         hold = prepare(t[~fit_mask], q[~fit_mask], v[~fit_mask], tau[~fit_mask], **options)
-    seconds['prepare'] = time.perf_counter() - clock
+    return t_split, fit, hold
 
-    # 4: excitation.
-    clock = time.perf_counter()
+
+@dataclass
+class _Excitation:
+    """What stage 4 finds: the base parameters, the fit rows' regressor, the friction data."""
+
+    base: object
+    base_names: List[str]
+    W_fit: np.ndarray
+    datas: List[FrictionData]
+    blocks: List[np.ndarray]
+    condition: float
+    cond_all: float
+
+
+def _excitation(model: RobotModel, fit: Prepared, min_duration: float,
+                max_condition: float) -> _Excitation:
+    """Stage 4: refuse a recording too short or not exciting; return the fit's regressor."""
+    n = model.n
     base = _structural_base(model)
-    full_names = parameter_names(model)
-    base_names = base.names(full_names)
+    base_names = base.names(parameter_names(model))
     friction_names = [f'{j}.{c}' for j in model.joint_names
                       for c in LINEAR_COEFFICIENTS['coulomb_viscous']]
     p_friction = 3 * n
@@ -207,7 +314,6 @@ def identify(model: RobotModel, t, q, v, tau, *, holdout: float = 0.3,
     A0 = np.hstack([W_fit, block_columns(blocks, fit.rows, n)])
     cond_all, weak = excitation_names(A0, base_names + friction_names, max_condition)
     del A0
-    condition = condition_number(W_fit)
     if not cond_all <= max_condition:
         what = 'does not excite' if not math.isfinite(cond_all) else 'excites too weakly'
         shown = [w.split(' ')[0] + (' (regrouped)' if ' ' in w else '') for w in weak[:8]]
@@ -215,34 +321,26 @@ def identify(model: RobotModel, t, q, v, tau, *, holdout: float = 0.3,
             f'the recording {what} the parameters (condition number {cond_all:.3g} > '
             f'{max_condition:g}); least excited: {", ".join(shown)}'
             + (f' and {len(weak) - len(shown)} more' if len(weak) > len(shown) else ''))
-    seconds['regressor'] = time.perf_counter() - clock
+    return _Excitation(base, base_names, W_fit, datas, blocks, condition_number(W_fit),
+                       cond_all)
 
-    # 5-6: alternate friction and weighted least squares (unconstrained).
-    clock = time.perf_counter()
-    normal = NormalEquations(W_fit, fit.tau)
-    n_eff = max(fit.rows * min(1.0, 2.0 * fit.cutoff * fit.period * stride_of(fit)), 10.0)
-    sigma = normal.joint_rms(blocks, normal.solve(blocks, np.ones(n)))
-    fits_prev = None
-    for _ in range(int(iterations)):
-        projection = Projection(normal, sigma, blocks)
-        robot_model, choices, fits_prev = choose_friction(projection, datas, models, n_eff,
-                                                          fits_prev)
-        blocks = list(projection.blocks)
-        sigma = normal.joint_rms(blocks, normal.solve(blocks, sigma))
-    seconds['friction'] = time.perf_counter() - clock
 
-    # 7: physically consistent fit, with an active set on the friction bounds (the bounded
-    # coefficients are >= 0: one that would go negative is held at 0, its column dropped).
-    clock = time.perf_counter()
+def _physical(normal: NormalEquations, blocks: List[np.ndarray], sigma: np.ndarray,
+              choices: list, base, theta0: np.ndarray, regularization: float,
+              n: int) -> Tuple[np.ndarray, np.ndarray, np.ndarray, bool]:
+    """Stage 7 with an active set on the friction bounds; return (theta, c, free, slow).
+
+    The bounded coefficients are >= 0: one that would go negative is held at 0 (``free``
+    False), its column dropped, and the fit repeated. ``slow``: the last fit stopped at its
+    evaluation limit still improving.
+    """
     T = np.zeros((base.rank, 10 * n))
     T[np.arange(base.rank), base.independent] = 1.0
     T[:, base.dependent] = base.K
-    theta0 = model_parameters(model)
-    psi0 = parameters_to_log_cholesky(theta0.reshape(n, 10)).ravel()
+    psi = parameters_to_log_cholesky(theta0.reshape(n, 10)).ravel()
     G = regularization_matrix(theta0, T, regularization)
     bounded = np.isfinite(np.concatenate([lower_bounds(c.fit.model) for c in choices]))
     free = np.ones(bounded.size, dtype=bool)
-    psi = psi0
     slow = False
     for _ in range(bounded.size + 1):
         R11, R12, R22, z1, z2, rest = normal.factor(blocks, sigma, free)
@@ -258,11 +356,13 @@ def identify(model: RobotModel, t, q, v, tau, *, holdout: float = 0.3,
             break
         free &= ~negative
     c[~free] = 0.0
-    seconds['physical'] = time.perf_counter() - clock
+    return theta, c, free, slow
 
-    clock = time.perf_counter()
-    x_phys = np.concatenate([c, base.base(theta)])
-    x_ols = normal.solve(blocks, sigma, free)
+
+def _fit_warnings(normal: NormalEquations, blocks: List[np.ndarray], sigma: np.ndarray,
+                  x_phys: np.ndarray, x_ols: np.ndarray, max_projection: float, slow: bool,
+                  free: np.ndarray, joints: Sequence[str], choices: list) -> List[str]:
+    """Refuse a physical fit far from the unconstrained one; return the notes on the fit."""
     data_rss = normal.weighted_rss(blocks, sigma, x_phys)
     ols_rss = normal.weighted_rss(blocks, sigma, x_ols)
     ratio = math.sqrt(data_rss / max(ols_rss, 1e-300))
@@ -285,62 +385,28 @@ def identify(model: RobotModel, t, q, v, tau, *, holdout: float = 0.3,
                         'residual above beats the nominal one; else record a longer or richer '
                         'excitation (excite --period, --harmonics) and identify again')
     if not free.all():
-        names = [f'{j}.{k}' for j, ch in zip(model.joint_names, choices)
+        names = [f'{j}.{k}' for j, ch in zip(joints, choices)
                  for k in LINEAR_COEFFICIENTS[ch.fit.model]]
         warnings.append('friction coefficients held at their bound 0: '
                         + ', '.join(nm for nm, f in zip(names, free) if not f))
+    return warnings
 
-    # The identified model and its URDF.
-    col = 0
-    for choice in choices:
-        k = len(choice.fit.linear)
-        choice.fit.linear = c[col:col + k].copy()
-        col += k
-    friction = robot_friction(choices, robot_model)
-    identified = set_model_parameters(model, theta)
-    identified.friction = friction
-    text = urdf_with_inertials(urdf_xml, identified, body_inertias(identified))
-    identified.urdf_xml = text
 
-    # Figures: inverse-dynamics residuals of the nominal and the identified model.
-    def id_rms(prep: Optional[Prepared], W: Optional[np.ndarray], th: np.ndarray,
-               fr: Friction) -> np.ndarray:
-        if prep is None or prep.rows == 0:
-            return np.full(n, np.nan)
-        pred = (W @ base.base(th)).reshape(prep.rows, n) + prep.filtered(fr.torque)
-        return np.sqrt(np.mean((prep.tau - pred) ** 2, axis=0))
-
-    W_hold = (base.regressor(joint_torque_regressor(model, hold.q, hold.v, hold.a))
-              if hold is not None and hold.rows else None)
-    result = Identification(
-        model=identified, urdf_xml=text, theta=theta, theta_nominal=theta0,
-        base_names=base_names, base_theta=base.base(theta), rank=base.rank,
-        condition=condition, condition_with_friction=cond_all, friction_model=robot_model,
-        friction_per_joint=[min(f.values(), key=lambda ff: ff.bic).model for f in fits_prev],
-        friction_fits=fits_prev, rms_fit=id_rms(fit, W_fit, theta, friction),
-        rms_holdout=id_rms(hold, W_hold, theta, friction),
-        rms_fit_nominal=id_rms(fit, W_fit, theta0, model.friction),
-        rms_holdout_nominal=id_rms(hold, W_hold, theta0, model.friction),
-        rms_fit_unconstrained=normal.joint_rms(blocks, x_ols), sigma=sigma, t_split=t_split,
-        fit=fit, holdout=hold, warnings=warnings, seconds=seconds)
-    unseen = 10 * n - base.rank
-    warnings.append(f'{unseen} of the {10 * n} inertial parameter directions do not act on '
-                    'the joint torques; they stay at the URDF values (regularization)')
-    warnings += friction_notes(model.joint_names, result.friction_per_joint,
-                               [choice.fit.model for choice in choices], robot_model)
+def _sample_notes(fit: Prepared, hold: Optional[Prepared], stamps: str) -> List[str]:
+    """Return the notes on how the stamps were read and what gaps the parts had."""
+    notes = []
     if fit.stamp_mode == 'exact' and stamps == 'auto':
-        warnings.append('the stamps are not a regular clock\'s ticks (one is h/2 or more off '
-                        'the fitted grid): read as the exact sample times')
+        notes.append('the stamps are not a regular clock\'s ticks (one is h/2 or more off '
+                     'the fitted grid): read as the exact sample times')
     elif fit.stamp_mode == 'grid' and fit.stamp_error > 0.01 * fit.period:
-        warnings.append(f'the stamps jitter by {fit.stamp_error * 1e3:.3g} ms RMS around a '
-                        f'regular {fit.period * 1e3:.6g} ms clock: read as its ticks')
+        notes.append(f'the stamps jitter by {fit.stamp_error * 1e3:.3g} ms RMS around a '
+                     f'regular {fit.period * 1e3:.6g} ms clock: read as its ticks')
     for prep, label in ((fit, 'fit'), (hold, 'holdout')):
         if prep is not None and (prep.gaps or prep.splits or prep.discarded):
-            warnings.append(f'{label} part: {prep.gaps} gaps bridged ({prep.missing} grid '
-                            f'points filled), {prep.splits} longer gaps split it, '
-                            f'{prep.discarded} samples in too short segments unused')
-    seconds['report'] = time.perf_counter() - clock
-    return result
+            notes.append(f'{label} part: {prep.gaps} gaps bridged ({prep.missing} grid '
+                         f'points filled), {prep.splits} longer gaps split it, '
+                         f'{prep.discarded} samples in too short segments unused')
+    return notes
 
 
 def friction_notes(joints: Sequence[str], best: Sequence[str], fitted: Sequence[str],
