@@ -217,7 +217,7 @@ def observer_on_description(domain: int, urdf: str, topics: Dict[str, type], log
     ``topics``; return (collector, its /joint_states publisher, the process)."""
     from sensor_msgs.msg import JointState
     from std_msgs.msg import String
-    from almega_fto_ros.nodes.common import DESCRIPTION_QOS
+    from almega_fto_ros.nodes.qos import DESCRIPTION_QOS
     col = Collector(domain, topics)
     desc = col.node.create_publisher(String, '/robot_description', DESCRIPTION_QOS)
     desc.publish(String(data=urdf))

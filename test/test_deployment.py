@@ -22,7 +22,7 @@ from almega_fto_ros.core.estimation import EstimationStream
 from almega_fto_ros.core.evaluation import evaluate, events_from_params
 from almega_fto_ros.core.model import RobotModel
 from almega_fto_ros.core.scenario import build_detector, build_observer, load_scenario
-from almega_fto_ros.nodes.common import DESCRIPTION_QOS
+from almega_fto_ros.nodes.qos import DESCRIPTION_QOS
 from almega_fto_ros.recording.reader import read_bag
 from almega_fto_ros.resources import resolve_package_uri
 

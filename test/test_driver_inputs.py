@@ -155,13 +155,13 @@ def test_velocity_from_positions_and_its_lag(T):
 
 
 def test_raw_outputs_decode_as_the_messages():
-    """The observer publishes its per-state outputs as CDR bytes (nodes.common.RawStamped):
+    """The observer publishes its per-state outputs as CDR bytes (nodes.raw_messages.RawStamped):
     they deserialize to the messages it used to publish, stamp and values included."""
     from geometry_msgs.msg import WrenchStamped
     from rclpy.serialization import deserialize_message
     from std_msgs.msg import Float64MultiArray, MultiArrayDimension
 
-    from almega_fto_ros.nodes.common import RawStamped
+    from almega_fto_ros.nodes.raw_messages import RawStamped
     names = ['joint_1', 'joint_2', 'joint_3']
     raw = RawStamped(lambda x: JointState(name=names, effort=x), 3)
     msg = deserialize_message(raw([1.5, -2.25, 3e-9], ns=12 * NS + 345), JointState)

@@ -244,7 +244,7 @@ def test_a_refused_channel_is_advertised_again():
     from rclpy.executors import SingleThreadedExecutor
     from rclpy.parameter import Parameter
     from std_msgs.msg import String
-    from almega_fto_ros.nodes.common import Spinner
+    from almega_fto_ros.nodes.executor import Spinner
     from almega_fto_ros.nodes.live_node import LiveNode
     os.environ['ROS_DOMAIN_ID'] = str(unique_domain())
     os.environ['ROS_AUTOMATIC_DISCOVERY_RANGE'] = 'LOCALHOST'

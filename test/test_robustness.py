@@ -26,7 +26,7 @@ from almega_fto_ros.core.estimation import build_stream
 from almega_fto_ros.core.model import RobotModel
 from almega_fto_ros.core.params import node_params
 from almega_fto_ros.core.scenario import build_model, load_scenario
-from almega_fto_ros.nodes.common import TickMonitor
+from almega_fto_ros.nodes.diagnostics import TickMonitor
 from almega_fto_ros.recording.reader import BagReader, read_bag
 
 import soak

@@ -150,6 +150,19 @@ def test_defaults_are_valid_for_every_node():
             check_value(spec, spec.default)
 
 
+def test_node_only_parameters_are_valid_and_apart_from_the_schema():
+    """The parameters only a ROS node has (core/params.py NODE_ONLY) validate with their
+    defaults and name none of the node's schema parameters (rclpy would refuse a second
+    declaration)."""
+    from almega_fto_ros.core.params import NODE_ONLY, SCHEMA, node_schema
+    assert set(NODE_ONLY) == set(SCHEMA)
+    for node, specs in NODE_ONLY.items():
+        assert not {s.name for s in specs} & {s.name for s in SCHEMA[node]}, node
+        assert node_schema(node) == SCHEMA[node] + specs
+        for spec in specs:
+            check_value(spec, spec.default)
+
+
 def test_simulate_command_prints_summary_and_writes_series(tmp_path, capsys):
     """simulate runs a scenario, prints per-joint tracking and estimation tables, writes the
     time series (.npz and .csv) and the metrics JSON, and returns 0."""

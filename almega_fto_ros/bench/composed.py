@@ -60,7 +60,7 @@ from rclpy.signals import SignalHandlerOptions
 from rclpy.utilities import remove_ros_args
 
 from ..errors import AlmegaFtoError
-from ..nodes.common import Spinner
+from ..nodes.executor import Spinner
 
 #: Node classes the container can load: short name -> ``module:Class``.
 NODE_CLASSES: Dict[str, str] = {

@@ -2,7 +2,7 @@
 
 Each class publishes and subscribes exactly what its counterpart in :mod:`almega_fto_ros.nodes`
 does, with the same topic names, message types and sizes (three joints), the same QoS
-(:data:`~almega_fto_ros.nodes.common.STATE_QOS`) and the same 1 Hz ``/diagnostics`` status,
+(:data:`~almega_fto_ros.nodes.qos.STATE_QOS`) and the same 1 Hz ``/diagnostics`` status,
 but without any computation: a callback fills a preallocated message and publishes it. The
 difference between a run of our nodes and a run of these at the same rate is therefore what
 the numerics and the message conversion cost, and the floor itself is what rclpy costs for the
@@ -45,7 +45,7 @@ from rclpy.node import Node
 from sensor_msgs.msg import JointState
 from std_msgs.msg import Bool, Float64MultiArray, MultiArrayDimension
 
-from ..nodes.common import STATE_QOS
+from ..nodes.qos import STATE_QOS
 
 #: The three joints of the research model (the floor messages have the same size as ours).
 JOINTS = ['joint_1', 'joint_2', 'joint_3']

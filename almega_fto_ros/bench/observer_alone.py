@@ -79,7 +79,7 @@ def measure(rate: float, window: float, warmup: float, sets: List[str], domain: 
     from sensor_msgs.msg import JointState
     from std_msgs.msg import Bool, Float64MultiArray
 
-    from ..nodes.common import STATE_QOS
+    from ..nodes.qos import STATE_QOS
     types = {'external_joint_torques': JointState, 'external_torque': Float64MultiArray,
              'external_wrench': WrenchStamped, 'collision': Bool}
     states = _states(rate, int(math.ceil((warmup + window + 5.0) * rate)))

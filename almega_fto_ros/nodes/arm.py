@@ -1,7 +1,7 @@
 """The any-arm rule of a node that took its URDF from the ``robot_description`` topic.
 
 A node started without parameters that name the arm runs the Almega scenario's defaults
-(:func:`.common.packaged_defaults`); when the URDF that then comes is another robot's, the
+(:func:`.parameters.packaged_defaults`); when the URDF that then comes is another robot's, the
 values it was not given fall back to the any-arm ones (:func:`fit_to_arm`).
 """
 
@@ -22,7 +22,7 @@ def fit_to_arm(node: Node, key: str, values: dict, almega: dict) -> dict:
     """Return ``values`` for the arm of a URDF from the topic, if it is not the packaged model.
 
     A node with no parameter naming the arm took the Almega scenario's defaults (``almega``,
-    from :func:`.common.packaged_defaults`); when the URDF that came is another robot's (its
+    from :func:`.parameters.packaged_defaults`); when the URDF that came is another robot's (its
     ``<robot name>`` differs from the packaged model's), every value the node was not given
     that the Almega scenario set is replaced by the any-arm one (per-joint lists of three
     joints would not fit, and the Almega's friction and thresholds are not the arm's), and the

@@ -5,7 +5,7 @@ by joint name) and, only while ``compensate_disturbance`` is on, the observer's 
 estimate ``estimate_topic`` (``fto_observer/external_joint_torques``); publishes
 ``~/commands`` (``/effort_controller/commands``: Float64MultiArray in ``joint_names`` order,
 ros2_control's JointGroupEffortController convention). The model as the observer's
-(:func:`~almega_fto_ros.nodes.common.model_source`).
+(:func:`~almega_fto_ros.nodes.parameters.model_source`).
 
 The compensation input is the stamped JointState rather than the unstamped Float64MultiArray
 ``/fto_observer/external_torque``: the stamp lets the controller pair each state with the
@@ -50,21 +50,12 @@ from std_srvs.srv import SetBool, Trigger
 from ..core import params as P
 from ..core.scenario import build_model, build_reactive_controller
 from ..errors import AlmegaFtoError, MessageError
-from .common import (OK, STATE_QOS, WARN, FastLane, RawStamped, Rejects, declare_schema,
-                     diagnostics_message, model_source, qos, quiet_events, reject_runtime_change,
-                     run_node, steady_timer)
 from .conversions import NS, JointStateMapper, stamp_to_ns
-
-EXTRA = [
-    P.ParamSpec('mode', 'realtime', 'realtime or lockstep (pair each state with its estimate)',
-                True, choices=('realtime', 'lockstep')),
-    P.ParamSpec('compensation_timeout', 0.05, 'Real time: ignore estimates older than this '
-                '[s]', minimum=0.0),
-    P.ParamSpec('sensor_data_qos', False, 'Subscribe to the state best-effort', True),
-    P.ParamSpec('estimate_topic', 'fto_observer/external_joint_torques', "The observer's "
-                'stamped estimate (sensor_msgs/JointState, effort) for compensate_disturbance',
-                True),
-]
+from .diagnostics import OK, WARN, Rejects, diagnostics_message
+from .executor import FastLane, run_node, steady_timer
+from .parameters import declare_schema, model_source, reject_runtime_change
+from .qos import STATE_QOS, qos, quiet_events
+from .raw_messages import RawStamped
 
 
 class EffortController(Node):
@@ -72,7 +63,7 @@ class EffortController(Node):
 
     def __init__(self) -> None:
         super().__init__('effort_controller')
-        self.p = model_source(self, declare_schema(self, P.CONTROLLER, EXTRA), P.CONTROLLER)
+        self.p = model_source(self, declare_schema(self, P.CONTROLLER), P.CONTROLLER)
         self.model = build_model(self.p)
         self.ctrl = build_reactive_controller(self.p, self.model)
         self.tracking = self.ctrl.tracking
@@ -92,7 +83,7 @@ class EffortController(Node):
         self.subscribe_estimates(self.wants_estimates())
         self.setup_reaction()
         dims = [MultiArrayDimension(label='joints', size=self.n, stride=self.n)]
-        self.raw_command = RawStamped(  # published as CDR bytes (common.RawStamped)
+        self.raw_command = RawStamped(  # published as CDR bytes (raw_messages.RawStamped)
             lambda x: Float64MultiArray(layout=MultiArrayLayout(dim=dims), data=x), self.n,
             stamped=False)
         self.pending: Optional[tuple] = None
@@ -308,7 +299,7 @@ class EffortController(Node):
 
     def on_set_parameters(self, params) -> SetParametersResult:
         """Validate and apply run-time gain changes."""
-        failed = reject_runtime_change(params, {s.name for s in P.SCHEMA[P.CONTROLLER] + EXTRA
+        failed = reject_runtime_change(params, {s.name for s in P.node_schema(P.CONTROLLER)
                                                 if s.read_only})
         if failed:
             return failed

@@ -47,8 +47,9 @@ from typing import Callable, Dict, List, Optional, Set
 from diagnostic_msgs.msg import DiagnosticArray
 from rclpy.node import Node
 
-from .common import (declare_plain, diagnostics_message, FastLane, OK, run_node,
-                     steady_timer, WARN)
+from .diagnostics import diagnostics_message, OK, WARN
+from .executor import FastLane, run_node, steady_timer
+from .parameters import declare_plain
 from .graph import GraphTopics, import_type, request_qos
 from ..errors import ParameterError
 from ..recording.schema import SchemaBuilder, SchemaError

@@ -14,7 +14,7 @@ each stamped with the state's stamp it was computed from:
   change. The detector runs on every state either way.
 
 The model: ``robot_description``, ``urdf_path`` or ``model``, else the URDF published on the
-``robot_description`` topic (:func:`~almega_fto_ros.nodes.common.model_source`).
+``robot_description`` topic (:func:`~almega_fto_ros.nodes.parameters.model_source`).
 
 Service ``~/reset`` (std_srvs/Trigger) re-initialises the observer from the next state and
 unlatches the detector. ``/diagnostics`` at 1 Hz: input rate, rejected inputs, last update
@@ -64,33 +64,12 @@ from ..core.scenario import (OBSERVER_GAINS, build_detector, build_model, build_
                              thresholds_set)
 from ..core.wrench import WrenchEstimator
 from ..errors import AlmegaFtoError, MessageError, ParameterError
-from .common import (ERROR, OK, STALE, STATE_QOS, WARN, FastLane, RawStamped, Rejects,
-                     declare_schema, diagnostics_message, model_source, qos, quiet_events,
-                     reject_runtime_change, run_node, steady_timer)
 from .conversions import NS, JointStateMapper, check_command
-
-#: Default ``output_rate_hz`` [Hz]: every output with every state up to the 250 Hz real-time
-#: default; at 1 kHz the array, the wrench and the flag (but not the stamped per-joint
-#: estimate, nor the detection) at 250 Hz keep the observer alone within half a core on two
-#: cores (README, "Rates and CPU": 0.61 core with every output with every state).
-OUTPUT_RATE = 250.0
-
-EXTRA = [
-    P.ParamSpec('torque_source', 'effort', 'effort: JointState.effort; command: the last '
-                'command (zero-order hold)', True, choices=('effort', 'command')),
-    P.ParamSpec('input_timeout', 0.5, 'No state for this long -> diagnostics STALE [s]',
-                minimum=0.0),
-    P.ParamSpec('mode', 'realtime', 'realtime or lockstep (informational)', True,
-                choices=('realtime', 'lockstep')),
-    P.ParamSpec('sensor_data_qos', False, 'Subscribe/publish best-effort', True),
-    P.ParamSpec('output_rate_hz', OUTPUT_RATE, 'Most often ~/external_torque, '
-                '~/external_wrench and ~/collision are published, by the stamps [Hz] (0: with '
-                'every state); ~/collision also on every change; ~/external_joint_torques and '
-                'the detection run on every state', True, minimum=0.0),
-    P.ParamSpec('command_topic', 'effort_controller/commands', 'Effort commands for '
-                "torque_source: command (ros2_control's <controller>/commands; relative to the "
-                'namespace)', True),
-]
+from .diagnostics import ERROR, OK, STALE, WARN, Rejects, diagnostics_message
+from .executor import FastLane, run_node, steady_timer
+from .parameters import declare_schema, model_source, reject_runtime_change
+from .qos import STATE_QOS, qos, quiet_events
+from .raw_messages import RawStamped
 
 GAIN_NAMES = {'K0', 'K1', 'K2', 'K3', 'alpha'}
 #: The diagnostics message (WARN) of an observer without collision thresholds.
@@ -102,7 +81,7 @@ class FtoObserver(Node):
 
     def __init__(self) -> None:
         super().__init__('fto_observer')
-        self.p = model_source(self, declare_schema(self, P.OBSERVER, EXTRA), P.OBSERVER)
+        self.p = model_source(self, declare_schema(self, P.OBSERVER), P.OBSERVER)
         self.model = build_model(self.p)
         self.n = self.model.n
         self.names = list(self.model.joint_names)
@@ -135,7 +114,7 @@ class FtoObserver(Node):
                 Float64MultiArray, self.p['command_topic'], self.on_command, STATE_QOS))
         self.create_service(Trigger, '~/reset', self.on_reset)
         self.add_on_set_parameters_callback(self.on_set_parameters)
-        # The per-state outputs are published as CDR bytes (common.RawStamped).
+        # The per-state outputs are published as CDR bytes (raw_messages.RawStamped).
         dims = [MultiArrayDimension(label='joints', size=self.n, stride=self.n)]
         self.raw_torque = RawStamped(
             lambda x: Float64MultiArray(layout=MultiArrayLayout(dim=dims), data=x), self.n,
@@ -245,7 +224,7 @@ class FtoObserver(Node):
 
     def on_set_parameters(self, params) -> SetParametersResult:
         """Validate and apply run-time changes of gains, thresholds and damping."""
-        failed = reject_runtime_change(params, {s.name for s in P.SCHEMA[P.OBSERVER] + EXTRA
+        failed = reject_runtime_change(params, {s.name for s in P.node_schema(P.OBSERVER)
                                                 if s.read_only})
         if failed:
             return failed

@@ -56,7 +56,8 @@ from ..recording.schema import SchemaError
 from ..recording.writer import (BagWriter, DEFAULT_CHUNK_SIZE, DEFAULT_MAX_CHUNK_INTERVAL,
                                 DURABILITY_POLICIES, DURATION_INFINITE_NS, HISTORY_POLICIES,
                                 LIVELINESS_POLICIES, OfferedQos, RELIABILITY_POLICIES)
-from .common import declare_plain, FastLane, Spinner, steady_timer
+from .executor import FastLane, Spinner, steady_timer
+from .parameters import declare_plain
 from .graph import GraphTopics, import_type, request_qos
 
 NODE_NAME = 'mcap_recorder'

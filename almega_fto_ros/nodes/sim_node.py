@@ -13,7 +13,7 @@ the state, in lockstep ``/clock``, and once its nominal model's URDF on ``robot_
 (std_msgs/String, transient-local, as a robot's robot_state_publisher does: the controller and
 the observer started without a model take it from there); subscribes ``command_topic``
 (``effort_controller/commands``, Float64MultiArray in ``joint_names`` order). Its timers run
-on the wall clock whatever ``use_sim_time`` says (``common.steady_timer``).
+on the wall clock whatever ``use_sim_time`` says (``executor.steady_timer``).
 
 Modes (parameter ``mode``):
 
@@ -38,7 +38,7 @@ Diagnostics (``/diagnostics``, 1 Hz) count what a supervisor needs: ``states_pub
 arm), ``rejected_commands``, ``watchdog_trips`` (WARN while the watchdog is active, and once
 after a trip shorter than the report period), ``saturated_steps`` (steps in which a command
 beyond the URDF effort limit was clipped), ``start_republished`` and, in real time, the
-deadline figures of :class:`~almega_fto_ros.nodes.common.TickMonitor`
+deadline figures of :class:`~almega_fto_ros.nodes.diagnostics.TickMonitor`
 (``overruns``: ticks that started more than one period late, ``missed_periods``,
 ``max_lateness_ms``, ``wall_rate_hz``). At shutdown the node logs the same counters once
 (``final counts: states_published=N ...``), so that a supervisor can compare them with what
@@ -69,48 +69,16 @@ from diagnostic_msgs.msg import DiagnosticArray
 from ..core import params as P
 from ..core.scenario import build_model, build_plant, build_simulator, initial_state
 from ..errors import MessageError
-from .common import (DESCRIPTION_QOS, DESCRIPTION_TOPIC, OK, STATE_QOS, WARN, FastLane,
-                     RawStamped, Rejects,
-                     TickMonitor, declare_schema, diagnostics_message, qos, run_node,
-                     steady_timer)
 from .conversions import check_command, ns_to_stamp, seconds_to_ns, stamp_to_ns
+from .diagnostics import OK, WARN, Rejects, TickMonitor, diagnostics_message
+from .executor import FastLane, run_node, steady_timer
+from .parameters import declare_schema
+from .qos import DESCRIPTION_QOS, DESCRIPTION_TOPIC, STATE_QOS, qos
+from .raw_messages import RawStamped
 
 #: Real time: while no command answered the first state, the initial state is published again
 #: this often [s] (the arm is held until the first command).
 START_REPUBLISH = 0.5
-
-EXTRA = [
-    P.ParamSpec('mode', 'realtime', 'realtime (wall-clock timer) or lockstep (sim time)', True,
-                choices=('realtime', 'lockstep')),
-    P.ParamSpec('watchdog_timeout', 0.1, 'No command for this long -> watchdog action [s] '
-                '(0: off)', minimum=0.0),
-    P.ParamSpec('watchdog_action', 'zero', 'zero torque or hold the last command',
-                choices=('zero', 'hold')),
-    P.ParamSpec('lockstep_wait_observer', True, 'In lockstep, also wait for the observer '
-                'estimate of each state before stepping', True),
-    P.ParamSpec('lockstep_gates', [''], 'In lockstep, progress topics (std_msgs/UInt64: '
-                'states received) of consumers the run must not outpace', True),
-    P.ParamSpec('lockstep_window', 20, 'In lockstep, most states published ahead of the '
-                'slowest gate', True, minimum=1, maximum=90),
-    P.ParamSpec('wait_subscribers', 2, '/joint_states subscribers to wait for before the '
-                'first state (both modes; also waits for a command publisher)', True,
-                minimum=0),
-    P.ParamSpec('start_settle', 0.5, 'Time every peer must stay matched before the first '
-                'state is published [s]', True, minimum=0.0),
-    P.ParamSpec('start_paused', False, 'Publish the first state only after a ~/start call '
-                '(and the peers, as always)', True),
-    P.ParamSpec('exit_at_end', True, 'In lockstep, exit when duration is reached', True),
-    P.ParamSpec('sensor_data_qos', False, 'Publish the state best-effort (sensor data QoS)',
-                True),
-    P.ParamSpec('command_topic', 'effort_controller/commands', 'Effort commands '
-                '(std_msgs/Float64MultiArray in joint_names order; relative to the namespace)',
-                True),
-    P.ParamSpec('publish_robot_description', True, "Publish the nominal model's URDF on "
-                'robot_description (std_msgs/String, transient-local), as a robot\'s '
-                'robot_state_publisher does', True),
-    P.ParamSpec('estimate_topic', 'fto_observer/external_joint_torques', 'In lockstep, the '
-                "observer's stamped estimate waited for (lockstep_wait_observer)", True),
-]
 
 
 class AlmegaSim(Node):
@@ -118,7 +86,7 @@ class AlmegaSim(Node):
 
     def __init__(self) -> None:
         super().__init__('almega_sim')
-        self.p = declare_schema(self, P.SIM, EXTRA)
+        self.p = declare_schema(self, P.SIM)
         self.sim = build_simulator(self.p, build_plant(self.p))
         if self.p['publish_robot_description']:
             # The catalogue model (the nominal one), never the plant's perturbed inertias.
@@ -185,7 +153,7 @@ class AlmegaSim(Node):
         self.steps_end = (int(round(self.p['duration'] * self.p['rate_hz']))
                           if self.p['duration'] > 0 else None)
         self.sample = self.sim.reset(*initial_state(self.p, self.n))
-        # published as CDR bytes (common.RawStamped)
+        # published as CDR bytes (raw_messages.RawStamped)
         self.raw_state = RawStamped(lambda p, v, e: JointState(
             name=self.names, position=p, velocity=v, effort=e), self.n, blocks=3)
         self.raw_truth = RawStamped(lambda e: JointState(name=self.names, effort=e), self.n)

@@ -70,8 +70,8 @@ RECORD_PROGRESS_EVERY = 5
 
 
 def _schema_default(node: str, name: str):
-    """Return the schema default of parameter ``name`` of ``node``."""
-    return next(s.default for s in P.SCHEMA[node] if s.name == name)
+    """Return the schema default of parameter ``name`` of ``node`` (node-only ones too)."""
+    return next(s.default for s in P.node_schema(node) if s.name == name)
 
 
 def _explicit(sets: List[str], node: str) -> set:
@@ -103,20 +103,20 @@ def recording_start_params(sim_values: Dict[str, object], sets: List[str]) -> No
         sim_values: ``almega_sim``'s merged parameters (modified).
         sets: The ``--set`` texts.
     """
-    from ..nodes.sim_node import EXTRA  # the node's own defaults (imports rclpy)
-    defaults = {s.name: s.default for s in EXTRA}
+    wait_default = _schema_default(P.SIM, 'wait_subscribers')
     explicit = _explicit(sets, P.SIM)
-    base = int(sim_values.get('wait_subscribers', defaults['wait_subscribers']))
+    base = int(sim_values.get('wait_subscribers', wait_default))
     if 'wait_subscribers' not in explicit:
         sim_values['wait_subscribers'] = base + 1
-    elif base < defaults['wait_subscribers'] + 1:
+    elif base < wait_default + 1:
         print(f'bringup: warning: --record with almega_sim.wait_subscribers={base}: the '
               'simulator may start before the recorder subscribed to /joint_states and the '
               f'bag miss the first samples (with --record the default is '
-              f'{defaults["wait_subscribers"] + 1})', file=sys.stderr, flush=True)
+              f'{wait_default + 1})', file=sys.stderr, flush=True)
     if 'start_settle' not in explicit:
         sim_values['start_settle'] = max(
-            float(sim_values.get('start_settle', defaults['start_settle'])), RECORD_START_SETTLE)
+            float(sim_values.get('start_settle', _schema_default(P.SIM, 'start_settle'))),
+            RECORD_START_SETTLE)
 
 
 def lockstep_record_gate(sim_values: Dict[str, object],

@@ -190,7 +190,7 @@ class Monitor:
         from sensor_msgs.msg import JointState
         from std_msgs.msg import Bool
 
-        from ..nodes.common import STATE_QOS
+        from ..nodes.qos import STATE_QOS
         rclpy.init(args=[])
         self.rclpy = rclpy
         self.node = Node('bringup_monitor', namespace=namespace or '/')

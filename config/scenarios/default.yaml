@@ -1,6 +1,6 @@
 # The package defaults of config/almega_fto.yaml with the joint stops on and a trajectory
 # inside every joint range: what each node runs when started alone (`ros2 run almega_fto_ros
-# almega_sim`, no arguments; nodes/common.py NODE_SCENARIO) and `bringup --scenario default`.
+# almega_sim`, no arguments; nodes/parameters.py NODE_SCENARIO) and `bringup --scenario default`.
 # The paper's q_d = sin t on every joint (paper_table1, stops off) sends axis 3 below its -45°
 # stop; here axis 3 swings 0.3 +- 0.5 rad, inside [-0.785, 1.571] rad. The paper disturbance
 # tau_d = sin t [N·m], the momentum FTO with alpha = 1 and the thresholds the tuning step chose.

@@ -1,0 +1,227 @@
+"""A node's parameters: declared from the core schema with the packaged defaults, validated
+(rclpy's type and range errors as :class:`~almega_fto_ros.errors.ParameterError`), run-time
+changes of structural ones refused, and the robot model's source settled."""
+
+import math
+import time
+from typing import List, Optional
+
+from rcl_interfaces.msg import (FloatingPointRange, IntegerRange, ParameterDescriptor,
+                                SetParametersResult)
+from rclpy.exceptions import (InvalidParameterTypeException, InvalidParameterValueException,
+                              ParameterException)
+from rclpy.executors import SingleThreadedExecutor
+from rclpy.node import Node
+from rclpy.parameter import Parameter
+from std_msgs.msg import String
+
+from ..core import params as P
+from ..core.disturbances import disturbance_fields
+from ..errors import ParameterError
+from .executor import SPIN_PERIOD, STOP
+from .qos import DESCRIPTION_QOS, DESCRIPTION_TOPIC
+
+#: How often a node waiting for ``robot_description`` says so [s].
+DESCRIPTION_LOG_PERIOD = 5.0
+
+
+def _descriptor(spec: P.ParamSpec) -> ParameterDescriptor:
+    desc = ParameterDescriptor(name=spec.name, description=spec.description,
+                               read_only=spec.read_only, dynamic_typing=spec.per_joint)
+    if spec.choices:
+        desc.additional_constraints = f'one of {list(spec.choices)}'
+    elif spec.per_joint:
+        desc.additional_constraints = 'a number (every joint) or one number per joint'
+    lo = -math.inf if spec.minimum is None else spec.minimum
+    hi = math.inf if spec.maximum is None else spec.maximum
+    if not spec.per_joint and (spec.minimum is not None or spec.maximum is not None):
+        if isinstance(spec.default, float):
+            desc.floating_point_range = [FloatingPointRange(from_value=float(lo),
+                                                            to_value=float(hi), step=0.0)]
+        elif isinstance(spec.default, int) and not isinstance(spec.default, bool):
+            desc.integer_range = [IntegerRange(
+                from_value=int(lo) if math.isfinite(lo) else -2 ** 62,
+                to_value=int(hi) if math.isfinite(hi) else 2 ** 62, step=1)]
+    return desc
+
+
+def _declare(node: Node, name: str, default, desc: ParameterDescriptor, expected: str):
+    """Declare one parameter; turn rclpy's type/range errors into ParameterError."""
+    try:
+        return node.declare_parameter(name, default, desc).value
+    except (InvalidParameterTypeException, InvalidParameterValueException,
+            ParameterException) as exc:
+        override = node._parameter_overrides.get(name)  # the offending file/CLI value
+        value = override.value if override is not None else default
+        raise ParameterError(f'{node.get_name()}.{name}', value,
+                             f'{expected} ({type(exc).__name__})') from None
+
+
+def declare_plain(node: Node, name: str, default, description: str, expected: str,
+                  string_array: bool = False, integer_range: Optional[tuple] = None,
+                  float_range: Optional[tuple] = None):
+    """Declare one read-only parameter outside the core schema (the recorder's, the live
+    view's); turn rclpy's type/range errors into ParameterError.
+
+    A string array is declared by type (an empty default list would be typed as a byte array
+    by rclpy, and a string-array override then refused); unset, it reads as ``default``.
+    """
+    descriptor = ParameterDescriptor(name=name, description=description, read_only=True)
+    if integer_range is not None:
+        descriptor.integer_range = [IntegerRange(from_value=integer_range[0],
+                                                 to_value=integer_range[1], step=1)]
+    if float_range is not None:
+        descriptor.floating_point_range = [FloatingPointRange(
+            from_value=float_range[0], to_value=float_range[1], step=0.0)]
+    if not string_array:
+        return _declare(node, name, default, descriptor, expected)
+    try:
+        value = node.declare_parameter(name, Parameter.Type.STRING_ARRAY, descriptor).value
+    except (InvalidParameterTypeException, InvalidParameterValueException,
+            ParameterException) as exc:
+        override = node._parameter_overrides.get(name)
+        value = override.value if override is not None else default
+        raise ParameterError(f'{node.get_name()}.{name}', value,
+                             f'{expected} ({type(exc).__name__})') from None
+    return list(value) if value is not None else list(default)
+
+
+#: The scenario a node started without parameters runs, over the packaged system file: the
+#: same configuration as ``bringup --scenario default`` (a trajectory inside the joint ranges).
+NODE_SCENARIO = 'default'
+#: Parameters that name the arm: given any of them, a node runs over the any-arm scenario.
+ARM_PARAMETERS = ('robot_description', 'urdf_path', 'joint_names')
+
+
+def packaged_defaults(node: Node, key: str) -> dict:
+    """Return the parameter defaults of a node: the packaged configuration.
+
+    A node started alone (``ros2 run almega_fto_ros almega_sim``, no arguments) runs what
+    ``bringup --scenario default`` runs: the system file ``config/almega_fto.yaml`` and the
+    :data:`NODE_SCENARIO` scenario over the schema defaults. Two values differ, as in bringup:
+    in real time the simulator runs at :data:`~almega_fto_ros.core.params.REALTIME_RATE`
+    (what three rclpy processes sustain on two cores), and the observer takes its rate from the
+    stamps. Every value a params file or ``-p`` gives wins over these.
+
+    :data:`NODE_SCENARIO` is an Almega scenario (per-joint lists for its three joints). A node
+    whose parameters name the arm (any of :data:`ARM_PARAMETERS`: another robot's URDF or
+    joints) runs over :data:`~almega_fto_ros.core.scenario.ANY_ARM` instead, the system file's
+    defaults that fit any number of joints.
+    """
+    from ..core.scenario import ANY_ARM, SYSTEM_FILE, scenario_path
+    from ..resources import config_path
+    own = node._parameter_overrides
+    named = any(own.get(name) is not None and own[name].value not in ('', [''], [])
+                for name in ARM_PARAMETERS)
+    scenario = ANY_ARM if named else NODE_SCENARIO
+    values = P.node_params([config_path(SYSTEM_FILE), scenario_path(scenario)], key)
+    if key == P.OBSERVER:
+        values.pop('rate_hz', None)
+    mode = node._parameter_overrides.get('mode')
+    if key == P.SIM and (mode is None or mode.value == 'realtime'):
+        values['rate_hz'] = P.REALTIME_RATE
+    return values
+
+
+def declare_schema(node: Node, key: str) -> dict:
+    """Declare every parameter of the node ``key``
+    (:func:`~almega_fto_ros.core.params.node_schema`: its schema section, then its node-only
+    parameters), with the packaged defaults (:func:`packaged_defaults`), and return the
+    validated, completed values (``{dotted_name: value}``).
+
+    Raises:
+        ParameterError: On a value of the wrong type, range or choice.
+    """
+    values = {}
+    packaged = packaged_defaults(node, key)
+    for spec in P.node_schema(key):
+        expected = (spec.description if not spec.choices
+                    else f'one of {list(spec.choices)}')
+        default = packaged.get(spec.name, spec.default)
+        values[spec.name] = _declare(node, spec.name, default, _descriptor(spec),
+                                     f'{expected}; default {default!r}')
+    if key == P.SIM:
+        for label in [d for d in values['disturbances'] if d]:
+            prefix = f'disturbance.{label}'
+            kind = _declare(node, f'{prefix}.type', packaged.get(f'{prefix}.type', ''),
+                            ParameterDescriptor(
+                description=f'Type of disturbance {label}', read_only=True), 'a string')
+            values[f'{prefix}.type'] = kind
+            try:
+                fields = disturbance_fields(kind)
+            except ParameterError:
+                raise ParameterError(f'{node.get_name()}.{prefix}.type', kind,
+                                     'a disturbance type: sin, constant, step, pulse, '
+                                     'tool_force or payload') from None
+            for field, default in fields.items():
+                values[f'{prefix}.{field}'] = _declare(
+                    node, f'{prefix}.{field}', packaged.get(f'{prefix}.{field}', default),
+                    ParameterDescriptor(description=f'{kind} disturbance field {field}',
+                                        read_only=True, dynamic_typing=True),
+                    'a number or list of numbers')
+    schema = {s.name for s in P.SCHEMA[key]}
+    values.update(P.with_defaults(key, {k: v for k, v in values.items()
+                                        if k in schema or k.startswith('disturbance.')}))
+    return values
+
+
+def model_source(node: Node, values: dict, key: str = '') -> dict:
+    """Return ``values`` with the robot model's source settled, and log where it comes from.
+
+    ``robot_description`` (URDF text), then ``urdf_path``, then ``model`` when one of them is
+    set (``model`` counts as set when the node was given it, by a params file or ``-p``).
+    With none of them the URDF comes from the ``robot_description`` topic (std_msgs/String,
+    transient-local, as robot_state_publisher publishes it, so a node started later still gets
+    it): the node waits for it, saying so every :data:`DESCRIPTION_LOG_PERIOD` seconds, and
+    ends cleanly on SIGINT/SIGTERM while it waits. With the node's schema ``key`` a URDF
+    from the topic that is not the packaged model's gets the any-arm defaults
+    (:func:`.arm.fit_to_arm`).
+    """
+    log = node.get_logger()
+    if values['robot_description']:
+        log.info(f"model from the robot_description parameter "
+                 f"({len(values['robot_description'])} characters)")
+        return values
+    if values['urdf_path']:
+        log.info(f"model from urdf_path {values['urdf_path']}")
+        return values
+    if 'model' in node._parameter_overrides:
+        log.info(f"model: the packaged {values['model']}")
+        return values
+    topic = node.resolve_topic_name(DESCRIPTION_TOPIC)
+    box: List[str] = []
+    sub = node.create_subscription(String, DESCRIPTION_TOPIC, lambda m: box.append(m.data),
+                                   DESCRIPTION_QOS)
+    executor = SingleThreadedExecutor()
+    executor.add_node(node)
+    t0 = time.monotonic()
+    next_log = t0
+    try:
+        while not box:
+            if STOP.signum:
+                raise KeyboardInterrupt
+            if time.monotonic() >= next_log:
+                log.info(f'waiting for the URDF on {topic} (std_msgs/String, transient-local, '
+                         'as robot_state_publisher publishes it); or set robot_description, '
+                         f'urdf_path or model ({time.monotonic() - t0:.0f} s so far)')
+                next_log += DESCRIPTION_LOG_PERIOD
+            executor.spin_once(timeout_sec=SPIN_PERIOD)
+    finally:
+        executor.remove_node(node)
+        node.destroy_subscription(sub)
+    log.info(f'model from the {topic} topic ({len(box[0])} characters, after '
+             f'{time.monotonic() - t0:.2f} s)')
+    values = dict(values, robot_description=box[0])
+    if not key:
+        return values
+    from .arm import fit_to_arm
+    return fit_to_arm(node, key, values, packaged_defaults(node, key))
+
+
+def reject_runtime_change(params, read_only: set) -> Optional[SetParametersResult]:
+    """Return a failed result if a structural parameter is being changed, else None."""
+    for p in params:
+        if p.name in read_only:
+            return SetParametersResult(successful=False,
+                                       reason=f'{p.name} is structural (read-only)')
+    return None
