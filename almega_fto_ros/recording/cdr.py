@@ -1,20 +1,17 @@
-"""Fast CDR decoders of the bag readers: JointState, Float64MultiArray and Bool payloads.
+"""Fast CDR decoders: JointState, Float64MultiArray and Bool payloads.
 
 The CDR payloads of ``sensor_msgs/JointState``, ``std_msgs/Float64MultiArray`` and
-``std_msgs/Bool`` (plain CDR, either byte order) are decoded here, straight into numpy arrays;
-any other encoding or type goes through mcap-ros2-support's decoder (from the schema in the
-bag), as :func:`~.reader.read_bag` does. :class:`_ChannelDecoder` picks the path per channel.
-Used by :mod:`.messages` (and through it :mod:`.samples` and :mod:`.contents`).
+``std_msgs/Bool`` (plain CDR, either byte order) are decoded here, straight into numpy arrays,
+with nothing but :mod:`struct` and numpy: the nodes take their JointState input with
+:class:`JointStateDecoder` without loading the bag reader. The bag readers decode a channel
+with these where they can (:class:`~.messages._ChannelDecoder` picks the path per channel),
+else with mcap-ros2-support's decoder, as :func:`~.reader.read_bag` does.
 """
 
 import struct
-from pathlib import Path
-from typing import Any, Callable, Dict, NamedTuple, Optional, Tuple
+from typing import Dict, NamedTuple, Tuple
 
-from mcap.records import Channel, Schema
 import numpy as np
-
-from .reader import BagError
 
 #: Nanoseconds per second.
 NS = 1_000_000_000
@@ -177,7 +174,8 @@ class JointStateDecoder:
         return JointStateMsg(sec * NS + nanosec, names, arrays[0], arrays[1], arrays[2])
 
 
-def _fast_float64_multi_array(data: bytes) -> np.ndarray:
+def decode_float64_multi_array(data: bytes) -> np.ndarray:
+    """Return the ``data`` of a plain-CDR ``std_msgs/Float64MultiArray`` payload."""
     fmt = _BE if _PLAIN_CDR[data[1]] else _LE
     u32 = fmt[0]
     (dims,) = u32.unpack_from(data, 4)
@@ -190,96 +188,18 @@ def _fast_float64_multi_array(data: bytes) -> np.ndarray:
     return values
 
 
-def _fast_bool(data: bytes) -> bool:
+def decode_bool(data: bytes) -> bool:
+    """Return the ``data`` of a plain-CDR ``std_msgs/Bool`` payload."""
     if len(data) < 5:
         raise ValueError('payload too short')
     return data[4] != 0
 
 
-def _from_generic(type_name: str, msg: Any) -> Any:
-    """Convert a message decoded by mcap-ros2-support to what the fast decoders return."""
-    if type_name == JOINT_STATE:
-        stamp = msg.header.stamp
-        return JointStateMsg(int(stamp.sec) * NS + int(stamp.nanosec), tuple(msg.name),
-                             np.asarray(msg.position, dtype=float),
-                             np.asarray(msg.velocity, dtype=float),
-                             np.asarray(msg.effort, dtype=float))
-    if type_name == FLOAT64_MULTI_ARRAY:
-        return np.asarray(msg.data, dtype=float)
-    if type_name == BOOL:
-        return bool(msg.data)
-    return msg
-
-
-def _type_name(name: str) -> str:
-    """Return ``pkg/msg/Type`` for ``pkg/Type`` or ``pkg/msg/Type``."""
-    parts = name.split('/')
-    return f'{parts[0]}/msg/{parts[1]}' if len(parts) == 2 else name
-
-
-class _ChannelDecoder:
-    """Decodes one channel's payloads: the fast path for plain CDR, else mcap-ros2-support.
-
-    Args:
-        path: The file (for error messages).
-        channel: The channel.
-        schema: Its schema (None: schemaless, only the generic decoder may know it).
-    """
-
-    def __init__(self, path: Path, channel: Channel, schema: Optional[Schema]) -> None:
-        self.path = path
-        self.channel = channel
-        self.schema = schema
-        self.type_name = _type_name(schema.name) if schema is not None else ''
-        ros2 = (channel.message_encoding == 'cdr' and schema is not None
-                and schema.encoding == 'ros2msg')
-        fast: Optional[Callable[[bytes], Any]] = None
-        if ros2 and self.type_name == JOINT_STATE:
-            fast = JointStateDecoder()
-        elif ros2 and self.type_name == FLOAT64_MULTI_ARRAY:
-            fast = _fast_float64_multi_array
-        elif ros2 and self.type_name == BOOL:
-            fast = _fast_bool
-        self.fast = fast
-        self._generic: Optional[Callable[[bytes], Any]] = None
-
-    def _generic_decoder(self) -> Callable[[bytes], Any]:
-        if self._generic is None:
-            from mcap_ros2.decoder import DecoderFactory  # the bag readers' only; nodes lack it
-            try:
-                decoder = DecoderFactory().decoder_for(self.channel.message_encoding,
-                                                       self.schema)
-            except Exception as exc:  # mcap_ros2 raises assorted errors on a bad schema
-                raise BagError(f'{self.path}: schema of {self.channel.topic} cannot be parsed '
-                               f'({type(exc).__name__}: {exc})') from None
-            if decoder is None:
-                encoding = self.schema.encoding if self.schema is not None else 'none'
-                raise BagError(f'{self.path}: topic {self.channel.topic} has message encoding '
-                               f'{self.channel.message_encoding!r} and schema encoding '
-                               f"{encoding!r}; only 'cdr' with 'ros2msg' can be decoded")
-            self._generic = decoder
-        return self._generic
-
-    def __call__(self, data: bytes) -> Any:
-        """Return the decoded payload.
-
-        Raises:
-            BagError: The payload cannot be decoded.
-        """
-        if self.fast is not None and len(data) >= 4 and data[0] == 0 and data[1] in _PLAIN_CDR:
-            try:
-                return self.fast(data)
-            except (struct.error, ValueError, IndexError, UnicodeDecodeError):
-                pass  # the generic decoder says what is wrong
-        try:
-            msg = self._generic_decoder()(data)
-        except BagError:
-            raise
-        except Exception as exc:  # the decoder raises assorted errors
-            raise BagError(f'{self.path}: cannot decode a message on {self.channel.topic} '
-                           f'({type(exc).__name__}: {exc})') from None
-        return _from_generic(self.type_name, msg)
+def is_plain_cdr(data: bytes) -> bool:
+    """Return whether ``data`` begins with a plain-CDR encapsulation header (either byte
+    order), the one encoding the decoders here read."""
+    return len(data) >= 4 and data[0] == 0 and data[1] in _PLAIN_CDR
 
 
 __all__ = ['BOOL', 'FLOAT64_MULTI_ARRAY', 'JOINT_STATE', 'JointStateDecoder', 'JointStateMsg',
-           'NS']
+           'NS', 'decode_bool', 'decode_float64_multi_array', 'is_plain_cdr']

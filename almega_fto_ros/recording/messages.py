@@ -2,10 +2,10 @@
 
 - :func:`bag_files`: the MCAP file(s) of a bag (a file, or a rosbag2 directory in order);
   :func:`summary_counts`: messages per topic from the files' summaries;
-- :func:`iter_messages` / :func:`_read_files`: the messages of some topics, decoded by
-  :mod:`.cdr` (fast plain-CDR paths, else mcap-ros2-support). A truncated bag (killed
-  recorder) is read up to its last complete chunk; :class:`~.reader.ReadStats` says how much
-  was recovered;
+- :func:`iter_messages` / :func:`_read_files`: the messages of some topics, decoded channel by
+  channel (:class:`_ChannelDecoder`: the fast plain-CDR paths of :mod:`.cdr`, else
+  mcap-ros2-support). A truncated bag (killed recorder) is read up to its last complete
+  chunk; :class:`~.reader.ReadStats` says how much was recovered;
 - :class:`JointMap`: JointState arrays mapped by ``name`` to a fixed joint order, never by
   order: a driver's message may carry more joints (a gripper) in any order. A message without
   names is taken positionally when its arrays have exactly one value per joint;
@@ -17,15 +17,18 @@ The system's topic names and :class:`SampleError` are defined here too.
 import os
 from pathlib import Path
 import re
+import struct
 import sys
-from typing import Any, Dict, Iterator, List, NamedTuple, Optional, Sequence, TextIO, Tuple, Union
+from typing import (Any, Callable, Dict, Iterator, List, NamedTuple, Optional, Sequence, TextIO,
+                    Tuple, Union)
 
 from mcap.records import Channel, Message, Metadata, Schema, Statistics
 import numpy as np
 from tqdm import tqdm
 import yaml
 
-from .cdr import _ChannelDecoder
+from .cdr import (BOOL, decode_bool, decode_float64_multi_array, FLOAT64_MULTI_ARRAY,
+                  is_plain_cdr, JOINT_STATE, JointStateDecoder, JointStateMsg, NS)
 from .reader import _records, _stream, BagError, ReadStats
 
 STATES = '/joint_states'
@@ -128,6 +131,91 @@ def progress(total: Optional[int], label: str, enabled: Optional[bool] = None,
 
 
 # -- decoded messages ---------------------------------------------------------------------
+
+
+def _from_generic(type_name: str, msg: Any) -> Any:
+    """Convert a message decoded by mcap-ros2-support to what the fast decoders return."""
+    if type_name == JOINT_STATE:
+        stamp = msg.header.stamp
+        return JointStateMsg(int(stamp.sec) * NS + int(stamp.nanosec), tuple(msg.name),
+                             np.asarray(msg.position, dtype=float),
+                             np.asarray(msg.velocity, dtype=float),
+                             np.asarray(msg.effort, dtype=float))
+    if type_name == FLOAT64_MULTI_ARRAY:
+        return np.asarray(msg.data, dtype=float)
+    if type_name == BOOL:
+        return bool(msg.data)
+    return msg
+
+
+def _type_name(name: str) -> str:
+    """Return ``pkg/msg/Type`` for ``pkg/Type`` or ``pkg/msg/Type``."""
+    parts = name.split('/')
+    return f'{parts[0]}/msg/{parts[1]}' if len(parts) == 2 else name
+
+
+class _ChannelDecoder:
+    """Decodes one channel's payloads: the fast path for plain CDR, else mcap-ros2-support.
+
+    Args:
+        path: The file (for error messages).
+        channel: The channel.
+        schema: Its schema (None: schemaless, only the generic decoder may know it).
+    """
+
+    def __init__(self, path: Path, channel: Channel, schema: Optional[Schema]) -> None:
+        self.path = path
+        self.channel = channel
+        self.schema = schema
+        self.type_name = _type_name(schema.name) if schema is not None else ''
+        ros2 = (channel.message_encoding == 'cdr' and schema is not None
+                and schema.encoding == 'ros2msg')
+        fast: Optional[Callable[[bytes], Any]] = None
+        if ros2 and self.type_name == JOINT_STATE:
+            fast = JointStateDecoder()
+        elif ros2 and self.type_name == FLOAT64_MULTI_ARRAY:
+            fast = decode_float64_multi_array
+        elif ros2 and self.type_name == BOOL:
+            fast = decode_bool
+        self.fast = fast
+        self._generic: Optional[Callable[[bytes], Any]] = None
+
+    def _generic_decoder(self) -> Callable[[bytes], Any]:
+        if self._generic is None:
+            from mcap_ros2.decoder import DecoderFactory  # the bag readers' only; nodes lack it
+            try:
+                decoder = DecoderFactory().decoder_for(self.channel.message_encoding,
+                                                       self.schema)
+            except Exception as exc:  # mcap_ros2 raises assorted errors on a bad schema
+                raise BagError(f'{self.path}: schema of {self.channel.topic} cannot be parsed '
+                               f'({type(exc).__name__}: {exc})') from None
+            if decoder is None:
+                encoding = self.schema.encoding if self.schema is not None else 'none'
+                raise BagError(f'{self.path}: topic {self.channel.topic} has message encoding '
+                               f'{self.channel.message_encoding!r} and schema encoding '
+                               f"{encoding!r}; only 'cdr' with 'ros2msg' can be decoded")
+            self._generic = decoder
+        return self._generic
+
+    def __call__(self, data: bytes) -> Any:
+        """Return the decoded payload.
+
+        Raises:
+            BagError: The payload cannot be decoded.
+        """
+        if self.fast is not None and is_plain_cdr(data):
+            try:
+                return self.fast(data)
+            except (struct.error, ValueError, IndexError, UnicodeDecodeError):
+                pass  # the generic decoder says what is wrong
+        try:
+            msg = self._generic_decoder()(data)
+        except BagError:
+            raise
+        except Exception as exc:  # the decoder raises assorted errors
+            raise BagError(f'{self.path}: cannot decode a message on {self.channel.topic} '
+                           f'({type(exc).__name__}: {exc})') from None
+        return _from_generic(self.type_name, msg)
 
 
 class RawMessage(NamedTuple):

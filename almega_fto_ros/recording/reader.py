@@ -307,7 +307,7 @@ class BagReader:
         schemas: Dict[int, Schema] = {}
         channels: Dict[int, Channel] = {}
         decoders: Dict[int, Callable[[bytes], Any]] = {}
-        # imported here: a node that only needs BagError (through .cdr) must not need it
+        # imported here: reading the records alone (messages.py, the metadata) does not need it
         from mcap_ros2.decoder import DecoderFactory
         factory = DecoderFactory()
         with open(self.path, 'rb') as stream:

@@ -37,15 +37,14 @@ import numpy as np
 from tqdm import tqdm
 
 from ..errors import ParameterError
-from .cdr import (_ChannelDecoder, BOOL, FLOAT64_MULTI_ARRAY, JOINT_STATE,  # noqa: F401
-                  JointStateMsg, NS)
+from .cdr import BOOL, FLOAT64_MULTI_ARRAY, JOINT_STATE, JointStateMsg, NS  # noqa: F401
 from .contents import (align_contents, AlignedSamples, BagContents, check_topics,  # noqa: F401
                        collision_at, load_contents, missing_topics_message,
                        PROGRESS_MIN_MESSAGES, read_contents, REQUIRED, sample_times, TOPICS,
                        WALL_CLOCK_STAMP)
-from .messages import (_read_files, bag_files, COLLISION, COMMANDS, ESTIMATES,  # noqa: F401
-                       iter_messages, JointMap, merge_stats, progress, RawMessage, SampleError,
-                       STATES, summary_counts, TRUTH)
+from .messages import (_ChannelDecoder, _read_files, bag_files, COLLISION,  # noqa: F401
+                       COMMANDS, ESTIMATES, iter_messages, JointMap, merge_stats, progress,
+                       RawMessage, SampleError, STATES, summary_counts, TRUTH)
 from .reader import ReadStats
 
 #: ``torque`` value of :func:`read_joint_stream` that takes the torque from ``effort``.
