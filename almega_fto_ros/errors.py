@@ -40,6 +40,12 @@ class ScenarioError(AlmegaFtoError):
     """A scenario cannot be found or read."""
 
 
+class BagConfigError(ScenarioError):
+    """A bag's recorded run configuration (its ``params_yaml`` metadata) is there but cannot
+    be used: not YAML, not a params file, or an invalid parameter value. The message names
+    the bag and what is wrong."""
+
+
 class MessageError(AlmegaFtoError, ValueError):
     """An incoming message is malformed (wrong length, non-finite value, unknown names)."""
 

@@ -7,11 +7,13 @@ import pytest
 
 from almega_fto_ros.cli import bringup
 from almega_fto_ros.errors import ParameterError
+from almega_fto_ros.system import supervisor
+from almega_fto_ros.system.params import child_commands
 
 
 def _commands(tmp_path, *argv):
-    args = bringup.parse_args(list(argv))
-    cmds = bringup.child_commands(args, str(tmp_path))
+    args = bringup.options(bringup.parse_args(list(argv)))
+    cmds = child_commands(args, str(tmp_path))
     params = yaml.safe_load((tmp_path / 'params.yaml').read_text())
     return cmds, params
 
@@ -55,6 +57,6 @@ def test_peer_recorder_and_record_exclude_each_other(tmp_path, capsys):
 
 
 def test_a_wide_live_host_is_said_loudly(tmp_path, capsys, monkeypatch):
-    monkeypatch.setattr(bringup, 'supervise', lambda *a, **k: 0)
+    monkeypatch.setattr(supervisor, 'supervise', lambda *a, **k: 0)
     assert bringup.main(['--live', '--live-host', '0.0.0.0']) == 0
     assert 'readable from the network, without authentication' in capsys.readouterr().out

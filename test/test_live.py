@@ -10,7 +10,7 @@ import numpy as np
 import pytest
 from mcap.reader import make_reader
 
-from almega_fto_ros.cli.layout import layout_json, layout_topics
+from almega_fto_ros.system.live_layout import layout_json, layout_topics
 from almega_fto_ros.resources import config_path
 
 import soak

@@ -17,6 +17,7 @@ from sensor_msgs.msg import JointState
 
 from almega_fto_ros.cli import calibrate as calibrate_cli
 from almega_fto_ros.cli import replay as replay_cli
+from almega_fto_ros.offline.replay import configuration
 from almega_fto_ros.core.closed_loop import run_closed_loop
 from almega_fto_ros.core.scenario import load_scenario
 from almega_fto_ros.recording import read_bag
@@ -170,9 +171,8 @@ def test_configuration_from_a_bringup_bag_keeps_the_schema_parameters(tmp_path):
             'fto_observer': {'ros__parameters': {'mode': 'lockstep', 'observer': 'gmo',
                                                  'K0': 50.0}},
             'mcap_recorder': {'ros__parameters': {'output': 'x.mcap'}}}
-    args = replay_cli.parse_args(['bag.mcap'])
-    sc = replay_cli.configuration(args, {'almega_fto_ros': {'params_yaml':
-                                                            yaml.safe_dump(tree)}})
+    options = replay_cli.stream_options(replay_cli.parse_args(['bag.mcap']))
+    sc = configuration(options, {'almega_fto_ros': {'params_yaml': yaml.safe_dump(tree)}})
     obs = sc.values['fto_observer']
     assert obs['observer'] == 'gmo' and obs['K0'] == 50.0
     assert sc.values['almega_sim']['rate_hz'] == 500.0

@@ -34,8 +34,14 @@ from almega_fto_ros.cli import bringup, report, simulate
 from almega_fto_ros.core import params as P
 from almega_fto_ros.core.closed_loop import run_closed_loop
 from almega_fto_ros.core.evaluation import evaluate, events_from_params
-from almega_fto_ros.core.scenario import load_scenario
+from almega_fto_ros.core.scenario import load_scenario, scenario_path, SYSTEM_FILE
 from almega_fto_ros.recording import BagWriter, read_bag, ReadStats, samples
+from almega_fto_ros.recording.run_config import METADATA_KEYS
+from almega_fto_ros.resources import config_path
+from almega_fto_ros.system.params import (lockstep_record_gate, RECORD_PROGRESS_EVERY,
+                                          RECORD_START_SETTLE, recorder_params,
+                                          RECORDER_PROGRESS, recording_start_params)
+from almega_fto_ros.system.supervisor import PER_SAMPLE_TOPICS, SimCounts
 
 import plotted
 from metrics_json import compare_tables
@@ -162,7 +168,7 @@ def test_bringup_record_leaves_a_complete_self_describing_bag(recorded):
     with open(recorded.bag, 'rb') as f:
         meta = {m.name: m.metadata for m in make_reader(f).iter_metadata()}
     record = meta['almega_fto_ros']
-    assert set(record) == set(bringup.METADATA_KEYS)
+    assert set(record) == set(METADATA_KEYS)
     assert (record['scenario'], record['mode'], float(record['rate_hz']),
             record['observer']) == ('paper_table1', 'lockstep', 1000.0, 'fto_momentum')
     tree = yaml.safe_load(record['params_yaml'])
@@ -185,12 +191,12 @@ def test_no_message_is_lost(recorded):
         summary = make_reader(f).get_summary()
     counts = {c.topic: summary.statistics.channel_message_counts.get(cid, 0)
               for cid, c in summary.channels.items()}
-    assert {t: counts.get(t, 0) for t in bringup.PER_SAMPLE_TOPICS} == {
-        t: SAMPLES for t in bringup.PER_SAMPLE_TOPICS}
+    assert {t: counts.get(t, 0) for t in PER_SAMPLE_TOPICS} == {
+        t: SAMPLES for t in PER_SAMPLE_TOPICS}
     # bringup counted it (the simulator's states_published against the bag's statistics),
     # and the simulator was gated on the recorder's progress
     assert (f'published = recorded: {SAMPLES} messages on each of the '
-            f'{len(bringup.PER_SAMPLE_TOPICS)} per-sample topics') in recorded.log
+            f'{len(PER_SAMPLE_TOPICS)} per-sample topics') in recorded.log
     assert 'gate_waits=' in recorded.log
 
 
@@ -421,16 +427,17 @@ def test_sample_times_are_the_simulators_k_dt():
 def test_events_and_reference_are_rebuilt_from_the_recorded_params(tmp_path):
     """The metadata bringup writes for the collision scenario gives report the scenario's
     events, rate, observer and per-joint reference, as load_scenario gives them."""
-    args = bringup.parse_args(['--scenario', 'collision', '--mode', 'lockstep',
-                               '--record', str(tmp_path / 'never_written.mcap')])
-    system = str(bringup.config_path(bringup.SYSTEM_FILE))
-    scenario = str(bringup.scenario_path('collision'))
+    args = bringup.options(bringup.parse_args(['--scenario', 'collision', '--mode', 'lockstep',
+                                               '--record',
+                                               str(tmp_path / 'never_written.mcap')]))
+    system = str(config_path(SYSTEM_FILE))
+    scenario = str(scenario_path('collision'))
     merged = {node: {'ros__parameters': P.node_params([system, scenario], node,
                                                       {'mode': 'lockstep'})}
               for node in P.NODES}
-    entries = bringup.recorder_params(args, merged, scenario, system)['metadata']
+    entries = recorder_params(args, merged, scenario, system)['metadata']
     record = dict(e.split('=', 1) for e in entries)
-    config = report.run_config({'almega_fto_ros': record})
+    config = report.run_config({'almega_fto_ros': record}, 'never_written.mcap')
     want = load_scenario('collision')
     assert config.from_metadata and config.scenario == 'collision'
     assert (config.rate_hz, config.observer) == (want.rate_hz, 'fto_momentum')
@@ -453,12 +460,12 @@ def test_record_start_handshake_counts_the_recorder(capsys):
     and settles >= 2 s, unless --set says otherwise; an explicit count that leaves the
     recorder out is kept with a warning."""
     sim = {'duration': 1.0}
-    bringup.recording_start_params(sim, ['fto_observer.alpha=0.8'])
+    recording_start_params(sim, ['fto_observer.alpha=0.8'])
     assert sim == {'duration': 1.0, 'wait_subscribers': 3,
-                   'start_settle': bringup.RECORD_START_SETTLE}
+                   'start_settle': RECORD_START_SETTLE}
     sim = {'wait_subscribers': 2, 'start_settle': 0.2}
-    bringup.recording_start_params(sim, ['almega_sim.wait_subscribers=2',
-                                         'almega_sim.start_settle=0.2'])
+    recording_start_params(sim, ['almega_sim.wait_subscribers=2',
+                                 'almega_sim.start_settle=0.2'])
     assert sim == {'wait_subscribers': 2, 'start_settle': 0.2}
     assert 'wait_subscribers=2' in capsys.readouterr().err
 
@@ -468,13 +475,13 @@ def test_lockstep_record_gates_the_simulator_on_the_recorder_and_bringup_counts(
     gate the user gave) and makes the recorder report every few states; bringup reads the
     simulator's final counts to compare published with recorded."""
     sim, rec = {'lockstep_gates': ['/my_tool/progress']}, {}
-    bringup.lockstep_record_gate(sim, rec)
-    assert sim['lockstep_gates'] == ['/my_tool/progress', bringup.RECORDER_PROGRESS]
-    assert rec['progress_every'] == bringup.RECORD_PROGRESS_EVERY < 20  # the sim's window
+    lockstep_record_gate(sim, rec)
+    assert sim['lockstep_gates'] == ['/my_tool/progress', RECORDER_PROGRESS]
+    assert rec['progress_every'] == RECORD_PROGRESS_EVERY < 20  # the sim's window
     sim = {}
-    bringup.lockstep_record_gate(sim, rec)
-    assert sim['lockstep_gates'] == [bringup.RECORDER_PROGRESS]
-    counts = bringup.SimCounts()
+    lockstep_record_gate(sim, rec)
+    assert sim['lockstep_gates'] == [RECORDER_PROGRESS]
+    counts = SimCounts()
     assert counts.states_published is None
     counts.feed('[INFO] [1.0] [almega_sim]: final counts: steps=1000 states_published=1001 '
                 'commands_received=1001 gate_waits=3\n')

@@ -242,13 +242,16 @@ def test_restarts_are_bounded_by_max_restarts(capsys):
     """A child that keeps dying is restarted at most ``--max-restarts`` times; then bringup
     names it, stops the others and returns 1 (supervise() with stand-in children)."""
     from almega_fto_ros.cli import bringup
-    args = bringup.parse_args(['--restart', '--max-restarts', '2', '--no-status'])
+    from almega_fto_ros.system.params import NODES
+    from almega_fto_ros.system.supervisor import supervise
+    args = bringup.options(bringup.parse_args(['--restart', '--max-restarts', '2',
+                                               '--no-status']))
     sleeper = [sys.executable, '-c', 'import time; time.sleep(30)']
-    cmds = {name: sleeper for name in bringup.NODES}
+    cmds = {name: sleeper for name in NODES}
     cmds['effort_controller'] = [sys.executable, '-c', 'raise SystemExit(3)']
     handlers = {sig: signal.getsignal(sig) for sig in (signal.SIGINT, signal.SIGTERM)}
     try:
-        code = bringup.supervise(args, cmds, dict(os.environ))
+        code = supervise(args, cmds, dict(os.environ))
     finally:
         for sig, handler in handlers.items():
             signal.signal(sig, handler)
@@ -263,13 +266,14 @@ def test_domain_id_reaches_every_child(monkeypatch, tmp_path):
     process's, for the status monitor); out of range it is refused naming the option."""
     from almega_fto_ros.cli import bringup
     from almega_fto_ros.errors import ParameterError
+    from almega_fto_ros.system import supervisor
     seen = {}
 
     def fake_supervise(args, cmds, env, sim_counts=None):
         seen['env'] = env
         return 0
 
-    monkeypatch.setattr(bringup, 'supervise', fake_supervise)
+    monkeypatch.setattr(supervisor, 'supervise', fake_supervise)
     monkeypatch.setenv('ROS_DOMAIN_ID', '7')
     monkeypatch.setenv('ROS_AUTOMATIC_DISCOVERY_RANGE', 'LOCALHOST')
     assert bringup.run(bringup.parse_args(['--domain-id', '42', '--no-status'])) == 0

@@ -31,7 +31,7 @@ from rosbags.rosbag2 import StoragePlugin, Writer
 from rosbags.typesys import get_typestore, Stores
 
 from almega_fto_ros.bench.tools import READ_JOINTS, READ_ROWS, write_long_bag
-from almega_fto_ros.cli import bringup, report
+from almega_fto_ros.cli import report
 from almega_fto_ros.core import params as P
 from almega_fto_ros.core.closed_loop import run_closed_loop
 from almega_fto_ros.core.evaluation import evaluate, events_from_params
@@ -42,6 +42,7 @@ from almega_fto_ros.recording import (BagError, BagWriter, JointStream, message_
                                       SampleError, write_run_bag)
 from almega_fto_ros.recording.run_bag import (bool_cdr, float64_multi_array_cdr,
                                               joint_state_cdr)
+from almega_fto_ros.recording.run_config import METADATA_KEYS
 
 NS = 1_000_000_000
 DATA = Path(__file__).resolve().parent / 'data'
@@ -142,10 +143,10 @@ def test_run_bag_has_the_ros_systems_topics_types_and_metadata(paper):
             decoded += 1
     assert decoded == sum(counts.values())
     record = meta['almega_fto_ros']
-    assert set(record) == set(bringup.METADATA_KEYS)
+    assert set(record) == set(METADATA_KEYS)
     assert (record['scenario'], record['mode'], float(record['rate_hz']),
             record['observer']) == ('paper_table1', 'offline', 1000.0, result.primary)
-    config = report.run_config(meta)
+    config = report.run_config(meta, bag)
     assert config.from_metadata and config.values[P.OBSERVER]['collision.contact_threshold'] \
         == 0.3
     for node in P.NODES:

@@ -17,8 +17,9 @@ import yaml
 
 from almega_fto_ros.cli import replay as replay_cli
 from almega_fto_ros.cli import tune as tune_cli
-from almega_fto_ros.cli.calibrate import thresholds
 from almega_fto_ros.cli.simulate import export_plant
+from almega_fto_ros.offline.thresholds import thresholds
+from almega_fto_ros.offline.tune import FIGURE
 from almega_fto_ros.core import tuning as T
 from almega_fto_ros.core.closed_loop import run_closed_loop
 from almega_fto_ros.core import kernel
@@ -237,8 +238,8 @@ def test_tune_command_on_the_real_arm(real_bag, tmp_path, capsys, monkeypatch):
     assert len(chosen['contacts']) == 5 * (6 + 4)
     # the figure plots each candidate's worst delay [ms] against its mean contact threshold
     # (one point per candidate and reference kind, the chosen one ringed once more)
-    assert (tmp_path / tune_cli.FIGURE).read_bytes()[:8] == b'\x89PNG\r\n\x1a\n'
-    step_axes, tool_axes, _ = points[tune_cli.FIGURE]
+    assert (tmp_path / FIGURE).read_bytes()[:8] == b'\x89PNG\r\n\x1a\n'
+    step_axes, tool_axes, _ = points[FIGURE]
     for drawn, key in ((step_axes, 'worst_step_delay_s'), (tool_axes, 'worst_tool_delay_s')):
         assert len(drawn) == len(data['candidates']) + 1, drawn
         for c in data['candidates']:

@@ -6,14 +6,14 @@ The real-time configurations, the node names of ours and of the floor, the refer
 
 from pathlib import Path
 
-from ..cli import bringup
+from ..core.params import REALTIME_RATE
 
 #: Repository root (put on the ``PYTHONPATH`` of every started process).
 ROOT = Path(__file__).resolve().parents[2]
 #: Nanoseconds per second.
 NS = 1_000_000_000
 #: Real-time rate of the latency section and of the CPU-per-step comparison [Hz].
-DEFAULT_RATE = float(bringup.REALTIME_RATE)
+DEFAULT_RATE = float(REALTIME_RATE)
 #: Real-time configurations: key -> (label, layout, record).
 CONFIGS = {
     'processes': ('3 processes', 'processes', False),

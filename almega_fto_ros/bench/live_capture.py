@@ -25,7 +25,7 @@ import numpy as np
 
 from .live_bridge import LiveClient, URL, wait_log
 from .processes import child_env, Proc
-from ..cli.layout import COLLISION, ESTIMATE, TRUTH, WRENCH
+from ..recording.messages import COLLISION, ESTIMATES, TRUTH, WRENCH
 
 NS = 1e9
 
@@ -42,9 +42,9 @@ def capture(scenario: str, duration: float, domain: int, workdir: Path) -> dict:
                 container=False)
     try:
         client = LiveClient(wait_log(log, URL, 120).group(1),
-                            keep=(ESTIMATE, TRUTH, COLLISION, WRENCH))
+                            keep=(ESTIMATES, TRUTH, COLLISION, WRENCH))
         end = time.monotonic() + 120
-        while not client.payloads[ESTIMATE] and time.monotonic() < end:
+        while not client.payloads[ESTIMATES] and time.monotonic() < end:
             time.sleep(0.05)
         t0 = time.monotonic()
         while time.monotonic() - t0 < duration:
@@ -52,7 +52,7 @@ def capture(scenario: str, duration: float, domain: int, workdir: Path) -> dict:
         client.close()
     finally:
         proc.kill_group()
-    est, truth = client.decoded(ESTIMATE), client.decoded(TRUTH)
+    est, truth = client.decoded(ESTIMATES), client.decoded(TRUTH)
     wrench = client.decoded(WRENCH)
     flags = client.decoded(COLLISION)
     return {'estimate': (np.array([_t(m) for m in est]), np.array([m.effort for m in est])),

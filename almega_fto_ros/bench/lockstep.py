@@ -91,8 +91,7 @@ def lockstep_run(which: str, duration: float, domains: Domains,
 def _start(which: str, duration: float, domain: int, run: Run) -> Proc:
     """Start the run's one process (the container, or ``bringup``) into ``run.procs``."""
     if which == 'composed':
-        params, _ = our_params(run.workdir, ['--mode', 'lockstep', '--duration',
-                                             repr(duration)])
+        params, _ = our_params(run.workdir, mode='lockstep', duration=float(duration))
         proc = Proc('composed', container_cmd(['observer', 'controller', 'sim'], params),
                     run.env, run.workdir / 'composed.log')
     else:

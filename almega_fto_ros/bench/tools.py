@@ -21,8 +21,6 @@ The rows, each timed on files written here (nothing is read from ``out/``):
 The tests check what these tools produce; how long they take is measured here only.
 """
 
-import contextlib
-import io
 import subprocess
 import sys
 import tempfile
@@ -115,12 +113,11 @@ def arm_bag(workdir: Path, seconds: float) -> Tuple[Path, Path]:
 def time_replay(bag: Path, scenario_file: Path, seconds: float,
                 target: bool) -> List[Dict[str, object]]:
     """Return the rows of ``replay`` on ``bag``: GMO and the momentum FTO."""
-    from ..cli import replay
+    from ..offline.replay import replay, ReplayOptions
     rows = []
     for observer in ('gmo', 'fto_momentum'):
-        args = replay.parse_args([str(bag), '--params-file', str(scenario_file), '--set',
-                                  f'fto_observer.observer={observer}', '--no-progress'])
-        rep = replay.replay(args)
+        rep = replay(ReplayOptions(str(bag), params_file=[str(scenario_file)], progress=False,
+                                   set=[f'fto_observer.observer={observer}']))
         rows.append({'tool': f'replay {observer}, {seconds:g} s of a 7-axis arm at 1 kHz '
                              '(bag read to last estimate)',
                      'seconds': rep.seconds, 'cpu_s': rep.cpu_seconds,
@@ -132,15 +129,21 @@ def time_replay(bag: Path, scenario_file: Path, seconds: float,
 
 def time_tune(bag: Path, scenario_file: Path, seconds: float, workdir: Path,
               target: bool) -> Dict[str, object]:
-    """Return the row of ``tune`` (the default grid) on ``bag``."""
-    from ..cli import tune
+    """Return the row of ``tune`` (the default grid) on ``bag``: the bag read, the tuning
+    and the params file written, as the command does them (its printing apart)."""
+    from ..core.tuning import tune
+    from ..offline.replay import ReplayOptions
+    from ..offline.tune import prepare, TuneOptions, write_params
     begin, cpu = time.perf_counter(), time.process_time()
-    with contextlib.redirect_stdout(io.StringIO()):      # its table is not the benchmark's
-        code = tune.main([str(bag), '--params-file', str(scenario_file), '--no-progress',
-                          '--out', str(workdir / 'tuned.yaml'), '--overwrite'])
+    options = TuneOptions()
+    setup = prepare(ReplayOptions(str(bag), params_file=[str(scenario_file)], progress=False,
+                                  t_from='0'), options)
+    tuning = tune(setup.recording, setup.model, setup.values, setup.candidates, setup.parts,
+                  setup.settings)
+    if tuning.best is not None:     # none admissible: a finding, not a failure
+        write_params(tuning, setup.values, options, str(bag), workdir / 'tuned.yaml',
+                     list(setup.recording.joint_names))
     wall, cpu = time.perf_counter() - begin, time.process_time() - cpu
-    if code not in (0, 1):          # 1: no admissible candidate, a finding, not a failure
-        raise RuntimeError(f'tune exited {code}')
     return {'tool': f'tune, default grid, {seconds:g} s of a 7-axis arm at 1 kHz',
             'seconds': wall, 'cpu_s': cpu, 'target_s': TARGET_TUNE_S if target else None,
             'size_mb': bag.stat().st_size / 1e6}

@@ -1,12 +1,11 @@
 """What a ROS benchmark run starts: params files and the commands of ours and of the floor.
 
 Ours are configured as ``bringup`` configures them (its merged params file and its commands,
-:mod:`almega_fto_ros.cli.bringup`), with every output of the observer with every state; the
-floor (:mod:`almega_fto_ros.bench.floor_nodes`) gets
-the same rate and the same start handshake. Every node runs in a
-:mod:`~almega_fto_ros.bench.composed` container: one per node in the ``processes`` layout, all
-in one in the ``composed`` layout; the recorder, when there is one, is ``bringup``'s
-``mcap_recorder`` command.
+:func:`almega_fto_ros.system.params.child_commands`), with every output of the observer with
+every state; the floor (:mod:`almega_fto_ros.bench.floor_nodes`) gets the same rate and the
+same start handshake. Every node runs in a :mod:`~almega_fto_ros.bench.composed` container:
+one per node in the ``processes`` layout, all in one in the ``composed`` layout; the
+recorder, when there is one, is ``bringup``'s ``mcap_recorder`` command.
 """
 
 import time
@@ -15,7 +14,9 @@ from typing import Dict, List, Optional, Sequence, Tuple
 
 import yaml
 
-from ..cli import bringup
+from ..system.options import BringupOptions
+from ..system.params import child_commands, RECORD_START_SETTLE, RECORDER
+from ..system.supervisor import RECORDED_BEFORE_START, RecorderReady
 from .common import BenchError, node_names
 from .processes import Proc, container_cmd
 
@@ -23,17 +24,21 @@ from .processes import Proc, container_cmd
 Spec = List[Tuple[str, List[str], bool]]
 
 
-def our_params(workdir: Path, extra: List[str]) -> Tuple[str, Dict[str, List[str]]]:
-    """Write the merged params file as ``bringup`` does; return it and bringup's commands."""
-    args = bringup.parse_args(['--scenario', 'paper_table1', '--no-status'] + extra)
-    cmds = bringup.child_commands(args, str(workdir))
+def our_params(workdir: Path, **options) -> Tuple[str, Dict[str, List[str]]]:
+    """Write the merged params file as ``bringup`` does; return it and bringup's commands.
+
+    ``options``: the fields of :class:`~almega_fto_ros.system.options.BringupOptions` other
+    than the defaults (the scenario is ``paper_table1``, no status line).
+    """
+    run = BringupOptions(scenario='paper_table1', no_status=True, **options)
+    cmds = child_commands(run, str(workdir))
     return str(workdir / 'params.yaml'), cmds
 
 
 def floor_params(workdir: Path, rate: float, record: bool) -> str:
     """Write the floor's params file (rate; the simulator's start handshake as ours)."""
     sim = {'rate_hz': float(rate), 'wait_subscribers': 3 if record else 2,
-           'start_settle': bringup.RECORD_START_SETTLE if record else 0.5}
+           'start_settle': RECORD_START_SETTLE if record else 0.5}
     path = workdir / 'floor_params.yaml'
     path.write_text(yaml.safe_dump({'floor_sim': {'ros__parameters': sim}}))
     return str(path)
@@ -49,13 +54,12 @@ def realtime_spec(kind: str, layout: str, record: bool, rate: float,
     if kind == 'ours':
         # every output with every state (output_rate_hz 0): the floor's graph, message for
         # message, whatever the rate (the observer's default lowers three outputs to 250 Hz)
-        extra = ['--rate', repr(float(rate)), '--set', 'fto_observer.output_rate_hz=0.0']
-        if record:
-            extra += ['--record', str(workdir / 'run.mcap')]
-        params, cmds = our_params(workdir, extra)
+        params, cmds = our_params(workdir, rate=float(rate),
+                                  set=['fto_observer.output_rate_hz=0.0'],
+                                  record=str(workdir / 'run.mcap') if record else None)
         procs = []
         if record:
-            procs.append(('mcap_recorder', cmds[bringup.RECORDER[0]], False))
+            procs.append(('mcap_recorder', cmds[RECORDER[0]], False))
         if layout == 'composed':
             procs.append(('composed', container_cmd(['observer', 'controller', 'sim'], params),
                           True))
@@ -94,10 +98,10 @@ def wait_recorder(recorder: Proc, procs: Sequence[Proc], timeout: float = 30.0) 
     """
     if len(procs) < 3:
         return
-    want = set(bringup.RECORDED_BEFORE_START)
+    want = set(RECORDED_BEFORE_START)
     end = time.monotonic() + timeout
     while time.monotonic() < end:
-        seen = set(m.group(1) for m in bringup.RecorderReady.PATTERN.finditer(recorder.text()))
+        seen = set(m.group(1) for m in RecorderReady.PATTERN.finditer(recorder.text()))
         if want <= seen:
             return
         for p in procs:

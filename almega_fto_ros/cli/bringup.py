@@ -34,8 +34,9 @@ state waits for the recorder's ``/joint_states`` subscription too (``wait_subscr
 ``start_settle`` >= 2 s), so the bag holds every sample from the first (about 2 s more
 start-up). The bag is self-describing: its ``almega_fto_ros`` Metadata record holds the
 scenario, the mode, the rate and the merged parameters of the three nodes (see
-:data:`METADATA_KEYS`), from which ``report`` rebuilds the reference and the events. The
-recorder is stopped last and given :data:`RECORDER_STOP_TIMEOUT` to finish the file; bringup
+:data:`~almega_fto_ros.recording.run_config.METADATA_KEYS`), from which ``report`` rebuilds
+the reference and the events. The recorder is stopped last and given
+:data:`~almega_fto_ros.system.supervisor.RECORDER_STOP_TIMEOUT` to finish the file; bringup
 then checks the bag's summary (exit status 1 if the bag was left unfinished) and, in lockstep,
 that every per-sample topic has one message per state.
 
@@ -50,31 +51,14 @@ Examples::
 """
 
 import argparse
-import os
 import sys
-import tempfile
-from pathlib import Path
 from typing import List, Optional
 
-from ..errors import AlmegaFtoError, ParameterError
-# The library parts, re-exported: tests and the benchmark use them as ``bringup.<name>``, and
-# ``run`` calls ``supervise`` through this module (so that a test can replace it here).
-from ..core.scenario import SYSTEM_FILE, parse_override, scenario_path  # noqa: F401
-from ..resources import config_path, resolve_package_uri  # noqa: F401
-from ..nodes.live_node import DEFAULT_HOST, DEFAULT_PORT, is_loopback
-from ..system.params import (check_namespace, check_paths, child_commands,  # noqa: F401
-                             LIVE, METADATA_KEYS, NODES, selected,
-                             lockstep_record_gate, NoAliasDumper, REALTIME_RATE,
-                             RECORD_DISCOVERY_PERIOD, RECORD_PROGRESS_EVERY,
-                             RECORD_START_SETTLE, RECORDER, RECORDER_PROGRESS, recorder_params,
-                             recording_start_params)
-from ..system.supervisor import (check_bag, Child, describe_exit, Monitor,  # noqa: F401
-                                 PER_SAMPLE_TOPICS, RECORDED_BEFORE_START, SimCounts,
-                                 RECORDER_READY_TIMEOUT, RECORDER_STOP_TIMEOUT, RecorderReady,
-                                 STOP_TIMEOUT, stop_all, supervise)
-
-#: Default ``--max-restarts``: restarts per child before bringup gives up.
-MAX_RESTARTS = 10
+from ..core.params import REALTIME_RATE
+from ..errors import AlmegaFtoError
+from ..nodes.live_node import DEFAULT_HOST, DEFAULT_PORT
+from ..system.options import BringupOptions, MAX_RESTARTS
+from ..system.supervisor import run_system
 
 
 def parse_args(argv: Optional[List[str]] = None) -> argparse.Namespace:
@@ -129,35 +113,14 @@ def parse_args(argv: Optional[List[str]] = None) -> argparse.Namespace:
     return ap.parse_args(argv)
 
 
+def options(args: argparse.Namespace) -> BringupOptions:
+    """Return the run's options of the parsed command line."""
+    return BringupOptions(**vars(args))
+
+
 def run(args: argparse.Namespace) -> int:
     """Run the system; return the exit status."""
-    args.namespace = check_namespace(args.namespace)
-    env = dict(os.environ)
-    env.setdefault('ROS_AUTOMATIC_DISCOVERY_RANGE', 'LOCALHOST')
-    if args.domain_id is not None:
-        if not 0 <= args.domain_id <= 232:
-            raise ParameterError('--domain-id', args.domain_id, '0..232')
-        env['ROS_DOMAIN_ID'] = str(args.domain_id)
-    if args.max_restarts < 0:
-        raise ParameterError('--max-restarts', args.max_restarts, 'an integer >= 0')
-    env['PYTHONUNBUFFERED'] = '1'
-    if args.peer_recorder and args.record:
-        raise ParameterError('--peer-recorder', True, 'either --record (the recorder runs '
-                             'here) or --peer-recorder (it runs on the other host)')
-    if args.live is not None and not is_loopback(args.live_host):
-        print(f'[bringup] WARNING: the live view listens on {args.live_host}:{args.live}: '
-              'every topic of this system is readable from the network, without '
-              'authentication', flush=True)
-    os.environ.update({k: env[k] for k in ('ROS_AUTOMATIC_DISCOVERY_RANGE', 'ROS_DOMAIN_ID')
-                       if k in env})
-    sim_counts = SimCounts()
-    with tempfile.TemporaryDirectory(prefix='almega_bringup_') as workdir:
-        code = supervise(args, child_commands(args, workdir), env, sim_counts)
-    if (args.record and not check_bag(Path(args.record), args.mode == 'lockstep',
-                                      sim_counts.states_published, args.namespace)
-            and code == 0):
-        code = 1
-    return code
+    return run_system(options(args))
 
 
 def main(argv: Optional[List[str]] = None) -> int:

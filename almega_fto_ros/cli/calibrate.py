@@ -2,7 +2,8 @@
 
 On a contact-free motion the observer's residual is the phantom external torque (model error
 and sensor noise). Its peak per joint over the recording, times a margin, is the contact
-threshold; the collision threshold is a further factor above it::
+threshold; the collision threshold is a further factor above it
+(:mod:`almega_fto_ros.offline.thresholds`)::
 
     contact_i   = max(margin * peak_i, floor)
     collision_i = collision_ratio * contact_i
@@ -30,14 +31,13 @@ import sys
 from pathlib import Path
 from typing import List, Optional
 
-import numpy as np
 import yaml
 
-from ..core import params as P
-from ..core.scenario import OBSERVER_GAINS
-from .config import run_command
 from ..errors import ParameterError
-from .replay import Replay, add_stream_arguments, replay
+from ..offline.replay import replay
+from ..offline.thresholds import params_tree, thresholds
+from .config import run_command
+from .replay import add_stream_arguments, stream_options
 
 
 def add_threshold_arguments(ap: argparse.ArgumentParser) -> None:
@@ -63,50 +63,12 @@ def parse_args(argv: Optional[List[str]] = None) -> argparse.Namespace:
     return ap.parse_args(argv)
 
 
-def thresholds(residual: np.ndarray, margin: float = 1.5, collision_ratio: float = 1.5,
-               floor: float = 0.5, percentile: Optional[float] = None):
-    """Return (peak, contact, collision) per joint [N·m] of a contact-free residual (N, n).
-
-    Raises:
-        ParameterError: On a margin or ratio < 1, a negative floor, a percentile outside
-            (0, 100] or no finite sample.
-    """
-    if not (np.isfinite(margin) and margin >= 1):
-        raise ParameterError('--margin', margin, 'a factor >= 1')
-    if not (np.isfinite(collision_ratio) and collision_ratio >= 1):
-        raise ParameterError('--collision-ratio', collision_ratio, 'a factor >= 1')
-    if not (np.isfinite(floor) and floor >= 0):
-        raise ParameterError('--floor', floor, 'a torque >= 0 [N·m]')
-    if percentile is not None and not 0 < percentile <= 100:
-        raise ParameterError('--percentile', percentile, 'a percentile in (0, 100]')
-    r = np.abs(residual[np.all(np.isfinite(residual), axis=1)])
-    if not len(r):
-        raise ParameterError('residual', 'no finite sample', 'a scored contact-free part')
-    peak = r.max(axis=0) if percentile is None else np.percentile(r, percentile, axis=0)
-    contact = np.maximum(margin * peak, floor)
-    return peak, contact, collision_ratio * contact
-
-
-def params_tree(rep: Replay, contact: np.ndarray, collision: np.ndarray) -> dict:
-    """Return the ``fto_observer`` params tree: observer, its gains, thresholds."""
-    values = rep.scenario.values[P.OBSERVER]
-    body = {'observer': rep.observer}
-    for gain in OBSERVER_GAINS[rep.observer]:
-        value = values[gain]
-        body[gain] = [float(x) for x in value] if isinstance(value, list) else float(value)
-    body['collision'] = {'contact_threshold': [round(float(x), 4) for x in contact],
-                         'collision_threshold': [round(float(x), 4) for x in collision],
-                         'hysteresis_ratio': float(values['collision.hysteresis_ratio']),
-                         'min_duration': float(values['collision.min_duration'])}
-    return {P.OBSERVER: {'ros__parameters': body}}
-
-
 def run(args: argparse.Namespace) -> int:
     """Calibrate; return the exit status."""
     out = Path(args.out)
     if out.exists() and not args.overwrite:
         raise ParameterError('--out', str(out), 'a file that does not exist (or --overwrite)')
-    rep = replay(args)
+    rep = replay(stream_options(args))
     residual = rep.result.tau_hat[rep.scored]
     peak, contact, collision = thresholds(residual, args.margin, args.collision_ratio,
                                           args.floor, args.percentile)

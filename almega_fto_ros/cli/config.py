@@ -1,4 +1,4 @@
-"""Configuration options shared by the offline commands (simulate, replay, calibrate).
+"""Configuration options shared by the offline commands (simulate, replay, calibrate, tune).
 
 The same files as the ROS nodes read: the packaged system params file, a scenario layered
 over it, then any ``--params-file`` (ROS 2 params format, e.g. what ``identify`` and
@@ -7,9 +7,9 @@ over it, then any ``--params-file`` (ROS 2 params format, e.g. what ``identify``
 
 import argparse
 import sys
-from typing import Callable, Dict, List, Optional
+from typing import Callable, List, Optional
 
-from ..core.scenario import Scenario, load_scenario, parse_override
+from ..core.scenario import load_scenario, overrides_from, Scenario
 from ..errors import AlmegaFtoError
 
 
@@ -28,27 +28,14 @@ def add_config_arguments(parser: argparse.ArgumentParser,
                         help='override a parameter (YAML value), e.g. fto_observer.alpha=0.7')
 
 
-def overrides_from(texts) -> Dict[str, dict]:
-    """Return ``{node: {param: value}}`` of ``--set`` texts.
-
-    Raises:
-        ParameterError: On a text that is not ``node.param=value``.
-    """
-    overrides: Dict[str, dict] = {}
-    for text in texts:
-        node, name, value = parse_override(text)
-        overrides.setdefault(node, {})[name] = value
-    return overrides
-
-
-def scenario_from_args(args: argparse.Namespace, scenario: Optional[str] = None) -> Scenario:
-    """Load the scenario the options describe (``scenario`` replaces ``--scenario``).
+def scenario_from_args(args: argparse.Namespace) -> Scenario:
+    """Load the scenario the options describe.
 
     Raises:
         ScenarioError: A file cannot be found or read.
         ParameterError: A value is invalid.
     """
-    return load_scenario(scenario or args.scenario, overrides_from(args.set), args.system_file,
+    return load_scenario(args.scenario, overrides_from(args.set), args.system_file,
                          args.params_file)
 
 

@@ -45,6 +45,7 @@ import numpy as np
 import yaml
 
 from ..errors import AlmegaFtoError, ParameterError
+from ..core.params import NoAliasDumper
 from ..core.identification import Identification, identify, observer_residual
 from .config import run_command
 
@@ -102,39 +103,10 @@ def _joint_list(text: str) -> List[str]:
     return [j.strip() for j in text.split(',') if j.strip()]
 
 
-def bag_parameters(metadata) -> Optional[Dict[str, dict]]:
-    """Return ``{node: flat parameters}`` from a bag's ``params_yaml`` metadata, or None.
-
-    ``metadata`` may be the record's key/values or ``{record name: {key: value}}``.
-    """
-    text = None
-    if isinstance(metadata, dict):
-        text = metadata.get('params_yaml')
-        if text is None:
-            for value in metadata.values():
-                if isinstance(value, dict) and value.get('params_yaml'):
-                    text = value['params_yaml']
-                    break
-    if not text:
-        return None
-    from ..core.params import flatten
-    try:
-        tree = yaml.safe_load(text)
-    except yaml.YAMLError:
-        return None
-    if not isinstance(tree, dict):
-        return None
-    sections = {}
-    for node, body in tree.items():
-        if isinstance(body, dict) and isinstance(body.get('ros__parameters'), dict):
-            sections[str(node).lstrip('/') if node != '/**' else node] = flatten(
-                body['ros__parameters'])
-    return sections or None
-
-
-def _observer_values(sections: Optional[Dict[str, dict]], files: List[str] = (),
+def _observer_values(recorded: Optional[Dict[str, dict]], files: List[str] = (),
                      sets: List[str] = ()) -> Optional[dict]:
-    """Return the completed ``fto_observer`` parameters of the bag, the params files and the
+    """Return the completed ``fto_observer`` parameters of the bag (``recorded``:
+    :func:`~almega_fto_ros.recording.run_config.run_parameters`), the params files and the
     ``--set`` overrides (later wins), or None if none of them gives any.
 
     Raises:
@@ -143,9 +115,8 @@ def _observer_values(sections: Optional[Dict[str, dict]], files: List[str] = (),
     """
     from ..core import params as P
     from ..errors import ScenarioError
-    from .config import overrides_from
-    values = dict((sections or {}).get('/**', {}))
-    values.update((sections or {}).get(P.OBSERVER, {}))
+    from ..core.scenario import overrides_from
+    values = dict((recorded or {}).get(P.OBSERVER, {}))
     for path in files:
         if not Path(path).is_file():
             raise ScenarioError(f'params file {path} does not exist')
@@ -242,12 +213,7 @@ def _yaml_text(result: Identification, urdf_path: Path, bag: str) -> str:
               '# the plant, almega_sim, keeps its own). robot_description is cleared so that '
               'urdf_path applies.']
     doc = params_document(result, urdf_path)
-
-    class _Dumper(yaml.SafeDumper):
-        def ignore_aliases(self, data):
-            return True
-
-    return '\n'.join(header) + '\n' + yaml.dump(doc, Dumper=_Dumper, sort_keys=False,
+    return '\n'.join(header) + '\n' + yaml.dump(doc, Dumper=NoAliasDumper, sort_keys=False,
                                                 default_flow_style=None, width=99)
 
 
@@ -321,6 +287,7 @@ def report(result: Identification, before, after, observer: str, gains: dict) ->
 
 def run(args: argparse.Namespace) -> int:
     """Run the identification described by ``args``; return the exit status."""
+    from ..recording.run_config import run_parameters
     from ..recording.samples import read_joint_stream
     if not (0.0 <= args.holdout <= 0.9):
         raise ParameterError('--holdout', args.holdout, 'a fraction in [0, 0.9]')
@@ -333,9 +300,9 @@ def run(args: argparse.Namespace) -> int:
     joints = _joint_list(args.joints)
     stream = read_joint_stream(args.bag, topic=args.topic, joints=joints or None,
                                torque='effort')
-    sections = bag_parameters(getattr(stream, 'metadata', None))
+    recorded = run_parameters(stream.metadata, args.bag)
     try:
-        observer_values = _observer_values(sections, args.params_file, args.set)
+        observer_values = _observer_values(recorded, args.params_file, args.set)
     except AlmegaFtoError:
         if not (args.model or args.urdf) or args.params_file or args.set:
             raise

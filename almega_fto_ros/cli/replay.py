@@ -33,27 +33,13 @@ Exit status: 0 on success; 2 on bad input (no such bag, topic or joints, bad par
 import argparse
 import json
 import sys
-import tempfile
-import time
-from dataclasses import dataclass
 from pathlib import Path
-from typing import Dict, List, Optional, Tuple
+from typing import List, Optional
 
-import numpy as np
-import yaml
-
-from ..core import params as P
-from ..core.estimation import StreamResult, build_stream, run_stream
 from ..core.kernel import describe as describe_kernel
-from ..core.metrics import MetricsTable, estimation_error_stats, residual_stats
-from ..core.model import RobotModel
-from ..core.scenario import ANY_ARM, Scenario, build_model, thresholds_set
 from ..errors import ParameterError
-from ..recording.samples import JointStream, parse_time_bound, read_joint_stream
-from ..recording.writer import METADATA_NAME
-from .config import add_config_arguments, run_command, scenario_from_args
-
-NS = 1_000_000_000
+from ..offline.replay import figures, plot, replay, ReplayOptions, tables, write_estimates
+from .config import add_config_arguments, run_command
 
 
 def add_stream_arguments(ap: argparse.ArgumentParser, default_from: str = '0.5s') -> None:
@@ -90,238 +76,14 @@ def parse_args(argv: Optional[List[str]] = None) -> argparse.Namespace:
     return ap.parse_args(argv)
 
 
-@dataclass
-class Replay:
-    """A replayed recording.
-
-    Attributes:
-        stream: The recorded states.
-        scenario: The configuration used.
-        observer: The observer form.
-        rate_hz: The nominal rate [Hz].
-        result: The estimates.
-        scored: Mask of the scored states (used and within --from/--to).
-        seconds: Wall time from the start of the bag read to the last estimate [s]
-            (interpreter start and imports apart).
-        cpu_seconds: The process's CPU time over the same part [s].
-    """
-
-    stream: JointStream
-    scenario: Scenario
-    observer: str
-    rate_hz: float
-    result: StreamResult
-    scored: np.ndarray
-    seconds: float
-    cpu_seconds: float = 0.0
-
-
-def configuration(args: argparse.Namespace, metadata: Dict[str, Dict[str, str]]) -> Scenario:
-    """Return the scenario of the options, or of the bag's own parameters (see docstring)."""
-    if args.scenario:
-        return scenario_from_args(args)
-    text = metadata.get(METADATA_NAME, {}).get('params_yaml')
-    if not text:
-        return scenario_from_args(args, ANY_ARM)
-    try:
-        tree = yaml.safe_load(text)
-    except yaml.YAMLError as exc:
-        raise ParameterError('bag metadata params_yaml', '...', f'a params file ({exc})') from None
-    if not isinstance(tree, dict):
-        raise ParameterError('bag metadata params_yaml', str(tree)[:40], 'a params file')
-    # The nodes' schema parameters only: node-only ones (mode, wait_subscribers, ...) and the
-    # recorder's section do not configure the observer.
-    kept = {}
-    for node in P.NODES:
-        flat = P.flatten((tree.get(node) or {}).get('ros__parameters', {}))
-        names = {spec.name for spec in P.SCHEMA[node]}
-        kept[node] = {'ros__parameters': {
-            k: v for k, v in flat.items()
-            if k in names or (node == P.SIM and k.startswith('disturbance.'))}}
-    with tempfile.TemporaryDirectory(prefix='almega_replay_') as tmp:
-        path = Path(tmp) / 'bag_params.yaml'
-        path.write_text(yaml.safe_dump(kept))
-        return scenario_from_args(args, str(path))
-
-
-def nominal_rate(stamp_ns: np.ndarray) -> float:
-    """Return the rate of the stamps [Hz], rounded to 1 Hz.
-
-    The mean of the steps within 0.5..1.5 times the median step (gaps left out): with jittered
-    stamps the mean telescopes, so it is far more precise than the median.
-    """
-    steps = np.diff(np.asarray(stamp_ns, dtype=np.int64))
-    steps = steps[steps > 0]
-    if not len(steps):
-        raise ParameterError('bag', 'one state', 'at least two states with increasing stamps')
-    median = float(np.median(steps))
-    regular = steps[(steps > 0.5 * median) & (steps < 1.5 * median)]
-    return float(max(round(NS / float(np.mean(regular))), 1))
-
-
-def load(args: argparse.Namespace) -> Tuple[JointStream, Scenario, dict, RobotModel]:
-    """Read the bag and configure the observer's model (replay, calibrate and tune).
-
-    Returns:
-        (the stream mapped to the model's joints, the scenario, the observer's completed
-        parameters with ``joint_names`` and ``rate_hz`` set, the nominal model).
-
-    Raises:
-        AlmegaFtoError: Bad bag, topic, joints or parameters (one-line message).
-    """
-    joints = [j.strip() for j in args.joints.split(',') if j.strip()] or None
-    probe = read_joint_stream(args.bag, args.topic, joints, args.torque,
-                              progress=not args.no_progress)
-    scenario = configuration(args, probe.metadata)
-    values = dict(scenario.values[P.OBSERVER])
-    if joints:
-        values['joint_names'] = joints
-    elif not values['joint_names'] and (values['urdf_path'] or values['robot_description']):
-        values['joint_names'] = list(probe.joint_names)   # a foreign arm: the bag's joints
-    model = build_model(values)
-    stream = probe
-    if list(model.joint_names) != list(probe.joint_names):
-        stream = read_joint_stream(args.bag, args.topic, list(model.joint_names), args.torque,
-                                   progress=not args.no_progress)
-    values['rate_hz'] = float(args.rate or nominal_rate(stream.stamp_ns))
-    return stream, scenario, values, model
-
-
-def replay(args: argparse.Namespace) -> Replay:
-    """Read the bag, configure the observer and run it over every state.
-
-    Raises:
-        AlmegaFtoError: Bad bag, topic, joints or parameters (one-line message).
-    """
-    start, cpu = time.perf_counter(), time.process_time()
-    stream, scenario, values, model = load(args)
-    observer = args.observer if getattr(args, 'observer', '') else values['observer']
-    pipeline = build_stream(values, model, observer)
-    result = run_stream(pipeline, stream.stamp_ns, stream.q, stream.v, stream.effort,
-                        convert=args.torque == 'effort')
-    seconds, cpu = time.perf_counter() - start, time.process_time() - cpu
-    duration = float(stream.t[-1]) if len(stream.t) else 0.0
-    t_from = parse_time_bound(args.t_from, duration) if args.t_from else 0.0
-    t_to = parse_time_bound(args.t_to, duration) if args.t_to else np.inf
-    scored = result.used & (stream.t >= t_from) & (stream.t <= t_to)
-    if not scored.any():
-        raise ParameterError('--from/--to', f'{args.t_from}..{args.t_to or "end"}',
-                             f'a part of the {duration:g} s recording with states')
-    return Replay(stream, scenario, observer, values['rate_hz'], result, scored, seconds, cpu)
-
-
-def figures(rep: Replay) -> dict:
-    """Return the figures of a replay: ``{"joints", "samples", "residual", ["error"]}``."""
-    res = residual_stats(rep.result.tau_hat[rep.scored])
-    out = {'joints': list(rep.stream.joint_names), 'samples': int(res.samples),
-           'residual': {'rms': res.rms.tolist(), 'max': res.max_abs.tolist(),
-                        'p999': res.p999.tolist()}}
-    truth = rep.stream.truth
-    if truth is not None:
-        mask = rep.scored & np.all(np.isfinite(truth), axis=1)
-        if mask.any():
-            err = estimation_error_stats(rep.stream.t[mask], truth[mask],
-                                         rep.result.tau_hat[mask])
-            out['error'] = {'rms': err.rms.tolist(), 'max': err.max_abs.tolist()}
-    out['collision'] = {'flagged_states': int(rep.result.collision[rep.scored].sum()),
-                        'first_flag_s': _first(rep.stream.t, rep.result.collision, rep.scored),
-                        'detector': 'on' if thresholds_set(rep.scenario.values[P.OBSERVER])
-                        else 'off',
-                        'levels': {'contact': _level(rep, rep.result.contact),
-                                   'collision': _level(rep, rep.result.collision)}}
-    return out
-
-
-def _level(rep: Replay, flag: np.ndarray) -> dict:
-    """Return one detector level's figures over the scored part.
-
-    ``events``: how often the level was entered (a state flagged after one that was not, or
-    the first scored state flagged); ``flagged_s``: the time at the level [s], each flagged
-    state counting the interval that ended at its stamp (the first state: the median step);
-    ``flagged_states`` and ``first_s`` (None if never).
-    """
-    t = rep.stream.t
-    mask = rep.scored
-    on = np.asarray(flag, bool) & mask
-    idx = np.flatnonzero(mask)
-    scored_on = on[idx]
-    entered = int(scored_on[0]) + int(np.sum(scored_on[1:] & ~scored_on[:-1])) if len(idx) \
-        else 0
-    steps = np.diff(t, prepend=t[0]) if len(t) else np.zeros(0)
-    if len(t) > 1:
-        steps[0] = float(np.median(np.diff(t)))
-    return {'events': entered, 'flagged_s': round(float(steps[on].sum()), 6),
-            'flagged_states': int(on.sum()), 'first_s': _first(t, on, mask)}
-
-
-def _first(t: np.ndarray, flag: np.ndarray, mask: np.ndarray) -> Optional[float]:
-    idx = np.flatnonzero(flag & mask)
-    return float(t[idx[0]]) if len(idx) else None
-
-
-def tables(rep: Replay, fig: dict) -> List[MetricsTable]:
-    """Return the printed tables of a replay."""
-    names = fig['joints']
-    r = fig['residual']
-    res = (MetricsTable(names, f'{rep.observer}: residual tau_hat_d (phantom torque when '
-                               'contact-free)')
-           .add('rms', np.array(r['rms']), 'N·m').add('max', np.array(r['max']), 'N·m')
-           .add('p99.9', np.array(r['p999']), 'N·m'))
-    out = [res]
-    if 'error' in fig:
-        e = fig['error']
-        out.append(MetricsTable(names, f'{rep.observer}: tau_hat_d - tau_d (ground truth)')
-                   .add('rms', np.array(e['rms']), 'N·m').add('max', np.array(e['max']), 'N·m'))
-    return out
-
-
-def write_estimates(rep: Replay, path: Path, overwrite: bool) -> Path:
-    """Write the estimates as ``/fto_observer/external_joint_torques`` and ``.../collision``.
-
-    Each estimate carries the stamp of its state; log times are the stamps.
-    """
-    from ..recording.run_bag import bool_cdr, joint_state_cdr
-    from ..recording.writer import BagWriter
-    tmp = path.with_name(path.name + '.partial')
-    names = list(rep.stream.joint_names)
-    with BagWriter(tmp, overwrite=True, metadata={'created_by': 'replay',
-                                                  'observer': rep.observer}) as bag:
-        bag.add_topic('/fto_observer/external_joint_torques', 'sensor_msgs/msg/JointState')
-        bag.add_topic('/fto_observer/collision', 'std_msgs/msg/Bool')
-        for k in np.flatnonzero(rep.result.used):
-            ns = int(rep.stream.stamp_ns[k])
-            bag.write('/fto_observer/external_joint_torques',
-                      joint_state_cdr(ns, names, effort=rep.result.tau_hat[k]), ns)
-            bag.write('/fto_observer/collision', bool_cdr(bool(rep.result.collision[k])), ns)
-    if path.exists() and not overwrite:
-        tmp.unlink()
-        raise ParameterError('--out', str(path), 'a file that does not exist (or --overwrite)')
-    tmp.replace(path)
-    return path
-
-
-def plot(rep: Replay, directory: Path) -> List[Path]:
-    """Write the residual per joint over time (and the truth, if any) as PNG figures."""
-    import matplotlib
-    matplotlib.use('Agg')
-    import matplotlib.pyplot as plt
-    directory.mkdir(parents=True, exist_ok=True)
-    t, est, n = rep.stream.t, rep.result.tau_hat, len(rep.stream.joint_names)
-    fig, axes = plt.subplots(n, 1, figsize=(9, 1.8 * n + 1), sharex=True, squeeze=False)
-    for j, ax in enumerate(axes[:, 0]):
-        ax.plot(t, est[:, j], lw=0.6, label='tau_hat_d')
-        if rep.stream.truth is not None:
-            ax.plot(t, rep.stream.truth[:, j], lw=0.6, label='tau_d (truth)')
-        ax.set_ylabel(f'{rep.stream.joint_names[j]}\n[N·m]')
-        ax.grid(True, lw=0.3)
-    axes[0, 0].legend(loc='upper right', fontsize=8)
-    axes[-1, 0].set_xlabel('t [s]')
-    fig.suptitle(f'replay: {rep.observer}, residual per joint')
-    fig.tight_layout()
-    out = directory / 'replay_residual.png'
-    fig.savefig(out, dpi=110)
-    plt.close(fig)
-    return [out]
+def stream_options(args: argparse.Namespace) -> ReplayOptions:
+    """Return the replay's options of a command line of :func:`add_stream_arguments`."""
+    return ReplayOptions(
+        bag=args.bag, topic=args.topic,
+        joints=[j.strip() for j in args.joints.split(',') if j.strip()], torque=args.torque,
+        rate=args.rate, t_from=args.t_from, t_to=args.t_to, progress=not args.no_progress,
+        observer=getattr(args, 'observer', ''), scenario=args.scenario,
+        params_file=list(args.params_file), system_file=args.system_file, set=list(args.set))
 
 
 def check_outputs(args: argparse.Namespace) -> None:
@@ -336,7 +98,7 @@ def check_outputs(args: argparse.Namespace) -> None:
 def run(args: argparse.Namespace) -> int:
     """Replay the bag; return the exit status."""
     check_outputs(args)
-    rep = replay(args)
+    rep = replay(stream_options(args))
     fig = figures(rep)
     s = rep.stream
     n_states = len(s.t)

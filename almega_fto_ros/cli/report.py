@@ -38,19 +38,20 @@ warning naming what was recovered, and the status says they cover part of the ru
 import argparse
 import json
 import logging
+import os
 import sys
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any, Dict, List, Optional, Sequence, TextIO
+from typing import Dict, List, Optional, Sequence, TextIO, Union
 
 import numpy as np
-import yaml
 
 from ..core import params as P
 from ..core.scenario import build_reference
 from ..core.evaluation import Event, TRANSIENT, evaluate, events_from_params
 from ..core.metrics import MetricsTable
-from ..errors import AlmegaFtoError
+from ..errors import AlmegaFtoError, BagConfigError
+from ..recording.run_config import run_parameters
 from ..recording.samples import (align_contents, AlignedSamples, BagContents, check_topics,
                                  COLLISION, load_contents, PROGRESS_MIN_MESSAGES, sample_times,
                                  SampleError, TOPICS)
@@ -63,7 +64,7 @@ EXIT_OK, EXIT_ERROR, EXIT_TRUNCATED = 0, 2, 3
 
 
 class ReportError(AlmegaFtoError):
-    """A bag that cannot be reported: bad metadata, no sample in the scored window."""
+    """A bag that cannot be reported: no reference, no sample in the scored window."""
 
 
 # -- the run's configuration, from the bag's metadata --------------------------------------
@@ -92,57 +93,31 @@ class RunConfig:
     from_metadata: bool = False
 
 
-def _node_values(tree: Any, node: str) -> dict:
-    """Return a node's completed parameters from a params-file tree.
-
-    Only the schema's names are kept (and ``disturbance.*`` for the simulator); node-only
-    parameters such as ``mode`` or ``wait_subscribers`` do not change the metrics.
-
-    Args:
-        tree: ``{node: {'ros__parameters': {...}}}`` as in a ROS params file.
-        node: One of :data:`~almega_fto_ros.core.params.NODES`.
-
-    Returns:
-        ``{dotted name: value}`` with the schema defaults filled in.
-
-    Raises:
-        ParameterError: On an invalid value.
-    """
-    body = tree.get(node, {}) if isinstance(tree, dict) else {}
-    raw = P.flatten(body.get('ros__parameters', {}) if isinstance(body, dict) else {})
-    schema = {s.name for s in P.SCHEMA[node]}
-    return P.with_defaults(node, {k: v for k, v in raw.items()
-                                  if k in schema or (node == P.SIM
-                                                     and k.startswith('disturbance.'))})
-
-
-def run_config(metadata: Dict[str, Dict[str, str]]) -> RunConfig:
+def run_config(metadata: Dict[str, Dict[str, str]],
+               bag: Union[str, os.PathLike]) -> RunConfig:
     """Rebuild the run's configuration from the bag's Metadata records.
 
     Args:
         metadata: ``{record name: {key: value}}`` (``ReadStats.metadata``).
+        bag: The bag, named in an error.
 
     Returns:
-        The configuration; the defaults (packaged system parameters for the reference, no
-        events) when there is no ``almega_fto_ros`` record with ``params_yaml``.
+        The configuration (from :func:`~almega_fto_ros.recording.run_config.run_parameters`);
+        the defaults (packaged system parameters for the reference, no events) when the bag
+        carries none.
 
     Raises:
-        ReportError: ``params_yaml`` is there but is not valid parameters.
+        BagConfigError: ``params_yaml`` is there but is not valid parameters.
     """
-    record = metadata.get(METADATA_NAME, {})
-    text = record.get('params_yaml')
-    if not text:
+    recorded = run_parameters(metadata, bag)
+    if recorded is None:
         from ..core.scenario import SYSTEM_FILE
         from ..resources import config_path
         defaults = P.node_params([config_path(SYSTEM_FILE)], P.CONTROLLER)
-        tree = {P.CONTROLLER: {'ros__parameters': defaults}}
-        return RunConfig(controller=_node_values(tree, P.CONTROLLER))
-    try:
-        tree = yaml.safe_load(text)
-        values = {node: _node_values(tree, node) for node in P.NODES}
-    except (yaml.YAMLError, AlmegaFtoError) as exc:
-        raise ReportError(f"the bag's {METADATA_NAME} metadata 'params_yaml' is not usable "
-                          f'parameters ({type(exc).__name__}: {exc})') from None
+        return RunConfig(controller=P.with_defaults(P.CONTROLLER,
+                                                    P.schema_params(P.CONTROLLER, defaults)))
+    values = {node: P.with_defaults(node, recorded[node]) for node in P.NODES}
+    record = metadata[METADATA_NAME]
     return RunConfig(scenario=record.get('scenario', ''), mode=record.get('mode', ''),
                      rate_hz=float(values[P.SIM]['rate_hz']),
                      observer=str(values[P.OBSERVER]['observer']), values=values,
@@ -201,21 +176,23 @@ class ReportData:
     contents: BagContents
 
 
-def align(contents: BagContents) -> ReportData:
+def align(contents: BagContents, bag: Union[str, os.PathLike]) -> ReportData:
     """Align the series by stamp and rebuild the reference and the events.
 
     Args:
         contents: From :func:`~almega_fto_ros.recording.samples.read_contents`.
+        bag: The bag (named in an error).
 
     Returns:
         The aligned run.
 
     Raises:
         SampleError: A required topic is missing or no stamp has all three series.
-        ReportError: The metadata is unusable, or the reference cannot be rebuilt.
+        BagConfigError: The metadata is unusable.
+        ReportError: The reference cannot be rebuilt.
     """
     check_topics(contents)
-    config = run_config(contents.metadata)
+    config = run_config(contents.metadata, bag)
     samples = align_contents(contents)
     n = len(samples.joint_names)
     t = sample_times(samples.stamps_ns, config.rate_hz)
@@ -386,7 +363,8 @@ def run(args: argparse.Namespace, out: Optional[TextIO] = None,
 
     Raises:
         BagError: Not a bag; SampleError (a BagError): topics missing, no complete sample.
-        ReportError: Nothing can be reported (metadata, scored window).
+        BagConfigError: The bag's run configuration is unusable.
+        ReportError: Nothing can be reported (reference, scored window).
     """
     out = sys.stdout if out is None else out
     err = sys.stderr if err is None else err
@@ -400,7 +378,7 @@ def run(args: argparse.Namespace, out: Optional[TextIO] = None,
               f'{contents.stats.chunks} chunks; the file is truncated{why}', file=err,
               flush=True)
     try:
-        data = align(contents)
+        data = align(contents, bag)
         contact = contact_series(files, data)
         if contact is not None:
             from ..core.contact import contact_event
@@ -408,7 +386,7 @@ def run(args: argparse.Namespace, out: Optional[TextIO] = None,
         tables = metrics_tables(data, args.t_from)
         if contact is not None:
             tables['contact'] = contact_metrics_table(data, *contact)
-    except (ReportError, SampleError) as exc:
+    except (BagConfigError, ReportError, SampleError) as exc:
         if truncated:
             raise type(exc)(f'{exc}, in what the truncated file holds') from None
         raise
@@ -451,7 +429,7 @@ def main(argv: Optional[List[str]] = None) -> int:
     logging.getLogger('almega_fto_ros.recording.reader').setLevel(logging.ERROR)
     try:
         return run(args)
-    except AlmegaFtoError as exc:  # BagError, SampleError, ReportError, ParameterError
+    except AlmegaFtoError as exc:  # BagError, SampleError, BagConfigError, ReportError, ...
         print(f'report: error: {exc}', file=sys.stderr)
         return EXIT_ERROR
 

@@ -40,27 +40,18 @@ output without ``--overwrite``.
 """
 
 import argparse
-from functools import partial
 import json
-import math
 import sys
 from pathlib import Path
-from typing import List, Optional, Tuple
-
-import numpy as np
-import yaml
+from typing import List, Optional
 
 from ..core import tuning as T
-from ..core.model import as_vector
 from ..errors import ParameterError
-from ..recording.samples import JointStream, parse_time_bound
-from .calibrate import add_threshold_arguments, thresholds
+from ..offline.tune import (FIGURE, ms_text, plot, prepare, to_dict, TuneOptions,
+                            write_params)
+from .calibrate import add_threshold_arguments
 from .config import run_command
-from .replay import add_stream_arguments
-from .replay import load as replay_load
-
-#: The figure ``--plot`` writes.
-FIGURE = 'tune_delay_vs_threshold.png'
+from .replay import add_stream_arguments, stream_options
 
 
 def parse_args(argv: Optional[List[str]] = None) -> argparse.Namespace:
@@ -102,51 +93,6 @@ def check_outputs(args: argparse.Namespace) -> None:
             raise ParameterError(name, value, 'a path that does not exist (or --overwrite)')
 
 
-def load(args: argparse.Namespace) -> Tuple[JointStream, dict, object, str]:
-    """Read the bag and configure the model as ``replay`` does.
-
-    Returns:
-        (the stream, the observer's completed parameters with ``rate_hz`` set, the model,
-        a label of the configuration: the scenario and the params files).
-    """
-    stream, scenario, values, model = replay_load(args)
-    label = ' + '.join([scenario.name] + [Path(f).name for f in args.params_file])
-    return stream, values, model, label
-
-
-def recording(stream: JointStream, values: dict, convert: bool) -> T.Recording:
-    """Return the stream as a :class:`~.tuning.Recording`, the effort converted to torque."""
-    n = len(stream.joint_names)
-    tau = stream.effort
-    if convert:
-        scale = as_vector('effort_scale', values['effort_scale'], n)
-        offset = as_vector('effort_offset', values['effort_offset'], n)
-        if not (np.all(scale == 1.0) and np.all(offset == 0.0)):
-            tau = scale * tau + offset
-    return T.Recording(list(stream.joint_names), stream.stamp_ns, stream.t, stream.q,
-                       stream.v, tau)
-
-
-def parts_of(args: argparse.Namespace, t: np.ndarray) -> T.Parts:
-    """Return the threshold and validation parts of ``--from``, ``--split``, ``--to``."""
-    duration = float(t[-1])
-    t_from = parse_time_bound(args.t_from, duration) if args.t_from else 0.0
-    t_to = min(parse_time_bound(args.t_to, duration), duration) if args.t_to else duration
-    split = str(args.split).strip()
-    if split.endswith('%'):
-        t_split = t_from + parse_time_bound(split, max(t_to - t_from, 0.0))
-    else:
-        t_split = parse_time_bound(split, duration)
-    return T.split_parts(t, t_from, t_split, t_to)
-
-
-def ms_text(seconds: float) -> str:
-    """Return a delay [s] as milliseconds, ``never`` if infinite, ``-`` if none."""
-    if math.isnan(seconds):
-        return '-'
-    return 'never' if seconds == math.inf else f'{1e3 * seconds:.1f}'
-
-
 def table_text(tuning: T.TuningResult) -> str:
     """Return the table: candidate, thresholds per joint, false positives, worst delays."""
     def joined(values) -> str:
@@ -169,128 +115,19 @@ def table_text(tuning: T.TuningResult) -> str:
     return '\n'.join(lines)
 
 
-def _number(x: float) -> Optional[float]:
-    return float(x) if math.isfinite(x) else None
-
-
-def to_dict(tuning: T.TuningResult, joint_names: List[str]) -> dict:
-    """Return the table as JSON-ready data (delays [s]; never detected: null)."""
-    rows = []
-    for i, r in enumerate(tuning.results):
-        rows.append({
-            'label': r.candidate.label, 'observer': r.candidate.observer,
-            'gains': r.candidate.gains, 'chosen': i == tuning.chosen,
-            'admissible': r.admissible, 'peak': r.peak.tolist(),
-            'contact_threshold': r.contact.tolist(), 'collision_threshold': r.collision.tolist(),
-            'validation_peak': r.validation_peak.tolist(), 'margin': _number(r.margin),
-            'false_positives': r.false_positives, 'contact_alarms': r.contact_alarms,
-            'first_false_positive_s': r.first_false_positive,
-            'worst_delay_s': _number(r.worst()), 'worst_step_delay_s': _number(r.worst('step')),
-            'worst_tool_delay_s': _number(r.worst('tool')), 'undetected': r.undetected,
-            'seconds': r.seconds,
-            'contacts': [{'label': o.label, 'kind': o.kind, 't_start': o.t_start,
-                          'delay_s': _number(o.delay),
-                          'contact_delay_s': _number(o.contact_delay)} for o in r.outcomes]})
-    best = tuning.best
-    return {'joints': list(joint_names), 'chosen': best.candidate.label if best else None,
-            'parts': {'k_from': tuning.parts.k_from, 'k_split': tuning.parts.k_split,
-                      'k_end': tuning.parts.k_end},
-            'seconds': tuning.seconds, 'cache_hits': tuning.cache_hits, 'candidates': rows}
-
-
-def plot(tuning: T.TuningResult, directory: Path, title: str) -> Path:
-    """Write the worst delay against the mean contact threshold of every candidate.
-
-    Each point is numbered as its row of the table (listed on the right); log delay axis,
-    never-detected contacts on the dashed line above the others.
-    """
-    import matplotlib
-    matplotlib.use('Agg')
-    import matplotlib.ticker
-    import matplotlib.pyplot as plt
-    directory.mkdir(parents=True, exist_ok=True)
-    fig, axes = plt.subplots(1, 3, figsize=(15, 5.5), gridspec_kw={'width_ratios': [1, 1, 0.6]})
-    finite = [1e3 * r.worst(k) for r in tuning.results for k in ('step', 'tool')
-              if math.isfinite(r.worst(k))]
-    top = 1.5 * max(finite) if finite else 1.0
-    low = 0.8 * min(finite) if finite else 0.5
-    colors = {'gmo': 'tab:blue', 'fto_momentum': 'tab:orange', 'fto_reduced': 'tab:green',
-              'fto_full': 'tab:red'}
-    for ax, kind in zip(axes[:2], ('step', 'tool')):
-        for i, r in enumerate(tuning.results):
-            delay = r.worst(kind)
-            if math.isnan(delay):
-                continue
-            x = float(np.mean(r.contact))
-            y = 1e3 * delay if math.isfinite(delay) else top
-            color = colors.get(r.candidate.observer, 'tab:gray')
-            ax.scatter([x], [y], marker='o' if math.isfinite(delay) else '^', s=40,
-                       facecolors=color if r.admissible else 'none', edgecolors=color,
-                       zorder=3)
-            if i == tuning.chosen:
-                ax.scatter([x], [y], s=220, facecolors='none', edgecolors='k', zorder=4)
-            ax.annotate(str(i + 1), (x, y), fontsize=7, xytext=(3, 3),
-                        textcoords='offset points')
-        ax.axhline(top, color='0.6', lw=0.6, ls='--')
-        ax.set_yscale('log')
-        ax.set_ylim(low, 1.3 * top)
-        ax.yaxis.set_major_formatter(matplotlib.ticker.ScalarFormatter())
-        ax.yaxis.set_minor_formatter(matplotlib.ticker.NullFormatter())
-        ax.set_title(f'reference {"joint steps" if kind == "step" else "tool forces"}')
-        ax.set_xlabel('mean contact threshold [N·m]')
-        ax.grid(True, which='both', lw=0.3)
-    axes[0].set_ylabel('worst detection delay [ms] (dashed: never detected)')
-    axes[2].axis('off')
-    listing = [f'{i + 1:>2} {"*" if i == tuning.chosen else " "} {r.candidate.label}'
-               for i, r in enumerate(tuning.results)]
-    axes[2].text(0.0, 1.0, '\n'.join(listing), va='top', family='monospace', fontsize=7,
-                 transform=axes[2].transAxes)
-    fig.suptitle(title + '\nfilled: admissible (no false positive, every contact detected); '
-                 'hollow: not; ringed: chosen; blue: GMO, orange: momentum FTO', fontsize=9)
-    fig.tight_layout()
-    out = directory / FIGURE
-    fig.savefig(out, dpi=110)
-    plt.close(fig)
-    return out
-
-
-def write_params(tuning: T.TuningResult, values: dict, args: argparse.Namespace,
-                 names: List[str]) -> Path:
-    """Write the chosen candidate's params YAML (atomically) and return its path."""
-    best = tuning.best
-    out = Path(args.out)
-    header = (f'# Chosen by tune from {Path(args.bag).name} among {len(tuning.results)} '
-              f'candidates: {best.candidate.label}.\n# Thresholds: contact = max('
-              f'{args.margin:g} x peak, {args.floor:g} N·m) over the first part, collision = '
-              f'{args.collision_ratio:g} x contact; no false positive on the validation part; '
-              f'worst delay {ms_text(best.worst("step"))} ms (steps of {args.step:g} N·m), '
-              f'{ms_text(best.worst("tool"))} ms (tool force of {args.force:g} N).\n'
-              '# Residual peak per joint [N·m]: '
-              + ', '.join(f'{n} {p:.4g}' for n, p in zip(names, best.peak)) + '\n')
-    out.parent.mkdir(parents=True, exist_ok=True)
-    tmp = out.with_name(out.name + '.partial')
-    tmp.write_text(header + yaml.safe_dump(T.params_tree(best, values), sort_keys=False))
-    tmp.replace(out)
-    return out
-
-
 def run(args: argparse.Namespace) -> int:
     """Tune; return the exit status."""
     check_outputs(args)
-    rule = partial(thresholds, margin=args.margin, collision_ratio=args.collision_ratio,
-                   floor=args.floor)
-    rule(np.zeros((1, 1)))      # refuse a bad margin, ratio or floor before reading the bag
-    settings = T.TuningSettings(rule, args.step, args.force,
-                                [d for d in args.force_dirs.split(',') if d.strip()],
-                                args.starts, args.window)
-    stream, values, model, scenario = load(args)
-    candidates = T.parse_grid(args.grid or T.DEFAULT_GRID, values)
-    rec = recording(stream, values, args.torque == 'effort')
-    parts = parts_of(args, rec.t)
+    options = TuneOptions(args.grid or T.DEFAULT_GRID, args.margin, args.collision_ratio,
+                          args.floor, args.split, args.step, args.force,
+                          args.force_dirs.split(','), args.starts, args.window)
+    setup = prepare(stream_options(args), options)
+    rec, values, parts, candidates = (setup.recording, setup.values, setup.parts,
+                                      setup.candidates)
     names = list(rec.joint_names)
     t = rec.t
     print(f'bag {args.bag}: {len(rec)} states over {t[-1]:.3f} s; joints {names}; model '
-          f'from {scenario}; nominal {values["rate_hz"]:g} Hz')
+          f'from {setup.label}; nominal {values["rate_hz"]:g} Hz')
     print(f'thresholds from {t[parts.k_from]:.2f}..{t[parts.k_split - 1]:.2f} s, false '
           f'positives on {t[parts.k_split]:.2f}..{t[parts.k_end - 1]:.2f} s; '
           f'{len(candidates)} candidates')
@@ -299,7 +136,7 @@ def run(args: argparse.Namespace) -> int:
         print(f'  [{i + 1:>2}/{total}] {r.candidate.label:<42} {r.seconds:5.2f} s',
               flush=True)
 
-    tuning = T.tune(rec, model, values, candidates, parts, settings, progress)
+    tuning = T.tune(rec, setup.model, values, candidates, parts, setup.settings, progress)
     kinds = {c.kind for c in tuning.contacts}
     print(f'\n{len(tuning.contacts) // max(args.starts, 1)} reference contacts x '
           f'{args.starts} starts ({", ".join(sorted(kinds))}), {args.window:g} s windows; '
@@ -328,7 +165,8 @@ def run(args: argparse.Namespace) -> int:
         return 1
     print(f'\nchosen: {best.candidate.label}: worst delay {ms_text(best.worst())} ms, '
           f'margin {best.margin:.2f}')
-    print(f'params written to {write_params(tuning, values, args, names)}')
+    path = write_params(tuning, values, options, args.bag, Path(args.out), names)
+    print(f'params written to {path}')
     return 0
 
 

@@ -21,9 +21,10 @@ files and later sections override earlier ones.
 """
 
 import math
+import os
 from dataclasses import dataclass, replace
 from pathlib import Path
-from typing import Any, Dict, Iterable, List, Optional, Sequence
+from typing import Any, Dict, Iterable, List, Mapping, Optional, Sequence, Union
 
 import yaml
 
@@ -248,37 +249,73 @@ def flatten(tree: dict, prefix: str = '') -> dict:
     return flat
 
 
-def read_params_file(path) -> Dict[str, dict]:
-    """Read a ROS 2 params file into ``{section: {dotted_name: value}}``.
+#: One layer of parameters: a ROS 2 params file, or its content already as a mapping
+#: (``{node: {'ros__parameters': {...}}}``, e.g. a bag's recorded parameters).
+ParamsLayer = Union[str, os.PathLike, Mapping[str, Any]]
+
+
+class NoAliasDumper(yaml.SafeDumper):
+    """A safe YAML dumper that writes a value given to several nodes out each time.
+
+    ``yaml.safe_dump`` writes a list object used twice (``--set /**.joint_names=[...]`` gives
+    every node the same list) as an anchor and an alias, which rcl's params-file parser refuses
+    ("Will not support aliasing"): every node would fail to start.
+    """
+
+    def ignore_aliases(self, data: Any) -> bool:
+        """Never use anchors and aliases."""
+        return True
+
+
+def read_params_file(path: ParamsLayer) -> Dict[str, dict]:
+    """Read a ROS 2 params file (or a layer given as its mapping) into
+    ``{section: {dotted_name: value}}``.
 
     Sections keep their file order; ``/**`` is the wildcard section; a leading ``/`` of a
     node name is dropped.
 
     Raises:
-        ScenarioError: If the file cannot be read or is not a params file.
+        ScenarioError: If the file cannot be read or is not a params file (a mapping layer:
+            if it is not one).
     """
+    if isinstance(path, Mapping):
+        return params_sections(path, 'the params layer')
     path = Path(path)
     try:
         data = yaml.safe_load(path.read_text())
     except (OSError, yaml.YAMLError) as exc:
         raise ScenarioError(f'cannot read params file {path}: {exc}') from None
-    if not isinstance(data, dict):
-        raise ScenarioError(f'{path} is not a ROS params file (expected a mapping of nodes)')
-    sections = {}
+    return params_sections(data, str(path))
+
+
+def params_sections(data: Any, where: str) -> Dict[str, dict]:
+    """Return ``{section: {dotted_name: value}}`` of a decoded params file (see
+    :func:`read_params_file`); ``where`` names the file in the error.
+
+    Raises:
+        ScenarioError: If ``data`` is not a mapping of node sections, each with a
+            ``ros__parameters`` mapping.
+    """
+    if not isinstance(data, Mapping):
+        raise ScenarioError(f'{where} is not a ROS params file (expected a mapping of nodes)')
+    sections: Dict[str, dict] = {}
     for node, body in data.items():
-        if not isinstance(body, dict) or not isinstance(body.get('ros__parameters'), dict):
-            raise ScenarioError(f"{path}: section '{node}' has no 'ros__parameters' mapping")
+        if not isinstance(body, Mapping) or not isinstance(body.get('ros__parameters'),
+                                                           Mapping):
+            raise ScenarioError(f"{where}: section '{node}' has no 'ros__parameters' mapping")
         name = node if node == '/**' else str(node).lstrip('/')
-        sections.setdefault(name, {}).update(flatten(body['ros__parameters']))
+        sections.setdefault(name, {}).update(flatten(dict(body['ros__parameters'])))
     return sections
 
 
-def node_params(files: Iterable, node: str, overrides: Optional[dict] = None) -> dict:
-    """Return the flat parameter values a node gets from the files (later files win).
+def node_params(files: Iterable[ParamsLayer], node: str,
+                overrides: Optional[dict] = None) -> dict:
+    """Return the flat parameter values a node gets from the layers (later layers win).
 
-    Within a file the wildcard section and the node's own section apply in file order, as
-    rcl does. ``overrides`` (``{name: value}``) apply last. Values not set anywhere are left
-    out (callers take the schema defaults).
+    Each layer is a params file or its mapping (:data:`ParamsLayer`). Within a layer the
+    wildcard section and the node's own section apply in file order, as rcl does.
+    ``overrides`` (``{name: value}``) apply last. Values not set anywhere are left out
+    (callers take the schema defaults).
     """
     values = {}
     for path in files:
@@ -287,6 +324,15 @@ def node_params(files: Iterable, node: str, overrides: Optional[dict] = None) ->
                 values.update(params)
     values.update(overrides or {})
     return values
+
+
+def schema_params(node: str, values: Mapping[str, Any]) -> dict:
+    """Return the schema's parameters of ``node`` among flat ``values`` (and the dynamic
+    ``disturbance.<name>.*`` of the simulator): node-only ones (``mode``,
+    ``wait_subscribers``, ...) and other nodes' are left out."""
+    names = {spec.name for spec in SCHEMA[node]}
+    return {k: v for k, v in values.items()
+            if k in names or (node == SIM and k.startswith('disturbance.'))}
 
 
 def with_defaults(node: str, values: dict) -> dict:

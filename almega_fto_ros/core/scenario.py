@@ -9,7 +9,7 @@ import math
 import sys
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Dict, List, Optional, Sequence
+from typing import Dict, List, Mapping, Optional, Sequence
 
 from ..errors import ParameterError, ScenarioError
 from ..resources import config_path, resolve_package_uri, share_dir
@@ -231,8 +231,9 @@ class Scenario:
     """A loaded scenario: the files it came from and each node's completed parameters.
 
     Attributes:
-        name: Scenario name (file stem).
-        files: The params files, in the order they apply.
+        name: Scenario name (file stem, or the name given with a layer that is a mapping).
+        files: The params files among its layers, in the order they apply (a layer given as
+            a mapping is not a file: it is left out).
         values: ``{node: {parameter: value}}`` with schema defaults filled in.
     """
 
@@ -251,36 +252,48 @@ class Scenario:
         return self.values[P.SIM]['duration']
 
 
-def load_scenario(name_or_path: str = 'paper_table1',
+#: The name of a scenario given as a mapping, when the caller gives none.
+MAPPING_SCENARIO = 'params'
+
+
+def load_scenario(scenario: P.ParamsLayer = 'paper_table1',
                   overrides: Optional[Dict[str, dict]] = None,
                   system_file: Optional[str] = None,
-                  extra_files: Sequence[str] = ()) -> Scenario:
+                  extra_files: Sequence[P.ParamsLayer] = (),
+                  name: Optional[str] = None) -> Scenario:
     """Load a scenario layered over the system params file.
 
     Args:
-        name_or_path: Packaged scenario name or a params file path.
+        scenario: Packaged scenario name, a params file path, or the parameters themselves as
+            a params-file mapping (``{node: {'ros__parameters': {...}}}``).
         overrides: ``{node: {parameter: value}}`` applied last (``'/**'`` for every node).
         system_file: The system params file (default: the packaged ``almega_fto.yaml``).
-        extra_files: Params files layered over the scenario, in order (e.g. the output of
-            ``identify`` and ``calibrate``); later files win, as in ROS.
+        extra_files: Layers over the scenario, in order (params files, e.g. the output of
+            ``identify`` and ``calibrate``, or mappings); later layers win, as in ROS.
+        name: The scenario's name (default: the scenario file's stem, or
+            :data:`MAPPING_SCENARIO` for a mapping).
 
     Raises:
-        ScenarioError: If a file cannot be found or read.
+        ScenarioError: If a file cannot be found or read, or a mapping is not a params tree.
         ParameterError: If a value is invalid.
     """
-    files = [Path(system_file) if system_file else config_path(SYSTEM_FILE),
-             scenario_path(name_or_path)]
+    base = scenario if isinstance(scenario, Mapping) else scenario_path(str(scenario))
+    layers: List[P.ParamsLayer] = [Path(system_file) if system_file
+                                   else config_path(SYSTEM_FILE), base]
     for extra in extra_files:
-        path = Path(extra)
-        if not path.is_file():
-            raise ScenarioError(f'params file {path} does not exist')
-        files.append(path)
+        if not isinstance(extra, Mapping):
+            extra = Path(extra)
+            if not extra.is_file():
+                raise ScenarioError(f'params file {extra} does not exist')
+        layers.append(extra)
     overrides = overrides or {}
     values = {}
     for node in P.NODES:
         node_over = {**overrides.get('/**', {}), **overrides.get(node, {})}
-        values[node] = P.with_defaults(node, P.node_params(files, node, node_over))
-    return Scenario(files[1].stem, files, values)
+        values[node] = P.with_defaults(node, P.node_params(layers, node, node_over))
+    if name is None:
+        name = MAPPING_SCENARIO if isinstance(base, Mapping) else base.stem
+    return Scenario(name, [layer for layer in layers if isinstance(layer, Path)], values)
 
 
 def parse_override(text: str, extra_nodes: tuple = ()) -> tuple:
@@ -305,6 +318,20 @@ def parse_override(text: str, extra_nodes: tuple = ()) -> tuple:
     return node, name, yaml.safe_load(raw)
 
 
+def overrides_from(texts: Sequence[str]) -> Dict[str, dict]:
+    """Return ``{node: {param: value}}`` of ``--set`` texts (:func:`parse_override`), later
+    texts winning.
+
+    Raises:
+        ParameterError: On a text that is not ``node.param=value``.
+    """
+    overrides: Dict[str, dict] = {}
+    for text in texts:
+        node, name, value = parse_override(text)
+        overrides.setdefault(node, {})[name] = value
+    return overrides
+
+
 def initial_state(values: dict, n: int):
     """Return (q0 [rad], v0 [rad/s]) from ``almega_sim`` parameters."""
     return (as_vector('initial_position', values['initial_position'], n),
@@ -314,4 +341,5 @@ def initial_state(values: dict, n: int):
 __all__ = ['Scenario', 'load_scenario', 'build_model', 'build_plant', 'build_simulator',
            'build_reference', 'build_controller', 'build_reactive_controller',
            'build_observer', 'build_detector',
-           'list_scenarios', 'parse_override', 'initial_state', 'thresholds_set']
+           'list_scenarios', 'overrides_from', 'parse_override', 'initial_state',
+           'thresholds_set']

@@ -8,7 +8,9 @@
 - :mod:`.samples`: from a bag to samples: :func:`read_joint_stream` (the JointState samples of
   any robot's bag, mapped by joint name) and the report's series, aligned by stamp;
 - :mod:`.run_bag`: :func:`write_run_bag`, an offline closed-loop run as the bag the ROS system
-  would have recorded.
+  would have recorded;
+- :mod:`.run_config`: the bag's run configuration (the ``almega_fto_ros`` Metadata record):
+  :func:`params_yaml` for its writers, :func:`run_parameters`, its one reader.
 
 The names below are imported on first use (PEP 562): a node that needs only :mod:`.cdr`,
 :mod:`.schema` or :mod:`.writer` imports none of the bag reader's dependencies
@@ -22,6 +24,7 @@ _WHERE = {
     'BagError': 'reader', 'BagMessage': 'reader', 'BagReader': 'reader', 'read_bag': 'reader',
     'read_metadata': 'reader', 'ReadStats': 'reader',
     'write_run_bag': 'run_bag',
+    'METADATA_KEYS': 'run_config', 'params_yaml': 'run_config', 'run_parameters': 'run_config',
     'bag_files': 'samples', 'JointMap': 'samples', 'JointStream': 'samples',
     'parse_time_bound': 'samples', 'progress': 'samples', 'read_joint_stream': 'samples',
     'SampleError': 'samples',

@@ -32,6 +32,7 @@ STATES = '/joint_states'
 TRUTH = '/almega_sim/true_disturbance'
 ESTIMATES = '/fto_observer/external_joint_torques'
 COLLISION = '/fto_observer/collision'
+WRENCH = '/fto_observer/external_wrench'
 COMMANDS = '/effort_controller/commands'
 
 

@@ -35,10 +35,11 @@ rosbags' serializer produces (``test_samples`` checks it); ``rclpy.serialization
 uninitialised trailing padding.
 
 The bag's ``almega_fto_ros`` Metadata record has the keys of ``bringup --record``'s
-(``bringup.METADATA_KEYS``); given the scenario's parameters, ``params_yaml`` holds them as
-bringup writes them (``{node: {'ros__parameters': ...}}``), with the observer set to the run's
-primary observer, so that ``report`` rebuilds the same reference, events and table labels and
-prints the numbers ``simulate`` prints.
+(:data:`.run_config.METADATA_KEYS`); given the scenario's parameters, ``params_yaml`` holds
+them as bringup writes them (``{node: {'ros__parameters': ...}}``,
+:func:`.run_config.params_yaml`), with the observer set to the run's primary observer, so that
+``report`` rebuilds the same reference, events and table labels and prints the numbers
+``simulate`` prints.
 """
 
 import os
@@ -47,11 +48,11 @@ import struct
 from typing import Any, Dict, Mapping, Optional, Sequence, Union
 
 import numpy as np
-import yaml
 
 from .. import __version__
 from ..errors import ParameterError
 from .samples import COLLISION, COMMANDS, ESTIMATES, NS, STATES, TRUTH
+from .run_config import params_yaml as encode_params
 from .writer import BagWriter, METADATA_NAME
 
 #: The topics written, with their types, in the order one sample's messages are logged.
@@ -62,9 +63,6 @@ RUN_TOPICS = (
     (COLLISION, 'std_msgs/msg/Bool'),
     (COMMANDS, 'std_msgs/msg/Float64MultiArray'),
 )
-#: The keys of the Metadata record (those of ``bringup --record``, ``bringup.METADATA_KEYS``).
-METADATA_KEYS = ('scenario', 'scenario_file', 'system_params_file', 'mode', 'rate_hz',
-                 'duration', 'observer', 'params_yaml', 'created_by')
 #: The ``mode`` the record names for an offline run.
 OFFLINE_MODE = 'offline'
 #: The node names of ``params_yaml`` (``core.params.NODES``) and the observer's one.
@@ -74,14 +72,6 @@ _CDR_LE = b'\x00\x01\x00\x00'
 _EMPTY = np.zeros(0, dtype='<f8')
 _U32 = struct.Struct('<I')
 _STAMP = struct.Struct('<iI')
-
-
-class _NoAliasDumper(yaml.SafeDumper):
-    """Safe YAML dumper that writes a shared value out each time (rcl refuses aliases)."""
-
-    def ignore_aliases(self, data: Any) -> bool:
-        """Never use an anchor/alias."""
-        return True
 
 
 class _Cdr:
@@ -282,7 +272,7 @@ def run_metadata(result: Any, values: Any = None) -> Dict[str, str]:
             defaults.
 
     Returns:
-        ``{key: value}`` with the keys of :data:`METADATA_KEYS`.
+        ``{key: value}`` with the keys of :data:`.run_config.METADATA_KEYS`.
 
     Raises:
         ParameterError: ``values`` is none of those.
@@ -294,7 +284,7 @@ def run_metadata(result: Any, values: Any = None) -> Dict[str, str]:
         tree = {node: {'ros__parameters': dict(params)} for node, params in nodes.items()}
         if primary and _OBSERVER in tree:
             tree[_OBSERVER]['ros__parameters']['observer'] = primary
-        params_yaml = yaml.dump(tree, Dumper=_NoAliasDumper, sort_keys=True)
+        params_yaml = encode_params(tree)
         rate = float(nodes.get(_SIM, {}).get('rate_hz', 0.0) or 0.0)
         observer = primary or str(nodes.get(_OBSERVER, {}).get('observer', ''))
     else:
@@ -398,5 +388,5 @@ def write_run_bag(result: Any, path: Union[str, os.PathLike],
     return path
 
 
-__all__ = ['METADATA_KEYS', 'METADATA_NAME', 'RUN_TOPICS', 'bool_cdr', 'float64_multi_array_cdr',
+__all__ = ['METADATA_NAME', 'RUN_TOPICS', 'bool_cdr', 'float64_multi_array_cdr',
            'joint_state_cdr', 'run_metadata', 'write_run_bag']

@@ -2,9 +2,10 @@
 
 One merged params file per run (:func:`child_commands`): the system params file, the
 scenario, the ``--params-file`` layers and the ``--set`` overrides merged here ("later wins"
-for every value), written without YAML aliases (:class:`NoAliasDumper`), every child started
-from an argument list (never through a shell) with that file. File paths given as parameters
-are checked before any child starts (:func:`check_paths`, and the ``--record`` path in
+for every value), written without YAML aliases
+(:class:`~almega_fto_ros.core.params.NoAliasDumper`), every child started from an argument
+list (never through a shell) with that file. File paths given as parameters are checked
+before any child starts (:func:`check_paths`, and the ``--record`` path in
 :func:`recorder_params`): refused with one :class:`~almega_fto_ros.errors.ParameterError`
 naming the parameter.
 
@@ -12,10 +13,9 @@ Recording (``--record PATH``): the simulator's first state waits for the recorde
 ``/joint_states`` subscription (``wait_subscribers`` + 1, ``start_settle`` >=
 :data:`RECORD_START_SETTLE`, :func:`recording_start_params`); the recorder's section of the
 params file makes the bag self-describing: its ``almega_fto_ros`` Metadata record holds the
-keys of :data:`METADATA_KEYS` (:func:`recorder_params`).
+keys of :data:`~almega_fto_ros.recording.run_config.METADATA_KEYS` (:func:`recorder_params`).
 """
 
-import argparse
 import os
 import re
 import sys
@@ -29,7 +29,9 @@ from ..core import params as P
 from ..core.params import REALTIME_RATE
 from ..core.scenario import SYSTEM_FILE, parse_override, scenario_path
 from ..errors import ParameterError, ScenarioError
+from ..recording.run_config import params_yaml
 from ..resources import config_path, resolve_package_uri
+from .options import BringupOptions
 
 NODES = {
     P.SIM: 'almega_fto_ros.nodes.sim_node',
@@ -44,26 +46,6 @@ RECORD_DISCOVERY_PERIOD = 0.1
 #: time for the recorder's subscriptions to match on the publisher side (DDS discovery here
 #: has second-long hiccups while processes start on two cores).
 RECORD_START_SETTLE = 2.0
-#: Keys of the ``almega_fto_ros`` Metadata record of a ``--record`` bag (read by ``report``):
-#: scenario name and file, system params file, run mode, rate [Hz], --duration [s] (0: until
-#: stopped), primary observer form, the merged params of the three nodes (YAML), the writer.
-METADATA_KEYS = ('scenario', 'scenario_file', 'system_params_file', 'mode', 'rate_hz',
-                 'duration', 'observer', 'params_yaml', 'created_by')
-
-
-class NoAliasDumper(yaml.SafeDumper):
-    """A safe YAML dumper that writes a value given to several nodes out each time.
-
-    ``yaml.safe_dump`` writes a list object used twice (``--set /**.joint_names=[...]`` gives
-    every node the same list) as an anchor and an alias, which rcl's params-file parser refuses
-    ("Will not support aliasing"): every child would fail to start.
-    """
-
-    def ignore_aliases(self, data) -> bool:
-        """Never use anchors and aliases."""
-        return True
-
-
 #: The recorder's progress topic, and how often it reports in a lockstep run [states].
 RECORDER_PROGRESS = 'mcap_recorder/progress'
 RECORD_PROGRESS_EVERY = 5
@@ -131,17 +113,19 @@ def lockstep_record_gate(sim_values: Dict[str, object],
     recorder_values['progress_every'] = RECORD_PROGRESS_EVERY
 
 
-def recorder_params(args: argparse.Namespace, merged: Dict[str, dict], scenario: str,
+def recorder_params(options: BringupOptions, merged: Dict[str, dict], scenario: str,
                     system: str) -> Dict[str, object]:
     """Return the ``mcap_recorder`` parameters of a ``--record`` run.
 
     The bag is made self-describing: its ``almega_fto_ros`` Metadata record gets the keys of
-    :data:`METADATA_KEYS`, among them ``params_yaml``, the merged parameters of the three nodes
-    exactly as they were given (ROS params-file YAML), from which ``report`` rebuilds the
-    reference, the events and the primary observer.
+    :data:`~almega_fto_ros.recording.run_config.METADATA_KEYS`, among them ``params_yaml``, the
+    merged parameters of the three nodes exactly as they were given (ROS params-file YAML,
+    :func:`~almega_fto_ros.recording.run_config.params_yaml`), from which ``report`` rebuilds
+    the reference, the events and the primary observer (its reader:
+    :func:`~almega_fto_ros.recording.run_config.run_parameters`).
 
     Args:
-        args: The command line.
+        options: The run's options.
         merged: ``{node: {'ros__parameters': values}}`` of the three nodes.
         scenario: The scenario file.
         system: The system params file.
@@ -153,10 +137,10 @@ def recorder_params(args: argparse.Namespace, merged: Dict[str, dict], scenario:
     Raises:
         ParameterError: The output exists and ``--overwrite`` was not given.
     """
-    path = Path(args.record)
+    path = Path(options.record)
     if path.is_dir():
         raise ParameterError('--record', str(path), 'a file path, not a directory')
-    if path.exists() and not args.overwrite:
+    if path.exists() and not options.overwrite:
         raise ParameterError('--record', str(path), 'a path that does not exist yet '
                              '(or --overwrite)')
     blocking = next((p for p in path.parents if p.exists()), None)
@@ -176,14 +160,14 @@ def recorder_params(args: argparse.Namespace, merged: Dict[str, dict], scenario:
         'scenario': Path(scenario).stem,
         'scenario_file': str(scenario),
         'system_params_file': str(system),
-        'mode': args.mode,
+        'mode': options.mode,
         'rate_hz': repr(float(sim.get('rate_hz', _schema_default(P.SIM, 'rate_hz')))),
-        'duration': repr(float(args.duration)),
+        'duration': repr(float(options.duration)),
         'observer': str(observer),
-        'params_yaml': yaml.dump(nodes, Dumper=NoAliasDumper, sort_keys=True),
+        'params_yaml': params_yaml(nodes),
         'created_by': f'bringup (almega_fto_ros {__version__})',
     }
-    return {'output': str(path), 'overwrite': bool(args.overwrite),
+    return {'output': str(path), 'overwrite': bool(options.overwrite),
             'discovery_period': RECORD_DISCOVERY_PERIOD,
             'metadata': [f'{key}={value}' for key, value in metadata.items()]}
 
@@ -216,31 +200,31 @@ def check_paths(merged: Dict[str, dict]) -> None:
 NAMESPACE_RE = re.compile(r'^(/[A-Za-z_][A-Za-z0-9_]*)+$')
 
 
-def live_params(args: argparse.Namespace) -> Dict[str, object]:
+def live_params(options: BringupOptions) -> Dict[str, object]:
     """Return the ``live`` node's parameters of a ``--live`` run (port, host; discovery as
     fast as the recorder's under bringup).
 
     Raises:
         ParameterError: A port outside 0..65535.
     """
-    if not 0 <= int(args.live) <= 65535:
-        raise ParameterError('--live', args.live, 'a TCP port in 0..65535 (0: any free port)')
-    return {'port': int(args.live), 'host': args.live_host,
+    if not 0 <= int(options.live) <= 65535:
+        raise ParameterError('--live', options.live, 'a TCP port in 0..65535 (0: any free port)')
+    return {'port': int(options.live), 'host': options.live_host,
             'discovery_period': RECORD_DISCOVERY_PERIOD}
 
 
-def selected(args: argparse.Namespace, available: List[str]) -> List[str]:
+def selected(options: BringupOptions, available: List[str]) -> List[str]:
     """Return the children a run starts: ``--only``'s names, or every available one.
 
     Args:
-        args: The command line (``only``: comma-separated node names, or None).
+        options: The run's options (``only``: comma-separated node names, or None).
         available: The children this run can start, in start order.
 
     Raises:
         ParameterError: An unknown name, or one whose option is missing (``mcap_recorder``
             without ``--record``, ``live`` without ``--live``).
     """
-    only = getattr(args, 'only', None)
+    only = options.only
     if not only:
         return list(available)
     names = [n.strip() for n in only.split(',') if n.strip()]
@@ -276,30 +260,30 @@ def check_namespace(namespace: str) -> str:
     return absolute
 
 
-def child_commands(args: argparse.Namespace, workdir: str) -> Dict[str, List[str]]:
+def child_commands(options: BringupOptions, workdir: str) -> Dict[str, List[str]]:
     """Return the command line of every child (writes an overrides file into workdir).
 
-    ``args.only`` (``--only``) keeps a part of them (the other part runs on another host).
-    With ``args.namespace`` every child runs in it (``-r __ns:=NS``, and ``/clock`` remapped
+    ``options.only`` (``--only``) keeps a part of them (the other part runs on another host).
+    With ``options.namespace`` every child runs in it (``-r __ns:=NS``, and ``/clock`` remapped
     to ``NS/clock`` so that two lockstep systems keep their own simulation time) and the
     params file's sections are the nodes' fully qualified names (``/left_arm/almega_sim``).
     """
-    namespace = getattr(args, 'namespace', '')
-    system = args.system_file or str(config_path(SYSTEM_FILE))
-    scenario = str(scenario_path(args.scenario))
-    for extra in args.params_file:
+    namespace = options.namespace
+    system = options.system_file or str(config_path(SYSTEM_FILE))
+    scenario = str(scenario_path(options.scenario))
+    for extra in options.params_file:
         if not os.path.isfile(extra):
             raise ParameterError('--params-file', extra, 'an existing params file')
     per_node: Dict[str, Dict[str, object]] = {node: {} for node in NODES}
-    rate = args.rate or (REALTIME_RATE if args.mode == 'realtime' else None)
+    rate = options.rate or (REALTIME_RATE if options.mode == 'realtime' else None)
     for node in NODES:
-        per_node[node]['mode'] = args.mode
+        per_node[node]['mode'] = options.mode
         if rate:
             per_node[node]['rate_hz'] = float(rate)
-    if args.mode == 'lockstep' and args.duration:
-        per_node[P.SIM]['duration'] = float(args.duration)
+    if options.mode == 'lockstep' and options.duration:
+        per_node[P.SIM]['duration'] = float(options.duration)
     extra: Dict[str, Dict[str, object]] = {RECORDER[0]: {}, LIVE[0]: {}}
-    for text in args.set:
+    for text in options.set:
         node, name, value = parse_override(text, tuple(extra))
         if node in extra:  # the recorder's and the live view's own parameters
             extra[node][name] = value
@@ -308,7 +292,7 @@ def child_commands(args: argparse.Namespace, workdir: str) -> Dict[str, List[str
         for t in targets:
             per_node[t][name] = value
     for node, option in ((RECORDER[0], 'record'), (LIVE[0], 'live')):
-        if extra[node] and getattr(args, option, None) is None:
+        if extra[node] and getattr(options, option) is None:
             raise ParameterError('--set', f'{node}.{next(iter(extra[node]))}',
                                  f'{node} parameters only with --{option}')
     # One merged params file per run: rcl keeps a parameter's first value when a later params
@@ -316,49 +300,48 @@ def child_commands(args: argparse.Namespace, workdir: str) -> Dict[str, List[str
     # to params files here; merging ourselves gives "later wins" for every value.
     merged = {}
     for node in NODES:
-        values = P.node_params([system, scenario, *args.params_file], node, per_node[node])
+        values = P.node_params([system, scenario, *options.params_file], node, per_node[node])
         merged[node] = {'ros__parameters': values}
-    if args.mode == 'lockstep':
+    if options.mode == 'lockstep':
         # every output with every sample (the run waits for its consumers anyway): a lockstep
         # bag has one message per state on each per-sample topic
         merged[P.OBSERVER]['ros__parameters'].setdefault('output_rate_hz', 0.0)
     check_paths(merged)
-    if getattr(args, 'peer_recorder', False):
+    if options.peer_recorder:
         # the recorder runs on another host (its own `bringup --only ... --record`): the
         # simulator waits for it exactly as for a local one
-        recording_start_params(merged[P.SIM]['ros__parameters'], args.set)
-        if args.mode == 'lockstep':
+        recording_start_params(merged[P.SIM]['ros__parameters'], options.set)
+        if options.mode == 'lockstep':
             lockstep_record_gate(merged[P.SIM]['ros__parameters'], {})
-    if args.record:
+    if options.record:
         # The recorder's own section (output, discovery, the self-describing metadata) goes
         # into the same file: a YAML string array carries multi-line values intact, a `-p`
         # argument would not (and loses to --params-file anyway).
-        recording_start_params(merged[P.SIM]['ros__parameters'], args.set)
+        recording_start_params(merged[P.SIM]['ros__parameters'], options.set)
         merged[RECORDER[0]] = {'ros__parameters': {
-            **recorder_params(args, merged, scenario, system), **extra[RECORDER[0]]}}
-        if args.mode == 'lockstep':
+            **recorder_params(options, merged, scenario, system), **extra[RECORDER[0]]}}
+        if options.mode == 'lockstep':
             lockstep_record_gate(merged[P.SIM]['ros__parameters'],
                                  merged[RECORDER[0]]['ros__parameters'])
-    if getattr(args, 'live', None) is not None:
-        merged[LIVE[0]] = {'ros__parameters': {**live_params(args), **extra[LIVE[0]]}}
+    if options.live is not None:
+        merged[LIVE[0]] = {'ros__parameters': {**live_params(options), **extra[LIVE[0]]}}
     params_file = os.path.join(workdir, 'params.yaml')
     with open(params_file, 'w') as f:
         yaml.dump({f'{namespace}/{node}' if namespace else node: section
-                   for node, section in merged.items()}, f, Dumper=NoAliasDumper)
+                   for node, section in merged.items()}, f, Dumper=P.NoAliasDumper)
     ros_args = ['--ros-args', '--params-file', params_file]
     if namespace:  # the whole system moves, its simulation time too (conversions.in_namespace)
         ros_args += ['-r', f'__ns:={namespace}', '-r', f'/clock:={namespace}/clock']
     modules = dict(NODES)
-    if args.record:
+    if options.record:
         modules[RECORDER[0]] = RECORDER[1]
-    if getattr(args, 'live', None) is not None:
+    if options.live is not None:
         modules[LIVE[0]] = LIVE[1]
     return {node: [sys.executable, '-m', modules[node], *ros_args]
-            for node in selected(args, list(modules))}
+            for node in selected(options, list(modules))}
 
 
-__all__ = ['NAMESPACE_RE', 'check_namespace', 'LIVE', 'live_params', 'METADATA_KEYS', 'NODES',
-           'NoAliasDumper', 'selected',
+__all__ = ['NAMESPACE_RE', 'check_namespace', 'LIVE', 'live_params', 'NODES', 'selected',
            'REALTIME_RATE', 'RECORDER',
            'RECORD_DISCOVERY_PERIOD', 'RECORD_PROGRESS_EVERY', 'RECORD_START_SETTLE',
            'RECORDER_PROGRESS', 'check_paths', 'child_commands', 'lockstep_record_gate',

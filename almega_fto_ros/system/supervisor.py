@@ -22,18 +22,23 @@ status line (:class:`Monitor`, once a second): sim time, state and estimate rate
 estimation error over the last second, collision.
 """
 
-import argparse
+import os
 import re
 import signal
 import subprocess
+import tempfile
 import threading
 import time
+from dataclasses import replace
 from pathlib import Path
 from typing import Callable, Dict, List, Optional, Sequence
 
 from ..core import params as P
 from ..nodes.conversions import in_namespace
-from .params import LIVE, NODES, RECORDER
+from ..errors import ParameterError
+from ..nodes.live_node import is_loopback
+from .options import BringupOptions
+from .params import check_namespace, child_commands, LIVE, NODES, RECORDER
 
 STOP_TIMEOUT = 2.5
 #: The recorder gets longer to stop: it writes the last chunk, the summary and the footer [s].
@@ -352,7 +357,7 @@ def check_bag(path: Path, lockstep: bool = False,
     return True
 
 
-def supervise(args: argparse.Namespace, cmds: Dict[str, List[str]], env: Dict[str, str],
+def supervise(options: BringupOptions, cmds: Dict[str, List[str]], env: Dict[str, str],
               sim_counts: Optional[SimCounts] = None) -> int:
     """Start the children, print the status, stop everything; return the exit status.
 
@@ -372,7 +377,7 @@ def supervise(args: argparse.Namespace, cmds: Dict[str, List[str]], env: Dict[st
         # message; the simulator (whose first state starts the data flow) only once the
         # recorder subscribes to every one of their topics. The simulator's own topics are
         # covered by its start handshake (see recording_start_params).
-        namespace = getattr(args, 'namespace', '')
+        namespace = options.namespace
         ready = RecorderReady([in_namespace(t, namespace) for t in RECORDED_BEFORE_START])
         children[RECORDER[0]] = Child(RECORDER[0], cmds[RECORDER[0]], env, ready.feed)
         for name in (P.CONTROLLER, P.OBSERVER):
@@ -380,19 +385,19 @@ def supervise(args: argparse.Namespace, cmds: Dict[str, List[str]], env: Dict[st
                 children[name] = Child(name, cmds[name], env)
         if P.SIM in cmds:  # (with --only, the simulator may run on another host)
             ready.wait(children, stopping, RECORDER_READY_TIMEOUT)
-    elif getattr(args, 'peer_recorder', False) and P.SIM in cmds:
+    elif options.peer_recorder and P.SIM in cmds:
         for name in (P.CONTROLLER, P.OBSERVER):
             if name in cmds:
                 children[name] = Child(name, cmds[name], env)
-        wait_peer_recorder(getattr(args, 'namespace', ''), children, stopping,
+        wait_peer_recorder(options.namespace, children, stopping,
                            RECORDER_READY_TIMEOUT)
     for name in NODES:
         if name in cmds and name not in children and not stopping.is_set():
             feed = sim_counts.feed if name == P.SIM and sim_counts is not None else None
             children[name] = Child(name, cmds[name], env, feed)
-    monitor = None if args.no_status else Monitor(getattr(args, 'namespace', ''))
+    monitor = None if options.no_status else Monitor(options.namespace)
     started = ', '.join(f'{c.name} (pid {c.proc.pid})' for c in children.values())
-    print(f'[bringup] started {started}; mode {args.mode}; '
+    print(f'[bringup] started {started}; mode {options.mode}; '
           f'domain {env.get("ROS_DOMAIN_ID", "0")}', flush=True)
     code = 0
     t0 = time.monotonic()
@@ -403,12 +408,12 @@ def supervise(args: argparse.Namespace, cmds: Dict[str, List[str]], env: Dict[st
             if stopping.is_set():  # a Ctrl-C reaches the children too: not a death
                 break
             now = time.monotonic()
-            if args.mode == 'realtime' and args.duration and now - t0 >= args.duration:
+            if options.mode == 'realtime' and options.duration and now - t0 >= options.duration:
                 break
             dead = [(c, c.poll()) for c in children.values() if c.poll() is not None]
             if dead:
                 child, rc = dead[0]
-                if child.name == P.SIM and rc == 0 and args.mode == 'lockstep':
+                if child.name == P.SIM and rc == 0 and options.mode == 'lockstep':
                     print('[bringup] lockstep run complete', flush=True)
                     break
                 what = f'{child.name} (pid {child.pid}) {describe_exit(rc)}'
@@ -417,14 +422,14 @@ def supervise(args: argparse.Namespace, cmds: Dict[str, List[str]], env: Dict[st
                           'above); stopping everything', flush=True)
                     code = 2
                     break
-                if args.restart and child.restarts < args.max_restarts:
+                if options.restart and child.restarts < options.max_restarts:
                     child.restarts += 1
                     child.start()
                     print(f'[bringup] {what}; restarted {child.name} (pid {child.pid}) '
-                          f'(restart {child.restarts} of at most {args.max_restarts})',
+                          f'(restart {child.restarts} of at most {options.max_restarts})',
                           flush=True)
                     continue
-                if args.restart:
+                if options.restart:
                     what += f' after {child.restarts} restarts (--max-restarts)'
                 print(f'[bringup] {what}; stopping everything', flush=True)
                 code = 1
@@ -436,6 +441,52 @@ def supervise(args: argparse.Namespace, cmds: Dict[str, List[str]], env: Dict[st
         stop_all(children)
         if monitor is not None:
             monitor.close()
+    return code
+
+
+def run_system(options: BringupOptions) -> int:
+    """Run the system of ``options``: the children, their supervision, the bag check.
+
+    The options are checked before any child starts. Discovery is limited to this machine
+    (``ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST``) unless the caller set the variable; with
+    ``domain_id`` every child (and this process, for the status line) gets that
+    ``ROS_DOMAIN_ID``.
+
+    Returns:
+        The exit status (``bringup``'s): 0 after a stop or a complete lockstep run, 1 when a
+        child died (beyond ``max_restarts``) or the bag was left unfinished, 2 when a child
+        refused its configuration.
+
+    Raises:
+        ParameterError: An invalid option (domain id, ``max_restarts``, namespace, ``live``,
+            ``record`` with ``peer_recorder``, a parameter's path).
+    """
+    options = replace(options, namespace=check_namespace(options.namespace))
+    env = dict(os.environ)
+    env.setdefault('ROS_AUTOMATIC_DISCOVERY_RANGE', 'LOCALHOST')
+    if options.domain_id is not None:
+        if not 0 <= options.domain_id <= 232:
+            raise ParameterError('--domain-id', options.domain_id, '0..232')
+        env['ROS_DOMAIN_ID'] = str(options.domain_id)
+    if options.max_restarts < 0:
+        raise ParameterError('--max-restarts', options.max_restarts, 'an integer >= 0')
+    env['PYTHONUNBUFFERED'] = '1'
+    if options.peer_recorder and options.record:
+        raise ParameterError('--peer-recorder', True, 'either --record (the recorder runs '
+                             'here) or --peer-recorder (it runs on the other host)')
+    if options.live is not None and not is_loopback(options.live_host):
+        print(f'[bringup] WARNING: the live view listens on {options.live_host}:'
+              f'{options.live}: every topic of this system is readable from the network, '
+              'without authentication', flush=True)
+    os.environ.update({k: env[k] for k in ('ROS_AUTOMATIC_DISCOVERY_RANGE', 'ROS_DOMAIN_ID')
+                       if k in env})
+    sim_counts = SimCounts()
+    with tempfile.TemporaryDirectory(prefix='almega_bringup_') as workdir:
+        code = supervise(options, child_commands(options, workdir), env, sim_counts)
+    if (options.record and not check_bag(Path(options.record), options.mode == 'lockstep',
+                                         sim_counts.states_published, options.namespace)
+            and code == 0):
+        code = 1
     return code
 
 
@@ -471,4 +522,4 @@ def stop_all(children: Dict[str, Child]) -> None:
 __all__ = ['Child', 'Monitor', 'PEER_RECORDER_SUBSCRIBERS', 'PER_SAMPLE_TOPICS',
            'RECORDED_BEFORE_START', 'wait_peer_recorder',
            'RECORDER_READY_TIMEOUT', 'RECORDER_STOP_TIMEOUT', 'RecorderReady', 'STOP_TIMEOUT',
-           'SimCounts', 'check_bag', 'describe_exit', 'stop_all', 'supervise']
+           'SimCounts', 'check_bag', 'describe_exit', 'run_system', 'stop_all', 'supervise']

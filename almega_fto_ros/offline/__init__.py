@@ -1,0 +1,13 @@
+"""The offline tools as a library: what the commands ``replay``, ``calibrate`` and ``tune`` do.
+
+- :mod:`.replay`: an observer and the collision detector over a recorded bag's joint states
+  (:class:`~.replay.ReplayOptions`, :func:`~.replay.replay`), configured from the options or
+  the bag's own run configuration;
+- :mod:`.thresholds`: collision thresholds from a contact-free residual (calibrate's rule);
+- :mod:`.tune`: the tuning's inputs from a bag, the chosen candidate's params file, the table
+  as data and its figure.
+
+The bag's run configuration is read by
+:func:`almega_fto_ros.recording.run_config.run_parameters`, next to its writers. The commands
+(:mod:`almega_fto_ros.cli`) parse the arguments, call these and print.
+"""
