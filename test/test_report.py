@@ -35,6 +35,7 @@ from almega_fto_ros.core import params as P
 from almega_fto_ros.core.closed_loop import run_closed_loop
 from almega_fto_ros.core.evaluation import evaluate, events_from_params
 from almega_fto_ros.core.scenario import load_scenario, scenario_path, SYSTEM_FILE
+from almega_fto_ros.offline.report import reference_positions, run_config
 from almega_fto_ros.recording import BagWriter, read_bag, ReadStats, samples
 from almega_fto_ros.recording.run_config import METADATA_KEYS
 from almega_fto_ros.resources import config_path
@@ -437,7 +438,7 @@ def test_events_and_reference_are_rebuilt_from_the_recorded_params(tmp_path):
               for node in P.NODES}
     entries = recorder_params(args, merged, scenario, system)['metadata']
     record = dict(e.split('=', 1) for e in entries)
-    config = report.run_config({'almega_fto_ros': record}, 'never_written.mcap')
+    config = run_config({'almega_fto_ros': record}, 'never_written.mcap')
     want = load_scenario('collision')
     assert config.from_metadata and config.scenario == 'collision'
     assert (config.rate_hz, config.observer) == (want.rate_hz, 'fto_momentum')
@@ -448,11 +449,11 @@ def test_events_and_reference_are_rebuilt_from_the_recorded_params(tmp_path):
         [('tool_force', 'push', 3.0, 3.2)]
     t = np.linspace(0.0, 2.0, 11)
     names = ['joint_1', 'joint_2', 'joint_3']
-    q_des = report.reference_positions(config.controller, names, t)
+    q_des = reference_positions(config.controller, names, t)
     np.testing.assert_allclose(q_des[:, 2], 0.4 + 0.8 * np.sin(t), atol=1e-15)
     # a state stream with the joints in another order gets the reference by name
-    np.testing.assert_array_equal(report.reference_positions(config.controller,
-                                                             names[::-1], t), q_des[:, ::-1])
+    np.testing.assert_array_equal(reference_positions(config.controller,
+                                                      names[::-1], t), q_des[:, ::-1])
 
 
 def test_record_start_handshake_counts_the_recorder(capsys):

@@ -37,6 +37,7 @@ from almega_fto_ros.core.closed_loop import run_closed_loop
 from almega_fto_ros.core.evaluation import evaluate, events_from_params
 from almega_fto_ros.core.scenario import load_scenario
 from almega_fto_ros.errors import ParameterError
+from almega_fto_ros.offline.report import run_config
 from almega_fto_ros.recording import (BagError, BagWriter, JointStream, message_schema,
                                       parse_time_bound, progress, read_joint_stream, samples,
                                       SampleError, write_run_bag)
@@ -146,7 +147,7 @@ def test_run_bag_has_the_ros_systems_topics_types_and_metadata(paper):
     assert set(record) == set(METADATA_KEYS)
     assert (record['scenario'], record['mode'], float(record['rate_hz']),
             record['observer']) == ('paper_table1', 'offline', 1000.0, result.primary)
-    config = report.run_config(meta, bag)
+    config = run_config(meta, bag)
     assert config.from_metadata and config.values[P.OBSERVER]['collision.contact_threshold'] \
         == 0.3
     for node in P.NODES:
