@@ -54,9 +54,8 @@ import argparse
 import sys
 from typing import List, Optional
 
-from ..core.params import REALTIME_RATE
+from ..core.params import LIVE_HOST, LIVE_PORT, REALTIME_RATE
 from ..errors import AlmegaFtoError
-from ..nodes.live_node import DEFAULT_HOST, DEFAULT_PORT
 from ..system.options import BringupOptions, MAX_RESTARTS
 from ..system.supervisor import run_system
 
@@ -92,11 +91,11 @@ def parse_args(argv: Optional[List[str]] = None) -> argparse.Namespace:
     ap.add_argument('--max-restarts', type=int, default=MAX_RESTARTS, metavar='N',
                     help='with --restart, give up (exit 1) when one child died more than N '
                          f'times (default {MAX_RESTARTS})')
-    ap.add_argument('--live', type=int, nargs='?', const=DEFAULT_PORT, metavar='PORT',
+    ap.add_argument('--live', type=int, nargs='?', const=LIVE_PORT, metavar='PORT',
                     help='serve every topic to Foxglove (WebSocket, foxglove-sdk) on '
-                         f'127.0.0.1:PORT (default {DEFAULT_PORT}); config/'
+                         f'127.0.0.1:PORT (default {LIVE_PORT}); config/'
                          'foxglove_layout.json plots the estimate against the truth')
-    ap.add_argument('--live-host', default=DEFAULT_HOST, metavar='HOST',
+    ap.add_argument('--live-host', default=LIVE_HOST, metavar='HOST',
                     help='address the live view binds to (default %(default)s: this machine '
                          'only; 0.0.0.0 opens it to the network, without authentication)')
     ap.add_argument('--only', metavar='NODE[,NODE]',

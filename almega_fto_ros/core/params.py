@@ -37,6 +37,10 @@ SIM, CONTROLLER, OBSERVER = 'almega_sim', 'effort_controller', 'fto_observer'
 #: rclpy processes sustain on two cores with margin (README, "Rates and CPU"); lockstep runs at
 #: the params file's rate (1 kHz).
 REALTIME_RATE = 250.0
+#: The live view's WebSocket defaults (``live`` node, ``bringup --live``): Foxglove's port, and
+#: the loopback address only (the protocol has no authentication).
+LIVE_PORT = 8765
+LIVE_HOST = '127.0.0.1'
 NODES = (SIM, CONTROLLER, OBSERVER)
 
 

@@ -51,13 +51,11 @@ from .diagnostics import diagnostics_message, OK, WARN
 from .executor import FastLane, run_node, steady_timer
 from .parameters import declare_plain
 from .graph import GraphTopics, import_type, request_qos
+from ..core import params as P
 from ..errors import ParameterError
 from ..recording.schema import SchemaBuilder, SchemaError
 
 NODE_NAME = 'live'
-#: Foxglove's default WebSocket port.
-DEFAULT_PORT = 8765
-DEFAULT_HOST = '127.0.0.1'
 DEFAULT_BACKLOG = 1024
 #: How often the node applies the clients' subscribe/unsubscribe requests [s].
 FOLLOW_PERIOD = 0.05
@@ -208,7 +206,7 @@ class LiveNode(Node):
 
     def __init__(self, **kwargs) -> None:
         super().__init__(NODE_NAME, **kwargs)
-        host = declare_plain(self, 'host', DEFAULT_HOST, 'Address the WebSocket server '
+        host = declare_plain(self, 'host', P.LIVE_HOST, 'Address the WebSocket server '
                              'binds to', 'an IP address or localhost')
         if host != 'localhost':
             try:
@@ -217,7 +215,7 @@ class LiveNode(Node):
                 raise ParameterError(f'{NODE_NAME}.host', host,
                                      'an IP address (e.g. 127.0.0.1, 0.0.0.0) or '
                                      'localhost') from None
-        port = declare_plain(self, 'port', DEFAULT_PORT, 'TCP port (0: any free port)',
+        port = declare_plain(self, 'port', P.LIVE_PORT, 'TCP port (0: any free port)',
                              'an integer in [0, 65535]', integer_range=(0, 65535))
         topics = declare_plain(self, 'topics', [], 'Topics to forward; empty for every '
                                'topic', 'a list of topic names', string_array=True)

@@ -8,7 +8,7 @@ A program that starts the system without the command (the ROS benchmark) builds 
 from dataclasses import dataclass, field
 from typing import List, Optional
 
-from ..nodes.live_node import DEFAULT_HOST
+from ..core.params import LIVE_HOST
 
 #: Default ``max_restarts``: restarts per child before bringup gives up.
 MAX_RESTARTS = 10
@@ -55,7 +55,7 @@ class BringupOptions:
     restart: bool = False
     max_restarts: int = MAX_RESTARTS
     live: Optional[int] = None
-    live_host: str = DEFAULT_HOST
+    live_host: str = LIVE_HOST
     only: Optional[str] = None
     peer_recorder: bool = False
     no_status: bool = False
