@@ -12,7 +12,7 @@
   <license>Apache-2.0</license>
 
   <!-- ROS packages: every node -->
-  <!-- the compiled kernel (core/kernel/kernel.cpp, optional: without it the Python reference
+  <!-- the compiled kernel (core/estimation/kernel/kernel.cpp, optional: without it the Python reference
        runs): Pinocchio's C++ headers and libraries, Eigen, pybind11 -->
   <build_depend>pinocchio</build_depend>
   <build_depend>eigen</build_depend>

@@ -1,11 +1,11 @@
 """Build script of the almega_fto_ros ament_python package.
 
-The package is pure Python, plus one optional C++ extension, ``core/kernel/_kernel``: the
-per-sample kernel of the momentum observers (model terms through Pinocchio's C++ library,
-friction, GMO, momentum FTO, collision detector). It compiles against the headers and
-libraries the ``pin`` wheel ships (``cmeel.prefix``), Eigen's headers (``cmeel-eigen``) and
-pybind11, when they are importable at build time; without them, or if the compiler fails,
-the package installs without it and runs the Python reference (``core.kernel`` says which).
+The package is pure Python, plus one optional C++ extension, ``core/estimation/kernel/_kernel``:
+the per-sample kernel of the momentum observers (model terms through Pinocchio's C++ library,
+friction, GMO, momentum FTO, collision detector). It compiles against the headers and libraries the
+``pin`` wheel ships (``cmeel.prefix``), Eigen's headers (``cmeel-eigen``) and pybind11, when they
+are importable at build time; without them, or if the compiler fails, the package installs without
+it and runs the Python reference (``core.estimation.kernel`` says which).
 """
 
 import os
@@ -36,7 +36,8 @@ def kernel_extensions() -> list:
         return []
     lib = os.path.join(prefix, 'lib')
     return [Extension(
-        f'{PACKAGE}.core.kernel._kernel', [f'{PACKAGE}/core/kernel/kernel.cpp'],
+        f'{PACKAGE}.core.estimation.kernel._kernel',
+        [f'{PACKAGE}/core/estimation/kernel/kernel.cpp'],
         include_dirs=[pybind11.get_include(), os.path.join(prefix, 'include'),
                       os.path.join(prefix, 'include', 'eigen3')],
         # The compile definitions Pinocchio's exported CMake targets carry.

@@ -11,7 +11,7 @@ PY="${PYTHON:-python3.11}"
 command -v "$PY" >/dev/null 2>&1 || PY=python3
 stamp="$VENV/.requirements.sha256"
 want="$(cd "$ROOT" && cat requirements.txt setup.py setup.cfg package.xml \
-  almega_fto_ros/core/kernel/kernel.cpp | sha256sum | cut -d' ' -f1)"
+  almega_fto_ros/core/estimation/kernel/kernel.cpp | sha256sum | cut -d' ' -f1)"
 if [ ! -x "$VENV/bin/python" ] || [ "$(cat "$stamp" 2>/dev/null)" != "$want" ]; then
   echo "[env] setting up $VENV (first use, or requirements or setup changed)" >&2
   "$PY" -m venv "$VENV"

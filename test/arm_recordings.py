@@ -15,13 +15,13 @@ from pathlib import Path
 import numpy as np
 import pinocchio as pin
 
-from almega_fto_ros.core.controller import TrackingController
-from almega_fto_ros.core.friction import Friction
+from almega_fto_ros.core.control.controller import TrackingController
+from almega_fto_ros.core.dynamics.friction import Friction
 from almega_fto_ros.core.identification.excitation import excitation_limits
-from almega_fto_ros.core.model import RobotModel
-from almega_fto_ros.core.simulator import EffortSensor, SensorNoise, Simulator, StreamTiming
-from almega_fto_ros.core.trajectories import FourierTrajectory
-from almega_fto_ros.core.urdf_io import body_inertias, urdf_with_inertials
+from almega_fto_ros.core.dynamics.model import RobotModel
+from almega_fto_ros.core.sim.simulator import EffortSensor, SensorNoise, Simulator, StreamTiming
+from almega_fto_ros.core.control.trajectories import FourierTrajectory
+from almega_fto_ros.core.dynamics.urdf_io import body_inertias, urdf_with_inertials
 from almega_fto_ros.resources import resolve_package_uri
 
 ROBOTS = Path(resolve_package_uri('package://example-robot-data/robots/ur_description/urdf/'

@@ -1,23 +1,23 @@
 """Shared fixtures: test URDFs and models; the ``ros`` marker.
 
-Every test of a module that starts ROS processes is marked ``ros`` (``pytest -m ros`` runs
-them, ``-m "not ros"`` the offline rest): CI runs the ROS tests with one core kept busy
-(``scripts/test.sh --ci``). A test that bounds a wall-clock time is marked
-``deadline('<the requirement>')`` (test_structure.py refuses any other).
+The tests mirror the package: ``core/``, ``recording/``, ``tools/`` (commands, the offline library,
+the benchmarks), ``ros/``. Every test under ``ros/`` starts ROS processes and is marked ``ros`` by
+its folder (``pytest -m ros`` runs them, ``-m "not ros"`` the offline rest; a test elsewhere that
+starts a node carries the mark itself): CI runs the ROS tests with one core kept busy
+(``scripts/test.sh --ci``). A test that bounds a wall-clock time is marked ``deadline('<the
+requirement>')`` (test_structure.py refuses any other).
 """
 
 from pathlib import Path
 
 import pytest
 
-from almega_fto_ros.core.model import RobotModel
+from almega_fto_ros.core.dynamics.model import RobotModel
 
 DATA = Path(__file__).resolve().parent / 'data'
 ROOT = Path(__file__).resolve().parents[1]
-#: The modules whose tests start ROS processes (nodes, bringup, the recorder).
-ROS_MODULES = {'test_bench_ros', 'test_deployment', 'test_recording', 'test_replay',
-               'test_report', 'test_robustness', 'test_ros_inputs', 'test_ros_system',
-               'test_wire_accuracy', 'test_live', 'test_two_hosts'}
+#: The folder of the tests that start ROS processes (nodes, bringup, the recorder).
+ROS_TESTS = Path(__file__).resolve().parent / 'ros'
 
 
 def pytest_configure(config) -> None:
@@ -29,7 +29,7 @@ def pytest_configure(config) -> None:
 
 def pytest_collection_modifyitems(config, items) -> None:
     for item in items:
-        if item.module.__name__.rsplit('.', 1)[-1] in ROS_MODULES:
+        if ROS_TESTS in Path(str(item.fspath)).resolve().parents:
             item.add_marker(pytest.mark.ros)
 
 

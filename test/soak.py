@@ -14,7 +14,7 @@ Usage (from the repository root, in the project's environment)::
 
 The pass/fail bounds (exit status 1 when one is exceeded) are the module constants
 :data:`RSS_GROWTH_BOUND_KB`, :data:`OVERRUN_RATE_BOUND` and "no message lost";
-``test/test_robustness.py`` runs a short version with the same code.
+``test/ros/test_robustness.py`` runs a short version with the same code.
 """
 
 import argparse

@@ -71,7 +71,7 @@ X_FLANGE = 0.02
 
 #: Worst-case |gravity torque| of the six-axis model over the joint ranges (no payload), N m,
 #: computed once with Pinocchio (grid plus local search); quoted in the effort comments.
-#: test/test_urdf.py re-computes them on a grid and checks these figures and the margins.
+#: test/core/test_urdf.py re-computes them on a grid and checks these figures and the margins.
 WORST_GRAVITY = {
     'joint_1': 0.0,
     'joint_2': 404.7,

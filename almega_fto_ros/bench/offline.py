@@ -31,13 +31,13 @@ import numpy as np
 import pinocchio as pin
 
 from ..core.closed_loop import run_closed_loop
-from ..core.controller import Reference, TrackingController
-from ..core.disturbances import Sinusoid, Step, Sum
-from ..core.model import Friction, RobotModel
-from ..core.kernel import describe as describe_kernel
-from ..core.observers import make_observer, OBSERVERS
+from ..core.control.controller import Reference, TrackingController
+from ..core.sim.disturbances import Sinusoid, Step, Sum
+from ..core.dynamics.model import Friction, RobotModel
+from ..core.estimation.kernel import describe as describe_kernel
+from ..core.estimation.observers import make_observer, OBSERVERS
 from ..core.scenario import load_scenario, resolve_package_uri
-from ..core.simulator import Simulator
+from ..core.sim.simulator import Simulator
 from .machine import machine_info
 
 #: Models benchmarked: name (packaged, or ``panda`` from example-robot-data) -> label.

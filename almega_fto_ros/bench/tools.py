@@ -131,7 +131,7 @@ def time_tune(bag: Path, scenario_file: Path, seconds: float, workdir: Path,
               target: bool) -> Dict[str, object]:
     """Return the row of ``tune`` (the default grid) on ``bag``: the bag read, the tuning
     and the params file written, as the command does them (its printing apart)."""
-    from ..core.tuning import tune
+    from ..core.analysis.tuning import tune
     from ..offline.replay import ReplayOptions
     from ..offline.tune import prepare, TuneOptions, write_params
     begin, cpu = time.perf_counter(), time.process_time()

@@ -40,7 +40,7 @@ import numpy as np
 
 from ..core import params as P
 from ..core.closed_loop import run_closed_loop
-from ..core.estimation import build_stream
+from ..core.estimation.stream import build_stream
 from ..core.scenario import build_model, load_scenario
 from ..recording.reader import read_bag
 from .accounting import machine_busy_s

@@ -20,10 +20,10 @@ from typing import List, Optional
 
 import numpy as np
 
-from ..core import metrics
+from ..core.analysis import metrics
 from ..core import params as P
 from ..core.closed_loop import run_closed_loop
-from ..core.observers import make_observer
+from ..core.estimation.observers import make_observer
 from ..core.scenario import build_model, load_scenario, observer_gains
 
 #: The rows: (label, observer, alpha).

@@ -23,8 +23,8 @@ import numpy as np
 
 from ..core import params as P
 from ..core.closed_loop import run_closed_loop
-from ..core.contact import contact_from_params, contact_metrics
-from ..core.reaction import STRATEGIES
+from ..core.sim.contact import contact_from_params, contact_metrics
+from ..core.control.reaction import STRATEGIES
 from ..core.scenario import load_scenario
 from ..errors import ParameterError
 from .config import run_command

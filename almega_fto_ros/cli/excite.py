@@ -32,8 +32,8 @@ import yaml
 
 from ..core import params as P
 from ..core.identification.excitation import optimize_excitation
-from ..core.model import RobotModel
-from ..core.trajectories import FourierTrajectory
+from ..core.dynamics.model import RobotModel
+from ..core.control.trajectories import FourierTrajectory
 from ..errors import ParameterError
 from .config import run_command
 

@@ -20,7 +20,7 @@ rank and condition number, the friction models, and the residual before (nominal
 after (identified model) on the holdout part: of the inverse dynamics, and of the observer
 (``--observer``, the "phantom torque" it estimates on contact-free data).
 
-Writes ``DIR/<robot>_identified.urdf`` (:func:`~almega_fto_ros.core.urdf_io.
+Writes ``DIR/<robot>_identified.urdf`` (:func:`~almega_fto_ros.core.dynamics.urdf_io.
 urdf_with_inertials`) and ``DIR/identified.yaml``, a ROS 2 params file with the sections
 ``fto_observer`` and ``effort_controller`` (not ``almega_sim``: that is the plant), each with
 ``urdf_path`` (the absolute path of the written URDF), ``joint_names``, ``base_frame``,
@@ -138,7 +138,7 @@ def nominal_model(args: argparse.Namespace, bag_joints: List[str],
         UsageError: If no source gives a model (no --model/--urdf and no usable params_yaml).
         ModelError, ParameterError: From loading the model.
     """
-    from ..core.model import RobotModel
+    from ..core.dynamics.model import RobotModel
     joints = _joint_list(args.joints)
     from_bag = not (args.urdf or args.model)
     frames = {'base_frame': 'base_link', 'tool_frame': 'tool0'}

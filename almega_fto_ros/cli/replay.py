@@ -2,8 +2,8 @@
 
 The bag is a rosbag2 MCAP (``bringup --record``, ``simulate --out run.mcap``, ``ros2 bag
 record -s mcap`` on any robot). Its JointState messages (``--topic``, mapped by joint name)
-go through the same pipeline as ``fto_observer`` (:mod:`almega_fto_ros.core.estimation`): the
-step h from the stamps, gaps bridged up to ``max_gap`` seconds, restarts detected, the effort
+go through the same pipeline as ``fto_observer`` (:mod:`almega_fto_ros.core.estimation.stream`):
+the step h from the stamps, gaps bridged up to ``max_gap`` seconds, restarts detected, the effort
 converted with ``effort_scale``/``effort_offset``. So replaying a bag gives exactly what
 ``fto_observer`` publishes for the same messages.
 
@@ -36,7 +36,7 @@ import sys
 from pathlib import Path
 from typing import List, Optional
 
-from ..core.kernel import describe as describe_kernel
+from ..core.estimation.kernel import describe as describe_kernel
 from ..errors import ParameterError
 from ..offline.replay import figures, plot, replay, ReplayOptions, tables, write_estimates
 from .config import add_config_arguments, run_command

@@ -2,7 +2,7 @@
 
 Reads a bag that ``bringup --record``, ``ros2 bag record -s mcap`` or ``write_run_bag`` (an
 offline run) wrote, and scores the run (:mod:`almega_fto_ros.offline.report`) with the same
-code as ``simulate`` (:func:`~almega_fto_ros.core.evaluation.evaluate`),
+code as ``simulate`` (:func:`~almega_fto_ros.core.analysis.evaluation.evaluate`),
 so a lockstep ROS run and the ``simulate`` run of the same configuration print the same
 numbers. Per sample (one ``header.stamp`` of the simulator) it reads the primary observer's
 estimate tau_hat_d (``/fto_observer/external_joint_torques``), the ground truth tau_d
@@ -45,7 +45,7 @@ from typing import List, Optional, Sequence, TextIO
 
 import numpy as np
 
-from ..core.evaluation import TRANSIENT
+from ..core.analysis.evaluation import TRANSIENT
 from ..errors import AlmegaFtoError, BagConfigError
 from ..offline.report import (align, contact_metrics_table, contact_series, metrics_tables,
                               ReportData, ReportError, UNKNOWN_OBSERVER)
@@ -156,7 +156,7 @@ def run(args: argparse.Namespace, out: Optional[TextIO] = None,
         data = align(contents, bag)
         contact = contact_series(files, data)
         if contact is not None:
-            from ..core.contact import contact_event
+            from ..core.sim.contact import contact_event
             data.events = list(data.events) + contact_event(data.t, contact[0])
         tables = metrics_tables(data, args.t_from)
         if contact is not None:

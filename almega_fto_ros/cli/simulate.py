@@ -20,7 +20,7 @@ import numpy as np
 
 from ..core import params as P
 from ..core.closed_loop import run_closed_loop
-from ..core.evaluation import evaluate, events_from_params
+from ..core.analysis.evaluation import evaluate, events_from_params
 from ..core.scenario import OBSERVER_GAINS, list_scenarios
 from ..errors import ParameterError
 from .config import add_config_arguments, run_command, scenario_from_args
@@ -98,7 +98,7 @@ def export_plant(scenario, directory: Path, overwrite: bool = False) -> List[Pat
     import yaml
 
     from ..core.scenario import build_plant
-    from ..core.urdf_io import body_inertias, urdf_with_inertials
+    from ..core.dynamics.urdf_io import body_inertias, urdf_with_inertials
     sim_v = scenario.values[P.SIM]
     plant = build_plant(sim_v)
     urdf, params = directory / 'plant.urdf', directory / 'plant.yaml'
@@ -143,7 +143,7 @@ def run(args: argparse.Namespace) -> int:
     events = events_from_params(scenario.values[P.SIM], len(result.joint_names))
     contact = None
     if result.contact_force is not None:
-        from ..core.contact import contact_event, contact_from_params, contact_metrics
+        from ..core.sim.contact import contact_event, contact_from_params, contact_metrics
         metrics = contact_metrics(result.t, result.contact_force, result.penetration,
                                   result.collision, result.reaction_delay)
         contact = (metrics, contact_from_params(scenario.values[P.SIM]).limits)
@@ -151,7 +151,7 @@ def run(args: argparse.Namespace) -> int:
     tables = evaluate(result.joint_names, result.t, result.q_des, result.q_true, result.tau_d,
                       result.tau_hat, events, result.collision)
     if contact is not None:
-        from ..core.contact import contact_table
+        from ..core.sim.contact import contact_table
         tables['contact'] = contact_table(*contact)
     for table in tables.values():
         print()

@@ -18,7 +18,7 @@ momentum FTO with alpha in {0.6, ..., 1.0} x (K1, K2) in {(100, 2500), (200, 1e4
 The chosen candidate: no false positive, every reference contact detected, the smallest worst
 delay (ties: the larger margin, collision threshold / validation peak). The whole table is
 printed, sorted by worst delay (``*`` the chosen, ``x`` not admissible). See
-:mod:`almega_fto_ros.core.tuning` for the method. Writes the chosen observer, gains and
+:mod:`almega_fto_ros.core.analysis.tuning` for the method. Writes the chosen observer, gains and
 thresholds as a params YAML (calibrate's layout: ``--params-file`` of ``simulate``,
 ``bringup``, ``replay`` and ``fto_observer``), ``--json`` the table, ``--plot DIR`` the delay
 against the contact threshold of every candidate.
@@ -45,7 +45,7 @@ import sys
 from pathlib import Path
 from typing import List, Optional
 
-from ..core import tuning as T
+from ..core.analysis import tuning as T
 from ..errors import ParameterError
 from ..offline.tune import (FIGURE, ms_text, plot, prepare, to_dict, TuneOptions,
                             write_params)

@@ -24,8 +24,8 @@ import numpy as np
 
 from ..errors import ParameterError
 from . import params as P
-from .estimation import EstimationStream
-from .reaction import MODES
+from .estimation.stream import EstimationStream
+from .control.reaction import MODES
 from .scenario import (Scenario, build_detector, build_model, build_observer, build_plant,
                        build_reactive_controller, build_simulator, initial_state)
 
@@ -64,7 +64,7 @@ class RunResult:
         contact_point: The arm's contact point [m], (N, 3).
         penetration: The penetration delta [m], (N,).
         reaction_mode: The controller's reaction state per sample, an index into
-            :data:`~.reaction.MODES`, (N,).
+            :data:`~.control.reaction.MODES`, (N,).
         reaction_delay: The last reaction's flag-to-reaction time [s] (NaN: none).
         reactions: Reactions during the run.
     """

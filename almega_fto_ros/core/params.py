@@ -91,7 +91,7 @@ COMMON = [
               '[N·m·s/rad]'),
     ParamSpec('friction.epsilon', 0.01, 'Velocity scale of the smooth sgn, tanh(v/eps) [rad/s]',
               minimum=1e-9),
-    ParamSpec('friction.model', 'coulomb_viscous', 'Friction model (core/friction.py): '
+    ParamSpec('friction.model', 'coulomb_viscous', 'Friction model (core/dynamics/friction.py): '
               'coulomb_viscous (eq. (2)), stribeck, sigmoid (Gaz et al. 2019); friction.viscous '
               'and friction.offset add to each', True,
               choices=('coulomb_viscous', 'stribeck', 'sigmoid')),
@@ -201,12 +201,13 @@ OBSERVER_PARAMS = [
     ParamSpec('alpha', 0.7, 'FTO power alpha: 1/2 < alpha <= 1 (full order: 2/3 < alpha <= 1)',
               minimum=0.5, maximum=1.0),
     ParamSpec('max_gap', 0.05, 'Re-initialise the observer instead of bridging a gap in the '
-              'state stamps longer than this [s] (core/estimation.py)', minimum=1e-6),
+              'state stamps longer than this [s] (core/estimation/stream.py)', minimum=1e-6),
     ParamSpec('effort_scale', 1.0, 'Torque from the input per joint: tau = effort_scale * '
               'effort + effort_offset (e.g. motor current x torque constant x gear ratio) [-]'),
     ParamSpec('effort_offset', 0.0, 'Offset of the torque input per joint [N·m]'),
     ParamSpec('velocity_filter', 0.002, 'States without velocities: time constant of the '
-              'low-pass on the position difference [s] (lag h/2 + this; core/estimation.py)',
+              'low-pass on the position difference [s] (lag h/2 + this; '
+              'core/estimation/stream.py)',
               True, minimum=0.0),
     ParamSpec('collision.contact_threshold', 0.0, 'Contact level per joint [N·m]; 0: none for '
               'this arm (the detector is off until calibrate gives them)'),
@@ -233,7 +234,7 @@ COMMON, SIM_PARAMS, CONTROLLER_PARAMS, OBSERVER_PARAMS = (
     for group in (COMMON, SIM_PARAMS, CONTROLLER_PARAMS, OBSERVER_PARAMS))
 
 #: The observer takes its step from the stamps; its rate_hz is the nominal grid (gap counting,
-#: the exact steps of a lockstep run) and 0 learns it from the stamps (core/estimation.py).
+#: the exact steps of a lockstep run) and 0 learns it from the stamps (core/estimation/stream.py).
 OBSERVER_RATE = ParamSpec('rate_hz', 0.0, 'Nominal state rate [Hz]: gap counting and exact '
                           'on-grid steps; 0: learned from the stamps', True, minimum=0.0)
 SCHEMA: Dict[str, List[ParamSpec]] = {
@@ -424,10 +425,10 @@ def disturbance_groups(values: dict) -> Dict[str, dict]:
 
 
 # --- The contact body (almega_sim) and the collision reaction (effort_controller) ----------
-# core/contact.py and core/reaction.py; appended to the two nodes' schemas.
+# core/sim/contact.py and core/control/reaction.py; appended to the two nodes' schemas.
 CONTACT_PARAMS = [
     ParamSpec('contact.enabled', False, 'A spring-damper obstacle the arm can run into '
-              '(core/contact.py); its force is part of the true disturbance', True),
+              '(core/sim/contact.py); its force is part of the true disturbance', True),
     ParamSpec('contact.shape', 'plane', 'Obstacle shape', True, choices=('plane', 'sphere')),
     ParamSpec('contact.position', [0.0, 0.0, 0.0], 'A point of the plane, or the sphere '
               'centre, base frame [m]', True),

@@ -14,14 +14,14 @@ from typing import Dict, List, Mapping, Optional, Sequence
 from ..errors import ParameterError, ScenarioError
 from ..resources import config_path, resolve_package_uri, share_dir
 from . import params as P
-from .contact import contact_from_params
-from .controller import Reference, TrackingController
-from .disturbances import Sum, disturbance_from_params
-from .model import Friction, RobotModel, as_vector
-from .plant import plant_model
-from .reaction import ReactionConfig, ReactiveController
-from .simulator import (EffortSensor, JointStops, SensorNoise, Simulator,
-                        StreamTiming)
+from .sim.contact import contact_from_params
+from .control.controller import Reference, TrackingController
+from .sim.disturbances import Sum, disturbance_from_params
+from .dynamics.model import Friction, RobotModel, as_vector
+from .sim.plant import plant_model
+from .control.reaction import ReactionConfig, ReactiveController
+from .sim.simulator import (EffortSensor, JointStops, SensorNoise, Simulator,
+                            StreamTiming)
 
 SYSTEM_FILE = 'almega_fto'
 #: The scenario of an arm that is not the Almega: the system file's defaults alone.
@@ -122,7 +122,7 @@ def build_simulator(values: dict, model: RobotModel) -> Simulator:
 
 
 def build_plant(values: dict) -> RobotModel:
-    """Build the simulator's plant model from ``almega_sim`` parameters (core/plant.py).
+    """Build the simulator's plant model from ``almega_sim`` parameters (core/sim/plant.py).
 
     The nominal model of the parameters, then ``plant.urdf_path`` (same joints and frames)
     and the ``plant.*`` perturbation and payload; the friction is the simulator's.
@@ -180,7 +180,7 @@ def observer_gains(values: dict, name: str) -> dict:
 
 def build_observer(values: dict, model: RobotModel, name: Optional[str] = None):
     """Build the observer named by ``observer`` (or ``name``) from ``fto_observer`` parameters."""
-    from .observers import make_observer
+    from .estimation.observers import make_observer
     name = name or values['observer']
     return make_observer(name, model, **observer_gains(values, name))
 
@@ -207,12 +207,12 @@ def _all_zero(value) -> bool:
 
 def build_detector(values: dict, n: int):
     """Build the collision detector from ``fto_observer`` parameters (compiled when the
-    kernel is, :mod:`.kernel`).
+    kernel is, :mod:`.estimation.kernel`).
 
     Without thresholds (:func:`thresholds_set`) the detector is built off: its levels are
     :data:`OFF_THRESHOLD`, so it never flags, and the estimates are unaffected.
     """
-    from .kernel import detector_class
+    from .estimation.kernel import detector_class
     if not thresholds_set(values):
         return detector_class().from_params(
             n, contact=OFF_THRESHOLD, collision=OFF_THRESHOLD,

@@ -12,14 +12,14 @@ The compensation input is the stamped JointState rather than the unstamped Float
 estimate computed from it (lockstep: it waits for exactly that estimate; real time: it uses the
 newest estimate not older than ``compensation_timeout``).
 
-Collision reaction (core/reaction.py, ``reaction.*``): with a strategy other than ``none`` (or
-a real-arm action) the controller subscribes the observer's collision flag ``reaction.flag_topic``
-(``fto_observer/collision``, std_msgs/Bool) and, from the first state after its rising edge,
-answers with the strategy's law (the reflex also takes the stamped estimate). It publishes its
-reaction state on ``~/reaction`` (diagnostic_msgs/DiagnosticArray, stamped with the state that
-changed it: ``mode``, ``flag_time``, ``reaction_time``, ``flag_to_reaction_ms``, ``reactions``)
-on every change, and the same in ``/diagnostics``. Service ``~/reset`` (std_srvs/Trigger) ends
-a latched reaction.
+Collision reaction (core/control/reaction.py, ``reaction.*``): with a strategy other than ``none``
+(or a real-arm action) the controller subscribes the observer's collision flag
+``reaction.flag_topic`` (``fto_observer/collision``, std_msgs/Bool) and, from the first state after
+its rising edge, answers with the strategy's law (the reflex also takes the stamped estimate). It
+publishes its reaction state on ``~/reaction`` (diagnostic_msgs/DiagnosticArray, stamped with the
+state that changed it: ``mode``, ``flag_time``, ``reaction_time``, ``flag_to_reaction_ms``,
+``reactions``) on every change, and the same in ``/diagnostics``. Service ``~/reset``
+(std_srvs/Trigger) ends a latched reaction.
 
 Real-arm action, on a new collision (the rising edge of the flag while not engaged: once per
 collision, not again until ``~/reset`` when latched): call ``reaction.service`` (a

@@ -32,7 +32,7 @@ corrupted stamp: rejected as ``outlier stamp``, counted in ``stamp_outliers``). 
 collision is released only by ``~/reset``, never by a stamp, a gap or a restart. The step is
 taken from the stamps; ``rate_hz`` 0 (the default) learns the nominal period from them.
 States without velocities get q_dot from the positions (``velocity_filter``). These rules live
-in :mod:`almega_fto_ros.core.estimation`, which ``replay`` shares. The effort input is
+in :mod:`almega_fto_ros.core.estimation.stream`, which ``replay`` shares. The effort input is
 converted to torque with ``effort_scale`` and ``effort_offset``.
 
 Stream accounting (diagnostics): ``updates`` (valid states used), ``gaps`` (stamp steps of
@@ -58,11 +58,11 @@ from std_msgs.msg import Bool, Float64MultiArray, Header, MultiArrayDimension, M
 from std_srvs.srv import Trigger
 
 from ..core import params as P
-from ..core.estimation import EstimationStream
-from ..core.kernel import describe as describe_kernel
+from ..core.estimation.stream import EstimationStream
+from ..core.estimation.kernel import describe as describe_kernel
 from ..core.scenario import (OBSERVER_GAINS, build_detector, build_model, build_observer,
                              thresholds_set)
-from ..core.wrench import WrenchEstimator
+from ..core.estimation.wrench import WrenchEstimator
 from ..errors import AlmegaFtoError, MessageError, ParameterError
 from .conversions import NS, JointStateMapper, check_command
 from .diagnostics import ERROR, OK, STALE, WARN, Rejects, diagnostics_message

@@ -16,7 +16,7 @@ from rclpy.parameter import Parameter
 from std_msgs.msg import String
 
 from ..core import params as P
-from ..core.disturbances import disturbance_fields
+from ..core.sim.disturbances import disturbance_fields
 from ..errors import ParameterError
 from .executor import SPIN_PERIOD, STOP
 from .qos import DESCRIPTION_QOS, DESCRIPTION_TOPIC

@@ -1,7 +1,7 @@
 """Replay: any observer and the collision detector over the joint states of a recorded bag.
 
 The bag's JointState messages (mapped by joint name) go through the same pipeline as
-``fto_observer`` (:mod:`almega_fto_ros.core.estimation`): the step h from the stamps, gaps
+``fto_observer`` (:mod:`almega_fto_ros.core.estimation.stream`): the step h from the stamps, gaps
 bridged up to ``max_gap`` seconds, restarts detected, the effort converted with
 ``effort_scale``/``effort_offset``. So replaying a bag gives exactly what ``fto_observer``
 publishes for the same messages.
@@ -24,9 +24,9 @@ from typing import Dict, List, Optional, Tuple
 import numpy as np
 
 from ..core import params as P
-from ..core.estimation import StreamResult, build_stream, run_stream
-from ..core.metrics import MetricsTable, estimation_error_stats, residual_stats
-from ..core.model import RobotModel
+from ..core.estimation.stream import StreamResult, build_stream, run_stream
+from ..core.analysis.metrics import MetricsTable, estimation_error_stats, residual_stats
+from ..core.dynamics.model import RobotModel
 from ..core.scenario import (ANY_ARM, build_model, load_scenario, overrides_from, Scenario,
                              thresholds_set)
 from ..errors import ParameterError

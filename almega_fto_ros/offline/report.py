@@ -3,7 +3,7 @@
 
 From a bag's contents (:func:`~almega_fto_ros.recording.samples.load_contents`) the run is
 rebuilt and scored with the same code as ``simulate``
-(:func:`~almega_fto_ros.core.evaluation.evaluate`): the configuration from the bag's
+(:func:`~almega_fto_ros.core.analysis.evaluation.evaluate`): the configuration from the bag's
 ``almega_fto_ros`` record (:func:`run_config`, through
 :func:`~almega_fto_ros.recording.run_config.run_parameters`; the packaged defaults without
 one), the samples aligned by stamp, the reference q_des recomputed from the
@@ -20,8 +20,8 @@ from typing import Dict, List, Optional, Sequence, Union
 import numpy as np
 
 from ..core import params as P
-from ..core.evaluation import Event, TRANSIENT, evaluate, events_from_params
-from ..core.metrics import MetricsTable
+from ..core.analysis.evaluation import Event, TRANSIENT, evaluate, events_from_params
+from ..core.analysis.metrics import MetricsTable
 from ..core.scenario import build_reference
 from ..errors import AlmegaFtoError
 from ..recording.run_config import run_parameters
@@ -236,7 +236,7 @@ def contact_series(files: Sequence[Path], data: ReportData) -> Optional[tuple]:
 def contact_metrics_table(data: ReportData, force: np.ndarray, depth: np.ndarray,
                           delay: float) -> MetricsTable:
     """Return the contact table of the run (``simulate``'s, from the bag)."""
-    from ..core.contact import contact_from_params, contact_metrics, contact_table
+    from ..core.sim.contact import contact_from_params, contact_metrics, contact_table
     region = None
     if data.config.values is not None:
         body = contact_from_params(data.config.values[P.SIM])

@@ -1,11 +1,11 @@
 """Tune: observer, gains and collision thresholds chosen on a contact-free recording (the
-``tune`` command's library; the method: :mod:`almega_fto_ros.core.tuning`).
+``tune`` command's library; the method: :mod:`almega_fto_ros.core.analysis.tuning`).
 
 The recording is read and the model configured as ``replay`` does (:func:`.replay.load`);
 :func:`prepare` gives the tuning's inputs (the recording with the torque converted, the
 parts, the candidates, the settings with :func:`.thresholds.thresholds` as the rule),
-:func:`~almega_fto_ros.core.tuning.tune` runs them; :func:`write_params`, :func:`to_dict` and
-:func:`plot` give the chosen candidate's params file, the table as data and the figure.
+:func:`~almega_fto_ros.core.analysis.tuning.tune` runs them; :func:`write_params`, :func:`to_dict`
+and :func:`plot` give the chosen candidate's params file, the table as data and the figure.
 """
 
 import math
@@ -17,8 +17,8 @@ from typing import List, Optional, Sequence
 import numpy as np
 import yaml
 
-from ..core import tuning as T
-from ..core.model import as_vector, RobotModel
+from ..core.analysis import tuning as T
+from ..core.dynamics.model import as_vector, RobotModel
 from ..recording.samples import JointStream, parse_time_bound
 from .replay import load, ReplayOptions
 from .thresholds import thresholds
@@ -32,7 +32,7 @@ class TuneOptions:
     """The tuning's options (``tune``'s besides the stream's).
 
     Attributes:
-        grid: Candidate specs (:func:`~almega_fto_ros.core.tuning.parse_grid`).
+        grid: Candidate specs (:func:`~almega_fto_ros.core.analysis.tuning.parse_grid`).
         margin: Contact threshold = margin x residual peak (>= 1).
         collision_ratio: Collision threshold = ratio x contact threshold (>= 1).
         floor: Smallest contact threshold [N·m].

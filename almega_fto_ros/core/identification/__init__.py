@@ -1,12 +1,11 @@
 """Dynamic identification from contact-free joint recordings: inertias and friction.
 
-The observers (GMO, FTO) see the model error of eq. (1) as a "phantom" disturbance torque; on
-a real arm the URDF inertias are CAD guesses and the friction is unknown. :func:`identify`
-fits, from a recording of (t, q, q_dot, tau) without contact, the inertial parameters of
-every moving body and a friction model per joint, physically consistent, and returns the
-identified :class:`~.model.RobotModel` and its URDF. :func:`observer_residual` measures the
-phantom torque an observer produces on such a recording (before: nominal model; after:
-identified model).
+The observers (GMO, FTO) see the model error of eq. (1) as a "phantom" disturbance torque; on a
+real arm the URDF inertias are CAD guesses and the friction is unknown. :func:`identify` fits, from
+a recording of (t, q, q_dot, tau) without contact, the inertial parameters of every moving body and
+a friction model per joint, physically consistent, and returns the identified
+:class:`~..dynamics.model.RobotModel` and its URDF. :func:`observer_residual` measures the phantom
+torque an observer produces on such a recording (before: nominal model; after: identified model).
 
 Pipeline (arrays in, no ROS; the observers themselves never use q_ddot, only this does):
 
@@ -16,13 +15,13 @@ Pipeline (arrays in, no ROS; the observers themselves never use q_ddot, only thi
    stamp jitters): the ticks k are assigned by tracking the clock phase, then t0 and h fitted
    by least squares over (k, t); ``'auto'`` falls back to ``'exact'`` (the stamps are the
    true sample times) if a stamp is h/2 or more off the fitted grid. A step longer than
-   ``max_gap`` (50 ms, as :mod:`.estimation`) splits the recording into segments; shorter
-   gaps are bridged: q by a cubic spline, q_dot and tau linearly, onto the uniform grid of
-   step h. Grid points inside a gap (no sample within h/2) are filled for the filter but not
-   used as data rows. The measured torque of sample k is the zero-order-hold torque of the
-   interval ``(t_{k-1}, t_k]`` (:mod:`.observers.base`); it is placed at the middle of that
-   interval, ``torque_lag = h/2`` earlier than the state.
-2. **Filter** (parallel filtering, Gautier 1997). Per segment, a Butterworth low-pass of
+   ``max_gap`` (50 ms, as :mod:`..estimation.stream`) splits the recording into segments; shorter
+   gaps are bridged: q by a cubic spline, q_dot and tau linearly, onto the uniform grid of step h.
+   Grid points inside a gap (no sample within h/2) are filled for the filter but not used as data
+   rows. The measured torque of sample k is the zero-order-hold torque of the interval ``(t_{k-1},
+   t_k]`` (:mod:`..estimation.observers.base`); it is placed at the middle of that interval,
+   ``torque_lag = h/2`` earlier than the state. 2. **Filter** (parallel filtering, Gautier 1997).
+   Per segment, a Butterworth low-pass of
    order 4 and cut-off ``cutoff`` (default 20 Hz) applied forward and backward
    (``scipy.signal.sosfiltfilt``): zero phase, so NO lag; magnitude ``1 / (1 + (f/fc)^8)``
    (order 8 overall), -6 dB at fc. q_dot and q_ddot are the central differences of the
@@ -48,16 +47,16 @@ Pipeline (arrays in, no ROS; the observers themselves never use q_ddot, only thi
    1e4-1e6, far from double precision's limit), i.e. compressed to a system of the size of
    the unknowns, ``||A x - b||^2 = ||R x - z||^2 + const`` with R the Cholesky factor.
 6. **Friction** per joint, by variable projection: for each model of ``friction_models``
-   (:mod:`.friction`) and each joint, the nonlinear parameters (eps; eps and v_s; phi2 and
-   phi3) are searched (a log-spaced grid, then Nelder-Mead) for the least weighted RSS of
-   the WHOLE linear least squares, every rigid-body base parameter and friction coefficient
-   (F_c, F_s, F_v, phi1, offset) eliminated; joints are fitted one after the other, the
-   earlier ones at their best fit, twice (``iterations``). Per joint the models compare by
-   BIC = N_eff ln(RSS / N_eff) + k ln N_eff (N_eff: the rows' independent count, 2 fc per
-   second). :class:`~.friction.Friction` holds one model for all joints: the robot's model
-   is the one of least total BIC, where the sigmoid model also represents a joint's Coulomb
-   + viscous fit exactly (``phi1 = 2 F_c``, ``phi2 = 2 / eps``, ``phi3 = 0``) and the tanh
-   models share one eps (refitted).
+   (:mod:`..dynamics.friction`) and each joint, the nonlinear parameters (eps; eps and v_s; phi2
+   and phi3) are searched (a log-spaced grid, then Nelder-Mead) for the least weighted RSS of the
+   WHOLE linear least squares, every rigid-body base parameter and friction coefficient (F_c, F_s,
+   F_v, phi1, offset) eliminated; joints are fitted one after the other, the earlier ones at their
+   best fit, twice (``iterations``). Per joint the models compare by BIC = N_eff ln(RSS / N_eff) +
+   k ln N_eff (N_eff: the rows' independent count, 2 fc per second).
+   :class:`~..dynamics.friction.Friction` holds one model for all joints: the robot's model is the
+   one of least total BIC, where the sigmoid model also represents a joint's Coulomb + viscous fit
+   exactly (``phi1 = 2 F_c``, ``phi2 = 2 / eps``, ``phi3 = 0``) and the tanh models share one eps
+   (refitted).
 7. **Physical consistency** (Rucker and Wensing, "Smooth parameterization of rigid-body
    inertia", IEEE RA-L 7(2), 2022). Per body, 10 log-Cholesky coordinates
    ``psi = (alpha, d1, d2, d3, s12, s23, s13, t1, t2, t3)``::

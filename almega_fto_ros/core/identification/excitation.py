@@ -10,9 +10,10 @@ fundamental pulsation omega_f [rad/s] and H harmonics::
 
 The trajectory is periodic (period 2 pi / omega_f), so measurements can be averaged over
 periods, and its mean position is q_i0. :func:`optimize_excitation` chooses the coefficients
-a, b [rad/s] of a :class:`..trajectories.FourierTrajectory` that minimize the condition
-number of the base regressor (:mod:`..regressor`) sampled over one period, inside position,
-velocity and acceleration limits. scipy is imported only inside :func:`optimize_excitation`.
+a, b [rad/s] of a :class:`..control.trajectories.FourierTrajectory` that minimize the condition
+number of the base regressor (:mod:`..dynamics.regressor`) sampled over one period, inside
+position, velocity and acceleration limits. scipy is imported only inside
+:func:`optimize_excitation`.
 """
 
 import math
@@ -24,10 +25,10 @@ import numpy as np
 import pinocchio as pin
 
 from ...errors import ParameterError
-from ..model import RobotModel, as_vector
-from ..regressor import (BaseParameters, base_parameters, condition_number,
-                         joint_torque_regressor)
-from ..trajectories import FourierTrajectory, TrajectoryPeaks
+from ..dynamics.model import RobotModel, as_vector
+from ..dynamics.regressor import (BaseParameters, base_parameters, condition_number,
+                                  joint_torque_regressor)
+from ..control.trajectories import FourierTrajectory, TrajectoryPeaks
 from ..validation import integer_at_least
 
 
@@ -113,7 +114,7 @@ class ExcitationReport(NamedTuple):
             scaled by the reference data set's column RMS (the objective of
             :func:`optimize_excitation`).
         condition_unit_scaled: The same with each column scaled to unit norm by its own
-            norm (:func:`.regressor.condition_number` default); blind to how strongly a
+            norm (:func:`..dynamics.regressor.condition_number` default); blind to how strongly a
             column is excited, so it can be low for a joint that hardly moves.
         rank: Number of base parameters.
         peaks: The trajectory's :class:`TrajectoryPeaks`.
@@ -133,7 +134,7 @@ def structural_base(model: RobotModel, limits: Optional[ExcitationLimits] = None
     within ±(the limits, or 2 rad/s and 5 rad/s²); ``samples`` defaults to 20 n + 50.
 
     Returns:
-        The :class:`.regressor.BaseParameters` and, per base column, its root mean square
+        The :class:`..dynamics.regressor.BaseParameters` and, per base column, its root mean square
         over the data set (the reference column scale of :func:`optimize_excitation`).
     """
     n = model.n

@@ -1,12 +1,12 @@
 """Stage 6 of the identification: the friction search (columns, variable projection, BIC).
 
 The package docstring has the method: per joint and per model of
-:data:`..friction.FRICTION_MODELS`, the nonlinear parameters (eps; eps and v_s; phi2 and phi3)
-are searched (:func:`_search`: a log-spaced grid, then a bounded scalar search or
+:data:`..dynamics.friction.FRICTION_MODELS`, the nonlinear parameters (eps; eps and v_s; phi2
+and phi3) are searched (:func:`_search`: a log-spaced grid, then a bounded scalar search or
 Nelder-Mead) for the least weighted RSS of the whole linear least squares
 (:class:`Projection`, variable projection: every rigid-body base parameter and friction
 coefficient eliminated); models compare by BIC and :func:`choose_friction` picks the
-robot-wide model (:class:`~..friction.Friction` holds one for all joints).
+robot-wide model (:class:`~..dynamics.friction.Friction` holds one for all joints).
 :func:`friction_columns` is the regressor of one joint (velocities [rad/s], torques [N·m]).
 """
 
@@ -16,7 +16,7 @@ from typing import Callable, Dict, List, Optional, Sequence, Tuple
 
 import numpy as np
 
-from ..friction import Friction
+from ..dynamics.friction import Friction
 from .least_squares import NormalEquations
 from .samples import Prepared
 
@@ -45,7 +45,7 @@ def friction_columns(model_name: str, v: np.ndarray, params: Sequence[float]) ->
     """Return the friction regressor of one joint: tau_f = columns @ linear coefficients.
 
     Args:
-        model_name: One of :data:`..friction.FRICTION_MODELS`.
+        model_name: One of :data:`..dynamics.friction.FRICTION_MODELS`.
         v: Joint velocity [rad/s], (L,).
         params: The nonlinear parameters (:data:`NONLINEAR_PARAMETERS` order).
 

@@ -3,7 +3,7 @@
 The package docstring has the method (Rucker and Wensing, IEEE RA-L 7(2), 2022): the
 regularized least squares over psi of :func:`physical_fit`, the pull toward the URDF's values
 (:func:`regularization_matrix`) in the scales of :func:`parameter_scales`. The parametrization
-itself is :mod:`..inertia_params`.
+itself is :mod:`..dynamics.inertia`.
 """
 
 import math
@@ -11,8 +11,8 @@ from typing import Tuple
 
 import numpy as np
 
-from ..inertia_params import (log_cholesky_to_parameters, parameters_to_log_cholesky,
-                              physical_consistency)
+from ..dynamics.inertia import (log_cholesky_to_parameters, parameters_to_log_cholesky,
+                                physical_consistency)
 
 #: Weight of the pull of the log-Cholesky diagonal toward the URDF's, relative to the
 #: null-space pull (see :func:`physical_fit`) [-].

@@ -12,13 +12,13 @@ from typing import Dict, List, Optional, Sequence, Tuple
 import numpy as np
 
 from ...errors import IdentificationError, ParameterError
-from ..estimation import DEFAULT_MAX_GAP
-from ..friction import Friction, FRICTION_MODELS
-from ..inertia_params import log_cholesky_to_parameters, parameters_to_log_cholesky
-from ..model import RobotModel
-from ..regressor import (condition_number, joint_torque_regressor, model_parameters,
-                         parameter_names, set_model_parameters)
-from ..urdf_io import body_inertias, urdf_with_inertials
+from ..estimation.stream import DEFAULT_MAX_GAP
+from ..dynamics.friction import Friction, FRICTION_MODELS
+from ..dynamics.inertia import log_cholesky_to_parameters, parameters_to_log_cholesky
+from ..dynamics.model import RobotModel
+from ..dynamics.regressor import (condition_number, joint_torque_regressor, model_parameters,
+                                  parameter_names, set_model_parameters)
+from ..dynamics.urdf_io import body_inertias, urdf_with_inertials
 from .excitation import structural_base
 from .friction_search import (choose_friction, FrictionData, FrictionFit, LINEAR_COEFFICIENTS,
                               lower_bounds, Projection, robot_friction)
@@ -35,8 +35,8 @@ class Identification:
     Attributes:
         model: The identified model (own Pinocchio model; its friction identified; its
             ``urdf_xml`` the written URDF).
-        urdf_xml: The URDF text with the identified inertials (:mod:`.urdf_io`).
-        theta: Identified dynamic parameters (10 n,) (:mod:`.regressor` order).
+        urdf_xml: The URDF text with the identified inertials (:mod:`..dynamics.urdf_io`).
+        theta: Identified dynamic parameters (10 n,) (:mod:`..dynamics.regressor` order).
         theta_nominal: The nominal model's parameters (10 n,).
         base_names: Names of the base parameters.
         base_theta: Identified base parameters.
@@ -126,7 +126,7 @@ def identify(model: RobotModel, t, q, v, tau, *, holdout: float = 0.3,
         tau: Joint torques [N·m], (N, n) (zero-order hold over the interval before each).
         holdout: Fraction of the recording's duration kept out of the fit, at its end,
             in [0, 0.9].
-        friction_models: Candidate friction models (:data:`.friction.FRICTION_MODELS`).
+        friction_models: Candidate friction models (:data:`..dynamics.friction.FRICTION_MODELS`).
         cutoff: Filter cut-off fc [Hz].
         max_gap: Longest gap bridged [s].
         stamps: ``'auto'``, ``'grid'`` or ``'exact'`` (:func:`prepare`).

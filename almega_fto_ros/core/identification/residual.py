@@ -7,9 +7,9 @@ from typing import Optional
 import numpy as np
 
 from ...errors import ParameterError
-from ..estimation import DEFAULT_MAX_GAP
-from ..model import RobotModel
-from ..observers import make_observer
+from ..estimation.stream import DEFAULT_MAX_GAP
+from ..dynamics.model import RobotModel
+from ..estimation.observers import make_observer
 from .samples import check_arrays
 
 
@@ -41,7 +41,7 @@ def observer_residual(model: RobotModel, t, q, v, tau, observer: str = 'gmo', *,
 
     On contact-free data the true disturbance is zero, so the estimate is the model error the
     observer sees. The observer runs over every sample (the rules of
-    :class:`.estimation.EstimationStream`: the step is the stamp difference, an integer
+    :class:`..estimation.stream.EstimationStream`: the step is the stamp difference, an integer
     number of nominal periods when the stamps lie on the grid; a gap longer than
     ``max_gap`` re-initialises it, a shorter one is bridged with the sample's torque held);
     the figures cover the samples with ``t >= t_from``.
@@ -52,7 +52,7 @@ def observer_residual(model: RobotModel, t, q, v, tau, observer: str = 'gmo', *,
         q: Joint positions [rad], (N, n).
         v: Joint velocities [rad/s], (N, n).
         tau: Joint torques [N·m], (N, n).
-        observer: Registry name (:data:`.observers.OBSERVERS`).
+        observer: Registry name (:data:`..estimation.observers.OBSERVERS`).
         t_from: First time counted [s]; default the first sample.
         max_gap: Longest gap bridged [s].
         rate_hz: Nominal sample rate [Hz] (the stream's ``rate_hz``); default the inverse

@@ -12,7 +12,7 @@ from typing import Callable, List, Optional, Tuple
 import numpy as np
 
 from ...errors import ParameterError
-from ..estimation import DEFAULT_MAX_GAP
+from ..estimation.stream import DEFAULT_MAX_GAP
 
 #: Stamp interpretations of :func:`prepare`.
 STAMP_MODES = ('auto', 'grid', 'exact')

@@ -1,0 +1,1 @@
+"""Figures of a run: metrics, the evaluation tables and the tune step."""

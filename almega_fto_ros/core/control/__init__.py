@@ -1,0 +1,1 @@
+"""The effort controller: tracking, trajectories and the reaction to a collision."""
