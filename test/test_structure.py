@@ -7,9 +7,10 @@
   component of more than one module).
 - Every module imports on its own, in a fresh interpreter (a forked child of one that has
   loaded only third-party libraries, so the check costs a few seconds, not a minute).
-- Layers (:data:`LAYERS`): the core imports neither recording, nodes, system, offline, bench
-  nor cli; nothing outside cli imports cli (commands parse arguments and call the library);
-  neither the core nor recording imports rclpy, even inside a function (:data:`NO_ROS`).
+- Floors (:data:`FLOORS`): a subpackage imports only the floors before it in that order, so
+  the core imports none of recording, offline, nodes, system, bench and cli, and nothing but
+  cli imports cli (commands parse arguments and call the library); neither the core nor
+  recording imports rclpy, even inside a function (:data:`NO_ROS`).
 - No file of the package is longer than :data:`MAX_LINES` (split it instead), and the
   benchmark commands stay commands.
 - No test bounds a wall-clock time in an assertion (speed belongs in the benchmarks, bench/)
@@ -27,10 +28,9 @@ ROOT = Path(__file__).resolve().parents[1]
 PACKAGE = 'almega_fto_ros'
 #: Longest file of the package [lines].
 MAX_LINES = 600
-#: Per subpackage, the subpackages it must not import (a lower floor never imports a higher).
-LAYERS = {'core': ('recording', 'nodes', 'system', 'offline', 'bench', 'cli')}
-#: Only commands import commands: every subpackage but these must not import ``cli``.
-COMMANDS = 'cli'
+#: The subpackages from the bottom up: each imports only those before it (the package's
+#: top-level modules, errors and resources, are below them all).
+FLOORS = ('core', 'recording', 'offline', 'nodes', 'system', 'bench', 'cli')
 #: Subpackages that never import rclpy (usable without ROS).
 NO_ROS = ('core', 'recording')
 #: Import cycles known and not yet removed (none: keep it that way).
@@ -186,14 +186,15 @@ def subpackage(module: str) -> str:
 
 
 def layering_violations(graph: Dict[str, Set[str]]) -> List[str]:
-    """Return ``'<module> -> <module>'`` for each import that :data:`LAYERS` or the rule of
-    :data:`COMMANDS` refuses."""
+    """Return ``'<module> -> <module>'`` for each import of a floor above the importer's
+    (:data:`FLOORS`)."""
     found = []
     for module, targets in sorted(graph.items()):
         here = subpackage(module)
         for target in sorted(targets):
             there = subpackage(target)
-            if there in LAYERS.get(here, ()) or (there == COMMANDS and here != COMMANDS):
+            if (here in FLOORS and there in FLOORS
+                    and FLOORS.index(there) > FLOORS.index(here)):
                 found.append(f'{module} -> {target}')
     return found
 
@@ -211,14 +212,14 @@ def external_imports(path: Path) -> Set[str]:
 
 
 def test_layers_are_kept():
-    """Check that the core imports no higher floor and that nothing but a command imports a
-    command, counting imports inside functions."""
+    """Check that no subpackage imports a floor above its own (so the core imports none of the
+    others and nothing but a command imports a command), counting imports inside functions."""
     assert layering_violations(import_graph()) == []
 
 
 def test_the_layer_rule_finds_violations():
     """Check the rule on a small graph: core -> recording and bench -> cli are found, cli ->
-    system and recording -> core are not."""
+    system, recording -> core and an import within a floor are not."""
     p = PACKAGE
     graph = {f'{p}.core.a': {f'{p}.recording.b', f'{p}.core.c'}, f'{p}.bench.x': {f'{p}.cli.y'},
              f'{p}.cli.y': {f'{p}.system.z'}, f'{p}.recording.b': {f'{p}.core.c'}}

@@ -1,12 +1,8 @@
 """Excitation trajectories for dynamic-parameter identification: finite Fourier series.
 
 After Swevers, Ganseman, Tükel, De Schutter and Van Brussel, "Optimal robot excitation and
-identification", IEEE Trans. Robotics and Automation 13(5), 1997. Per joint i, with the
-fundamental pulsation omega_f [rad/s] and H harmonics::
-
-    q_i(t)      = q_i0 + sum_l a_il/(omega_f l) sin(omega_f l t) - b_il/(omega_f l) cos(...)
-    q_dot_i(t)  =        sum_l a_il cos(omega_f l t) + b_il sin(omega_f l t)
-    q_ddot_i(t) =        sum_l omega_f l (b_il cos(omega_f l t) - a_il sin(omega_f l t))
+identification", IEEE Trans. Robotics and Automation 13(5), 1997: the finite Fourier series of
+:mod:`..control.trajectories` (its docstring has the equations).
 
 The trajectory is periodic (period 2 pi / omega_f), so measurements can be averaged over
 periods, and its mean position is q_i0. :func:`optimize_excitation` chooses the coefficients
