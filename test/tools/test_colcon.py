@@ -66,8 +66,8 @@ def test_layout_of_the_install_space(install):
 def test_the_install_space_runs_the_compiled_kernel(install):
     """colcon compiles the kernel (core/estimation/kernel/kernel.cpp) into the install space,
     and the installed package runs it (what the observer node logs at start)."""
-    out = run_installed(install, [sys.executable, '-c', 'from almega_fto_ros.core import '
-                                  'kernel; print(kernel.describe(), kernel.__file__)'])
+    out = run_installed(install, [sys.executable, '-c', 'from almega_fto_ros.core.estimation '
+                                  'import kernel; print(kernel.describe(), kernel.__file__)'])
     assert out.returncode == 0, out.stderr
     assert out.stdout.startswith('compiled kernel') and str(install) in out.stdout, out.stdout
 
