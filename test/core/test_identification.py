@@ -317,16 +317,16 @@ def test_observer_residual_follows_stream_rules():
 
 def test_params_document_and_atomic_write(tmp_path):
     """identified.yaml: fto_observer and effort_controller only, loadable by the nodes."""
-    from almega_fto_ros.cli import identify as cli
+    from almega_fto_ros.offline import identify as ident
     from almega_fto_ros.core import params as P
     from almega_fto_ros.core.scenario import build_model
     result = identified('almega')
     urdf = tmp_path / 'almega16_3axis_identified.urdf'
-    text = cli._yaml_text(result, urdf, 'run.mcap')
-    cli.write_outputs({urdf: result.urdf_xml, tmp_path / cli.PARAMS_FILE: text})
-    doc = yaml.safe_load((tmp_path / cli.PARAMS_FILE).read_text())
+    text = ident._yaml_text(result, urdf, 'run.mcap')
+    ident.write_outputs({urdf: result.urdf_xml, tmp_path / ident.PARAMS_FILE: text})
+    doc = yaml.safe_load((tmp_path / ident.PARAMS_FILE).read_text())
     assert set(doc) == {'fto_observer', 'effort_controller'}
-    values = P.with_defaults(P.OBSERVER, P.node_params([tmp_path / cli.PARAMS_FILE],
+    values = P.with_defaults(P.OBSERVER, P.node_params([tmp_path / ident.PARAMS_FILE],
                                                        P.OBSERVER))
     model = build_model(values)
     np.testing.assert_allclose(model_parameters(model), result.theta, atol=1e-9)
@@ -334,7 +334,7 @@ def test_params_document_and_atomic_write(tmp_path):
     np.testing.assert_allclose(model.friction.torque(v), result.model.friction.torque(v),
                                atol=1e-12)
     assert sorted(p.name for p in tmp_path.iterdir()) == sorted(
-        [urdf.name, cli.PARAMS_FILE])                       # no temporary files left
+        [urdf.name, ident.PARAMS_FILE])                     # no temporary files left
 
 
 def _write_bag(path, name='almega', seconds=None):
