@@ -559,3 +559,17 @@ def node_schema(node: str) -> List[ParamSpec]:
     """Return every parameter the ROS node ``node`` declares: its :data:`SCHEMA` section, then
     its :data:`NODE_ONLY` parameters."""
     return SCHEMA[node] + NODE_ONLY[node]
+
+
+def check_node_only(node: str, values: Mapping[str, Any]) -> dict:
+    """Return the :data:`NODE_ONLY` parameters of ``node`` among flat ``values``, each checked
+    by :func:`check_value` as the schema's are (type, range, choice: ``mode``,
+    ``watchdog_action``, ``torque_source``); other names are left out.
+
+    Raises:
+        ParameterError: On a value of the wrong type, outside its range or not among its
+            choices (named ``<node>.<parameter>``).
+    """
+    specs = {s.name: s for s in NODE_ONLY[node]}
+    return {name: check_value(specs[name], value, prefix=f'{node}.')
+            for name, value in values.items() if name in specs}

@@ -299,8 +299,7 @@ class EffortController(Node):
 
     def on_set_parameters(self, params) -> SetParametersResult:
         """Validate and apply run-time gain changes."""
-        failed = reject_runtime_change(params, {s.name for s in P.node_schema(P.CONTROLLER)
-                                                if s.read_only})
+        failed = reject_runtime_change(params, P.CONTROLLER)
         if failed:
             return failed
         gains = {p.name: p.value for p in params if p.name in ('kp', 'kd', 'ki')}

@@ -224,8 +224,7 @@ class FtoObserver(Node):
 
     def on_set_parameters(self, params) -> SetParametersResult:
         """Validate and apply run-time changes of gains, thresholds and damping."""
-        failed = reject_runtime_change(params, {s.name for s in P.node_schema(P.OBSERVER)
-                                                if s.read_only})
+        failed = reject_runtime_change(params, P.OBSERVER)
         if failed:
             return failed
         values = {p.name: p.value for p in params}

@@ -127,7 +127,10 @@ def declare_schema(node: Node, key: str) -> dict:
     """Declare every parameter of the node ``key``
     (:func:`~almega_fto_ros.core.params.node_schema`: its schema section, then its node-only
     parameters), with the packaged defaults (:func:`packaged_defaults`), and return the
-    validated, completed values (``{dotted_name: value}``).
+    validated, completed values (``{dotted_name: value}``): the schema's by
+    :func:`~almega_fto_ros.core.params.with_defaults`, the node-only ones by
+    :func:`~almega_fto_ros.core.params.check_node_only` (rclpy checks types and ranges, not
+    the choices of a string).
 
     Raises:
         ParameterError: On a value of the wrong type, range or choice.
@@ -162,6 +165,7 @@ def declare_schema(node: Node, key: str) -> dict:
     schema = {s.name for s in P.SCHEMA[key]}
     values.update(P.with_defaults(key, {k: v for k, v in values.items()
                                         if k in schema or k.startswith('disturbance.')}))
+    values.update(P.check_node_only(key, values))
     return values
 
 
@@ -218,10 +222,21 @@ def model_source(node: Node, values: dict, key: str = '') -> dict:
     return fit_to_arm(node, key, values, packaged_defaults(node, key))
 
 
-def reject_runtime_change(params, read_only: set) -> Optional[SetParametersResult]:
-    """Return a failed result if a structural parameter is being changed, else None."""
+def reject_runtime_change(params, key: str) -> Optional[SetParametersResult]:
+    """Return a failed result if a run-time change of the node ``key``'s parameters is
+    refused, else None: a structural (read-only) parameter, or a string not among its
+    choices (the :class:`~almega_fto_ros.errors.ParameterError` message as the reason)."""
+    specs = {s.name: s for s in P.node_schema(key)}
     for p in params:
-        if p.name in read_only:
+        spec = specs.get(p.name)
+        if spec is None:
+            continue
+        if spec.read_only:
             return SetParametersResult(successful=False,
                                        reason=f'{p.name} is structural (read-only)')
+        if spec.choices is not None:
+            try:
+                P.check_value(spec, p.value, prefix=f'{key}.')
+            except ParameterError as exc:
+                return SetParametersResult(successful=False, reason=str(exc))
     return None

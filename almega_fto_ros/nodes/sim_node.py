@@ -58,6 +58,7 @@ import time
 from typing import Optional
 
 import numpy as np
+from rcl_interfaces.msg import SetParametersResult
 from rclpy.node import Node
 from geometry_msgs.msg import PointStamped, Vector3Stamped, WrenchStamped
 from rosgraph_msgs.msg import Clock
@@ -72,7 +73,7 @@ from ..errors import MessageError
 from .conversions import check_command, ns_to_stamp, seconds_to_ns, stamp_to_ns
 from .diagnostics import OK, WARN, Rejects, TickMonitor, diagnostics_message
 from .executor import FastLane, run_node, steady_timer
-from .parameters import declare_schema
+from .parameters import declare_schema, reject_runtime_change
 from .qos import DESCRIPTION_QOS, DESCRIPTION_TOPIC, STATE_QOS, qos
 from .raw_messages import RawStamped
 
@@ -87,6 +88,7 @@ class AlmegaSim(Node):
     def __init__(self) -> None:
         super().__init__('almega_sim')
         self.p = declare_schema(self, P.SIM)
+        self.add_on_set_parameters_callback(self.on_set_parameters)
         self.sim = build_simulator(self.p, build_plant(self.p))
         if self.p['publish_robot_description']:
             # The catalogue model (the nominal one), never the plant's perturbed inertias.
@@ -392,6 +394,11 @@ class AlmegaSim(Node):
         """Log the final counters once (called by ``run_node`` at shutdown)."""
         text = ' '.join(f'{k}={v}' for k, v in self.counters().items())
         self.get_logger().info(f'final counts: {text}')
+
+    def on_set_parameters(self, params) -> SetParametersResult:
+        """Refuse run-time changes of structural parameters and of a string outside its
+        choices (``watchdog_action``)."""
+        return reject_runtime_change(params, P.SIM) or SetParametersResult(successful=True)
 
     def publish_diagnostics(self) -> None:
         """Publish the ~1 Hz status."""

@@ -163,6 +163,30 @@ def test_node_only_parameters_are_valid_and_apart_from_the_schema():
             check_value(spec, spec.default)
 
 
+def test_node_only_choices_are_enforced():
+    """A node-only string outside its declared choices (the simulator's ``mode`` as
+    ``lockstp``) is refused naming the node.parameter, the value and the choices, as a
+    schema parameter's is; every declared choice of every node is accepted."""
+    from almega_fto_ros.core.params import check_node_only, NODE_ONLY
+    with pytest.raises(ParameterError, match="one of \\['realtime', 'lockstep'\\]") as info:
+        check_node_only('almega_sim', {'mode': 'lockstp'})
+    assert info.value.name == 'almega_sim.mode' and info.value.value == 'lockstp'
+    assert "parameter 'almega_sim.mode' = 'lockstp'" in str(info.value)
+    with pytest.raises(ParameterError, match='watchdog_action'):
+        check_node_only('almega_sim', {'watchdog_action': 'brake'})
+    with pytest.raises(ParameterError, match='torque_source'):
+        check_node_only('fto_observer', {'torque_source': 'current'})
+    checked = 0
+    for node, specs in NODE_ONLY.items():
+        for spec in (s for s in specs if s.choices):
+            for choice in spec.choices:
+                assert check_node_only(node, {spec.name: choice}) == {spec.name: choice}
+                checked += 1
+    assert checked >= 8           # mode x 3 nodes, watchdog_action, torque_source
+    # the schema's own names and other nodes' are left to with_defaults
+    assert check_node_only('almega_sim', {'rate_hz': 5.0, 'torque_source': 'x'}) == {}
+
+
 def test_simulate_command_prints_summary_and_writes_series(tmp_path, capsys):
     """simulate runs a scenario, prints per-joint tracking and estimation tables, writes the
     time series (.npz and .csv) and the metrics JSON, and returns 0."""

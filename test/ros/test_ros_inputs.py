@@ -241,6 +241,39 @@ def test_invalid_parameter_is_refused_at_start(tmp_path, name, value, expected):
     assert name in log and str(value) in log and expected in log, log
 
 
+def test_invalid_choice_of_a_node_parameter_is_refused_at_start(tmp_path):
+    """A node-only parameter outside its choices (the simulator's ``mode`` given as
+    ``lockstp``) stops the node at start-up as a schema parameter does: exit status 2 and a
+    message naming the parameter, the value and the choices (not a silent real-time run)."""
+    domain = unique_domain()
+    proc = start(['-m', 'almega_fto_ros.nodes.sim_node'] + PARAMS + ['-p', 'mode:=lockstp'],
+                 ros_env(domain), tmp_path / 'sim.log')
+    try:
+        code = proc.wait(30)
+    finally:
+        stop(proc)
+    log = (tmp_path / 'sim.log').read_text()
+    assert code == 2, log
+    assert "parameter 'almega_sim.mode' = 'lockstp': expected one of ['realtime', " \
+        "'lockstep']" in log, log
+
+
+def test_run_time_change_outside_the_choices_is_refused():
+    """A run-time change of a node-only string outside its choices (the simulator's
+    ``watchdog_action``) is refused with the ParameterError message as the reason; a declared
+    choice passes; a structural parameter stays read-only."""
+    from rclpy.parameter import Parameter
+    from almega_fto_ros.nodes.parameters import reject_runtime_change
+    bad = reject_runtime_change([Parameter('watchdog_action', value='brake')], 'almega_sim')
+    assert not bad.successful
+    assert "parameter 'almega_sim.watchdog_action' = 'brake': expected one of ['zero', " \
+        "'hold']" in bad.reason, bad.reason
+    assert reject_runtime_change([Parameter('watchdog_action', value='hold')],
+                                 'almega_sim') is None
+    ro = reject_runtime_change([Parameter('mode', value='lockstep')], 'almega_sim')
+    assert not ro.successful and 'read-only' in ro.reason
+
+
 def test_gains_change_at_run_time_and_bad_values_are_refused(observer):
     """Gains and thresholds change through the parameter services; an invalid value is
     refused with a reason and the old value stays; a structural parameter is read-only; the
