@@ -22,7 +22,7 @@ LOAD_PID=""
 #: The idle claims: the short wire-accuracy run (within 2x the offline maximum) and the soak's
 #: real-time rate (80 % of 250 Hz, < 10 % of the ticks late).
 IDLE_TESTS=(test/ros/test_wire_accuracy.py
-            "test/ros/test_robustness.py::test_soak_memory_is_flat_nothing_is_lost_and_overruns_are_rare")
+            "test/ros/test_load_and_shutdown.py::test_soak_memory_is_flat_nothing_is_lost_and_overruns_are_rare")
 start_load() {
   python -c 'while True: pass' &
   LOAD_PID=$!

@@ -11,8 +11,8 @@
   the core imports none of recording, offline, nodes, system, bench and cli, and nothing but
   cli imports cli (commands parse arguments and call the library); neither the core nor
   recording imports rclpy, even inside a function (:data:`NO_ROS`).
-- No file of the package is longer than :data:`MAX_LINES` (split it instead), and the
-  benchmark commands stay commands.
+- No file of the package or the tests is longer than :data:`MAX_LINES` (split it instead),
+  and the benchmark commands stay commands.
 - No test bounds a wall-clock time in an assertion (speed belongs in the benchmarks, bench/)
   unless it is marked ``@pytest.mark.deadline('<the requirement>')``: a stated deadline of the
   system, such as the 3 s stop after SIGINT (:func:`wall_clock_bounds`).
@@ -26,7 +26,7 @@ from typing import Dict, List, Set, Tuple
 
 ROOT = Path(__file__).resolve().parents[1]
 PACKAGE = 'almega_fto_ros'
-#: Longest file of the package [lines].
+#: Longest file of the package and the tests [lines].
 MAX_LINES = 600
 #: The subpackages from the bottom up: each imports only those before it (the package's
 #: top-level modules, errors and resources, are below them all).
@@ -236,10 +236,11 @@ def test_core_and_recording_never_import_rclpy():
 
 
 def test_no_oversized_file():
-    """Check that no file of the package has more than MAX_LINES lines; print every file's
-    length, longest first, as information (``pytest -s``)."""
+    """Check that no file of the package or of the tests has more than MAX_LINES lines; print
+    every file's length, longest first, as information (``pytest -s``)."""
     lengths = {}
-    for path, _ in package_modules().values():
+    paths = [path for path, _ in package_modules().values()] + sorted(TEST_DIR.rglob('*.py'))
+    for path in paths:
         lengths[path.relative_to(ROOT).as_posix()] = len(path.read_text().splitlines())
     for rel, n in sorted(lengths.items(), key=lambda kv: -kv[1]):
         print(f'{n:6d} {rel}')
