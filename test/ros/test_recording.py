@@ -94,6 +94,15 @@ def kill_all(*processes: Optional[subprocess.Popen]) -> None:
                 pass
 
 
+def recorded(path: Path, topic: str) -> int:
+    """Return the messages of ``topic`` in the live bag's flushed chunks (0 before the file
+    exists or while its header is not written yet)."""
+    try:
+        return count_messages(path).get(topic, 0) if path.exists() else 0
+    except BagError:
+        return 0
+
+
 def wait_recorded(path: Path, count: int, timeout: float) -> int:
     """Poll the live bag until its flushed chunks hold ``count`` messages of the project topics.
 
@@ -247,8 +256,7 @@ def test_recorder_sigterm_finishes_the_file_and_bad_setups_are_refused(tmp_path)
         processes.append(start_recorder(env, path))
         processes.append(start_recorder(env, tmp_path / 'new.mcap', 'chunk_size:=10'))
         deadline = time.monotonic() + 30
-        while time.monotonic() < deadline and not (
-                stopped.exists() and count_messages(stopped).get('/rosout')):
+        while time.monotonic() < deadline and not recorded(stopped, '/rosout'):
             time.sleep(0.1)
         processes[0].send_signal(signal.SIGTERM)
         (out_stopped, err_stopped), (_, err_exists), (_, err_range) = (
