@@ -4,6 +4,8 @@ The observer and the simulator run as real processes; the test publishes crafted
 """
 
 import time
+from pathlib import Path
+from typing import List, Tuple
 
 import numpy as np
 import pytest
@@ -218,25 +220,30 @@ def test_simulator_rejects_bad_commands(tmp_path):
         col.close()
 
 
+def run_to_exit(args: List[str], log: Path, timeout: float = 30.0) -> Tuple[int, str]:
+    """Start a node that should stop by itself (on its own domain); return its exit status and
+    its log."""
+    proc = start(args, ros_env(unique_domain()), log)
+    try:
+        code = proc.wait(timeout)
+    finally:
+        stop(proc)
+    return code, log.read_text()
+
+
 @pytest.mark.parametrize('name,value,expected', [
     ('alpha', 1.5, 'alpha <= 1'), ('K1', [200.0, -1.0, 200.0], '> 0'),
     ('observer', 'kalman', "one of ['gmo'"), ('K2', [1.0, 2.0], '3 numbers')])
 def test_invalid_parameter_is_refused_at_start(tmp_path, name, value, expected):
     """An invalid parameter stops the node at start-up with exit status 2 and a message
     naming the parameter, the value and what was expected."""
-    domain = unique_domain()
     bad = tmp_path / 'bad.yaml'
     files = [ROOT / 'config' / 'almega_fto.yaml',
              ROOT / 'config' / 'scenarios' / 'paper_table1.yaml']
     values = node_params(files, 'fto_observer', {name: value})
     bad.write_text(yaml.safe_dump({'fto_observer': {'ros__parameters': values}}))
-    proc = start(['-m', 'almega_fto_ros.nodes.observer_node', '--ros-args', '--params-file',
-                  str(bad)], ros_env(domain), tmp_path / 'observer.log')
-    try:
-        code = proc.wait(30)
-    finally:
-        stop(proc)
-    log = (tmp_path / 'observer.log').read_text()
+    code, log = run_to_exit(['-m', 'almega_fto_ros.nodes.observer_node', '--ros-args',
+                             '--params-file', str(bad)], tmp_path / 'observer.log')
     assert code == 2, log
     assert name in log and str(value) in log and expected in log, log
 
@@ -245,14 +252,8 @@ def test_invalid_choice_of_a_node_parameter_is_refused_at_start(tmp_path):
     """A node-only parameter outside its choices (the simulator's ``mode`` given as
     ``lockstp``) stops the node at start-up as a schema parameter does: exit status 2 and a
     message naming the parameter, the value and the choices (not a silent real-time run)."""
-    domain = unique_domain()
-    proc = start(['-m', 'almega_fto_ros.nodes.sim_node'] + PARAMS + ['-p', 'mode:=lockstp'],
-                 ros_env(domain), tmp_path / 'sim.log')
-    try:
-        code = proc.wait(30)
-    finally:
-        stop(proc)
-    log = (tmp_path / 'sim.log').read_text()
+    code, log = run_to_exit(['-m', 'almega_fto_ros.nodes.sim_node'] + PARAMS
+                            + ['-p', 'mode:=lockstp'], tmp_path / 'sim.log')
     assert code == 2, log
     assert "parameter 'almega_sim.mode' = 'lockstp': expected one of ['realtime', " \
         "'lockstep']" in log, log
