@@ -34,8 +34,15 @@ def idle_stage() -> bool:
 
 
 def unique_domain() -> int:
-    """Return a domain id (1..200) unlikely to be shared with a concurrent test run."""
-    return 1 + (os.getpid() * 13 + next(_counter) * 7) % 200
+    """Return a domain id (1..200) unlikely to be shared with a concurrent test run.
+
+    Under pytest-xdist (the offline stage of ``scripts/test.sh --ci`` runs on two workers) each
+    worker draws from its own share of the range, so two workers never share a domain.
+    """
+    workers = max(1, int(os.environ.get('PYTEST_XDIST_WORKER_COUNT', '1')))
+    worker = int(os.environ.get('PYTEST_XDIST_WORKER', 'gw0')[2:] or 0) % workers
+    share = 200 // workers
+    return 1 + worker * share + (os.getpid() * 13 + next(_counter) * 7) % share
 
 
 def ros_env(domain: int) -> Dict[str, str]:
@@ -124,6 +131,9 @@ class Collector:
         self.arrivals = 0
         self.qos: Dict[str, object] = {}
         self.lock = threading.Lock()
+        #: Notified with every message (its lock is :attr:`lock`): :meth:`wait_for` wakes on
+        #: the arrival it waits for, not on a polling tick.
+        self.arrived = threading.Condition(self.lock)
         profile = QoSProfile(depth=20000, reliability=ReliabilityPolicy.RELIABLE)
         self.subs = {}
         self.progress_every = progress_every
@@ -155,6 +165,7 @@ class Collector:
             self.arrivals += 1
             self.arrival[topic].append(self.arrivals)
             count = len(self.msgs[topic])
+            self.arrived.notify_all()
         if (self.progress is not None and topic == '/joint_states'
                 and count % self.progress_every == 0):
             self.progress_msg.data = count
@@ -165,14 +176,9 @@ class Collector:
         return self.progress is None or self.progress.get_subscription_count() >= 1
 
     def wait_for(self, topic: str, count: int, timeout: float) -> bool:
-        """Wait until ``count`` messages of ``topic`` arrived."""
-        end = time.monotonic() + timeout
-        while time.monotonic() < end:
-            with self.lock:
-                if len(self.msgs[topic]) >= count:
-                    return True
-            time.sleep(0.05)
-        return False
+        """Wait until ``count`` messages of ``topic`` arrived (woken by each arrival)."""
+        with self.arrived:
+            return self.arrived.wait_for(lambda: len(self.msgs[topic]) >= count, timeout)
 
     def matched(self) -> bool:
         """Return whether every subscription has at least one matched publisher."""
