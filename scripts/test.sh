@@ -3,12 +3,16 @@
 # Usage: scripts/test.sh [--under-load] [--ci] [extra pytest arguments]
 #   --under-load  keep one core busy (a spinning process this script starts and stops) while
 #                 the tests run: a busy laptop or robot computer
-#   --ci          what CI runs: flake8, the offline tests, then the ROS tests (marker "ros")
-#                 once under that load, then the idle stage: the tests whose claims are made
-#                 for an idle machine (IDLE_TESTS), once more with nothing else running,
-#                 ALMEGA_IDLE_STAGE=1 (they then assert that they measured it idle)
+#   --ci          what CI runs: flake8, the offline tests (two workers), then the ROS tests
+#                 (marker "ros") once under that load, then the idle stage: the tests whose
+#                 claims are made for an idle machine (IDLE_TESTS), once more with nothing
+#                 else running, ALMEGA_IDLE_STAGE=1 (they then assert that they measured it idle)
 set -euo pipefail
 source "$(dirname "${BASH_SOURCE[0]}")/env.sh"
+# One BLAS thread per process: the tests' matrices are small, and OpenBLAS's spinning worker
+# threads only fight the other pytest worker and the load process for the two cores (the
+# offline stage took 3:44 with them, 2:58 without, on two workers).
+export OPENBLAS_NUM_THREADS="${OPENBLAS_NUM_THREADS:-1}"
 LOAD=0
 CI_MODE=0
 while [[ $# -gt 0 ]]; do
@@ -35,8 +39,10 @@ trap stop_load EXIT
 echo "[test] flake8" >&2
 python -m flake8 almega_fto_ros test urdf setup.py
 if [[ $CI_MODE == 1 ]]; then
-  echo "[test] offline tests" >&2
-  python -m pytest -q -m "not ros" "$@"
+  # the offline tests on two workers (pytest-xdist), a file's tests on one of them (module
+  # fixtures computed once); the ROS tests stay serial: their real-time bounds are per test
+  echo "[test] offline tests (2 workers)" >&2
+  python -m pytest -q -m "not ros" -n 2 --dist loadfile "$@"
   echo "[test] ROS tests under load" >&2
   start_load
   python -m pytest -q -m ros "$@"
