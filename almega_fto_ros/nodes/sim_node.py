@@ -44,6 +44,11 @@ deadline figures of :class:`~almega_fto_ros.nodes.diagnostics.TickMonitor`
 (``final counts: states_published=N ...``), so that a supervisor can compare them with what
 was received or recorded.
 
+Run-time parameter changes: ``watchdog_timeout`` and ``watchdog_action`` apply from the next
+step (validated as at start: a refused value names the parameter, the value and what was
+expected); the plant's friction and ``duration`` define the run and are refused with a reason
+(restart the simulator to change them), as every structural parameter is.
+
 Service ``~/start`` (std_srvs/Trigger): with ``start_paused``, the first state waits for this
 call as well as for the peers (a tool or test that must see the run from its first message
 calls it once its own subscriptions are matched); without it the call only reports that the
@@ -69,7 +74,7 @@ from diagnostic_msgs.msg import DiagnosticArray
 
 from ..core import params as P
 from ..core.scenario import build_model, build_plant, build_simulator, initial_state
-from ..errors import MessageError
+from ..errors import MessageError, ParameterError
 from .conversions import check_command, ns_to_stamp, seconds_to_ns, stamp_to_ns
 from .diagnostics import OK, WARN, Rejects, TickMonitor, diagnostics_message
 from .executor import FastLane, run_node, steady_timer
@@ -146,8 +151,7 @@ class AlmegaSim(Node):
         self.steps_since_command = 0
         self.held_since = 0.0
         self.start_republished = 0
-        self.watchdog_steps = max(1, int(np.ceil(self.p['watchdog_timeout']
-                                                 * self.p['rate_hz'] - 1e-9)))
+        self.watchdog_steps = watchdog_steps(self.p)
         self.saturated_steps = 0
         self.published = 0
         self.started = False
@@ -396,9 +400,32 @@ class AlmegaSim(Node):
         self.get_logger().info(f'final counts: {text}')
 
     def on_set_parameters(self, params) -> SetParametersResult:
-        """Refuse run-time changes of structural parameters and of a string outside its
-        choices (``watchdog_action``)."""
-        return reject_runtime_change(params, P.SIM) or SetParametersResult(successful=True)
+        """Apply run-time changes of :data:`RUNTIME_PARAMS` (validated by the schema); refuse
+        the others of the schema (structural, or the plant's and the run's definition) with a
+        reason, and every invalid value."""
+        refused = reject_runtime_change(params, P.SIM)
+        if refused is not None:
+            return refused
+        specs = {s.name: s for s in P.node_schema(P.SIM)}
+        changes = {}
+        for param in params:
+            if param.name not in specs:
+                continue
+            if param.name not in RUNTIME_PARAMS:
+                return SetParametersResult(
+                    successful=False, reason=f'{param.name} defines the simulated run: '
+                    'restart almega_sim to change it')
+            try:
+                changes[param.name] = P.check_value(specs[param.name], param.value,
+                                                    prefix=f'{P.SIM}.')
+            except ParameterError as exc:
+                return SetParametersResult(successful=False, reason=str(exc))
+        if changes:
+            self.p.update(changes)
+            self.watchdog_steps = watchdog_steps(self.p)
+            self.get_logger().info('parameters changed: ' + ', '.join(
+                f'{name}={value}' for name, value in changes.items()))
+        return SetParametersResult(successful=True)
 
     def publish_diagnostics(self) -> None:
         """Publish the ~1 Hz status."""
@@ -419,6 +446,16 @@ class AlmegaSim(Node):
             **self.counters(),
         }))
         self.watchdog_reported = True
+
+
+#: The parameters a running simulator takes (``ros2 param set /almega_sim NAME VALUE``).
+RUNTIME_PARAMS = ('watchdog_timeout', 'watchdog_action')
+
+
+def watchdog_steps(p: dict) -> int:
+    """Return the periods of steps without a command that the watchdog also waits for (at
+    least one), from ``watchdog_timeout`` [s] and ``rate_hz`` [Hz]."""
+    return max(1, int(np.ceil(p['watchdog_timeout'] * p['rate_hz'] - 1e-9)))
 
 
 def main(args=None) -> int:

@@ -19,6 +19,7 @@ from almega_fto_ros.core.estimation.stream import EstimationStream
 from almega_fto_ros.core.params import node_params
 from almega_fto_ros.core.scenario import build_model, build_observer, load_scenario
 
+from robustness_support import wait_log
 from rostest import ROOT, Collector, ros_env, start, stop, unique_domain
 
 NS = 1_000_000_000
@@ -56,6 +57,30 @@ def wait_running(col, node: str, timeout: float = 30.0) -> bool:
                 return True
         time.sleep(0.05)
     return False
+
+
+def call_service(client, request, timeout: float = 10.0):
+    """Call ``client`` and wait for its answer (the collector's thread spins the node)."""
+    future = client.call_async(request)
+    end = time.monotonic() + timeout
+    while not future.done():
+        assert time.monotonic() < end, f'no answer from {client.srv_name}'
+        time.sleep(0.02)
+    return future.result()
+
+
+def parameter_setter(node, target: str):
+    """Return ``set_param(name, value)``: one SetParameters call on the node ``target`` (e.g.
+    ``/almega_sim``) returning its SetParametersResult."""
+    from rcl_interfaces.srv import SetParameters
+    from rclpy.parameter import Parameter
+    setter = node.create_client(SetParameters, f'{target}/set_parameters')
+    assert setter.wait_for_service(10.0), f'{target}/set_parameters'
+
+    def set_param(name, value):
+        req = SetParameters.Request(parameters=[Parameter(name, value=value).to_parameter_msg()])
+        return call_service(setter, req).results[0]
+    return set_param
 
 
 def state(k, names=NAMES, q=None, v=None, effort=None):
@@ -220,6 +245,45 @@ def test_simulator_rejects_bad_commands(tmp_path):
         col.close()
 
 
+def test_simulator_takes_watchdog_changes_at_run_time(tmp_path):
+    """watchdog_timeout and watchdog_action change at run time and apply: after one command
+    and none since, the watchdog trips after the new timeout with the new action. An invalid
+    value, and a change of the plant's friction or of the run's duration, are refused with a
+    reason naming the parameter."""
+    domain = unique_domain()
+    log = tmp_path / 'sim.log'
+    col = Collector(domain, {'/diagnostics': DiagnosticArray, '/joint_states': JointState})
+    pub = col.node.create_publisher(Float64MultiArray, '/effort_controller/commands', 100)
+    proc = start(['-m', 'almega_fto_ros.nodes.sim_node'] + PARAMS +
+                 ['-p', 'wait_subscribers:=1', '-p', 'rate_hz:=100.0'], ros_env(domain), log)
+    try:
+        end = time.monotonic() + 20
+        while pub.get_subscription_count() < 1:
+            assert time.monotonic() < end, log.read_text()
+            time.sleep(0.1)
+        assert wait_running(col, '/almega_sim'), log.read_text()
+        set_param = parameter_setter(col.node, '/almega_sim')
+        for name, value in (('watchdog_timeout', 0.3), ('watchdog_action', 'hold')):
+            result = set_param(name, value)
+            assert result.successful, (name, result.reason)
+        for name, value, reason in (
+                ('watchdog_timeout', -1.0, 'watchdog_timeout out of range'),  # rclpy's range
+                ('watchdog_action', 'brake', "one of ['zero', 'hold']"),
+                ('friction.coulomb', [1.0, 1.0, 1.0], 'friction.coulomb defines the simulated'),
+                ('duration', 5.0, 'restart almega_sim')):
+            result = set_param(name, value)
+            assert not result.successful and reason in result.reason, (name, result.reason)
+        assert wait_log(log, r'parameters changed: watchdog_action=hold', 10.0, proc), \
+            log.read_text()
+        pub.publish(Float64MultiArray(data=[0.0, 300.0, 50.0]))   # one command, then none
+        assert wait_log(log, r'command watchdog: no command for 0\.3 s, applying hold', 20.0,
+                        proc), log.read_text()
+        assert proc.poll() is None
+    finally:
+        stop(proc)
+        col.close()
+
+
 def run_to_exit(args: List[str], log: Path, timeout: float = 30.0) -> Tuple[int, str]:
     """Start a node that should stop by itself (on its own domain); return its exit status and
     its log."""
@@ -279,26 +343,13 @@ def test_gains_change_at_run_time_and_bad_values_are_refused(observer):
     """Gains and thresholds change through the parameter services; an invalid value is
     refused with a reason and the old value stays; a structural parameter is read-only; the
     observer then estimates with the new gain (an offline observer with it, to 1e-9 N·m)."""
-    from rcl_interfaces.srv import GetParameters, SetParameters
-    from rclpy.parameter import Parameter
+    from rcl_interfaces.srv import GetParameters
     import rclpy
     col, pub, proc = observer
     node = col.node
-    setter = node.create_client(SetParameters, '/fto_observer/set_parameters')
+    set_param = parameter_setter(node, '/fto_observer')
     getter = node.create_client(GetParameters, '/fto_observer/get_parameters')
-    assert setter.wait_for_service(10.0) and getter.wait_for_service(10.0)
-
-    def call(client, request):
-        future = client.call_async(request)
-        end = time.monotonic() + 10
-        while not future.done():
-            assert time.monotonic() < end
-            time.sleep(0.02)
-        return future.result()
-
-    def set_param(name, value):
-        req = SetParameters.Request(parameters=[Parameter(name, value=value).to_parameter_msg()])
-        return call(setter, req).results[0]
+    assert getter.wait_for_service(10.0)
 
     ok = set_param('K1', [300.0, 300.0, 300.0])
     assert ok.successful, ok.reason
@@ -308,7 +359,7 @@ def test_gains_change_at_run_time_and_bad_values_are_refused(observer):
     assert not bad.successful and 'collision' in bad.reason
     ro = set_param('observer', 'gmo')
     assert not ro.successful
-    got = call(getter, GetParameters.Request(names=['K1'])).values[0]
+    got = call_service(getter, GetParameters.Request(names=['K1'])).values[0]
     assert list(got.double_array_value) == [300.0, 300.0, 300.0]
     # the observer uses the new gain: a stream fed now gives an offline observer's estimates
     # with K1 = 300 (and not those with the configured gain, which differ by far more)
