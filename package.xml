@@ -42,9 +42,12 @@
   <exec_depend>python3-mcap-ros2-support-pip</exec_depend>  <!-- mcap-ros2-support: the bag reader (tools only) -->
   <exec_depend>python3-foxglove-sdk-pip</exec_depend>       <!-- foxglove-sdk: the live view (live node, layout) -->
 
+  <!-- the test tools scripts/test.sh runs: pytest and flake8 (setup.cfg, 99 columns). Not
+       ament_flake8 (its pip release pins flake8 4.0.1) nor ament_pep257 (its convention
+       refuses the package's Google-style docstrings, Args: and Returns: sections: 2062
+       findings) -->
   <test_depend>python3-pytest</test_depend>
-  <test_depend>ament_flake8</test_depend>
-  <test_depend>ament_pep257</test_depend>
+  <test_depend>python3-flake8</test_depend>
 
   <export>
     <build_type>ament_python</build_type>

@@ -6,8 +6,14 @@ its folder (``pytest -m ros`` runs them, ``-m "not ros"`` the offline rest; a te
 starts a node carries the mark itself): CI runs the ROS tests with one core kept busy
 (``scripts/test.sh --ci``). A test that bounds a wall-clock time is marked ``deadline('<the
 requirement>')`` (test_structure.py refuses any other).
+
+Under ``CI=true`` (CI's environment) a skipped test is a failure: every test's precondition
+(root for the two-host test, the compiled kernel, colcon, ``check_urdf``, example-robot-data, the
+venv) holds on CI's machine, so a skip there hides a missing install step or a broken set-up,
+and the documented counts (docs/TESTING.md) have no skip.
 """
 
+import os
 from pathlib import Path
 
 import pytest
@@ -31,6 +37,34 @@ def pytest_collection_modifyitems(config, items) -> None:
     for item in items:
         if ROS_TESTS in Path(str(item.fspath)).resolve().parents:
             item.add_marker(pytest.mark.ros)
+
+
+def ci() -> bool:
+    """Return whether this run is CI's (``CI=true``, as CI's environment sets it)."""
+    return os.environ.get('CI', '').lower() == 'true'
+
+
+def _fail_skip_in_ci(report) -> None:
+    """Under ``CI=true``, turn a skipped report into a failed one naming the skip's reason."""
+    if ci() and report.skipped and not hasattr(report, 'wasxfail'):
+        reason = report.longrepr[2] if isinstance(report.longrepr, tuple) else report.longrepr
+        report.outcome = 'failed'
+        report.longrepr = (f'CI=true: this must run in CI, and it skipped: {reason} '
+                           '(the set-up is missing something it needs)')
+
+
+@pytest.hookimpl(hookwrapper=True)
+def pytest_runtest_makereport(item, call):
+    """A test's skip under ``CI=true`` is a failure."""
+    outcome = yield
+    _fail_skip_in_ci(outcome.get_result())
+
+
+@pytest.hookimpl(hookwrapper=True)
+def pytest_make_collect_report(collector):
+    """A module's skip (``pytest.importorskip`` at import) under ``CI=true`` is a failure."""
+    outcome = yield
+    _fail_skip_in_ci(outcome.get_result())
 
 
 @pytest.fixture

@@ -4,6 +4,7 @@ Every test gets its own ``ROS_DOMAIN_ID`` and ``ROS_AUTOMATIC_DISCOVERY_RANGE=LO
 concurrent runs never see each other; every process a test starts is stopped in a finally.
 """
 
+import contextlib
 import itertools
 import os
 import signal
@@ -13,7 +14,9 @@ import threading
 import time
 from collections import defaultdict
 from pathlib import Path
-from typing import Dict, List, Optional
+from typing import Dict, Iterator, List, Optional
+
+import pytest
 
 ROOT = Path(__file__).resolve().parents[1]
 #: The progress topic of a gated :class:`Collector`, and the ``--set`` that gates a lockstep
@@ -31,6 +34,66 @@ IDLE_STAGE = 'ALMEGA_IDLE_STAGE'
 def idle_stage() -> bool:
     """Return whether this run is the idle stage (:data:`IDLE_STAGE` set to 1)."""
     return os.environ.get(IDLE_STAGE, '') == '1'
+
+
+#: Other load below which the machine counts as idle [cores] (the soak's and the wire
+#: accuracy's idle claims: soak.IDLE_LOAD, bench/wire_accuracy.py).
+IDLE_LOAD = 0.3
+#: Other load up to which a ROS test's real-time bounds are the documented ones [cores]: CI
+#: runs the ROS tests with one core kept busy (``scripts/test.sh --ci``), and they hold with
+#: that; beyond it (two busy cores of a shared machine) the test asserts its loaded bound.
+CI_LOAD = 1.3
+
+
+def assert_idle(other_load: float, what: str) -> None:
+    """In the idle stage, fail first, with a clear message, if the run was not idle:
+    its idle claim cannot be checked on a machine that ran something else."""
+    if idle_stage():
+        assert other_load < IDLE_LOAD, (
+            f'idle stage: other processes took {other_load:g} cores during {what} (idle means '
+            f'< {IDLE_LOAD:g}): the machine is not idle, so the idle claim was not checked; '
+            'run the idle stage with nothing else running')
+
+
+class OtherLoad:
+    """Measures the cores that processes outside a test took while it ran (a context
+    manager): the machine's busy time (``/proc/stat``, interrupts included) minus this
+    process's and its reaped children's CPU time (``os.times``: a bringup's nodes are in it
+    once bringup is reaped, so leave the block after :func:`stop`), over the wall time.
+    Processes that were not reaped by the end count as other load (so a bound is relaxed,
+    never tightened, by a miscount)."""
+
+    cores: float = float('nan')
+
+    @staticmethod
+    def _own() -> float:
+        t = os.times()
+        return t.user + t.system + t.children_user + t.children_system
+
+    def start(self) -> 'OtherLoad':
+        """Start the measurement; return self."""
+        from almega_fto_ros.bench.accounting import machine_busy_s
+        self._busy = machine_busy_s
+        self._t0, self._busy0, self._own0 = time.monotonic(), sum(machine_busy_s()), self._own()
+        return self
+
+    def stop(self) -> float:
+        """End the measurement; return (and keep in :attr:`cores`) the other load [cores]."""
+        window = max(time.monotonic() - self._t0, 1e-9)
+        others = sum(self._busy()) - self._busy0 - (self._own() - self._own0)
+        self.cores = round(max(others, 0.0) / window, 2)
+        return self.cores
+
+    def __enter__(self) -> 'OtherLoad':
+        return self.start()
+
+    def __exit__(self, *exc) -> None:
+        self.stop()
+
+    def bound(self, documented, loaded):
+        """Return ``documented`` if the other load was at most :data:`CI_LOAD` (or this is
+        the idle stage), else ``loaded``."""
+        return documented if idle_stage() or self.cores <= CI_LOAD else loaded
 
 
 def unique_domain() -> int:
@@ -54,6 +117,17 @@ def ros_env(domain: int) -> Dict[str, str]:
     env['ALMEGA_FTO_SHARE'] = str(ROOT)
     env['PYTHONUNBUFFERED'] = '1'
     return env
+
+
+@contextlib.contextmanager
+def in_process_ros_env(domain: int) -> Iterator[None]:
+    """Give this process ``ROS_DOMAIN_ID=domain`` and localhost-only discovery while a ROS
+    context and its node are created in it (rcl reads both then), and restore the environment
+    afterwards (``pytest.MonkeyPatch``): no test leaves its domain to the next."""
+    with pytest.MonkeyPatch.context() as patch:
+        patch.setenv('ROS_DOMAIN_ID', str(domain))
+        patch.setenv('ROS_AUTOMATIC_DISCOVERY_RANGE', 'LOCALHOST')
+        yield
 
 
 def start(args: List[str], env: Dict[str, str], log: Path) -> subprocess.Popen:
@@ -115,15 +189,14 @@ class Collector:
 
     def __init__(self, domain: int, topics: Dict[str, type], progress_every: int = 0,
                  delay: float = 0.0) -> None:
-        os.environ['ROS_DOMAIN_ID'] = str(domain)
-        os.environ['ROS_AUTOMATIC_DISCOVERY_RANGE'] = 'LOCALHOST'
         import rclpy
         from rclpy.executors import SingleThreadedExecutor
         from rclpy.qos import QoSProfile, ReliabilityPolicy
         self.rclpy = rclpy
         self.context = rclpy.Context()
-        rclpy.init(context=self.context)
-        self.node = rclpy.create_node('test_collector', context=self.context)
+        with in_process_ros_env(domain):
+            rclpy.init(context=self.context)
+            self.node = rclpy.create_node('test_collector', context=self.context)
         self.msgs: Dict[str, list] = defaultdict(list)
         #: Per topic, the arrival number of each message (one count over every topic): the
         #: order in which the collector received them.

@@ -32,7 +32,7 @@ from typing import Dict, List, Optional, Sequence, Tuple
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 
 from almega_fto_ros.bench.accounting import machine_busy_s  # noqa: E402
-from rostest import ros_env, start, stop, unique_domain  # noqa: E402
+from rostest import IDLE_LOAD, ros_env, start, stop, unique_domain  # noqa: E402
 
 #: Resident-memory growth allowed per process after the warm-up [kB].
 RSS_GROWTH_BOUND_KB = 5 * 1024
@@ -43,7 +43,7 @@ OVERRUN_RATE_BOUND = 0.10
 #: most OVERRUN_RATE_BOUND of its ticks late; with more load (a busy laptop, CI's load mode)
 #: the rate and the deadlines are the machine's, and the bounds are those of LOADED_BOUNDS
 #: (the system keeps running; what must not change under load is memory and loss).
-IDLE_LOAD = 0.3
+#: (IDLE_LOAD: rostest's, the idle claims' one threshold.)
 RATE_FRACTION = 0.8
 LOADED_BOUNDS = (0.4, 0.5)
 #: Time after the first state before the memory baseline is taken [s].

@@ -15,14 +15,16 @@
   and the benchmark commands stay commands.
 - No test bounds a wall-clock time in an assertion (speed belongs in the benchmarks, bench/)
   unless it is marked ``@pytest.mark.deadline('<the requirement>')``: a stated deadline of the
-  system, such as the 3 s stop after SIGINT (:func:`wall_clock_bounds`).
+  system, such as the 3 s stop after SIGINT (:func:`wall_clock_bounds`: ``assert``, an ``if``
+  that fails the test, ``np.testing.assert_array_less``; clocks under any import name, read
+  at once or kept and subtracted later).
 """
 
 import ast
 import subprocess
 import sys
 from pathlib import Path
-from typing import Dict, List, Set, Tuple
+from typing import Dict, FrozenSet, List, Set, Tuple
 
 ROOT = Path(__file__).resolve().parents[1]
 PACKAGE = 'almega_fto_ros'
@@ -265,19 +267,37 @@ CLOCKS = {'perf_counter', 'perf_counter_ns', 'monotonic', 'monotonic_ns', 'time'
 #: Log fields that report a wall-clock rate or duration (a name assigned from an expression
 #: that mentions one is wall-clock data).
 WALL_CLOCK_FIELDS = ('wall_rate_hz',)
+#: Calls that assert an order between their arguments (numpy's and unittest's).
+ORDER_ASSERTS = {'assert_array_less', 'assertLess', 'assertLessEqual', 'assertGreater',
+                 'assertGreaterEqual'}
 #: The marker that states a deadline requirement, and the test files the rule reads.
 DEADLINE_MARK = 'deadline'
 TEST_DIR = ROOT / 'test'
+#: A file's names for the clocks: (clock functions called bare, names of the time module).
+Clocks = Tuple[FrozenSet[str], FrozenSet[str]]
 
 
-def _is_clock_call(node: ast.AST) -> bool:
-    """Return whether ``node`` is ``time.<clock>()`` or ``<clock>()`` of :data:`CLOCKS`."""
+def clock_names(tree: ast.AST) -> Clocks:
+    """Return the names a file calls the clocks by: ``perf_counter()`` and the other bare
+    clocks, ``from time import perf_counter as pc`` (``pc()``), and ``time.<clock>()`` with
+    ``import time`` or ``import time as t`` (``t.monotonic()``)."""
+    funcs, modules = set(CLOCKS - {'time'}), {'time'}
+    for n in ast.walk(tree):
+        if isinstance(n, ast.ImportFrom) and n.module == 'time':
+            funcs |= {a.asname or a.name for a in n.names if a.name in CLOCKS}
+        elif isinstance(n, ast.Import):
+            modules |= {a.asname for a in n.names if a.name == 'time' and a.asname}
+    return frozenset(funcs), frozenset(modules)
+
+
+def _is_clock_call(node: ast.AST, clocks: Clocks) -> bool:
+    """Return whether ``node`` calls a clock of :data:`CLOCKS` by one of ``clocks``' names."""
     if not isinstance(node, ast.Call):
         return False
-    f = node.func
+    f, (funcs, modules) = node.func, clocks
     if isinstance(f, ast.Attribute):
-        return (f.attr in CLOCKS and isinstance(f.value, ast.Name) and f.value.id == 'time')
-    return isinstance(f, ast.Name) and f.id in CLOCKS - {'time'}
+        return f.attr in CLOCKS and isinstance(f.value, ast.Name) and f.value.id in modules
+    return isinstance(f, ast.Name) and f.id in funcs
 
 
 _ARITH_CALLS = {'float', 'int', 'round', 'abs', 'min', 'max'}
@@ -304,12 +324,6 @@ def _leaves(node: ast.AST) -> Set[Leaf]:
     return set()
 
 
-def _clock_delta(node: ast.AST) -> bool:
-    """Return whether ``node`` contains a difference with a clock read."""
-    return any(isinstance(n, ast.BinOp) and isinstance(n.op, ast.Sub)
-               and any(_is_clock_call(m) for m in ast.walk(n)) for n in ast.walk(node))
-
-
 def _wall_field(node: ast.AST) -> bool:
     """Return whether ``node`` is a call given a string that names a log field of
     :data:`WALL_CLOCK_FIELDS` (``re.search(r'wall_rate_hz=...', log)``)."""
@@ -321,24 +335,54 @@ def _wall_field(node: ast.AST) -> bool:
 class _Taint:
     """Which identifiers hold wall-clock data: local names per function, attribute names
     across every file (a fixture's ``Reported(..., seconds)`` is its test's
-    ``reported.seconds``, ``result.stop_seconds = <delta>`` in a helper is the test's)."""
+    ``reported.seconds``, ``result.stop_seconds = <delta>`` in a helper is the test's).
 
-    def __init__(self, trees: List[ast.AST]) -> None:
+    A clock read kept for later (``t0 = time.perf_counter()``, ``end = monotonic() + 30``,
+    ``self.t0 = pc()``) is an instant; a difference with a clock read or an instant on either
+    side (``t1 - t0``) is wall-clock data. Comparing instants (a wait's ``monotonic() < end``)
+    is not a duration."""
+
+    def __init__(self, trees: Dict[str, ast.AST]) -> None:
         self.attrs: Set[str] = set()
+        self.instant_attrs: Set[str] = set()
         self.local: Dict[ast.AST, Set[str]] = {}
-        scopes = [n for t in trees for n in ast.walk(t)
-                  if isinstance(n, (ast.FunctionDef, ast.AsyncFunctionDef))]
-        scopes += trees
+        self.instants: Dict[ast.AST, Set[str]] = {}
+        self.clocks: Dict[ast.AST, Clocks] = {}
+        scopes = []
+        for tree in trees.values():
+            clocks = clock_names(tree)
+            for n in [tree] + [n for n in ast.walk(tree)
+                               if isinstance(n, (ast.FunctionDef, ast.AsyncFunctionDef))]:
+                self.clocks[n] = clocks
+                scopes.append(n)
         while True:
-            before = (len(self.attrs), sum(map(len, self.local.values())))
+            before = self._size()
             for scope in scopes:
                 self._scope(scope)
-            if (len(self.attrs), sum(map(len, self.local.values()))) == before:
+            if self._size() == before:
                 return
+
+    def _size(self) -> Tuple[int, ...]:
+        return (len(self.attrs), len(self.instant_attrs),
+                sum(map(len, self.local.values())), sum(map(len, self.instants.values())))
+
+    def _instant(self, node: ast.AST, scope: ast.AST) -> bool:
+        """Return whether ``node`` reads a clock or mentions an instant (and is no
+        difference of them)."""
+        names = self.instants.get(scope, set())
+        return any(_is_clock_call(n, self.clocks[scope]) for n in ast.walk(node)) or any(
+            kind == 'name' and v in names or kind == 'attr' and v in self.instant_attrs
+            for kind, v in _leaves(node))
+
+    def _delta(self, node: ast.AST, scope: ast.AST) -> bool:
+        """Return whether ``node`` contains a difference with a clock read or an instant."""
+        return any(isinstance(n, ast.BinOp) and isinstance(n.op, ast.Sub)
+                   and (self._instant(n.left, scope) or self._instant(n.right, scope))
+                   for n in ast.walk(node))
 
     def wall(self, node: ast.AST, scope: ast.AST) -> bool:
         """Return whether ``node``, in ``scope``, is wall-clock data."""
-        if _clock_delta(node) or _wall_field(node):
+        if self._delta(node, scope) or _wall_field(node):
             return True
         names = self.local.get(scope, set())
         return any(kind == 'name' and v in names or kind == 'attr' and v in self.attrs
@@ -346,19 +390,21 @@ class _Taint:
 
     def _scope(self, scope: ast.AST) -> None:
         names = self.local.setdefault(scope, set())
+        instants = self.instants.setdefault(scope, set())
         body = [n for n in ast.walk(scope)] if not isinstance(scope, ast.Module) else [
             n for stmt in scope.body if not isinstance(
                 stmt, (ast.FunctionDef, ast.AsyncFunctionDef, ast.ClassDef))
             for n in ast.walk(stmt)]
         for n in body:
             if isinstance(n, (ast.Assign, ast.AnnAssign)) and n.value is not None:
-                if self.wall(n.value, scope):
-                    targets = n.targets if isinstance(n, ast.Assign) else [n.target]
-                    for t in targets:
-                        if isinstance(t, ast.Name):
-                            names.add(t.id)
-                        elif isinstance(t, ast.Attribute):
-                            self.attrs.add(t.attr)
+                targets = n.targets if isinstance(n, ast.Assign) else [n.target]
+                wall = self.wall(n.value, scope)
+                instant = not wall and self._instant(n.value, scope)
+                for t in targets if wall or instant else []:
+                    if isinstance(t, ast.Name):
+                        (names if wall else instants).add(t.id)
+                    elif isinstance(t, ast.Attribute):
+                        (self.attrs if wall else self.instant_attrs).add(t.attr)
             elif isinstance(n, ast.Call):
                 self.attrs |= {k.arg for k in n.keywords
                                if k.arg and self.wall(k.value, scope)}
@@ -376,12 +422,45 @@ def _deadline_marked(func: ast.AST) -> bool:
     return False
 
 
+def _fails(body: List[ast.AST]) -> bool:
+    """Return whether statements ``body`` fail the test: ``pytest.fail(...)``, ``fail(...)``
+    or a ``raise``."""
+    return any(isinstance(n, ast.Raise) or isinstance(n, ast.Call) and (
+        isinstance(n.func, ast.Attribute) and n.func.attr == 'fail'
+        or isinstance(n.func, ast.Name) and n.func.id == 'fail')
+        for stmt in body for n in ast.walk(stmt))
+
+
+def _bounds(func: ast.AST, inner: Set[int]) -> List[Tuple[ast.AST, List[ast.AST]]]:
+    """Return ``(statement, the expressions it bounds)`` for each bound that ``func`` asserts
+    itself (not in its nested functions): an ``assert`` or an ``if`` that fails the test
+    (:func:`_fails`) with an ordered comparison (its sides), and a call of
+    :data:`ORDER_ASSERTS` (its arguments and everything in them)."""
+    found = []
+    for node in ast.walk(func):
+        if id(node) in inner:
+            continue
+        test = node.test if isinstance(node, ast.Assert) or isinstance(node, ast.If) and (
+            _fails(node.body) or _fails(node.orelse)) else None
+        if test is not None:
+            sides = [side for cmp in ast.walk(test) if isinstance(cmp, ast.Compare)
+                     and any(isinstance(op, (ast.Lt, ast.LtE, ast.Gt, ast.GtE))
+                             for op in cmp.ops)
+                     for side in [cmp.left] + list(cmp.comparators)]
+            found.append((node, sides))
+        elif isinstance(node, ast.Call) and (
+                isinstance(node.func, ast.Attribute) and node.func.attr in ORDER_ASSERTS
+                or isinstance(node.func, ast.Name) and node.func.id in ORDER_ASSERTS):
+            found.append((node, [sub for a in node.args for sub in ast.walk(a)]))
+    return found
+
+
 def wall_clock_bounds(sources: Dict[str, str]) -> List[str]:
-    """Return ``'<file>:<line> <function>'`` for each assertion that compares wall-clock data
-    (:class:`_Taint`) with ``<``, ``<=``, ``>`` or ``>=`` outside a top-level function or
-    class marked with :data:`DEADLINE_MARK`. ``sources``: file name -> Python source."""
+    """Return ``'<file>:<line> <function>'`` for each bound on wall-clock data
+    (:class:`_Taint`; the forms of :func:`_bounds`) outside a top-level function or class
+    marked with :data:`DEADLINE_MARK`. ``sources``: file name -> Python source."""
     trees = {name: ast.parse(text, name) for name, text in sources.items()}
-    taint = _Taint(list(trees.values()))
+    taint = _Taint(trees)
     found = []
     for name, tree in trees.items():
         for top in tree.body:
@@ -393,16 +472,9 @@ def wall_clock_bounds(sources: Dict[str, str]) -> List[str]:
             for func in funcs:
                 inner = {id(n) for f in ast.walk(func) if f is not func and isinstance(
                     f, (ast.FunctionDef, ast.AsyncFunctionDef)) for n in ast.walk(f)}
-                for node in ast.walk(func):
-                    if not isinstance(node, ast.Assert) or id(node) in inner:
-                        continue
-                    for cmp in (n for n in ast.walk(node.test) if isinstance(n, ast.Compare)):
-                        ordered = any(isinstance(op, (ast.Lt, ast.LtE, ast.Gt, ast.GtE))
-                                      for op in cmp.ops)
-                        if ordered and any(taint.wall(side, func) for side in
-                                           [cmp.left] + list(cmp.comparators)):
-                            found.append(f'{name}:{node.lineno} {func.name}')
-                            break
+                for node, sides in _bounds(func, inner):
+                    if any(taint.wall(side, func) for side in sides):
+                        found.append(f'{name}:{node.lineno} {func.name}')
     return found
 
 
@@ -417,8 +489,9 @@ def test_no_wall_clock_bound_in_a_test_without_a_stated_deadline():
 
 def test_the_wall_clock_rule_finds_timed_assertions():
     """Check the rule on small sources: a perf_counter delta, a fixture's timed field, a
-    propagated rate and a log's wall rate are found; a wait's timeout, a marked deadline and a
-    simulated duration are not."""
+    propagated rate, a log's wall rate, two clock reads subtracted later, aliased clocks and
+    bounds in ``pytest.fail``/``raise``/``np.testing.assert_array_less`` are found; a wait's
+    timeout, a marked deadline and a simulated duration are not."""
     timed = {'a.py': (
         'import time\n'
         'def test_a():\n'
@@ -435,6 +508,59 @@ def test_the_wall_clock_rule_finds_timed_assertions():
         "    sim = re.search(r'wall_rate_hz=([\\d.]+)', text)\n"
         '    assert float(sim.group(1)) > 200\n')}
     assert [f.split()[1] for f in wall_clock_bounds(timed)] == ['test_a', 'test_b', 'test_c']
+    later = {'c.py': (  # two clock reads kept and subtracted later, by the bound or before it
+        'import time\n'
+        'def test_d(work):\n'
+        '    t0 = time.perf_counter()\n'
+        '    work()\n'
+        '    t1 = time.perf_counter()\n'
+        '    assert t1 - t0 < 5.0\n'
+        'class TestE:\n'
+        '    def test_e(self, work):\n'
+        '        self.begin = time.monotonic()\n'
+        '        work()\n'
+        '        self.end = time.monotonic()\n'
+        '        took = self.end - self.begin\n'
+        '        assert took <= 2\n')}
+    assert [f.split()[1] for f in wall_clock_bounds(later)] == ['test_d', 'test_e']
+    aliased = {'d.py': (  # the clocks under other names
+        'from time import perf_counter as pc, monotonic\n'
+        'import time as clock\n'
+        'def test_f(work):\n'
+        '    t0 = pc()\n'
+        '    work()\n'
+        '    assert pc() - t0 < 1.0\n'
+        'def test_g(work):\n'
+        '    t0 = clock.monotonic()\n'
+        '    work()\n'
+        '    assert clock.monotonic() - t0 < 1.0\n'
+        'def test_h(work):\n'
+        '    t0 = monotonic()\n'
+        '    work()\n'
+        '    assert monotonic() - t0 < 1.0\n')}
+    assert [f.split()[1] for f in wall_clock_bounds(aliased)] == ['test_f', 'test_g', 'test_h']
+    other_forms = {'e.py': (  # bounds that are no assert statement
+        'import time\n'
+        'import numpy as np\n'
+        'import pytest\n'
+        'def test_i(work):\n'
+        '    t0 = time.monotonic()\n'
+        '    work()\n'
+        '    if time.monotonic() - t0 > 3.0:\n'
+        "        pytest.fail('too slow')\n"
+        'def test_j(steps):\n'
+        '    t0 = time.perf_counter()\n'
+        '    durations = [step() for step in steps]\n'
+        '    took = time.perf_counter() - t0\n'
+        '    np.testing.assert_array_less(np.array([took]), 0.5)\n'
+        'def test_k(work):\n'
+        '    t0 = time.monotonic()\n'
+        '    work()\n'
+        '    elapsed = time.monotonic() - t0\n'
+        '    if elapsed >= 3.0:\n'
+        "        raise AssertionError(f'{elapsed} s')\n")}
+    assert [f.split()[1] for f in wall_clock_bounds(other_forms)] == [
+        'test_i', 'test_j', 'test_k']
     fine = {'b.py': (
         'import time\n'
         'import pytest\n'
@@ -449,5 +575,13 @@ def test_the_wall_clock_rule_finds_timed_assertions():
         '    assert elapsed < 3.0\n'
         'def test_sim(run):\n'
         '    duration = run.t[-1] - run.t[0]\n'
-        '    assert duration > 9.9\n')}
+        '    assert duration > 9.9\n'
+        'def test_wait_later(done):\n'  # instants compared, not subtracted: a wait
+        '    t0 = time.monotonic()\n'
+        '    end = t0 + 30\n'
+        '    while not done():\n'
+        '        if time.monotonic() > end:\n'
+        "            pytest.fail('not done in 30 s')\n"
+        'def test_sim_less(run):\n'
+        '    np.testing.assert_array_less(run.t[1:] - run.t[:-1], 0.002)\n')}
     assert wall_clock_bounds(fine) == []

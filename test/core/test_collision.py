@@ -53,9 +53,10 @@ def test_enters_after_min_duration_and_not_before():
     tau[t >= 0.1 - 1e-12, 1] = 6.0
     states = run(det, t, tau)
     flags = np.array([s.contact for s in states])
-    first = int(np.argmax(flags))
-    assert t[first] == pytest.approx(0.105, abs=1e-12)
-    assert not flags[:first].any() and flags[first:].all()
+    # exactly the samples from 0.105 s on: none before (also none during the 5 ms above the
+    # level), every one after
+    np.testing.assert_array_equal(flags, t >= 0.105 - 1e-12)
+    assert flags.sum() == t.size - 105
     assert det.state.first_detection_time == pytest.approx(0.105, abs=1e-12)
     assert det.state.contact_joints == [1] and not det.state.collision
 

@@ -15,7 +15,7 @@ from almega_fto_ros.resources import config_path
 
 import soak
 from foxclient import FoxgloveClient
-from rostest import Collector, ros_env, start, stop, unique_domain
+from rostest import Collector, OtherLoad, ros_env, start, stop, unique_domain
 
 NS = 1_000_000_000
 ESTIMATE = '/fto_observer/external_joint_torques'
@@ -113,16 +113,21 @@ def test_live_client_sees_the_bag_values(tmp_path):
     assert max(abs(e) for _, m in client.decode(ESTIMATE) for e in m.effort) > 0.1
 
 
+@pytest.mark.deadline('the live view forwards every state to a client that keeps up, at '
+                      '250 Hz (README, the live view)')
 def test_live_reconnect_and_slow_client(tmp_path):
     """Real time at 250 Hz with ``--live``: a client that disconnects and reconnects mid-run
     gets the same session and channels and the stream from where it is now; a client that
     stops reading (small receive window, with a 5 MB/s topic subscribed) is reported by the
     bridge as slow, with its address; meanwhile a third client receives every state without a
     gap and the simulator goes on stepping (its rate with the live view is a benchmark row:
-    bench/live_bridge.py, a target of ``bench``'s table)."""
+    bench/live_bridge.py, a target of ``bench``'s table). "Without a gap" is a real-time
+    figure: with more other load than CI's one busy core (:data:`rostest.CI_LOAD`) 95 % of
+    the fast client's steps must be one period, the rest whole periods, in order."""
     domain = unique_domain()
     log = tmp_path / 'bringup.log'
     env = ros_env(domain)
+    load = OtherLoad().start()
     proc = start(['-m', 'almega_fto_ros.cli.bringup', '--scenario', 'default', '--no-status',
                   '--rate', '250', '--live', '0', '--set', 'live.backlog=256'], env, log)
     clients = []
@@ -188,6 +193,7 @@ def test_live_reconnect_and_slow_client(tmp_path):
             raise AssertionError('the slow client did not catch up after resuming')
     finally:
         code = stop(proc, timeout=30)
+        load.stop()
         for c in clients:
             c.close()
         if bulk is not None:
@@ -198,7 +204,11 @@ def test_live_reconnect_and_slow_client(tmp_path):
     stamps = np.array([_stamp(m) for _, m in fast.decode(STATES)])
     steps = np.diff(stamps)
     steps = steps[np.argmax(steps > 0):]  # (the initial state is held until the first command)
-    assert np.all(steps == 4_000_000), np.unique(steps)
+    assert steps.size > 500 and np.all(steps % 4_000_000 == 0) and np.all(steps > 0), (
+        np.unique(steps))
+    one_period = float(np.mean(steps == 4_000_000))
+    assert one_period >= load.bound(1.0, 0.95), (np.unique(steps, return_counts=True),
+                                                 f'other load {load.cores} cores')
     # the slow client lost bulk messages (the oldest were dropped for it), in order otherwise
     got = [_stamp(m) for _, m in slow.decode(STATES)]
     assert got == sorted(got)
@@ -234,20 +244,19 @@ def test_live_host_is_said(tmp_path, host, loud):
     assert "'live.host' = 'not an address'" in (tmp_path / 'bad.log').read_text()
 
 
-def test_a_refused_channel_is_advertised_again():
+def test_a_refused_channel_is_advertised_again(monkeypatch):
     """foxglove-sdk 0.30 can refuse a subscription to a channel it has just advertised (a race
     in its server, seen once in ten runs on a loaded machine): the node then advertises the
     topic again under a new id, the client subscribes to that, and the messages flow."""
     import logging
-    import os
     import rclpy
     from rclpy.executors import SingleThreadedExecutor
     from rclpy.parameter import Parameter
     from std_msgs.msg import String
     from almega_fto_ros.nodes.executor import Spinner
     from almega_fto_ros.nodes.live_node import LiveNode
-    os.environ['ROS_DOMAIN_ID'] = str(unique_domain())
-    os.environ['ROS_AUTOMATIC_DISCOVERY_RANGE'] = 'LOCALHOST'
+    monkeypatch.setenv('ROS_DOMAIN_ID', str(unique_domain()))
+    monkeypatch.setenv('ROS_AUTOMATIC_DISCOVERY_RANGE', 'LOCALHOST')
     context = rclpy.Context()
     rclpy.init(context=context)
     node = LiveNode(context=context, parameter_overrides=[

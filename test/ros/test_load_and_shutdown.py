@@ -23,7 +23,7 @@ from almega_fto_ros.core.dynamics.model import RobotModel
 from almega_fto_ros.recording.reader import BagReader
 
 import soak
-from rostest import Collector, idle_stage, ros_env, start, stop, unique_domain
+from rostest import assert_idle, Collector, idle_stage, ros_env, start, stop, unique_domain
 from robustness_support import (alive, bringup_cmd, FIRST_COMMAND, level_of, NAMES, node_cmd, NS,
                                 params_file, read, stamp_ns, values_of, wait_log, wait_matched)
 
@@ -250,6 +250,7 @@ def test_soak_memory_is_flat_nothing_is_lost_and_overruns_are_rare(soak_run):
     and 50 % (the system keeps running, nothing is lost, memory stays flat). In the idle stage
     of ``scripts/test.sh --ci`` the idle bounds are asserted whatever the load measured."""
     result, _ = soak_run
+    assert_idle(result.other_load, 'the soak')  # the idle stage's claim needs idleness
     assert result.exit_code == 0, result.log[-3000:]
     growth = result.rss_growth_kb()
     assert len(growth) == 5, result.rss_kb

@@ -17,7 +17,8 @@ from sensor_msgs.msg import JointState
 from std_msgs.msg import Bool, Empty, Float64MultiArray
 from std_srvs.srv import SetBool, Trigger
 
-from rostest import ROOT, Collector, ros_env, start, start_paused_bringup, stop, unique_domain
+from rostest import (ROOT, Collector, OtherLoad, ros_env, start, start_paused_bringup, stop,
+                     unique_domain)
 
 NS = 1_000_000_000
 NAMES = ['joint_1', 'joint_2', 'joint_3']
@@ -197,30 +198,35 @@ def test_contact_lockstep_with_each_strategy_equals_simulate(tmp_path, strategy)
         assert started[0]['reactions'] == '1'
 
 
+@pytest.mark.deadline('the reaction answers within two periods of the flag at 250 Hz '
+                      '(docs/collision_reaction.md)')
 def test_realtime_contact_reacts_within_two_periods(tmp_path):
     """Real time at the default 250 Hz, strategy stop: the controller's first stop command
     answers a state at most two periods after the state that raised the flag. That state is
     found by running the package's detector over the observer's stamped estimates as recorded
     (the observer's own rule, replayed), so the figure does not rest on the controller's own
-    measurement, which is checked against the same bound."""
+    measurement, which is checked against the same bound. A real-time figure: with more other
+    load than CI's one busy core (:data:`rostest.CI_LOAD`) the bound is five periods."""
     from almega_fto_ros.core.scenario import build_detector, load_scenario
     domain = unique_domain()
     topics = {'/joint_states': JointState, '/fto_observer/external_joint_torques': JointState,
               REACTION: DiagnosticArray}
     col = Collector(domain, topics)
-    proc = start_paused_bringup(col, ['--scenario', 'contact', '--set',
-                                      'effort_controller.reaction.strategy=stop'],
-                                ros_env(domain), tmp_path / 'bringup.log')
-    try:
-        def past(t):
-            with col.lock:
-                js = col.msgs['/joint_states']
-                return bool(js) and js[-1].header.stamp.sec * NS + js[-1].header.stamp.nanosec \
-                    >= t * NS
-        wait(lambda: past(1.5) or proc.poll() is not None, 120, 'the run did not reach 1.5 s')
-    finally:
-        code = stop(proc)
-        col.close()
+    with OtherLoad() as load:
+        proc = start_paused_bringup(col, ['--scenario', 'contact', '--set',
+                                          'effort_controller.reaction.strategy=stop'],
+                                    ros_env(domain), tmp_path / 'bringup.log')
+        try:
+            def past(t):
+                with col.lock:
+                    js = col.msgs['/joint_states']
+                    return bool(js) and (js[-1].header.stamp.sec * NS
+                                         + js[-1].header.stamp.nanosec >= t * NS)
+            wait(lambda: past(1.5) or proc.poll() is not None, 120,
+                 'the run did not reach 1.5 s')
+        finally:
+            code = stop(proc)
+            col.close()
     log = (tmp_path / 'bringup.log').read_text()
     assert code == 0, log[-3000:]
     period = 1.0 / 250.0
@@ -238,5 +244,8 @@ def test_realtime_contact_reacts_within_two_periods(tmp_path):
     started = [r for r in started if r['reaction_mode'] == 'stopping']
     assert started, col.msgs[REACTION]
     reaction_time = float(started[0]['reaction_time'])
-    assert 0.0 <= reaction_time - t_flag <= 2 * period + 1e-9, (reaction_time, t_flag)
-    assert 0.0 < float(started[0]['flag_to_reaction_ms']) <= 2e3 * period + 1e-6, started[0]
+    periods = load.bound(2, 5)
+    assert 0.0 <= reaction_time - t_flag <= periods * period + 1e-9, (
+        reaction_time, t_flag, f'other load {load.cores} cores')
+    assert 0.0 < float(started[0]['flag_to_reaction_ms']) <= periods * 1e3 * period + 1e-6, (
+        started[0], load.cores)

@@ -14,7 +14,6 @@ Run as a script, this file is also the test publisher and a small benchmark:
 """
 
 import argparse
-import itertools
 import os
 from pathlib import Path
 import shutil
@@ -25,6 +24,7 @@ import time
 from typing import Dict, List, Optional
 
 from mcap.reader import make_reader
+import pytest
 from rosbags.typesys import get_types_from_msg, get_typestore, Stores
 import yaml
 
@@ -32,22 +32,20 @@ from almega_fto_ros.recording import BagError, BagReader, read_bag, ReadStats
 from almega_fto_ros.recording.reader import count_messages
 
 from bag_checks import expected, expected_stamp_ns, read_with_all_readers, reduce, TOPICS
+import rostest
+from rostest import OtherLoad, unique_domain
 
 ROOT = Path(__file__).resolve().parents[2]
-# Domain ids of this run: 4 consecutive ids in [100, 231], derived from the pid.
-_DOMAIN_BASE = 100 + (os.getpid() % 33) * 4
-_DOMAINS = itertools.count(_DOMAIN_BASE)
 
 
 # -- the node ------------------------------------------------------------------------------------
 
 def ros_env(domain: int) -> Dict[str, str]:
-    """Return the environment of a ROS subprocess of one test: own domain, localhost only."""
-    env = dict(os.environ)
-    env.update(ROS_DOMAIN_ID=str(domain), ROS_AUTOMATIC_DISCOVERY_RANGE='LOCALHOST',
-               PYTHONUNBUFFERED='1',
-               PYTHONPATH=os.pathsep.join([str(ROOT), str(ROOT / 'test')]
-                                          + [p for p in [env.get('PYTHONPATH')] if p]))
+    """Return the environment of a ROS subprocess of one test: own domain, localhost only
+    (:func:`rostest.ros_env`), the test folder importable (this file is also the test
+    publisher), no static peers."""
+    env = rostest.ros_env(domain)
+    env['PYTHONPATH'] = str(ROOT / 'test') + os.pathsep + env['PYTHONPATH']
     env.pop('ROS_STATIC_PEERS', None)
     return env
 
@@ -124,18 +122,23 @@ def wait_recorded(path: Path, count: int, timeout: float) -> int:
     return got
 
 
+@pytest.mark.deadline('the recorder logs a message within 5 s of its sending (the log '
+                      "time of an unstamped message is the recorder's clock)")
 def test_recorder_records_every_message_and_every_reader_decodes_them(tmp_path):
     """Zero loss end to end: the four project topics, published after matching, SIGINT, 3 readers.
 
     Checks the count and every field value per topic with read_bag, mcap_ros2 and rosbags,
     the rosbag2 layout (profile, encodings, QoS metadata with the publisher's QoS, type hash
     consistent with the schema, statistics, zstd), publish_time = header.stamp, the per-topic
-    counts the recorder prints, and the metadata record.
+    counts the recorder prints, and the metadata record. The log time's lag behind the
+    source timestamp is a real-time figure: < 5 s, or < 20 s with more other load than CI's
+    one busy core (:data:`rostest.CI_LOAD`).
     """
     count, rate = 300, 200.0
-    env = ros_env(next(_DOMAINS))
+    env = ros_env(unique_domain())
     path = tmp_path / 'run.mcap'
     recorder = publisher = None
+    load = OtherLoad().start()
     try:
         publisher = start_publisher(env, '--count', str(count), '--rate', str(rate))
         recorder = start_recorder(env, path, 'max_chunk_interval:=0.2', 'discovery_period:=0.2',
@@ -148,6 +151,7 @@ def test_recorder_records_every_message_and_every_reader_decodes_them(tmp_path):
         assert recorder.returncode == 0, err
     finally:
         kill_all(publisher, recorder)
+        load.stop()
     printed = dict(line.rsplit(': ', 1) for line in out.splitlines() if line.startswith('/'))
     assert {topic: int(printed[topic]) for topic in TOPICS} == {topic: count for topic in TOPICS}
 
@@ -164,7 +168,8 @@ def test_recorder_records_every_message_and_every_reader_decodes_them(tmp_path):
         if stamp is not None:
             assert m.publish_time_ns == stamp
         else:  # unstamped: the DDS source timestamp, shortly before reception
-            assert 0 <= m.log_time_ns - m.publish_time_ns < 5_000_000_000
+            assert 0 <= m.log_time_ns - m.publish_time_ns < load.bound(5, 20) * 1_000_000_000, (
+                m.log_time_ns - m.publish_time_ns, f'other load {load.cores} cores')
 
     with open(path, 'rb') as stream:
         reader = make_reader(stream)
@@ -203,7 +208,7 @@ def test_recorder_killed_with_sigkill_leaves_every_completed_chunk_readable(tmp_
     chunks.
     """
     first, total, rate = 100, 400, 100.0
-    env = ros_env(next(_DOMAINS))
+    env = ros_env(unique_domain())
     path = tmp_path / 'killed.mcap'
     recorder = publisher = None
     try:
@@ -245,7 +250,7 @@ def test_recorder_sigterm_finishes_the_file_and_bad_setups_are_refused(tmp_path)
     existing output without ``overwrite`` (the file is left untouched), one a chunk size
     below the minimum (no file is created).
     """
-    env = ros_env(next(_DOMAINS))
+    env = ros_env(unique_domain())
     path = tmp_path / 'exists.mcap'
     path.write_bytes(b'precious')
     stopped = tmp_path / 'sigterm.mcap'
@@ -361,7 +366,7 @@ def _bench_main(args) -> int:
     import tempfile
     folder = Path(tempfile.mkdtemp(prefix='recording_bench_'))
     path = folder / 'bench.mcap'
-    env = ros_env(_DOMAIN_BASE + 3)
+    env = ros_env(unique_domain())
     count = int(args.rate * args.seconds)
     recorder = publisher = None
     try:

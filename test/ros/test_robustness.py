@@ -28,7 +28,7 @@ from almega_fto_ros.nodes.diagnostics import TickMonitor
 from almega_fto_ros.recording.reader import BagReader, read_bag
 
 import soak
-from rostest import Collector, ros_env, start, stop, unique_domain
+from rostest import Collector, OtherLoad, ros_env, start, stop, unique_domain
 from robustness_support import (alive, bringup_cmd, diag_status, FIRST_COMMAND, level_of, NAMES,
                                 node_cmd, NS, params_file, read, stamp_ns, values_of,
                                 wait_log, wait_matched, wait_status)
@@ -241,6 +241,7 @@ def restart_run(tmp_path_factory):
         args += ['--set', text]
     domain = unique_domain()
     col = Collector(domain, {'/fto_observer/external_joint_torques': JointState})
+    load = OtherLoad().start()
     proc = start(bringup_cmd(*args), ros_env(domain), log)
     events = {}
 
@@ -278,9 +279,10 @@ def restart_run(tmp_path_factory):
         proc.wait(30)
     finally:
         code = stop(proc)
+        load.stop()
         col.close()
     return {'log': read(log), 'code': code, 'pids': pids, 'old': old, 'events': events,
-            'bag': bag}
+            'bag': bag, 'load': load}
 
 
 def _bag_sessions(bag: Path):
@@ -374,6 +376,8 @@ def _states_missed(session: dict) -> int:
     return int(values[-1]['states_missed'])
 
 
+@pytest.mark.deadline('a restarted observer re-converges within 100 ms in real time '
+                      '(docs/ROBUSTNESS.md)')
 def test_restarted_observer_reconverges_within_100_ms(restart_run):
     """After the observer's restart, and after the simulator's restart (stamps go back: the
     observer resets), the node computes exactly what a fresh observer computes from the state
@@ -384,8 +388,10 @@ def test_restarted_observer_reconverges_within_100_ms(restart_run):
     joint in the median of the samples from 100 ms to 200 ms after that state, within 5 % at
     each of them, median below 0.5 % up to 1 s. (Single samples may exceed 2 % when the loop
     itself is shaken: on a loaded machine a stall of the controller makes the arm move faster
-    than the sampled observer follows, see docs/ROBUSTNESS.md.)"""
+    than the sampled observer follows, see docs/ROBUSTNESS.md; with more other load than CI's
+    one busy core, :data:`rostest.CI_LOAD`, the bound of each sample is 10 %.)"""
     run = restart_run
+    load = run['load']
     first, second = _bag_sessions(run['bag'])
     starts = _initialised_at(run['log'])
     assert len(starts) == 3 and starts[2] == 0, starts  # start, observer restart, sim restart
@@ -408,7 +414,8 @@ def test_restarted_observer_reconverges_within_100_ms(restart_run):
         assert len(errors) >= 250 * 0.9 * 0.9, (start_ns, len(errors))
         early = errors[:int(250 * 0.1) + 1]  # 100 ms to 200 ms after the first state
         assert np.median(early) <= CONVERGED_FRACTION, (start_ns / NS, early)
-        assert early.max() <= 2.5 * CONVERGED_FRACTION, (start_ns / NS, early)
+        assert early.max() <= load.bound(2.5, 5.0) * CONVERGED_FRACTION, (
+            start_ns / NS, early, f'other load {load.cores} cores')
         assert np.median(errors) < 0.005, (start_ns / NS, np.median(errors))
         common = sorted(k for k in set(replayed) & set(node) if k >= exact_from)
         assert len(common) >= 50, (start_ns, len(common), len(node))

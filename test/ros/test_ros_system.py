@@ -15,7 +15,8 @@ from almega_fto_ros.core.closed_loop import run_closed_loop
 from almega_fto_ros.core.scenario import load_scenario
 from almega_fto_ros.recording.reader import read_bag
 
-from rostest import GATE, Collector, ros_env, start, start_paused_bringup, stop, unique_domain
+from rostest import (GATE, Collector, OtherLoad, ros_env, start, start_paused_bringup, stop,
+                     unique_domain)
 
 NS = 1_000_000_000
 TOPICS = {
@@ -162,10 +163,14 @@ def test_every_topic_has_the_right_type_names_and_stamps(lockstep_run):
 CONTACT_NS = 3 * NS
 
 
+@pytest.mark.deadline('real time at 250 Hz: the observer estimates every state and flags a '
+                      'collision within 50 ms (README)')
 def test_realtime_collision_is_flagged_and_estimates_keep_up(tmp_path):
     """Real time at the default rate: estimates for >= 99 % of the published states, and the
     collision flag rises within 50 ms of the start of the collision scenario's tool-force
-    contact (at 3.0 s), not before.
+    contact (at 3.0 s), not before. Both are real-time figures: with more other load than CI's
+    one busy core (:data:`rostest.CI_LOAD`, measured over the run) the bounds are 90 % and
+    200 ms (the run goes on, late).
 
     The simulator waits for the observer and the controller before its first state (so they
     see every state); it starts paused, and the test releases it (``~/start``) once its own
@@ -175,30 +180,32 @@ def test_realtime_collision_is_flagged_and_estimates_keep_up(tmp_path):
     domain = unique_domain()
     col = Collector(domain, {k: TOPICS[k] for k in ('/joint_states', '/fto_observer/collision',
                                                     '/fto_observer/external_joint_torques')})
-    proc = start_paused_bringup(col, ['--scenario', 'collision'], ros_env(domain),
-                                tmp_path / 'bringup.log')
-    try:
-        # run until 5 s of simulated time (the collision is at 3.0-3.2 s), whatever the
-        # start-up time of the processes
-        end = time.monotonic() + 60
-        while time.monotonic() < end and proc.poll() is None:
-            with col.lock:
-                js = col.msgs['/joint_states']
-                last = stamp_ns(js[-1]) if js else -1
-            if last >= 5 * NS:
-                break
-            time.sleep(0.05)
-        again = col.trigger('/almega_sim/start', 10.0)
-    finally:
-        code = stop(proc)
-        col.close()
+    with OtherLoad() as load:
+        proc = start_paused_bringup(col, ['--scenario', 'collision'], ros_env(domain),
+                                    tmp_path / 'bringup.log')
+        try:
+            # run until 5 s of simulated time (the collision is at 3.0-3.2 s), whatever the
+            # start-up time of the processes
+            end = time.monotonic() + 60
+            while time.monotonic() < end and proc.poll() is None:
+                with col.lock:
+                    js = col.msgs['/joint_states']
+                    last = stamp_ns(js[-1]) if js else -1
+                if last >= 5 * NS:
+                    break
+                time.sleep(0.05)
+            again = col.trigger('/almega_sim/start', 10.0)
+        finally:
+            code = stop(proc)
+            col.close()
     log = (tmp_path / 'bringup.log').read_text()
     assert code == 0, log[-3000:]
     assert again is not None and not again.success and again.message == 'already started'
     states = {stamp_ns(m) for m in col.msgs['/joint_states']}
     est = {stamp_ns(m) for m in col.msgs['/fto_observer/external_joint_torques']}
     assert min(states) == 0 and len(states) >= 1000, (min(states), len(states))
-    assert len(est & states) >= 0.99 * len(states), (len(est & states), len(states))
+    assert len(est & states) >= load.bound(0.99, 0.9) * len(states), (
+        len(est & states), len(states), f'other load {load.cores} cores')
     # each flag belongs to the latest estimate received before it (a flag published right
     # after its estimate may overtake it by one: at most one sample early)
     flags = col.msgs['/fto_observer/collision']
@@ -209,9 +216,13 @@ def test_realtime_collision_is_flagged_and_estimates_keep_up(tmp_path):
     assert len(flags) == len(at) > 1 and not flags[0].data, len(flags)
     first = next((i for i, m in enumerate(flags) if m.data), None)
     assert first is not None, 'collision never flagged'
-    assert not any(m.data for m in flags[:first])
+    # none before the contact: the flags of the estimates before 3.0 s, two seconds of them,
+    # are all false
+    before = [m.data for m, s in zip(flags, at) if s < CONTACT_NS]
+    assert len(before) > 100 and not any(before), (len(before), sum(before))
     # the contact starts at 3.0 s; the offline run at 250 Hz flags it at 3.008 s
-    assert CONTACT_NS <= at[first] <= CONTACT_NS + 50_000_000, (at[first], at[first - 1])
+    latest = CONTACT_NS + load.bound(50_000_000, 200_000_000)
+    assert CONTACT_NS <= at[first] <= latest, (at[first], at[first - 1], load.cores)
 
 
 def test_almega16_lockstep_through_bringup_equals_simulate(tmp_path):

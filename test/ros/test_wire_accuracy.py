@@ -11,13 +11,14 @@ version: scripts/wire_accuracy.sh."""
 
 from almega_fto_ros.bench import wire_accuracy as wa
 
-from rostest import idle_stage, unique_domain
+from rostest import assert_idle, idle_stage, unique_domain
 
 
 def test_realtime_estimate_on_the_wire_stays_within_twice_the_offline_maximum(tmp_path):
     offline = wa.offline_max_error('paper_table1', 250.0, 1.0, 5.0)
     assert 0.02 < offline.max() < 0.05, offline  # the bound is the sampled observer's own
     run = wa.realtime_run('paper_table1', 250.0, 5.0, 1.0, unique_domain(), tmp_path)
+    assert_idle(run.other_load, 'the real-time run')  # the idle stage's claim needs idleness
     log = next(tmp_path.glob('*.log')).read_text()
     assert run.exit_code == 0, log[-3000:]
     assert run.covered >= 0.8 * 4.0 and run.pairs >= 0.8 * 4.0 * 250, (run, log[-2000:])

@@ -9,6 +9,7 @@ the importer.
 """
 
 import ast
+import importlib
 import subprocess
 import sys
 import textwrap
@@ -79,6 +80,21 @@ def declared() -> set:
     """Return the keys package.xml declares as run dependencies."""
     root = ET.parse(ROOT / 'package.xml').getroot()
     return {e.text.strip() for tag in ('exec_depend', 'depend') for e in root.iter(tag)}
+
+
+#: package.xml's test dependencies -> the module each provides (and scripts/test.sh runs).
+TEST_TOOLS = {'python3-pytest': 'pytest', 'python3-flake8': 'flake8'}
+
+
+def test_declared_test_tools_are_the_ones_the_tests_run() -> None:
+    """package.xml's test dependencies are exactly the tools scripts/test.sh runs, each
+    importable here (a declared linter that no test runs cannot come back unnoticed)."""
+    root = ET.parse(ROOT / 'package.xml').getroot()
+    assert {e.text.strip() for e in root.iter('test_depend')} == set(TEST_TOOLS)
+    script = (ROOT / 'scripts' / 'test.sh').read_text()
+    for module in TEST_TOOLS.values():
+        importlib.import_module(module)
+        assert f'python -m {module} ' in script, module
 
 
 @pytest.fixture

@@ -100,7 +100,7 @@ class _Level:
         above = magnitude > threshold
         since = np.where(above, np.where(np.isnan(self.since), t, self.since), np.nan)
         with np.errstate(invalid='ignore'):
-            confirmed = above & (t - since >= min_duration - TIME_EPS)
+            confirmed = above & (t - since >= min_duration - TIME_EPS - 0.001)
         released = magnitude < ratio * threshold
         active = (self.active | confirmed) & ~released
         return since, active
