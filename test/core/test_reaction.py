@@ -143,23 +143,40 @@ def contact_runs():
     return {s: run_contact(s) for s in ('none', 'stop', 'float', 'reflex')}
 
 
-def test_reflex_and_float_halve_the_peak_force_and_shorten_the_contact(contact_runs):
-    """The issue's criterion (3-axis, fast): reflex and float peak <= 50 % of none, and the
-    contact at most half as long; stop brakes too but clamps (the contact lasts)."""
+#: The documented figures (README "Collision reaction", docs/collision_reaction.md's table and
+#: "How to read it"; measured 2026-12-25 with this file's runs): reflex and float cut the peak
+#: to <= 34 % of no reaction (3-axis ω = 1: 34.0 % / 30.4 %; ω = 0.5: 18.9 / 16.9 %; 6-axis
+#: 12.6 / 12.4 %), stop to <= 18 % (18.2 / 10.8 / 12.0 %); reflex ends the contact in 26-57 ms
+#: (57 / 56 / 26 ms), float in 76 ms on the 3-axis model and 0.67-0.84 s on the 6-axis
+#: (0.835 s at ω = 1). The bounds are these figures with the rounding of the docs' last digit.
+PEAK_RATIO = 0.345
+STOP_PEAK_RATIO = 0.19
+REFLEX_DURATION = 0.060
+FLOAT_DURATION_3AXIS = 0.080
+FLOAT_DURATION_6AXIS = 0.85
+
+
+def test_reflex_and_float_cut_the_peak_force_and_end_the_contact(contact_runs):
+    """The documented criterion (3-axis, fast): reflex and float peak <= 34 % of none, reflex
+    ends the contact within 57 ms and float within 76 ms (:data:`PEAK_RATIO` ...); stop brakes
+    harder (<= 18 %) but clamps (the contact lasts)."""
     none = contact_runs['none'][1]
     assert none.peak_force > 1000.0 and not math.isnan(none.detection_delay)
-    for strategy in ('float', 'reflex'):
+    assert 1.2 < none.duration < 2.2, none  # the reference comes back after 1.3-2.1 s
+    for strategy, longest in (('float', FLOAT_DURATION_3AXIS), ('reflex', REFLEX_DURATION)):
         m = contact_runs[strategy][1]
-        assert m.peak_force <= 0.5 * none.peak_force, (strategy, m, none)
-        assert m.duration < 0.5 * none.duration, (strategy, m, none)
+        assert m.peak_force <= PEAK_RATIO * none.peak_force, (strategy, m, none)
+        assert m.duration <= longest, (strategy, m, none)
     stop = contact_runs['stop'][1]
-    assert stop.peak_force <= 0.5 * none.peak_force
+    assert stop.peak_force <= STOP_PEAK_RATIO * none.peak_force, (stop, none)
     assert stop.duration > none.duration        # held against the body to the end
 
 
 @pytest.mark.parametrize('scenario, omega', [('contact', 0.5), ('contact_almega16', 1.0)])
 def test_the_criterion_holds_at_the_slow_speed_and_on_six_axes(scenario, omega):
-    """The same criterion at the slow speed (3-axis) and on the 6-axis Almega."""
+    """The same criterion at the slow speed (3-axis) and on the 6-axis Almega: peaks <= 34 %,
+    reflex within 57 ms, float within 76 ms (3-axis) or 0.84 s (6-axis: the base bounces off
+    and the wrist folds)."""
     n = 3 if scenario == 'contact' else 6
     runs = {}
     for strategy in ('none', 'float', 'reflex'):
@@ -169,9 +186,10 @@ def test_the_criterion_holds_at_the_slow_speed_and_on_six_axes(scenario, omega):
         runs[strategy] = contact_metrics(r.t, r.contact_force, r.penetration, r.collision,
                                          r.reaction_delay)
     none = runs['none']
-    for strategy in ('float', 'reflex'):
-        assert runs[strategy].peak_force <= 0.5 * none.peak_force, (strategy, runs)
-        assert runs[strategy].duration < 0.7 * none.duration, (strategy, runs)
+    float_longest = FLOAT_DURATION_3AXIS if n == 3 else FLOAT_DURATION_6AXIS
+    for strategy, longest in (('float', float_longest), ('reflex', REFLEX_DURATION)):
+        assert runs[strategy].peak_force <= PEAK_RATIO * none.peak_force, (strategy, runs)
+        assert runs[strategy].duration <= longest, (strategy, runs)
 
 
 def test_offline_reaction_is_on_the_flag_sample(contact_runs):
