@@ -56,38 +56,51 @@ def step_finite_time():
 
 
 def test_linear_fto_rms_matches_theory(table1):
-    """alpha = 1, K1 = 200, K2 = 10000: RMS error on sin t within 5 % of linear theory
-    (0.0141 N·m) on every joint."""
+    """alpha = 1, K1 = 200, K2 = 10000: RMS error on sin t within 1.2 % of linear theory
+    (0.0141 N·m) on every joint (docs/RESULTS.md: +0.7 %, measured 0.01424 / 0.01424 /
+    0.01425 N·m)."""
     theory = fto_theory_rms()
     assert theory == pytest.approx(0.014141, rel=1e-3)
     rms = steady_rms(table1, 'fto_momentum')
-    np.testing.assert_allclose(rms, theory, rtol=0.05)
+    np.testing.assert_allclose(rms, theory, rtol=0.012)
 
 
 def test_gmo_rms_matches_theory(table1):
-    """GMO, K0 = 100: RMS error on sin t within 5 % of theory (0.0071 N·m)."""
-    np.testing.assert_allclose(steady_rms(table1, 'gmo'), gmo_theory_rms(), rtol=0.05)
+    """GMO, K0 = 100: RMS error on sin t within 0.6 % of theory (0.00707 N·m; measured
+    +0.2 to +0.4 %, docs/RESULTS.md)."""
+    np.testing.assert_allclose(steady_rms(table1, 'gmo'), gmo_theory_rms(), rtol=0.006)
 
 
 def test_linear_fto_settling_matches_theory(step_linear):
-    """alpha = 1: 2 % settling after the 20 N·m step within 10 % of the double-pole theory
-    (58.3 ms); GMO within 10 % of its first-order theory (39.1 ms)."""
+    """alpha = 1: 2 % settling after the 20 N·m step within 4 % of the double-pole theory
+    (58.3 ms; measured 59 ms, the 1 ms grid); GMO within 4 % of its first-order theory
+    (39.1 ms; measured 40 ms). docs/RESULTS.md has both."""
     t_fto = settling_double_pole(100.0)
     assert t_fto == pytest.approx(0.0583, abs=2e-4)
     ts = metrics.settling_time(step_linear.t, step_linear.tau_d,
                                step_linear.tau_hat['fto_momentum'], 5.0, np.full(3, 20.0))
-    np.testing.assert_allclose(ts, t_fto, rtol=0.10)
+    np.testing.assert_allclose(ts, t_fto, rtol=0.04)
     ts = metrics.settling_time(step_linear.t, step_linear.tau_d, step_linear.tau_hat['gmo'],
                                5.0, np.full(3, 20.0))
-    np.testing.assert_allclose(ts, settling_first_order(K0), rtol=0.10)
+    np.testing.assert_allclose(ts, settling_first_order(K0), rtol=0.04)
 
 
-def test_finite_time_fto_beats_linear(step_finite_time):
-    """Momentum FTO with alpha = 0.7, same K1, K2: RMS on sin t <= 0.001 N·m and 2 %
-    settling after the step <= 15 ms (the finite-time advantage, measured)."""
+#: The finite-time form's figures (docs/RESULTS.md's table, α = 0.7): RMS on sin t 0.000379
+#: N·m, 37 x more accurate than α = 1, 12 ms settling; the bounds are 1.5 x of each.
+FINITE_TIME_RMS = 1.5 * 0.000379
+FINITE_TIME_GAIN = 37.0 / 1.5
+
+
+def test_finite_time_fto_beats_linear(step_finite_time, table1):
+    """Momentum FTO with alpha = 0.7, same K1, K2: RMS on sin t <= 1.5 x 0.000379 N·m, at
+    least 37 / 1.5 times smaller than alpha = 1's on every joint (measured 2.7e-4 / 1.8e-4 /
+    3.6e-4 N·m, 52 / 81 / 40 x), and 2 % settling after the step <= 15 ms (12 ms measured):
+    the finite-time advantage."""
     res = step_finite_time
     rms = steady_rms(res, 'fto_momentum', t_until=5.0)
-    assert np.all(rms <= 0.001), rms
+    assert np.all(rms <= FINITE_TIME_RMS), rms
+    linear = steady_rms(table1, 'fto_momentum')
+    assert np.all(linear / rms >= FINITE_TIME_GAIN), linear / rms
     ts = metrics.settling_time(res.t, res.tau_d, res.tau_hat['fto_momentum'], 5.0,
                                np.full(3, 20.0))
     assert np.all(ts <= 0.015), ts
