@@ -424,9 +424,10 @@ def test_full_order_alpha1_matches_continuous_theory():
 def test_momentum_fto_finite_time_accuracy_without_chattering():
     """Check the momentum FTO with alpha = 0.7: accurate, fast and free of chattering.
 
-    K1 = 200, K2 = 10000, h = 1 ms: RMS error on sin t <= 1e-3 N·m (measured ~8e-5), 2 %
-    settling after a 20 N·m step <= 15 ms, second differences on sin t at the signal's own
-    level (<= 1e-5) and the estimate within 1e-6 N·m of the step 0.1 s after it.
+    K1 = 200, K2 = 10000, h = 1 ms: RMS error on sin t <= 1.2e-4 N·m (measured 8.3e-5,
+    2026-12-25; 1.5 x), 2 % settling after a 20 N·m step <= 15 ms (12.5 ms), second
+    differences on sin t at the signal's own level (<= 1e-5; 1e-6) and the estimate within
+    1e-6 N·m of the step 0.1 s after it.
     """
     gains = dict(K1=200.0, K2=1e4, alpha=0.7)
     t, est, true = run_rotor('fto_momentum', 'sin', 6.7, **gains)
@@ -437,7 +438,7 @@ def test_momentum_fto_finite_time_accuracy_without_chattering():
     rest = np.max(np.abs(est_s - true_s)[t >= T_STEP + 0.1])
     print(f'FIGURE fto_momentum alpha=0.7 sin t: RMS {rms:.3g} N·m, max |second difference| '
           f'{d2:.2g}; step settling {ts * 1e3:.1f} ms, residual {rest:.2g} N·m')
-    assert rms <= 1e-3
+    assert rms <= 1.2e-4, rms
     assert d2 <= 1e-5
     assert ts <= 0.015
     assert rest <= 1e-6
