@@ -96,16 +96,23 @@ class OtherLoad:
         return documented if idle_stage() or self.cores <= CI_LOAD else loaded
 
 
-def unique_domain() -> int:
-    """Return a domain id (1..200) unlikely to be shared with a concurrent test run.
+#: The domain ids of this pytest process, ``LOW-HIGH`` (default 1-200): ``scripts/test.sh
+#: --ci`` gives its offline and ROS stages, which run at the same time, one half each.
+DOMAINS = 'ALMEGA_TEST_DOMAINS'
 
-    Under pytest-xdist (the offline stage of ``scripts/test.sh --ci`` runs on two workers) each
-    worker draws from its own share of the range, so two workers never share a domain.
+
+def unique_domain() -> int:
+    """Return a domain id (in :data:`DOMAINS`' range, 1..200 by default) unlikely to be shared
+    with a concurrent test run.
+
+    Under pytest-xdist each worker draws from its own share of the range, so two workers never
+    share a domain; nor do two test processes given disjoint ranges.
     """
+    low, high = (int(x) for x in os.environ.get(DOMAINS, '1-200').split('-'))
     workers = max(1, int(os.environ.get('PYTEST_XDIST_WORKER_COUNT', '1')))
     worker = int(os.environ.get('PYTEST_XDIST_WORKER', 'gw0')[2:] or 0) % workers
-    share = 200 // workers
-    return 1 + worker * share + (os.getpid() * 13 + next(_counter) * 7) % share
+    share = (high - low + 1) // workers
+    return low + worker * share + (os.getpid() * 13 + next(_counter) * 7) % share
 
 
 def ros_env(domain: int) -> Dict[str, str]:

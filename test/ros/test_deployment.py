@@ -16,6 +16,7 @@ from diagnostic_msgs.msg import DiagnosticArray
 from sensor_msgs.msg import JointState
 from std_msgs.msg import Bool, String
 
+from almega_fto_ros.bench import wire_accuracy as wa
 from almega_fto_ros.cli import report
 from almega_fto_ros.core.closed_loop import run_closed_loop
 from almega_fto_ros.core.estimation.stream import EstimationStream
@@ -27,7 +28,7 @@ from almega_fto_ros.recording.reader import read_bag
 from almega_fto_ros.resources import resolve_package_uri
 
 from metrics_json import compare_tables
-from rostest import Collector, ros_env, start, stop, unique_domain
+from rostest import Collector, OtherLoad, ros_env, start, stop, unique_domain
 
 NS = 1_000_000_000
 UR5 = 'package://example-robot-data/robots/ur_description/urdf/ur5_robot.urdf'
@@ -217,13 +218,17 @@ def _alone(module: str, args=()):
     return ['-m', f'almega_fto_ros.nodes.{module}', *(['--ros-args', *args] if args else [])]
 
 
+@pytest.mark.deadline('the estimate on the wire in real time at 250 Hz: within twice the '
+                      'offline maximum on an idle machine (README, docs/TESTING.md)')
 def test_each_node_started_alone_without_arguments(tmp_path):
     """``ros2 run almega_fto_ros almega_sim`` / ``effort_controller`` / ``fto_observer`` in
     three processes, no argument at all (the controller and the observer first: they wait for
     the simulator's /robot_description): the packaged configuration runs in real time at the
     rate the machine sustains (250 Hz), inside the joint ranges; the observer never resets,
     the collision flag stays false, and the estimate on the wire matches the ground truth
-    as through bringup."""
+    as through bringup: within twice the offline run's maximum error on every joint with less
+    than 0.3 core of other load (measured over the run), else within the loaded bound of
+    bench/wire_accuracy.py (0.79 N·m: a stalled loop under load shakes the arm)."""
     domain = unique_domain()
     col = Collector(domain, {'/fto_observer/external_joint_torques': JointState,
                              '/almega_sim/true_disturbance': JointState,
@@ -231,6 +236,7 @@ def test_each_node_started_alone_without_arguments(tmp_path):
                              '/fto_observer/collision': Bool})
     logs = {m: tmp_path / f'{m}.log' for m in ('controller_node', 'observer_node', 'sim_node')}
     procs = {}
+    load = OtherLoad().start()
     try:
         for module in ('controller_node', 'observer_node'):
             procs[module] = start(_alone(module), ros_env(domain), logs[module])
@@ -245,6 +251,7 @@ def test_each_node_started_alone_without_arguments(tmp_path):
     finally:  # the simulator first: without its controller the arm would fall (watchdog)
         for proc in reversed(list(procs.values())):
             stop(proc)
+        load.stop()
         col.close()
     sim_log = logs['sim_node'].read_text()
     obs_log = logs['observer_node'].read_text()
@@ -260,11 +267,11 @@ def test_each_node_started_alone_without_arguments(tmp_path):
     assert len(pairs) >= 900, len(pairs)
     err = np.array([e - t for e, t in pairs])
     rms, worst = np.sqrt((err ** 2).mean(axis=0)), np.abs(err).max(axis=0)
+    bound = wa.bound_for(wa.offline_max_error('default', 250.0, 1.0, 5.0), load.cores)
     print(f'\nnodes alone, 250 Hz real time: {len(pairs)} estimates after 1 s, error RMS '
-          f'{np.round(rms, 4)} max {np.round(worst, 4)} N·m')
-    # bringup's 250 Hz runs: max 0.038 N·m idle (wire_accuracy); a stalled loop under load
-    # shakes it (the load-aware bound there is 0.79 N·m)
-    assert rms.max() < 0.1 and worst.max() < 0.8, (rms, worst)
+          f'{np.round(rms, 4)} max {np.round(worst, 4)} N·m, bound {np.round(bound, 4)}, other '
+          f'load {load.cores} cores')
+    assert rms.max() < 0.1 and np.all(worst <= bound), (rms, worst, bound, load.cores)
     q = np.array([m.position for m in col.msgs['/joint_states']])
     model = RobotModel.from_name('almega16_3axis')
     assert np.all(q >= model.position_lower) and np.all(q <= model.position_upper)

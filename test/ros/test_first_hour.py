@@ -13,8 +13,11 @@ friction, torque and velocity noise, stamp jitter and drops):
    recording's joint states: contact-free, then a 150 N push on the tool.
 
 Passes when the node flags nothing during the contact-free part and flags the push within
-30 ms of its start (the detector's 2 ms minimum duration, the observer's convergence, and the
-10 states this test publishes between two looks at the node's outputs).
+:data:`PUSH_FLAGGED_WITHIN` of its start (README: 6 ms on both arms; 1.5 x). The flag's time is
+that of the node's own rule (the package's detector with the calibrated thresholds) replayed
+over the estimates the node published, to the sample; the node's flag, looked at every 10
+states this test publishes, rises in the first or second look after it and in none before the
+push.
 """
 
 from pathlib import Path
@@ -46,6 +49,9 @@ ARMS = {
                   flags=['--base-frame', 'panda_link0', '--tool-frame', 'panda_hand_tcp']),
 }
 IDENT_S, FREE_S, PUSH_AT = 30.0, 15.0, 8.0
+#: The push is flagged within this long of its start [s] (README "Your arm in five commands":
+#: 6 ms on both arms, measured 2026-12-25 by this test; 1.5 x).
+PUSH_FLAGGED_WITHIN = 1.5 * 0.006
 
 
 def tool(argv, capsys) -> str:
@@ -89,21 +95,44 @@ def test_first_hour(arm, tmp_path, capsys) -> None:
           '--duration', PUSH_AT + 0.3, '--set', f'almega_sim.disturbance.push.t_start={PUSH_AT}',
           '--out', tmp_path / 'test.mcap'], capsys)
     stream = read_joint_stream(tmp_path / 'test.mcap', progress=False)
-    flags = observer_flags(stream, Path(urdf).read_text(), [identified, thresholds], tmp_path)
+    flags, estimates = observer_flags(stream, Path(urdf).read_text(),
+                                      [identified, thresholds], tmp_path)
+    flag_at = detected_at(estimates, yaml.safe_load(thresholds.read_text()))
     t = np.asarray(stream.t)
     before = [k for k, flagged in flags if flagged and t[k] < PUSH_AT]
     after = [k for k, flagged in flags if flagged and t[k] >= PUSH_AT]
     with capsys.disabled():
         print(f"\n{arm}: thresholds {yaml.safe_load(thresholds.read_text())['fto_observer']}"
               f"\n{arm}: flagged before the push at {[float(t[k]) for k in before[:5]]}, push "
-              f"flagged {float(t[after[0]]) - PUSH_AT if after else None} s after its start")
+              f"flagged {flag_at - PUSH_AT if flag_at is not None else None} s after its "
+              f"start (seen by the batch ending {float(t[after[0]]) if after else None} s)")
     assert not before, [float(t[k]) for k in before[:10]]
-    assert after and t[after[0]] - PUSH_AT <= 0.030, [float(t[k]) for k in after[:3]]
+    assert after and flag_at is not None, [float(t[k]) for k in after[:3]]
+    assert PUSH_AT <= flag_at <= PUSH_AT + PUSH_FLAGGED_WITHIN, flag_at
+    # the node's own flag: seen at the first look (every 10 states) after that sample, or the
+    # next one (the flag, a second topic, may arrive after the estimate the look waited for);
+    # the stamps carry the plant's jitter
+    assert flag_at - 0.002 <= t[after[0]] <= flag_at + 0.020, (flag_at, float(t[after[0]]))
+
+
+def detected_at(estimates: list, thresholds: dict):
+    """Return the stamp [s] at which the package's detector with the ``thresholds`` file's
+    parameters enters the collision level over ``estimates`` (the node's rule), None if never."""
+    from almega_fto_ros.core.scenario import build_detector
+    values = {f'collision.{k}': v for k, v in
+              thresholds['fto_observer']['ros__parameters']['collision'].items()}
+    detector = build_detector(values, len(estimates[0].effort))
+    for m in sorted(estimates, key=lambda m: (m.header.stamp.sec, m.header.stamp.nanosec)):
+        t = m.header.stamp.sec + m.header.stamp.nanosec / NS
+        if detector.update(t, np.array(m.effort)).collision:
+            return t
+    return None
 
 
 def observer_flags(stream, urdf: str, params, tmp_path: Path) -> list:
-    """Start fto_observer with only ``params``, feed it the stream; return (state index,
-    collision flag seen after publishing up to it) per batch of 10 states."""
+    """Start fto_observer with only ``params``, feed it the stream; return ((state index,
+    collision flag seen after publishing up to it) per batch of 10 states, the estimates the
+    node published)."""
     log = tmp_path / 'observer.log'
     col, pub, proc = observer_on_description(
         unique_domain(), urdf, {'/fto_observer/external_joint_torques': JointState,
@@ -133,4 +162,4 @@ def observer_flags(stream, urdf: str, params, tmp_path: Path) -> list:
         col.close()
     text = log.read_text()
     assert 'no collision thresholds' not in text, text[-2000:]
-    return flags
+    return flags, list(estimates)

@@ -23,7 +23,8 @@ from almega_fto_ros.core.dynamics.model import RobotModel
 from almega_fto_ros.recording.reader import BagReader
 
 import soak
-from rostest import assert_idle, Collector, idle_stage, ros_env, start, stop, unique_domain
+from rostest import (assert_idle, CI_LOAD, Collector, idle_stage, OtherLoad, ros_env, start, stop,
+                     unique_domain)
 from robustness_support import (alive, bringup_cmd, FIRST_COMMAND, level_of, NAMES, node_cmd, NS,
                                 params_file, read, stamp_ns, values_of, wait_log, wait_matched)
 
@@ -31,6 +32,10 @@ from robustness_support import (alive, bringup_cmd, FIRST_COMMAND, level_of, NAM
 SOAK_SECONDS = float(os.environ.get('ALMEGA_SOAK_SECONDS', '15'))
 #: Stop deadline of every node after SIGINT/SIGTERM to bringup [s].
 STOP_DEADLINE = 3.0
+#: ... and with more other load than CI's one busy core (rostest.CI_LOAD) [s]: every node
+#: still stops by itself, later (bringup sends SIGKILL after 2.5 s to a node, 15 s to the
+#: recorder: a kill shows in the exit codes, which the tests check).
+LOADED_STOP_DEADLINE = 8.0
 
 
 # -- the observer's input: timeout, gaps, burst -----------------------------------------------
@@ -269,14 +274,18 @@ def test_soak_memory_is_flat_nothing_is_lost_and_overruns_are_rare(soak_run):
 
 @pytest.mark.deadline('every node stops within 3 s of SIGINT to bringup (docs/ROBUSTNESS.md)')
 def test_sigint_stops_every_node_within_3_s_and_finalizes_the_bag(soak_run):
-    """SIGINT to bringup: every child ends, bringup exits 0 within 3 s, the bag has its
-    Statistics record, and no child pid is left."""
+    """SIGINT to bringup: every child ends, bringup exits 0 within 3 s (8 s with more other
+    load than CI's one busy core: rostest.CI_LOAD), the bag has its Statistics record, and no
+    child pid is left."""
     result, _ = soak_run
-    assert result.exit_code == 0 and result.stop_seconds < STOP_DEADLINE, result.stop_seconds
+    deadline = (STOP_DEADLINE if idle_stage() or result.other_load <= CI_LOAD
+                else LOADED_STOP_DEADLINE)
+    assert result.exit_code == 0 and result.stop_seconds < deadline, (
+        result.stop_seconds, f'other load {result.other_load} cores')
     assert result.survivors == []
     assert result.bag_complete
     match = re.search(r'stopped every child in ([\d.]+) s \(exit codes: (.*)\)', result.log)
-    assert match and float(match.group(1)) < STOP_DEADLINE
+    assert match and float(match.group(1)) < deadline, (match, result.other_load)
     assert set(match.group(2).split(', ')) == {
         'mcap_recorder 0', 'effort_controller 0', 'fto_observer 0', 'almega_sim 0'}
 
@@ -301,9 +310,11 @@ def test_children_default_to_localhost_and_are_started_from_argument_lists(soak_
                       'a service; docs/ROBUSTNESS.md)')
 def test_sigterm_to_the_process_group_stops_everything_cleanly(tmp_path):
     """SIGTERM to bringup's whole process group (as systemd stops a service): every node ends
-    within 3 s, bringup exits 0, the bag is finalized, no child is left."""
+    within 3 s (8 s with more other load than CI's one busy core: rostest.CI_LOAD), bringup
+    exits 0, the bag is finalized, no child is left."""
     env = ros_env(unique_domain())
     log, bag = tmp_path / 'bringup.log', tmp_path / 'run.mcap'
+    load = OtherLoad().start()
     proc = start(bringup_cmd('--no-status', '--record', str(bag)), env, log)
     try:
         assert wait_log(log, r'first state published', 90, proc), read(log)[-3000:]
@@ -315,9 +326,10 @@ def test_sigterm_to_the_process_group_stops_everything_cleanly(tmp_path):
         elapsed = time.monotonic() - t0
     finally:
         stop(proc)
+        load.stop()
     text = read(log)
     assert code == 0, text[-3000:]
-    assert elapsed < STOP_DEADLINE, elapsed
+    assert elapsed < load.bound(STOP_DEADLINE, LOADED_STOP_DEADLINE), (elapsed, load.cores)
     assert set(pids) == {'mcap_recorder', 'almega_sim', 'effort_controller', 'fto_observer'}, pids
     assert all(not alive(p) for p in pids.values()), pids
     stats = BagReader(bag).scan()
