@@ -53,7 +53,9 @@ if [[ $CI_MODE == 1 ]]; then
   # tests are done. Each stage has its own half of the ROS domain ids (test/rostest.py).
   OFFLINE_LOG="$(mktemp)"
   echo "[test] offline tests (one worker, output at their end) and the ROS tests under load" >&2
-  ALMEGA_TEST_DOMAINS=101-200 python -m pytest -q -m "not ros" "$@" >"$OFFLINE_LOG" 2>&1 &
+  # (with them the ROS tests marked offline_stream: mostly offline work, no real-time bound)
+  ALMEGA_TEST_DOMAINS=101-200 python -m pytest -q -m "not ros or offline_stream" "$@" \
+    >"$OFFLINE_LOG" 2>&1 &
   OFFLINE_PID=$!
   # the load after the offline tests: this subshell waits for them, then spins
   ( while kill -0 "$OFFLINE_PID" 2>/dev/null; do sleep 1; done
@@ -61,7 +63,8 @@ if [[ $CI_MODE == 1 ]]; then
     exec python -c 'while True: pass' ) &
   LOAD_PID=$!
   ROS_RC=0
-  ALMEGA_TEST_DOMAINS=1-100 python -m pytest -q -m ros "$@" || ROS_RC=$?
+  ALMEGA_TEST_DOMAINS=1-100 python -m pytest -q -m "ros and not offline_stream" "$@" \
+    || ROS_RC=$?
   OFFLINE_RC=0
   wait "$OFFLINE_PID" || OFFLINE_RC=$?
   OFFLINE_PID=""

@@ -5,7 +5,8 @@ the benchmarks), ``ros/``. Every test under ``ros/`` starts ROS processes and is
 its folder (``pytest -m ros`` runs them, ``-m "not ros"`` the offline rest; a test elsewhere that
 starts a node carries the mark itself): CI runs the ROS tests with one core kept busy
 (``scripts/test.sh --ci``). A test that bounds a wall-clock time is marked ``deadline('<the
-requirement>')`` (test_structure.py refuses any other).
+requirement>')`` (test_structure.py refuses any other). A ROS test marked ``offline_stream``
+(mostly offline work, no real-time bound) runs in CI's offline stream (``scripts/test.sh``).
 
 Under ``CI=true`` (CI's environment) a skipped test is a failure: every test's precondition
 (root for the two-host test, the compiled kernel, colcon, ``check_urdf``, example-robot-data, the
@@ -28,6 +29,10 @@ ROS_TESTS = Path(__file__).resolve().parent / 'ros'
 
 def pytest_configure(config) -> None:
     config.addinivalue_line('markers', 'ros: the test starts ROS processes')
+    config.addinivalue_line('markers', 'offline_stream: a ROS test that bounds nothing in real '
+                            'time (it feeds its nodes itself, or runs them in lockstep) and is '
+                            'mostly offline work: scripts/test.sh --ci runs it with the offline '
+                            'tests, beside the ROS tests')
     config.addinivalue_line('markers', 'deadline(requirement): the test asserts a wall-clock '
                             'bound that is a stated requirement of the system (the only '
                             'timed assertions allowed: test_structure.py)')

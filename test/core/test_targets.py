@@ -85,15 +85,15 @@ def test_linear_fto_settling_matches_theory(step_linear):
     np.testing.assert_allclose(ts, settling_first_order(K0), rtol=0.04)
 
 
-#: The finite-time form's figures (docs/RESULTS.md's table, α = 0.7): RMS on sin t 0.000379
-#: N·m, 37 x more accurate than α = 1, 12 ms settling; the bounds are 1.5 x of each.
-FINITE_TIME_RMS = 1.5 * 0.000379
-FINITE_TIME_GAIN = 37.0 / 1.5
+#: The finite-time form's figures (docs/RESULTS.md's table, α = 0.7): RMS on sin t 0.000307
+#: N·m, 46 x more accurate than α = 1, 12 ms settling; the bounds are 1.5 x of each.
+FINITE_TIME_RMS = 1.5 * 0.000307
+FINITE_TIME_GAIN = 46.0 / 1.5
 
 
 def test_finite_time_fto_beats_linear(step_finite_time, table1):
-    """Momentum FTO with alpha = 0.7, same K1, K2: RMS on sin t <= 1.5 x 0.000379 N·m, at
-    least 37 / 1.5 times smaller than alpha = 1's on every joint (measured 2.7e-4 / 1.8e-4 /
+    """Momentum FTO with alpha = 0.7, same K1, K2: RMS on sin t <= 1.5 x 0.000307 N·m, at
+    least 46 / 1.5 times smaller than alpha = 1's on every joint (measured 2.7e-4 / 1.8e-4 /
     3.6e-4 N·m, 52 / 81 / 40 x), and 2 % settling after the step <= 15 ms (12 ms measured):
     the finite-time advantage."""
     res = step_finite_time
