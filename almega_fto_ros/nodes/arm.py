@@ -10,6 +10,7 @@ import re
 from rclpy.node import Node
 
 from ..core import params as P
+from .parameters import given_value
 
 
 def robot_name(urdf: str) -> str:
@@ -37,7 +38,7 @@ def fit_to_arm(node: Node, key: str, values: dict, almega: dict) -> dict:
     specs = {spec.name: spec for spec in P.SCHEMA[key]}
     changed = {}
     for name, value in almega.items():
-        if name in specs and name not in node._parameter_overrides:
+        if name in specs and given_value(node, name) is None:
             fitted = any_arm.get(name, specs[name].default)
             if fitted != value and values.get(name) == value:
                 changed[name] = fitted

@@ -41,7 +41,6 @@ from typing import Optional
 
 import numpy as np
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
-from rcl_interfaces.msg import SetParametersResult
 from rclpy.node import Node
 from sensor_msgs.msg import JointState
 from std_msgs.msg import Bool, Empty, Float64MultiArray, MultiArrayDimension, MultiArrayLayout
@@ -49,20 +48,23 @@ from std_srvs.srv import SetBool, Trigger
 
 from ..core import params as P
 from ..core.scenario import build_model, build_reactive_controller
-from ..errors import AlmegaFtoError, MessageError
+from ..errors import MessageError
 from .conversions import NS, JointStateMapper, stamp_to_ns
 from .diagnostics import OK, WARN, Rejects, diagnostics_message
 from .executor import FastLane, run_node, steady_timer
-from .parameters import declare_schema, model_source, reject_runtime_change
+from .parameters import RuntimeParameters, declare_schema, model_source
 from .qos import STATE_QOS, qos, quiet_events
 from .raw_messages import RawStamped
+
+#: The tracking gains, in :meth:`TrackingController.check_gains`'s order.
+GAIN_NAMES = ('kp', 'kd', 'ki')
 
 
 class EffortController(Node):
     """The controller node; see the module docstring."""
 
-    def __init__(self) -> None:
-        super().__init__('effort_controller')
+    def __init__(self, **kwargs) -> None:
+        super().__init__('effort_controller', **kwargs)
         self.p = model_source(self, declare_schema(self, P.CONTROLLER), P.CONTROLLER)
         self.model = build_model(self.p)
         self.ctrl = build_reactive_controller(self.p, self.model)
@@ -93,7 +95,7 @@ class EffortController(Node):
         self.commands = 0
         self.states = 0
         self.restarts_detected = 0
-        self.add_on_set_parameters_callback(self.on_set_parameters)
+        self.runtime = self.runtime_parameters()
         steady_timer(self, 1.0, self.publish_diagnostics)
 
     def on_state(self, data: bytes) -> None:
@@ -297,24 +299,32 @@ class EffortController(Node):
             values=[KeyValue(key=k, value=str(v)) for k, v in self.reaction_values().items()])]
         self.pub_reaction.publish(msg)
 
-    def on_set_parameters(self, params) -> SetParametersResult:
-        """Validate and apply run-time gain changes."""
-        failed = reject_runtime_change(params, P.CONTROLLER)
-        if failed:
-            return failed
-        gains = {p.name: p.value for p in params if p.name in ('kp', 'kd', 'ki')}
-        try:
-            if gains:
-                self.tracking.set_gains(**gains)
-        except AlmegaFtoError as exc:
-            return SetParametersResult(successful=False, reason=str(exc))
-        for p in params:
-            if p.name == 'feedforward':
-                self.tracking.feedforward = bool(p.value)
-            elif p.name == 'compensate_disturbance':
-                self.tracking.compensate = bool(p.value)
-                self.subscribe_estimates(self.wants_estimates())
-        return SetParametersResult(successful=True)
+    def runtime_parameters(self) -> RuntimeParameters:
+        """The run-time changes (all or nothing, :class:`.parameters.RuntimeParameters`): the
+        gains, ``feedforward``, ``compensate_disturbance`` (the estimate subscribed or not)
+        and ``compensation_timeout``."""
+        runtime = RuntimeParameters(self, P.CONTROLLER, self.p)
+        runtime.rule(GAIN_NAMES, self.prepare_gains)
+        runtime.rule(['feedforward', 'compensate_disturbance'], self.prepare_switches)
+        runtime.rule(['compensation_timeout'], lambda values, changed: None)
+        return runtime
+
+    def prepare_gains(self, values, changed):
+        """Validate the gains among ``values``; return the step that sets them."""
+        kp, kd, ki, _ = self.tracking.check_gains(*(values[g] for g in GAIN_NAMES))
+        return lambda: self.tracking.set_gains(kp=kp, kd=kd, ki=ki)
+
+    def prepare_switches(self, values, changed):
+        """Return the step that sets feedforward and compensation (and subscribes to the
+        estimate while it is needed)."""
+        feedforward, compensate = bool(values['feedforward']), \
+            bool(values['compensate_disturbance'])
+
+        def apply():
+            self.tracking.feedforward = feedforward
+            self.tracking.compensate = compensate
+            self.subscribe_estimates(self.wants_estimates())
+        return apply
 
     def subscribe_estimates(self, on: bool) -> None:
         """Subscribe to the observer's stamped estimate while compensating, else not."""

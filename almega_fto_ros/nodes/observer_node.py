@@ -51,7 +51,6 @@ from typing import Optional
 import numpy as np
 from diagnostic_msgs.msg import DiagnosticArray
 from geometry_msgs.msg import Vector3, Wrench, WrenchStamped
-from rcl_interfaces.msg import SetParametersResult
 from rclpy.node import Node
 from sensor_msgs.msg import JointState
 from std_msgs.msg import Bool, Float64MultiArray, Header, MultiArrayDimension, MultiArrayLayout
@@ -60,18 +59,20 @@ from std_srvs.srv import Trigger
 from ..core import params as P
 from ..core.estimation.stream import EstimationStream
 from ..core.estimation.kernel import describe as describe_kernel
-from ..core.scenario import (OBSERVER_GAINS, build_detector, build_model, build_observer,
-                             thresholds_set)
+from ..core.scenario import (OBSERVER_GAINS, OFF_THRESHOLD, build_detector, build_model,
+                             build_observer, thresholds_set)
 from ..core.estimation.wrench import WrenchEstimator
-from ..errors import AlmegaFtoError, MessageError, ParameterError
+from ..errors import MessageError
 from .conversions import NS, JointStateMapper, check_command
 from .diagnostics import ERROR, OK, STALE, WARN, Rejects, diagnostics_message
 from .executor import FastLane, run_node, steady_timer
-from .parameters import declare_schema, model_source, reject_runtime_change
+from .parameters import RuntimeParameters, declare_schema, model_source
 from .qos import STATE_QOS, qos, quiet_events
 from .raw_messages import RawStamped
 
 GAIN_NAMES = {'K0', 'K1', 'K2', 'K3', 'alpha'}
+#: The stream's run-time parameters, in :meth:`EstimationStream.configure`'s order.
+STREAM_NAMES = ('max_gap', 'effort_scale', 'effort_offset')
 #: The diagnostics message (WARN) of an observer without collision thresholds.
 NO_THRESHOLDS = 'no collision thresholds for this arm: run calibrate'
 
@@ -79,8 +80,8 @@ NO_THRESHOLDS = 'no collision thresholds for this arm: run calibrate'
 class FtoObserver(Node):
     """The observer node; see the module docstring."""
 
-    def __init__(self) -> None:
-        super().__init__('fto_observer')
+    def __init__(self, **kwargs) -> None:
+        super().__init__('fto_observer', **kwargs)
         self.p = model_source(self, declare_schema(self, P.OBSERVER), P.OBSERVER)
         self.model = build_model(self.p)
         self.n = self.model.n
@@ -113,7 +114,7 @@ class FtoObserver(Node):
             self.fast_lane.add(self.create_subscription(
                 Float64MultiArray, self.p['command_topic'], self.on_command, STATE_QOS))
         self.create_service(Trigger, '~/reset', self.on_reset)
-        self.add_on_set_parameters_callback(self.on_set_parameters)
+        self.runtime = self.runtime_parameters()
         # The per-state outputs are published as CDR bytes (raw_messages.RawStamped).
         dims = [MultiArrayDimension(label='joints', size=self.n, stride=self.n)]
         self.raw_torque = RawStamped(
@@ -222,38 +223,55 @@ class FtoObserver(Node):
         response.message = 'observer re-initialises from the next state; collision unlatched'
         return response
 
-    def on_set_parameters(self, params) -> SetParametersResult:
-        """Validate and apply run-time changes of gains, thresholds and damping."""
-        failed = reject_runtime_change(params, P.OBSERVER)
-        if failed:
-            return failed
-        values = {p.name: p.value for p in params}
-        try:
-            gains = {k: v for k, v in values.items()
-                     if k in GAIN_NAMES and k in OBSERVER_GAINS[self.p['observer']]}
-            if gains:
-                self.observer.set_gains(**gains)
-            th = {k.split('.', 1)[1]: v for k, v in values.items() if k.startswith('collision.')}
-            if th:
-                if not self.detecting and not {'contact_threshold',
-                                               'collision_threshold'} <= set(th):
-                    raise ParameterError(
-                        'collision', sorted(th), 'contact_threshold and collision_threshold '
-                        'together: the detector is off (no thresholds for this arm yet)')
-                self.detector.set_thresholds(
-                    contact=th.get('contact_threshold'), collision=th.get('collision_threshold'),
-                    hysteresis_ratio=th.get('hysteresis_ratio'),
-                    min_duration=th.get('min_duration'))
-                self.detecting = self.detecting or 'contact_threshold' in th
-            stream = {k: values[k] for k in ('max_gap', 'effort_scale', 'effort_offset')
-                      if k in values}
-            if stream:
-                self.stream.configure(**stream)
-            if 'wrench.damping' in values:
-                self.wrench = WrenchEstimator(self.model, damping=values['wrench.damping'])
-        except AlmegaFtoError as exc:
-            return SetParametersResult(successful=False, reason=str(exc))
-        return SetParametersResult(successful=True)
+    def runtime_parameters(self) -> RuntimeParameters:
+        """The run-time changes (all or nothing, :class:`.parameters.RuntimeParameters`): the
+        observer's gains, the collision thresholds (both 0: the detector off, as at start),
+        the gap rule and the effort conversion, the wrench damping and ``input_timeout``."""
+        runtime = RuntimeParameters(self, P.OBSERVER, self.p)
+        runtime.rule(GAIN_NAMES, self.prepare_gains)
+        runtime.rule([s.name for s in P.OBSERVER_PARAMS if s.name.startswith('collision.')],
+                     self.prepare_thresholds)
+        runtime.rule(STREAM_NAMES, self.prepare_stream)
+        runtime.rule(['wrench.damping'], self.prepare_wrench)
+        runtime.rule(['input_timeout'], lambda values, changed: None)
+        return runtime
+
+    def prepare_gains(self, values, changed):
+        """Validate the observer's gains among ``values``; return the step that sets them
+        (None when the request changes none of this observer's gains)."""
+        own = OBSERVER_GAINS[self.p['observer']]
+        if not changed & set(own):
+            return None
+        gains = self.observer.check_gains(**{g: values[g] for g in own if g in changed})
+        return lambda: self.observer.set_gains(**gains)
+
+    def prepare_thresholds(self, values, changed):
+        """Validate the detector's thresholds among ``values`` as at start (both levels 0:
+        off); return the step that sets them."""
+        on = thresholds_set(values)
+        level = (lambda name: values[name]) if on else (lambda name: OFF_THRESHOLD)
+        checked = self.detector.check_thresholds(
+            level('collision.contact_threshold'), level('collision.collision_threshold'),
+            values['collision.hysteresis_ratio'], values['collision.min_duration'])
+
+        def apply():
+            self.detector.set_thresholds(*checked)
+            self.detecting = on
+        return apply
+
+    def prepare_stream(self, values, changed):
+        """Validate the gap rule and the effort conversion; return the step that sets them."""
+        checked = self.stream.check_config(*(values[k] for k in STREAM_NAMES))
+        return lambda: self.stream.configure(*checked)
+
+    def prepare_wrench(self, values, changed):
+        """Build the wrench estimator with the new damping; return the step that installs
+        it."""
+        wrench = WrenchEstimator(self.model, damping=values['wrench.damping'])
+
+        def apply():
+            self.wrench = wrench
+        return apply
 
     def publish_diagnostics(self) -> None:
         """Publish the ~1 Hz status."""

@@ -1,10 +1,16 @@
 """A node's parameters: declared from the core schema with the packaged defaults, validated
-(rclpy's type and range errors as :class:`~almega_fto_ros.errors.ParameterError`), run-time
-changes of structural ones refused, and the robot model's source settled."""
+(rclpy's type and range errors as :class:`~almega_fto_ros.errors.ParameterError`), what a
+params file or ``-p`` gave known (:func:`given_value`), run-time changes all or nothing
+(:class:`RuntimeParameters`), and the robot model's source settled.
 
+Only rclpy's public API is used (``test_structure.py`` checks it).
+"""
+
+import array
 import math
 import time
-from typing import List, Optional
+import weakref
+from typing import Any, Callable, Dict, Iterable, List, Mapping, Optional, Tuple
 
 from rcl_interfaces.msg import (FloatingPointRange, IntegerRange, ParameterDescriptor,
                                 SetParametersResult)
@@ -45,15 +51,43 @@ def _descriptor(spec: P.ParamSpec) -> ParameterDescriptor:
     return desc
 
 
-def _declare(node: Node, name: str, default, desc: ParameterDescriptor, expected: str):
-    """Declare one parameter; turn rclpy's type/range errors into ParameterError."""
+#: Per node: the values its params files and ``-p`` gave, by name (None: not given).
+_GIVEN: 'weakref.WeakKeyDictionary[Node, Dict[str, Any]]' = weakref.WeakKeyDictionary()
+
+
+def given_value(node: Node, name: str):
+    """Return the value a params file or ``-p`` gave ``node`` for the parameter ``name``, or
+    None when it was not given (the node then runs with its default).
+
+    Learned with rclpy's public API before the parameter is declared: declared without a
+    default and with dynamic typing (so a value of any type comes in), read, and undeclared
+    again for the caller to declare it with its default and descriptor. Remembered per node,
+    so it can be asked again after the declaration (:func:`_declare` asks first).
+
+    Raises:
+        LookupError: If ``name`` was declared before it was asked for (not by this module).
+    """
+    own = _GIVEN.setdefault(node, {})
+    if name not in own:
+        if node.has_parameter(name):
+            raise LookupError(f'{name} was declared before given_value() asked for it')
+        own[name] = node.declare_parameter(
+            name, None, ParameterDescriptor(name=name, dynamic_typing=True)).value
+        node.undeclare_parameter(name)
+    return own[name]
+
+
+def _declare(node: Node, name: str, default, desc: ParameterDescriptor, expected: str,
+             by_type: Optional[Parameter.Type] = None):
+    """Declare one parameter (with ``default``, or by type ``by_type``: None when not given);
+    turn rclpy's type/range errors into ParameterError with the given value."""
+    given = given_value(node, name)
     try:
-        return node.declare_parameter(name, default, desc).value
+        return node.declare_parameter(name, default if by_type is None else by_type,
+                                      desc).value
     except (InvalidParameterTypeException, InvalidParameterValueException,
             ParameterException) as exc:
-        override = node._parameter_overrides.get(name)  # the offending file/CLI value
-        value = override.value if override is not None else default
-        raise ParameterError(f'{node.get_name()}.{name}', value,
+        raise ParameterError(f'{node.get_name()}.{name}', default if given is None else given,
                              f'{expected} ({type(exc).__name__})') from None
 
 
@@ -75,14 +109,8 @@ def declare_plain(node: Node, name: str, default, description: str, expected: st
             from_value=float_range[0], to_value=float_range[1], step=0.0)]
     if not string_array:
         return _declare(node, name, default, descriptor, expected)
-    try:
-        value = node.declare_parameter(name, Parameter.Type.STRING_ARRAY, descriptor).value
-    except (InvalidParameterTypeException, InvalidParameterValueException,
-            ParameterException) as exc:
-        override = node._parameter_overrides.get(name)
-        value = override.value if override is not None else default
-        raise ParameterError(f'{node.get_name()}.{name}', value,
-                             f'{expected} ({type(exc).__name__})') from None
+    value = _declare(node, name, default, descriptor, expected,
+                     by_type=Parameter.Type.STRING_ARRAY)
     return list(value) if value is not None else list(default)
 
 
@@ -110,15 +138,13 @@ def packaged_defaults(node: Node, key: str) -> dict:
     """
     from ..core.scenario import ANY_ARM, SYSTEM_FILE, scenario_path
     from ..resources import config_path
-    own = node._parameter_overrides
-    named = any(own.get(name) is not None and own[name].value not in ('', [''], [])
+    named = any(given_value(node, name) not in (None, '', [''], [])
                 for name in ARM_PARAMETERS)
     scenario = ANY_ARM if named else NODE_SCENARIO
     values = P.node_params([config_path(SYSTEM_FILE), scenario_path(scenario)], key)
     if key == P.OBSERVER:
         values.pop('rate_hz', None)
-    mode = node._parameter_overrides.get('mode')
-    if key == P.SIM and (mode is None or mode.value == 'realtime'):
+    if key == P.SIM and given_value(node, 'mode') in (None, 'realtime'):
         values['rate_hz'] = P.REALTIME_RATE
     return values
 
@@ -189,7 +215,7 @@ def model_source(node: Node, values: dict, key: str = '') -> dict:
     if values['urdf_path']:
         log.info(f"model from urdf_path {values['urdf_path']}")
         return values
-    if 'model' in node._parameter_overrides:
+    if given_value(node, 'model') is not None:
         log.info(f"model: the packaged {values['model']}")
         return values
     topic = node.resolve_topic_name(DESCRIPTION_TOPIC)
@@ -222,21 +248,132 @@ def model_source(node: Node, values: dict, key: str = '') -> dict:
     return fit_to_arm(node, key, values, packaged_defaults(node, key))
 
 
-def reject_runtime_change(params, key: str) -> Optional[SetParametersResult]:
-    """Return a failed result if a run-time change of the node ``key``'s parameters is
-    refused, else None: a structural (read-only) parameter, or a string not among its
-    choices (the :class:`~almega_fto_ros.errors.ParameterError` message as the reason)."""
+#: How a group of parameters changes at run time: given the values the node would run with
+#: (its current ones with the request's) and the names the request changes, validate and
+#: return the step that applies them (None: the node reads the values themselves), changing
+#: nothing meanwhile; raise ParameterError to refuse the request.
+Prepare = Callable[[Mapping[str, Any], frozenset], Optional[Callable[[], None]]]
+
+
+def check_runtime_change(params, key: str, changeable: Iterable[str]) -> Dict[str, Any]:
+    """Return the values of a run-time request for the node ``key`` checked one by one
+    (``{name: value}``, as :func:`~almega_fto_ros.core.params.check_value` returns them), for
+    the parameters of its schema (:func:`~almega_fto_ros.core.params.node_schema`; an array
+    from the wire, ``array.array``, as a list); others
+    (rclpy's ``use_sim_time``, QoS overrides) are left to rclpy.
+
+    Raises:
+        ParameterError: On a structural (read-only) parameter, one that is not in
+            ``changeable`` (it defines the run: the node must be restarted), or a value of the
+            wrong type, range, length or choice; named ``<node>.<parameter>``.
+    """
     specs = {s.name: s for s in P.node_schema(key)}
+    changeable = set(changeable)
+    values = {}
     for p in params:
         spec = specs.get(p.name)
         if spec is None:
             continue
+        value = list(p.value) if isinstance(p.value, (array.array, tuple)) else p.value
         if spec.read_only:
-            return SetParametersResult(successful=False,
-                                       reason=f'{p.name} is structural (read-only)')
-        if spec.choices is not None:
-            try:
-                P.check_value(spec, p.value, prefix=f'{key}.')
-            except ParameterError as exc:
-                return SetParametersResult(successful=False, reason=str(exc))
-    return None
+            raise ParameterError(f'{key}.{p.name}', value, 'unchanged: it is structural '
+                                 f'(read-only; restart {key} to change it)')
+        if p.name not in changeable:
+            raise ParameterError(f'{key}.{p.name}', value, 'unchanged at run time: it '
+                                 f'defines the run (restart {key} to change it)')
+        values[p.name] = P.check_value(spec, value, prefix=f'{key}.')
+    return values
+
+
+class RuntimeParameters:
+    """A node's run-time parameter changes, all or nothing: validated entirely, then applied.
+
+    rclpy calls :meth:`validate` (an on-set-parameters callback) with the parameters of a
+    request (a ``SetParametersAtomically`` call, or each parameter of a ``SetParameters``
+    call alone, as ``ros2 param set`` and ``ros2 param load`` send them): every value is
+    checked (:func:`check_runtime_change`), then every rule whose parameters the request
+    changes validates the values the node would run with (:data:`Prepare`) and returns its
+    apply step, all before anything changes. A refused request gets the
+    :class:`~almega_fto_ros.errors.ParameterError` message as its reason (the parameter, the
+    value and what was expected) and changes nothing. Once rclpy has stored the new values it
+    calls :meth:`apply` (a post-set-parameters callback): the steps run and ``values`` (the
+    node's parameter dict) takes the new values, so what ``ros2 param get`` reports is what
+    the node computes with.
+
+    A parameter of the node's schema without a rule is refused at run time (it defines the
+    run); ``fixed`` refuses others (e.g. rclpy's ``use_sim_time``) with a reason.
+
+    Args:
+        node: The node; the two callbacks are registered on it.
+        key: The node's schema (``P.OBSERVER``, ...), or None for a node outside it.
+        values: The node's parameter values (``{name: value}``), updated in place.
+        fixed: ``{name: expectation}`` of parameters outside the schema refused at run time.
+    """
+
+    def __init__(self, node: Node, key: Optional[str], values: Dict[str, Any],
+                 fixed: Optional[Mapping[str, str]] = None) -> None:
+        self.node = node
+        self.key = key
+        self.values = values
+        self.fixed = dict(fixed or {})
+        self.rules: List[Tuple[frozenset, Prepare]] = []
+        self.pending: Optional[tuple] = None
+        node.add_on_set_parameters_callback(self.validate)
+        node.add_post_set_parameters_callback(self.apply)
+
+    def rule(self, names: Iterable[str], prepare: Prepare) -> None:
+        """Let the parameters ``names`` change at run time, validated and applied by
+        ``prepare`` (:data:`Prepare`; ``lambda values, changed: None`` for values the node
+        reads from ``values`` when it uses them)."""
+        self.rules.append((frozenset(names), prepare))
+
+    @property
+    def changeable(self) -> frozenset:
+        """The parameters that change at run time."""
+        return frozenset().union(*(names for names, _ in self.rules))
+
+    def check(self, params) -> Tuple[Dict[str, Any], List[Callable[[], None]]]:
+        """Return the checked values of a request and the steps that apply them; nothing
+        changes.
+
+        Raises:
+            ParameterError: If any parameter of the request is refused (see the class).
+        """
+        for p in params:
+            if p.name in self.fixed:
+                where = f'{self.node.get_name()}.{p.name}'
+                raise ParameterError(where, p.value, self.fixed[p.name])
+        changes = (check_runtime_change(params, self.key, self.changeable)
+                   if self.key is not None else {})
+        view = dict(self.values, **changes)
+        changed = frozenset(changes)
+        steps = [prepare(view, changed) for names, prepare in self.rules if names & changed]
+        return changes, [step for step in steps if step is not None]
+
+    def validate(self, params) -> SetParametersResult:
+        """rclpy's on-set callback: check the whole request (:meth:`check`); keep what it
+        applies for :meth:`apply`."""
+        try:
+            changes, steps = self.check(params)
+        except ParameterError as exc:
+            self.pending = None
+            return SetParametersResult(successful=False, reason=str(exc))
+        self.pending = (params, changes, steps)
+        return SetParametersResult(successful=True)
+
+    def apply(self, params) -> None:
+        """rclpy's post-set callback: apply what :meth:`validate` accepted for ``params``."""
+        pending, self.pending = self.pending, None
+        if pending is None or pending[0] is not params:
+            # rclpy stores a request only after every on-set callback accepted it, and calls
+            # this with the same list: not reached
+            self.node.get_logger().error('parameters stored without validation: '
+                                         f'{[p.name for p in params]}')
+            return
+        _, changes, steps = pending
+        for step in steps:
+            step()
+        self.values.update(changes)
+        if changes:
+            self.node.get_logger().info('parameters changed: ' + ', '.join(
+                f'{name}={value}' for name, value in changes.items()))

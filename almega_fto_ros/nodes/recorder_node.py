@@ -57,7 +57,7 @@ from ..recording.writer import (BagWriter, DEFAULT_CHUNK_SIZE, DEFAULT_MAX_CHUNK
                                 DURABILITY_POLICIES, DURATION_INFINITE_NS, HISTORY_POLICIES,
                                 LIVELINESS_POLICIES, OfferedQos, RELIABILITY_POLICIES)
 from .executor import FastLane, Spinner, steady_timer
-from .parameters import declare_plain
+from .parameters import RuntimeParameters, declare_plain
 from .graph import GraphTopics, import_type, request_qos
 
 NODE_NAME = 'mcap_recorder'
@@ -163,7 +163,10 @@ class McapRecorder(Node):
         self._graph = GraphTopics(self, topics)
         self._wanted: Optional[Set[str]] = self._graph.wanted
         self._sim_time = bool(self.get_parameter('use_sim_time').value)
-        self._clock = self.get_clock()
+        # a recording keeps its time base: use_sim_time is refused at run time
+        self.runtime = RuntimeParameters(self, None, {}, fixed={
+            'use_sim_time': 'unchanged while recording: the log times of the bag keep their '
+                            'time base (restart the recorder to change it)'})
         try:
             self.writer = BagWriter(output or default_output(), overwrite=overwrite,
                                     chunk_size=chunk_size, max_chunk_interval=interval,
@@ -216,7 +219,7 @@ class McapRecorder(Node):
         """Return the hot-path callback of one channel: append the bytes, nothing else."""
         write = self.writer.write_channel
         if self._sim_time:
-            clock = self._clock
+            clock = self.get_clock()
 
             def on_message(data: bytes, info: dict) -> None:
                 write(channel, data, clock.now().nanoseconds, info['source_timestamp'],

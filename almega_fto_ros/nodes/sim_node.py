@@ -63,7 +63,6 @@ import time
 from typing import Optional
 
 import numpy as np
-from rcl_interfaces.msg import SetParametersResult
 from rclpy.node import Node
 from geometry_msgs.msg import PointStamped, Vector3Stamped, WrenchStamped
 from rosgraph_msgs.msg import Clock
@@ -74,11 +73,11 @@ from diagnostic_msgs.msg import DiagnosticArray
 
 from ..core import params as P
 from ..core.scenario import build_model, build_plant, build_simulator, initial_state
-from ..errors import MessageError, ParameterError
+from ..errors import MessageError
 from .conversions import check_command, ns_to_stamp, seconds_to_ns, stamp_to_ns
 from .diagnostics import OK, WARN, Rejects, TickMonitor, diagnostics_message
 from .executor import FastLane, run_node, steady_timer
-from .parameters import declare_schema, reject_runtime_change
+from .parameters import RuntimeParameters, declare_schema
 from .qos import DESCRIPTION_QOS, DESCRIPTION_TOPIC, STATE_QOS, qos
 from .raw_messages import RawStamped
 
@@ -90,10 +89,11 @@ START_REPUBLISH = 0.5
 class AlmegaSim(Node):
     """The simulator node; see the module docstring."""
 
-    def __init__(self) -> None:
-        super().__init__('almega_sim')
+    def __init__(self, **kwargs) -> None:
+        super().__init__('almega_sim', **kwargs)
         self.p = declare_schema(self, P.SIM)
-        self.add_on_set_parameters_callback(self.on_set_parameters)
+        self.runtime = RuntimeParameters(self, P.SIM, self.p)
+        self.runtime.rule(RUNTIME_PARAMS, self.prepare_watchdog)
         self.sim = build_simulator(self.p, build_plant(self.p))
         if self.p['publish_robot_description']:
             # The catalogue model (the nominal one), never the plant's perturbed inertias.
@@ -399,33 +399,14 @@ class AlmegaSim(Node):
         text = ' '.join(f'{k}={v}' for k, v in self.counters().items())
         self.get_logger().info(f'final counts: {text}')
 
-    def on_set_parameters(self, params) -> SetParametersResult:
-        """Apply run-time changes of :data:`RUNTIME_PARAMS` (validated by the schema); refuse
-        the others of the schema (structural, or the plant's and the run's definition) with a
-        reason, and every invalid value."""
-        refused = reject_runtime_change(params, P.SIM)
-        if refused is not None:
-            return refused
-        specs = {s.name: s for s in P.node_schema(P.SIM)}
-        changes = {}
-        for param in params:
-            if param.name not in specs:
-                continue
-            if param.name not in RUNTIME_PARAMS:
-                return SetParametersResult(
-                    successful=False, reason=f'{param.name} defines the simulated run: '
-                    'restart almega_sim to change it')
-            try:
-                changes[param.name] = P.check_value(specs[param.name], param.value,
-                                                    prefix=f'{P.SIM}.')
-            except ParameterError as exc:
-                return SetParametersResult(successful=False, reason=str(exc))
-        if changes:
-            self.p.update(changes)
-            self.watchdog_steps = watchdog_steps(self.p)
-            self.get_logger().info('parameters changed: ' + ', '.join(
-                f'{name}={value}' for name, value in changes.items()))
-        return SetParametersResult(successful=True)
+    def prepare_watchdog(self, values, changed):
+        """Return the step that applies a new ``watchdog_timeout`` or ``watchdog_action``
+        (both checked by the schema) from the next step."""
+        steps = watchdog_steps(values)
+
+        def apply():
+            self.watchdog_steps = steps
+        return apply
 
     def publish_diagnostics(self) -> None:
         """Publish the ~1 Hz status."""

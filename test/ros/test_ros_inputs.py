@@ -269,7 +269,8 @@ def test_simulator_takes_watchdog_changes_at_run_time(tmp_path):
         for name, value, reason in (
                 ('watchdog_timeout', -1.0, 'watchdog_timeout out of range'),  # rclpy's range
                 ('watchdog_action', 'brake', "one of ['zero', 'hold']"),
-                ('friction.coulomb', [1.0, 1.0, 1.0], 'friction.coulomb defines the simulated'),
+                ('friction.coulomb', [1.0, 1.0, 1.0], "'almega_sim.friction.coulomb' = [1.0, "
+                 '1.0, 1.0]: expected unchanged at run time: it defines the run'),
                 ('duration', 5.0, 'restart almega_sim')):
             result = set_param(name, value)
             assert not result.successful and reason in result.reason, (name, result.reason)
@@ -325,18 +326,24 @@ def test_invalid_choice_of_a_node_parameter_is_refused_at_start(tmp_path):
 
 def test_run_time_change_outside_the_choices_is_refused():
     """A run-time change of a node-only string outside its choices (the simulator's
-    ``watchdog_action``) is refused with the ParameterError message as the reason; a declared
-    choice passes; a structural parameter stays read-only."""
+    ``watchdog_action``) is refused with the ParameterError message; a declared choice
+    passes; a structural parameter and one that defines the run are refused, named."""
     from rclpy.parameter import Parameter
-    from almega_fto_ros.nodes.parameters import reject_runtime_change
-    bad = reject_runtime_change([Parameter('watchdog_action', value='brake')], 'almega_sim')
-    assert not bad.successful
-    assert "parameter 'almega_sim.watchdog_action' = 'brake': expected one of ['zero', " \
-        "'hold']" in bad.reason, bad.reason
-    assert reject_runtime_change([Parameter('watchdog_action', value='hold')],
-                                 'almega_sim') is None
-    ro = reject_runtime_change([Parameter('mode', value='lockstep')], 'almega_sim')
-    assert not ro.successful and 'read-only' in ro.reason
+    from almega_fto_ros.errors import ParameterError
+    from almega_fto_ros.nodes.parameters import check_runtime_change
+    from almega_fto_ros.nodes.sim_node import RUNTIME_PARAMS
+    with pytest.raises(ParameterError, match=r"parameter 'almega_sim.watchdog_action' = "
+                       r"'brake': expected one of \['zero', 'hold'\]"):
+        check_runtime_change([Parameter('watchdog_action', value='brake')], 'almega_sim',
+                             RUNTIME_PARAMS)
+    assert check_runtime_change([Parameter('watchdog_action', value='hold')], 'almega_sim',
+                                RUNTIME_PARAMS) == {'watchdog_action': 'hold'}
+    with pytest.raises(ParameterError, match='read-only'):
+        check_runtime_change([Parameter('mode', value='lockstep')], 'almega_sim',
+                             RUNTIME_PARAMS)
+    with pytest.raises(ParameterError, match=r"'almega_sim.duration' = 5.0: expected "
+                       'unchanged at run time'):
+        check_runtime_change([Parameter('duration', value=5.0)], 'almega_sim', RUNTIME_PARAMS)
 
 
 def test_gains_change_at_run_time_and_bad_values_are_refused(observer):

@@ -136,8 +136,9 @@ class TrackingController:
         self.integral = np.zeros(model.n)
         self.q_des = self.reference(0.0)[0]
 
-    def set_gains(self, kp=None, kd=None, ki=None, integral_limit=None) -> None:
-        """Set (and validate) any of the gains; omitted ones are kept.
+    def check_gains(self, kp=None, kd=None, ki=None, integral_limit=None) -> tuple:
+        """Return ``(kp, kd, ki, integral_limit)`` validated, omitted ones the current values;
+        nothing changes (:meth:`set_gains` applies them).
 
         Raises:
             ParameterError: On a non-positive kp, negative kd/ki or a wrong length.
@@ -149,8 +150,17 @@ class TrackingController:
         lim = (as_vector('integral_limit', integral_limit, n, positive=True)
                if integral_limit is not None else getattr(self, 'integral_limit',
                                                           self.model.effort_limit.copy()))
-        self.kp, self.kd, self.ki, self.integral_limit = kp, kd, ki, lim
-        self._integrating = bool(np.any(ki > 0))
+        return kp, kd, ki, lim
+
+    def set_gains(self, kp=None, kd=None, ki=None, integral_limit=None) -> None:
+        """Set (and validate, :meth:`check_gains`) any of the gains; omitted ones are kept.
+
+        Raises:
+            ParameterError: On a non-positive kp, negative kd/ki or a wrong length.
+        """
+        self.kp, self.kd, self.ki, self.integral_limit = self.check_gains(kp, kd, ki,
+                                                                          integral_limit)
+        self._integrating = bool(np.any(self.ki > 0))
 
     def reset(self) -> None:
         """Clear the integral state."""

@@ -146,8 +146,8 @@ class CollisionDetector:
         self.n = int(n)
         self.prefix = prefix
         self.contact_threshold, self.collision_threshold, self.hysteresis_ratio, \
-            self.min_duration = self._validated(contact, collision, hysteresis_ratio,
-                                                min_duration)
+            self.min_duration = self.check_thresholds(contact, collision, hysteresis_ratio,
+                                                      min_duration)
         self.reset()
 
     @classmethod
@@ -161,8 +161,13 @@ class CollisionDetector:
         """
         return cls(n, contact, collision, hysteresis_ratio, min_duration, prefix)
 
-    def _validated(self, contact, collision, hysteresis_ratio, min_duration) -> tuple:
-        """Return validated (contact, collision, ratio, min_duration) or raise ParameterError."""
+    def check_thresholds(self, contact, collision, hysteresis_ratio, min_duration) -> tuple:
+        """Return validated (contact, collision, ratio, min_duration) or raise ParameterError;
+        nothing changes (:meth:`set_thresholds` applies them).
+
+        Raises:
+            ParameterError: See :meth:`__init__`.
+        """
         p = self.prefix
         contact = as_vector(f'{p}.contact_threshold', contact, self.n, positive=True)
         collision = as_vector(f'{p}.collision_threshold', collision, self.n, positive=True)
@@ -195,7 +200,7 @@ class CollisionDetector:
         Raises:
             ParameterError: On an invalid value (see :meth:`__init__`); nothing is changed.
         """
-        values = self._validated(
+        values = self.check_thresholds(
             self.contact_threshold if contact is None else contact,
             self.collision_threshold if collision is None else collision,
             self.hysteresis_ratio if hysteresis_ratio is None else hysteresis_ratio,

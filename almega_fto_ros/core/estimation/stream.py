@@ -147,11 +147,11 @@ class EstimationStream:
         #: Whether observer and detector are compiled (one kernel call per state).
         self._fused = fuses(observer, detector)
 
-    def configure(self, max_gap: Optional[float] = None, effort_scale=None,
-                  effort_offset=None) -> None:
-        """Set (and validate) the gap rule and the effort conversion; None keeps a value.
-
-        All values are checked before any is applied.
+    def check_config(self, max_gap: Optional[float] = None, effort_scale=None,
+                     effort_offset=None) -> tuple:
+        """Return ``(max_gap [s] or None, effort_scale, effort_offset)`` validated, the
+        conversion's None completed with the current value; nothing changes
+        (:meth:`configure` applies them).
 
         Raises:
             ParameterError: On a max_gap that is not > 0 [s] or a wrong-length conversion.
@@ -163,8 +163,20 @@ class EstimationStream:
                  else self.effort_scale)
         offset = (as_vector('effort_offset', effort_offset, n) if effort_offset is not None
                   else self.effort_offset)
+        return (None if max_gap is None else float(max_gap)), scale, offset
+
+    def configure(self, max_gap: Optional[float] = None, effort_scale=None,
+                  effort_offset=None) -> None:
+        """Set (and validate) the gap rule and the effort conversion; None keeps a value.
+
+        All values are checked (:meth:`check_config`) before any is applied.
+
+        Raises:
+            ParameterError: See :meth:`check_config`.
+        """
+        max_gap, scale, offset = self.check_config(max_gap, effort_scale, effort_offset)
         if max_gap is not None:
-            self.max_gap = float(max_gap)
+            self.max_gap = max_gap
             self.max_gap_ns = int(round(max_gap * NS))
         self.effort_scale, self.effort_offset = scale, offset
         self._identity = bool(np.all(scale == 1.0) and np.all(offset == 0.0))

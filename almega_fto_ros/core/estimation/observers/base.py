@@ -173,11 +173,9 @@ class Observer(ABC):
         """Return a copy of the current tuning parameters, each of shape (n,)."""
         return {key: value.copy() for key, value in self._gains.items()}
 
-    def set_gains(self, **gains) -> None:
-        """Change tuning parameters, e.g. at run time; the observer's state is kept.
-
-        All given values are validated before any is applied, so a refused call changes
-        nothing.
+    def check_gains(self, **gains) -> Dict[str, np.ndarray]:
+        """Return the given tuning parameters validated, each of shape (n,); nothing changes
+        (:meth:`set_gains` applies them; a node validates a whole run-time request first).
 
         Args:
             **gains: Parameter name -> scalar or length-n sequence (see :attr:`GAINS`).
@@ -200,7 +198,21 @@ class Observer(ABC):
             if np.any(below | above):
                 raise ParameterError(key, value, spec.expected)
             checked[key] = arr
-        self._gains.update(checked)
+        return checked
+
+    def set_gains(self, **gains) -> None:
+        """Change tuning parameters, e.g. at run time; the observer's state is kept.
+
+        All given values are validated (:meth:`check_gains`) before any is applied, so a
+        refused call changes nothing.
+
+        Args:
+            **gains: Parameter name -> scalar or length-n sequence (see :attr:`GAINS`).
+
+        Raises:
+            ParameterError: See :meth:`check_gains`.
+        """
+        self._gains.update(self.check_gains(**gains))
         self._per_step.clear()
         self._gains_changed()
 
