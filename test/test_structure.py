@@ -13,6 +13,11 @@
   recording imports rclpy, even inside a function (:data:`NO_ROS`).
 - No file of the package or the tests is longer than :data:`MAX_LINES` (split it instead),
   and the benchmark commands stay commands.
+- Public rclpy only: the package reads and writes no private attribute of rclpy's objects
+  (``node._parameter_overrides``, ``subscription._callback_type``), imports no private rclpy
+  module or name, and a class derived from rclpy's ``Node`` uses none of the private
+  attributes rclpy's ``Node`` keeps (``self._clock``: shadowing one breaks rclpy)
+  (:func:`private_rclpy_uses`).
 - No test bounds a wall-clock time in an assertion (speed belongs in the benchmarks, bench/)
   unless it is marked ``@pytest.mark.deadline('<the requirement>')``: a stated deadline of the
   system, such as the 3 s stop after SIGINT (:func:`wall_clock_bounds`).
@@ -233,6 +238,95 @@ def test_core_and_recording_never_import_rclpy():
     offenders = [name for name, (path, _) in sorted(package_modules().items())
                  if subpackage(name) in NO_ROS and 'rclpy' in external_imports(path)]
     assert offenders == []
+
+
+def _private(name: str) -> bool:
+    return name.startswith('_') and not name.startswith('__')
+
+
+def rclpy_private_names() -> Tuple[Set[str], Set[str]]:
+    """Return the private names of rclpy's installed sources: every ``_name`` attribute or
+    method of any of its modules, and those its ``Node`` keeps on ``self``."""
+    import rclpy
+    root = Path(rclpy.__file__).parent
+    names: Set[str] = set()
+    for path in root.rglob('*.py'):
+        for node in ast.walk(ast.parse(path.read_text())):
+            if isinstance(node, ast.Attribute) and _private(node.attr):
+                names.add(node.attr)
+            elif isinstance(node, (ast.FunctionDef, ast.AsyncFunctionDef)) and _private(
+                    node.name):
+                names.add(node.name)
+    own = {node.attr for node in ast.walk(ast.parse((root / 'node.py').read_text()))
+           if isinstance(node, ast.Attribute) and isinstance(node.value, ast.Name)
+           and node.value.id == 'self' and _private(node.attr)}
+    return names, own
+
+
+def private_rclpy_uses(source: str, names: Set[str], node_names: Set[str]) -> List[str]:
+    """Return the uses of rclpy's private API in one module's ``source`` (``'line: code'``).
+
+    - ``x._name`` with ``_name`` among rclpy's private names (:func:`rclpy_private_names`) on
+      anything but ``self``/``cls`` (the package's own objects use no such name);
+    - ``self._name`` in a class derived from rclpy's ``Node`` with ``_name`` among the
+      attributes rclpy's Node keeps (``node_names``);
+    - an import of a private rclpy module or name (``rclpy._rclpy_pybind11``).
+    """
+    tree = ast.parse(source)
+    found = []
+    for node in ast.walk(tree):
+        if isinstance(node, ast.ImportFrom) and (node.module or '').split('.')[0] == 'rclpy':
+            if any(_private(part) for part in node.module.split('.')) or any(
+                    _private(alias.name) for alias in node.names):
+                found.append(f'{node.lineno}: {ast.unparse(node)}')
+        elif isinstance(node, ast.Import):
+            found += [f'{node.lineno}: {ast.unparse(node)}' for alias in node.names
+                      if alias.name.split('.')[0] == 'rclpy'
+                      and any(_private(part) for part in alias.name.split('.'))]
+        elif isinstance(node, ast.ClassDef) and any(
+                (isinstance(b, ast.Name) and b.id == 'Node')
+                or (isinstance(b, ast.Attribute) and b.attr == 'Node') for b in node.bases):
+            found += [f'{n.lineno}: {ast.unparse(n)}' for n in ast.walk(node)
+                      if isinstance(n, ast.Attribute) and isinstance(n.value, ast.Name)
+                      and n.value.id == 'self' and n.attr in node_names]
+        elif (isinstance(node, ast.Attribute) and node.attr in names
+              and not (isinstance(node.value, ast.Name) and node.value.id in ('self', 'cls'))):
+            found.append(f'{node.lineno}: {ast.unparse(node)}')
+    return sorted(found, key=lambda use: int(use.split(':')[0]))
+
+
+def test_no_private_rclpy_api():
+    """Check that no module of the package uses a private attribute, module or name of rclpy
+    (:func:`private_rclpy_uses`)."""
+    names, node_names = rclpy_private_names()
+    assert '_parameter_overrides' in names and '_clock' in node_names
+    offenders = {str(path.relative_to(ROOT)): found
+                 for path, _ in package_modules().values()
+                 if (found := private_rclpy_uses(path.read_text(), names, node_names))}
+    assert offenders == {}
+
+
+def test_the_private_rclpy_rule_finds_uses():
+    """The rule catches a planted ``node._parameter_overrides`` (the uses it replaced), a
+    subscription's ``_callback_type``, a Node subclass's ``self._clock`` and a private rclpy
+    import; the package's own private names and a Node subclass's own attributes pass."""
+    names, node_names = rclpy_private_names()
+    planted = (
+        'from rclpy.node import Node\n'
+        'from rclpy._rclpy_pybind11 import RCLError\n'
+        'def given(node, name):\n'
+        '    return node._parameter_overrides.get(name)\n'
+        'def kind(sub):\n'
+        '    return sub._callback_type\n'
+        'class Recorder(Node):\n'
+        '    def __init__(self):\n'
+        '        self._clock = self.get_clock()\n'
+        '        self._depth = 10\n'
+        'def mine(friction):\n'
+        '    return friction._sigmoid0\n')
+    assert private_rclpy_uses(planted, names, node_names) == [
+        '2: from rclpy._rclpy_pybind11 import RCLError',
+        '4: node._parameter_overrides', '6: sub._callback_type', '9: self._clock']
 
 
 def test_no_oversized_file():

@@ -2,10 +2,11 @@
 entities and the :class:`Spinner` that serves it, steady-clock timers, and :func:`run_node`
 (the nodes' ``main()``)."""
 
+import inspect
 import signal
 import sys
 import time
-from typing import Callable
+from typing import Callable, Dict
 
 import rclpy
 from rclpy.clock import Clock, ClockType
@@ -67,16 +68,32 @@ class FastLane:
     """
 
     def __init__(self, subscriptions: list, timers: list = ()) -> None:
-        self.subscriptions = list(subscriptions)
+        self.subscriptions: list = []
+        #: Per subscription: whether its callback takes ``(message, message_info)``.
+        self.with_info: Dict[object, bool] = {}
         self.timers = list(timers)
+        for sub in subscriptions:
+            self.add(sub)
 
     def add(self, sub) -> None:
         """Take ``sub`` in the lane from now on."""
         self.subscriptions.append(sub)
+        self.with_info[sub] = takes_info(sub.callback)
 
     def remove(self, sub) -> None:
         """Leave ``sub`` (before destroying it)."""
         self.subscriptions.remove(sub)
+        del self.with_info[sub]
+
+
+def takes_info(callback: Callable) -> bool:
+    """Return whether a subscription callback takes ``(message, message_info)``: rclpy's rule
+    (a callback callable with one argument gets the message alone)."""
+    try:
+        inspect.signature(callback).bind(object())
+        return False
+    except TypeError:
+        return True
 
 
 class Spinner:
@@ -120,6 +137,8 @@ class Spinner:
 
     @staticmethod
     def _drain(subs: list, timers: list, limit: int = 100) -> int:
+        """Fire the ready timers, then take up to ``limit`` messages in all from ``subs``
+        (``(subscription, with_info)`` pairs) into their callbacks; return how many."""
         done = 0
         for timer in timers:
             with timer.handle:
@@ -128,16 +147,16 @@ class Spinner:
                 timer.handle.call_timer()
             timer.callback()
             done += 1
-        for sub in subs:
+        for sub, with_info in subs:
             while done < limit:
                 with sub.handle:
                     info = sub.handle.take_message(sub.msg_type, sub.raw)
                 if info is None:
                     break
-                if sub._callback_type is sub.CallbackType.MessageOnly:
-                    sub.callback(info[0])
-                else:                        # a callback of (message, message info)
+                if with_info:                # a callback of (message, message info)
                     sub.callback(*info)
+                else:
+                    sub.callback(info[0])
                 done += 1
         return done
 
@@ -146,12 +165,12 @@ class Spinner:
         if not self.lanes:
             self.executor.spin_once(timeout_sec=timeout)
             return
-        subs = [s for lane in self.lanes for s in lane.subscriptions]
+        subs = [(s, lane.with_info[s]) for lane in self.lanes for s in lane.subscriptions]
         timers = [t for lane in self.lanes for t in lane.timers]
         if not subs and not timers:  # an empty lane (the live view while nobody watches)
             self.executor.spin_once(timeout_sec=timeout)
             return
-        self._wait(min(timeout, FAST_SLICE), subs, timers)
+        self._wait(min(timeout, FAST_SLICE), [s for s, _ in subs], timers)
         if not self._drain(subs, timers):  # nothing flows: block on the whole node
             self.executor.spin_once(timeout_sec=timeout)
             self._served = time.monotonic()

@@ -176,10 +176,10 @@ def test_observer_refused_atomic_request_changes_nothing(ros, form):
         assert reported(ros, node, names) == before
         assert_reported_is_used(ros, node)
         values = observer_values(form)
-        np.testing.assert_array_equal(node.observer.gains[gain], values[gain])
         got, old = estimates(node), offline_estimates(values)
         assert len(got) == len(K)
         np.testing.assert_allclose(got, old, atol=1e-9)
+        np.testing.assert_array_equal(node.observer.gains[gain], values[gain])
         with_new = offline_estimates(dict(values, **{gain: [new] * 3}))
         assert np.abs(with_new - old).max() > 1e-6, np.abs(with_new - old).max()
     finally:
