@@ -346,12 +346,69 @@ def test_run_time_change_outside_the_choices_is_refused():
         check_runtime_change([Parameter('duration', value=5.0)], 'almega_sim', RUNTIME_PARAMS)
 
 
+#: The stream of the run-time tests: 20 states of smooth motion and a varying torque.
+STREAM_K = np.arange(20)
+STREAM_Q = (0.1 + np.outer(1e-3 * STREAM_K, [1.0, 2.0, -1.0])
+            + np.outer(1e-4 * STREAM_K ** 2, [1.0, -1.0, 2.0]))
+STREAM_V = np.gradient(STREAM_Q, 1e-3, axis=0)
+STREAM_TAU = np.array([10.0, 200.0, 40.0]) + np.outer(np.sin(0.3 * STREAM_K), [5.0, -3.0, 2.0])
+
+
+def feed_stream(col, pub) -> np.ndarray:
+    """Publish the stream to a fresh observer; return the estimates it sends back."""
+    for i in STREAM_K:
+        pub.publish(state(int(i), q=STREAM_Q[i], v=STREAM_V[i], effort=STREAM_TAU[i]))
+    assert col.wait_for('/fto_observer/external_joint_torques', len(STREAM_K), 10.0)
+    est = col.msgs['/fto_observer/external_joint_torques']
+    assert [m.header.stamp.nanosec for m in est] == [int(i) * 1_000_000 for i in STREAM_K]
+    return np.array([m.effort for m in est])
+
+
+def offline_stream(overrides: dict) -> np.ndarray:
+    """The estimates of an offline paper_table1 observer with ``overrides`` on the stream."""
+    values = dict(load_scenario('paper_table1').values['fto_observer'], **overrides)
+    ref = build_observer(values, build_model(values))
+    ref.reset(STREAM_Q[0], STREAM_V[0])
+    out = [ref.tau_d_hat.copy()]
+    for i in STREAM_K[1:]:
+        ref.update(STREAM_Q[i], STREAM_V[i], STREAM_TAU[i], 1e-3)
+        out.append(ref.tau_d_hat.copy())
+    return np.array(out)
+
+
+def test_refused_atomic_request_changes_nothing_on_the_wire(observer):
+    """Issue 33 on the wire: SetParametersAtomically {K1 = 300 (valid), contact threshold
+    -1 (invalid)} is refused with a reason naming the threshold; the observer keeps reporting
+    its K1 and estimates with it (an offline observer with the old gain, to 1e-9 N·m; the
+    new gain's estimates differ by far more)."""
+    from rcl_interfaces.srv import GetParameters, SetParametersAtomically
+    from rclpy.parameter import Parameter
+    col, pub, proc = observer
+    node = col.node
+    atomic = node.create_client(SetParametersAtomically,
+                                '/fto_observer/set_parameters_atomically')
+    getter = node.create_client(GetParameters, '/fto_observer/get_parameters')
+    assert atomic.wait_for_service(10.0) and getter.wait_for_service(10.0)
+    result = call_service(atomic, SetParametersAtomically.Request(parameters=[
+        Parameter('K1', value=[300.0] * 3).to_parameter_msg(),
+        Parameter('collision.contact_threshold', value=-1.0).to_parameter_msg()])).result
+    assert not result.successful
+    assert "'collision.contact_threshold' = -1.0: expected every element > 0" in result.reason
+    got = call_service(getter, GetParameters.Request(names=['K1'])).values[0]
+    old_k1 = load_scenario('paper_table1').values['fto_observer']['K1']
+    assert np.array_equal(np.broadcast_to(list(got.double_array_value) or got.double_value,
+                                          (3,)), np.broadcast_to(old_k1, (3,)))
+    old, new = offline_stream({}), offline_stream({'K1': [300.0] * 3})
+    np.testing.assert_allclose(feed_stream(col, pub), old, atol=1e-9)
+    assert np.abs(new - old).max() > 1e3 * 1e-9, np.abs(new - old).max()
+    assert proc.poll() is None
+
+
 def test_gains_change_at_run_time_and_bad_values_are_refused(observer):
     """Gains and thresholds change through the parameter services; an invalid value is
     refused with a reason and the old value stays; a structural parameter is read-only; the
     observer then estimates with the new gain (an offline observer with it, to 1e-9 N·m)."""
     from rcl_interfaces.srv import GetParameters
-    import rclpy
     col, pub, proc = observer
     node = col.node
     set_param = parameter_setter(node, '/fto_observer')
@@ -370,30 +427,8 @@ def test_gains_change_at_run_time_and_bad_values_are_refused(observer):
     assert list(got.double_array_value) == [300.0, 300.0, 300.0]
     # the observer uses the new gain: a stream fed now gives an offline observer's estimates
     # with K1 = 300 (and not those with the configured gain, which differ by far more)
-    k = np.arange(20)
-    q = 0.1 + np.outer(1e-3 * k, [1.0, 2.0, -1.0]) + np.outer(1e-4 * k ** 2, [1.0, -1.0, 2.0])
-    v = np.gradient(q, 1e-3, axis=0)
-    tau = np.array([10.0, 200.0, 40.0]) + np.outer(np.sin(0.3 * k), [5.0, -3.0, 2.0])
-    for i in k:
-        pub.publish(state(int(i), q=q[i], v=v[i], effort=tau[i]))
-    assert col.wait_for('/fto_observer/external_joint_torques', len(k), 10.0)
-    est = col.msgs['/fto_observer/external_joint_torques']
-    assert [m.header.stamp.nanosec for m in est] == [int(i) * 1_000_000 for i in k]
-    sc = load_scenario('paper_table1')
-    assert sc.values['fto_observer']['K1'] != [300.0, 300.0, 300.0]
-
-    def offline(overrides):
-        values = dict(sc.values['fto_observer'], **overrides)
-        ref = build_observer(values, build_model(values))
-        ref.reset(q[0], v[0])
-        out = [ref.tau_d_hat.copy()]
-        for i in k[1:]:
-            ref.update(q[i], v[i], tau[i], 1e-3)
-            out.append(ref.tau_d_hat.copy())
-        return np.array(out)
-    new, old = offline({'K1': [300.0, 300.0, 300.0]}), offline({})
-    got = np.array([m.effort for m in est])
-    np.testing.assert_allclose(got, new, atol=1e-9)
+    assert load_scenario('paper_table1').values['fto_observer']['K1'] != [300.0] * 3
+    new, old = offline_stream({'K1': [300.0, 300.0, 300.0]}), offline_stream({})
+    np.testing.assert_allclose(feed_stream(col, pub), new, atol=1e-9)
     assert np.abs(new - old).max() > 1e3 * 1e-9, np.abs(new - old).max()
     assert proc.poll() is None
-    del rclpy
