@@ -31,6 +31,7 @@ from almega_fto_ros.core.dynamics.inertia import (log_cholesky_to_parameters,
 from almega_fto_ros.core.dynamics.model import RobotModel
 from almega_fto_ros.core.dynamics.regressor import model_parameters
 from almega_fto_ros.core.dynamics.urdf_io import body_inertias, urdf_with_inertials
+from almega_fto_ros.core.estimation.observers import make_observer
 from almega_fto_ros.errors import IdentificationError, ModelError, ParameterError
 from arm_recordings import DT, nominal, perturbed, recording, TORQUE_NOISE
 
@@ -412,3 +413,39 @@ def test_cli_round_trip_needs_bag_reader(tmp_path, capsys):
     # (the same files but for the date in the YAML's comment)
     assert (urdf.read_text(), yaml.safe_load((out / 'identified.yaml').read_text())) == first
     shutil.rmtree(out)
+
+
+@pytest.mark.parametrize('observer', ['gmo', 'fto_momentum'])
+def test_identify_reports_the_residuals_replay_finds(tmp_path, observer):
+    """``identify``'s holdout table, on the path that runs (the compiled kernel where it is
+    built): its observer figures are replay's RMS of the same bag on the same holdout, with
+    the nominal model ("obs before") and with the identified files ("obs after"); non-zero,
+    and the identified model's smaller. The rows ``read_inputs`` passes on are columns picked
+    from the bag's table (strided): the compiled observer skipped them and reported 0."""
+    from almega_fto_ros.core.estimation import kernel
+    from almega_fto_ros.offline import identify as ident
+    from almega_fto_ros.offline.replay import replay, ReplayOptions
+    bag = _write_bag(tmp_path / 'run.mcap')
+    inputs = ident.read_inputs(ident.IdentifyOptions(str(bag), str(tmp_path / 'out'),
+                                                     observer=observer))
+    assert not inputs.q[0].flags.c_contiguous       # the layout of the issue
+    if kernel.available():
+        assert isinstance(make_observer(observer, inputs.model), kernel.COMPILED[observer])
+    run = ident.fit(inputs)
+    table = ident.report(run.result, run.before, run.after, observer, run.gains)
+    rows = [line.split() for line in table.splitlines()[-inputs.model.n:]]
+    printed = np.array([[float(r[3]), float(r[4])] for r in rows])
+    ident.write_results(run)
+
+    def replayed(*params) -> np.ndarray:
+        rep = replay(ReplayOptions(str(bag), t_from=f'{run.result.t_split!r}s', progress=False,
+                                   observer=observer, params_file=list(params)))
+        scored = rep.result.tau_hat[rep.scored]
+        assert len(scored) == run.before.samples
+        return np.sqrt(np.mean(scored ** 2, axis=0))
+
+    before, after = replayed(), replayed(str(inputs.params_path))
+    np.testing.assert_allclose(run.before.rms, before, rtol=1e-6)
+    np.testing.assert_allclose(run.after.rms, after, rtol=1e-6)
+    np.testing.assert_allclose(printed, np.c_[before, after], rtol=1e-3)
+    assert np.all(after > 1e-3) and np.all(before > 2.0 * after), (before, after)

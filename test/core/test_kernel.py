@@ -93,7 +93,7 @@ def gains_for(gains: dict, n: int) -> dict:
 
 def push_all(s: EstimationStream, stamps, q, v, tau):
     """The node's path: state by state, held states decided by the next one."""
-    N, n = q.shape
+    N, n = len(q), len(q[0])
     est = np.full((N, n), np.nan)
     flags = np.zeros((N, 2), dtype=bool)
     held = None

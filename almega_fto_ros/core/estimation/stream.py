@@ -147,6 +147,12 @@ class EstimationStream:
         #: Whether observer and detector are compiled (one kernel call per state).
         self._fused = fuses(observer, detector)
 
+    @property
+    def fused(self) -> bool:
+        """Whether observer and detector are compiled: one kernel call per state, and a
+        recording in one call (:func:`~.kernel.run_batch`)."""
+        return self._fused
+
     def configure(self, max_gap: Optional[float] = None, effort_scale=None,
                   effort_offset=None) -> None:
         """Set (and validate) the gap rule and the effort conversion; None keeps a value.
@@ -470,9 +476,12 @@ def run_stream(stream: EstimationStream, stamp_ns: np.ndarray, q: np.ndarray, v:
         effort: Torque input [N·m], (N, n) (converted when ``convert``).
         convert: Apply ``effort_scale``/``effort_offset``.
 
+    Any array layout, integer arrays and nested lists are taken (converted once).
+
     Returns:
         The :class:`StreamResult`.
     """
+    q, v, effort = (np.asarray(x, dtype=float) for x in (q, v, effort))
     batch = run_batch(stream, stamp_ns, q, v, effort, convert)
     if batch is not None:
         tau_hat, used, contact, collision, rejected = batch

@@ -138,11 +138,19 @@ class _Compiled:
         if not self._initialized:
             self._sync()
         out = _update(self._k, None, q, v, tau, dt)
-        if out is None:             # not finite float vectors (or dt): convert, or raise
-            check_dt(dt)
-            out = _update(self._k, None, *check_sample(self.n, q, v, tau), float(dt))
+        if out is None:             # not C-ordered finite float vectors (or dt): convert
+            out = _update(self._k, None, *self._converted(q, v, tau, dt))
+            if out is None:
+                raise RuntimeError('compiled kernel: a checked sample was refused')
         self._initialized = True
         return out
+
+    def _converted(self, q, v, tau, dt) -> tuple:
+        """Return ``(q, v, tau, h)`` as C-contiguous finite float vectors of length n and a
+        float, converted once (strided, Fortran-ordered, integer, read-only or lists), or raise
+        the :class:`~almega_fto_ros.errors.ParameterError` of the Python class."""
+        h = check_dt(dt)
+        return (*(np.ascontiguousarray(x) for x in check_sample(self.n, q, v, tau)), h)
 
     def update_detect(self, detector: 'CompiledDetector', q, v, tau, dt,
                       t: float) -> Tuple[np.ndarray, CollisionState]:
@@ -150,8 +158,9 @@ class _Compiled:
         EstimationStream's step); returns ``(tau_hat, the detector's state)``."""
         res = _update(self._k, detector._k, q, v, tau, dt, t)
         if res is None:
-            check_dt(dt)
-            res = _update(self._k, detector._k, *check_sample(self.n, q, v, tau), float(dt), t)
+            res = _update(self._k, detector._k, *self._converted(q, v, tau, dt), t)
+            if res is None:
+                raise RuntimeError('compiled kernel: a checked sample was refused')
         out, code = res
         if code:
             detector._raise(t, out)
