@@ -147,6 +147,12 @@ class EstimationStream:
         #: Whether observer and detector are compiled (one kernel call per state).
         self._fused = fuses(observer, detector)
 
+    @property
+    def fused(self) -> bool:
+        """Whether observer and detector are compiled: one kernel call per state, and a
+        recording in one call (:func:`~.kernel.run_batch`)."""
+        return self._fused
+
     def check_config(self, max_gap: Optional[float] = None, effort_scale=None,
                      effort_offset=None) -> tuple:
         """Return ``(max_gap [s] or None, effort_scale, effort_offset)`` validated, the
@@ -482,9 +488,12 @@ def run_stream(stream: EstimationStream, stamp_ns: np.ndarray, q: np.ndarray, v:
         effort: Torque input [N·m], (N, n) (converted when ``convert``).
         convert: Apply ``effort_scale``/``effort_offset``.
 
+    Any array layout, integer arrays and nested lists are taken (converted once).
+
     Returns:
         The :class:`StreamResult`.
     """
+    q, v, effort = (np.asarray(x, dtype=float) for x in (q, v, effort))
     batch = run_batch(stream, stamp_ns, q, v, effort, convert)
     if batch is not None:
         tau_hat, used, contact, collision, rejected = batch
