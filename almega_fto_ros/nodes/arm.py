@@ -6,11 +6,11 @@ values it was not given fall back to the any-arm ones (:func:`fit_to_arm`).
 """
 
 import re
+from typing import Set
 
 from rclpy.node import Node
 
 from ..core import params as P
-from .parameters import given_value
 
 
 def robot_name(urdf: str) -> str:
@@ -19,7 +19,7 @@ def robot_name(urdf: str) -> str:
     return found.group(1) if found else ''
 
 
-def fit_to_arm(node: Node, key: str, values: dict, almega: dict) -> dict:
+def fit_to_arm(node: Node, key: str, values: dict, almega: dict, given: Set[str]) -> dict:
     """Return ``values`` for the arm of a URDF from the topic, if it is not the packaged model.
 
     A node with no parameter naming the arm took the Almega scenario's defaults (``almega``,
@@ -27,7 +27,8 @@ def fit_to_arm(node: Node, key: str, values: dict, almega: dict) -> dict:
     ``<robot name>`` differs from the packaged model's), every value the node was not given
     that the Almega scenario set is replaced by the any-arm one (per-joint lists of three
     joints would not fit, and the Almega's friction and thresholds are not the arm's), and the
-    node says which in its log.
+    node says which in its log. ``given``: the names a params file or ``-p`` gave the node
+    (:func:`.parameters.given_names`).
     """
     from ..core.scenario import ANY_ARM, SYSTEM_FILE, scenario_path
     from ..resources import config_path, urdf_path
@@ -38,7 +39,7 @@ def fit_to_arm(node: Node, key: str, values: dict, almega: dict) -> dict:
     specs = {spec.name: spec for spec in P.SCHEMA[key]}
     changed = {}
     for name, value in almega.items():
-        if name in specs and given_value(node, name) is None:
+        if name in specs and name not in given:
             fitted = any_arm.get(name, specs[name].default)
             if fitted != value and values.get(name) == value:
                 changed[name] = fitted

@@ -10,7 +10,7 @@ import array
 import math
 import time
 import weakref
-from typing import Any, Callable, Dict, Iterable, List, Mapping, Optional, Tuple
+from typing import Any, Callable, Dict, Iterable, List, Mapping, Optional, Set, Tuple
 
 from rcl_interfaces.msg import (FloatingPointRange, IntegerRange, ParameterDescriptor,
                                 SetParametersResult)
@@ -75,6 +75,12 @@ def given_value(node: Node, name: str):
             name, None, ParameterDescriptor(name=name, dynamic_typing=True)).value
         node.undeclare_parameter(name)
     return own[name]
+
+
+def given_names(node: Node) -> Set[str]:
+    """Return the names of the parameters a params file or ``-p`` gave ``node``, among those
+    :func:`given_value` was asked for (every parameter this module declared)."""
+    return {name for name, value in _GIVEN.get(node, {}).items() if value is not None}
 
 
 def _declare(node: Node, name: str, default, desc: ParameterDescriptor, expected: str,
@@ -245,7 +251,7 @@ def model_source(node: Node, values: dict, key: str = '') -> dict:
     if not key:
         return values
     from .arm import fit_to_arm
-    return fit_to_arm(node, key, values, packaged_defaults(node, key))
+    return fit_to_arm(node, key, values, packaged_defaults(node, key), given_names(node))
 
 
 #: How a group of parameters changes at run time: given the values the node would run with
