@@ -10,7 +10,7 @@ import re
 from rclpy.node import Node
 
 from ..core import params as P
-from .parameters import given_value
+from .given import given_value
 
 
 def robot_name(urdf: str) -> str:

@@ -9,7 +9,6 @@ Only rclpy's public API is used (``test_structure.py`` checks it).
 import array
 import math
 import time
-import weakref
 from typing import Any, Callable, Dict, Iterable, List, Mapping, Optional, Tuple
 
 from rcl_interfaces.msg import (FloatingPointRange, IntegerRange, ParameterDescriptor,
@@ -25,6 +24,7 @@ from ..core import params as P
 from ..core.sim.disturbances import disturbance_fields
 from ..errors import ParameterError
 from .executor import SPIN_PERIOD, STOP
+from .given import given_value
 from .qos import DESCRIPTION_QOS, DESCRIPTION_TOPIC
 
 #: How often a node waiting for ``robot_description`` says so [s].
@@ -49,32 +49,6 @@ def _descriptor(spec: P.ParamSpec) -> ParameterDescriptor:
                 from_value=int(lo) if math.isfinite(lo) else -2 ** 62,
                 to_value=int(hi) if math.isfinite(hi) else 2 ** 62, step=1)]
     return desc
-
-
-#: Per node: the values its params files and ``-p`` gave, by name (None: not given).
-_GIVEN: 'weakref.WeakKeyDictionary[Node, Dict[str, Any]]' = weakref.WeakKeyDictionary()
-
-
-def given_value(node: Node, name: str):
-    """Return the value a params file or ``-p`` gave ``node`` for the parameter ``name``, or
-    None when it was not given (the node then runs with its default).
-
-    Learned with rclpy's public API before the parameter is declared: declared without a
-    default and with dynamic typing (so a value of any type comes in), read, and undeclared
-    again for the caller to declare it with its default and descriptor. Remembered per node,
-    so it can be asked again after the declaration (:func:`_declare` asks first).
-
-    Raises:
-        LookupError: If ``name`` was declared before it was asked for (not by this module).
-    """
-    own = _GIVEN.setdefault(node, {})
-    if name not in own:
-        if node.has_parameter(name):
-            raise LookupError(f'{name} was declared before given_value() asked for it')
-        own[name] = node.declare_parameter(
-            name, None, ParameterDescriptor(name=name, dynamic_typing=True)).value
-        node.undeclare_parameter(name)
-    return own[name]
 
 
 def _declare(node: Node, name: str, default, desc: ParameterDescriptor, expected: str,
