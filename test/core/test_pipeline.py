@@ -13,7 +13,8 @@ perturbed UR5 and Panda (public URDFs of the ``example-robot-data`` wheel, scena
    true model's (the floor the noise sets) and at least 5x below the nominal one, every joint;
 5. ``calibrate`` on another contact-free run (other noise seeds) -> thresholds;
 6. ``simulate`` contact-free, then a 150 N push on the tool, with the identified model and the
-   thresholds: no false positive, the push detected within 20 ms.
+   thresholds: no false positive, the push detected within 1.5 x the arm's measured delay
+   (4-7 ms, :data:`PUSH_DELAY_FACTOR`).
 """
 
 import json
@@ -38,20 +39,27 @@ OBSERVERS = {'gmo': ['--set', 'fto_observer.observer=gmo'],
 ARMS = {
     'almega16': dict(scenario='real_arm', ident='identification',
                      model=['--model', 'almega16_3axis'],
-                     ident_duration=40.0, free_duration=20.0, test_duration=30.5, push=30.0),
+                     ident_duration=40.0, free_duration=20.0, test_duration=30.5, push=30.0,
+                     push_delay_ms=7.0),
     'ur5': dict(scenario=str(ROOT_DATA / 'ur5_real.yaml'), ident=None,
                 model=['--urdf', 'package://example-robot-data/robots/ur_description/urdf/'
                        'ur5_robot.urdf', '--joints', 'shoulder_pan_joint,shoulder_lift_joint,'
                        'elbow_joint,wrist_1_joint,wrist_2_joint,wrist_3_joint',
                        '--tool-frame', 'tool0'],
-                ident_duration=30.0, free_duration=15.0, test_duration=20.5, push=20.0),
+                ident_duration=30.0, free_duration=15.0, test_duration=20.5, push=20.0,
+                push_delay_ms=5.0),
     'panda': dict(scenario=str(ROOT_DATA / 'panda_real.yaml'), ident=None,
                   model=['--urdf', 'package://example-robot-data/robots/panda_description/urdf/'
                          'panda.urdf', '--joints', ','.join(f'panda_joint{i}'
                                                             for i in range(1, 8)),
                          '--base-frame', 'panda_link0', '--tool-frame', 'panda_hand_tcp'],
-                  ident_duration=30.0, free_duration=15.0, test_duration=20.5, push=20.0),
+                  ident_duration=30.0, free_duration=15.0, test_duration=20.5, push=20.0,
+                  push_delay_ms=4.0),
 }
+#: Each arm's ``push_delay_ms`` is its measured detection delay of the push (2026-12-25; the
+#: 1 ms grid: Almega 7, UR5 5, Panda 4 ms; docs/REAL_ARM.md has the Almega's 6 ms after its
+#: longer calibration run); the test allows 1.5 x of it.
+PUSH_DELAY_FACTOR = 1.5
 
 
 def _run(main, argv, capsys):
@@ -134,7 +142,7 @@ def test_excite_record_identify_replay_calibrate_detect(arm, capsys):
         print(f"\n{name}: thresholds {yaml.safe_load(thresholds.read_text())}; "
               f"collision {col['columns']}")
     assert _value(col, 'false positives') == 0
-    assert _value(col, 'delay push') <= 20.0
+    assert _value(col, 'delay push') <= PUSH_DELAY_FACTOR * cfg['push_delay_ms'], col
 
 
 def _value(table: dict, prefix: str) -> float:
