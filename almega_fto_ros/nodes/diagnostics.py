@@ -10,18 +10,30 @@ from rclpy.node import Node
 
 
 class Rejects:
-    """Counts rejected inputs by reason and logs each reason at most once per second."""
+    """Counts rejected inputs by reason and logs each input (``what``: a topic) at most once
+    per second.
+
+    The throttle is per input: rclpy's own ``throttle_duration_sec`` throttles per call site,
+    so the rejects of one topic hid those of every other topic for their second (the reasons
+    themselves may carry values, so a throttle per reason could flood the log).
+    """
+
+    #: Shortest time between two log lines of one reason [s].
+    LOG_PERIOD = 1.0
 
     def __init__(self, node: Node) -> None:
         self._node = node
         self.counts: Counter = Counter()
+        self._logged: Dict[str, float] = {}
 
     def __call__(self, what: str, reason: str, key: str = '') -> None:
         """Count (under ``key``, by default the reason) and log one rejected input."""
         self.counts[f'{what}: {key or reason}'] += 1
-        self._node.get_logger().error(f'rejected {what}: {reason} '
-                                      f'({sum(self.counts.values())} rejected so far)',
-                                      throttle_duration_sec=1.0)
+        now = time.monotonic()
+        if now - self._logged.get(what, float('-inf')) >= self.LOG_PERIOD:
+            self._logged[what] = now
+            self._node.get_logger().error(f'rejected {what}: {reason} '
+                                          f'({sum(self.counts.values())} rejected so far)')
 
     @property
     def total(self) -> int:
