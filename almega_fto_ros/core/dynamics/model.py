@@ -16,6 +16,12 @@ position (Pinocchio merges the locked subtree's inertia into its parent).
 Each :class:`RobotModel` owns one ``pinocchio.Data``: give the simulator and the observer their
 own instance.
 
+A payload (a tool or a held part, :class:`~.payload.Payload`) is part of the model:
+:meth:`RobotModel.set_payload` adds it to the body that carries ``tool_frame``, on a Pinocchio
+model of the instance's own (copied on the first change), so that a payload set on one model
+(the observer's) never reaches another (the simulator's plant), even one made by
+:meth:`RobotModel.copy`.
+
 Per-sample users (observers, the simulator's integrator) call :meth:`RobotModel.sample_terms`
 and :meth:`RobotModel.forward_dynamics`: one Pinocchio call per term and as few numpy calls as
 possible, because on arms of 3-6 joints the Python and numpy call overhead (a fixed cost per
@@ -32,6 +38,7 @@ import pinocchio as pin
 from ...errors import ModelError, ParameterError
 from ...resources import urdf_path
 from .friction import Friction
+from .payload import Payload
 from ..validation import as_vector
 
 #: Packaged robot descriptions selectable by name: name -> (URDF file, actuated joints).
@@ -100,6 +107,7 @@ class RobotModel:
         position_upper: Upper joint limits [rad].
         velocity_limit: Joint speed limits [rad/s].
         effort_limit: Actuator torque limits [N·m].
+        payload: The payload at the tool (:meth:`set_payload`; zero after loading).
     """
 
     joint_names: list
@@ -117,6 +125,10 @@ class RobotModel:
     _tool_id: int = field(repr=False, default=0)
     _base_id: int = field(repr=False, default=0)
     _upper: Optional[np.ndarray] = field(repr=False, default=None)
+    _payload: Payload = field(repr=False, default_factory=Payload.zero)
+    #: (the payload-carrying body's parameters as set_payload left them, its parameters
+    #: without the payload), to restore the bare body exactly; None before the first payload.
+    _bare: Optional[tuple] = field(repr=False, default=None)
 
     def __post_init__(self) -> None:
         """Build the mask that symmetrizes Pinocchio's upper-triangular M (once per model)."""
@@ -230,11 +242,74 @@ class RobotModel:
         self.pin_model.gravity.linear = g
 
     def copy(self) -> 'RobotModel':
-        """Return a model sharing the Pinocchio model but with its own data and friction."""
+        """Return a model sharing the Pinocchio model but with its own data and friction.
+
+        The payload is copied too; a later :meth:`set_payload` on either model gives that
+        model a Pinocchio model of its own first, so the other one keeps its payload.
+        """
         other = RobotModel(**{k: getattr(self, k) for k in self.__dataclass_fields__})
         other.pin_data = self.pin_model.createData()
         other.friction = self.friction.copy()
         return other
+
+    # --- payload ---------------------------------------------------------------------------
+
+    @property
+    def payload(self) -> Payload:
+        """The payload at the tool that the model includes (zero unless :meth:`set_payload`)."""
+        return self._payload
+
+    def payload_joint(self) -> int:
+        """Return the Pinocchio index of the joint whose body carries ``tool_frame``.
+
+        Raises:
+            ParameterError: If ``tool_frame`` is on the fixed base (no body to carry it).
+        """
+        joint = int(self.pin_model.frames[self._tool_id].parentJoint)
+        if joint == 0:
+            raise ParameterError('tool_frame', self.tool_frame,
+                                 'a frame on a moving link (to carry a payload)')
+        return joint
+
+    def set_payload(self, payload: Payload) -> None:
+        """Carry ``payload`` at the tool: add it to the body of :meth:`payload_joint`.
+
+        The payload is placed at the tool frame's placement on that body; it replaces the
+        previous payload (the body without payload is kept and restored exactly by
+        ``Payload.zero()``). The change is made on a copy of the Pinocchio model (and a new
+        data), so models that shared it (:meth:`copy`) are unchanged. The compiled observers
+        rebuild their C++ model from it (``kernel.dynamics_of``) when told of the change
+        (``Observer.set_payload``).
+
+        Args:
+            payload: A validated :class:`~.payload.Payload` (``Payload.from_values``).
+
+        Raises:
+            ParameterError: If ``payload`` is not a Payload, or ``tool_frame`` is on the base.
+        """
+        if not isinstance(payload, Payload):
+            raise ParameterError('payload', payload, 'a Payload (Payload.from_values)')
+        joint = self.payload_joint()
+        current = self.pin_model.inertias[joint].toDynamicParameters()
+        if self._bare is not None and np.array_equal(self._bare[0], current):
+            bare = self._bare[1]
+        else:       # first payload, or the bodies were replaced since: subtract the old one
+            bare = current - self._placed(self._payload)
+        params = bare + self._placed(payload)
+        model = pin.Model(self.pin_model)
+        model.inertias[joint] = (pin.Inertia.FromDynamicParameters(params) if params[0] > 0
+                                 else pin.Inertia.Zero())
+        self.pin_model = model
+        self.pin_data = model.createData()
+        self._bare = (model.inertias[joint].toDynamicParameters(), bare)
+        self._payload = payload
+
+    def _placed(self, payload: Payload) -> np.ndarray:
+        """Return the dynamic parameters of ``payload`` in the frame of its body's joint."""
+        if payload.is_zero:
+            return np.zeros(10)
+        placement = self.pin_model.frames[self._tool_id].placement
+        return placement.act(payload.spatial_inertia()).toDynamicParameters()
 
     # --- dynamics terms --------------------------------------------------------------------
 
