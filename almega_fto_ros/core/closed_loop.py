@@ -10,6 +10,13 @@ same numbers):
 3. every observer updates from (q, q_dot, tau) of that sample; the collision detector reads the
    primary observer's estimate.
 
+A cell program that tells the observers and the controller of a payload (``payload.*``, as
+``ros2 param set`` does on the nodes) is a :class:`PayloadTeller`: it sees every state and
+may return a payload that every observer and the controller use from the next state on
+(``Observer.set_payload``: the estimate carries over continuously). :class:`TellPartCycle`
+tells the plant's part cycle at each pick and place (after a lag); an estimator of the payload
+at rest is another teller.
+
 The result holds every time series as arrays, one row per sample; :meth:`RunResult.save`
 writes them to ``.npz`` (keys as the attribute names, ``tau_hat/<observer>`` per observer) or
 ``.csv`` (one column per series and joint, e.g. ``q_des[2]``).
@@ -18,12 +25,13 @@ writes them to ``.npz`` (keys as the attribute names, ``tau_hat/<observer>`` per
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Dict, List, Optional, Sequence
+from typing import Dict, List, Optional, Sequence, Tuple
 
 import numpy as np
 
 from ..errors import ParameterError
 from . import params as P
+from .dynamics.payload import Payload
 from .estimation.stream import EstimationStream
 from .control.reaction import MODES
 from .scenario import (Scenario, build_detector, build_model, build_observer, build_plant,
@@ -67,6 +75,8 @@ class RunResult:
             :data:`~.control.reaction.MODES`, (N,).
         reaction_delay: The last reaction's flag-to-reaction time [s] (NaN: none).
         reactions: Reactions during the run.
+        payloads: The payloads a teller declared: (time of the state after which it
+            applied [s], payload).
     """
 
     joint_names: List[str]
@@ -97,6 +107,7 @@ class RunResult:
     reaction_mode: Optional[np.ndarray] = None
     reaction_delay: float = float('nan')
     reactions: int = 0
+    payloads: List[Tuple[float, Payload]] = field(default_factory=list)
 
     SERIES = ('t', 'q', 'v', 'q_true', 'v_true', 'q_des', 'tau', 'tau_cmd', 'tau_d', 'effort')
 
@@ -136,6 +147,52 @@ class RunResult:
         return path
 
 
+class PayloadTeller:
+    """A cell program's declaration of the payload (the hook of :func:`run_closed_loop`).
+
+    :meth:`tell` sees each state as the observers do and returns the payload to declare from
+    the next state on (``payload.*`` on ``fto_observer`` and ``effort_controller``), or None
+    to keep the current one. Subclasses: :class:`TellPartCycle` (told at each pick and place);
+    an estimator (the payload fitted in a rest phase) returns its fit once it has one.
+    """
+
+    def tell(self, t: float, q, v, effort, observer) -> Optional[Payload]:
+        """Return the payload to declare after the state at t [s] (None: no change).
+
+        Args:
+            t: The state's time [s]. q, v, effort: The state as measured (rad, rad/s, N·m).
+            observer: The primary observer (its estimate, ``tau_d_hat``, and model).
+        """
+        return None
+
+
+class TellPartCycle(PayloadTeller):
+    """Tell the plant's part cycle (:class:`~.sim.plant.PartCycle`) at each pick and place,
+    ``lag`` [s] after it, as a cell program sets the payload when its gripper closes or opens.
+
+    Args:
+        cycle: The plant's part cycle (``plant.part.*``).
+        lag: Time from the pick or place to the first state the declaration applies to,
+            counted from the state at or after the pick time [s] (0: the same state the
+            plant's part appears in).
+    """
+
+    def __init__(self, cycle, lag: float = 0.0) -> None:
+        if not (np.isfinite(lag) and lag >= 0):
+            raise ParameterError('lag', lag, 'a time >= 0 [s]')
+        self.cycle = cycle
+        self.lag = float(lag)
+        self._told: Optional[Payload] = None
+
+    def tell(self, t, q, v, effort, observer) -> Optional[Payload]:
+        """Return the part (or the base payload) once the pick (or place) is ``lag`` old."""
+        payload = self.cycle.payload_at(t - self.lag)
+        if payload == self._told or (self._told is None and payload.is_zero):
+            return None
+        self._told = payload
+        return payload
+
+
 #: Per observer: (state key of its estimate of the observed quantity, label, truth).
 OBSERVED_STATE = {
     'gmo': ('p_hat', 'momentum p [N·m·s]', 'p'),
@@ -146,7 +203,9 @@ OBSERVED_STATE = {
 
 
 def run_closed_loop(scenario: Scenario, observers: Sequence[str] = (),
-                    duration: Optional[float] = None) -> RunResult:
+                    duration: Optional[float] = None,
+                    teller: Optional[PayloadTeller] = None,
+                    tell_controller: bool = True) -> RunResult:
     """Run the scenario offline and return its time series.
 
     Args:
@@ -154,6 +213,10 @@ def run_closed_loop(scenario: Scenario, observers: Sequence[str] = (),
         observers: Observer forms to run side by side; the first is the primary (drives
             compensation and collision detection). Default: the configured ``observer``.
         duration: Run length [s]; default the scenario's ``duration``.
+        teller: The cell program's payload declarations (:class:`PayloadTeller`; none: the
+            ``payload.*`` parameters hold for the whole run).
+        tell_controller: The teller's payloads go to the controller's model too (else to the
+            observers only).
 
     Raises:
         ParameterError: On an invalid parameter or a non-positive duration.
@@ -198,6 +261,7 @@ def run_closed_loop(scenario: Scenario, observers: Sequence[str] = (),
     jitter = sim.timing is not None
     last_stamp = s.stamp
     state = detector.state
+    told: List[Tuple[float, Payload]] = []
     for k in range(N):
         # Each observer sees the states of the stream (stamps, drops) through the same rules
         # as fto_observer; the controller (the drive) sees every sample.
@@ -226,6 +290,14 @@ def run_closed_loop(scenario: Scenario, observers: Sequence[str] = (),
             hat[name][k] = obs[name].tau_d_hat
         state_hat[k] = obs[primary].state()[state_key]
         contact[k], collision[k] = state.contact, state.collision
+        if teller is not None:
+            payload = teller.tell(s.t, s.q, s.v, s.effort, obs[primary])
+            if payload is not None:        # from the next state on, as a parameter change
+                for name in observers:
+                    obs[name].set_payload(payload)
+                if tell_controller:
+                    ctrl.model.set_payload(payload)
+                told.append((float(s.t), payload))
         if k == N - 1:
             break
         s = sim.step(tau_cmd)
@@ -240,4 +312,5 @@ def run_closed_loop(scenario: Scenario, observers: Sequence[str] = (),
                      state_true=state_true, state_hat=state_hat, state_label=state_label,
                      stamp=stamp, received=received, contact_force=force,
                      contact_point=point, penetration=depth, reaction_mode=mode,
-                     reaction_delay=ctrl.state.delay, reactions=ctrl.state.reactions, **rows)
+                     reaction_delay=ctrl.state.delay, reactions=ctrl.state.reactions,
+                     payloads=told, **rows)

@@ -142,6 +142,14 @@ SIM_PARAMS = [
               'frame [m]', True),
     ParamSpec('plant.payload.radius', 0.05, 'Payload modelled as a solid sphere of this '
               'radius (rotational inertia 2/5 m r^2) [m]', True, minimum=0.0),
+    ParamSpec('plant.part.mass', 0.0, 'A part the plant picks and places (core/sim/plant.py): '
+              'its mass [kg] (0: none); held, it is no disturbance', True, minimum=0.0),
+    ParamSpec('plant.part.com', [0.0, 0.0, 0.0], "The part's centre of mass in the tool "
+              'frame [m]', True),
+    ParamSpec('plant.part.inertia', [0.0] * 6, "The part's inertia about its centre of mass: "
+              'Ixx, Iyy, Izz, Ixy, Ixz, Iyz [kg·m^2]', True),
+    ParamSpec('plant.part.times', [0.0], 'Pick, place, pick, place, ... times [s], '
+              'increasing: the part is held from each pick to the next place', True),
     ParamSpec('effort_sensor.noise_stddev', 0.0, 'Torque sensor: standard deviation of '
               'additive Gaussian noise on the reported effort [N·m]', True, minimum=0.0),
     ParamSpec('effort_sensor.resolution', 0.0, 'Torque sensor quantum [N·m] (0: none)', True,
@@ -166,7 +174,8 @@ SIM_PARAMS = [
               True, minimum=0),
     ParamSpec('disturbances', [''], 'Names of the active disturbance profiles; each is '
               'configured under disturbance.<name>.* (type: sin, constant, step, pulse, '
-              'tool_force, payload)', True),
+              'tool_force, tool_weight: a weight counted as external torque; a part the arm '
+              'holds is plant.part.*)', True),
 ]
 
 CONTROLLER_PARAMS = [
@@ -182,6 +191,11 @@ CONTROLLER_PARAMS = [
     ParamSpec('reference.omega', 1.0, 'Reference angular frequency [rad/s]', True),
     ParamSpec('reference.phase', 0.0, 'Reference phase [rad]', True),
     ParamSpec('reference.offset', 0.0, 'Reference offset per joint [rad]', True),
+    ParamSpec('reference.rest_times', [0.0, 0.0], 'Rest phases of the reference: start, end '
+              'pairs [s] (the motion slows to a stop, holds, starts again; a pair of equal '
+              'times is none)', True),
+    ParamSpec('reference.rest_ramp', 0.5, 'Slow-down and start-up time of a rest phase [s]',
+              True, minimum=1e-3),
     ParamSpec('kp', 2.0e4, 'Proportional gain per joint [N·m/rad]'),
     ParamSpec('kd', 1.0e3, 'Derivative gain per joint [N·m·s/rad]'),
     ParamSpec('ki', 0.0, 'Integral gain per joint [N·m/(rad·s)]'),
@@ -189,6 +203,15 @@ CONTROLLER_PARAMS = [
     ParamSpec('computed_torque', False, 'Inertia-weighted gains: tau = M (q_ddot_d + kp e + kd '
               'e_dot) + C q_dot + G (kp [1/s^2], kd [1/s])', True),
     ParamSpec('compensate_disturbance', False, 'tau = tau_ctrl - tau_hat_d (paper Fig. 2)'),
+]
+
+#: The payload at the tool in the observer's and controller's model (core/dynamics/payload.py).
+PAYLOAD_PARAMS = [
+    ParamSpec('payload.mass', 0.0, 'Payload at tool_frame (a tool, a held part) added to the '
+              'body carrying tool_frame [kg] (0: none)', minimum=0.0),
+    ParamSpec('payload.com', [0.0, 0.0, 0.0], 'Payload centre of mass in tool_frame [m]'),
+    ParamSpec('payload.inertia', [0.0] * 6, 'Payload inertia about its centre of mass: Ixx, '
+              'Iyy, Izz, Ixy, Ixz, Iyz [kg·m^2] (positive semi-definite, triangle inequalities)'),
 ]
 
 OBSERVER_PARAMS = [
@@ -239,8 +262,9 @@ OBSERVER_RATE = ParamSpec('rate_hz', 0.0, 'Nominal state rate [Hz]: gap counting
                           'on-grid steps; 0: learned from the stamps', True, minimum=0.0)
 SCHEMA: Dict[str, List[ParamSpec]] = {
     SIM: COMMON + SIM_PARAMS,
-    CONTROLLER: COMMON + CONTROLLER_PARAMS,
-    OBSERVER: [OBSERVER_RATE if s.name == 'rate_hz' else s for s in COMMON] + OBSERVER_PARAMS,
+    CONTROLLER: COMMON + CONTROLLER_PARAMS + PAYLOAD_PARAMS,
+    OBSERVER: ([OBSERVER_RATE if s.name == 'rate_hz' else s for s in COMMON] + OBSERVER_PARAMS
+               + PAYLOAD_PARAMS),
 }
 
 

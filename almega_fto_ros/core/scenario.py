@@ -18,7 +18,8 @@ from .sim.contact import contact_from_params
 from .control.controller import Reference, TrackingController
 from .sim.disturbances import Sum, disturbance_from_params
 from .dynamics.model import Friction, RobotModel, as_vector
-from .sim.plant import plant_model
+from .dynamics.payload import Payload
+from .sim.plant import part_cycle, plant_model
 from .control.reaction import ReactionConfig, ReactiveController
 from .sim.simulator import (EffortSensor, JointStops, SensorNoise, Simulator,
                             StreamTiming)
@@ -67,7 +68,23 @@ def build_model(values: dict) -> RobotModel:
         model = RobotModel.from_name(values['model'], joints, **kwargs)
     model.set_gravity(values['gravity'])
     model.friction = Friction.from_values(values, model.n)
+    payload = payload_of(values)
+    if payload is not None and not payload.is_zero:
+        model.set_payload(payload)
     return model
+
+
+def payload_of(values: Mapping) -> Optional[Payload]:
+    """Return the :class:`Payload` of ``payload.*`` parameters (None when the node has none:
+    ``almega_sim``, whose plant carries ``plant.payload.*`` and ``plant.part.*``).
+
+    Raises:
+        ParameterError: Naming ``payload.mass``, ``payload.com`` or ``payload.inertia``.
+    """
+    if 'payload.mass' not in values:
+        return None
+    return Payload.from_values(values['payload.mass'], values['payload.com'],
+                               values['payload.inertia'])
 
 
 def plant_substeps(values: dict) -> int:
@@ -118,7 +135,7 @@ def build_simulator(values: dict, model: RobotModel) -> Simulator:
     return Simulator(model, 1.0 / values['rate_hz'], plant_substeps(values),
                      values['integrator'], Sum(parts), values['enforce_joint_limits'],
                      JointStops(values['joint_stops.stiffness'], values['joint_stops.damping']),
-                     noise, effort, timing, contact_from_params(values))
+                     noise, effort, timing, contact_from_params(values), part_cycle(values))
 
 
 def build_plant(values: dict) -> RobotModel:
@@ -145,7 +162,9 @@ def build_reference(values: dict, n: int) -> Reference:
                                  values['reference.offset'],
                                  harmonics=values['reference.harmonics'],
                                  fourier_a=values['reference.fourier_a'],
-                                 fourier_b=values['reference.fourier_b'])
+                                 fourier_b=values['reference.fourier_b'],
+                                 rest_times=values['reference.rest_times'],
+                                 rest_ramp=values['reference.rest_ramp'])
 
 
 def build_controller(values: dict, model: RobotModel) -> TrackingController:
@@ -339,6 +358,6 @@ def initial_state(values: dict, n: int):
 
 __all__ = ['Scenario', 'load_scenario', 'build_model', 'build_plant', 'build_simulator',
            'build_reference', 'build_controller', 'build_reactive_controller',
-           'build_observer', 'build_detector',
+           'build_observer', 'build_detector', 'payload_of',
            'list_scenarios', 'overrides_from', 'parse_override', 'initial_state',
            'thresholds_set']

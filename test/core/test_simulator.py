@@ -3,8 +3,8 @@
 import numpy as np
 import pytest
 
-from almega_fto_ros.core.sim.disturbances import (Payload, Pulse, Sinusoid, Step, Sum, ToolForce,
-                                                  disturbance_from_params)
+from almega_fto_ros.core.sim.disturbances import (Pulse, Sinusoid, Step, Sum, ToolForce,
+                                                  ToolWeight, disturbance_from_params)
 from almega_fto_ros.core.dynamics.model import RobotModel
 from almega_fto_ros.core.sim.simulator import SensorNoise, Simulator
 from almega_fto_ros.errors import ParameterError
@@ -112,7 +112,7 @@ def test_disturbance_profiles(planar2):
     J = planar2.tool_jacobian(q)
     np.testing.assert_allclose(tf.torque(0.5, q, v, planar2), J[:3].T @ force)
     assert not tf.torque(1.0, q, v, planar2).any()
-    pay = Payload(2.0)
+    pay = ToolWeight(2.0)
     np.testing.assert_allclose(pay.torque(0.0, q, v, planar2),
                                J[:3].T @ np.array([0.0, 0.0, -2.0 * 9.81]))
 
@@ -127,6 +127,8 @@ def test_disturbance_parameters_are_validated():
         disturbance_from_params('d', {'type': 'step', 'value': [1.0, 2.0, 3.0]}, 2)
     with pytest.raises(ParameterError, match='disturbance.d.duration'):
         disturbance_from_params('d', {'type': 'pulse', 'duration': 0.0}, 2)
+    with pytest.raises(ParameterError, match="renamed 'tool_weight'.*plant.part"):
+        disturbance_from_params('d', {'type': 'payload', 'mass': 1.0}, 2)
 
 
 def test_simulator_parameters_are_validated(planar2):

@@ -20,7 +20,7 @@ from typing import Optional
 import numpy as np
 
 from ...errors import ParameterError
-from .trajectories import FourierTrajectory
+from .trajectories import FourierTrajectory, RestWindows
 from ..dynamics.model import RobotModel, as_vector
 
 REFERENCE_TYPES = ('sin', 'constant', 'fourier')
@@ -37,12 +37,17 @@ class Reference:
     excitation trajectory of :mod:`..excitation` (fundamental ``omega`` [rad/s], mean position
     ``offset``; ``amplitude`` is zero and ``phase`` unused).
 
+    With ``rests`` (``reference.rest_times``) the trajectory pauses in rest windows
+    (:class:`~.trajectories.RestWindows`): the arm holds still there, as a cell cycle does at
+    a pick or a place.
+
     Attributes:
         amplitude: Per-joint amplitude [rad].
         omega: Angular frequency [rad/s].
         phase: Phase [rad].
         offset: Per-joint offset [rad].
         fourier: The Fourier-series trajectory, or None for sin/constant.
+        rests: Rest windows, or None.
     """
 
     amplitude: np.ndarray
@@ -50,11 +55,12 @@ class Reference:
     phase: float
     offset: np.ndarray
     fourier: Optional[FourierTrajectory] = None
+    rests: Optional[RestWindows] = None
 
     @classmethod
     def from_params(cls, n: int, type: str = 'sin', amplitude=1.0, omega: float = 1.0,
                     phase: float = 0.0, offset=0.0, harmonics: int = 0, fourier_a=(),
-                    fourier_b=()) -> 'Reference':
+                    fourier_b=(), rest_times=(), rest_ramp: float = 0.5) -> 'Reference':
         """Build and validate a reference from parameters (prefix ``reference.``).
 
         Args:
@@ -68,6 +74,9 @@ class Reference:
             fourier_a: The n*H sine coefficients a_il [rad/s], row-major per joint (joint
                 0's H coefficients first) ('fourier' only).
             fourier_b: The n*H cosine coefficients b_il [rad/s], same layout.
+            rest_times: Rest windows, start, end pairs [s] (none if empty or all of zero
+                length; :class:`~.trajectories.RestWindows`).
+            rest_ramp: Slow-down and start-up time of a rest [s].
 
         Raises:
             ParameterError: On an unknown type or an invalid value (for 'fourier': naming
@@ -76,22 +85,36 @@ class Reference:
         """
         if type not in REFERENCE_TYPES:
             raise ParameterError('reference.type', type, f'one of {list(REFERENCE_TYPES)}')
+        rests = RestWindows.from_flat(rest_times, rest_ramp)
+        rests = rests if rests.windows else None
         if type == 'fourier':
             traj = FourierTrajectory.from_flat(n, omega, harmonics, fourier_a, fourier_b,
                                                offset, prefix='reference.')
-            return cls(np.zeros(n), traj.omega_f, 0.0, traj.q0.copy(), traj)
+            return cls(np.zeros(n), traj.omega_f, 0.0, traj.q0.copy(), traj, rests)
         amp = as_vector('reference.amplitude', amplitude, n)
         if type == 'constant':
             amp = np.zeros(n)
         if not np.isfinite(omega) or not np.isfinite(phase):
             raise ParameterError('reference.omega', omega, 'finite omega and phase')
-        return cls(amp, float(omega), float(phase), as_vector('reference.offset', offset, n))
+        return cls(amp, float(omega), float(phase), as_vector('reference.offset', offset, n),
+                   None, rests)
 
     def __call__(self, t: float):
         """Return (q_d [rad], q_dot_d [rad/s], q_ddot_d [rad/s²]) at time t [s].
 
         ``t`` may also be an array: a column (N, 1) or a vector (N,) gives (N, n) arrays.
         """
+        if self.rests is None:
+            return self._unwarped(t)
+        scalar = np.ndim(t) == 0
+        s, s_dot, s_ddot = self.rests.warp(t)
+        q, d1, d2 = self._unwarped(float(s) if scalar else s)
+        if not scalar and np.shape(s)[-1:] != (1,):
+            s_dot, s_ddot = s_dot[..., None], s_ddot[..., None]
+        return q, d1 * s_dot, d2 * s_dot ** 2 + d1 * s_ddot
+
+    def _unwarped(self, t):
+        """Return the trajectory at time(s) t without rests (see :meth:`__call__`)."""
         if self.fourier is not None:
             if np.ndim(t) == 0:
                 return self.fourier(t)

@@ -197,3 +197,79 @@ def coefficient_matrix(name: str, value) -> np.ndarray:
     if not np.all(np.isfinite(arr)):
         raise ParameterError(name, value, 'finite numbers [rad/s]')
     return arr
+
+
+@dataclass(frozen=True)
+class RestWindows:
+    """Rest phases of a trajectory: its time slowed smoothly to a stop and started again.
+
+    The trajectory is evaluated at a warped time s(t) whose rate ds/dt is 1 outside the
+    windows, 0 inside each rest window [a, b] (the arm holds still where it was), and passes
+    between the two over ``ramp`` seconds before a and after b along a half cosine
+    (``ds/dt = (1 + cos(pi u / ramp)) / 2`` going down), so that the desired velocity and
+    acceleration stay continuous. With q_d(t) = f(s(t)) the chain rule gives
+    ``q_dot_d = f'(s) s_dot`` and ``q_ddot_d = f''(s) s_dot^2 + f'(s) s_ddot``.
+
+    Attributes:
+        windows: ((a, b), ...) rest windows [s], increasing, each b > a, at least 2 ramp apart.
+        ramp: Length of the slow-down and of the start-up [s], > 0.
+    """
+
+    windows: Tuple[Tuple[float, float], ...]
+    ramp: float = 0.5
+
+    @classmethod
+    def from_flat(cls, times, ramp: float, prefix: str = 'reference.') -> 'RestWindows':
+        """Return the windows of ``[a1, b1, a2, b2, ...]`` [s]; pairs with b == a are none.
+
+        Raises:
+            ParameterError: Naming ``<prefix>rest_times`` (odd count, not finite, b < a,
+                windows closer than 2 ramp) or ``<prefix>rest_ramp`` (not > 0).
+        """
+        name = f'{prefix}rest_times'
+        try:
+            flat = np.array(times, dtype=float).ravel()
+        except (TypeError, ValueError):
+            raise ParameterError(name, times, 'start, end pairs [s]') from None
+        if flat.size % 2 or not np.all(np.isfinite(flat)):
+            raise ParameterError(name, times, 'an even count of finite times: start, end '
+                                 'pairs [s]')
+        if not (np.isfinite(ramp) and ramp > 0):
+            raise ParameterError(f'{prefix}rest_ramp', ramp, 'a ramp length > 0 [s]')
+        pairs = [(float(a), float(b)) for a, b in flat.reshape(-1, 2) if b != a]
+        for k, (a, b) in enumerate(pairs):
+            if b < a or (k and a - pairs[k - 1][1] < 2.0 * ramp):
+                raise ParameterError(name, times, f'start, end pairs [s], each end > start, '
+                                     f'the windows at least 2 rest_ramp = {2 * ramp:g} s '
+                                     'apart')
+        return cls(tuple(pairs), float(ramp))
+
+    def warp(self, t):
+        """Return (s, s_dot, s_ddot) at time(s) t [s] (arrays of t's shape)."""
+        t = np.asarray(t, dtype=float)
+        r = self.ramp
+        lost = np.zeros(t.shape)
+        rate = np.zeros(t.shape)     # d lost / dt
+        curv = np.zeros(t.shape)     # d^2 lost / dt^2
+        w = math.pi / r
+        for a, b in self.windows:
+            down = (t > a - r) & (t <= a)
+            u = t - (a - r)
+            lost = lost + np.where(down, 0.5 * u - 0.5 / w * np.sin(w * u), 0.0)
+            rate = rate + np.where(down, 0.5 * (1.0 - np.cos(w * u)), 0.0)
+            curv = curv + np.where(down, 0.5 * w * np.sin(w * u), 0.0)
+            rest = (t > a) & (t <= b)
+            lost = lost + np.where(rest, 0.5 * r + (t - a), 0.0)
+            rate = rate + np.where(rest, 1.0, 0.0)
+            up = (t > b) & (t <= b + r)
+            u = t - b
+            lost = lost + np.where(up, 0.5 * r + (b - a) + 0.5 * u + 0.5 / w * np.sin(w * u),
+                                   0.0)
+            rate = rate + np.where(up, 0.5 * (1.0 + np.cos(w * u)), 0.0)
+            curv = curv + np.where(up, -0.5 * w * np.sin(w * u), 0.0)
+            lost = lost + np.where(t > b + r, r + (b - a), 0.0)
+        return t - lost, 1.0 - rate, -curv
+
+    def at_rest(self, t: float) -> bool:
+        """Whether t [s] is inside a rest window (the desired motion is still)."""
+        return any(a <= t <= b for a, b in self.windows)

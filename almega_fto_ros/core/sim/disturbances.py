@@ -2,8 +2,14 @@
 
 Every profile maps time and state to a joint torque [N·m]. Joint-space profiles (sinusoid,
 constant, step, pulse) act directly on the joints; tool-space profiles (a force at the tool
-over a time window, a payload weight) act through the Jacobian transpose, tau_d = J^T F_ext
-(MATH.md), so a contact on link i excites joints 1..i only.
+over a time window, a weight hung on the tool) act through the Jacobian transpose,
+tau_d = J^T F_ext, so a contact on link i excites joints 1..i only.
+
+Every profile is part of the ground truth (``Sample.tau_d``): it is an EXTERNAL torque that the
+observer should report. A part the arm picks and holds is not: it is part of the arm (the
+plant's payload, ``plant.part.*``, :class:`~.plant.PartCycle`), left out of the truth, and the
+observer sees it only as far as its model lacks it. ``tool_weight`` (formerly ``payload``) is
+the other reading: a weight counted as an external force.
 
 Build profiles from parameters with :func:`disturbance_from_params`.
 """
@@ -111,11 +117,13 @@ class ToolForce(Disturbance):
 
 
 @dataclass
-class Payload(Disturbance):
-    """The weight of a point mass carried at the tool from ``t_start`` [s]: tau_d = J_v^T m g.
+class ToolWeight(Disturbance):
+    """The weight of a point mass hung on the tool from ``t_start`` [s], counted as an EXTERNAL
+    force (part of the ground truth): tau_d = J_v^T m g (profile type ``tool_weight``).
 
-    The payload's inertia is neglected (quasi-static model, valid for slow motions); the ground
-    truth is exact for this model.
+    Not a held part: a part the arm picks is part of the plant (``plant.part.*``), outside the
+    ground truth. The mass's inertia is neglected (quasi-static model, valid for slow motions);
+    the ground truth is exact for this model.
 
     Attributes:
         mass: Payload mass [kg].
@@ -155,8 +163,11 @@ _FIELDS = {
     'pulse': {'value': 0.0, 't_start': 0.0, 'duration': 0.1},
     'tool_force': {'force': [0.0, 0.0, 0.0], 'moment': [0.0, 0.0, 0.0], 't_start': 0.0,
                    'duration': 0.1},
-    'payload': {'mass': 1.0, 't_start': 0.0},
+    'tool_weight': {'mass': 1.0, 't_start': 0.0},
 }
+#: Former type names, refused with what to use instead.
+_RENAMED = {'payload': "renamed 'tool_weight' (a weight counted as external torque); a part "
+                       'the arm picks and holds is plant.part.* (left out of the ground truth)'}
 
 DISTURBANCE_TYPES = sorted(_FIELDS)
 
@@ -192,6 +203,9 @@ def disturbance_from_params(label: str, params: dict, n: int) -> Disturbance:
     """
     prefix = f'disturbance.{label}'
     kind = params.get('type')
+    if kind in _RENAMED:
+        raise ParameterError(f'{prefix}.type', kind, f'one of {DISTURBANCE_TYPES}: '
+                             f'{kind!r} was {_RENAMED[kind]}')
     if kind not in _FIELDS:
         raise ParameterError(f'{prefix}.type', kind, f'one of {DISTURBANCE_TYPES}')
     unknown = sorted(set(params) - set(_FIELDS[kind]) - {'type'})
@@ -216,4 +230,4 @@ def disturbance_from_params(label: str, params: dict, n: int) -> Disturbance:
         return ToolForce(as_vector(f'{prefix}.force', p['force'], 3),
                          as_vector(f'{prefix}.moment', p['moment'], 3), t_start,
                          _scalar(f'{prefix}.duration', p['duration'], positive=True))
-    return Payload(_scalar(f'{prefix}.mass', p['mass'], nonnegative=True), t_start)
+    return ToolWeight(_scalar(f'{prefix}.mass', p['mass'], nonnegative=True), t_start)

@@ -15,6 +15,14 @@ URDF lacks. The simulator's plant can therefore differ from the nodes' nominal m
   carries the tool frame.
 
 The perturbed model is a new Pinocchio model; the nominal one is untouched.
+
+A cell cycle (:class:`PartCycle`, ``plant.part.*``): the arm picks a part (mass, centre of
+mass, inertia in the tool frame) and places it again at given times. The simulator sets the
+part as its plant model's payload (``RobotModel.set_payload``) from the first control interval
+that starts at or after each time, and removes it at the place. A held part is part of the arm,
+not a contact: the ground truth (``Sample.tau_d``) leaves it out, so an observer that is not
+told of the part reports it as a disturbance (false positives), and an observer told of it
+(``payload.*`` on ``fto_observer``) does not.
 """
 
 import dataclasses
@@ -25,6 +33,7 @@ import pinocchio as pin
 
 from ...errors import ParameterError
 from ..dynamics.model import RobotModel
+from ..dynamics.payload import Payload
 
 
 def with_inertias(model: RobotModel, inertias: Sequence[pin.Inertia]) -> RobotModel:
@@ -126,3 +135,58 @@ def plant_model(values: dict, nominal: RobotModel,
     plant = with_inertias(base, inertias)
     plant.friction = nominal.friction.copy()
     return plant
+
+
+@dataclasses.dataclass(frozen=True)
+class PartCycle:
+    """Picks and places of one part by the plant (module docstring).
+
+    Attributes:
+        part: The part, as a payload in the tool frame.
+        times: Pick, place, pick, place, ... times [s], increasing: the part is held from each
+            pick to the next place (after the last pick of an odd count, to the end).
+        base: The plant's payload when no part is held (zero: the plant's fixed payload
+            ``plant.payload.*`` is in its bodies already).
+    """
+
+    part: Payload
+    times: tuple
+    base: Payload = dataclasses.field(default_factory=Payload.zero)
+
+    def __post_init__(self) -> None:
+        """Check the times (finite, strictly increasing)."""
+        times = tuple(float(t) for t in self.times)
+        if not all(np.isfinite(times)) or any(b <= a for a, b in zip(times, times[1:])):
+            raise ParameterError('plant.part.times', list(self.times),
+                                 'finite times [s], strictly increasing: pick, place, pick, ...')
+        object.__setattr__(self, 'times', times)
+
+    def held(self, t: float) -> bool:
+        """Whether the part is held at time t [s] (picked at or before t, not yet placed)."""
+        return sum(1 for x in self.times if x <= t) % 2 == 1
+
+    def payload_at(self, t: float) -> Payload:
+        """Return the plant's payload at time t [s]: the part while held, else ``base``."""
+        return self.part if self.held(t) else self.base
+
+    def next_change(self, t: float) -> float:
+        """Return the first pick or place time after t [s] (inf: none)."""
+        return next((x for x in self.times if x > t), float('inf'))
+
+
+def part_cycle(values: dict) -> Optional[PartCycle]:
+    """Return the :class:`PartCycle` of ``almega_sim`` parameters (None when
+    ``plant.part.mass`` is 0).
+
+    Raises:
+        ParameterError: Naming ``plant.part.mass``, ``.com``, ``.inertia`` or ``.times``.
+    """
+    if not values.get('plant.part.mass'):
+        return None
+    try:
+        part = Payload.from_values(values['plant.part.mass'], values['plant.part.com'],
+                                   values['plant.part.inertia'])
+    except ParameterError as exc:
+        raise ParameterError('plant.' + exc.name.replace('payload.', 'part.'), exc.value,
+                             exc.expected) from None
+    return PartCycle(part, tuple(values['plant.part.times']))

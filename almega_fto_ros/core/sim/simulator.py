@@ -17,6 +17,11 @@ Contact (optional): a spring-damper obstacle (:class:`~.contact.ContactBody`) wh
 depends on the state; its joint torque J_v^T F is part of the true tau_d as the stops' is, and
 each sample carries the contact's ground truth (force, point, penetration).
 
+Picks (optional, :class:`~.plant.PartCycle`): the plant's own payload changes at given times,
+as a cell cycle picks and places a part; the part is then part of the arm (its model), not a
+disturbance: the ground truth leaves it out. A pick or place takes effect from the first
+control interval that starts at or after its time.
+
 Sensor noise (optional, seeded): encoder quantization of q and additive Gaussian noise on
 q_dot. The observer and controller see the measured values; the samples also carry the truth.
 
@@ -38,6 +43,7 @@ import numpy as np
 from ...errors import ParameterError
 from .contact import ContactBody, ContactState
 from .disturbances import Constant, Disturbance, Pulse, Sinusoid, Step, Sum
+from .plant import PartCycle
 from ..dynamics.model import RobotModel, as_vector
 
 INTEGRATORS = ('rk4', 'euler')
@@ -280,6 +286,8 @@ class Simulator:
         effort_sensor: Model of the reported effort (exact if omitted).
         timing: Stamp jitter and drops of the state stream (none if omitted).
         contact: A spring-damper obstacle (none if omitted).
+        picks: The part the plant picks and places (none if omitted); it changes the payload
+            of ``model`` (give the simulator a model of its own).
 
     Raises:
         ParameterError: On a non-positive dt or substeps, or an unknown integrator.
@@ -291,7 +299,8 @@ class Simulator:
                  noise: Optional[SensorNoise] = None,
                  effort_sensor: Optional[EffortSensor] = None,
                  timing: Optional[StreamTiming] = None,
-                 contact: Optional[ContactBody] = None) -> None:
+                 contact: Optional[ContactBody] = None,
+                 picks: Optional[PartCycle] = None) -> None:
         if not (np.isfinite(dt) and dt > 0):
             raise ParameterError('dt', dt, 'a control interval > 0 [s]')
         if int(substeps) != substeps or substeps < 1:
@@ -309,6 +318,8 @@ class Simulator:
         self.effort_sensor = effort_sensor
         self.timing = timing
         self.contact = contact
+        self.picks = picks
+        self._next_pick = -math.inf
         self.t = 0.0
         self.k = 0
         self.q = np.zeros(model.n)
@@ -354,6 +365,8 @@ class Simulator:
         self.v = as_vector('initial_velocity', 0.0 if v0 is None else v0, self.model.n)
         self.t = float(t0)
         self.k = 0
+        self._next_pick = -math.inf
+        self._pick(self.t)
         return self._sample(np.zeros(self.model.n), np.zeros(self.model.n, dtype=bool))
 
     def _accel(self, t, q, v, tau, cache=None):
@@ -378,6 +391,8 @@ class Simulator:
         h = self.dt / self.substeps
         q, v = self.q, self.v
         t0 = self.k * self.dt
+        if t0 >= self._next_pick:
+            self._pick(t0)
         cache: Optional[Dict[float, np.ndarray]] = {} if time_only(self.disturbance) else None
         for i in range(self.substeps):
             t = t0 + i * h
@@ -399,6 +414,16 @@ class Simulator:
         self.t = self.k * self.dt
         self.q, self.v = q, v
         return self._sample(tau, saturated, cache)
+
+    def _pick(self, t: float) -> None:
+        """Give the plant the payload of the part cycle at time t [s] (a pick or a place)."""
+        if self.picks is None:
+            self._next_pick = math.inf
+            return
+        payload = self.picks.payload_at(t)
+        if payload != self.model.payload:
+            self.model.set_payload(payload)
+        self._next_pick = self.picks.next_change(t)
 
     def _sample(self, tau, saturated, cache=None) -> Sample:
         qm, vm = (self.q, self.v) if self.noise is None else self.noise.measure(self.q, self.v)

@@ -124,6 +124,16 @@ class _Compiled:
     def _push_gains(self) -> None:
         raise NotImplementedError
 
+    def set_payload(self, payload) -> None:
+        """Change the payload of the model from the next sample on (see
+        :meth:`Observer.set_payload`): the C++ model is rebuilt from the new Pinocchio model
+        and the C++ state re-anchored at the last sample, as the Python reference does."""
+        self.model.set_payload(payload)
+        dyn = dynamics_of(self.model)
+        if dyn is not self._dyn:
+            self._k.rebase(dyn)
+            self._dyn = dyn
+
     def reset(self, q, v, tau_d0=None) -> None:
         """Initialise the state from a measured state (see :meth:`Observer.reset`)."""
         q = as_vector('q', q, self.n)

@@ -344,8 +344,8 @@ class MomentumObserver {
   // kind 0: GMO (gains K0, theta); kind 1: momentum FTO (K1, K2, alpha, theta).
   MomentumObserver(std::shared_ptr<Dynamics> dyn, int kind)
       : dyn_(std::move(dyn)), kind_(kind), n_(dyn_->n()) {
-    for (Vec* x : {&a_, &b_, &c_, &d_, &rigid_prev_, &v_prev_, &p_, &rigid_, &tau_hat_, &work_,
-                   &fmean_, &e_}) {
+    for (Vec* x : {&a_, &b_, &c_, &d_, &rigid_prev_, &v_prev_, &q_prev_, &p_, &rigid_,
+                   &tau_hat_, &work_, &fmean_, &e_}) {
       x->setZero(n_);
     }
   }
@@ -386,7 +386,10 @@ class MomentumObserver {
   // Observer._reset with its model terms: the state from (q, q_dot) and tau_d0.
   void reset_from(const double* q, const double* v, const double* tau_d0) {
     dyn_->terms(q, v, p_.data(), rigid_prev_.data());
-    for (int i = 0; i < n_; ++i) v_prev_[i] = v[i];
+    for (int i = 0; i < n_; ++i) {
+      v_prev_[i] = v[i];
+      q_prev_[i] = q[i];
+    }
     if (kind_ == 0) {  // r = tau_d0, p_hat = p - tau_d0 / K0
       for (int i = 0; i < n_; ++i) {
         b_[i] = tau_d0[i];
@@ -406,6 +409,27 @@ class MomentumObserver {
   void step(const double* q, const double* v, const double* tau, double h) {
     dyn_->terms(q, v, p_.data(), rigid_.data());
     step_terms(p_.data(), rigid_.data(), v, tau, h);
+    remember_q(q);
+  }
+
+  // The position of the last sample (step_terms has none; run_batch gives it here).
+  void remember_q(const double* q) {
+    for (int i = 0; i < n_; ++i) q_prev_[i] = q[i];
+  }
+
+  // A new model (a payload changed, Observer.set_payload): re-anchor the state at the last
+  // sample, as GMO._rebase / MomentumFTO._rebase: p_hat or z1 shifted by the change of
+  // p = M q_dot there (the estimate is kept), the integral restarted there with the new
+  // model's C^T q_dot - G. From the next sample on the new model alone is used.
+  void rebase(std::shared_ptr<Dynamics> dyn) {
+    if (dyn->n() != n_) throw std::invalid_argument("rebase: the new model has another n");
+    if (initialized_) {
+      Vec p_old(n_), r_old(n_), p_new(n_);
+      dyn_->terms(q_prev_.data(), v_prev_.data(), p_old.data(), r_old.data());
+      dyn->terms(q_prev_.data(), v_prev_.data(), p_new.data(), rigid_prev_.data());
+      for (int i = 0; i < n_; ++i) a_[i] = a_[i] + (p_new[i] - p_old[i]);
+    }
+    dyn_ = std::move(dyn);
   }
 
   // The same from precomputed terms p, rigid of the sample.
@@ -478,7 +502,7 @@ class MomentumObserver {
   Vec c_, d_, den_;
   SignedPowerSum solver_;
   Vec a_, b_;                 // GMO: p_hat, r; FTO: z1, z2
-  Vec rigid_prev_, v_prev_;   // PhiIntegral's memory of the previous sample
+  Vec rigid_prev_, v_prev_, q_prev_;   // PhiIntegral's memory of the previous sample
   Vec p_, rigid_, tau_hat_, work_, fmean_, e_;
   bool initialized_ = false;
 };
@@ -735,6 +759,7 @@ py::tuple run_batch(MomentumObserver& obs, Detector& det, const Array& P, const 
           obs.reset_from(q + o, v + o, zero.data());
         } else if (precomputed) {
           obs.step_terms(p + o, r + o, v + o, tau + o, h[k]);
+          obs.remember_q(q + o);
         } else {
           obs.step(q + o, v + o, tau + o, h[k]);
         }
@@ -798,6 +823,7 @@ PYBIND11_MODULE(_kernel, m) {
       .def("set_gmo_gains", &MomentumObserver::set_gmo_gains)
       .def("set_fto_gains", &MomentumObserver::set_fto_gains)
       .def("set_friction", &set_friction)
+      .def("rebase", &MomentumObserver::rebase)
       .def("reset", [](MomentumObserver& o, const Array& q, const Array& v, const Array& tau_d0) {
         const int n = o.n();
         o.reset_from(data_of(q, n, "q"), data_of(v, n, "v"), data_of(tau_d0, n, "tau_d0"));

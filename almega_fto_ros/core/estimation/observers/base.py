@@ -20,6 +20,14 @@ sample are done with a handful of cheap tests (the full validation only runs to 
 wrong), and everything that depends only on the gains and the step ``h`` is computed once per
 ``h`` (:meth:`Observer._for_step`), with the same floating-point operations as per sample.
 
+The model can change under a running observer: a tool mounted or a part picked or placed
+(:meth:`Observer.set_payload`). The observer is then carried across the change so that its
+estimate stays continuous (a change of the model never steps the estimate, so it never raises
+a flag by itself): the state is re-anchored at the last sample, with the model terms there
+evaluated again with the new model (each form's :meth:`Observer._rebase`); from the next
+sample on the new model alone is used. Whatever disturbance the old model showed (a part
+held but not declared) then decays at the observer's own bandwidth.
+
 Tuning parameters ("gains") are given per joint; a scalar broadcasts to all joints. Each
 observer declares its parameters in :attr:`Observer.GAINS` with a default and a description;
 :meth:`Observer.set_gains` validates all the given values before it changes any.
@@ -165,6 +173,7 @@ class Observer(ABC):
         self.set_gains(**defaults)
         self._initialized = False
         self._tau_d_hat = np.zeros(self.n)
+        self._last = None
 
     # --- parameters --------------------------------------------------------------------
 
@@ -254,6 +263,7 @@ class Observer(ABC):
         v = as_vector('v', v, self.n)
         tau_d0 = np.zeros(self.n) if tau_d0 is None else as_vector('tau_d0', tau_d0, self.n)
         self._reset(q, v, tau_d0, self.model.sample_terms(q, v, self.USES_INVERSE))
+        self._last = (q, v)
         self._initialized = True
 
     def update(self, q, v, tau, dt) -> np.ndarray:
@@ -285,7 +295,35 @@ class Observer(ABC):
             self._initialized = True
         else:
             self._step(q, v, tau, h, terms)
+        self._last = (q.copy(), v.copy())
         return self._tau_d_hat.copy()
+
+    # --- the model -----------------------------------------------------------------------
+
+    def set_payload(self, payload) -> None:
+        """Change the payload of the observer's model, from the next sample on.
+
+        The state is re-anchored at the last sample (module docstring): the estimate is
+        continuous across the change, the next interval is integrated with the new model.
+
+        Args:
+            payload: The new :class:`~almega_fto_ros.core.dynamics.payload.Payload`.
+
+        Raises:
+            ParameterError: If it is not a Payload (see :meth:`RobotModel.set_payload`).
+        """
+        if not self._initialized or self._last is None:
+            self.model.set_payload(payload)
+            return
+        q, v = self._last
+        before = self.model.sample_terms(q, v, self.USES_INVERSE)
+        self.model.set_payload(payload)
+        self._rebase(q, v, before, self.model.sample_terms(q, v, self.USES_INVERSE))
+
+    def _rebase(self, q: np.ndarray, v: np.ndarray, before: DynamicsTerms,
+                after: DynamicsTerms) -> None:
+        """Re-anchor the state at the last sample (q, v) from the old model's terms there
+        (``before``) to the new one's (``after``), keeping the estimate (hook)."""
 
     @abstractmethod
     def state(self) -> Dict[str, np.ndarray]:

@@ -146,6 +146,13 @@ class FullFTO(Observer):
         self._Minv, self._b = Minv, b
         self._tau_d_hat = terms.M.dot(z3)
 
+    def _rebase(self, q: np.ndarray, v: np.ndarray, before: DynamicsTerms,
+                after: DynamicsTerms) -> None:
+        """A new model (payload): keep ``z1``, ``z2`` and the estimate ``tau_hat_d = M z3``,
+        so ``z3 = M_new^-1 tau_hat_d``; the interval's start terms from the new model."""
+        self._Minv, self._b = acceleration_terms(v, after)
+        self._z3 = self._Minv.dot(before.M.dot(self._z3))
+
     def state(self) -> Dict[str, np.ndarray]:
         """Return the states of eq. (13)-(15) by name.
 

@@ -105,6 +105,14 @@ class MomentumFTO(SecondOrderFTO):
         self._z1 = p - e
         self._tau_d_hat = self._z2.copy()
 
+    def _rebase(self, q: np.ndarray, v: np.ndarray, before: DynamicsTerms,
+                after: DynamicsTerms) -> None:
+        """A new model (payload): shift ``z1`` by the change of ``p`` at the last sample, so
+        that the error ``e = p - z1`` and ``z2`` are unchanged, and restart the integral
+        there."""
+        p_new = self._phi.start(v, after)
+        self._z1 = self._z1 + (p_new - before.M.dot(v))
+
     def state(self) -> Dict[str, np.ndarray]:
         """Return ``{'z1': p_hat [N·m·s], 'z2': tau_hat_d [N·m]}`` of eq. (24)-(25)."""
         return {'z1': self._z1.copy(), 'z2': self._z2.copy()}

@@ -94,6 +94,13 @@ class ReducedFTO(SecondOrderFTO):
         self._Minv, self._b = Minv, b
         self._tau_d_hat = terms.M.dot(self._z2)
 
+    def _rebase(self, q: np.ndarray, v: np.ndarray, before: DynamicsTerms,
+                after: DynamicsTerms) -> None:
+        """A new model (payload): keep ``z1`` and the estimate ``tau_hat_d = M z2``, so
+        ``z2 = M_new^-1 tau_hat_d``; the interval's start terms from the new model."""
+        self._Minv, self._b = acceleration_terms(v, after)
+        self._z2 = self._Minv.dot(before.M.dot(self._z2))
+
     def state(self) -> Dict[str, np.ndarray]:
         """Return ``{'z1': q_dot_hat [rad/s], 'z2': M^-1 tau_hat_d [rad/s²]}`` of eq. (18)-(19)."""
         return {'z1': self._z1.copy(), 'z2': self._z2.copy()}

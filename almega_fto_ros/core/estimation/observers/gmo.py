@@ -102,6 +102,13 @@ class GMO(Observer):
         self._r = r
         self._tau_d_hat = r.copy()
 
+    def _rebase(self, q: np.ndarray, v: np.ndarray, before: DynamicsTerms,
+                after: DynamicsTerms) -> None:
+        """A new model (payload): shift ``p_hat`` by the change of ``p`` at the last sample,
+        so that ``r = K0 (p - p_hat)`` is unchanged, and restart the integral there."""
+        p_new = self._phi.start(v, after)
+        self._p_hat = self._p_hat + (p_new - before.M.dot(v))
+
     def state(self) -> Dict[str, np.ndarray]:
         """Return ``{'p_hat': p_hat [N·m·s], 'r': r = tau_hat_d [N·m]}`` of eq. (5)-(6)."""
         return {'p_hat': self._p_hat.copy(), 'r': self._r.copy()}
