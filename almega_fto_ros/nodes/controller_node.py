@@ -52,7 +52,8 @@ from ..errors import MessageError
 from .conversions import NS, JointStateMapper, stamp_to_ns
 from .diagnostics import OK, WARN, Rejects, diagnostics_message
 from .executor import FastLane, run_node, steady_timer
-from .parameters import RuntimeParameters, declare_schema, model_source
+from .parameters import (PAYLOAD_NAMES, RuntimeParameters, declare_schema, model_source,
+                         prepare_payload)
 from .qos import STATE_QOS, qos, quiet_events
 from .raw_messages import RawStamped
 
@@ -301,12 +302,14 @@ class EffortController(Node):
 
     def runtime_parameters(self) -> RuntimeParameters:
         """The run-time changes (all or nothing, :class:`.parameters.RuntimeParameters`): the
-        gains, ``feedforward``, ``compensate_disturbance`` (the estimate subscribed or not)
-        and ``compensation_timeout``."""
+        gains, ``feedforward``, ``compensate_disturbance`` (the estimate subscribed or not),
+        ``compensation_timeout`` and the payload (``payload.*``: in the model terms M, C, G
+        of the feedforward and the gravity compensation from the next state)."""
         runtime = RuntimeParameters(self, P.CONTROLLER, self.p)
         runtime.rule(GAIN_NAMES, self.prepare_gains)
         runtime.rule(['feedforward', 'compensate_disturbance'], self.prepare_switches)
         runtime.rule(['compensation_timeout'], lambda values, changed: None)
+        runtime.rule(PAYLOAD_NAMES, prepare_payload(P.CONTROLLER, self.model.set_payload))
         return runtime
 
     def prepare_gains(self, values, changed):

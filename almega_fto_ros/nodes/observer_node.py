@@ -66,7 +66,8 @@ from ..errors import MessageError
 from .conversions import NS, JointStateMapper, check_command
 from .diagnostics import ERROR, OK, STALE, WARN, Rejects, diagnostics_message
 from .executor import FastLane, run_node, steady_timer
-from .parameters import RuntimeParameters, declare_schema, model_source
+from .parameters import (PAYLOAD_NAMES, RuntimeParameters, declare_schema, model_source,
+                         prepare_payload)
 from .qos import STATE_QOS, qos, quiet_events
 from .raw_messages import RawStamped
 
@@ -226,7 +227,8 @@ class FtoObserver(Node):
     def runtime_parameters(self) -> RuntimeParameters:
         """The run-time changes (all or nothing, :class:`.parameters.RuntimeParameters`): the
         observer's gains, the collision thresholds (both 0: the detector off, as at start),
-        the gap rule and the effort conversion, the wrench damping and ``input_timeout``."""
+        the gap rule and the effort conversion, the wrench damping, ``input_timeout`` and the
+        payload (``payload.*``, :meth:`set_payload`)."""
         runtime = RuntimeParameters(self, P.OBSERVER, self.p)
         runtime.rule(GAIN_NAMES, self.prepare_gains)
         runtime.rule([s.name for s in P.OBSERVER_PARAMS if s.name.startswith('collision.')],
@@ -234,7 +236,16 @@ class FtoObserver(Node):
         runtime.rule(STREAM_NAMES, self.prepare_stream)
         runtime.rule(['wrench.damping'], self.prepare_wrench)
         runtime.rule(['input_timeout'], lambda values, changed: None)
+        runtime.rule(PAYLOAD_NAMES, prepare_payload(P.OBSERVER, self.set_payload))
         return runtime
+
+    def set_payload(self, payload) -> None:
+        """Use ``payload`` in the model from the next state on: the observer's state is
+        re-anchored at the last state (``Observer.set_payload``: the estimate continues, no
+        flag from the change itself); the detector, and a latched collision, are untouched."""
+        self.observer.set_payload(payload)
+        self.get_logger().info(f'payload {payload.mass:g} kg at {payload.com.tolist()} m in '
+                               f'{self.model.tool_frame} from the next state')
 
     def prepare_gains(self, values, changed):
         """Validate the observer's gains among ``values``; return the step that sets them

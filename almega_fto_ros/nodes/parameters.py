@@ -285,6 +285,28 @@ def check_runtime_change(params, key: str, changeable: Iterable[str]) -> Dict[st
     return values
 
 
+#: The payload's parameters (a rule of ``fto_observer`` and ``effort_controller``).
+PAYLOAD_NAMES = tuple(spec.name for spec in P.PAYLOAD_PARAMS)
+
+
+def prepare_payload(key: str, apply: Callable[[Any], None]) -> Prepare:
+    """Return the :data:`Prepare` rule of ``payload.*`` for the node ``key``: the payload of
+    the values the node would run with, validated as a body (``Payload.from_values``: mass
+    >= 0, inertia physically consistent; named ``<node>.payload.<field>``), then given to
+    ``apply`` (it takes effect from the next state). ``payload.mass`` and ``payload.com``
+    set in one ``SetParametersAtomically`` apply together; one ``ros2 param set`` each
+    applies one at a time."""
+    from ..core.scenario import payload_of
+
+    def prepare(values, changed):
+        try:
+            payload = payload_of(values)
+        except ParameterError as exc:
+            raise ParameterError(f'{key}.{exc.name}', exc.value, exc.expected) from None
+        return lambda: apply(payload)
+    return prepare
+
+
 class RuntimeParameters:
     """A node's run-time parameter changes, all or nothing: validated entirely, then applied.
 

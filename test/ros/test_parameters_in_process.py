@@ -105,8 +105,8 @@ def _plain(value):
 def same(a, b) -> bool:
     """Whether two parameter values are equal (a number broadcast as a per-joint list)."""
     if isinstance(a, (list, tuple, np.ndarray)) or isinstance(b, (list, tuple, np.ndarray)):
-        return bool(np.array_equal(np.broadcast_to(np.asarray(a, dtype=float), (3,)),
-                                   np.broadcast_to(np.asarray(b, dtype=float), (3,))))
+        return bool(np.array_equal(*np.broadcast_arrays(np.asarray(a, dtype=float),
+                                                        np.asarray(b, dtype=float))))
     return a == b
 
 

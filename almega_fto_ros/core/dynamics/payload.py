@@ -104,14 +104,14 @@ class Payload:
         moments = np.linalg.eigvalsh(matrix)
         tol = _TOL * max(scale, 1e-12)
         if moments.min() < -tol:
-            raise ParameterError('payload.inertia', list(i6),
+            raise ParameterError('payload.inertia', i6.tolist(),
                                  f'{expected} (smallest principal moment {moments.min():.6g})')
         if (moments.sum() - 2.0 * moments).min() < -tol:
-            raise ParameterError('payload.inertia', list(i6),
+            raise ParameterError('payload.inertia', i6.tolist(),
                                  f'{expected} (principal moments {moments.round(9).tolist()} '
                                  'break a triangle inequality)')
         if m == 0 and scale > 0:
-            raise ParameterError('payload.inertia', list(i6),
+            raise ParameterError('payload.inertia', i6.tolist(),
                                  'zero when payload.mass is 0 (no inertia without mass)')
         return cls(m, c, i6)
 
