@@ -6,6 +6,7 @@ Examples::
     simulate --scenario paper_step --observers all --plot out/figures
     simulate --set fto_observer.alpha=0.7 --out run.npz
     simulate --list
+    simulate --scenario pick --tell-payload 0    # a cell program sets payload.* at each pick
 
 Exit status: 0 on success, 2 on a bad scenario, parameter or argument.
 """
@@ -34,6 +35,11 @@ def parse_args(argv: Optional[List[str]] = None) -> argparse.Namespace:
                          'the configured fto_observer.observer)')
     ap.add_argument('--duration', type=float, help='run length [s] (default: the scenario)')
     add_config_arguments(ap)
+    ap.add_argument('--tell-payload', type=float, metavar='LAG',
+                    help="tell fto_observer and effort_controller the plant's part "
+                         '(plant.part.*) at each pick and place, LAG seconds after it (0: '
+                         'from the state the part appears in), as a cell program sets '
+                         'payload.*; default: never told')
     ap.add_argument('--out', help='write the time series (.npz, .csv, or .mcap: a bag with the '
                                   "ROS system's topics, as bringup --record writes)")
     ap.add_argument('--export-plant', metavar='DIR',
@@ -86,6 +92,38 @@ def plant_label(values: dict) -> str:
     return '; '.join(parts)
 
 
+def print_part_cycle(sim_values: dict, result) -> None:
+    """Print the plant's part cycle, what the observer was told, and the collision flag after
+    the first pick (its first rise and the time flagged before the first event)."""
+    from ..core.sim.plant import part_cycle
+    cycle = part_cycle(sim_values)
+    if cycle is None:
+        return
+    times = ', '.join(f"{'pick' if i % 2 == 0 else 'place'} {t:g} s"
+                      for i, t in enumerate(cycle.times))
+    print(f'part {cycle.part.mass:g} kg at {cycle.part.com.tolist()} m in the tool frame: '
+          f'{times}')
+    told = ', '.join(f'{p.mass:g} kg after the state at {t:.3f} s' for t, p in result.payloads)
+    print(f"payload told: {told or 'never'}")
+    held = np.array([cycle.held(t - 1e-9) for t in result.t])   # the state after a pick on
+    if held.any():
+        rms = np.sqrt(np.mean((result.q_des - result.q_true)[held] ** 2, axis=0))
+        print('tracking error while the part is held, rms per joint [mrad]: '
+              + ' '.join(f'{x * 1e3:.3g}' for x in rms))
+    if result.collision is not None:
+        first = cycle.times[0]
+        events = events_from_params(sim_values, len(result.joint_names))
+        end = min([ev.t_start for ev in events] + [float(result.t[-1])])
+        window = (result.t >= first) & (result.t < end)
+        flagged = result.collision[window]
+        rise = result.t[window][flagged][0] - first if flagged.any() else float('nan')
+        dt = float(result.t[1] - result.t[0]) if len(result.t) > 1 else 0.0
+        what = (f'flagged {np.count_nonzero(flagged) * dt:.3f} s, first {rise * 1e3:.0f} ms '
+                'after the pick' if flagged.any() else 'never flagged')
+        print(f'collision flag from the first pick to the first event ({first:g}-{end:g} s): '
+              f'{what}')
+
+
 def export_plant(scenario, directory: Path, overwrite: bool = False) -> List[Path]:
     """Write the plant's URDF and a params file that gives it to ``fto_observer``.
 
@@ -131,7 +169,16 @@ def run(args: argparse.Namespace) -> int:
         return 0
     scenario = scenario_from_args(args)
     observers = observer_list(args.observers, scenario.values[P.OBSERVER]['observer'])
-    result = run_closed_loop(scenario, observers, args.duration)
+    teller = None
+    if args.tell_payload is not None:
+        from ..core.closed_loop import TellPartCycle
+        from ..core.sim.plant import part_cycle
+        cycle = part_cycle(scenario.values[P.SIM])
+        if cycle is None:
+            raise ParameterError('--tell-payload', args.tell_payload,
+                                 'a scenario whose plant picks a part (plant.part.mass > 0)')
+        teller = TellPartCycle(cycle, args.tell_payload)
+    result = run_closed_loop(scenario, observers, args.duration, teller=teller)
     sim_t = result.t[-1]
     print(f'scenario {scenario.name} ({", ".join(str(f) for f in scenario.files)})')
     print(f'model {model_label(scenario.values[P.OBSERVER])}: joints {result.joint_names}; '
@@ -140,6 +187,7 @@ def run(args: argparse.Namespace) -> int:
     plant = plant_label(scenario.values[P.SIM])
     if plant:
         print(f'plant differs from the model: {plant}')
+    print_part_cycle(scenario.values[P.SIM], result)
     events = events_from_params(scenario.values[P.SIM], len(result.joint_names))
     contact = None
     if result.contact_force is not None:
