@@ -277,3 +277,24 @@ def test_kernel_equals_python_with_a_payload(model):
             np.testing.assert_allclose(results[1], results[0], rtol=0,
                                        atol=1e-11 * max(scale, 1.0))
             assert (scale < 0.35) == (declared == PART)    # not declared: 15 N·m
+
+
+def test_identify_with_a_declared_tool_writes_the_bodies_without_it():
+    """Identified with a tool declared (payload.*), the model keeps it as its payload and the
+    URDF gets the bodies without it: loaded again with the same payload, it is the identified
+    model (to 1e-9)."""
+    from almega_fto_ros.core.dynamics.regressor import model_parameters
+    from almega_fto_ros.core.identification import identify
+    model, _, t, q, v, tau = arm_recordings.recording('almega')
+    tool = Payload.from_values(1.0, [0.0, 0.0, 0.05], [0.002, 0.002, 0.001, 0, 0, 0])
+    model = model.copy()
+    model.set_payload(tool)
+    result = identify(model, t, q, v, tau)
+    assert result.model.payload == tool
+    back = RobotModel.from_urdf_xml(result.urdf_xml, model.joint_names,
+                                    base_frame=model.base_frame, tool_frame=model.tool_frame)
+    assert abs(body_inertias(back)[-1].mass - (body_inertias(result.model)[-1].mass - 1.0)) \
+        < 1e-9
+    back.set_payload(tool)
+    np.testing.assert_allclose(model_parameters(back), model_parameters(result.model),
+                               atol=1e-9)

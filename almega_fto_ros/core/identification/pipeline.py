@@ -18,6 +18,7 @@ from ..dynamics.inertia import log_cholesky_to_parameters, parameters_to_log_cho
 from ..dynamics.model import RobotModel
 from ..dynamics.regressor import (condition_number, joint_torque_regressor, model_parameters,
                                   parameter_names, set_model_parameters)
+from ..dynamics.payload import Payload
 from ..dynamics.urdf_io import body_inertias, urdf_with_inertials
 from .excitation import structural_base
 from .friction_search import (choose_friction, FrictionData, FrictionFit, LINEAR_COEFFICIENTS,
@@ -204,7 +205,11 @@ def identify(model: RobotModel, t, q, v, tau, *, holdout: float = 0.3,
     friction = robot_friction(choices, robot_model)
     identified = set_model_parameters(model, theta)
     identified.friction = friction
-    text = urdf_with_inertials(urdf_xml, identified, body_inertias(identified))
+    # A declared payload (payload.*, a tool) stays a parameter: the URDF gets the bodies
+    # without it, and the URDF with the same payload.* is the identified model again.
+    bare = identified.copy()
+    bare.set_payload(Payload.zero())
+    text = urdf_with_inertials(urdf_xml, bare, body_inertias(bare))
     identified.urdf_xml = text
 
     # Figures: inverse-dynamics residuals of the nominal and the identified model.
