@@ -207,8 +207,10 @@ def identify(model: RobotModel, t, q, v, tau, *, holdout: float = 0.3,
     identified.friction = friction
     # A declared payload (payload.*, a tool) stays a parameter: the URDF gets the bodies
     # without it, and the URDF with the same payload.* is the identified model again.
-    bare = identified.copy()
-    bare.set_payload(Payload.zero())
+    bare = identified
+    if not identified.payload.is_zero:
+        bare = identified.copy()
+        bare.set_payload(Payload.zero())
     text = urdf_with_inertials(urdf_xml, bare, body_inertias(bare))
     identified.urdf_xml = text
 
