@@ -172,12 +172,14 @@ def run(args: argparse.Namespace) -> int:
     teller = None
     if args.tell_payload is not None:
         from ..core.closed_loop import TellPartCycle
+        from ..core.scenario import payload_of
         from ..core.sim.plant import part_cycle
         cycle = part_cycle(scenario.values[P.SIM])
         if cycle is None:
             raise ParameterError('--tell-payload', args.tell_payload,
                                  'a scenario whose plant picks a part (plant.part.mass > 0)')
-        teller = TellPartCycle(cycle, args.tell_payload)
+        teller = TellPartCycle(cycle, args.tell_payload,
+                               payload_of(scenario.values[P.OBSERVER]))
     result = run_closed_loop(scenario, observers, args.duration, teller=teller)
     sim_t = result.t[-1]
     print(f'scenario {scenario.name} ({", ".join(str(f) for f in scenario.files)})')

@@ -175,22 +175,27 @@ class TellPartCycle(PayloadTeller):
         lag: Time from the pick or place to the first state the declaration applies to,
             counted from the state at or after the pick time [s] (0: the same state the
             plant's part appears in).
+        tool: The payload declared without a part (the nodes' ``payload.*``: a tool); the
+            declaration while the part is held is the tool and the part together
+            (:meth:`Payload.plus`).
     """
 
-    def __init__(self, cycle, lag: float = 0.0) -> None:
+    def __init__(self, cycle, lag: float = 0.0, tool: Optional[Payload] = None) -> None:
         if not (np.isfinite(lag) and lag >= 0):
             raise ParameterError('lag', lag, 'a time >= 0 [s]')
         self.cycle = cycle
         self.lag = float(lag)
-        self._told: Optional[Payload] = None
+        self.tool = tool if tool is not None else Payload.zero()
+        self._held = False
 
     def tell(self, t, q, v, effort, observer) -> Optional[Payload]:
-        """Return the part (or the base payload) once the pick (or place) is ``lag`` old."""
-        payload = self.cycle.payload_at(t - self.lag)
-        if payload == self._told or (self._told is None and payload.is_zero):
+        """Return tool plus part (or the tool alone) once the pick (or place) is ``lag``
+        old; None between them."""
+        held = self.cycle.held(t - self.lag)
+        if held == self._held:
             return None
-        self._told = payload
-        return payload
+        self._held = held
+        return self.tool.plus(self.cycle.part) if held else self.tool
 
 
 #: Per observer: (state key of its estimate of the observed quantity, label, truth).

@@ -298,3 +298,21 @@ def test_identify_with_a_declared_tool_writes_the_bodies_without_it():
     back.set_payload(tool)
     np.testing.assert_allclose(model_parameters(back), model_parameters(result.model),
                                atol=1e-9)
+
+
+def test_tool_plus_part_is_one_rigid_body():
+    """``Payload.plus``: the masses add, the centre of mass is the mass-weighted one, and in
+    the model the sum equals the tool and the part added one after the other."""
+    tool = Payload.from_values(1.0, [0.0, 0.0, 0.05], [0.002, 0.002, 0.001, 0, 0, 0])
+    both = tool.plus(PART)
+    assert both.mass == 3.0
+    np.testing.assert_allclose(both.com, (0.05 * np.array([0, 0, 1.0]) + 2.0 * PART.com) / 3)
+    assert tool.plus(Payload.zero()) is tool and Payload.zero().plus(PART) is PART
+    model = RobotModel.from_name('almega16_3axis')
+    model.set_payload(both)
+    combined = body_inertias(model)[-1].toDynamicParameters()
+    model.set_payload(Payload.zero())
+    expected = (body_inertias(model)[-1].toDynamicParameters() + model._placed(tool)
+                + model._placed(PART))
+    np.testing.assert_allclose(combined, expected, atol=1e-12)
+    Payload.from_values(both.mass, both.com, both.inertia)      # a valid body

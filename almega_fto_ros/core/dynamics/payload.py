@@ -129,6 +129,19 @@ class Payload:
         return pin.Inertia(float(self.mass), np.array(self.com, dtype=float),
                            self.inertia_matrix())
 
+    def plus(self, other: 'Payload') -> 'Payload':
+        """Return the rigid combination of two payloads in the same tool frame (a tool and the
+        part it holds): masses added, the common centre of mass, the inertia about it
+        (parallel-axis theorem, by Pinocchio's sum of spatial inertias)."""
+        if other.is_zero:
+            return self
+        if self.is_zero:
+            return other
+        both = self.spatial_inertia() + other.spatial_inertia()
+        rot = np.array(both.inertia)
+        six = [rot[0, 0], rot[1, 1], rot[2, 2], rot[0, 1], rot[0, 2], rot[1, 2]]
+        return Payload(float(both.mass), np.array(both.lever), np.array(six))
+
     def values(self) -> dict:
         """Return the parameter values ``{'payload.mass': m, 'payload.com': [...],
         'payload.inertia': [...]}`` (plain floats, as a params file holds them)."""
