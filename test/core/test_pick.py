@@ -88,3 +88,32 @@ def test_the_controller_uses_the_payload(runs):
     told, untold = error('told'), error('observer only')
     assert np.all(told <= untold)
     assert told[1] < 0.5 * untold[1], (told, untold)
+
+
+def test_simulate_tells_the_payload(capsys):
+    """``simulate --tell-payload 0`` on the shortened pick: told after the pick's state, never
+    flagged; not told, flagged 18 ms after the pick; a scenario without a part is refused."""
+    from almega_fto_ros.cli import simulate
+    sets = ['--set', 'almega_sim.plant.inertia_perturbation=0.0',
+            '--set', 'almega_sim.plant.com_perturbation=0.0',
+            '--set', 'almega_sim.plant.payload.mass=0.0',
+            '--set', 'almega_sim.noise.enabled=false',
+            '--set', 'almega_sim.effort_sensor.noise_stddev=0.0',
+            '--set', 'almega_sim.timing.stamp_jitter=0.0',
+            '--set', 'almega_sim.timing.drop_probability=0.0',
+            '--set', 'almega_sim.friction.model=coulomb_viscous',
+            '--set', 'almega_sim.plant.part.times=[1.0]',
+            '--set', f'almega_sim.disturbance.push.t_start={PUSH}',
+            '--set', 'effort_controller.reference.rest_times=[0.6,1.6]']
+    assert simulate.main(['--scenario', 'pick', '--duration', '2.0', '--tell-payload', '0',
+                          *sets]) == 0
+    out = capsys.readouterr().out
+    assert 'payload told: 2 kg after the state at 1.000 s' in out, out
+    assert '(1-2 s): never flagged' in out, out
+    assert 'tracking error while the part is held' in out
+    assert simulate.main(['--scenario', 'pick', '--duration', '1.2', *sets]) == 0
+    out = capsys.readouterr().out
+    assert 'payload told: never' in out and 'first 18 ms after the pick' in out, out
+    assert simulate.main(['--scenario', 'paper_table1', '--duration', '0.1',
+                          '--tell-payload', '0']) == 2
+    assert 'plant.part.mass > 0' in capsys.readouterr().err
