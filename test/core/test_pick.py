@@ -39,7 +39,8 @@ def runs():
             'told': run_closed_loop(sc, teller=TellPartCycle(cycle)),
             'observer only': run_closed_loop(sc, teller=TellPartCycle(cycle),
                                              tell_controller=False),
-            'no part': run_closed_loop(scenario(**{'plant.part.mass': 0.0}))}
+            'no part': run_closed_loop(scenario(**{'plant.part.mass': 0.0})),
+            'late': run_closed_loop(sc, teller=TellPartCycle(cycle, 0.1))}
 
 
 def test_packaged_pick_scenarios_load():
@@ -64,6 +65,19 @@ def test_not_told_the_part_is_a_collision(runs):
     assert 1.0 < first < 1.03
     fp = metrics.false_positives(r.t, r.collision, [(PUSH, r.t[-1])])
     assert fp.count == 1 and fp.duration > 1.4
+
+
+def test_told_late_the_flag_stays_latched_and_the_estimate_recovers(runs):
+    """Told 100 ms after the pick: the collision flagged meanwhile stays latched (the change
+    does not touch the detector), and the estimate returns to what it is without a part
+    (11.2 N·m on joint 2 before it is told, 0.003 N·m off from 0.3 s after)."""
+    r = runs['late']
+    first = r.t[r.collision][0]
+    assert first < 1.03 and r.collision[r.t >= first].all()
+    later = (r.t > 1.4) & (r.t < PUSH)
+    base = runs['no part']
+    error = np.abs(r.tau_hat[r.primary] - base.tau_hat[base.primary])[later].max()
+    assert error < 0.01, error
 
 
 def test_told_at_the_pick_no_false_positive_and_the_push_as_without_a_part(runs):
