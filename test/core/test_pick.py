@@ -131,3 +131,35 @@ def test_simulate_tells_the_payload(capsys):
     assert simulate.main(['--scenario', 'paper_table1', '--duration', '0.1',
                           '--tell-payload', '0']) == 2
     assert 'plant.part.mass > 0' in capsys.readouterr().err
+
+
+def test_realistic_plant_true_model_told_as_without_a_part(tmp_path):
+    """The pick scenario's realistic plant (noise, friction, jitter, gaps), shortened, with
+    the plant's true model (``simulate --export-plant``; an identified model is within 0.1 %
+    of it, docs/REAL_ARM.md) and real_arm's thresholds: not told, flagged 18 ms after the
+    pick; told, no false positive and the push after 5 ms as without a part; the residual
+    before the push 2.4 N·m on joint 2 (threshold 3.6) told and without a part alike."""
+    from almega_fto_ros.cli.simulate import export_plant
+    over = {'almega_sim': {'duration': 3.0, 'plant.part.times': [1.0],
+                           'disturbance.push.t_start': PUSH},
+            'effort_controller': {'reference.rest_times': [0.6, 1.6]}}
+    true_model = export_plant(load_scenario('pick', overrides=over), tmp_path)[1]
+    out = {}
+    for way in ('none', 'told', 'no part'):
+        o = {node: dict(values) for node, values in over.items()}
+        if way == 'no part':
+            o['almega_sim']['plant.part.mass'] = 0.0
+        sc = load_scenario('pick', overrides=o, extra_files=[true_model])
+        teller = TellPartCycle(part_cycle(sc.values['almega_sim'])) if way == 'told' else None
+        out[way] = r = run_closed_loop(sc, teller=teller)
+        assert r.collision.any()
+    r = out['none']
+    assert 1.0 < r.t[r.collision][0] < 1.03
+    for way in ('told', 'no part'):
+        r = out[way]
+        assert metrics.false_positives(r.t, r.collision, [(PUSH, r.t[-1])]).count == 0, way
+        free = (r.t > 0.5) & (r.t < PUSH)
+        assert np.abs(r.tau_hat[r.primary] - r.tau_d)[free].max() < 3.0, way
+    delay = {way: metrics.detection_delay(out[way].t, out[way].collision, PUSH)
+             for way in ('told', 'no part')}
+    assert delay['no part'] < 0.01 and delay['told'] <= delay['no part'] + 0.002
