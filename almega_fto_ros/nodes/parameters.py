@@ -54,15 +54,22 @@ def _descriptor(spec: P.ParamSpec) -> ParameterDescriptor:
 def _declare(node: Node, name: str, default, desc: ParameterDescriptor, expected: str,
              by_type: Optional[Parameter.Type] = None):
     """Declare one parameter (with ``default``, or by type ``by_type``: None when not given);
-    turn rclpy's type/range errors into ParameterError with the given value."""
+    turn rclpy's type/range errors into ParameterError with the given value.
+
+    An empty list (``-p name:=[]``, ``name: []`` in a file, or an empty default) has no type
+    in ROS and is declared unset: returned as ``[]`` for a list-valued parameter.
+    """
     given = given_value(node, name)
     try:
-        return node.declare_parameter(name, default if by_type is None else by_type,
-                                      desc).value
+        value = node.declare_parameter(name, default if by_type is None else by_type,
+                                       desc).value
     except (InvalidParameterTypeException, InvalidParameterValueException,
             ParameterException) as exc:
         raise ParameterError(f'{node.get_name()}.{name}', default if given is None else given,
                              f'{expected} ({type(exc).__name__})') from None
+    if value is None and by_type is None and isinstance(default, (list, tuple)):
+        return []
+    return value
 
 
 def declare_plain(node: Node, name: str, default, description: str, expected: str,
@@ -152,10 +159,9 @@ def declare_schema(node: Node, key: str) -> dict:
             values[f'{prefix}.type'] = kind
             try:
                 fields = disturbance_fields(kind)
-            except ParameterError:
+            except ParameterError as exc:
                 raise ParameterError(f'{node.get_name()}.{prefix}.type', kind,
-                                     'a disturbance type: sin, constant, step, pulse, '
-                                     'tool_force or payload') from None
+                                     f'a disturbance type, {exc.expected}') from None
             for field, default in fields.items():
                 values[f'{prefix}.{field}'] = _declare(
                     node, f'{prefix}.{field}', packaged.get(f'{prefix}.{field}', default),

@@ -375,3 +375,15 @@ def test_live_view_changes_nothing_it_was_refused(ros):
     finally:
         node.close()
         node.destroy_node()
+
+
+def test_simulator_takes_an_empty_disturbance_list(ros):
+    """``-p disturbances:=[]`` (ROS gives an empty list no type: it is declared unset) starts
+    the simulator with no disturbance; it crashed with a TypeError in ``declare_schema``."""
+    from almega_fto_ros.nodes.sim_node import AlmegaSim
+    node = AlmegaSim(context=ros[0], cli_args=['--ros-args', '-p', 'disturbances:=[]'])
+    try:
+        assert node.p['disturbances'] == []
+        assert not any(k.startswith('disturbance.') for k in node.p)
+    finally:
+        node.destroy_node()

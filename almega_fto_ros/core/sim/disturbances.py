@@ -175,7 +175,8 @@ DISTURBANCE_TYPES = sorted(_FIELDS)
 def disturbance_fields(kind: str) -> dict:
     """Return the parameter fields (name -> default) of a disturbance type."""
     if kind not in _FIELDS:
-        raise ParameterError('type', kind, f'one of {DISTURBANCE_TYPES}')
+        renamed = f': {kind!r} was {_RENAMED[kind]}' if kind in _RENAMED else ''
+        raise ParameterError('type', kind, f'one of {DISTURBANCE_TYPES}{renamed}')
     return dict(_FIELDS[kind])
 
 
