@@ -32,6 +32,20 @@ class ParameterError(AlmegaFtoError, ValueError):
         super().__init__(f"parameter '{name}' = {_short(value)}: expected {expected}")
 
 
+class JointCountError(ParameterError):
+    """A per-joint list whose length is not the arm's number of joints.
+
+    Attributes:
+        joints: The arm's number of joints (the length expected).
+    """
+
+    joints: int
+
+    def __init__(self, name: str, value: Any, expected: str, joints: int) -> None:
+        self.joints = joints
+        super().__init__(name, value, expected)
+
+
 class ModelError(AlmegaFtoError):
     """The robot description cannot be loaded or lacks what the configuration names."""
 

@@ -3,10 +3,15 @@
 Search order, first hit wins:
 
 1. ``$ALMEGA_FTO_SHARE`` if set (a directory holding ``urdf/`` and ``config/``);
-2. the ament index, when ``AMENT_PREFIX_PATH`` is set (colcon or a ROS install);
-3. ``<sys.prefix>/share/almega_fto_ros`` (``pip install`` into a venv installs the data files
+2. the prefix this copy of the package was installed under, so that its own data win over
+   another copy's: ``<prefix>/share/almega_fto_ros`` for a package in
+   ``<prefix>/lib/pythonX.Y/site-packages`` (a venv, ``pip install --prefix`` or ``--user``,
+   colcon's ``install/almega_fto_ros``), ``<dir>/share/almega_fto_ros`` beside the package
+   for ``pip install --target <dir>``;
+3. the ament index, when ``AMENT_PREFIX_PATH`` is set (colcon or a ROS install);
+4. ``<sys.prefix>/share/almega_fto_ros`` (``pip install`` into a venv installs the data files
    there; ``AMENT_PREFIX_PATH`` is not set by a pip-only venv);
-4. the source tree (running from a checkout or an editable install).
+5. the source tree (running from a checkout or an editable install).
 """
 
 import os
@@ -25,10 +30,14 @@ def _candidates() -> list:
     env = os.environ.get('ALMEGA_FTO_SHARE')
     if env:
         found.append(Path(env))
+    package = Path(__file__).resolve().parent
+    if package.parent.name in ('site-packages', 'dist-packages'):
+        found.append(package.parents[3] / 'share' / PACKAGE)
+    found.append(package.parent / 'share' / PACKAGE)
     for prefix in filter(None, os.environ.get('AMENT_PREFIX_PATH', '').split(os.pathsep)):
         found.append(Path(prefix) / 'share' / PACKAGE)
     found.append(Path(sys.prefix) / 'share' / PACKAGE)
-    found.append(Path(__file__).resolve().parent.parent)
+    found.append(package.parent)
     return found
 
 

@@ -50,11 +50,11 @@ effort_controller:
 fto_observer:
   ros__parameters:
     # The package default: the momentum FTO, eq. (24)-(25), observer gains and thresholds as
-    # the tuning step chose them on the realistic plant (README, "On a real arm"): `tune` over
-    # a 60 s contact-free real_arm recording with the identified model picked alpha = 1 with
-    # the paper's K1, K2 (worst delay 16 ms for +-20 N·m joint steps, 7 ms for 150 N tool
-    # forces, no false positive); alpha < 1 amplifies model error and sensor noise there. On
-    # an exact model without noise alpha < 1 is more accurate (paper_step with
+    # the tuning step chose them on the realistic plant (docs/REAL_ARM.md, "On a real arm"):
+    # `tune` over a 60 s contact-free real_arm recording with the identified model picked
+    # alpha = 1 with the paper's K1, K2 (worst delay 16 ms for +-20 N·m joint steps, 7 ms for
+    # 150 N tool forces, no false positive); alpha < 1 amplifies model error and sensor noise
+    # there. On an exact model without noise alpha < 1 is more accurate (paper_step with
     # fto_observer.alpha=0.7). The same defaults on the `noise` scenario (exact model, sensor
     # noise): no false positive in 60 s, a 20 N·m step detected in 8 ms.
     observer: fto_momentum

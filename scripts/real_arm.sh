@@ -1,8 +1,8 @@
 #!/usr/bin/env bash
 # The real-arm path on the simulated Almega 16 with a realistic plant (scenario real_arm: model
 # error, a payload the URDF lacks, sigmoid friction, torque and velocity noise, stamp jitter,
-# drops): the commands a user runs on a real arm, and the figures of the README's "On a real
-# arm" section. About 6 minutes on two cores.
+# drops): the commands a user runs on a real arm, and the figures of docs/REAL_ARM.md,
+# "On a real arm". About 6 minutes on two cores.
 # Usage: bash scripts/real_arm.sh [OUT_DIR]   (default out/real_arm)
 set -euo pipefail
 source "$(dirname "${BASH_SOURCE[0]}")/env.sh"

@@ -44,7 +44,7 @@ PLANT_FRICTION = {
 #: Recording length per robot [s] (the 6- and 7-axis arms shorter, for the suite's time).
 DURATION = {'almega': 40.0, 'ur5': 20.0, 'panda': 20.0}
 #: Torque-sensor noise per robot [N·m]: 0.5 (motor-current torque of a large arm), 0.1 for
-#: the Panda's link torque sensors (as test/data/panda_real.yaml). With 0.5 N·m on the
+#: the Panda's link torque sensors (as config/scenarios/panda_real.yaml). With 0.5 N·m on the
 #: Panda, joint 7's floor (0.12 N·m of GMO estimate, the true model's too) is a third of the
 #: nominal model's error there (0.38 N·m): the 5x criterion is then out of reach whatever
 #: the identification (it gives 1.01x the true model's).

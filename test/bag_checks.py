@@ -20,7 +20,7 @@ from almega_fto_ros.recording import BagWriter, OfferedQos, read_bag
 
 JAZZY = get_typestore(Stores.ROS2_JAZZY)
 
-#: The project's recorded topics and their types (INTERFACES.md).
+#: The project's recorded topics and their types (docs/ROS.md, "Topics").
 TOPICS = {
     '/joint_states': 'sensor_msgs/msg/JointState',
     '/effort_controller/commands': 'std_msgs/msg/Float64MultiArray',

@@ -5,7 +5,7 @@ client (:class:`~almega_fto_ros.bench.live_bridge.LiveClient`) that subscribes e
 keeps the estimate, the truth, the collision flag and the wrench for ``--duration`` seconds,
 decodes them from the advertised ``ros2msg`` schemas (``mcap_ros2``'s decoder) and draws the
 panels of ``config/foxglove_layout.json`` (τ̂_i and τ_d,i per joint on their header stamps,
-the flag, the wrench) with matplotlib. The figure of the README's "Live view" section is made
+the flag, the wrench) with matplotlib. The figure of docs/ROS.md, "Live view (Foxglove)" is made
 this way: a real capture of the wire, not a mock-up (Foxglove itself draws the same series).
 
 Usage::

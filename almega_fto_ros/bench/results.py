@@ -85,7 +85,7 @@ def summarize_realtime(rows: List[Dict[str, object]], reference_rate: float) -> 
             'cpu_ratio': ref['ours'] / ref['floor'],
             'highest_rate_both_pass_hz': max(both) if both else 0.0,
             'cpu_ratio_by_rate': {f'{k:g}': v for k, v in sorted(by_rate.items())},
-            # The CPU of one run varies by +-20 % with the load of the host (see BENCHMARKS.md):
+            # The CPU of one run varies by +-20 % with the load of the host (see docs/BENCHMARKS.md):
             # the median over every rate both sides ran is the robust figure.
             'cpu_ratio_median': float(np.median(list(by_rate.values()))) if by_rate
             else math.nan,

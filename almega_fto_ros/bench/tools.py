@@ -12,11 +12,11 @@ The rows, each timed on files written here (nothing is read from ``out/``):
   :func:`~almega_fto_ros.recording.run_bag.write_run_bag` from the offline closed loop [s]
   (target :data:`TARGET_REPORT_S`);
 - ``replay`` (GMO and momentum FTO) and ``tune`` (the default grid) in-process on a bag of
-  :data:`ARM_SECONDS` of the perturbed Panda at 1 kHz (``test/data/panda_real.yaml``'s
-  scenario, written by the offline closed loop): from the start of the bag read to the last
-  estimate (what ``replay`` prints; imports and interpreter start apart), wall and CPU
-  [s] (targets: replay at least :data:`TARGET_REPLAY_X` times real time, tune within
-  :data:`TARGET_TUNE_S`).
+  :data:`ARM_SECONDS` of the perturbed Panda at 1 kHz (the packaged ``panda_real``
+  scenario, :data:`ARM_SCENARIO`, written by the offline closed loop): from the start of the
+  bag read to the last estimate (what ``replay`` prints; imports and interpreter start
+  apart), wall and CPU [s] (targets: replay at least :data:`TARGET_REPLAY_X` times real
+  time, tune within :data:`TARGET_TUNE_S`).
 
 The tests check what these tools produce; how long they take is measured here only.
 """
@@ -41,6 +41,9 @@ REPORT_DURATION = 1.0
 ARM_SECONDS = 60.0
 TARGET_REPLAY_X = 100.0
 TARGET_TUNE_S = 30.0
+#: The packaged scenario of that recording (``config/scenarios/panda_real.yaml``, installed
+#: with the package, so the benchmark runs from any install).
+ARM_SCENARIO = 'panda_real'
 
 
 def write_long_bag(path: Path, rows: int = READ_ROWS, joints: int = READ_JOINTS) -> Path:
@@ -99,12 +102,10 @@ def arm_bag(workdir: Path, seconds: float) -> Tuple[Path, Path]:
     """Write ``seconds`` of the perturbed Panda (the real-arm tests' scenario) as a bag;
     return it and the scenario file."""
     from ..core.closed_loop import run_closed_loop
-    from ..core.scenario import load_scenario
+    from ..core.scenario import load_scenario, scenario_path
     from ..recording.run_bag import write_run_bag
-    scenario_file = Path(__file__).resolve().parents[2] / 'test' / 'data' / 'panda_real.yaml'
-    if not scenario_file.is_file():
-        raise RuntimeError(f'{scenario_file}: the benchmark runs from a source checkout')
-    scenario = load_scenario(str(scenario_file))
+    scenario_file = scenario_path(ARM_SCENARIO)
+    scenario = load_scenario(ARM_SCENARIO)
     bag = write_run_bag(run_closed_loop(scenario, duration=seconds), workdir / 'panda.mcap',
                         values=scenario)
     return bag, scenario_file

@@ -101,7 +101,7 @@ def parse_args(argv: Optional[List[str]] = None) -> argparse.Namespace:
     ap.add_argument('--only', metavar='NODE[,NODE]',
                     help='start only these children (almega_sim, effort_controller, '
                          'fto_observer, mcap_recorder, live): one part of the system on each '
-                         'of two hosts (see the README, "Two machines")')
+                         'of two hosts (see docs/ROS.md, "Two machines")')
     ap.add_argument('--peer-recorder', action='store_true',
                     help="with --only: this system's recorder runs on the other host (its "
                          'bringup has --record); the simulator waits for it as for a local '

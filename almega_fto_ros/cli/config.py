@@ -29,14 +29,16 @@ def add_config_arguments(parser: argparse.ArgumentParser,
 
 
 def scenario_from_args(args: argparse.Namespace) -> Scenario:
-    """Load the scenario the options describe.
+    """Load the scenario the options describe; keep it as ``args.loaded_scenario``, so that
+    :func:`run_command` names the layer of a value the command later finds invalid.
 
     Raises:
         ScenarioError: A file cannot be found or read.
         ParameterError: A value is invalid.
     """
-    return load_scenario(args.scenario, overrides_from(args.set), args.system_file,
-                         args.params_file)
+    args.loaded_scenario = load_scenario(args.scenario, overrides_from(args.set),
+                                         args.system_file, args.params_file)
+    return args.loaded_scenario
 
 
 def run_command(prog: str, parse: Callable[[Optional[List[str]]], argparse.Namespace],
@@ -54,7 +56,8 @@ def run_command(prog: str, parse: Callable[[Optional[List[str]]], argparse.Names
     try:
         return run(args)
     except AlmegaFtoError as exc:
-        print(f'{prog}: error: {exc}', file=sys.stderr)
+        scenario = getattr(args, 'loaded_scenario', None)
+        print(f'{prog}: error: {scenario.explain(exc) if scenario else exc}', file=sys.stderr)
         return 2
     except OSError as exc:  # an output that cannot be written
         print(f'{prog}: error: cannot write {exc.filename}: {exc.strerror}', file=sys.stderr)

@@ -34,7 +34,7 @@ from ..errors import ParameterError, ScenarioError
 
 SIM, CONTROLLER, OBSERVER = 'almega_sim', 'effort_controller', 'fto_observer'
 #: Default real-time rate of the simulator [Hz] (bringup, and a node started alone): what three
-#: rclpy processes sustain on two cores with margin (README, "Rates and CPU"); lockstep runs at
+#: rclpy processes sustain on two cores with margin (docs/ROS.md, "Rates and CPU"); lockstep runs at
 #: the params file's rate (1 kHz).
 REALTIME_RATE = 250.0
 #: The live view's WebSocket defaults (``live`` node, ``bringup --live``): Foxglove's port, and
@@ -527,7 +527,7 @@ CONTROLLER_NODE_PARAMS = [
 #: Default ``output_rate_hz`` [Hz]: every output with every state up to the 250 Hz real-time
 #: default; at 1 kHz the array, the wrench and the flag (but not the stamped per-joint
 #: estimate, nor the detection) at 250 Hz keep the observer alone within half a core on two
-#: cores (README, "Rates and CPU": 0.61 core with every output with every state).
+#: cores (docs/ROS.md, "Rates and CPU": 0.61 core with every output with every state).
 OUTPUT_RATE = 250.0
 
 OBSERVER_NODE_PARAMS = [

@@ -7,11 +7,12 @@ parameters) and the offline ``simulate`` run, so both see identical objects.
 
 import math
 import sys
+from contextlib import contextmanager
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Dict, List, Mapping, Optional, Sequence
+from typing import Dict, Iterator, List, Mapping, Optional, Sequence, Tuple
 
-from ..errors import ParameterError, ScenarioError
+from ..errors import AlmegaFtoError, JointCountError, ParameterError, ScenarioError
 from ..resources import config_path, resolve_package_uri, share_dir
 from . import params as P
 from .sim.contact import contact_from_params
@@ -234,11 +235,16 @@ class Scenario:
         files: The params files among its layers, in the order they apply (a layer given as
             a mapping is not a file: it is left out).
         values: ``{node: {parameter: value}}`` with schema defaults filled in.
+        layers: Every layer in the order it applies, as ``(label, layer)``: the label says
+            where a value came from in an error (``scenario paper_table1 (PATH)``,
+            ``params file PATH``, ``--set``), the layer is a file, a params mapping or, for
+            ``--set``, the overrides ``{node: {parameter: value}}``.
     """
 
     name: str
     files: List[Path]
     values: Dict[str, dict] = field(default_factory=dict)
+    layers: List[Tuple[str, object]] = field(default_factory=list)
 
     @property
     def rate_hz(self) -> float:
@@ -250,9 +256,66 @@ class Scenario:
         """Return the run length [s]."""
         return self.values[P.SIM]['duration']
 
+    def origin(self, name: str, value) -> Optional[str]:
+        """Return the label of the last layer that sets parameter ``name`` to ``value`` (for
+        any node, or ``/**``), or None when no layer does (a schema default)."""
+        for label, layer in reversed(self.layers):
+            sections = (layer if label == OVERRIDES_LABEL
+                        else P.read_params_file(layer)).values()
+            if any(name in params and params[name] == value for params in sections):
+                return label
+        return None
+
+    def explain(self, exc: AlmegaFtoError) -> AlmegaFtoError:
+        """Return ``exc`` with the layer its value came from, and for a per-joint list of
+        another arm's length from a packaged scenario the fix; other errors unchanged."""
+        if not isinstance(exc, ParameterError) or getattr(exc, 'origin', None):
+            return exc
+        origin = self.origin(exc.name.split('.', 1)[-1] if exc.name.split('.', 1)[0]
+                             in P.NODES else exc.name, exc.value)
+        if origin is None:
+            return exc
+        expected = f'{exc.expected}; the value comes from {origin}'
+        if isinstance(exc, JointCountError):
+            if origin.startswith('scenario ') and not origin.startswith(
+                    ('scenario file ', f'scenario {ANY_ARM} ')):
+                count = len(exc.value) if isinstance(exc.value, (list, tuple)) else '?'
+                expected += (f", whose per-joint values are the Almega's ({count} joints) and "
+                             f'this arm has {exc.joints}: use --scenario {ANY_ARM} (no per-joint '
+                             'values), then the arm\'s own from `almega-fto identify` and '
+                             '`almega-fto calibrate` (--params-file)')
+            else:
+                expected += f': give {exc.joints} values there, one per joint of the arm'
+            explained = JointCountError(exc.name, exc.value, expected, exc.joints)
+        else:
+            explained = ParameterError(exc.name, exc.value, expected)
+        explained.origin = origin
+        return explained
+
+    @contextmanager
+    def naming_layers(self) -> Iterator[None]:
+        """Re-raise a :class:`ParameterError` of the block with its layer (:meth:`explain`)."""
+        try:
+            yield
+        except ParameterError as exc:
+            raise self.explain(exc) from exc
+
 
 #: The name of a scenario given as a mapping, when the caller gives none.
 MAPPING_SCENARIO = 'params'
+#: The label of the overrides among a scenario's layers (what ``--set`` gives).
+OVERRIDES_LABEL = '--set'
+
+
+def _layer_label(kind: str, layer: P.ParamsLayer, name: str) -> str:
+    """Return how an error names a layer: ``scenario NAME (PATH)``, ``params file PATH``,
+    ``system file PATH``, or ``the parameters of NAME`` for a mapping (a bag's)."""
+    if isinstance(layer, Mapping):
+        return f'the parameters of {name}'
+    if kind == 'scenario':
+        packaged = Path(layer).parent == share_dir() / 'config' / 'scenarios'
+        return f'scenario {Path(layer).stem} ({layer})' if packaged else f'scenario file {layer}'
+    return f'{kind} {layer}'
 
 
 def load_scenario(scenario: P.ParamsLayer = 'paper_table1',
@@ -292,7 +355,12 @@ def load_scenario(scenario: P.ParamsLayer = 'paper_table1',
         values[node] = P.with_defaults(node, P.node_params(layers, node, node_over))
     if name is None:
         name = MAPPING_SCENARIO if isinstance(base, Mapping) else base.stem
-    return Scenario(name, [layer for layer in layers if isinstance(layer, Path)], values)
+    kinds = ['system file', 'scenario'] + ['params file'] * (len(layers) - 2)
+    labelled = [(_layer_label(k, layer, name), layer) for k, layer in zip(kinds, layers)]
+    if overrides:
+        labelled.append((OVERRIDES_LABEL, overrides))
+    return Scenario(name, [layer for layer in layers if isinstance(layer, Path)], values,
+                    labelled)
 
 
 def parse_override(text: str, extra_nodes: tuple = ()) -> tuple:

@@ -3,7 +3,7 @@ observers."""
 
 import numpy as np
 
-from ..errors import ParameterError
+from ..errors import JointCountError, ParameterError
 
 
 def as_vector(name: str, value, n: int, *, positive: bool = False,
@@ -21,7 +21,8 @@ def as_vector(name: str, value, n: int, *, positive: bool = False,
         A new float array of shape ``(n,)``.
 
     Raises:
-        ParameterError: On a wrong length, a non-numeric, non-finite or out-of-sign value.
+        ParameterError: On a non-numeric, non-finite or out-of-sign value;
+            :class:`~almega_fto_ros.errors.JointCountError` on a wrong length.
     """
     try:
         arr = np.array(value, dtype=float)
@@ -30,7 +31,8 @@ def as_vector(name: str, value, n: int, *, positive: bool = False,
     if arr.ndim == 0:
         arr = np.full(n, float(arr))
     if arr.shape != (n,):
-        raise ParameterError(name, value, f'a number or a list of {n} numbers (one per joint)')
+        raise JointCountError(name, value, f'a number or a list of {n} numbers (one per joint)',
+                              n)
     if not np.all(np.isfinite(arr)):
         raise ParameterError(name, value, 'finite numbers')
     if positive and not np.all(arr > 0):

@@ -1,6 +1,6 @@
 """Message <-> array conversion by joint name, with validation (no rclpy import).
 
-Consumers map ``JointState`` by ``name``, never by order (INTERFACES.md). Joints the model does
+Consumers map ``JointState`` by ``name``, never by order (docs/ROS.md, "Topics"). Joints the model does
 not actuate (a gripper's, a linear axis's) are ignored, as a driver's joint_states carry them.
 A message with missing or duplicated names, arrays of the wrong length or non-finite values
 (in the joints used) is rejected with a :class:`MessageError` whose text says why; the caller
@@ -17,7 +17,7 @@ from ..recording.cdr import JointStateDecoder
 from ..errors import MessageError
 
 NS = 1_000_000_000
-#: Topics that stay global when a system runs in a namespace (INTERFACES.md): a namespaced
+#: Topics that stay global when a system runs in a namespace (docs/ROS.md, "Your own arm"): a namespaced
 #: recorder records them too. Not ``/clock``: two lockstep systems on one graph would fight
 #: over one simulation time, so ``bringup --namespace NS`` gives each its own ``NS/clock``.
 GLOBAL_TOPICS = ('/diagnostics', '/rosout', '/tf', '/tf_static')

@@ -58,7 +58,7 @@ class FastLane:
     rclpy's ``SingleThreadedExecutor`` rebuilds its wait set from every entity of the node
     (subscriptions, timers, six parameter services, the reset service, the QoS event handlers
     of every publisher) on each pass: at 1 kHz that bookkeeping costs more than the message
-    itself (README, "Rates and CPU"). Every subscription whose messages come with each sample
+    itself (docs/ROS.md, "Rates and CPU"). Every subscription whose messages come with each sample
     belongs in the lane (one left to the executor would wait up to :data:`FAST_SLICE`).
 
     Args:

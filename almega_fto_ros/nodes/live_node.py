@@ -32,7 +32,7 @@ Python thread). ``/diagnostics`` (every second): clients, channels, messages rec
 forwarded, and ``slow_client_events``: the SDK reports a client whose buffer is full (it logs
 "outbox for client ... full", at most every 30 s per process); the node counts those reports and
 logs each with the client's address. The SDK exposes no per-message drop count, so the node does
-not claim one (see the README, "Live view").
+not claim one (see docs/ROS.md, "Live view (Foxglove)").
 """
 
 import ipaddress

@@ -162,7 +162,8 @@ def load(options: ReplayOptions) -> Tuple[JointStream, Scenario, dict, RobotMode
         values['joint_names'] = joints
     elif not values['joint_names'] and (values['urdf_path'] or values['robot_description']):
         values['joint_names'] = list(probe.joint_names)   # a foreign arm: the bag's joints
-    model = build_model(values)
+    with scenario.naming_layers():
+        model = build_model(values)
     stream = probe
     if list(model.joint_names) != list(probe.joint_names):
         stream = read_joint_stream(options.bag, options.topic, list(model.joint_names),
@@ -180,7 +181,8 @@ def replay(options: ReplayOptions) -> Replay:
     start, cpu = time.perf_counter(), time.process_time()
     stream, scenario, values, model = load(options)
     observer = options.observer or values['observer']
-    pipeline = build_stream(values, model, observer)
+    with scenario.naming_layers():
+        pipeline = build_stream(values, model, observer)
     result = run_stream(pipeline, stream.stamp_ns, stream.q, stream.v, stream.effort,
                         convert=options.torque == 'effort')
     seconds, cpu = time.perf_counter() - start, time.process_time() - cpu

@@ -63,8 +63,8 @@ effort_controller:
         -0.00986589457932679, -0.18815993231693906, 0.02245821146130988, -0.6105397822323544]
 fto_observer:
   ros__parameters:
-    # The Almega's thresholds, as the tuning step chose them on the realistic plant (README,
-    # "On a real arm").
+    # The Almega's thresholds, as the tuning step chose them on the realistic plant
+    # (docs/REAL_ARM.md, "On a real arm").
     collision:
       contact_threshold: [4.14, 3.6, 1.58]
       collision_threshold: [6.21, 5.41, 2.38]

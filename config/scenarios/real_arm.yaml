@@ -59,8 +59,8 @@ effort_controller:
     reference: {type: sin, amplitude: [1.0, 1.0, 0.8], omega: 1.0, offset: [0.0, 0.0, 0.4]}
 fto_observer:
   ros__parameters:
-    # The Almega's thresholds, as the tuning step chose them on the realistic plant (README,
-    # "On a real arm").
+    # The Almega's thresholds, as the tuning step chose them on the realistic plant
+    # (docs/REAL_ARM.md, "On a real arm").
     collision:
       contact_threshold: [4.14, 3.6, 1.58]
       collision_threshold: [6.21, 5.41, 2.38]

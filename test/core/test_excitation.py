@@ -308,7 +308,7 @@ def test_excitation_argument_errors():
 
 
 def test_structural_base_is_seeded():
-    """The reference data set, hence the base columns, depends on the seed only."""
+    """The reference data set, hence the base columns, depends on its seed only."""
     m = load('almega16_3axis')
     lim = excitation_limits(m)
     b1, s1 = structural_base(m, lim, seed=3)

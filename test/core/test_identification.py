@@ -1,4 +1,4 @@
-"""Dynamic identification (core/identification/), the URDF writer (dynamics/urdf_io.py), the CLI.
+"""Dynamic identification (core/identification/), the URDF writer (core/dynamics/urdf_io.py), the CLI.
 
 The recordings are simulated, contact free (:mod:`arm_recordings`: a perturbed "true plant",
 sigmoid friction, sensor noise, stamp jitter and dropped samples at 1 kHz, in closed loop).

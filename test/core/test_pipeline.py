@@ -1,8 +1,8 @@
 """The path from a real arm's recording to a calibrated observer, end to end, on three arms.
 
 For the Almega 16 (the packaged ``identification`` and ``real_arm`` scenarios) and for a
-perturbed UR5 and Panda (public URDFs of the ``example-robot-data`` wheel, scenarios in
-``test/data``), with the commands a user runs:
+perturbed UR5 and Panda (public URDFs of the ``example-robot-data`` wheel, the packaged
+``ur5_real`` and ``panda_real`` scenarios), with the commands a user runs:
 
 1. ``excite`` (UR5, Panda; the Almega's trajectory is packaged) -> an excitation trajectory;
 2. ``simulate --out ident.mcap`` on the realistic plant (model error, payload, sigmoid friction,
@@ -17,7 +17,6 @@ perturbed UR5 and Panda (public URDFs of the ``example-robot-data`` wheel, scena
 """
 
 import json
-from pathlib import Path
 
 import numpy as np
 import pytest
@@ -26,11 +25,10 @@ import yaml
 from almega_fto_ros.cli import calibrate, excite, identify, replay, simulate
 
 pytest.importorskip('cmeel')
-ROOT_DATA = Path(__file__).resolve().parents[1] / 'data'
 OTHER_SEEDS = ['--set', 'almega_sim.noise.seed=11', '--set', 'almega_sim.effort_sensor.seed=12',
                '--set', 'almega_sim.timing.seed=13']
 #: The observers compared; the 5x criterion is asserted for the momentum FTO at alpha = 1 (the
-#: GMO's floor on a heavy axis is its K0 M q_dot-noise, see the README, "On a real arm").
+#: GMO's floor on a heavy axis is its K0 M q_dot-noise, see docs/REAL_ARM.md, "On a real arm").
 OBSERVERS = {'gmo': ['--set', 'fto_observer.observer=gmo'],
              'fto_momentum_a1': ['--set', 'fto_observer.observer=fto_momentum',
                                  '--set', 'fto_observer.alpha=1.0']}
@@ -39,13 +37,13 @@ ARMS = {
     'almega16': dict(scenario='real_arm', ident='identification',
                      model=['--model', 'almega16_3axis'],
                      ident_duration=40.0, free_duration=20.0, test_duration=30.5, push=30.0),
-    'ur5': dict(scenario=str(ROOT_DATA / 'ur5_real.yaml'), ident=None,
+    'ur5': dict(scenario='ur5_real', ident=None,
                 model=['--urdf', 'package://example-robot-data/robots/ur_description/urdf/'
                        'ur5_robot.urdf', '--joints', 'shoulder_pan_joint,shoulder_lift_joint,'
                        'elbow_joint,wrist_1_joint,wrist_2_joint,wrist_3_joint',
                        '--tool-frame', 'tool0'],
                 ident_duration=30.0, free_duration=15.0, test_duration=20.5, push=20.0),
-    'panda': dict(scenario=str(ROOT_DATA / 'panda_real.yaml'), ident=None,
+    'panda': dict(scenario='panda_real', ident=None,
                   model=['--urdf', 'package://example-robot-data/robots/panda_description/urdf/'
                          'panda.urdf', '--joints', ','.join(f'panda_joint{i}'
                                                             for i in range(1, 8)),

@@ -61,7 +61,7 @@ def test_paper_table1_is_the_paper_exactly():
 
 def test_package_default_is_the_tuning_steps_choice():
     """The package default (config/almega_fto.yaml) is what the tuning step chose on the
-    realistic plant (README, "On a real arm"; not the paper's: it has no thresholds): the
+    realistic plant (docs/REAL_ARM.md, "On a real arm"; not the paper's: it has no thresholds): the
     momentum FTO with alpha = 1 and the paper's K1, K2, and per-joint contact and collision
     thresholds [N·m], pinned here so that a change of the tuned values is deliberate."""
     default = load_scenario('default').values['fto_observer']

@@ -240,7 +240,7 @@ def soak_run(tmp_path_factory):
     return result, seen
 
 
-@pytest.mark.deadline('the real-time rate at 250 Hz with recording (README, Robustness)')
+@pytest.mark.deadline('the real-time rate at 250 Hz with recording (docs/ROBUSTNESS.md, "Load")')
 def test_soak_memory_is_flat_nothing_is_lost_and_overruns_are_rare(soak_run):
     """At 250 Hz with recording: every process's VmRSS grows less than 5 MB after a 5 s
     warm-up; the bag holds every state the simulator published (its final counts). The

@@ -135,7 +135,7 @@ def test_a_slow_gated_consumer_gets_every_message_of_a_lockstep_run(tmp_path):
 
 
 def test_every_topic_has_the_right_type_names_and_stamps(lockstep_run):
-    """Each INTERFACES.md topic carries messages; names, layout, frame and stamps agree."""
+    """Each topic of docs/ROS.md, "Topics" carries messages; names, layout, frame and stamps agree."""
     _, msgs, _ = lockstep_run
     for topic in TOPICS:
         assert msgs[topic], f'no message on {topic}'

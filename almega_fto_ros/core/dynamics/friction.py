@@ -23,7 +23,7 @@ models, selected by ``friction.model``; ``friction.viscous`` (F_v) and ``frictio
   (phi1 [N·m] the level, phi2 [s/rad] the steepness, phi3 [rad/s] the shift; the second term
   makes tau_f(0) = offset).
 
-The tanh replaces sgn so that a fixed-step integrator does not chatter at q_dot = 0 (MATH.md);
+The tanh replaces sgn so that a fixed-step integrator does not chatter at q_dot = 0 (docs/MATH.md);
 as ``eps -> 0`` it is the sign function.
 
 Over a sample interval the momentum observers need the integral of tau_f, not its values at

@@ -1,4 +1,4 @@
-"""Collision detection on the estimated external joint torque tau_d_hat (MATH.md).
+"""Collision detection on the estimated external joint torque tau_d_hat (docs/MATH.md).
 
 Each joint's residual |tau_d_hat_i| [N·m] is compared with two per-joint thresholds, as
 industrial arms do: a lower *contact* level and a higher *collision* level. For each level and

@@ -1,4 +1,4 @@
-"""External wrench at the tool point from the estimated joint torque (MATH.md).
+"""External wrench at the tool point from the estimated joint torque (docs/MATH.md).
 
 With J(q) the 6 x n geometric Jacobian of the tool point, rows [linear; angular], axes
 parallel to the base frame (:meth:`RobotModel.tool_jacobian`), a wrench F_ext = [f; m] that the

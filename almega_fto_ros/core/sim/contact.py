@@ -12,7 +12,7 @@ the sphere) with a Kelvin-Voigt force that never pulls (no adhesion):
     F = max(0, k delta + d delta_dot) u   for delta > 0,  else 0,   delta_dot = -u . J_v(q) q_dot
 
 so the force depends on the arm's motion and a reaction (stop, float, retract) changes it. Its
-joint torque is the external torque of eq. (1), tau_d = J_v(q)^T F (MATH.md), with J_v the
+joint torque is the external torque of eq. (1), tau_d = J_v(q)^T F (docs/MATH.md), with J_v the
 linear rows of the contact point's Jacobian in base-aligned axes.
 
 Stiffness: the effective spring constant of an ISO/TS 15066 body region (ISO/TS 15066:2016,

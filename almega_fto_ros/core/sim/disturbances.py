@@ -3,7 +3,7 @@
 Every profile maps time and state to a joint torque [N·m]. Joint-space profiles (sinusoid,
 constant, step, pulse) act directly on the joints; tool-space profiles (a force at the tool
 over a time window, a payload weight) act through the Jacobian transpose, tau_d = J^T F_ext
-(MATH.md), so a contact on link i excites joints 1..i only.
+(docs/MATH.md), so a contact on link i excites joints 1..i only.
 
 Build profiles from parameters with :func:`disturbance_from_params`.
 """

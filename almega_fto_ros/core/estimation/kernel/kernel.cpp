@@ -4,7 +4,7 @@
 //
 // This file is a transcription of the Python reference (almega_fto_ros/core): every formula
 // keeps the Python's order of floating-point operations, so both paths agree to roundoff
-// (test/test_kernel.py). The equations and the reasons for each scheme are documented once,
+// (test/core/test_kernel.py). The equations and the reasons for each scheme are documented once,
 // in the Python modules named in each section; read them there.
 
 #include <pinocchio/algorithm/crba.hpp>

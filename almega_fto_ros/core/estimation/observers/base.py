@@ -7,7 +7,7 @@ actuator torque. One call of :meth:`Observer.update` processes one sample ``k``:
 - ``q_k`` [rad], ``v_k`` [rad/s]: the state measured at ``t_k``, the END of the interval;
 - ``tau_k`` [N·m]: the actuator torque applied with a zero-order hold over the interval
   ``(t_{k-1}, t_k]`` that ended at this sample (the ``effort`` of a ``/joint_states``
-  message, see INTERFACES.md), not including the disturbance;
+  message, see docs/ROS.md), not including the disturbance;
 - ``dt`` [s]: the length ``h = t_k - t_{k-1}`` of that interval.
 
 It returns ``tau_hat_d`` at ``t_k`` [N·m]. Each observer computes M, C, G and tau_f once per

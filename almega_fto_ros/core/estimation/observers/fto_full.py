@@ -9,10 +9,10 @@ On ``q_ddot = M^-1(q) tau_a + M^-1(q) tau_d`` with the known torque
     e = q - z1,   tau_hat_d = M(q) z3                                 (17)
     alpha1 = alpha,  alpha2 = 2 alpha - 1,  alpha3 = 3 alpha - 2,  2/3 < alpha <= 1
 
-z1, z2, z3 estimate q, q_dot and ``M^-1 tau_d``. The seed writes "z_b1 = q_dot, z_b2 = q_ddot"
+z1, z2, z3 estimate q, q_dot and ``M^-1 tau_d``. The paper prints "z_b1 = q_dot, z_b2 = q_ddot"
 and "alpha3 = 3 alpha - 1"; both contradict its own ``e_b = q - q_hat`` and its bound
 2/3 < alpha. The homogeneous family ``alpha_i = i alpha - (i - 1)`` (Perruquetti et al. 2008,
-the paper's ref. [20]) gives 3 alpha - 2 (MATH.md). With alpha = 1 the error dynamics are
+the paper's ref. [20]) gives 3 alpha - 2 (docs/MATH.md). With alpha = 1 the error dynamics are
 linear with characteristic polynomial ``s^3 + K1 s^2 + K2 s + K3`` per joint. The paper gives
 no gains for this form; the defaults K1 = 300, K2 = 3e4, K3 = 1e6 place a triple pole at
 -100 rad/s, the analogue of Table 1's double pole. The measured q_dot is used only inside

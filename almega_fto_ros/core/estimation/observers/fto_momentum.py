@@ -2,14 +2,14 @@
 
 With the generalized momentum ``p = M q_dot`` (eq. (4)) the dynamics read
 ``p_dot = tau_p + tau_d`` with ``tau_p = tau + C^T q_dot - G - tau_f`` (eq. (22)-(23),
-Property 1; see MATH.md for the garbled inline formula), and the observer is::
+Property 1; docs/MATH.md has the paper's garbled inline formula), and the observer is::
 
     z1_dot = z2 + tau_p + K1 ⌊e⌋^{alpha1}                              (24)
     z2_dot = K2 ⌊e⌋^{alpha2}                                          (25)
     e = p - z1,   z1 = p_hat,   z2 = tau_hat_d,
     alpha1 = alpha,  alpha2 = 2 alpha - 1,  1/2 < alpha <= 1
 
-(the seed writes ``z_m1 = q_hat, e_m = q - q_hat``; eq. (26) names the error ``e_p = p - p_hat``,
+(the paper prints ``z_m1 = q_hat, e_m = q - q_hat``; eq. (26) names the error ``e_p = p - p_hat``,
 the consistent reading). No M^-1 and no q_ddot are needed. The error dynamics for constant
 tau_d, eq. (26)-(27), are ``e_p_dot = e_d - K1 ⌊e_p⌋^{alpha1}``,
 ``e_d_dot = -K2 ⌊e_p⌋^{alpha2}``; with alpha = 1 they are linear with characteristic

@@ -8,8 +8,8 @@ On ``q_ddot = M^-1(q) tau_a + M^-1(q) tau_d`` with the known torque
     e = q_dot - z1,   tau_hat_d = M(q) z2                             (20)
     alpha1 = alpha,  alpha2 = 2 alpha - 1,  1/2 < alpha <= 1
 
-z1 estimates q_dot and z2 estimates ``M^-1 tau_d`` (the seed's "z_b1 = q_dot, z_b2 = ..." for
-this form mixes the names of the full-order form; see MATH.md). With alpha = 1 the error
+z1 estimates q_dot and z2 estimates ``M^-1 tau_d`` (the paper's "z_b1 = q_dot, z_b2 = ..." for
+this form mixes the names of the full-order form; see docs/MATH.md). With alpha = 1 the error
 dynamics are linear with characteristic polynomial ``s^2 + K1 s + K2`` per joint, as for the
 momentum form; for a constant tau_d on a moving arm, though, ``M^-1 tau_d`` varies with q, so
 z2 tracks a moving target (the momentum form, eq. (24)-(25), does not have that lag).

@@ -1,6 +1,6 @@
 """Generalized-momentum observer (GMO), the paper's baseline, eq. (5)-(9).
 
-Continuous time (De Luca & Mattone 2003; the seed's eq. (5) and (8) lack their dots)::
+Continuous time (De Luca & Mattone 2003; the paper prints eq. (5) and (8) without their dots)::
 
     p_hat_dot = tau + C^T q_dot - G - tau_f + r                       (5)
     r         = K0 (p - p_hat),     tau_hat_d = r                     (6)

@@ -6,7 +6,7 @@ terms ``K_i ⌊e⌋^{alpha_i}`` where, element-wise (eq. (16))::
     ⌊x⌋^a = |x|^a sgn(x)
 
 Evaluated explicitly with a fixed step, ``⌊e⌋^{2 alpha - 1}`` (exponent near 0, a near-sign
-function) chatters (MATH.md, "Discretization"). Integrating the corrections implicitly
+function) chatters (docs/MATH.md, "Discretization"). Integrating the corrections implicitly
 instead means solving, for the new error ``x`` of each joint, the scalar equation::
 
     x + a_1 ⌊x⌋^{b_1} + a_2 ⌊x⌋^{b_2} + ... = c          (a_i >= 0, b_i > 0)

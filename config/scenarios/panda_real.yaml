@@ -1,6 +1,7 @@
 # A perturbed Franka Panda (the example-robot-data URDF, its 7 arm joints; the fingers are
-# locked) as a realistic plant, for the real-arm tests. Nominal model: the public URDF with a
-# guessed Coulomb + viscous friction. Plant: every body off by up to +-25 % (COM 1 cm), a 1 kg
+# locked) as a realistic plant, for the real-arm tests (test/core/test_pipeline.py) and the
+# tools' benchmark (`almega-fto bench`). Nominal model: the public URDF with a guessed
+# Coulomb + viscous friction. Plant: every body off by up to +-25 % (COM 1 cm), a 1 kg
 # payload at the TCP, sigmoid friction (the model Gaz et al., IEEE RA-L 2019, identified for
 # this arm; the values here are ours), link-torque-sensor noise 0.1 N·m, velocity noise,
 # stamp jitter and drops (the public 1 kHz logs show steps of 1 to 8.8 ms). Controller:
