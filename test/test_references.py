@@ -55,8 +55,8 @@ _LEADER = re.compile(r'^\s*(?:#+|//|\*|""\")?\s*')
 _LINK = re.compile(r'!?\[[^\]\n]*\]\(([^)\s#]+)(?:#[^)]*)?\)')
 _HEADING = re.compile(r'^#{1,6}\s+(.+?)\s*$', re.M)
 #: What is outside the repository: the design notes, the seed paper by that name, machines.
-_OUTSIDE = re.compile(r'/work/|\bthe seed\b|\bseed\'s\b|\bseed writes\b|design notes?\b'
-                      r'|\b(?:ENVIRONMENT|INTERFACES|STYLE)\.md\b')
+_OUTSIDE = re.compile(r'/work/|/root/|/home/|\bthe seed\b|\bseed\'s\b|\bseed writes\b'
+                      r'|design notes?\b|\b(?:ENVIRONMENT|INTERFACES|STYLE)\.md\b')
 
 
 def tracked_files() -> List[Path]:
@@ -230,6 +230,7 @@ def test_the_checker_finds_planted_references(tmp_path):
         "the seed's eq. (5)": 'outside the repository',
         'as INTERFACES.md says': 'outside the repository',
         'read /work/shared/x.txt': 'outside the repository',
+        'built in /home/me/almega': 'outside the repository',
     }
     for text, expected in cases.items():
         found = dangling(text, where)
