@@ -262,7 +262,7 @@ class Scenario:
         for label, layer in reversed(self.layers):
             sections = (layer if label == OVERRIDES_LABEL
                         else P.read_params_file(layer)).values()
-            if any(name in params and params[name] == value for params in sections):
+            if any(name in params and _same(params[name], value) for params in sections):
                 return label
         return None
 
@@ -299,6 +299,14 @@ class Scenario:
             yield
         except ParameterError as exc:
             raise self.explain(exc) from exc
+
+
+def _same(a, b) -> bool:
+    """Return whether two parameter values are equal (False where == is not a truth)."""
+    try:
+        return bool(a == b)
+    except (TypeError, ValueError):
+        return False
 
 
 #: The name of a scenario given as a mapping, when the caller gives none.
@@ -349,18 +357,19 @@ def load_scenario(scenario: P.ParamsLayer = 'paper_table1',
                 raise ScenarioError(f'params file {extra} does not exist')
         layers.append(extra)
     overrides = overrides or {}
-    values = {}
-    for node in P.NODES:
-        node_over = {**overrides.get('/**', {}), **overrides.get(node, {})}
-        values[node] = P.with_defaults(node, P.node_params(layers, node, node_over))
     if name is None:
         name = MAPPING_SCENARIO if isinstance(base, Mapping) else base.stem
     kinds = ['system file', 'scenario'] + ['params file'] * (len(layers) - 2)
     labelled = [(_layer_label(k, layer, name), layer) for k, layer in zip(kinds, layers)]
     if overrides:
         labelled.append((OVERRIDES_LABEL, overrides))
-    return Scenario(name, [layer for layer in layers if isinstance(layer, Path)], values,
-                    labelled)
+    loaded = Scenario(name, [layer for layer in layers if isinstance(layer, Path)], {},
+                      labelled)
+    with loaded.naming_layers():
+        for node in P.NODES:
+            node_over = {**overrides.get('/**', {}), **overrides.get(node, {})}
+            loaded.values[node] = P.with_defaults(node, P.node_params(layers, node, node_over))
+    return loaded
 
 
 def parse_override(text: str, extra_nodes: tuple = ()) -> tuple:

@@ -69,6 +69,17 @@ def test_replay_names_the_params_file_of_a_bad_list(tmp_path, capsys):
     assert f'the value comes from params file {bad}: give 6 values there' in line, line
 
 
+def test_any_invalid_value_names_its_layer(tmp_path, capsys):
+    """Not only lists: a value out of range, from ``--set`` or a params file."""
+    line = _error(simulate.main, ['--set', 'fto_observer.alpha=2', '--duration', '0.01'],
+                  capsys)
+    assert "'fto_observer.alpha' = 2.0" in line and line.endswith('comes from --set'), line
+    mine = tmp_path / 'gains.yaml'
+    mine.write_text('fto_observer:\n  ros__parameters: {K1: -3.0}\n')
+    line = _error(simulate.main, ['--params-file', str(mine), '--duration', '0.01'], capsys)
+    assert "'K1' = -3.0" in line and line.endswith(f'comes from params file {mine}'), line
+
+
 def test_origin_is_the_last_layer_that_sets_the_value(tmp_path):
     """Scenario.origin: the later layer wins; a schema default has no layer; explain keeps
     the error's class and adds the layer once."""
