@@ -121,3 +121,25 @@ def run(scenario, reference, duration: float, observer_model: RobotModel,
     t = np.array([r[0] for r in rows])
     return t, np.array([r[1] for r in rows]), np.array([r[2] for r in rows]), \
         np.array([r[3] for r in rows])
+
+
+def write_bag(path, joint_names, t, q, v, effort, values=None):
+    """Write states (t, q, v, effort) as the bag an offline run writes (``params_yaml`` of
+    ``values``, ``{node: completed parameters}``, if given); return its path."""
+    from almega_fto_ros.recording.run_bag import write_run_bag
+
+    class Run:
+        pass
+
+    run = Run()
+    run.joint_names, run.t, run.stamp = list(joint_names), t, t
+    run.q = run.q_true = q
+    run.v = run.v_true = v
+    run.tau = run.effort = run.tau_cmd = run.q_des = effort
+    run.tau_d = np.zeros_like(effort)
+    run.tau_hat = {'fto_momentum': np.zeros_like(effort)}
+    run.received = np.ones(t.size, dtype=bool)
+    run.collision = np.zeros(t.size, dtype=bool)
+    run.contact = run.collision
+    run.primary = 'fto_momentum'
+    return write_run_bag(run, path, values)

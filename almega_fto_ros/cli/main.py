@@ -15,6 +15,7 @@ VERBS = {
     'simulate': ('simulate', 'the closed loop without ROS: scenarios, metrics, figures'),
     'replay': ('replay', 'any observer + detector over a recorded bag of joint states'),
     'identify': ('identify', 'dynamic parameters and friction from a contact-free bag'),
+    'payload': ('payload', 'mass, centre of mass and inertia of a held part from a bag'),
     'calibrate': ('calibrate', 'collision thresholds from a contact-free bag'),
     'tune': ('tune', 'observers x gains on a recording, scored on reference contacts'),
     'excite': ('excite', 'an excitation trajectory for identification'),

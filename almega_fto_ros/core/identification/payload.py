@@ -170,6 +170,7 @@ class LinearFit:
         chi2: Weighted residual sum of squares.
         dof: Rows minus rank.
         scale: The factor s^2 applied to the covariance (>= 1).
+        rowspace: The determined directions as rows of the row space of A, (rank, p).
     """
 
     x: np.ndarray
@@ -180,6 +181,7 @@ class LinearFit:
     chi2: float
     dof: int
     scale: float
+    rowspace: np.ndarray
 
     def determined(self, axis: int) -> bool:
         """Whether parameter ``axis`` lies (to :data:`DETERMINED_TOL`) in the determined span."""
@@ -202,12 +204,17 @@ def linear_fit(A: np.ndarray, b: np.ndarray, prior: np.ndarray,
         raise PayloadEstimateError('no equation acts on the payload (no rows, or every '
                                    'regressor column is zero)')
     s_col = np.where(norms > 1e-12 * norms.max(), norms, 1.0)
+    p = A.shape[1]
     As = A / s_col
-    U, s, Vt = np.linalg.svd(As, full_matrices=True)
+    bs = np.asarray(b, dtype=float)
+    if As.shape[0] < p:          # zero rows: the thin SVD then gives all p directions
+        As = np.vstack([As, np.zeros((p - As.shape[0], p))])
+        bs = np.concatenate([bs, np.zeros(p - bs.size)])
+    U, s, Vt = np.linalg.svd(As, full_matrices=False)
     keep = s > s[0] / max_condition
     r = int(np.count_nonzero(keep))
     Vd, Vn = Vt[:r].T, Vt[r:].T
-    ys = Vd @ ((U[:, :r].T @ b) / s[:r])
+    ys = Vd @ ((U[:, :r].T @ bs) / s[:r])
     prior_s = np.asarray(prior, dtype=float) * s_col
     ys = ys + Vn @ (Vn.T @ prior_s)
     x = ys / s_col
@@ -220,7 +227,8 @@ def linear_fit(A: np.ndarray, b: np.ndarray, prior: np.ndarray,
     null = (Vn / s_col[:, None]).T
     if null.size:
         null = null / np.linalg.norm(null, axis=1, keepdims=True)
-    return LinearFit(x, cov, null, float(s[0] / s[r - 1]), r, chi2, dof, scale)
+    return LinearFit(x, cov, null, float(s[0] / s[r - 1]), r, chi2, dof, scale,
+                     Vd.T * s_col[None, :])
 
 
 class RestPose(NamedTuple):
@@ -299,6 +307,8 @@ class PayloadEstimate:
         condition: Condition number of the determined directions (column-scaled).
         rms: Residual RMS per joint [N·m], (n,).
         poses: Poses (rest) or data rows (motion) used.
+        consistency: (mass, smallest principal moment, triangle margin) [kg, kg·m², kg·m²]
+            of a motion fit (:func:`..dynamics.inertia.physical_consistency`); None at rest.
     """
 
     mass: float
@@ -311,6 +321,7 @@ class PayloadEstimate:
     condition: float
     rms: np.ndarray
     poses: int
+    consistency: Optional[np.ndarray] = None
 
     def summary(self) -> str:
         """Return the estimate as one line of text: values, std, what is undetermined."""
@@ -321,7 +332,7 @@ class PayloadEstimate:
         com = ', '.join(val(i, 1e3, '.1f') for i in (1, 2, 3))
         text = f'mass {val(0)} kg; com [{com}] mm in the tool frame'
         if self.undetermined:
-            text += '; not determined: ' + '; '.join(self.undetermined)
+            text += '; ' + '; '.join(self.undetermined)
         return text
 
 
@@ -356,8 +367,13 @@ def estimate_from_fit(fit: LinearFit, columns: Sequence[int], prior: np.ndarray,
     if h_null.size:       # c = D h / m + (I - D) c_0, D: off the undetermined h-directions
         Q, sv, _ = np.linalg.svd(h_null.T, full_matrices=False)
         Q = Q[:, sv > DETERMINED_TOL]
-        for u in Q.T:
-            undetermined.append(_direction_text(u, 'com'))
+        if Q.shape[1] == 1:
+            undetermined.append(_direction_text(Q[:, 0], 'com') + ' not determined')
+        elif Q.shape[1] == 2:
+            undetermined.append(_direction_text(np.cross(Q[:, 0], Q[:, 1]), 'com determined '
+                                                'only') + ', not across it')
+        else:
+            undetermined.append('com not determined')
     D = np.eye(3) - Q @ Q.T
     std = np.sqrt(np.maximum(np.diag(value_covariance(pi, cov)), 0.0))
     mass = float(pi[0])
@@ -460,11 +476,10 @@ class RestEstimator:
 
     def __post_init__(self) -> None:
         """Allocate the ring buffer and validate the settings."""
-        for name in ('window', 'still_speed'):
+        for name, param in (('window', 'estimate_window'), ('still_speed', 'still_speed')):
             value = getattr(self, name)
             if not (np.isfinite(value) and value > 0):
-                raise ParameterError(f'payload.{name if name != "window" else "estimate_window"}'
-                                     , value, 'a number > 0')
+                raise ParameterError(f'payload.{param}', value, 'a number > 0')
         n = self.model.n
         self._t = np.zeros(self.capacity)
         self._q = np.zeros((self.capacity, n))

@@ -1,0 +1,157 @@
+"""Payload estimation (core/identification/payload.py, payload_fit.py): the regressor, the rest
+estimate's determined and undetermined directions and refusals, and the estimate at rest on
+realistic plants holding a 2 kg part (the Almega 16 of ``real_arm`` and a UR5), from 1 s of
+rest per pose (test/payload_runs.py makes the runs).
+"""
+
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from almega_fto_ros.core import params as P
+from almega_fto_ros.core.dynamics.model import RobotModel
+from almega_fto_ros.core.identification.payload import (fit_static, payload_parameters,
+                                                        payload_regressor, payload_values,
+                                                        PayloadEstimateError, rest_pose,
+                                                        RestEstimator, RestPose)
+from almega_fto_ros.core.scenario import load_scenario
+from almega_fto_ros.core.sim.plant import add_payload, with_inertias
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+from arm_recordings import nominal  # noqa: E402
+from payload_runs import arm_model, PART, RestPoses, run  # noqa: E402
+
+DATA = Path(__file__).resolve().parents[1] / 'data'
+TRUE = payload_parameters(PART['mass'], PART['com'], [0.4 * 2.0 * 0.06 ** 2] * 3 + [0.0] * 3)
+
+
+def models():
+    return {'almega3': RobotModel.from_name('almega16_3axis'),
+            'almega6': RobotModel.from_name('almega16'), 'ur5': nominal('ur5'),
+            'panda': nominal('panda')}
+
+
+@pytest.mark.parametrize('name', ['almega3', 'almega6', 'ur5', 'panda'])
+def test_regressor_is_the_torque_of_the_payload(name):
+    """Y(q, q_dot, q_ddot) pi equals the inverse dynamics of the arm holding the part minus
+    the arm's, at random states (gravity, Coriolis and inertia terms)."""
+    model = models()[name]
+    inertias = [model.pin_model.inertias[j] for j in range(1, model.n + 1)]
+    held = with_inertias(model, add_payload(model, inertias, 2.0, PART['com'], 0.06))
+    rng = np.random.default_rng(4)
+    for _ in range(3):
+        q, v, a = rng.standard_normal((3, model.n))
+        expected = held.inverse_dynamics(q, v, a) - model.inverse_dynamics(q, v, a)
+        got = payload_regressor(model, q, v, a) @ TRUE
+        np.testing.assert_allclose(got, expected, atol=1e-10 * max(1, np.abs(expected).max()))
+    np.testing.assert_allclose(payload_values(TRUE)[:4], [2.0, *PART['com']], atol=1e-15)
+
+
+def _poses(model, qs, sigma=0.05):
+    """Exact rest poses of the TRUE part (no declared payload)."""
+    out = []
+    for q in qs:
+        q = np.asarray(q, dtype=float)
+        tau_hat = -(payload_regressor(model, q) @ TRUE)
+        out.append(RestPose(q, -tau_hat, np.full(model.n, sigma), 1000, 1.0, 0.0))
+    return out
+
+
+def test_almega_3axis_never_determines_the_com_along_its_joint_axes():
+    """One vertical and two parallel horizontal axes: one pose gives the mass and one com
+    direction, a second orientation a second one, the com along the horizontal axes (the
+    tool's y axis here) never; the undetermined direction keeps the prior."""
+    model = models()['almega3']
+    one = fit_static(model, _poses(model, [[0.3, -0.4, 0.8]]), np.zeros(10))
+    assert one.mass == pytest.approx(2.0, rel=1e-9)
+    assert list(one.determined[:4]) == [True, False, False, False]
+    assert len(one.undetermined) == 1 and 'com determined only along' in one.summary()
+    two = fit_static(model, _poses(model, [[0.3, -0.4, 0.8], [-0.3, 0.5, -0.3]]),
+                     payload_parameters(1.0, [0.0, 0.01, 0.0]))
+    assert list(two.determined[:4]) == [True, True, False, True]
+    np.testing.assert_allclose(two.com[[0, 2]], [PART['com'][0], PART['com'][2]], atol=1e-9)
+    assert two.com[1] == pytest.approx(0.01)          # the prior's, not the part's -0.03
+    assert 'com along [0.00, 1.00, 0.00] (tool frame) not determined' in two.summary()
+    assert np.isinf(two.std[2]) and np.all(np.isfinite(two.std[[0, 1, 3]]))
+
+
+def test_six_axis_arm_completes_the_com_from_a_second_orientation():
+    """A 6-axis arm's pose misses only the com along gravity; two orientations give all."""
+    model = models()['ur5']
+    qs = [[0.0, -1.2, 1.0, -0.5, 1.2, 0.0], [0.5, -1.0, 1.4, 0.8, -0.6, 0.7]]
+    one = fit_static(model, _poses(model, qs[:1]), np.zeros(10))
+    assert one.determined[0] and one.determined[1:4].sum() < 3 and len(one.undetermined) == 1
+    two = fit_static(model, _poses(model, qs), np.zeros(10))
+    assert two.determined[:4].all() and not two.undetermined
+    np.testing.assert_allclose(two.com, PART['com'], atol=1e-9)
+    # the uncertainty follows the noise: 10x the torque noise, 10x the std
+    noisy = fit_static(model, _poses(model, qs, sigma=0.5), np.zeros(10))
+    assert noisy.std[0] == pytest.approx(10 * two.std[0], rel=1e-6)
+
+
+def test_refusals_name_the_reason():
+    """Refused: the mass not determined (the Almega upright: joints 2 and 3 on one vertical,
+    gravity moves them alike), the arm moving, a window not yet full, no state."""
+    model = models()['almega3']
+    with pytest.raises(PayloadEstimateError, match='the mass is not determined'):
+        fit_static(model, _poses(model, [[0.0, 0.0, 0.4]]), np.zeros(10))
+    t = np.arange(0.0, 1.0, 1e-3)
+    q = np.zeros((t.size, 3)) + [0.3, -0.4, 0.8]
+    q[:, 1] += 0.05 * t                                   # 0.05 rad/s on joint_2
+    tau = np.zeros_like(q)
+    with pytest.raises(PayloadEstimateError, match='the arm moves: joint_2 at 0.05 rad/s'):
+        rest_pose(model, t, q, tau, np.zeros(10), still_speed=0.01)
+    est = RestEstimator(model.copy(), window=1.0)
+    with pytest.raises(PayloadEstimateError, match='no state received yet'):
+        est.estimate(np.zeros(10))
+    for k in range(500):
+        est.push(k * 1e-3, q[0], tau[0])
+    with pytest.raises(PayloadEstimateError, match=r'0.499 s of states .* 1 s needed'):
+        est.estimate(np.zeros(10))
+    assert not est.poses
+
+
+#: The rest runs: scenario, poses (the first held from the start), figures asserted.
+REST = {
+    'almega3': dict(scenario='real_arm', hold=1.5,
+                    poses=[[0.3, -0.4, 0.8], [-0.3, 0.5, -0.3], [0.6, 0.2, 1.4]]),
+    'ur5': dict(scenario=str(DATA / 'ur5_real.yaml'), hold=3.0,
+                poses=[[0.0, -1.2, 1.0, -0.5, 1.2, 0.0], [0.5, -1.0, 1.4, 0.8, -0.6, 0.7],
+                       [-0.4, -1.6, 0.8, -1.5, 0.4, -0.8]]),
+}
+
+
+@pytest.mark.parametrize('name', sorted(REST))
+def test_rest_estimate_on_a_realistic_plant(name):
+    """The plant of the scenario (perturbed inertials, a tool, sigmoid friction, torque and
+    velocity noise, jitter, drops) holds the 2 kg part; the observer (the scenario's, with
+    the arm's true model and no payload declared) runs on the stream; at the end of each rest
+    (1.5 s; 3 s on the UR5, whose wrist settles slowly), the last 1 s is a pose. Mass
+    within 5 %, com within 1 cm in the components the poses determine (docs/PAYLOAD.md)."""
+    cfg = REST[name]
+    sc = load_scenario(cfg['scenario'])
+    arm = arm_model(sc.values[P.SIM])
+    est = RestEstimator(arm.copy(), window=1.0)
+    ref = RestPoses(cfg['poses'], hold=cfg['hold'], move=1.5)
+    ends = ref.rest_ends()
+    results = []
+
+    def on_state(t, q, v, tau_hat):
+        est.push(t, q, tau_hat)
+        if ends and t >= ends[0]:
+            ends.pop(0)
+            results.append(est.estimate(np.zeros(10)))
+
+    run(cfg['scenario'], ref, ref.rest_ends()[-1] + 0.002, arm, on_state=on_state)
+    assert len(results) == 3
+    last = results[-1]
+    error = last.com - np.array(PART['com'])
+    print(f'\n{name}: ' + '\n  '.join(r.summary() for r in results)
+          + f'\n  mass error {100 * (last.mass / 2.0 - 1):+.2f} %, com error '
+          f'{np.round(1e3 * error, 1)} mm (determined {last.determined[1:4]})')
+    assert abs(last.mass - 2.0) <= 0.05 * 2.0
+    det = last.determined[1:4]
+    assert det.sum() == (2 if name == 'almega3' else 3)
+    assert np.all(np.abs(error[det]) <= 0.01)
