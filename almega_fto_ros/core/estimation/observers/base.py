@@ -20,6 +20,14 @@ sample are done with a handful of cheap tests (the full validation only runs to 
 wrong), and everything that depends only on the gains and the step ``h`` is computed once per
 ``h`` (:meth:`Observer._for_step`), with the same floating-point operations as per sample.
 
+The model can change under a running observer: a tool mounted or a part picked or placed
+(:meth:`Observer.set_payload`). The observer is then carried across the change so that its
+estimate stays continuous (a change of the model never steps the estimate, so it never raises
+a flag by itself): the state is re-anchored at the last sample, with the model terms there
+evaluated again with the new model (each form's :meth:`Observer._rebase`); from the next
+sample on the new model alone is used. Whatever disturbance the old model showed (a part
+held but not declared) then decays at the observer's own bandwidth.
+
 Tuning parameters ("gains") are given per joint; a scalar broadcasts to all joints. Each
 observer declares its parameters in :attr:`Observer.GAINS` with a default and a description;
 :meth:`Observer.set_gains` validates all the given values before it changes any.
@@ -165,6 +173,7 @@ class Observer(ABC):
         self.set_gains(**defaults)
         self._initialized = False
         self._tau_d_hat = np.zeros(self.n)
+        self._last = None
 
     # --- parameters --------------------------------------------------------------------
 
@@ -173,11 +182,9 @@ class Observer(ABC):
         """Return a copy of the current tuning parameters, each of shape (n,)."""
         return {key: value.copy() for key, value in self._gains.items()}
 
-    def set_gains(self, **gains) -> None:
-        """Change tuning parameters, e.g. at run time; the observer's state is kept.
-
-        All given values are validated before any is applied, so a refused call changes
-        nothing.
+    def check_gains(self, **gains) -> Dict[str, np.ndarray]:
+        """Return the given tuning parameters validated, each of shape (n,); nothing changes
+        (:meth:`set_gains` applies them; a node validates a whole run-time request first).
 
         Args:
             **gains: Parameter name -> scalar or length-n sequence (see :attr:`GAINS`).
@@ -200,7 +207,21 @@ class Observer(ABC):
             if np.any(below | above):
                 raise ParameterError(key, value, spec.expected)
             checked[key] = arr
-        self._gains.update(checked)
+        return checked
+
+    def set_gains(self, **gains) -> None:
+        """Change tuning parameters, e.g. at run time; the observer's state is kept.
+
+        All given values are validated (:meth:`check_gains`) before any is applied, so a
+        refused call changes nothing.
+
+        Args:
+            **gains: Parameter name -> scalar or length-n sequence (see :attr:`GAINS`).
+
+        Raises:
+            ParameterError: See :meth:`check_gains`.
+        """
+        self._gains.update(self.check_gains(**gains))
         self._per_step.clear()
         self._gains_changed()
 
@@ -254,6 +275,7 @@ class Observer(ABC):
         v = as_vector('v', v, self.n)
         tau_d0 = np.zeros(self.n) if tau_d0 is None else as_vector('tau_d0', tau_d0, self.n)
         self._reset(q, v, tau_d0, self.model.sample_terms(q, v, self.USES_INVERSE))
+        self._last = (q, v)
         self._initialized = True
 
     def update(self, q, v, tau, dt) -> np.ndarray:
@@ -285,7 +307,35 @@ class Observer(ABC):
             self._initialized = True
         else:
             self._step(q, v, tau, h, terms)
+        self._last = (q.copy(), v.copy())
         return self._tau_d_hat.copy()
+
+    # --- the model -----------------------------------------------------------------------
+
+    def set_payload(self, payload) -> None:
+        """Change the payload of the observer's model, from the next sample on.
+
+        The state is re-anchored at the last sample (module docstring): the estimate is
+        continuous across the change, the next interval is integrated with the new model.
+
+        Args:
+            payload: The new :class:`~almega_fto_ros.core.dynamics.payload.Payload`.
+
+        Raises:
+            ParameterError: If it is not a Payload (see :meth:`RobotModel.set_payload`).
+        """
+        if not self._initialized or self._last is None:
+            self.model.set_payload(payload)
+            return
+        q, v = self._last
+        before = self.model.sample_terms(q, v, self.USES_INVERSE)
+        self.model.set_payload(payload)
+        self._rebase(q, v, before, self.model.sample_terms(q, v, self.USES_INVERSE))
+
+    def _rebase(self, q: np.ndarray, v: np.ndarray, before: DynamicsTerms,
+                after: DynamicsTerms) -> None:
+        """Re-anchor the state at the last sample (q, v) from the old model's terms there
+        (``before``) to the new one's (``after``), keeping the estimate (hook)."""
 
     @abstractmethod
     def state(self) -> Dict[str, np.ndarray]:
