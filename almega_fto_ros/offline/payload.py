@@ -28,7 +28,8 @@ import yaml
 
 from ..core import params as P
 from ..core.dynamics.model import RobotModel
-from ..core.identification.payload import (payload_parameters, PayloadEstimate, VALUE_NAMES)
+from ..core.identification.payload import (bare, declared_parameters, PayloadEstimate,
+                                           VALUE_NAMES)
 from ..core.identification.payload_fit import fit_payload
 from ..errors import AlmegaFtoError, ParameterError
 from ..recording.run_config import run_parameters
@@ -106,14 +107,6 @@ class PayloadInputs:
     skipped: dict
 
 
-def declared_prior(values: Optional[dict]) -> np.ndarray:
-    """Return pi_0 of the ``payload.*`` parameters in ``values`` (zero if none or absent)."""
-    if not values or 'payload.mass' not in values:
-        return np.zeros(10)
-    return payload_parameters(values['payload.mass'], values['payload.com'],
-                              values['payload.inertia'])
-
-
 def read_inputs(options: PayloadOptions) -> PayloadInputs:
     """Read the segment of the recording and settle the arm's model (step 1).
 
@@ -134,6 +127,8 @@ def read_inputs(options: PayloadOptions) -> PayloadInputs:
             raise
         values = None
     model, source = nominal_model(options, list(stream.joint_names), values)
+    prior = declared_parameters(model.payload)     # the declared payload: the prior
+    model = bare(model)
     names = list(stream.joint_names)
     missing = [j for j in model.joint_names if j not in names]
     if missing:
@@ -151,7 +146,7 @@ def read_inputs(options: PayloadOptions) -> PayloadInputs:
     q, v, tau = (np.asarray(x, dtype=float)[keep][:, cols]
                  for x in (stream.q, stream.v, stream.effort))
     return PayloadInputs(options=options, model=model, source=source,
-                         prior=declared_prior(values), t=t[keep], q=q, v=v, tau=tau,
+                         prior=prior, t=t[keep], q=q, v=v, tau=tau,
                          skipped=dict(getattr(stream, 'skipped', {}) or {}))
 
 

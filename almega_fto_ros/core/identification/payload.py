@@ -52,6 +52,7 @@ import pinocchio as pin
 
 from ...errors import IdentificationError, ParameterError
 from ..dynamics.model import RobotModel
+from ..dynamics.payload import inertia_matrix, Payload
 
 #: Blocks of a rest window: the standard error of the mean and the stillness measure.
 BLOCKS = 10
@@ -125,9 +126,21 @@ def payload_parameters(mass: float, com: Sequence[float],
                        inertia: Sequence[float] = (0.0,) * 6) -> np.ndarray:
     """Return pi (10,) of a payload: mass [kg], com (3,) [m] in the tool frame, inertia (6,)
     about the com [kg·m²] as (I_xx, I_yy, I_zz, I_xy, I_xz, I_yz)."""
-    ixx, iyy, izz, ixy, ixz, iyz = (float(x) for x in inertia)
-    I3 = np.array([[ixx, ixy, ixz], [ixy, iyy, iyz], [ixz, iyz, izz]])
-    return pin.Inertia(float(mass), np.asarray(com, dtype=float), I3).toDynamicParameters()
+    return pin.Inertia(float(mass), np.asarray(com, dtype=float),
+                       inertia_matrix(np.asarray(inertia, dtype=float))).toDynamicParameters()
+
+
+def declared_parameters(payload: Payload) -> np.ndarray:
+    """Return pi (10,) of a :class:`~..dynamics.payload.Payload` (zero for none)."""
+    return payload_parameters(payload.mass, payload.com, payload.inertia)
+
+
+def bare(model: RobotModel) -> RobotModel:
+    """Return a copy of ``model`` without payload (the arm the estimates subtract)."""
+    arm = model.copy()
+    if not arm.payload.is_zero:
+        arm.set_payload(Payload.zero())
+    return arm
 
 
 def payload_values(pi) -> np.ndarray:
@@ -322,6 +335,15 @@ class PayloadEstimate:
     rms: np.ndarray
     poses: int
     consistency: Optional[np.ndarray] = None
+
+    def payload(self) -> Payload:
+        """Return the estimate as a validated :class:`~..dynamics.payload.Payload`.
+
+        Raises:
+            ParameterError: If the inertia is not physically consistent (a rest estimate
+                keeps the prior's, a motion estimate is consistent by construction).
+        """
+        return Payload.from_values(max(self.mass, 0.0), self.com, self.inertia)
 
     def summary(self) -> str:
         """Return the estimate as one line of text: values, std, what is undetermined."""
