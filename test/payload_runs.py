@@ -7,6 +7,7 @@ poses (a cosine blend between them, then a hold), or follows a Fourier trajector
 observer of the scenario's ``fto_observer`` parameters runs on the stream of states
 (:class:`~almega_fto_ros.core.estimation.stream.EstimationStream`, as the node), with the
 arm's model (the plant without the part, or an identified one) and no payload declared.
+The scenario's disturbances are left out: the runs are contact free.
 """
 
 import math
@@ -95,6 +96,7 @@ def run(scenario, reference, duration: float, observer_model: RobotModel,
     sim_v, ctl_v, obs_v = (dict(sc.values[k]) for k in P.NODES)
     for key in ('noise.seed', 'effort_sensor.seed', 'timing.seed'):
         sim_v[key] = int(sim_v[key]) + seeds
+    sim_v['disturbances'] = []          # contact free: the part is the only thing unmodelled
     plant = part_plant(sim_v, part)
     sim = build_simulator(sim_v, plant)
     ctrl = build_controller(ctl_v, build_model(ctl_v))

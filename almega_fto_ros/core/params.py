@@ -214,6 +214,17 @@ PAYLOAD_PARAMS = [
               'Iyy, Izz, Ixy, Ixz, Iyz [kg·m^2] (positive semi-definite, triangle inequalities)'),
 ]
 
+#: The rest estimate of the payload (fto_observer's ~/estimate_payload,
+#: core/identification/payload.py).
+PAYLOAD_ESTIMATE_PARAMS = [
+    ParamSpec('payload.estimate_window', 1.0, 'Rest estimate of the payload: the observer\'s '
+              'estimate averaged over this last time at rest [s]', minimum=0.01),
+    ParamSpec('payload.still_speed', 0.01, 'Rest estimate: still means no joint faster than '
+              'this over the window (from block means of q) [rad/s]', minimum=1e-6),
+    ParamSpec('payload.estimate_apply', True, 'Rest estimate: apply the estimated mass and '
+              'centre of mass as payload.* (false: only report them)'),
+]
+
 OBSERVER_PARAMS = [
     ParamSpec('observer', 'fto_momentum', 'Observer form', True,
               choices=('gmo', 'fto_full', 'fto_reduced', 'fto_momentum')),
@@ -264,7 +275,7 @@ SCHEMA: Dict[str, List[ParamSpec]] = {
     SIM: COMMON + SIM_PARAMS,
     CONTROLLER: COMMON + CONTROLLER_PARAMS + PAYLOAD_PARAMS,
     OBSERVER: ([OBSERVER_RATE if s.name == 'rate_hz' else s for s in COMMON] + OBSERVER_PARAMS
-               + PAYLOAD_PARAMS),
+               + PAYLOAD_PARAMS + PAYLOAD_ESTIMATE_PARAMS),
 }
 
 

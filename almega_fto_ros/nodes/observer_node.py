@@ -17,8 +17,17 @@ The model: ``robot_description``, ``urdf_path`` or ``model``, else the URDF publ
 ``robot_description`` topic (:func:`~almega_fto_ros.nodes.parameters.model_source`).
 
 Service ``~/reset`` (std_srvs/Trigger) re-initialises the observer from the next state and
-unlatches the detector. ``/diagnostics`` at 1 Hz: input rate, rejected inputs, last update
-age, collision state and isolated joints, and the stream accounting below. The level is STALE
+unlatches the detector. Service ``~/estimate_payload`` (std_srvs/Trigger) estimates the payload
+at the tool from the last ``payload.estimate_window`` seconds at rest (no joint faster than
+``payload.still_speed``), with the rest poses kept since the payload was last declared from
+outside (:mod:`almega_fto_ros.core.identification.payload`); the response gives the mass and
+centre of mass with their standard deviations and what the poses do not determine, and the node
+applies them as ``payload.*`` (from the next state, as ``ros2 param set`` would) unless
+``payload.estimate_apply`` is false. Refused, with the reason, while the arm moves, before
+enough states arrived, or when the poses do not determine the mass.
+
+``/diagnostics`` at 1 Hz: input rate, rejected inputs, last update age, collision state and
+isolated joints, and the stream accounting below. The level is STALE
 when no valid state arrived for ``input_timeout`` (the node publishes estimates only when a
 state arrives, so none is published until fresh data comes).
 
@@ -52,6 +61,7 @@ import numpy as np
 from diagnostic_msgs.msg import DiagnosticArray
 from geometry_msgs.msg import Vector3, Wrench, WrenchStamped
 from rclpy.node import Node
+from rclpy.parameter import Parameter
 from sensor_msgs.msg import JointState
 from std_msgs.msg import Bool, Float64MultiArray, Header, MultiArrayDimension, MultiArrayLayout
 from std_srvs.srv import Trigger
@@ -62,7 +72,9 @@ from ..core.estimation.kernel import describe as describe_kernel
 from ..core.scenario import (OBSERVER_GAINS, OFF_THRESHOLD, build_detector, build_model,
                              build_observer, thresholds_set)
 from ..core.estimation.wrench import WrenchEstimator
-from ..errors import MessageError
+from ..core.identification.payload import (bare, declared_parameters, PayloadEstimateError,
+                                           RestEstimator)
+from ..errors import MessageError, ParameterError
 from .conversions import NS, JointStateMapper, check_command
 from .diagnostics import ERROR, OK, STALE, WARN, Rejects, diagnostics_message
 from .executor import FastLane, run_node, steady_timer
@@ -115,6 +127,10 @@ class FtoObserver(Node):
             self.fast_lane.add(self.create_subscription(
                 Float64MultiArray, self.p['command_topic'], self.on_command, STATE_QOS))
         self.create_service(Trigger, '~/reset', self.on_reset)
+        self.rest = RestEstimator(bare(self.model), window=self.p['payload.estimate_window'],
+                                  still_speed=self.p['payload.still_speed'])
+        self.estimating = False     # True while ~/estimate_payload applies its own estimate
+        self.create_service(Trigger, '~/estimate_payload', self.on_estimate_payload)
         self.runtime = self.runtime_parameters()
         # The per-state outputs are published as CDR bytes (raw_messages.RawStamped).
         dims = [MultiArrayDimension(label='joints', size=self.n, stride=self.n)]
@@ -193,6 +209,8 @@ class FtoObserver(Node):
         if out.initialised:
             self.get_logger().info(f'observer initialised from the state at t = '
                                    f'{out.ns / NS:g} s', throttle_duration_sec=1.0)
+            self.rest.clear_window()      # the estimate starts with a transient
+        self.rest.push(out.ns / NS, out.q, out.tau_hat)
         self.last_wall = time.monotonic()
         self.state = out.detector
         self.publish(out.ns, out.q, out.tau_hat)
@@ -224,6 +242,39 @@ class FtoObserver(Node):
         response.message = 'observer re-initialises from the next state; collision unlatched'
         return response
 
+    def on_estimate_payload(self, request, response):
+        """``~/estimate_payload``: the payload from the last ``payload.estimate_window`` at
+        rest and the rest poses kept (:class:`~..core.identification.payload.RestEstimator`),
+        applied as ``payload.*`` unless ``payload.estimate_apply`` is false; refused with the
+        reason while the arm moves, before states arrive, or when ill-conditioned."""
+        try:
+            est = self.rest.estimate(declared_parameters(self.model.payload))
+            payload = est.payload()
+        except (PayloadEstimateError, ParameterError) as exc:
+            response.success = False
+            response.message = f'refused: {exc}'
+            self.get_logger().warn(f'estimate_payload {response.message}')
+            return response
+        text = f'{est.summary()} ({est.poses} pose(s))'
+        if self.p['payload.estimate_apply']:
+            self.estimating = True
+            try:
+                result = self.set_parameters_atomically([
+                    Parameter(name, value=value) for name, value in payload.values().items()])
+            finally:
+                self.estimating = False
+            if not result.successful:
+                response.success = False
+                response.message = f'refused: {text}; not applied: {result.reason}'
+                return response
+            text += '; applied as payload.* from the next state'
+        else:
+            text += '; not applied (payload.estimate_apply is false)'
+        response.success = True
+        response.message = text
+        self.get_logger().info(f'estimate_payload: {text}')
+        return response
+
     def runtime_parameters(self) -> RuntimeParameters:
         """The run-time changes (all or nothing, :class:`.parameters.RuntimeParameters`): the
         observer's gains, the collision thresholds (both 0: the detector off, as at start),
@@ -237,13 +288,29 @@ class FtoObserver(Node):
         runtime.rule(['wrench.damping'], self.prepare_wrench)
         runtime.rule(['input_timeout'], lambda values, changed: None)
         runtime.rule(PAYLOAD_NAMES, prepare_payload(P.OBSERVER, self.set_payload))
+        runtime.rule(['payload.estimate_window', 'payload.still_speed'], self.prepare_rest)
+        runtime.rule(['payload.estimate_apply'], lambda values, changed: None)
         return runtime
+
+    def prepare_rest(self, values, changed):
+        """Validate the rest estimate's window and stillness bound; return the step that sets
+        them (the poses kept stay)."""
+        checked = RestEstimator(self.rest.model, window=values['payload.estimate_window'],
+                                still_speed=values['payload.still_speed'], capacity=1)
+
+        def apply():
+            self.rest.window, self.rest.still_speed = checked.window, checked.still_speed
+        return apply
 
     def set_payload(self, payload) -> None:
         """Use ``payload`` in the model from the next state on: the observer's state is
         re-anchored at the last state (``Observer.set_payload``: the estimate continues, no
         flag from the change itself); the detector, and a latched collision, are untouched."""
         self.observer.set_payload(payload)
+        # the window mixed two models; a payload declared from outside is a new part
+        self.rest.clear_window()
+        if not self.estimating:
+            self.rest.poses.clear()
         self.get_logger().info(f'payload {payload.mass:g} kg at {payload.com.tolist()} m in '
                                f'{self.model.tool_frame} from the next state')
 

@@ -108,7 +108,8 @@ def test_refusals_name_the_reason():
         est.estimate(np.zeros(10))
     for k in range(500):
         est.push(k * 1e-3, q[0], tau[0])
-    with pytest.raises(PayloadEstimateError, match=r'0.499 s of states .* 1 s needed'):
+    with pytest.raises(PayloadEstimateError, match=r'0.499 s of states since the observer started or the payload changed: '
+                       r'payload.estimate_window = 1 s needed'):
         est.estimate(np.zeros(10))
     assert not est.poses
 

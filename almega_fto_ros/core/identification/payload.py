@@ -343,7 +343,9 @@ class PayloadEstimate:
             ParameterError: If the inertia is not physically consistent (a rest estimate
                 keeps the prior's, a motion estimate is consistent by construction).
         """
-        return Payload.from_values(max(self.mass, 0.0), self.com, self.inertia)
+        # rounded to 1e-12 kg·m²: the roundoff of the conversions (1e-19) of a zero inertia
+        # would otherwise read as a negative principal moment
+        return Payload.from_values(max(self.mass, 0.0), self.com, np.round(self.inertia, 12))
 
     def summary(self) -> str:
         """Return the estimate as one line of text: values, std, what is undetermined."""
@@ -407,7 +409,8 @@ def estimate_from_fit(fit: LinearFit, columns: Sequence[int], prior: np.ndarray,
     if parameters is None:
         com = D @ (pi[1:4] / mass) + (np.eye(3) - D) @ prior_values[1:4] if significant \
             else prior_values[1:4]
-        full = payload_parameters(max(mass, 0.0), com, prior_values[4:])
+        # the prior's inertia, rounded to 1e-12 kg·m² (conversion roundoff of a zero one)
+        full = payload_parameters(max(mass, 0.0), com, np.round(prior_values[4:], 12))
     else:
         full = np.asarray(parameters, dtype=float)
         for i in range(4, 10):
@@ -507,6 +510,7 @@ class RestEstimator:
         self._q = np.zeros((self.capacity, n))
         self._tau = np.zeros((self.capacity, n))
         self._count = 0
+        self._ever = False
 
     def push(self, t: float, q: np.ndarray, tau_hat: np.ndarray) -> None:
         """Keep one state: its time [s], positions [rad] and the observer's estimate [N·m]."""
@@ -515,6 +519,7 @@ class RestEstimator:
         self._q[i] = q
         self._tau[i] = tau_hat
         self._count += 1
+        self._ever = True
 
     def clear_window(self) -> None:
         """Forget the states (the observer restarted: its estimate had a transient)."""
@@ -532,15 +537,16 @@ class RestEstimator:
             PayloadEstimateError: If the states kept span less than the window.
         """
         count = min(self._count, self.capacity)
-        if count == 0:
+        if count == 0 and not self._ever:
             raise PayloadEstimateError('no state received yet (the model is known only once '
                                        'states arrive)')
         order = (np.arange(self._count - count, self._count)) % self.capacity
         t = self._t[order]
-        span = t[-1] - t[0]
-        if span < 0.999 * self.window:
-            raise PayloadEstimateError(f'{span:.3g} s of states since the observer started: '
-                                       f'payload.estimate_window = {self.window:g} s needed')
+        span = t[-1] - t[0] if count else 0.0
+        if span < 0.99 * self.window:            # a period short of it is fine
+            raise PayloadEstimateError(f'{span:.3g} s of states since the observer started or '
+                                       'the payload changed: payload.estimate_window = '
+                                       f'{self.window:g} s needed')
         take = order[t >= t[-1] - self.window]
         return self._t[take], self._q[take], self._tau[take]
 
