@@ -87,16 +87,14 @@ COMMON = [
     ParamSpec('base_frame', 'base_link', 'Link the wrench is expressed in', True),
     ParamSpec('tool_frame', 'tool0', 'Tool point link', True),
     ParamSpec('friction.coulomb', 0.0, 'Coulomb friction F_c per joint, eq. (2) [N·m]'),
-    ParamSpec('friction.viscous', 0.0, 'Viscous friction F_v per joint, eq. (2) '
-              '[N·m·s/rad]'),
+    ParamSpec('friction.viscous', 0.0, 'Viscous friction F_v per joint, eq. (2) [N·m·s/rad]'),
     ParamSpec('friction.epsilon', 0.01, 'Velocity scale of the smooth sgn, tanh(v/eps) [rad/s]',
               minimum=1e-9),
     ParamSpec('friction.model', 'coulomb_viscous', 'Friction model (core/dynamics/friction.py): '
               'coulomb_viscous (eq. (2)), stribeck, sigmoid (Gaz et al. 2019); friction.viscous '
               'and friction.offset add to each', True,
               choices=('coulomb_viscous', 'stribeck', 'sigmoid')),
-    ParamSpec('friction.static', 0.0, 'Stribeck static (breakaway) friction F_s per joint '
-              '[N·m]'),
+    ParamSpec('friction.static', 0.0, 'Stribeck static (breakaway) friction F_s per joint [N·m]'),
     ParamSpec('friction.stribeck_velocity', 0.1, 'Stribeck velocity v_s per joint [rad/s]'),
     ParamSpec('friction.phi1', 0.0, 'Sigmoid friction level phi1 per joint [N·m]'),
     ParamSpec('friction.phi2', 1.0, 'Sigmoid friction steepness phi2 per joint [s/rad]'),
@@ -214,17 +212,6 @@ PAYLOAD_PARAMS = [
               'Iyy, Izz, Ixy, Ixz, Iyz [kg·m^2] (positive semi-definite, triangle inequalities)'),
 ]
 
-#: The rest estimate of the payload (fto_observer's ~/estimate_payload,
-#: core/identification/payload.py).
-PAYLOAD_ESTIMATE_PARAMS = [
-    ParamSpec('payload.estimate_window', 1.0, 'Rest estimate of the payload: the observer\'s '
-              'estimate averaged over this last time at rest [s]', minimum=0.01),
-    ParamSpec('payload.still_speed', 0.01, 'Rest estimate: still means no joint faster than '
-              'this over the window (from block means of q) [rad/s]', minimum=1e-6),
-    ParamSpec('payload.estimate_apply', True, 'Rest estimate: apply the estimated mass and '
-              'centre of mass as payload.* (false: only report them)'),
-]
-
 OBSERVER_PARAMS = [
     ParamSpec('observer', 'fto_momentum', 'Observer form', True,
               choices=('gmo', 'fto_full', 'fto_reduced', 'fto_momentum')),
@@ -253,6 +240,9 @@ OBSERVER_PARAMS = [
               minimum=0.0),
     ParamSpec('wrench.damping', 0.05, 'Damped-least-squares factor lambda near singularities',
               minimum=0.0),
+    ParamSpec('payload.estimate_window', 1.0, '~/estimate_payload: rest time [s]', minimum=0.01),
+    ParamSpec('payload.still_speed', 0.01, '~/estimate_payload: still below [rad/s]', minimum=0.0),
+    ParamSpec('payload.estimate_apply', True, '~/estimate_payload: apply it as payload.*'),
 ]
 
 _PER_JOINT_NAMES = {
@@ -275,7 +265,7 @@ SCHEMA: Dict[str, List[ParamSpec]] = {
     SIM: COMMON + SIM_PARAMS,
     CONTROLLER: COMMON + CONTROLLER_PARAMS + PAYLOAD_PARAMS,
     OBSERVER: ([OBSERVER_RATE if s.name == 'rate_hz' else s for s in COMMON] + OBSERVER_PARAMS
-               + PAYLOAD_PARAMS + PAYLOAD_ESTIMATE_PARAMS),
+               + PAYLOAD_PARAMS),
 }
 
 
@@ -492,8 +482,7 @@ REACTION_PARAMS = [
               'tracking resumes [s]', True, minimum=0.001),
     ParamSpec('reaction.reflex_gain', 1.0, 'K_R per joint: retract torque per unit of the '
               'estimated external torque [-]', True, per_joint=True),
-    ParamSpec('reaction.damping', 0.0, 'Joint damping D during float and reflex '
-              '[N·m·s/rad]',
+    ParamSpec('reaction.damping', 0.0, 'Joint damping D during float and reflex [N·m·s/rad]',
               True, per_joint=True),
     ParamSpec('reaction.reflex_duration', 0.2, 'Length of the reflex before the hold [s]',
               True, minimum=0.001),
