@@ -72,8 +72,8 @@ from ..core.estimation.kernel import describe as describe_kernel
 from ..core.scenario import (OBSERVER_GAINS, OFF_THRESHOLD, build_detector, build_model,
                              build_observer, thresholds_set)
 from ..core.estimation.wrench import WrenchEstimator
-from ..core.identification.payload import (bare, declared_parameters, PayloadEstimateError,
-                                           RestEstimator)
+from ..core.identification.payload import bare, declared_parameters, PayloadEstimateError
+from ..core.identification.payload_rest import RestEstimator
 from ..errors import MessageError, ParameterError
 from .conversions import NS, JointStateMapper, check_command
 from .diagnostics import ERROR, OK, STALE, WARN, Rejects, diagnostics_message
@@ -244,7 +244,7 @@ class FtoObserver(Node):
 
     def on_estimate_payload(self, request, response):
         """``~/estimate_payload``: the payload from the last ``payload.estimate_window`` at
-        rest and the rest poses kept (:class:`~..core.identification.payload.RestEstimator`),
+        rest and the rest poses kept (:class:`~..core.identification.payload_rest.RestEstimator`),
         applied as ``payload.*`` unless ``payload.estimate_apply`` is false; refused with the
         reason while the arm moves, before states arrive, or when ill-conditioned."""
         try:

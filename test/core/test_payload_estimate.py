@@ -15,7 +15,8 @@ from almega_fto_ros.core.dynamics.model import RobotModel
 from almega_fto_ros.core.identification.payload import (fit_static, payload_parameters,
                                                         payload_regressor, payload_values,
                                                         PayloadEstimateError, rest_pose,
-                                                        RestEstimator, RestPose)
+                                                        RestPose)
+from almega_fto_ros.core.identification.payload_rest import RestEstimator
 from almega_fto_ros.core.scenario import load_scenario
 from almega_fto_ros.core.sim.plant import add_payload, with_inertias
 
@@ -108,8 +109,8 @@ def test_refusals_name_the_reason():
         est.estimate(np.zeros(10))
     for k in range(500):
         est.push(k * 1e-3, q[0], tau[0])
-    with pytest.raises(PayloadEstimateError, match=r'0.499 s of states since the observer started or the payload changed: '
-                       r'payload.estimate_window = 1 s needed'):
+    with pytest.raises(PayloadEstimateError, match=r'0.499 s of states since the observer '
+                       r'started or the payload changed: payload.estimate_window = 1 s needed'):
         est.estimate(np.zeros(10))
     assert not est.poses
 

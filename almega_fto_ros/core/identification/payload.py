@@ -20,21 +20,21 @@ true payload pi, the external torque ``tau_d_hat = -Y (pi - pi_0)``: what the mo
 Hence the evidence of one state is ``b = Y pi_0 - tau_d_hat = Y pi``, independent of what
 was declared when it was measured; poses measured under different declarations combine.
 
-**At rest** (:class:`RestEstimator`; the online estimate of ``fto_observer``): the arm is
-*still* when, over the window of ``payload.estimate_window`` [s], no joint moves faster than
-``payload.still_speed`` [rad/s], measured as the largest change of the mean position between
-tenths of the window divided by a tenth of the window (robust to encoder noise; velocities are
-not needed). The observer's estimate averaged over the window (its standard error from the
-spread of the ten block means) gives one pose: n equations in the four static parameters.
-Poses at further orientations accumulate (:class:`RestEstimator.add`); the estimate is the
-weighted least squares over the poses kept (:func:`fit_static`, rows weighted by the inverse
-standard error). A pose determines the mass and the centre of mass across gravity (the
-component along gravity, in F, moves no joint); a 3-axis arm whose axes are one vertical and
-two horizontal and parallel never sees the component along the horizontal axes. Which
-components are determined is read from the singular value decomposition of the column-scaled
-regressor: directions whose singular value is below the largest over ``max_condition`` are
-*not determined*; the centre of mass keeps the declared (prior) value along them, and the fit
-is refused (:class:`PayloadEstimateError`) when the mass is among them.
+**At rest** (:class:`.payload_rest.RestEstimator`, the online estimate of ``fto_observer``):
+the arm is *still* when, over the window of ``payload.estimate_window`` [s], no joint moves
+faster than ``payload.still_speed`` [rad/s], measured as the largest change of the mean
+position between tenths of the window divided by a tenth of the window (robust to encoder
+noise; velocities are not needed). The observer's estimate averaged over the window (its
+standard error from the spread of the ten block means) gives one pose: n equations in the four
+static parameters. Poses at further orientations accumulate (``RestEstimator.add``); the
+estimate is the weighted least squares over the poses kept (:func:`fit_static`, rows weighted
+by the inverse standard error). A pose determines the mass and the centre of mass across
+gravity (the component along gravity, in F, moves no joint); a 3-axis arm whose axes are one
+vertical and two horizontal and parallel never sees the component along the horizontal axes.
+Which components are determined is read from the singular value decomposition of the
+column-scaled regressor: directions whose singular value is below the largest over
+``max_condition`` are *not determined*; the centre of mass keeps the declared (prior) value
+along them, and the fit is refused (:class:`PayloadEstimateError`) when the mass is among them.
 
 Uncertainty: the covariance ``s^2 (A^T A)^+`` of the weighted least squares over the
 determined directions, with ``s^2`` the residual's chi-square per degree of freedom when it
@@ -44,8 +44,8 @@ mass and inertia to first order (:func:`payload_values`).
 Plain numpy + Pinocchio; no rclpy.
 """
 
-from dataclasses import dataclass, field
-from typing import List, NamedTuple, Optional, Sequence, Tuple
+from dataclasses import dataclass
+from typing import List, NamedTuple, Optional, Sequence
 
 import numpy as np
 import pinocchio as pin
@@ -470,111 +470,3 @@ def fit_static(model: RobotModel, poses: Sequence[RestPose], prior,
     raw = Ys @ fit.x - np.concatenate([p.torque for p in poses])
     rms = np.sqrt(np.mean(raw.reshape(len(poses), n) ** 2, axis=0))
     return estimate_from_fit(fit, range(4), prior, rms, len(poses))
-
-
-@dataclass
-class RestEstimator:
-    """The online rest estimate: a window of recent states and the poses kept.
-
-    :meth:`push` each state's (t, q, tau_d_hat) (a fixed ring buffer: no allocation per
-    state); :meth:`estimate` takes the last ``window`` seconds as a pose, adds it to the
-    poses kept (replacing a kept pose within ``same_pose`` of it, dropping the oldest beyond
-    ``max_poses``) and fits them all (:func:`fit_static`).
-
-    Attributes:
-        model: The arm without payload (its own copy: its data are used).
-        window: payload.estimate_window [s].
-        still_speed: payload.still_speed [rad/s].
-        max_poses: Poses kept.
-        capacity: States the ring buffer holds (longer than a window at the state rate).
-        same_pose: Joint distance under which a new pose replaces a kept one [rad].
-    """
-
-    model: RobotModel
-    window: float = ESTIMATE_WINDOW
-    still_speed: float = STILL_SPEED
-    max_poses: int = 8
-    capacity: int = 16384
-    same_pose: float = 0.01
-    max_condition: float = MAX_CONDITION
-    poses: List[RestPose] = field(default_factory=list)
-
-    def __post_init__(self) -> None:
-        """Allocate the ring buffer and validate the settings."""
-        for name, param in (('window', 'estimate_window'), ('still_speed', 'still_speed')):
-            value = getattr(self, name)
-            if not (np.isfinite(value) and value > 0):
-                raise ParameterError(f'payload.{param}', value, 'a number > 0')
-        n = self.model.n
-        self._t = np.zeros(self.capacity)
-        self._q = np.zeros((self.capacity, n))
-        self._tau = np.zeros((self.capacity, n))
-        self._count = 0
-        self._ever = False
-
-    def push(self, t: float, q: np.ndarray, tau_hat: np.ndarray) -> None:
-        """Keep one state: its time [s], positions [rad] and the observer's estimate [N·m]."""
-        i = self._count % self.capacity
-        self._t[i] = t
-        self._q[i] = q
-        self._tau[i] = tau_hat
-        self._count += 1
-        self._ever = True
-
-    def clear_window(self) -> None:
-        """Forget the states (the observer restarted: its estimate had a transient)."""
-        self._count = 0
-
-    def clear(self) -> None:
-        """Forget the states and the poses (a new payload)."""
-        self.clear_window()
-        self.poses.clear()
-
-    def window_states(self) -> Tuple[np.ndarray, np.ndarray, np.ndarray]:
-        """Return (t, q, tau_hat) of the states of the last ``window`` seconds, in order.
-
-        Raises:
-            PayloadEstimateError: If the states kept span less than the window.
-        """
-        count = min(self._count, self.capacity)
-        if count == 0 and not self._ever:
-            raise PayloadEstimateError('no state received yet (the model is known only once '
-                                       'states arrive)')
-        order = (np.arange(self._count - count, self._count)) % self.capacity
-        t = self._t[order]
-        span = t[-1] - t[0] if count else 0.0
-        if span < 0.99 * self.window:            # a period short of it is fine
-            raise PayloadEstimateError(f'{span:.3g} s of states since the observer started or '
-                                       'the payload changed: payload.estimate_window = '
-                                       f'{self.window:g} s needed')
-        take = order[t >= t[-1] - self.window]
-        return self._t[take], self._q[take], self._tau[take]
-
-    def measure(self, declared) -> RestPose:
-        """Return the pose of the last window (not kept; see :meth:`estimate`).
-
-        Raises:
-            PayloadEstimateError: If the window is not full or the arm moves.
-        """
-        t, q, tau = self.window_states()
-        return rest_pose(self.model, t, q, tau, declared, self.still_speed)
-
-    def add(self, pose: RestPose) -> None:
-        """Keep a pose (replacing one within ``same_pose``; at most ``max_poses``)."""
-        self.poses = [p for p in self.poses
-                      if np.max(np.abs(p.q - pose.q)) >= self.same_pose] + [pose]
-        del self.poses[:-self.max_poses]
-
-    def estimate(self, declared) -> PayloadEstimate:
-        """Measure the current window as a pose, keep it, and fit the poses kept.
-
-        Args:
-            declared: The payload pi_0 (10,) the observer's model holds now.
-
-        Raises:
-            PayloadEstimateError: If the window is not full or the arm moves (no pose is
-                kept), or if the poses do not determine the mass (the pose is kept: a
-                further orientation may complete it).
-        """
-        self.add(self.measure(declared))
-        return fit_static(self.model, self.poses, declared, self.max_condition)
