@@ -4,6 +4,7 @@ realistic plants holding a 2 kg part (the Almega 16 of ``real_arm`` and a UR5), 
 rest per pose (test/payload_runs.py makes the runs).
 """
 
+import os
 import sys
 from pathlib import Path
 
@@ -12,12 +13,12 @@ import pytest
 
 from almega_fto_ros.core import params as P
 from almega_fto_ros.core.dynamics.model import RobotModel
-from almega_fto_ros.core.identification.payload import (fit_static, payload_parameters,
+from almega_fto_ros.core.identification.payload import (bare, fit_static, payload_parameters,
                                                         payload_regressor, payload_values,
                                                         PayloadEstimateError, rest_pose,
                                                         RestPose)
 from almega_fto_ros.core.identification.payload_rest import RestEstimator
-from almega_fto_ros.core.scenario import load_scenario
+from almega_fto_ros.core.scenario import build_model, load_scenario
 from almega_fto_ros.core.sim.plant import add_payload, with_inertias
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
@@ -117,9 +118,9 @@ def test_refusals_name_the_reason():
 
 #: The rest runs: scenario, poses (the first held from the start), figures asserted.
 REST = {
-    'almega3': dict(scenario='real_arm', hold=1.5,
+    'almega3': dict(scenario='real_arm', hold=1.5, mass_tol=0.01, com_tol=0.005,
                     poses=[[0.3, -0.4, 0.8], [-0.3, 0.5, -0.3], [0.6, 0.2, 1.4]]),
-    'ur5': dict(scenario=str(DATA / 'ur5_real.yaml'), hold=3.0,
+    'ur5': dict(scenario=str(DATA / 'ur5_real.yaml'), hold=3.0, mass_tol=0.002, com_tol=0.001,
                 poses=[[0.0, -1.2, 1.0, -0.5, 1.2, 0.0], [0.5, -1.0, 1.4, 0.8, -0.6, 0.7],
                        [-0.4, -1.6, 0.8, -1.5, 0.4, -0.8]]),
 }
@@ -135,6 +136,10 @@ def test_rest_estimate_on_a_realistic_plant(name):
     cfg = REST[name]
     sc = load_scenario(cfg['scenario'])
     arm = arm_model(sc.values[P.SIM])
+    identified = os.environ.get('PAYLOAD_ARM_PARAMS')    # the docs' identified-model figure
+    if identified and name == 'almega3':
+        arm = bare(build_model(load_scenario(cfg['scenario'], extra_files=[identified])
+                               .values[P.OBSERVER]))
     est = RestEstimator(arm.copy(), window=1.0)
     ref = RestPoses(cfg['poses'], hold=cfg['hold'], move=1.5)
     ends = ref.rest_ends()
@@ -149,11 +154,37 @@ def test_rest_estimate_on_a_realistic_plant(name):
     run(cfg['scenario'], ref, ref.rest_ends()[-1] + 0.002, arm, on_state=on_state)
     assert len(results) == 3
     last = results[-1]
-    error = last.com - np.array(PART['com'])
+    error = last.com_error(PART['com'])     # across the directions the poses leave open
     print(f'\n{name}: ' + '\n  '.join(r.summary() for r in results)
           + f'\n  mass error {100 * (last.mass / 2.0 - 1):+.2f} %, com error '
           f'{np.round(1e3 * error, 1)} mm (determined {last.determined[1:4]})')
-    assert abs(last.mass - 2.0) <= 0.05 * 2.0
-    det = last.determined[1:4]
-    assert det.sum() == (2 if name == 'almega3' else 3)
-    assert np.all(np.abs(error[det]) <= 0.01)
+    # the issue's bounds are 5 % and 1 cm; these are 1.5-2x the figures measured
+    assert abs(last.mass - 2.0) <= cfg['mass_tol'] * 2.0
+    assert last.com_null.shape[0] == (1 if name == 'almega3' else 0)
+    assert np.all(np.abs(error) <= cfg['com_tol'])
+
+
+def test_estimate_at_rest_declares_the_part_in_the_closed_loop():
+    """EstimateAtRest as the cell program's declaration (closed loop, ``pick_ur5``: the part
+    picked at 3.5 s in the rest 3-5 s): one pose from 3.95-4.95 s gives the mass within 5 % and
+    the com within 1 cm across gravity; declared from the next state, the observer's estimate
+    of the part's weight (tens of N·m) drops to the model's error."""
+    from almega_fto_ros.core.closed_loop import run_closed_loop
+    from almega_fto_ros.core.identification.payload_rest import EstimateAtRest
+    sc = load_scenario('pick_ur5')
+    part = sc.values[P.SIM]
+    # the UR5's soft wrist (kp 27 N·m/rad) still creeps at 0.012 rad/s 1.5 s after the pick
+    teller = EstimateAtRest([4.95], still_speed=0.02)
+    result = run_closed_loop(sc, duration=5.2, teller=teller)
+    (t, est, why), = teller.outcomes
+    assert est is not None, why
+    true_com = np.array(part['plant.part.com'])
+    assert abs(est.mass - part['plant.part.mass']) <= 0.05 * part['plant.part.mass']
+    assert est.com_null.shape == (1, 3)              # one pose of a 6-axis arm: along gravity
+    error = est.com_error(true_com)
+    assert np.all(np.abs(error) <= 0.01), (est.summary(), error)
+    hat = result.tau_hat[result.primary]
+    before = np.abs(hat[(result.t > 4.0) & (result.t < 4.95)]).max()
+    after = np.abs(hat[result.t > 5.1]).max()
+    print(f'\npick_ur5 at rest: {est.summary()}; |tau_hat| {before:.3g} -> {after:.3g} N·m')
+    assert before > 5.0 and after < 0.1 * before

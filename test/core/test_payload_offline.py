@@ -23,8 +23,11 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 from payload_runs import arm_model, PART, run, write_bag  # noqa: E402
 
 DATA = Path(__file__).resolve().parents[1] / 'data'
-ARMS = {'almega3': dict(scenario='identification', duration=15.0),
-        'ur5': dict(scenario=str(DATA / 'ur5_real.yaml'), duration=10.0)}
+#: The runs and the bounds asserted (the issue's: 3 % and 1 cm; these are 1.5-4x the figures
+#: measured, docs/PAYLOAD.md).
+ARMS = {'almega3': dict(scenario='identification', duration=15.0, mass_tol=0.005, com_tol=0.006),
+        'ur5': dict(scenario=str(DATA / 'ur5_real.yaml'), duration=10.0, mass_tol=0.002,
+                    com_tol=0.001)}
 
 
 @pytest.fixture(scope='module', params=sorted(ARMS))
@@ -46,6 +49,7 @@ def test_payload_from_a_recording_with_motion(recording, capsys):
     """Mass within 3 % and com within 1 cm of the 2 kg part (measured: docs/PAYLOAD.md),
     physically consistent; the params file builds a model that carries the estimate."""
     name, tmp, bag, plant = recording
+    cfg = ARMS[name]
     out, js = tmp / 'payload.yaml', tmp / 'payload.json'
     code = cli_main.main(['payload', str(bag), '--params-file', str(plant), '--start', '1s',
                           '--out', str(out), '--json', str(js)])
@@ -55,8 +59,8 @@ def test_payload_from_a_recording_with_motion(recording, capsys):
     est = json.loads(js.read_text())
     values = est['values']
     com = np.array([values['com_x'], values['com_y'], values['com_z']])
-    assert abs(values['mass'] - 2.0) <= 0.03 * 2.0
-    assert np.all(np.abs(com - PART['com']) <= 0.01)
+    assert abs(values['mass'] - 2.0) <= cfg['mass_tol'] * 2.0
+    assert np.all(np.abs(com - PART['com']) <= cfg['com_tol'])
     assert all(est['std'][k] is not None for k in ('mass', 'com_x', 'com_y', 'com_z'))
     mass, lowest, triangle = est['consistency']
     assert mass > 0 and lowest > 0 and triangle > 0

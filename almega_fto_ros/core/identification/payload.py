@@ -44,7 +44,7 @@ mass and inertia to first order (:func:`payload_values`).
 Plain numpy + Pinocchio; no rclpy.
 """
 
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from typing import List, NamedTuple, Optional, Sequence
 
 import numpy as np
@@ -322,6 +322,8 @@ class PayloadEstimate:
         poses: Poses (rest) or data rows (motion) used.
         consistency: (mass, smallest principal moment, triangle margin) [kg, kg·m², kg·m²]
             of a motion fit (:func:`..dynamics.inertia.physical_consistency`); None at rest.
+        com_null: Orthonormal rows spanning the com directions the data do not determine
+            (tool frame), (k, 3); the com error that counts is the one across them.
     """
 
     mass: float
@@ -335,6 +337,12 @@ class PayloadEstimate:
     rms: np.ndarray
     poses: int
     consistency: Optional[np.ndarray] = None
+    com_null: np.ndarray = field(default_factory=lambda: np.zeros((0, 3)))
+
+    def com_error(self, true_com) -> np.ndarray:
+        """Return the com error across the undetermined directions [m], (3,)."""
+        error = self.com - np.asarray(true_com, dtype=float)
+        return error - self.com_null.T @ (self.com_null @ error)
 
     def payload(self) -> Payload:
         """Return the estimate as a validated :class:`~..dynamics.payload.Payload`.
@@ -422,7 +430,8 @@ def estimate_from_fit(fit: LinearFit, columns: Sequence[int], prior: np.ndarray,
     std[~determined] = np.inf
     return PayloadEstimate(mass=float(values[0]), com=values[1:4], inertia=values[4:],
                            std=std, determined=determined, undetermined=undetermined,
-                           parameters=full, condition=fit.condition, rms=rms, poses=poses)
+                           parameters=full, condition=fit.condition, rms=rms, poses=poses,
+                           com_null=Q.T.copy())
 
 
 def _value_determined(pi: np.ndarray, fit: LinearFit, columns: List[int], i: int) -> bool:

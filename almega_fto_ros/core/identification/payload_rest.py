@@ -135,8 +135,10 @@ class EstimateAtRest:
     Each state the observers see is pushed (its time, q and the primary observer's
     estimate); at the first state at or after each of ``times`` the last ``window`` seconds
     are a pose (:meth:`RestEstimator.estimate`) and the fit is declared from the next state
-    on. A refused estimate (moving, ill-conditioned) declares nothing; every outcome is kept
-    in ``outcomes`` as (time [s], estimate or None, the refusal's text or '').
+    on; each estimate is one pose (the poses of earlier times are dropped: between two times
+    the part may have been placed or another picked). A refused estimate (moving,
+    ill-conditioned) declares nothing; every outcome is kept in ``outcomes`` as (time [s],
+    estimate or None, the refusal's text or '').
 
     Args:
         times: When to estimate [s], increasing.
@@ -159,6 +161,7 @@ class EstimateAtRest:
         if not self.times or t < self.times[0]:
             return None
         self.times.pop(0)
+        self.rest.poses.clear()         # each time stands alone: the part may have changed
         try:
             est = self.rest.estimate(declared_parameters(observer.model.payload))
             payload = est.payload()
