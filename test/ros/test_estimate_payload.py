@@ -8,9 +8,14 @@ reason; at rest, with the part declared roughly (its mass, no centre of mass), t
 is applied as ``payload.*`` (reported by GetParameters), takes effect from the next state
 (the estimate drops) and raises no flag with the detector on; with ``payload.estimate_apply``
 false it is only reported.
+
+In real time (``bringup``, 250 Hz): the arm resting with the part, its mass declared, the
+detector on: the service's estimate applies while the system runs, the estimate drops from
+0.78 N·m to zero and nothing is flagged.
 """
 
 import sys
+import time
 from pathlib import Path
 
 import numpy as np
@@ -120,3 +125,60 @@ def test_estimate_payload_service(ros):
         assert not node.state.collision
     finally:
         node.destroy_node()
+
+
+def test_realtime_estimate_payload_while_running(tmp_path):
+    """bringup in real time (250 Hz), the arm resting at a pose holding a 2 kg part whose
+    mass the cell program declared (its centre of mass not: the part reads as 0.78 N·m); the
+    detector on; ``~/estimate_payload`` answers with the values, applies them (GetParameters
+    reports them), the estimate drops below 0.3 N·m from then on and no collision is flagged
+    at any time."""
+    from rcl_interfaces.srv import GetParameters
+    from rclpy.parameter import parameter_value_to_python
+    from std_msgs.msg import Bool
+
+    from rostest import ros_env, start_paused_bringup, stop, unique_domain
+    from test_payload_ros import _estimates_since, _service, ESTIMATES, TimedCollector
+
+    domain = unique_domain()
+    col = TimedCollector(domain, {'/joint_states': JointState, '/fto_observer/collision': Bool,
+                                  ESTIMATES: JointState})
+    pose = '[0.3, -0.4, 0.8]'
+    args = ['--scenario', 'paper_table1', '--set', "almega_sim.disturbances=['']",
+            '--set', 'almega_sim.duration=0.0',
+            '--set', f'almega_sim.initial_position={pose}',
+            '--set', 'almega_sim.initial_velocity=0.0',
+            '--set', 'effort_controller.reference.amplitude=0.0',
+            '--set', f'effort_controller.reference.offset={pose}',
+            '--set', 'almega_sim.plant.part.mass=2.0',
+            '--set', f"almega_sim.plant.part.com={list(PART['com'])}",
+            '--set', 'almega_sim.plant.part.times=[0.0]',
+            '--set', 'fto_observer.payload.mass=2.0',
+            '--set', 'fto_observer.alpha=1.0',
+            '--set', 'fto_observer.collision.contact_threshold=[8.0, 8.0, 4.0]',
+            '--set', 'fto_observer.collision.collision_threshold=[12.0, 12.0, 6.0]']
+    proc = start_paused_bringup(col, args, ros_env(domain), tmp_path / 'bringup.log')
+    try:
+        assert col.wait_for(ESTIMATES, 500, 60.0)       # 2 s of states
+        time.sleep(0.5)
+        untold = _estimates_since(col, time.monotonic() - 0.4)
+        answer = col.trigger('/fto_observer/estimate_payload')
+        assert answer is not None and answer.success, answer
+        assert 'applied as payload.* from the next state' in answer.message
+        t_applied = time.monotonic()
+        got = _service(col, GetParameters, '/fto_observer/get_parameters',
+                       GetParameters.Request(names=['payload.mass', 'payload.com']))
+        mass, com = (parameter_value_to_python(v) for v in got.values)
+        assert abs(mass - 2.0) <= 0.1 and list(com) != [0.0, 0.0, 0.0], (mass, com)
+        time.sleep(1.0)
+        after = _estimates_since(col, t_applied + 0.3)
+        print(f'\nreal time: {answer.message}\n  |tau_hat| before '
+              f'{np.abs(untold).max(axis=0).round(3)}, after {np.abs(after).max(axis=0).round(3)}')
+        assert len(after) > 50 and np.abs(after).max() < 0.3, np.abs(after).max(axis=0)
+        assert np.abs(untold).max() > 2 * np.abs(after).max()
+        with col.lock:
+            flags = [m.data for m in col.msgs['/fto_observer/collision']]
+        assert flags and not any(flags), 'a collision flagged'
+    finally:
+        stop(proc)
+        col.close()
