@@ -28,17 +28,14 @@ import yaml
 
 from ..core import params as P
 from ..core.dynamics.model import RobotModel
-from ..core.identification.payload import (bare, declared_parameters, PayloadEstimate,
-                                           VALUE_NAMES)
+from ..core.identification.payload import (bare, declared_parameters, payload_values,
+                                           PayloadEstimate, VALUE_NAMES)
 from ..core.identification.payload_fit import fit_payload
 from ..errors import AlmegaFtoError, ParameterError
 from ..recording.run_config import run_parameters
 from ..recording.samples import parse_time_bound, read_joint_stream
 from .identify import (_observer_values, check_outputs, nominal_model, SECTIONS, UsageError,
                        write_outputs)
-
-#: The parameters written, under each of :data:`~.identify.SECTIONS`.
-PAYLOAD_KEYS = ('payload.mass', 'payload.com', 'payload.inertia')
 
 
 @dataclass
@@ -171,7 +168,6 @@ def params_document(est: PayloadEstimate) -> dict:
 
 def estimate_json(est: PayloadEstimate) -> dict:
     """Return the estimate as a JSON-ready dict (values, std (None: not determined))."""
-    from ..core.identification.payload import payload_values
     values = payload_values(est.parameters)
     return {'values': dict(zip(VALUE_NAMES, values.tolist())),
             'std': {k: (float(s) if np.isfinite(s) else None)

@@ -114,6 +114,11 @@ def test_refusals_name_the_reason():
                        r'started or the payload changed: payload.estimate_window = 1 s needed'):
         est.estimate(np.zeros(10))
     assert not est.poses
+    small = RestEstimator(model.copy(), window=1.0, capacity=100)
+    for k in range(300):
+        small.push(k * 1e-3, q[0], tau[0])
+    with pytest.raises(PayloadEstimateError, match='holds more than the 100 states kept'):
+        small.estimate(np.zeros(10))
 
 
 #: The rest runs: scenario, poses (the first held from the start), figures asserted.

@@ -92,6 +92,9 @@ class RestEstimator:
         order = (np.arange(self._count - count, self._count)) % self.capacity
         t = self._t[order]
         span = t[-1] - t[0] if count else 0.0
+        if count == self.capacity and span < 0.99 * self.window:
+            raise PayloadEstimateError(f'payload.estimate_window = {self.window:g} s holds more '
+                                       f'than the {self.capacity} states kept at this rate')
         if span < 0.99 * self.window:            # a period short of it is fine
             raise PayloadEstimateError(f'{span:.3g} s of states since the observer started or '
                                        'the payload changed: payload.estimate_window = '
