@@ -7,6 +7,7 @@ Examples::
     simulate --set fto_observer.alpha=0.7 --out run.npz
     simulate --list
     simulate --scenario pick --tell-payload 0    # a cell program sets payload.* at each pick
+    simulate --scenario pick --estimate-payload 8.6,23.6   # estimated at rest after each pick
 
 Exit status: 0 on success, 2 on a bad scenario, parameter or argument.
 """
@@ -40,6 +41,11 @@ def parse_args(argv: Optional[List[str]] = None) -> argparse.Namespace:
                          '(plant.part.*) at each pick and place, LAG seconds after it (0: '
                          'from the state the part appears in), as a cell program sets '
                          'payload.*; default: never told')
+    ap.add_argument('--estimate-payload', metavar='T1,T2,...', default='',
+                    help='estimate the payload at rest at these times [s] from the last '
+                         "second of the primary observer's estimate (as fto_observer's "
+                         '~/estimate_payload) and declare it to the observers from the next '
+                         'state; exclusive with --tell-payload')
     ap.add_argument('--out', help='write the time series (.npz, .csv, or .mcap: a bag with the '
                                   "ROS system's topics, as bringup --record writes)")
     ap.add_argument('--export-plant', metavar='DIR',
@@ -180,7 +186,20 @@ def run(args: argparse.Namespace) -> int:
                                  'a scenario whose plant picks a part (plant.part.mass > 0)')
         teller = TellPartCycle(cycle, args.tell_payload,
                                payload_of(scenario.values[P.OBSERVER]))
+    if args.estimate_payload:
+        if teller is not None:
+            raise ParameterError('--estimate-payload', args.estimate_payload,
+                                 'no --tell-payload with it (one declares the part)')
+        from ..core.identification.payload_rest import EstimateAtRest
+        try:
+            times = [float(x) for x in args.estimate_payload.split(',') if x.strip()]
+        except ValueError:
+            raise ParameterError('--estimate-payload', args.estimate_payload,
+                                 'comma-separated times [s], e.g. 8.6,23.6') from None
+        teller = EstimateAtRest(times)
     result = run_closed_loop(scenario, observers, args.duration, teller=teller)
+    for t, est, why in getattr(teller, 'outcomes', []):
+        print(f'payload estimated at {t:.3f} s: ' + (est.summary() if est else f'refused: {why}'))
     sim_t = result.t[-1]
     print(f'scenario {scenario.name} ({", ".join(str(f) for f in scenario.files)})')
     print(f'model {model_label(scenario.values[P.OBSERVER])}: joints {result.joint_names}; '

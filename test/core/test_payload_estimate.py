@@ -193,3 +193,13 @@ def test_estimate_at_rest_declares_the_part_in_the_closed_loop():
     after = np.abs(hat[result.t > 5.1]).max()
     print(f'\npick_ur5 at rest: {est.summary()}; |tau_hat| {before:.3g} -> {after:.3g} N·m')
     assert before > 5.0 and after < 0.1 * before
+
+
+def test_simulate_estimate_payload_option_refusals(capsys):
+    """``simulate --estimate-payload``: times it cannot read, and with --tell-payload."""
+    from almega_fto_ros.cli import simulate
+    assert simulate.main(['--scenario', 'pick_ur5', '--estimate-payload', 'soon']) == 2
+    assert "'--estimate-payload' = 'soon'" in capsys.readouterr().err
+    assert simulate.main(['--scenario', 'pick_ur5', '--estimate-payload', '4.95',
+                          '--tell-payload', '0']) == 2
+    assert 'no --tell-payload with it' in capsys.readouterr().err
