@@ -105,8 +105,8 @@ def _plain(value):
 def same(a, b) -> bool:
     """Whether two parameter values are equal (a number broadcast as a per-joint list)."""
     if isinstance(a, (list, tuple, np.ndarray)) or isinstance(b, (list, tuple, np.ndarray)):
-        return bool(np.array_equal(np.broadcast_to(np.asarray(a, dtype=float), (3,)),
-                                   np.broadcast_to(np.asarray(b, dtype=float), (3,))))
+        return bool(np.array_equal(*np.broadcast_arrays(np.asarray(a, dtype=float),
+                                                        np.asarray(b, dtype=float))))
     return a == b
 
 
@@ -374,4 +374,16 @@ def test_live_view_changes_nothing_it_was_refused(ros):
         assert node.get_clock().ros_time_is_active
     finally:
         node.close()
+        node.destroy_node()
+
+
+def test_simulator_takes_an_empty_disturbance_list(ros):
+    """``-p disturbances:=[]`` (ROS gives an empty list no type: it is declared unset) starts
+    the simulator with no disturbance; it crashed with a TypeError in ``declare_schema``."""
+    from almega_fto_ros.nodes.sim_node import AlmegaSim
+    node = AlmegaSim(context=ros[0], cli_args=['--ros-args', '-p', 'disturbances:=[]'])
+    try:
+        assert node.p['disturbances'] == []
+        assert not any(k.startswith('disturbance.') for k in node.p)
+    finally:
         node.destroy_node()
