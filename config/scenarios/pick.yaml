@@ -65,7 +65,7 @@ fto_observer:
   ros__parameters:
     observer: fto_momentum
     alpha: 1.0
-    # real_arm's thresholds (tuned on the identified model, README "On a real arm").
+    # real_arm's thresholds (tuned on the identified model, docs/REAL_ARM.md, "On a real arm").
     collision:
       contact_threshold: [4.14, 3.6, 1.58]
       collision_threshold: [6.21, 5.41, 2.38]

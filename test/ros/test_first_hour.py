@@ -1,7 +1,7 @@
 """A UR5 or Panda user's first hour, as the README's "Your arm in five commands" tells it.
 
 On each arm (the example-robot-data URDF as the nominal model; a simulated plant with the
-``real_arm``-style error of test/data/<arm>_real.yaml: perturbed bodies, a payload, sigmoid
+``real_arm``-style error of config/scenarios/<arm>_real.yaml: perturbed bodies, a payload, sigmoid
 friction, torque and velocity noise, stamp jitter and drops):
 
 1. ``almega-fto excite`` -> the excitation trajectory;
@@ -38,7 +38,6 @@ pytest.importorskip('cmeel')
 #: Offline tools for ~25 s of CPU per arm and a node fed by the test (no real-time bound): CI
 #: runs it in the offline stream, beside the ROS tests (scripts/test.sh --ci).
 pytestmark = pytest.mark.offline_stream
-DATA = Path(__file__).resolve().parents[1] / 'data'
 NS = 1_000_000_000
 OTHER_SEEDS = ['--set', 'almega_sim.noise.seed=11', '--set', 'almega_sim.effort_sensor.seed=12',
                '--set', 'almega_sim.timing.seed=13']
@@ -71,7 +70,7 @@ def test_first_hour(arm, tmp_path, capsys) -> None:
     new contact-free run, the 150 N push flagged."""
     cfg = ARMS[arm]
     urdf = resolve_package_uri(cfg['urdf'])
-    plant = str(DATA / f'{arm}_real.yaml')      # the simulated arm (plant and its controller)
+    plant = f'{arm}_real'      # the packaged scenario of the simulated arm (plant, controller)
     # 1. the excitation trajectory
     tool(['excite', '--urdf', urdf, *cfg['flags'], '--harmonics', '4', '--restarts', '1',
           '--max-iter', '40', '--out', tmp_path / 'excite'], capsys)

@@ -3,7 +3,7 @@
 Every profile maps time and state to a joint torque [N·m]. Joint-space profiles (sinusoid,
 constant, step, pulse) act directly on the joints; tool-space profiles (a force at the tool
 over a time window, a weight hung on the tool) act through the Jacobian transpose,
-tau_d = J^T F_ext, so a contact on link i excites joints 1..i only.
+tau_d = J^T F_ext (docs/MATH.md), so a contact on link i excites joints 1..i only.
 
 Every profile is part of the ground truth (``Sample.tau_d``): it is an EXTERNAL torque that the
 observer should report. A part the arm picks and holds is not: it is part of the arm (the
