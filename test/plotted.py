@@ -48,17 +48,23 @@ def check_run_figures(figures: Dict[str, List[List[Line]]], t: np.ndarray, q_des
     for i, axes in enumerate(figures['fig3_tracking_error.png']):
         assert len(axes) == 1
         same(axes[0], (q_des[:, i] - q[:, i]) * 1e3)
+    # one axes per joint in each per-joint figure (a figure with a joint missing, or its loop
+    # over no axes at all, fails here)
+    assert len(figures['fig4_desired_vs_real.png']) == n
     for i, axes in enumerate(figures['fig4_desired_vs_real.png']):
         assert [line[0] for line in axes] == ['q_des', 'q']
         same(axes[0], q_des[:, i])
         same(axes[1], q[:, i])
+    assert len(figures['fig5_control_torques.png']) == n
     for i, axes in enumerate(figures['fig5_control_torques.png']):
+        assert len(axes) == 1
         same(axes[0], tau[:, i])
     dist = figures['disturbance_estimates.png']
     assert len(dist) == 2 * n
     for i in range(n):
         values, errors = dist[2 * i], dist[2 * i + 1]
         assert [line[0] for line in values] == ['true'] + list(tau_hat)
+        assert [line[0] for line in errors] == list(tau_hat)
         same(values[0], tau_d[:, i])
         for k, est in enumerate(tau_hat.values()):
             same(values[1 + k], est[:, i])
