@@ -102,3 +102,10 @@ def resolve_package_uri(path: str) -> str:
             return str(candidate)
     raise ScenarioError(f"cannot resolve {path}: no file {rest} in the share directory of "
                         f"package '{package}' (looked in {[str(c.parent) for c in candidates]})")
+
+
+def package_dirs() -> list:
+    """Return the existing ``share`` directories that may hold ROS packages (for a URDF's
+    ``package://`` mesh URIs): those of ``AMENT_PREFIX_PATH``, the interpreter's prefix and
+    the ``cmeel.prefix`` of site-packages."""
+    return [str(d.parent) for d in _package_share_dirs('x') if d.parent.is_dir()]

@@ -441,8 +441,11 @@ CONTACT_PARAMS = [
     ParamSpec('contact.stiffness', 0.0, "Contact stiffness k [N/m] (0: the region's, "
               'ISO/TS 15066 Table A.3)', True, minimum=0.0),
     ParamSpec('contact.damping', 200.0, 'Contact damping d [N·s/m]', True, minimum=0.0),
-    ParamSpec('contact.frame', '', "The arm's contact point: this frame's origin ('' : "
-              'tool_frame)', True),
+    ParamSpec('contact.frame', '', "The frame (a link of the arm) the contact point is fixed "
+              "in ('' : tool_frame)", True),
+    ParamSpec('contact.offset', [0.0, 0.0, 0.0], "The arm's contact point in contact.frame "
+              "[m] (zero: the frame's origin; any point of a link's surface, e.g. from its "
+              'collision geometry)', True),
 ]
 
 REACTION_PARAMS = [

@@ -1,8 +1,9 @@
 """A physical contact: a spring-damper obstacle that a point of the arm runs into.
 
 The obstacle is a half-space (a plane through ``position`` with outward unit ``normal``) or a
-sphere (centre ``position``, ``radius``). A contact point p(q) of the arm (the origin of a
-chosen frame, the tool point by default) penetrates it by
+sphere (centre ``position``, ``radius``). A contact point p(q) of the arm (a point fixed in a
+chosen frame: ``offset`` in the frame's coordinates, the frame's origin by default; the tool
+frame by default; any link's frame and any point of its surface) penetrates it by
 
     plane:   delta = -n . (p - p_0)            sphere:  delta = R - |p - c|
 
@@ -12,8 +13,9 @@ the sphere) with a Kelvin-Voigt force that never pulls (no adhesion):
     F = max(0, k delta + d delta_dot) u   for delta > 0,  else 0,   delta_dot = -u . J_v(q) q_dot
 
 so the force depends on the arm's motion and a reaction (stop, float, retract) changes it. Its
-joint torque is the external torque of eq. (1), tau_d = J_v(q)^T F (MATH.md), with J_v the
-linear rows of the contact point's Jacobian in base-aligned axes.
+joint torque is the external torque of eq. (1), tau_d = J_v(q)^T F, with J_v the linear
+Jacobian of the contact point in base-aligned axes: J_v = J_v,f - [p - o_f]_x J_w,f from the
+frame's Jacobian (o_f its origin).
 
 Stiffness: the effective spring constant of an ISO/TS 15066 body region (ISO/TS 15066:2016,
 Annex A, Table A.3), with the region's permissible quasi-static contact force of Table A.2 and
@@ -105,7 +107,8 @@ class ContactBody:
         radius: The sphere's radius [m]; unused for a plane.
         stiffness: k [N/m].
         damping: d [N·s/m].
-        frame: The frame whose origin is the contact point ('' : the model's tool frame).
+        frame: The frame the contact point is fixed in ('' : the model's tool frame).
+        offset: The contact point in that frame's coordinates [m], shape (3,).
         region: The ISO/TS 15066 region whose limits the metrics compare with ('' : none).
 
     Raises:
@@ -121,12 +124,14 @@ class ContactBody:
     damping: float = 0.0
     frame: str = ''
     region: str = ''
+    offset: np.ndarray = field(default_factory=lambda: np.zeros(3))
 
     def __post_init__(self) -> None:
         """Validate the geometry and the spring-damper."""
         if self.shape not in SHAPES:
             raise ParameterError('contact.shape', self.shape, f'one of {list(SHAPES)}')
         self.position = _vector3('contact.position', self.position)
+        self.offset = _vector3('contact.offset', self.offset)
         normal = _vector3('contact.normal', self.normal)
         norm = float(np.linalg.norm(normal))
         if self.shape == 'plane' and not norm > 0:
@@ -165,7 +170,11 @@ class ContactBody:
         pin.computeJointJacobians(pm, pd, q)
         pin.updateFramePlacement(pm, pd, fid)
         jac = pin.getFrameJacobian(pm, pd, fid, pin.ReferenceFrame.LOCAL_WORLD_ALIGNED)
-        return pd.oMf[fid].translation.copy(), jac[:3].copy()
+        placement = pd.oMf[fid]
+        if not self.offset.any():
+            return placement.translation.copy(), jac[:3].copy()
+        r = placement.rotation @ self.offset
+        return placement.translation + r, jac[:3] - pin.skew(r) @ jac[3:]
 
     def evaluate(self, q: np.ndarray, v: np.ndarray,
                  model: RobotModel) -> Tuple[ContactState, np.ndarray]:
@@ -217,7 +226,8 @@ def contact_from_params(values: dict) -> Optional[ContactBody]:
         stiffness = BODY_REGIONS[region].stiffness
     return ContactBody(values['contact.shape'], values['contact.position'],
                        values['contact.normal'], values['contact.radius'], stiffness,
-                       values['contact.damping'], values['contact.frame'], region)
+                       values['contact.damping'], values['contact.frame'], region,
+                       values.get('contact.offset', [0.0, 0.0, 0.0]))
 
 
 @dataclass

@@ -1,0 +1,322 @@
+"""Where the arm was hit: the contact link, the point on its surface and the force there.
+
+The identification phase of collision handling (Haddadin, De Luca, Albu-Schaeffer, "Robot
+collisions: a survey on detection, isolation, and identification", IEEE T-RO 33(6), 2017):
+from the estimated external torque tau_d_hat [N·m] and the model, find the single contact
+force F [N] at a point p [m] of the arm's surface with
+
+    tau_d_hat = J_c(p)^T F,        J_c(p) = J_v,j - [p - o_j]_x J_w,j
+
+J_c the linear Jacobian of the point p of the body moved by joint j (o_j its origin; J_v,j and
+J_w,j the rows of that joint's 6 x n Jacobian, base-aligned axes), F pushing into the
+surface: inside the friction cone of the inward normal -n(p), |F_t| <= mu (-F . n) (so
+F . n <= 0). With the 6-vector w(p, F) = [F; (p - o_j) x F] (the wrench at o_j) that is
+tau = J_j^T w, and with S = J_j J_j^T and c = J_j tau_d_hat the squared residual of a point is
+
+    r^2(p, F) = |tau|^2 - 2 F . b(p) + F^T N(p) F,   N = T^T S T,  b = T^T c,  T = [I; [r]_x]
+
+(a 3 x 3 problem per point). The search, after the contact particle filter of Manuelli &
+Tedrake ("Localizing external contact using proprioceptive sensors: the contact particle
+filter", IROS 2016) without its motion model (each flagged state is solved on its own):
+
+1. Candidate bodies: the isolated one (:attr:`~.collision.CollisionState.isolated_link`, the
+   most distal joint whose residual exceeds its threshold) and every body beyond it (a force
+   on a distal link whose line of action meets the distal axes leaves their torques at zero).
+2. For every sample point of every candidate body's collision surface
+   (:mod:`~..dynamics.geometry`, about ``spacing`` apart), the best F in the cone: the
+   unconstrained minimizer N^-1 b when it is in the cone, else the better of the force along
+   the inward normal and along the cone's edge nearest to N^-1 b (each scaled optimally).
+3. Around the best sample, the same on a surface sampled ``refine`` times finer.
+4. Determination: the samples whose residual is within ``tolerance`` of the best one form the
+   set of points that explain the torque as well (noise and model error included). When that
+   set lies within ``ambiguity_radius`` of the best point, the point is determined (kind
+   ``point``). Otherwise no point is reported: when the joints up to the body span all six
+   wrench directions (rank of J_j = 6) the wrench and thus the line of action of F are
+   determined (Likar & Zlajpah, "External joint torque-based estimation of contact
+   information", IJARS 11(7), 2014): kind ``line`` with the line's point nearest to o_j and
+   its direction; else only the link is (kind ``link``; e.g. any contact before the wrist of
+   a 6-axis arm, where fewer than six joints feel it).
+
+Pure numpy + Pinocchio: no rclpy.
+"""
+
+from dataclasses import dataclass, field
+from typing import List, Optional, Sequence
+
+import numpy as np
+import pinocchio as pin
+
+from ...errors import MessageError, ParameterError
+from ..dynamics.geometry import BodySurface, body_surfaces, thin
+from ..dynamics.model import RobotModel
+
+KINDS = ('point', 'line', 'link', 'none')
+#: Relative size of a singular value of J_j counted in its rank.
+RANK_TOL = 1e-6
+
+
+@dataclass
+class ContactEstimate:
+    """One localization.
+
+    Attributes:
+        kind: ``point`` (link, point and force determined), ``line`` (the link and the force's
+            line of action), ``link`` (the link only) or ``none`` (no torque to explain, or no
+            collision geometry).
+        link: The URDF link hit ('' for ``none``).
+        joint: 0-based index of the joint that moves that link (-1 for ``none``).
+        point: The contact point, base frame [m] (``point`` only, else None).
+        normal: The surface's outward unit normal there (``point`` only, else None).
+        force: The force the environment exerts on the arm there, base axes [N] (``point``
+            and ``line``, else None).
+        residual: |tau_d_hat - J_c(p)^T F| at the best point found [N·m].
+        torque_norm: |tau_d_hat| [N·m].
+        spread: Largest distance from the best point of the points explaining the torque as
+            well (step 4 of the module docstring) [m].
+        rank: Rank of the 6 x n Jacobian of the link's joint (6: the wrench is determined).
+        line_point: A point of the line of action, base frame [m] (``line`` and ``point`` when
+            rank 6, else None).
+        line_direction: Its unit direction (along F), or None.
+        candidates: The 0-based joints whose bodies were searched.
+    """
+
+    kind: str
+    link: str = ''
+    joint: int = -1
+    point: Optional[np.ndarray] = None
+    normal: Optional[np.ndarray] = None
+    force: Optional[np.ndarray] = None
+    residual: float = float('nan')
+    torque_norm: float = 0.0
+    spread: float = float('nan')
+    rank: int = 0
+    line_point: Optional[np.ndarray] = None
+    line_direction: Optional[np.ndarray] = None
+    candidates: List[int] = field(default_factory=list)
+
+    @property
+    def fit(self) -> float:
+        """Return the residual relative to |tau_d_hat| (0: exact) [-]."""
+        return self.residual / self.torque_norm if self.torque_norm > 0 else float('nan')
+
+
+def contact_jacobians(J: np.ndarray, r: np.ndarray) -> tuple:
+    """Return the three columns of J_c(p)^T = J_v^T + J_w^T [r]_x for P points, each (P, n).
+
+    Args:
+        J: The joint's 6 x n Jacobian (rows [v; w], base-aligned axes).
+        r: (P, 3) offsets p - o_j of the points from the joint origin [m].
+    """
+    v, w = J[:3], J[3:]
+    r0, r1, r2 = (r[:, i:i + 1] for i in range(3))
+    return (v[0] + r2 * w[1] - r1 * w[2], v[1] + r0 * w[2] - r2 * w[0],
+            v[2] + r1 * w[0] - r0 * w[1])
+
+
+def normal_equations(A: tuple, tau: np.ndarray) -> tuple:
+    """Return (N, b): N = J_c J_c^T (P, 3, 3) and b = J_c tau (P, 3) from the columns ``A``
+    of :func:`contact_jacobians`."""
+    P = len(A[0])
+    N = np.empty((P, 3, 3))
+    for a in range(3):
+        for c in range(a, 3):
+            N[:, a, c] = N[:, c, a] = np.einsum('pi,pi->p', A[a], A[c])
+    return N, np.column_stack([A[a] @ tau for a in range(3)])
+
+
+def _solve3(N: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """Return (N + eps I)^-1 b for (P, 3, 3) symmetric positive semi-definite N and (P, 3) b,
+    by cofactors; eps = 1e-9 trace(N) makes a singular N (a body moved by fewer than three
+    joints) give nearly the minimum-norm least-squares solution."""
+    eps = 1e-9 * np.maximum(N[:, 0, 0] + N[:, 1, 1] + N[:, 2, 2], 1e-300)
+    a, d, e = N[:, 0, 0] + eps, N[:, 1, 1] + eps, N[:, 2, 2] + eps
+    f, g, h = N[:, 0, 1], N[:, 0, 2], N[:, 1, 2]
+    c00, c11, c22 = d * e - h * h, a * e - g * g, a * d - f * f
+    c01, c02, c12 = g * h - f * e, f * h - g * d, f * g - a * h
+    det = a * c00 + f * c01 + g * c02
+    x = np.empty_like(b)
+    x[:, 0] = (c00 * b[:, 0] + c01 * b[:, 1] + c02 * b[:, 2]) / det
+    x[:, 1] = (c01 * b[:, 0] + c11 * b[:, 1] + c12 * b[:, 2]) / det
+    x[:, 2] = (c02 * b[:, 0] + c12 * b[:, 1] + c22 * b[:, 2]) / det
+    return x
+
+
+def cone_fit(N: np.ndarray, b: np.ndarray, tau2: float, inward: np.ndarray,
+             mu: float) -> tuple:
+    """Return (F (P, 3), residual^2 (P,)) of step 2 of the module docstring.
+
+    Args:
+        N: (P, 3, 3) normal matrices. b: (P, 3). tau2: |tau|^2 [N²·m²].
+        inward: (P, 3) inward unit normals. mu: friction coefficient of the cone [-].
+    """
+    P = len(b)
+    F = _solve3(N, b)
+    fn = np.einsum('pi,pi->p', F, inward)
+    ft = F - fn[:, None] * inward
+    ftn = np.linalg.norm(ft, axis=1)
+    inside = (fn >= 0) & (ftn <= mu * fn + 1e-12)
+    best_F = np.where(inside[:, None], F, 0.0)
+    best = np.where(inside, tau2 - np.einsum('pi,pi->p', F, b), tau2)
+    if not inside.all():
+        # directions on the cone: the inward normal, and the edge nearest to F
+        edge = inward + mu * ft / np.maximum(ftn, 1e-300)[:, None]
+        for d in (inward, edge):
+            dNd = np.einsum('pi,pi->p', np.einsum('pij,pj->pi', N, d), d)
+            f = np.maximum(0.0, np.einsum('pi,pi->p', d, b)) / np.maximum(dNd, 1e-300)
+            r2 = tau2 - 2 * f * np.einsum('pi,pi->p', d, b) + f * f * dNd
+            better = ~inside & (r2 < best)
+            best = np.where(better, r2, best)
+            best_F = np.where(better[:, None], f[:, None] * d, best_F)
+    return best_F, np.maximum(best, 0.0) if P else best
+
+
+class ContactLocalizer:
+    """Localize a single contact on the collision surfaces of ``model`` (module docstring).
+
+    Attributes:
+        model: Its own copy of the robot model (Jacobians are evaluated on it).
+        surfaces: The sampled bodies (:func:`~..dynamics.geometry.body_surfaces`).
+        fine: The same sampled ``refine`` times finer (for step 3).
+        friction: mu of the friction cone [-], >= 0.
+        tolerance: The residual margin of the determination test: absolute [N·m] and relative
+            to |tau_d_hat| [-], summed.
+        ambiguity_radius: Largest spread of a determined point [m].
+        min_torque: Below this |tau_d_hat| [N·m] there is nothing to localize (``none``).
+    """
+
+    def __init__(self, model: RobotModel, spacing: float = 0.01, refine: int = 4,
+                 friction: float = 0.5, tolerance: float = 0.5, relative_tolerance: float = 0.02,
+                 ambiguity_radius: float = 0.03, min_torque: float = 1e-6,
+                 package_dirs: Optional[Sequence[str]] = None,
+                 surfaces: Optional[List[Optional[BodySurface]]] = None) -> None:
+        """Sample the surfaces and validate the parameters.
+
+        Raises:
+            ParameterError: On a non-positive spacing, refine < 1, or a negative friction,
+                tolerance or radius.
+            ModelError: When the collision geometry cannot be read.
+        """
+        checks = {'friction': friction, 'tolerance': tolerance,
+                  'relative_tolerance': relative_tolerance,
+                  'ambiguity_radius': ambiguity_radius, 'min_torque': min_torque}
+        for name, value in checks.items():
+            if not (isinstance(value, (int, float)) and np.isfinite(value) and value >= 0):
+                raise ParameterError(f'localization.{name}', value, 'a finite number >= 0')
+        if isinstance(refine, bool) or not isinstance(refine, int) or refine < 1:
+            raise ParameterError('localization.refine', refine, 'an integer >= 1')
+        self.model = model.copy()
+        self.fine = surfaces if surfaces is not None else body_surfaces(
+            model, spacing / refine, package_dirs)
+        self.surfaces = [None if s is None else s.subset(thin(s.points, spacing))
+                         for s in self.fine]
+        self.spacing = float(spacing)
+        self.friction = float(friction)
+        self.tolerance = float(tolerance)
+        self.relative_tolerance = float(relative_tolerance)
+        self.ambiguity_radius = float(ambiguity_radius)
+        self.min_torque = float(min_torque)
+        pm = self.model.pin_model
+        self._joint_ids = [pm.getJointId(name) for name in self.model.joint_names]
+
+    def _evaluate(self, surface: BodySurface, J: np.ndarray, R: np.ndarray,
+                  tau: np.ndarray, tau2: float) -> tuple:
+        """Return (points [base, from o_j], inward normals, F, residual^2) of a surface
+        (only the joints up to the body's, j, have nonzero columns in J_c)."""
+        j = surface.joint
+        r = surface.points @ R.T
+        inward = -(surface.normals @ R.T)
+        N, b = normal_equations(contact_jacobians(J[:, :j + 1], r), tau[:j + 1])
+        F, r2 = cone_fit(N, b, tau2, inward, self.friction)
+        return r, inward, F, r2
+
+    def localize(self, q, tau_hat, isolated: Optional[int] = None) -> ContactEstimate:
+        """Localize the contact that explains ``tau_hat`` at ``q``.
+
+        Args:
+            q: Joint positions, shape (n,) [rad].
+            tau_hat: Estimated external joint torque tau_d_hat, shape (n,) [N·m].
+            isolated: 0-based isolated joint (the detector's ``isolated_link``); None: every
+                body is a candidate.
+
+        Returns:
+            The :class:`ContactEstimate`.
+
+        Raises:
+            MessageError: On a wrong-length or non-finite ``q`` or ``tau_hat``, or an
+                isolated joint out of range.
+        """
+        n = self.model.n
+        q, tau = _vector('q', q, n), _vector('tau_hat', tau_hat, n)
+        tau_norm = float(np.linalg.norm(tau))
+        if tau_norm <= self.min_torque:
+            return ContactEstimate('none', torque_norm=tau_norm)
+        if isolated is None:
+            isolated = 0
+        if isinstance(isolated, bool) or not 0 <= int(isolated) < n:
+            raise MessageError(f'localization: isolated joint {isolated!r} is not in [0, {n})')
+        candidates = [j for j in range(int(isolated), n) if self.surfaces[j] is not None]
+        if not candidates:
+            return ContactEstimate('none', torque_norm=tau_norm)
+        pm, pd = self.model.pin_model, self.model.pin_data
+        pin.computeJointJacobians(pm, pd, q)
+        tau2 = tau_norm ** 2
+        found = []
+        for j in candidates:
+            jid = self._joint_ids[j]
+            J = pin.getJointJacobian(pm, pd, jid, pin.ReferenceFrame.LOCAL_WORLD_ALIGNED)
+            R, o = pd.oMi[jid].rotation, pd.oMi[jid].translation
+            r, inward, F, r2 = self._evaluate(self.surfaces[j], J, R, tau, tau2)
+            found.append((j, J, R, o, r + o, r2))
+        margin = self.tolerance + self.relative_tolerance * tau_norm
+        pick = min(found, key=lambda f: float(f[5].min()))
+        j, J, R, o, points, r2 = pick
+        k = int(np.argmin(r2))
+        best_point = points[k]
+        # step 3: the fine samples around the best one
+        fine = self.fine[j]
+        near = np.linalg.norm(fine.points @ R.T + o - best_point, axis=1) <= 1.5 * self.spacing
+        sub = fine.subset(near)
+        rf, inward_f, F_f, r2_f = self._evaluate(sub, J, R, tau, tau2)
+        kf = int(np.argmin(r2_f))
+        residual = float(np.sqrt(r2_f[kf]))
+        point, normal, force = rf[kf] + o, -inward_f[kf], F_f[kf]
+        link = sub.links[int(sub.link_index[kf])]
+        # step 4: the points that explain the torque as well, on every candidate body
+        limit = (residual + margin) ** 2
+        spread = 0.0
+        for f in found:
+            close = f[5] <= limit
+            if close.any():
+                spread = max(spread, float(np.linalg.norm(f[4][close] - point, axis=1).max()))
+        sv = np.linalg.svd(J, compute_uv=False)
+        rank = int(np.sum(sv > RANK_TOL * max(float(sv[0]), 1e-300)))
+        line_point = line_dir = None
+        if rank == 6:
+            w = np.linalg.lstsq(J.T, tau, rcond=None)[0]
+            f_line, m_line = w[:3], w[3:]
+            f2 = float(f_line @ f_line)
+            if f2 > 0:
+                line_point = o + np.cross(f_line, m_line) / f2
+                line_dir = f_line / np.sqrt(f2)
+        est = ContactEstimate('point', link, j, point, normal, force, residual, tau_norm,
+                              spread, rank, line_point, line_dir, candidates)
+        if spread <= self.ambiguity_radius:
+            return est
+        if line_dir is not None:
+            est.kind, est.point, est.normal = 'line', None, None
+            est.force = np.linalg.lstsq(J.T, tau, rcond=None)[0][:3]
+            return est
+        est.kind, est.point, est.normal, est.force = 'link', None, None, None
+        return est
+
+
+def _vector(name: str, value, n: int) -> np.ndarray:
+    """Return ``value`` as a finite float vector of length ``n`` or raise MessageError."""
+    try:
+        arr = np.asarray(value, dtype=float)
+    except (TypeError, ValueError):
+        raise MessageError(f'localization: {name} {value!r} is not numeric') from None
+    if arr.shape != (n,) or not np.all(np.isfinite(arr)):
+        raise MessageError(f'localization: {name} must be {n} finite numbers, got '
+                           f'{arr.tolist()}')
+    return arr
