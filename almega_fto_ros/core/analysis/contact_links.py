@@ -1,0 +1,221 @@
+"""The ``contact_links`` study: contacts on every link, localized from the observer's estimate.
+
+For each link from the third to the last, several points of its collision surface (seeded,
+exposed: at least ``clearance`` from every other body's surface at the pose), each at two
+speeds: the arm runs the chosen point along its outward normal n into a spring-damper plane
+facing it (``contact.*`` of the simulator, the point fixed in the link with
+``contact.offset``), on the scenario's plant (a realistic one: model error, noise, jitter,
+drops). The motion: with J_c the point's linear Jacobian at the pose q_0 and
+dq = J_c^+ n (the least joint motion that moves the point along n at unit speed),
+
+    q_ref(t) = q_0 + a dq (sin(omega t) - s_c),     q(0) = q_0 - a s_c dq,  q_dot(0) = a omega dq
+
+so the point reaches the plane (through its position at q_0) at sin(omega t_c) = s_c with the
+speed a omega cos(omega t_c) and the reference goes a (1 - s_c) [m] beyond it.
+
+At the sample of the largest true force the observer's estimate tau_d_hat is localized
+(:class:`~..estimation.localization.ContactLocalizer`, candidates from the isolated joint: the
+highest one above its contact threshold) and compared with the truth; the contact is
+*observable* when the localizer, given the exact torque J_c(p)^T F of the true contact and its
+link, determines a point (so the pose, not the estimate, decides it).
+
+Pure numpy + Pinocchio: no rclpy.
+"""
+
+import math
+from dataclasses import dataclass
+from typing import List, Optional, Sequence
+
+import numpy as np
+import pinocchio as pin
+
+from ..dynamics.geometry import BodySurface
+from ..dynamics.model import RobotModel
+from ..estimation.localization import ContactEstimate, ContactLocalizer
+
+
+@dataclass
+class ContactCase:
+    """One contact of the study.
+
+    Attributes:
+        joint: 0-based joint whose body is hit.
+        link: The URDF link of the point.
+        point: The point in the joint's frame [m], (3,).
+        normal: Its outward normal in that frame, (3,).
+        omega: The reference's frequency [rad/s].
+    """
+
+    joint: int
+    link: str
+    point: np.ndarray
+    normal: np.ndarray
+    omega: float
+
+
+@dataclass
+class CaseResult:
+    """The localization of one contact at its peak force.
+
+    Attributes:
+        case: The contact.
+        observable: The pose determines the point (module docstring).
+        detected: A joint exceeded its contact threshold at the peak.
+        estimate: The localization of the observer's estimate (None if not detected).
+        true_point: The true contact point, base frame [m].
+        true_force: The true force on the arm [N].
+        speed: The point's speed when it touched the plane [m/s].
+        link_right: The estimate names the true link.
+        point_error: |p_hat - p| [m] (NaN without a point).
+        force_error: (|F_hat| - |F|) / |F| [-] (NaN without a force).
+    """
+
+    case: ContactCase
+    observable: bool
+    detected: bool
+    estimate: Optional[ContactEstimate]
+    true_point: np.ndarray
+    true_force: np.ndarray
+    speed: float
+    link_right: bool
+    point_error: float
+    force_error: float
+
+
+def contact_cases(localizer: ContactLocalizer, q0: np.ndarray, joints: Sequence[int],
+                  points: int, omegas: Sequence[float], seed: int = 0,
+                  clearance: float = 0.015) -> List[ContactCase]:
+    """Choose ``points`` exposed surface points per body of ``joints`` (each at every omega).
+
+    Raises:
+        ValueError: When a body has fewer exposed points than asked.
+    """
+    model = localizer.model
+    pm, pd = model.pin_model, model.pin_data
+    pin.forwardKinematics(pm, pd, q0)
+    world = []
+    for s in localizer.surfaces:
+        if s is None:
+            world.append(None)
+            continue
+        placement = pd.oMi[pm.getJointId(model.joint_names[s.joint])]
+        world.append(s.points @ placement.rotation.T + placement.translation)
+    rng = np.random.default_rng(seed)
+    cases = []
+    for j in joints:
+        s: BodySurface = localizer.surfaces[j]
+        others = np.vstack([w for k, w in enumerate(world) if w is not None and k != j])
+        exposed = np.array([np.min(np.linalg.norm(others - p, axis=1)) >= clearance
+                            for p in world[j]])
+        idx = np.flatnonzero(exposed)
+        if len(idx) < points:
+            raise ValueError(f'body of joint {j} has {len(idx)} exposed points, not {points}')
+        for k in rng.choice(idx, points, replace=False):
+            for omega in omegas:
+                cases.append(ContactCase(j, s.links[int(s.link_index[k])], s.points[k].copy(),
+                                         s.normals[k].copy(), float(omega)))
+    return cases
+
+
+def case_overrides(model: RobotModel, case: ContactCase, q0: np.ndarray,
+                   travel: float = 0.1, s_contact: float = 0.94) -> tuple:
+    """Return (overrides by node, contact time [s], contact speed [m/s]) of a case (module
+    docstring; ``travel`` is a [m], ``s_contact`` is s_c)."""
+    pm, pd = model.pin_model, model.pin_data
+    jid = pm.getJointId(model.joint_names[case.joint])
+    pin.computeJointJacobians(pm, pd, q0)
+    placement = pd.oMi[jid]
+    p = placement.act(case.point)
+    n = placement.rotation @ case.normal
+    J = pin.getJointJacobian(pm, pd, jid, pin.ReferenceFrame.LOCAL_WORLD_ALIGNED)
+    jc = J[:3] - pin.skew(p - placement.translation) @ J[3:]
+    dq = np.linalg.pinv(jc) @ n
+    amplitude = travel * dq
+    q_start = q0 - s_contact * amplitude
+    frame = pm.getFrameId(case.link)
+    offset = pm.frames[frame].placement.actInv(case.point)   # the frame moves with joint j
+    t_c = math.asin(s_contact) / case.omega
+    speed = travel * case.omega * math.cos(math.asin(s_contact))
+    overrides = {
+        'almega_sim': {'contact.frame': case.link, 'contact.offset': offset.tolist(),
+                       'contact.position': p.tolist(), 'contact.normal': (-n).tolist(),
+                       'initial_position': q_start.tolist(),
+                       'initial_velocity': (amplitude * case.omega).tolist(),
+                       'duration': round(math.pi / case.omega + 0.05, 3)},
+        'effort_controller': {'reference.type': 'sin', 'reference.omega': case.omega,
+                              'reference.amplitude': amplitude.tolist(),
+                              'reference.offset': q_start.tolist()},
+    }
+    return overrides, t_c, speed
+
+
+def isolated_joint(tau_hat: np.ndarray, threshold: np.ndarray) -> Optional[int]:
+    """Return the highest joint whose |tau_d_hat| exceeds its threshold, or None."""
+    above = np.flatnonzero(np.abs(tau_hat) > threshold)
+    return int(above[-1]) if len(above) else None
+
+
+def evaluate_case(case: ContactCase, localizer: ContactLocalizer, q: np.ndarray,
+                  q_true: np.ndarray, tau_hat: np.ndarray, force: np.ndarray,
+                  point: np.ndarray, threshold: np.ndarray, speed: float) -> CaseResult:
+    """Localize the estimate at the peak sample and compare with the truth there.
+
+    Args:
+        q, q_true: Measured and true positions at the peak [rad].
+        tau_hat: The observer's estimate there [N·m].
+        force, point: The true force [N] and point [m] there.
+        threshold: The contact thresholds per joint [N·m].
+    """
+    model = localizer.model
+    pm, pd = model.pin_model, model.pin_data
+    jid = pm.getJointId(model.joint_names[case.joint])
+    pin.computeJointJacobians(pm, pd, q_true)
+    o = pd.oMi[jid].translation
+    J = pin.getJointJacobian(pm, pd, jid, pin.ReferenceFrame.LOCAL_WORLD_ALIGNED)
+    tau_true = (J[:3] - pin.skew(point - o) @ J[3:]).T @ force
+    truth = localizer.localize(q_true, tau_true, case.joint)
+    observable = truth.kind == 'point'
+    isolated = isolated_joint(tau_hat, threshold)
+    est = None if isolated is None else localizer.localize(q, tau_hat, isolated)
+    f_true = float(np.linalg.norm(force))
+    link_right = est is not None and est.kind != 'none' and est.joint == case.joint
+    perr = (float(np.linalg.norm(est.point - point)) if est is not None and
+            est.point is not None else float('nan'))
+    ferr = ((float(np.linalg.norm(est.force)) - f_true) / f_true if est is not None and
+            est.force is not None and f_true > 0 else float('nan'))
+    return CaseResult(case, observable, isolated is not None, est, point, force, speed,
+                      link_right, perr, ferr)
+
+
+def summary(results: Sequence[CaseResult]) -> dict:
+    """Return the study's figures (the issue's Done-when criteria).
+
+    Keys: contacts, observable, observable_point (of those, reported as a point),
+    link_right (share of the observable ones, %), point_median / point_p95 [m] (observable
+    ones with a point), force_within_10 (share of the observable ones with |F| within 10 %,
+    %), unobservable, unobservable_as_point (reported as a point although the pose does not
+    determine it), link_right_all (share of all detected contacts, %).
+    """
+    obs = [r for r in results if r.observable]
+    pts = np.array([r.point_error for r in obs if np.isfinite(r.point_error)])
+    fe = np.array([abs(r.force_error) for r in obs if np.isfinite(r.force_error)])
+    unobs = [r for r in results if not r.observable]
+    detected = [r for r in results if r.detected]
+
+    def share(count: int, total: int) -> float:
+        return 100.0 * count / total if total else float('nan')
+
+    return {
+        'contacts': len(results), 'observable': len(obs),
+        'observable_point': sum(1 for r in obs if r.estimate is not None and
+                                r.estimate.kind == 'point'),
+        'link_right': share(sum(r.link_right for r in obs), len(obs)),
+        'point_median': float(np.median(pts)) if len(pts) else float('nan'),
+        'point_p95': float(np.percentile(pts, 95)) if len(pts) else float('nan'),
+        'force_within_10': share(int(np.sum(fe <= 0.1)), len(obs)),
+        'unobservable': len(unobs),
+        'unobservable_as_point': sum(1 for r in unobs if r.estimate is not None and
+                                     r.estimate.kind == 'point'),
+        'link_right_all': share(sum(r.link_right for r in detected), len(detected)),
+        'detected': len(detected),
+    }
