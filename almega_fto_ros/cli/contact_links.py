@@ -117,7 +117,12 @@ def run(args: argparse.Namespace) -> int:
                      'kind': None if est is None else est.kind,
                      'estimated_link': None if est is None else est.link,
                      'link_right': res.link_right, 'point_error': res.point_error,
-                     'force_error': res.force_error})
+                     'force_error': res.force_error, 'omega': case.omega,
+                     'normal': case.normal.tolist(), 'peak': {
+                         'q': r.q[k].tolist(), 'q_true': r.q_true[k].tolist(),
+                         'tau_hat': r.tau_hat[r.primary][k].tolist(),
+                         'force': r.contact_force[k].tolist(),
+                         'point': r.contact_point[k].tolist()}})
     s = summary(results)
     print()
     print(f"observable: {s['observable']} of {s['contacts']}; of those: right link "

@@ -268,7 +268,10 @@ class ContactLocalizer:
             r, inward, F, r2 = self._evaluate(self.surfaces[j], J, R, tau, tau2)
             found.append((j, J, R, o, r + o, r2))
         margin = self.tolerance + self.relative_tolerance * tau_norm
-        pick = min(found, key=lambda f: float(f[5].min()))
+        # the most proximal body that explains the torque as well as the best one (a distal
+        # body can mimic a proximal contact with a line of action through its axes)
+        best_r2 = min(float(f[5].min()) for f in found)
+        pick = next(f for f in found if float(f[5].min()) <= best_r2 + margin ** 2)
         j, J, R, o, points, r2 = pick
         k = int(np.argmin(r2))
         best_point = points[k]
@@ -282,7 +285,7 @@ class ContactLocalizer:
         point, normal, force = rf[kf] + o, -inward_f[kf], F_f[kf]
         link = sub.links[int(sub.link_index[kf])]
         # step 4: the points that explain the torque as well, on every candidate body
-        limit = (residual + margin) ** 2
+        limit = residual ** 2 + margin ** 2
         spread = 0.0
         for f in found:
             close = f[5] <= limit
@@ -304,7 +307,6 @@ class ContactLocalizer:
             return est
         if line_dir is not None:
             est.kind, est.point, est.normal = 'line', None, None
-            est.force = np.linalg.lstsq(J.T, tau, rcond=None)[0][:3]
             return est
         est.kind, est.point, est.normal, est.force = 'link', None, None, None
         return est
