@@ -58,6 +58,13 @@ def offline_markdown(results: Dict[str, object]) -> str:
     for r in results['closed_loop']:
         lines.append(f"| {r['run']} | {r['rate_hz']:.0f} | {r['sim_s']:.3f} | "
                      f"{r['wall_s']:.3f} | {r['setup_s']:.3f} | {r['x_real_time']:.1f} |")
+    if results.get('localization'):
+        lines += ['', '## Contact localization per flagged state (ContactLocalizer.localize)',
+                  '', '| model | calls | median [ms] | p99 [ms] | surfaces sampled [s] |',
+                  '|---|---:|---:|---:|---:|']
+        for r in results['localization']:
+            lines.append(f"| {r['model']} | {r['calls']} | {r['median_ms']:.2f} | "
+                         f"{r['p99_ms']:.2f} | {r['setup_s']:.2f} |")
     if results.get('tools'):
         lines += ['', '## Offline tools (wall time)', '',
                   '| tool | bag [MB] | wall [s] | CPU [s] | target [s] |',

@@ -25,6 +25,7 @@ import argparse
 import json
 import sys
 import time
+from pathlib import Path
 from typing import List, Optional
 
 import numpy as np
@@ -54,6 +55,9 @@ def parse_args(argv: Optional[List[str]] = None) -> argparse.Namespace:
                     'stand-in)')
     ap.add_argument('--seed', type=int, default=0, help='seed of the point choice')
     ap.add_argument('--json', metavar='FILE', help='write the rows and the summary as JSON')
+    ap.add_argument('--save', metavar='DIR',
+                    help="write each run's series (q, q_true, tau_hat, the true force and "
+                    'point) as DIR/case_K.npz')
     return ap.parse_args(argv)
 
 
@@ -100,9 +104,14 @@ def run(args: argparse.Namespace) -> int:
         over, t_c, speed = case_overrides(model, case, q0)
         over[P.OBSERVER] = obs_over
         r = run_closed_loop(load_scenario(args.scenario, over))
-        k = int(np.argmax(np.linalg.norm(r.contact_force, axis=1)))
-        res = evaluate_case(case, localizer, r.q[k], r.q_true[k], r.tau_hat[r.primary][k],
-                            r.contact_force[k], r.contact_point[k], threshold, speed)
+        if args.save:
+            Path(args.save).mkdir(parents=True, exist_ok=True)
+            np.savez(Path(args.save) / f'case_{len(results)}.npz', q=r.q, q_true=r.q_true,
+                     tau_hat=r.tau_hat[r.primary], force=r.contact_force,
+                     point=r.contact_point, joint=case.joint, link=case.link,
+                     local=case.point, normal=case.normal, omega=case.omega, speed=speed)
+        res = evaluate_case(case, localizer, r.q, r.q_true, r.tau_hat[r.primary],
+                            r.contact_force, r.contact_point, threshold, speed)
         results.append(res)
         est = res.estimate
         kind = 'not detected' if est is None else f'{est.kind} ({est.link})'
@@ -118,11 +127,7 @@ def run(args: argparse.Namespace) -> int:
                      'estimated_link': None if est is None else est.link,
                      'link_right': res.link_right, 'point_error': res.point_error,
                      'force_error': res.force_error, 'omega': case.omega,
-                     'normal': case.normal.tolist(), 'peak': {
-                         'q': r.q[k].tolist(), 'q_true': r.q_true[k].tolist(),
-                         'tau_hat': r.tau_hat[r.primary][k].tolist(),
-                         'force': r.contact_force[k].tolist(),
-                         'point': r.contact_point[k].tolist()}})
+                     'normal': case.normal.tolist()})
     s = summary(results)
     print()
     print(f"observable: {s['observable']} of {s['contacts']}; of those: right link "

@@ -54,4 +54,8 @@ effort_controller:
       strategy: none
 fto_observer:
   ros__parameters:
+    # Twice the default bandwidth (tune's (K1, K2) = (400, 4e4)): the Panda's light links
+    # bounce off the plane in about 10 ms at 0.1 m/s, and the 0.1 N·m sensor noise allows it.
+    K1: 400.0
+    K2: 40000.0
     collision: {contact_threshold: 1.0, collision_threshold: 1.5}

@@ -17,11 +17,13 @@ At the sample of the largest true force the observer's estimate tau_d_hat is loc
 (:class:`~..estimation.localization.ContactLocalizer`, candidates from the isolated joint: the
 highest one above its contact threshold) and compared with the truth; the contact is
 *observable* when the localizer, given the exact torque J_c(p)^T F of the true contact and its
-link, determines a point (so the pose, not the estimate, decides it).
+link, determines a point with its margins doubled (:data:`OBSERVABILITY_MARGIN`: the pose,
+not the estimate, decides it, with room for the estimate's error).
 
 Pure numpy + Pinocchio: no rclpy.
 """
 
+import copy
 import math
 from dataclasses import dataclass
 from typing import List, Optional, Sequence
@@ -29,9 +31,19 @@ from typing import List, Optional, Sequence
 import numpy as np
 import pinocchio as pin
 
-from ..dynamics.geometry import BodySurface
+from ..dynamics.geometry import BodySurface, body_surfaces
 from ..dynamics.model import RobotModel
 from ..estimation.localization import ContactEstimate, ContactLocalizer
+
+
+#: Spacing of the sampling the contact points are drawn from [m] (off the localizer's grids
+#: of 10 and 2.5 mm, so a true point is not one of its samples).
+CASE_SPACING = 0.0037
+
+
+#: The truth's determination test uses the localizer's margins times this: a contact is
+#: observable when the exact torque determines its point with that much to spare.
+OBSERVABILITY_MARGIN = 2.0
 
 
 @dataclass
@@ -67,7 +79,8 @@ class CaseResult:
         speed: The point's speed when it touched the plane [m/s].
         link_right: The estimate names the true link.
         point_error: |p_hat - p| [m] (NaN without a point).
-        force_error: (|F_hat| - |F|) / |F| [-] (NaN without a force).
+        force_error: (peak |F_hat| - peak |F|) / peak |F| over the contact [-] (NaN without
+            a force).
     """
 
     case: ContactCase
@@ -84,8 +97,9 @@ class CaseResult:
 
 def contact_cases(localizer: ContactLocalizer, q0: np.ndarray, joints: Sequence[int],
                   points: int, omegas: Sequence[float], seed: int = 0,
-                  clearance: float = 0.015) -> List[ContactCase]:
-    """Choose ``points`` exposed surface points per body of ``joints`` (each at every omega).
+                  clearance: float = 0.015, spacing: float = CASE_SPACING) -> List[ContactCase]:
+    """Choose ``points`` exposed surface points per body of ``joints`` (each at every omega),
+    from a sampling of the surfaces at ``spacing`` [m], off the localizer's grids.
 
     Raises:
         ValueError: When a body has fewer exposed points than asked.
@@ -93,8 +107,9 @@ def contact_cases(localizer: ContactLocalizer, q0: np.ndarray, joints: Sequence[
     model = localizer.model
     pm, pd = model.pin_model, model.pin_data
     pin.forwardKinematics(pm, pd, q0)
+    surfaces = body_surfaces(model, spacing)
     world = []
-    for s in localizer.surfaces:
+    for s in surfaces:
         if s is None:
             world.append(None)
             continue
@@ -103,14 +118,17 @@ def contact_cases(localizer: ContactLocalizer, q0: np.ndarray, joints: Sequence[
     rng = np.random.default_rng(seed)
     cases = []
     for j in joints:
-        s: BodySurface = localizer.surfaces[j]
+        s: BodySurface = surfaces[j]
         others = np.vstack([w for k, w in enumerate(world) if w is not None and k != j])
-        exposed = np.array([np.min(np.linalg.norm(others - p, axis=1)) >= clearance
-                            for p in world[j]])
-        idx = np.flatnonzero(exposed)
-        if len(idx) < points:
-            raise ValueError(f'body of joint {j} has {len(idx)} exposed points, not {points}')
-        for k in rng.choice(idx, points, replace=False):
+        chosen = []
+        for k in rng.permutation(len(s.points)):
+            if np.min(np.linalg.norm(others - world[j][k], axis=1)) >= clearance:
+                chosen.append(k)
+                if len(chosen) == points:
+                    break
+        if len(chosen) < points:
+            raise ValueError(f'body of joint {j} has {len(chosen)} exposed points, not {points}')
+        for k in chosen:
             for omega in omegas:
                 cases.append(ContactCase(j, s.links[int(s.link_index[k])], s.points[k].copy(),
                                          s.normals[k].copy(), float(omega)))
@@ -158,32 +176,47 @@ def isolated_joint(tau_hat: np.ndarray, threshold: np.ndarray) -> Optional[int]:
 def evaluate_case(case: ContactCase, localizer: ContactLocalizer, q: np.ndarray,
                   q_true: np.ndarray, tau_hat: np.ndarray, force: np.ndarray,
                   point: np.ndarray, threshold: np.ndarray, speed: float) -> CaseResult:
-    """Localize the estimate at the peak sample and compare with the truth there.
+    """Localize the estimate at the peak of the true force and compare with the truth.
+
+    The force error compares the peaks over the contact: |F| of the truth with |F_hat| at the
+    located point (:meth:`~ContactLocalizer.force_at`, the point fixed) over the samples from
+    the first touch to 50 samples after the last.
 
     Args:
-        q, q_true: Measured and true positions at the peak [rad].
-        tau_hat: The observer's estimate there [N·m].
-        force, point: The true force [N] and point [m] there.
+        q, q_true: Measured and true positions of the run [rad], (N, n).
+        tau_hat: The observer's estimate [N·m], (N, n).
+        force, point: The true force [N] and point [m], (N, 3).
         threshold: The contact thresholds per joint [N·m].
+        speed: The point's speed at the touch [m/s].
     """
+    mag = np.linalg.norm(force, axis=1)
+    k = int(np.argmax(mag))
     model = localizer.model
     pm, pd = model.pin_model, model.pin_data
     jid = pm.getJointId(model.joint_names[case.joint])
-    pin.computeJointJacobians(pm, pd, q_true)
+    pin.computeJointJacobians(pm, pd, q_true[k])
     o = pd.oMi[jid].translation
     J = pin.getJointJacobian(pm, pd, jid, pin.ReferenceFrame.LOCAL_WORLD_ALIGNED)
-    tau_true = (J[:3] - pin.skew(point - o) @ J[3:]).T @ force
-    truth = localizer.localize(q_true, tau_true, case.joint)
+    tau_true = (J[:3] - pin.skew(point[k] - o) @ J[3:]).T @ force[k]
+    strict = copy.copy(localizer)
+    strict.tolerance *= OBSERVABILITY_MARGIN
+    strict.relative_tolerance *= OBSERVABILITY_MARGIN
+    truth = strict.localize(q_true[k], tau_true, case.joint)
     observable = truth.kind == 'point'
-    isolated = isolated_joint(tau_hat, threshold)
-    est = None if isolated is None else localizer.localize(q, tau_hat, isolated)
-    f_true = float(np.linalg.norm(force))
+    isolated = isolated_joint(tau_hat[k], threshold)
+    est = None if isolated is None else localizer.localize(q[k], tau_hat[k], isolated)
     link_right = est is not None and est.kind != 'none' and est.joint == case.joint
-    perr = (float(np.linalg.norm(est.point - point)) if est is not None and
+    perr = (float(np.linalg.norm(est.point - point[k])) if est is not None and
             est.point is not None else float('nan'))
-    ferr = ((float(np.linalg.norm(est.force)) - f_true) / f_true if est is not None and
-            est.force is not None and f_true > 0 else float('nan'))
-    return CaseResult(case, observable, isolated is not None, est, point, force, speed,
+    ferr = float('nan')
+    if est is not None and est.force is not None and mag[k] > 0:
+        touching = np.flatnonzero(mag > 0)
+        window = range(int(touching[0]), min(len(mag), int(touching[-1]) + 50))
+        peak = max(float(np.linalg.norm(localizer.force_at(
+            q[i], tau_hat[i], est.joint, est.local_point, est.local_normal)[0]))
+            for i in window)
+        ferr = (peak - float(mag[k])) / float(mag[k])
+    return CaseResult(case, observable, isolated is not None, est, point[k], force[k], speed,
                       link_right, perr, ferr)
 
 

@@ -26,9 +26,13 @@ filter", IROS 2016) without its motion model (each flagged state is solved on it
    (:mod:`~..dynamics.geometry`, about ``spacing`` apart), the best F in the cone: the
    unconstrained minimizer N^-1 b when it is in the cone, else the better of the force along
    the inward normal and along the cone's edge nearest to N^-1 b (each scaled optimally).
-3. Around the best sample, the same on a surface sampled ``refine`` times finer.
-4. Determination: the samples whose residual is within ``tolerance`` of the best one form the
-   set of points that explain the torque as well (noise and model error included). When that
+3. The best sample over all candidate bodies (a body whose own joint does not feel the force,
+   e.g. a normal force on a cylinder around its joint's axis, is mimicked by the body before
+   it: step 4 then finds the two and reports no point), and around it the same search on the
+   surface sampled ``refine`` times finer.
+4. Determination: the samples whose squared residual is within margin^2 of the best one
+   (margin = ``tolerance`` + ``relative_tolerance`` |tau_d_hat|: the estimate's error, noise and
+   model error) form the set of points that explain the torque as well. When that
    set lies within ``ambiguity_radius`` of the best point, the point is determined (kind
    ``point``). Otherwise no point is reported: when the joints up to the body span all six
    wrench directions (rank of J_j = 6) the wrench and thus the line of action of F are
@@ -78,6 +82,9 @@ class ContactEstimate:
             rank 6, else None).
         line_direction: Its unit direction (along F), or None.
         candidates: The 0-based joints whose bodies were searched.
+        local_point: The best point found in the joint's frame [m] (whatever the kind; a
+            point only for kind ``point``), for :meth:`ContactLocalizer.force_at`.
+        local_normal: Its outward normal in that frame.
     """
 
     kind: str
@@ -93,6 +100,8 @@ class ContactEstimate:
     line_point: Optional[np.ndarray] = None
     line_direction: Optional[np.ndarray] = None
     candidates: List[int] = field(default_factory=list)
+    local_point: Optional[np.ndarray] = None
+    local_normal: Optional[np.ndarray] = None
 
     @property
     def fit(self) -> float:
@@ -100,37 +109,58 @@ class ContactEstimate:
         return self.residual / self.torque_norm if self.torque_norm > 0 else float('nan')
 
 
-def contact_jacobians(J: np.ndarray, r: np.ndarray) -> tuple:
-    """Return the three columns of J_c(p)^T = J_v^T + J_w^T [r]_x for P points, each (P, n).
+def monomials(p: np.ndarray) -> np.ndarray:
+    """Return the quadratic monomials [1, x, y, z, x², y², z², xy, xz, yz] of (P, 3) points."""
+    x, y, z = p[:, 0], p[:, 1], p[:, 2]
+    return np.column_stack([np.ones(len(p)), x, y, z, x * x, y * y, z * z, x * y, x * z, y * z])
 
-    Args:
-        J: The joint's 6 x n Jacobian (rows [v; w], base-aligned axes).
-        r: (P, 3) offsets p - o_j of the points from the joint origin [m].
+
+#: Ten points that determine a quadratic polynomial of p (the origin, +-0.5 m on each axis,
+#: and the three diagonals of the positive quadrant) and the inverse of their monomials.
+_BASIS = 0.5 * np.array([[0, 0, 0], [1, 0, 0], [-1, 0, 0], [0, 1, 0], [0, -1, 0], [0, 0, 1],
+                         [0, 0, -1], [1, 1, 0], [1, 0, 1], [0, 1, 1]], dtype=float)
+_BASIS_INV = np.linalg.inv(monomials(_BASIS))
+
+
+def _entries(N: np.ndarray) -> np.ndarray:
+    """Return the six entries (N00, N11, N22, N01, N02, N12) of (P, 3, 3) symmetric N."""
+    return np.column_stack([N[:, 0, 0], N[:, 1, 1], N[:, 2, 2], N[:, 0, 1], N[:, 0, 2],
+                            N[:, 1, 2]])
+
+
+def normal_coefficients(v: np.ndarray, w: np.ndarray) -> np.ndarray:
+    """Return the (10, 6) coefficients of N(p) = J_c(p) J_c(p)^T in :func:`monomials`.
+
+    With the joint's Jacobian columns v_i, w_i (3 x m, the joint's frame), the contact
+    Jacobian's column i at the point p of that frame is v_i + w_i x p, linear in p, so each
+    entry of N(p) is a quadratic polynomial of p: its coefficients follow exactly from N at
+    the ten :data:`_BASIS` points, and N at P points is then one (P, 10) x (10, 6) product.
     """
-    v, w = J[:3], J[3:]
-    r0, r1, r2 = (r[:, i:i + 1] for i in range(3))
-    return (v[0] + r2 * w[1] - r1 * w[2], v[1] + r0 * w[2] - r2 * w[0],
-            v[2] + r1 * w[0] - r0 * w[1])
+    cols = v[None, :, :] + _cross_columns(w, _BASIS)
+    N = np.einsum('kai,kbi->kab', cols, cols)
+    return _BASIS_INV @ _entries(N)
 
 
-def normal_equations(A: tuple, tau: np.ndarray) -> tuple:
-    """Return (N, b): N = J_c J_c^T (P, 3, 3) and b = J_c tau (P, 3) from the columns ``A``
-    of :func:`contact_jacobians`."""
-    P = len(A[0])
-    N = np.empty((P, 3, 3))
-    for a in range(3):
-        for c in range(a, 3):
-            N[:, a, c] = N[:, c, a] = np.einsum('pi,pi->p', A[a], A[c])
-    return N, np.column_stack([A[a] @ tau for a in range(3)])
+def _cross_columns(w: np.ndarray, p: np.ndarray) -> np.ndarray:
+    """Return w_i x p_k for the columns w_i of w (3, m) and points p_k (P, 3): (P, 3, m)."""
+    x, y, z = (p[:, i, None] for i in range(3))
+    return np.stack([w[1] * z - w[2] * y, w[2] * x - w[0] * z, w[0] * y - w[1] * x], axis=1)
+
+
+def _cross(a: np.ndarray, p: np.ndarray) -> np.ndarray:
+    """Return a x p_k for a vector a (3,) and points p (P, 3): (P, 3)."""
+    return np.column_stack([a[1] * p[:, 2] - a[2] * p[:, 1], a[2] * p[:, 0] - a[0] * p[:, 2],
+                            a[0] * p[:, 1] - a[1] * p[:, 0]])
 
 
 def _solve3(N: np.ndarray, b: np.ndarray) -> np.ndarray:
-    """Return (N + eps I)^-1 b for (P, 3, 3) symmetric positive semi-definite N and (P, 3) b,
-    by cofactors; eps = 1e-9 trace(N) makes a singular N (a body moved by fewer than three
-    joints) give nearly the minimum-norm least-squares solution."""
-    eps = 1e-9 * np.maximum(N[:, 0, 0] + N[:, 1, 1] + N[:, 2, 2], 1e-300)
-    a, d, e = N[:, 0, 0] + eps, N[:, 1, 1] + eps, N[:, 2, 2] + eps
-    f, g, h = N[:, 0, 1], N[:, 0, 2], N[:, 1, 2]
+    """Return (N + eps I)^-1 b for P symmetric positive semi-definite N given by their
+    entries (P, 6) (:func:`_entries`) and (P, 3) b, by cofactors; eps = 1e-10 trace(N) makes a
+    singular N (a body moved by fewer than three joints) give nearly the minimum-norm
+    least-squares solution."""
+    eps = 1e-10 * np.maximum(N[:, 0] + N[:, 1] + N[:, 2], 1e-300)
+    a, d, e = N[:, 0] + eps, N[:, 1] + eps, N[:, 2] + eps
+    f, g, h = N[:, 3], N[:, 4], N[:, 5]
     c00, c11, c22 = d * e - h * h, a * e - g * g, a * d - f * f
     c01, c02, c12 = g * h - f * e, f * h - g * d, f * g - a * h
     det = a * c00 + f * c01 + g * c02
@@ -141,33 +171,46 @@ def _solve3(N: np.ndarray, b: np.ndarray) -> np.ndarray:
     return x
 
 
+def _quadratic(N: np.ndarray, d: np.ndarray) -> np.ndarray:
+    """Return d^T N d for P symmetric N by entries (P, 6) and vectors d (P, 3)."""
+    return (N[:, 0] * d[:, 0] ** 2 + N[:, 1] * d[:, 1] ** 2 + N[:, 2] * d[:, 2] ** 2
+            + 2.0 * (N[:, 3] * d[:, 0] * d[:, 1] + N[:, 4] * d[:, 0] * d[:, 2]
+                     + N[:, 5] * d[:, 1] * d[:, 2]))
+
+
 def cone_fit(N: np.ndarray, b: np.ndarray, tau2: float, inward: np.ndarray,
              mu: float) -> tuple:
     """Return (F (P, 3), residual^2 (P,)) of step 2 of the module docstring.
 
     Args:
-        N: (P, 3, 3) normal matrices. b: (P, 3). tau2: |tau|^2 [N²·m²].
+        N: Normal matrices J_c J_c^T, (P, 3, 3) or their entries (P, 6) (:func:`_entries`).
+        b: J_c tau, (P, 3). tau2: |tau|^2 [N²·m²].
         inward: (P, 3) inward unit normals. mu: friction coefficient of the cone [-].
     """
-    P = len(b)
+    if N.ndim == 3:
+        N = _entries(N)
     F = _solve3(N, b)
     fn = np.einsum('pi,pi->p', F, inward)
     ft = F - fn[:, None] * inward
-    ftn = np.linalg.norm(ft, axis=1)
+    ftn = np.sqrt(np.einsum('pi,pi->p', ft, ft))
     inside = (fn >= 0) & (ftn <= mu * fn + 1e-12)
-    best_F = np.where(inside[:, None], F, 0.0)
     best = np.where(inside, tau2 - np.einsum('pi,pi->p', F, b), tau2)
-    if not inside.all():
-        # directions on the cone: the inward normal, and the edge nearest to F
-        edge = inward + mu * ft / np.maximum(ftn, 1e-300)[:, None]
-        for d in (inward, edge):
-            dNd = np.einsum('pi,pi->p', np.einsum('pij,pj->pi', N, d), d)
-            f = np.maximum(0.0, np.einsum('pi,pi->p', d, b)) / np.maximum(dNd, 1e-300)
-            r2 = tau2 - 2 * f * np.einsum('pi,pi->p', d, b) + f * f * dNd
-            better = ~inside & (r2 < best)
-            best = np.where(better, r2, best)
-            best_F = np.where(better[:, None], f[:, None] * d, best_F)
-    return best_F, np.maximum(best, 0.0) if P else best
+    if inside.all():
+        return F, np.maximum(best, 0.0)
+    best_F = np.where(inside[:, None], F, 0.0)
+    out = np.flatnonzero(~inside)
+    No, bo, io = N[out], b[out], inward[out]
+    # directions on the cone: the inward normal, and the edge nearest to F
+    edge = io + mu * ft[out] / np.maximum(ftn[out], 1e-300)[:, None]
+    for d in (io, edge):
+        dNd = _quadratic(No, d)
+        db = np.einsum('pi,pi->p', d, bo)
+        f = np.maximum(0.0, db) / np.maximum(dNd, 1e-300)
+        r2 = tau2 - 2 * f * db + f * f * dNd
+        better = r2 < best[out]
+        best[out[better]] = r2[better]
+        best_F[out[better]] = f[better, None] * d[better]
+    return best_F, np.maximum(best, 0.0)
 
 
 class ContactLocalizer:
@@ -178,14 +221,16 @@ class ContactLocalizer:
         surfaces: The sampled bodies (:func:`~..dynamics.geometry.body_surfaces`).
         fine: The same sampled ``refine`` times finer (for step 3).
         friction: mu of the friction cone [-], >= 0.
-        tolerance: The residual margin of the determination test: absolute [N·m] and relative
-            to |tau_d_hat| [-], summed.
+        tolerance: The residual margin of the determination test [N·m] (step 4; with
+            ``relative_tolerance`` [-] times |tau_d_hat| added). The default, 0.2 N·m, is
+            about the residual at the true contact with an identified model
+            (docs/CONTACT_LOCALIZATION.md).
         ambiguity_radius: Largest spread of a determined point [m].
         min_torque: Below this |tau_d_hat| [N·m] there is nothing to localize (``none``).
     """
 
     def __init__(self, model: RobotModel, spacing: float = 0.01, refine: int = 4,
-                 friction: float = 0.5, tolerance: float = 0.5, relative_tolerance: float = 0.02,
+                 friction: float = 0.5, tolerance: float = 0.2, relative_tolerance: float = 0.0,
                  ambiguity_radius: float = 0.03, min_torque: float = 1e-6,
                  package_dirs: Optional[Sequence[str]] = None,
                  surfaces: Optional[List[Optional[BodySurface]]] = None) -> None:
@@ -217,17 +262,25 @@ class ContactLocalizer:
         self.min_torque = float(min_torque)
         pm = self.model.pin_model
         self._joint_ids = [pm.getJointId(name) for name in self.model.joint_names]
+        self._mono = [None if s is None else monomials(s.points) for s in self.surfaces]
 
-    def _evaluate(self, surface: BodySurface, J: np.ndarray, R: np.ndarray,
-                  tau: np.ndarray, tau2: float) -> tuple:
-        """Return (points [base, from o_j], inward normals, F, residual^2) of a surface
-        (only the joints up to the body's, j, have nonzero columns in J_c)."""
+    def _evaluate(self, surface: BodySurface, J: np.ndarray, tau: np.ndarray, tau2: float,
+                  mono: Optional[np.ndarray] = None) -> tuple:
+        """Return (F, residual^2) at the points of a surface, in the joint's frame.
+
+        Args:
+            surface: The body's samples (joint frame).
+            J: The joint's 6 x n Jacobian in its own frame (Pinocchio's LOCAL); only the
+                columns up to the body's joint j are nonzero.
+            mono: :func:`monomials` of the points, if precomputed.
+        """
         j = surface.joint
-        r = surface.points @ R.T
-        inward = -(surface.normals @ R.T)
-        N, b = normal_equations(contact_jacobians(J[:, :j + 1], r), tau[:j + 1])
-        F, r2 = cone_fit(N, b, tau2, inward, self.friction)
-        return r, inward, F, r2
+        v, w = J[:3, :j + 1], J[3:, :j + 1]
+        if mono is None:
+            mono = monomials(surface.points)
+        N = mono @ normal_coefficients(v, w)
+        b = (v @ tau[:j + 1]) + _cross(w @ tau[:j + 1], surface.points)
+        return cone_fit(N, b, tau2, -surface.normals, self.friction)
 
     def localize(self, q, tau_hat, isolated: Optional[int] = None) -> ContactEstimate:
         """Localize the contact that explains ``tau_hat`` at ``q``.
@@ -263,34 +316,33 @@ class ContactLocalizer:
         found = []
         for j in candidates:
             jid = self._joint_ids[j]
-            J = pin.getJointJacobian(pm, pd, jid, pin.ReferenceFrame.LOCAL_WORLD_ALIGNED)
-            R, o = pd.oMi[jid].rotation, pd.oMi[jid].translation
-            r, inward, F, r2 = self._evaluate(self.surfaces[j], J, R, tau, tau2)
-            found.append((j, J, R, o, r + o, r2))
+            J = pin.getJointJacobian(pm, pd, jid, pin.ReferenceFrame.LOCAL)
+            F, r2 = self._evaluate(self.surfaces[j], J, tau, tau2, self._mono[j])
+            found.append((j, J, pd.oMi[jid], r2))
         margin = self.tolerance + self.relative_tolerance * tau_norm
-        # the most proximal body that explains the torque as well as the best one (a distal
-        # body can mimic a proximal contact with a line of action through its axes)
-        best_r2 = min(float(f[5].min()) for f in found)
-        pick = next(f for f in found if float(f[5].min()) <= best_r2 + margin ** 2)
-        j, J, R, o, points, r2 = pick
-        k = int(np.argmin(r2))
-        best_point = points[k]
+        j, J, M, r2 = min(found, key=lambda f: float(f[3].min()))
+        best_local = self.surfaces[j].points[int(np.argmin(r2))]
         # step 3: the fine samples around the best one
         fine = self.fine[j]
-        near = np.linalg.norm(fine.points @ R.T + o - best_point, axis=1) <= 1.5 * self.spacing
+        near = np.einsum('pi,pi->p', fine.points - best_local, fine.points - best_local) <= (
+            1.5 * self.spacing) ** 2
         sub = fine.subset(near)
-        rf, inward_f, F_f, r2_f = self._evaluate(sub, J, R, tau, tau2)
+        F_f, r2_f = self._evaluate(sub, J, tau, tau2)
         kf = int(np.argmin(r2_f))
         residual = float(np.sqrt(r2_f[kf]))
-        point, normal, force = rf[kf] + o, -inward_f[kf], F_f[kf]
+        R, o = M.rotation, M.translation
+        point, normal, force = M.act(sub.points[kf]), R @ sub.normals[kf], R @ F_f[kf]
         link = sub.links[int(sub.link_index[kf])]
         # step 4: the points that explain the torque as well, on every candidate body
         limit = residual ** 2 + margin ** 2
         spread = 0.0
-        for f in found:
-            close = f[5] <= limit
+        for jb, _, Mb, r2b in found:
+            close = r2b <= limit
             if close.any():
-                spread = max(spread, float(np.linalg.norm(f[4][close] - point, axis=1).max()))
+                pts = self.surfaces[jb].points[close] @ Mb.rotation.T + Mb.translation
+                spread = max(spread, float(np.linalg.norm(pts - point, axis=1).max()))
+        J = pin.getJointJacobian(pm, pd, self._joint_ids[j],
+                                 pin.ReferenceFrame.LOCAL_WORLD_ALIGNED)
         sv = np.linalg.svd(J, compute_uv=False)
         rank = int(np.sum(sv > RANK_TOL * max(float(sv[0]), 1e-300)))
         line_point = line_dir = None
@@ -302,7 +354,8 @@ class ContactLocalizer:
                 line_point = o + np.cross(f_line, m_line) / f2
                 line_dir = f_line / np.sqrt(f2)
         est = ContactEstimate('point', link, j, point, normal, force, residual, tau_norm,
-                              spread, rank, line_point, line_dir, candidates)
+                              spread, rank, line_point, line_dir, candidates,
+                              sub.points[kf].copy(), sub.normals[kf].copy())
         if spread <= self.ambiguity_radius:
             return est
         if line_dir is not None:
@@ -310,6 +363,25 @@ class ContactLocalizer:
             return est
         est.kind, est.point, est.normal, est.force = 'link', None, None, None
         return est
+
+    def force_at(self, q, tau_hat, joint: int, local_point, local_normal) -> tuple:
+        """Return (F [N], residual [N·m]) of the best force in the cone at a given point of
+        the body of ``joint`` (its frame's coordinates): the force of a contact whose point is
+        known, e.g. located once and followed over the contact's samples.
+
+        Raises:
+            MessageError: On a wrong-length or non-finite ``q`` or ``tau_hat``.
+        """
+        n = self.model.n
+        q, tau = _vector('q', q, n), _vector('tau_hat', tau_hat, n)
+        pm, pd = self.model.pin_model, self.model.pin_data
+        jid = self._joint_ids[joint]
+        pin.computeJointJacobians(pm, pd, q)
+        J = pin.getJointJacobian(pm, pd, jid, pin.ReferenceFrame.LOCAL)
+        surface = BodySurface(joint, [''], np.reshape(local_point, (1, 3)),
+                              np.reshape(local_normal, (1, 3)), np.zeros(1, dtype=int), 0.0)
+        F, r2 = self._evaluate(surface, J, tau, float(tau @ tau))
+        return pd.oMi[jid].rotation @ F[0], float(np.sqrt(r2[0]))
 
 
 def _vector(name: str, value, n: int) -> np.ndarray:
