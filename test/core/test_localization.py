@@ -11,8 +11,9 @@ import numpy as np
 import pinocchio as pin
 import pytest
 
-from almega_fto_ros.core.dynamics.geometry import (BodySurface, body_surfaces, sample_box, sample_capsule,
-                                                   sample_cylinder, sample_mesh, sample_sphere)
+from almega_fto_ros.core.dynamics.geometry import (BodySurface, body_surfaces, sample_box,
+                                                   sample_capsule, sample_cylinder, sample_mesh,
+                                                   sample_sphere)
 from almega_fto_ros.core.dynamics.model import RobotModel
 from almega_fto_ros.core.estimation.localization import ContactLocalizer, cone_fit
 from almega_fto_ros.core.sim.contact import ContactBody
