@@ -136,8 +136,9 @@ def run(args: argparse.Namespace) -> int:
           f"(<= 2), 95th percentile {s['point_p95'] * 100:.2f} cm (<= 5), |F| within 10 % "
           f"{s['force_within_10']:.0f} %")
     print(f"unobservable: {s['unobservable']}, reported as a point: "
-          f"{s['unobservable_as_point']} (target 0); right link over all {s['detected']} "
-          f"detected contacts: {s['link_right_all']:.0f} %")
+          f"{s['unobservable_as_point']}; wrong points (> 5 cm) over all contacts: "
+          f"{s['wrong_points']} (target 0); right link over all {s['detected']} detected "
+          f"contacts: {s['link_right_all']:.0f} %")
     if args.json:
         with open(args.json, 'w') as fh:
             json.dump({'scenario': base.name, 'observer_model': args.observer_model,

@@ -219,6 +219,22 @@ OBSERVER_PARAMS = [
               minimum=0.0),
     ParamSpec('wrench.damping', 0.05, 'Damped-least-squares factor lambda near singularities',
               minimum=0.0),
+    ParamSpec('localization.enabled', True, 'Localize the contact while one is flagged: '
+              '~/contact_point, ~/contact_force, ~/contact_markers '
+              '(core/estimation/localization.py; off by itself without collision geometry)',
+              True),
+    ParamSpec('localization.rate_hz', 50.0, 'Most localizations per second while a contact '
+              'is flagged [Hz]', True, minimum=0.1),
+    ParamSpec('localization.spacing', 0.01, 'Sampling of the collision surfaces [m]', True,
+              minimum=0.002),
+    ParamSpec('localization.friction', 0.5, 'Friction coefficient of the cone the contact '
+              'force lies in [-]', True, minimum=0.0),
+    ParamSpec('localization.tolerance', 0.2, 'Residual margin of the point determination '
+              '[N·m] (the estimate error with an identified model)', True, minimum=0.0),
+    ParamSpec('localization.relative_tolerance', 0.0, 'The margin\'s part relative to '
+              '|tau_hat| [-]', True, minimum=0.0),
+    ParamSpec('localization.ambiguity_radius', 0.03, 'Largest spread of the points explaining '
+              'the torque for a point to be reported [m]', True, minimum=0.0),
 ]
 
 _PER_JOINT_NAMES = {

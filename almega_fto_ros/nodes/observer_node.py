@@ -11,7 +11,10 @@ each stamped with the state's stamp it was computed from:
   environment exerts on the robot at ``tool_frame``; force only for fewer than six axes), with
   each state, at most ``output_rate_hz`` (250 Hz: every state of the real-time default);
 - ``~/collision`` (std_msgs/Bool, True while a collision is latched), with those and on every
-  change. The detector runs on every state either way.
+  change. The detector runs on every state either way;
+- while a contact is flagged, where the arm was hit: ``~/contact_point``, ``~/contact_force``
+  and ``~/contact_markers`` at most ``localization.rate_hz``
+  (:mod:`almega_fto_ros.nodes.contact_output`).
 
 The model: ``robot_description``, ``urdf_path`` or ``model``, else the URDF published on the
 ``robot_description`` topic (:func:`~almega_fto_ros.nodes.parameters.model_source`).
@@ -63,6 +66,7 @@ from ..core.scenario import (OBSERVER_GAINS, OFF_THRESHOLD, build_detector, buil
                              build_observer, thresholds_set)
 from ..core.estimation.wrench import WrenchEstimator
 from ..errors import MessageError
+from .contact_output import ContactOutput
 from .conversions import NS, JointStateMapper, check_command
 from .diagnostics import ERROR, OK, STALE, WARN, Rejects, diagnostics_message
 from .executor import FastLane, run_node, steady_timer
@@ -107,6 +111,7 @@ class FtoObserver(Node):
         self.pub_collision = self.create_publisher(Bool, '~/collision', out_qos,
                                                    event_callbacks=quiet)
         self.pub_diag = self.create_publisher(DiagnosticArray, '/diagnostics', 10)
+        self.contact = ContactOutput.create(self, self.model, self.p, out_qos)
         self.fast_lane = FastLane([self.create_subscription(  # raw: JointStateMapper.convert_cdr
             JointState, 'joint_states', self.on_state, qos(self.p['sensor_data_qos']),
             raw=True)])
@@ -213,6 +218,8 @@ class FtoObserver(Node):
         if due or flag != self.published_collision:
             self.published_collision = flag
             self.pub_collision.publish(self.raw_collision[flag])
+        if self.contact is not None:
+            self.contact.update(ns, q, tau_hat, self.state)
 
     def on_reset(self, request, response):
         """``~/reset``: re-initialise the observer and unlatch the collision flag."""
@@ -300,6 +307,7 @@ class FtoObserver(Node):
             'collision': self.state.collision, 'contact': self.state.contact,
             'collision_joints': self.state.collision_joints,
             'isolated_link': self.state.isolated_link,
+            **(self.contact.diagnostics() if self.contact is not None else {}),
             **{f'rejected[{k}]': c for k, c in self.rejects.counts.items()},
         }))
 

@@ -41,6 +41,8 @@ from ..estimation.localization import ContactEstimate, ContactLocalizer
 CASE_SPACING = 0.0037
 
 
+#: A reported point farther than this from the true one is a wrong point [m].
+WRONG_POINT = 0.05
 #: The truth's determination test uses the localizer's margins times this: a contact is
 #: observable when the exact torque determines its point with that much to spare.
 OBSERVABILITY_MARGIN = 2.0
@@ -227,7 +229,9 @@ def summary(results: Sequence[CaseResult]) -> dict:
     link_right (share of the observable ones, %), point_median / point_p95 [m] (observable
     ones with a point), force_within_10 (share of the observable ones with |F| within 10 %,
     %), unobservable, unobservable_as_point (reported as a point although the pose does not
-    determine it), link_right_all (share of all detected contacts, %).
+    determine it with the doubled margins), wrong_points (points, observable or not, more
+    than :data:`WRONG_POINT` from the truth), link_right_all (share of all detected contacts,
+    %), detected.
     """
     obs = [r for r in results if r.observable]
     pts = np.array([r.point_error for r in obs if np.isfinite(r.point_error)])
@@ -249,6 +253,7 @@ def summary(results: Sequence[CaseResult]) -> dict:
         'unobservable': len(unobs),
         'unobservable_as_point': sum(1 for r in unobs if r.estimate is not None and
                                      r.estimate.kind == 'point'),
+        'wrong_points': sum(1 for r in results if r.point_error > WRONG_POINT),
         'link_right_all': share(sum(r.link_right for r in detected), len(detected)),
         'detected': len(detected),
     }

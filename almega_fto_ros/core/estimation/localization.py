@@ -364,6 +364,17 @@ class ContactLocalizer:
         est.kind, est.point, est.normal, est.force = 'link', None, None, None
         return est
 
+    def body_points(self, q, joint: int, spacing: float = 0.02) -> Optional[np.ndarray]:
+        """Return the surface samples of the body of ``joint``, thinned to ``spacing`` [m],
+        in the base frame at ``q`` [m] (None without geometry): to draw the link."""
+        surface = self.surfaces[joint]
+        if surface is None:
+            return None
+        pm, pd = self.model.pin_model, self.model.pin_data
+        pin.forwardKinematics(pm, pd, _vector('q', q, self.model.n))
+        M = pd.oMi[self._joint_ids[joint]]
+        return surface.points[thin(surface.points, spacing)] @ M.rotation.T + M.translation
+
     def force_at(self, q, tau_hat, joint: int, local_point, local_normal) -> tuple:
         """Return (F [N], residual [N·m]) of the best force in the cone at a given point of
         the body of ``joint`` (its frame's coordinates): the force of a contact whose point is
@@ -382,6 +393,23 @@ class ContactLocalizer:
                               np.reshape(local_normal, (1, 3)), np.zeros(1, dtype=int), 0.0)
         F, r2 = self._evaluate(surface, J, tau, float(tau @ tau))
         return pd.oMi[jid].rotation @ F[0], float(np.sqrt(r2[0]))
+
+
+def localizer_from_params(values: dict, model: RobotModel) -> Optional[ContactLocalizer]:
+    """Build the localizer of ``fto_observer``'s ``localization.*`` parameters (None when
+    ``localization.enabled`` is false).
+
+    Raises:
+        ParameterError: On an invalid value.
+        ModelError: When the collision geometry cannot be read.
+    """
+    if not values.get('localization.enabled', True):
+        return None
+    return ContactLocalizer(model, spacing=values['localization.spacing'],
+                            friction=values['localization.friction'],
+                            tolerance=values['localization.tolerance'],
+                            relative_tolerance=values['localization.relative_tolerance'],
+                            ambiguity_radius=values['localization.ambiguity_radius'])
 
 
 def _vector(name: str, value, n: int) -> np.ndarray:
