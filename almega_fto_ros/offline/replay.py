@@ -29,7 +29,7 @@ from ..core.analysis.metrics import MetricsTable, estimation_error_stats, residu
 from ..core.dynamics.model import RobotModel
 from ..core.scenario import (ANY_ARM, build_model, load_scenario, overrides_from, Scenario,
                              thresholds_set)
-from ..errors import ParameterError
+from ..errors import ModelError, ParameterError
 from ..recording.messages import COLLISION, ESTIMATES
 from ..recording.run_config import run_parameters
 from ..recording.samples import JointStream, parse_time_bound, read_joint_stream
@@ -214,7 +214,31 @@ def figures(rep: Replay) -> dict:
                         else 'off',
                         'levels': {'contact': _level(rep, rep.result.contact),
                                    'collision': _level(rep, rep.result.collision)}}
+    out['contacts'] = contact_figures(rep)
     return out
+
+
+def contact_figures(rep: Replay) -> list:
+    """Return per contact event (the contact level, over the scored states) the link, the
+    point and the peak force as ``fto_observer`` localizes them
+    (:func:`~almega_fto_ros.core.estimation.localization.contact_events`); [] when the
+    detector is off, localization is off or the URDF has no collision geometry."""
+    values = rep.scenario.values[P.OBSERVER]
+    if not thresholds_set(values) or not rep.result.contact[rep.scored].any():
+        return []
+    from ..core.estimation.localization import contact_events, localizer_from_params
+    from ..core.scenario import build_detector
+    try:
+        localizer = localizer_from_params(values, build_model(values))
+    except ModelError:
+        return []
+    if localizer is None:
+        return []
+    events = contact_events(localizer, rep.stream.stamp_ns, rep.stream.q, rep.result.tau_hat,
+                            rep.result.used, build_detector(values, rep.stream.q.shape[1]),
+                            values['localization.rate_hz'])
+    t = rep.stream.t[rep.scored]
+    return [e for e in events if e['end_s'] >= t[0] and e['start_s'] <= t[-1]]
 
 
 def _level(rep: Replay, flag: np.ndarray) -> dict:

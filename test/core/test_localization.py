@@ -317,3 +317,35 @@ def test_the_contact_body_hits_any_point_of_any_link(almega):
     assert np.all(jv[:, 4:] == 0)
     with pytest.raises(ParameterError, match='contact.offset'):
         ContactBody('plane', np.zeros(3), [0, 0, 1.0], offset=[0.0, 1.0])
+
+
+def test_a_simulated_push_on_the_flange_is_one_contact_event_at_the_right_point():
+    """The contact_links motion on contact_almega16 (exact model, sensor noise): a point of
+    link_6's cylinder runs into a plane at 0.1 m/s; the stream's contact events (what replay
+    reports, the node's rule) are one event on link_6, its point within 2 cm of the true one
+    at the peak and its peak force within 15 % of the true peak."""
+    from almega_fto_ros.core import params as P
+    from almega_fto_ros.core.analysis.contact_links import ContactCase, case_overrides
+    from almega_fto_ros.core.closed_loop import run_closed_loop
+    from almega_fto_ros.core.estimation.localization import contact_events
+    from almega_fto_ros.core.scenario import build_detector, load_scenario
+    model = RobotModel.from_name('almega16')
+    q0 = np.array([0.0, 0.3, 0.4, 0.3, 1.0, 0.0])
+    case = ContactCase(5, 'link_6', np.array([0.01, 0.0, 0.045]), np.array([0.0, 0.0, 1.0]),
+                       3.0)
+    over, t_c, speed = case_overrides(model, case, q0)
+    assert speed == pytest.approx(0.1 * 3.0 * math.cos(math.asin(0.94)))
+    scenario = load_scenario('contact_almega16', over)
+    r = run_closed_loop(scenario)
+    mag = np.linalg.norm(r.contact_force, axis=1)
+    assert mag.max() > 30.0 and abs(r.t[np.argmax(mag > 0)] - t_c) < 0.05
+    obs = scenario.values[P.OBSERVER]
+    events = contact_events(ContactLocalizer(model), np.round(r.stamp * 1e9).astype(int),
+                            r.q, r.tau_hat[r.primary], r.received, build_detector(obs, 6),
+                            50.0)
+    assert len(events) == 1
+    e = events[0]
+    assert e['kind'] == 'point' and e['link'] == 'link_6' and e['localizations'] >= 5
+    k = int(np.argmin(np.abs(r.t - e['at_s'])))
+    assert np.linalg.norm(np.array(e['point']) - r.contact_point[k]) < 0.02
+    assert e['peak_force'] == pytest.approx(mag.max(), rel=0.15)

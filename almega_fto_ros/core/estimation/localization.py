@@ -395,6 +395,62 @@ class ContactLocalizer:
         return pd.oMi[jid].rotation @ F[0], float(np.sqrt(r2[0]))
 
 
+def contact_events(localizer: ContactLocalizer, stamp_ns: np.ndarray, q: np.ndarray,
+                   tau_hat: np.ndarray, used: np.ndarray, detector,
+                   rate_hz: float) -> List[dict]:
+    """Localize a recorded stream's contacts as ``fto_observer`` does and summarize each.
+
+    The detector is run again over the used states' estimates (for the isolated joints);
+    while its contact level is active a state is localized when its stamp is at least 0.9 /
+    ``rate_hz`` after the last localized one (the node's rule, restarted at each contact).
+
+    Args:
+        stamp_ns: Stamps [ns], (N,). q: Positions [rad], (N, n). tau_hat: Estimates [N·m],
+            (N, n). used: Whether each state was used, (N,).
+        detector: A fresh :class:`~.collision.CollisionDetector` of the observer's thresholds.
+        rate_hz: ``localization.rate_hz`` [Hz].
+
+    Returns:
+        Per contact (a run of states at the contact level): ``start_s``, ``end_s``,
+        ``localizations``, ``kind`` / ``link`` / ``point`` [m] / ``force`` [N] /
+        ``peak_force`` [N] / ``at_s`` of the localization with the largest force (else the
+        last one's kind and link), and ``links``: every link reported with its count.
+    """
+    period = int(0.9e9 / rate_hz)
+    events: List[dict] = []
+    current: Optional[dict] = None
+    next_ns = -1
+    for k in np.flatnonzero(used):
+        ns = int(stamp_ns[k])
+        state = detector.update(ns / 1e9, tau_hat[k])
+        if not state.contact:
+            if current is not None:
+                events.append(current)
+                current, next_ns = None, -1
+            continue
+        if current is None:
+            current = {'start_s': ns / 1e9, 'end_s': ns / 1e9, 'localizations': 0,
+                       'kind': 'none', 'link': '', 'point': None, 'force': None,
+                       'peak_force': 0.0, 'at_s': None, 'links': {}}
+        current['end_s'] = ns / 1e9
+        if ns < next_ns:
+            continue
+        next_ns = ns + period
+        est = localizer.localize(q[k], tau_hat[k], state.contact_joints[-1])
+        current['localizations'] += 1
+        if est.link:
+            current['links'][est.link] = current['links'].get(est.link, 0) + 1
+        magnitude = float(np.linalg.norm(est.force)) if est.force is not None else 0.0
+        if magnitude > current['peak_force'] or (current['at_s'] is None and
+                                                 current['peak_force'] == 0.0):
+            current.update(kind=est.kind, link=est.link, peak_force=magnitude, at_s=ns / 1e9,
+                           point=None if est.point is None else est.point.tolist(),
+                           force=None if est.force is None else est.force.tolist())
+    if current is not None:
+        events.append(current)
+    return events
+
+
 def localizer_from_params(values: dict, model: RobotModel) -> Optional[ContactLocalizer]:
     """Build the localizer of ``fto_observer``'s ``localization.*`` parameters (None when
     ``localization.enabled`` is false).

@@ -1,0 +1,111 @@
+"""Where the arm was hit, through ROS: the simulator's contact body pushes a point of the 6-axis
+Almega's flange (link_6, a point of its collision cylinder: contact.frame and contact.offset);
+fto_observer publishes ~/contact_point, ~/contact_force and ~/contact_markers while the contact
+is flagged, and the link and the fit in /diagnostics.
+
+The system is started by bringup (simulator, controller, observer) on ``contact_almega16`` (the
+observer's model is the plant's, with sensor noise), with the contact set up as the
+``contact_links`` study does (core/analysis/contact_links.py).
+"""
+
+import json
+
+import numpy as np
+from diagnostic_msgs.msg import DiagnosticArray
+from geometry_msgs.msg import PointStamped, WrenchStamped
+from visualization_msgs.msg import Marker, MarkerArray
+
+from almega_fto_ros.core.analysis.contact_links import ContactCase, case_overrides
+from almega_fto_ros.core.dynamics.model import RobotModel
+from rostest import Collector, ros_env, start_paused_bringup, stop, unique_domain
+
+Q0 = np.array([0.0, 0.3, 0.4, 0.3, 1.0, 0.0])
+#: A point on link_6's cylinder side (radius 0.045 m about x, from x = 0 to 0.02 m), its
+#: outward normal.
+POINT = np.array([0.01, 0.0, 0.045])
+NORMAL = np.array([0.0, 0.0, 1.0])
+TOPICS = {'/fto_observer/contact_point': PointStamped,
+          '/fto_observer/contact_force': WrenchStamped,
+          '/fto_observer/contact_markers': MarkerArray,
+          '/almega_sim/contact_point': PointStamped,
+          '/almega_sim/contact_wrench': WrenchStamped,
+          '/diagnostics': DiagnosticArray}
+
+
+def overrides() -> list:
+    """Return the --set arguments of the contact (the study's motion, omega 3 rad/s)."""
+    model = RobotModel.from_name('almega16')
+    over, _, _ = case_overrides(model, ContactCase(5, 'link_6', POINT, NORMAL, 3.0), Q0)
+    args = []
+    for node, values in over.items():
+        for key, value in values.items():
+            args += ['--set', f'{node}.{key}={json.dumps(value)}']
+    return args
+
+
+def observer_diagnostics(col) -> dict:
+    """Return the newest key-values of fto_observer in /diagnostics that carry a contact."""
+    for msg in reversed(col.msgs['/diagnostics']):
+        for status in msg.status:
+            values = {kv.key: kv.value for kv in status.values}
+            if status.name.endswith('fto_observer') and 'contact_kind' in values \
+                    and values['contact_kind'] != 'none yet':
+                return values
+    return {}
+
+
+def test_contact_point_force_and_markers_are_published(tmp_path):
+    """A push on the flange: the observer's contact point within 2 cm of the simulator's
+    true one at the same stamp, the force within 15 % of the true force (direction and
+    magnitude), markers with the point, the arrow and the link, the link in /diagnostics,
+    and the markers cleared when the contact ends."""
+    domain = unique_domain()
+    col = Collector(domain, TOPICS)
+    proc = None
+    try:
+        proc = start_paused_bringup(col, ['--scenario', 'contact_almega16', '--mode',
+                                          'lockstep', '--set',
+                                          'fto_observer.localization.rate_hz=100.0']
+                                    + overrides(), ros_env(domain), tmp_path / 'bringup.log')
+        assert col.wait_for('/fto_observer/contact_point', 5, 120.0), \
+            (tmp_path / 'bringup.log').read_text()[-3000:]
+        assert col.wait_for('/fto_observer/contact_markers', 6, 60.0)
+        proc.wait(timeout=120.0)
+        with col.lock:
+            points = list(col.msgs['/fto_observer/contact_point'])
+            forces = list(col.msgs['/fto_observer/contact_force'])
+            markers = list(col.msgs['/fto_observer/contact_markers'])
+            truth = {(m.header.stamp.sec, m.header.stamp.nanosec): m
+                     for m in col.msgs['/almega_sim/contact_point']}
+            wrench = {(m.header.stamp.sec, m.header.stamp.nanosec): m
+                      for m in col.msgs['/almega_sim/contact_wrench']}
+        assert len(points) == len(forces) >= 5
+        errors, ferrors = [], []
+        for p, f in zip(points, forces):
+            key = (p.header.stamp.sec, p.header.stamp.nanosec)
+            assert p.header.frame_id == 'base_link' and f.header.frame_id == 'base_link'
+            if key in truth:
+                t = truth[key].point
+                errors.append(np.linalg.norm([p.point.x - t.x, p.point.y - t.y,
+                                              p.point.z - t.z]))
+                fw, tw = f.wrench.force, wrench[key].wrench.force
+                true_f = np.array([tw.x, tw.y, tw.z])
+                if np.linalg.norm(true_f) > 20.0:
+                    ferrors.append(np.linalg.norm(np.array([fw.x, fw.y, fw.z]) - true_f)
+                                   / np.linalg.norm(true_f))
+        assert len(errors) >= 5 and np.median(errors) < 0.02, errors
+        assert ferrors and np.median(ferrors) < 0.15, ferrors
+        full = [m for m in markers if len(m.markers) > 1]
+        assert full, 'no marker array with markers'
+        kinds = {mk.type for mk in full[-1].markers}
+        assert {Marker.DELETEALL, Marker.SPHERE, Marker.ARROW, Marker.SPHERE_LIST} <= kinds
+        assert all(mk.header.frame_id == 'base_link' for mk in full[-1].markers)
+        assert len(markers[-1].markers) == 1 and \
+            markers[-1].markers[0].action == Marker.DELETEALL, 'markers not cleared'
+        diag = observer_diagnostics(col)
+        assert diag.get('contact_link') == 'link_6', diag
+        assert float(diag['contact_residual_nm']) < 1.0
+    finally:
+        if proc is not None:
+            stop(proc)
+        col.close()
