@@ -60,11 +60,12 @@ def offline_markdown(results: Dict[str, object]) -> str:
                      f"{r['wall_s']:.3f} | {r['setup_s']:.3f} | {r['x_real_time']:.1f} |")
     if results.get('localization'):
         lines += ['', '## Contact localization per flagged state (ContactLocalizer.localize)',
-                  '', '| model | calls | median [ms] | p99 [ms] | surfaces sampled [s] |',
-                  '|---|---:|---:|---:|---:|']
+                  '', '| model | calls | CPU median [ms] | CPU p99 [ms] | wall median [ms] | '
+                  'wall p99 [ms] | surfaces sampled [s] |', '|---|---:|---:|---:|---:|---:|---:|']
         for r in results['localization']:
-            lines.append(f"| {r['model']} | {r['calls']} | {r['median_ms']:.2f} | "
-                         f"{r['p99_ms']:.2f} | {r['setup_s']:.2f} |")
+            lines.append(f"| {r['model']} | {r['calls']} | {r['cpu_median_ms']:.2f} | "
+                         f"{r['cpu_p99_ms']:.2f} | {r['median_ms']:.2f} | {r['p99_ms']:.2f} | "
+                         f"{r['setup_s']:.2f} |")
     if results.get('tools'):
         lines += ['', '## Offline tools (wall time)', '',
                   '| tool | bag [MB] | wall [s] | CPU [s] | target [s] |',

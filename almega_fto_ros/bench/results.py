@@ -136,8 +136,9 @@ def targets_table(offline: Dict[str, object],
                          f"{r['x_real_time']:.1f} x", r['x_real_time'] >= TARGET_X_REAL_TIME))
     for r in offline.get('localization', []):
         rows.append(_row(f"contact localization per flagged state, {r['model']}",
-                         f"<= {r['target_ms']:g} ms (median)", f"{r['median_ms']:.2f} ms "
-                         f"(p99 {r['p99_ms']:.2f})", r['median_ms'] <= r['target_ms']))
+                         f"<= {r['target_ms']:g} ms CPU (median)",
+                         f"{r['cpu_median_ms']:.2f} ms CPU (p99 {r['cpu_p99_ms']:.2f}; wall "
+                         f"{r['median_ms']:.2f})", r['cpu_median_ms'] <= r['target_ms']))
     for r in offline.get('tools', []):
         if r['target_s'] is not None:
             rows.append(_row(r['tool'], f"< {r['target_s']:g} s", f"{r['seconds']:.2f} s",

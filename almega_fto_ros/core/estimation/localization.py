@@ -49,6 +49,7 @@ from typing import List, Optional, Sequence
 
 import numpy as np
 import pinocchio as pin
+from scipy.spatial import cKDTree
 
 from ...errors import MessageError, ParameterError
 from ..dynamics.geometry import BodySurface, body_surfaces, thin
@@ -194,22 +195,21 @@ def cone_fit(N: np.ndarray, b: np.ndarray, tau2: float, inward: np.ndarray,
     ft = F - fn[:, None] * inward
     ftn = np.sqrt(np.einsum('pi,pi->p', ft, ft))
     inside = (fn >= 0) & (ftn <= mu * fn + 1e-12)
-    best = np.where(inside, tau2 - np.einsum('pi,pi->p', F, b), tau2)
+    best = np.where(inside, tau2 - np.einsum('pi,pi->p', F, b), np.inf)
     if inside.all():
         return F, np.maximum(best, 0.0)
-    best_F = np.where(inside[:, None], F, 0.0)
-    out = np.flatnonzero(~inside)
-    No, bo, io = N[out], b[out], inward[out]
-    # directions on the cone: the inward normal, and the edge nearest to F
-    edge = io + mu * ft[out] / np.maximum(ftn[out], 1e-300)[:, None]
-    for d in (io, edge):
-        dNd = _quadratic(No, d)
-        db = np.einsum('pi,pi->p', d, bo)
+    best_F = F.copy()
+    # directions on the cone (every point, cheaper than gathering the outside ones): the
+    # inward normal, and the edge nearest to F
+    edge = inward + mu * ft / np.maximum(ftn, 1e-300)[:, None]
+    for d in (inward, edge):
+        dNd = _quadratic(N, d)
+        db = np.einsum('pi,pi->p', d, b)
         f = np.maximum(0.0, db) / np.maximum(dNd, 1e-300)
-        r2 = tau2 - 2 * f * db + f * f * dNd
-        better = r2 < best[out]
-        best[out[better]] = r2[better]
-        best_F[out[better]] = f[better, None] * d[better]
+        r2 = tau2 - f * (2.0 * db - f * dNd)
+        better = r2 < best
+        best = np.where(better, r2, best)
+        best_F = np.where(better[:, None], f[:, None] * d, best_F)
     return best_F, np.maximum(best, 0.0)
 
 
@@ -263,6 +263,7 @@ class ContactLocalizer:
         pm = self.model.pin_model
         self._joint_ids = [pm.getJointId(name) for name in self.model.joint_names]
         self._mono = [None if s is None else monomials(s.points) for s in self.surfaces]
+        self._trees = [None if s is None else cKDTree(s.points) for s in self.fine]
 
     def _evaluate(self, surface: BodySurface, J: np.ndarray, tau: np.ndarray, tau2: float,
                   mono: Optional[np.ndarray] = None) -> tuple:
@@ -324,9 +325,8 @@ class ContactLocalizer:
         best_local = self.surfaces[j].points[int(np.argmin(r2))]
         # step 3: the fine samples around the best one
         fine = self.fine[j]
-        near = np.einsum('pi,pi->p', fine.points - best_local, fine.points - best_local) <= (
-            1.5 * self.spacing) ** 2
-        sub = fine.subset(near)
+        sub = fine.subset(np.asarray(self._trees[j].query_ball_point(best_local,
+                                                                     1.5 * self.spacing)))
         F_f, r2_f = self._evaluate(sub, J, tau, tau2)
         kf = int(np.argmin(r2_f))
         residual = float(np.sqrt(r2_f[kf]))
