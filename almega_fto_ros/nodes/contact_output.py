@@ -16,7 +16,8 @@ isolated joint) and published, stamped with the state's stamp, in ``base_frame``
   and |F| (id 4). When the contact ends, one array with only the DELETEALL clears them.
 
 The diagnostics carry the last localization: ``contact_kind``, ``contact_link``,
-``contact_fit`` (residual / |tau_hat|), ``contact_residual_nm``, ``contact_spread_m``.
+``contact_links`` (every link that explains the torque as well), ``contact_fit`` (residual
+/ |tau_hat|), ``contact_residual_nm``, ``contact_spread_m``.
 """
 
 from typing import Optional
@@ -157,6 +158,7 @@ class ContactOutput:
         if est is None:
             return {'contact_kind': 'none yet', 'localizations': self.localizations}
         return {'contact_kind': est.kind, 'contact_link': est.link,
+                'contact_links': ' '.join(est.links),
                 'contact_fit': f'{est.fit:.3f}', 'contact_residual_nm': f'{est.residual:.3f}',
                 'contact_spread_m': f'{est.spread:.3f}', 'localizations': self.localizations}
 

@@ -210,6 +210,7 @@ def test_a_contact_before_the_wrist_gives_the_link_only(almega):
         tau, p, F = true_torque(model, Q, joint, local, direction)
         est = loc.localize(Q, tau, joint)
         assert est.kind == 'link' and est.joint == joint
+        assert f'link_{joint + 1}' in est.links
         assert est.point is None and est.force is None and est.rank < 6
         assert est.spread > loc.ambiguity_radius
 

@@ -86,6 +86,8 @@ class ContactEstimate:
         local_point: The best point found in the joint's frame [m] (whatever the kind; a
             point only for kind ``point``), for :meth:`ContactLocalizer.force_at`.
         local_normal: Its outward normal in that frame.
+        links: Every link with a point that explains the torque as well (step 4), base first:
+            for kind ``link``, where the contact may be.
     """
 
     kind: str
@@ -103,6 +105,7 @@ class ContactEstimate:
     candidates: List[int] = field(default_factory=list)
     local_point: Optional[np.ndarray] = None
     local_normal: Optional[np.ndarray] = None
+    links: List[str] = field(default_factory=list)
 
     @property
     def fit(self) -> float:
@@ -336,9 +339,13 @@ class ContactLocalizer:
         # step 4: the points that explain the torque as well, on every candidate body
         limit = residual ** 2 + margin ** 2
         spread = 0.0
+        links: List[str] = []
         for jb, _, Mb, r2b in found:
             close = r2b <= limit
             if close.any():
+                sb = self.surfaces[jb]
+                links += [sb.links[i] for i in np.unique(sb.link_index[close])
+                          if sb.links[i] not in links]
                 pts = self.surfaces[jb].points[close] @ Mb.rotation.T + Mb.translation
                 spread = max(spread, float(np.linalg.norm(pts - point, axis=1).max()))
         J = pin.getJointJacobian(pm, pd, self._joint_ids[j],
@@ -355,7 +362,7 @@ class ContactLocalizer:
                 line_dir = f_line / np.sqrt(f2)
         est = ContactEstimate('point', link, j, point, normal, force, residual, tau_norm,
                               spread, rank, line_point, line_dir, candidates,
-                              sub.points[kf].copy(), sub.normals[kf].copy())
+                              sub.points[kf].copy(), sub.normals[kf].copy(), links)
         if spread <= self.ambiguity_radius:
             return est
         if line_dir is not None:
@@ -414,7 +421,8 @@ def contact_events(localizer: ContactLocalizer, stamp_ns: np.ndarray, q: np.ndar
         Per contact (a run of states at the contact level): ``start_s``, ``end_s``,
         ``localizations``, ``kind`` / ``link`` / ``point`` [m] / ``force`` [N] /
         ``peak_force`` [N] / ``at_s`` of the localization with the largest force (else the
-        last one's kind and link), and ``links``: every link reported with its count.
+        first one's kind and link), and ``links``: every link that explained a localization
+        (:attr:`ContactEstimate.links`) with its count.
     """
     period = int(0.9e9 / rate_hz)
     events: List[dict] = []
@@ -438,8 +446,8 @@ def contact_events(localizer: ContactLocalizer, stamp_ns: np.ndarray, q: np.ndar
         next_ns = ns + period
         est = localizer.localize(q[k], tau_hat[k], state.contact_joints[-1])
         current['localizations'] += 1
-        if est.link:
-            current['links'][est.link] = current['links'].get(est.link, 0) + 1
+        for link in est.links or [est.link]:
+            current['links'][link] = current['links'].get(link, 0) + 1
         magnitude = float(np.linalg.norm(est.force)) if est.force is not None else 0.0
         if magnitude > current['peak_force'] or (current['at_s'] is None and
                                                  current['peak_force'] == 0.0):
