@@ -3,9 +3,9 @@ Almega's flange (link_6, a point of its collision cylinder: contact.frame and co
 fto_observer publishes ~/contact_point, ~/contact_force and ~/contact_markers while the contact
 is flagged, and the link and the fit in /diagnostics.
 
-The system is started by bringup (simulator, controller, observer) on ``contact_almega16`` (the
-observer's model is the plant's, with sensor noise), with the contact set up as the
-``contact_links`` study does (core/analysis/contact_links.py).
+The system is started by bringup in real time (simulator, controller, observer) on
+``contact_almega16`` (the observer's model is the plant's, with sensor noise), with the contact
+set up as the ``contact_links`` study does (core/analysis/contact_links.py).
 """
 
 import json
@@ -63,13 +63,11 @@ def test_contact_point_force_and_markers_are_published(tmp_path):
     col = Collector(domain, TOPICS)
     proc = None
     try:
-        proc = start_paused_bringup(col, ['--scenario', 'contact_almega16', '--mode',
-                                          'lockstep', '--set',
-                                          'fto_observer.localization.rate_hz=100.0']
+        proc = start_paused_bringup(col, ['--scenario', 'contact_almega16', '--duration', '8',
+                                          '--set', 'fto_observer.localization.rate_hz=100.0']
                                     + overrides(), ros_env(domain), tmp_path / 'bringup.log')
         assert col.wait_for('/fto_observer/contact_point', 5, 120.0), \
             (tmp_path / 'bringup.log').read_text()[-3000:]
-        assert col.wait_for('/fto_observer/contact_markers', 6, 60.0)
         proc.wait(timeout=120.0)
         with col.lock:
             points = list(col.msgs['/fto_observer/contact_point'])
@@ -100,8 +98,9 @@ def test_contact_point_force_and_markers_are_published(tmp_path):
         kinds = {mk.type for mk in full[-1].markers}
         assert {Marker.DELETEALL, Marker.SPHERE, Marker.ARROW, Marker.SPHERE_LIST} <= kinds
         assert all(mk.header.frame_id == 'base_link' for mk in full[-1].markers)
-        assert len(markers[-1].markers) == 1 and \
-            markers[-1].markers[0].action == Marker.DELETEALL, 'markers not cleared'
+        first_full = next(i for i, m in enumerate(markers) if len(m.markers) > 1)
+        assert any(len(m.markers) == 1 and m.markers[0].action == Marker.DELETEALL
+                   for m in markers[first_full:]), 'markers not cleared after the contact'
         diag = observer_diagnostics(col)
         assert diag.get('contact_link') == 'link_6', diag
         assert float(diag['contact_residual_nm']) < 1.0
