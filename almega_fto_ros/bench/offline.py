@@ -278,6 +278,4 @@ def run_offline(calls: int, warmup: int, duration: Optional[float],
         row = dict(run=label, **time_closed_loop(scenario, overrides, duration))
         results['closed_loop'].append(row)
         log(f'{label}: {row["x_real_time"]:.1f} x real time')
-    from .localization import time_localization
-    results['localization'] = time_localization(max(20, calls // 10), log=log)
     return results

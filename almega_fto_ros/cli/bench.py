@@ -9,6 +9,7 @@ Examples::
 
 The offline part (observer update cost against a Pinocchio floor, the closed loop's
 components, the offline closed loop) is described in :mod:`almega_fto_ros.bench.offline`,
+the contact localization's cost per flagged state in :mod:`almega_fto_ros.bench.localization`,
 the offline tools' wall times (a long bag read, ``report``) in
 :mod:`almega_fto_ros.bench.tools`. The
 ROS pipeline (real-time rates and CPU per step against a floor topology, latency against a
@@ -31,6 +32,7 @@ import sys
 from pathlib import Path
 from typing import List, Optional
 
+from ..bench.localization import time_localization
 from ..bench.offline import run_offline
 from ..bench.render import ros_markdown, targets_markdown, write_results, write_ros_results
 from ..bench.results import load_saved, targets_table
@@ -78,6 +80,7 @@ def main(argv: Optional[List[str]] = None) -> int:
         return 2
     try:
         results = run_offline(calls, warmup, duration)
+        results['localization'] = time_localization(max(20, calls // 10))
         results['tools'] = run_tools(args.quick)
     except AlmegaFtoError as exc:
         print(f'bench: error: {exc}', file=sys.stderr)

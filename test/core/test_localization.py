@@ -350,3 +350,14 @@ def test_a_simulated_push_on_the_flange_is_one_contact_event_at_the_right_point(
     k = int(np.argmin(np.abs(r.t - e['at_s'])))
     assert np.linalg.norm(np.array(e['point']) - r.contact_point[k]) < 0.02
     assert e['peak_force'] == pytest.approx(mag.max(), rel=0.15)
+
+
+def test_the_cell_index_finds_the_points_within_a_radius():
+    """CellIndex.within equals the brute-force search at any query point."""
+    from almega_fto_ros.core.dynamics.geometry import CellIndex
+    rng = np.random.default_rng(4)
+    points = rng.uniform(-0.2, 0.3, (3000, 3))
+    index = CellIndex(points, 0.03)
+    for p in rng.uniform(-0.25, 0.35, (40, 3)):
+        brute = np.flatnonzero(np.linalg.norm(points - p, axis=1) <= 0.03)
+        np.testing.assert_array_equal(index.within(p, 0.03), brute)

@@ -3,7 +3,7 @@ Almega's flange (link_6, a point of its collision cylinder: contact.frame and co
 fto_observer publishes ~/contact_point, ~/contact_force and ~/contact_markers while the contact
 is flagged, and the link and the fit in /diagnostics.
 
-The system is started by bringup in real time (simulator, controller, observer) on
+The system is started by bringup in lockstep (simulator, controller, observer) on
 ``contact_almega16`` (the observer's model is the plant's, with sensor noise), with the contact
 set up as the ``contact_links`` study does (core/analysis/contact_links.py).
 """
@@ -13,6 +13,7 @@ import json
 import numpy as np
 from diagnostic_msgs.msg import DiagnosticArray
 from geometry_msgs.msg import PointStamped, WrenchStamped
+from sensor_msgs.msg import JointState
 from visualization_msgs.msg import Marker, MarkerArray
 
 from almega_fto_ros.core.analysis.contact_links import ContactCase, case_overrides
@@ -24,7 +25,8 @@ Q0 = np.array([0.0, 0.3, 0.4, 0.3, 1.0, 0.0])
 #: outward normal.
 POINT = np.array([0.01, 0.0, 0.045])
 NORMAL = np.array([0.0, 0.0, 1.0])
-TOPICS = {'/fto_observer/contact_point': PointStamped,
+TOPICS = {'/joint_states': JointState,      # the simulator waits for this subscriber too
+          '/fto_observer/contact_point': PointStamped,
           '/fto_observer/contact_force': WrenchStamped,
           '/fto_observer/contact_markers': MarkerArray,
           '/almega_sim/contact_point': PointStamped,
@@ -63,8 +65,9 @@ def test_contact_point_force_and_markers_are_published(tmp_path):
     col = Collector(domain, TOPICS)
     proc = None
     try:
-        proc = start_paused_bringup(col, ['--scenario', 'contact_almega16', '--duration', '8',
-                                          '--set', 'fto_observer.localization.rate_hz=100.0']
+        proc = start_paused_bringup(col, ['--scenario', 'contact_almega16', '--mode',
+                                          'lockstep', '--set',
+                                          'fto_observer.localization.rate_hz=100.0']
                                     + overrides(), ros_env(domain), tmp_path / 'bringup.log')
         assert col.wait_for('/fto_observer/contact_point', 5, 120.0), \
             (tmp_path / 'bringup.log').read_text()[-3000:]

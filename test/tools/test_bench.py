@@ -12,7 +12,7 @@ from pathlib import Path
 
 import pytest
 
-from almega_fto_ros.bench import offline, render, tools
+from almega_fto_ros.bench import localization, offline, render, tools
 from almega_fto_ros.bench import results as model
 from almega_fto_ros.cli import bench, bench_ros
 
@@ -76,7 +76,13 @@ def test_quick_bench_writes_complete_tables(tmp_path):
 
     momentum = [r for r in results['observers'] if model.target_label(r['observer'])]
     targets = doc['targets']
-    assert len(targets) == len(momentum) + len(offline.CLOSED_LOOP) + 1
+    loc = results['localization']
+    assert [r['model'] for r in loc] == list(localization.MODELS.values())
+    for row in loc:
+        positive(row, ('median_ms', 'p99_ms', 'cpu_median_ms', 'cpu_p99_ms', 'setup_s'))
+    assert len(targets) == len(momentum) + len(offline.CLOSED_LOOP) + len(loc) + 1
+    for row, r in zip(targets[len(momentum) + len(offline.CLOSED_LOOP):], loc):
+        assert row['met'] == (r['cpu_median_ms'] <= localization.TARGET_LOCALIZATION_MS), row
     for row, obs in zip(targets, momentum):
         assert row['met'] == (obs['ratio_to_floor'] <= model.TARGET_UPDATE_RATIO), row
         assert f"{obs['ratio_to_floor']:.1f} x" in row['measured'], row
@@ -96,7 +102,7 @@ def test_quick_bench_writes_complete_tables(tmp_path):
                                      '| GMO update()', '| tool |'))
             and not line.endswith(('| met |', '| **missed** |'))]  # the targets table
     expected = (len(models) * (1 + len(labels)) + 2 * len(models) + len(offline.CLOSED_LOOP)
-                + len(results['tools']))
+                + len(loc) + len(results['tools']))
     assert len(rows) == expected
     for line in rows:
         cells = [c.strip() for c in line.strip('|').split('|')]

@@ -26,6 +26,7 @@ PACKAGE = ROOT / 'almega_fto_ros'
 PROVIDER = {
     'rclpy': 'rclpy', 'builtin_interfaces': 'builtin_interfaces', 'std_msgs': 'std_msgs',
     'std_srvs': 'std_srvs', 'sensor_msgs': 'sensor_msgs', 'geometry_msgs': 'geometry_msgs',
+    'visualization_msgs': 'visualization_msgs',
     'diagnostic_msgs': 'diagnostic_msgs', 'rosgraph_msgs': 'rosgraph_msgs',
     'rcl_interfaces': 'rcl_interfaces', 'ament_index_python': 'ament_index_python',
     'pinocchio': 'pinocchio', 'numpy': 'python3-numpy', 'yaml': 'python3-yaml',

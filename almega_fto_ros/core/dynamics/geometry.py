@@ -200,6 +200,44 @@ def thin(points: np.ndarray, spacing: float) -> np.ndarray:
     return np.sort(first)
 
 
+class CellIndex:
+    """The points of a surface sorted into cubic cells of side ``cell`` [m], for the points
+    within ``cell`` of a query point (numpy only: a node imports no scipy).
+
+    Args:
+        points: (P, 3) [m].
+        cell: The cell side [m], > 0: queries up to this radius.
+    """
+
+    def __init__(self, points: np.ndarray, cell: float) -> None:
+        self.points = np.asarray(points, dtype=float)
+        self.cell = float(cell)
+        cells = np.floor(self.points / self.cell).astype(np.int64)
+        self.low = cells.min(axis=0) - 1
+        self.span = cells.max(axis=0) - self.low + 2
+        key = self._key(cells)
+        self.order = np.argsort(key, kind='stable')
+        self.sorted_keys = key[self.order]
+
+    def _key(self, cells: np.ndarray) -> np.ndarray:
+        c = cells - self.low
+        return (c[..., 0] * self.span[1] + c[..., 1]) * self.span[2] + c[..., 2]
+
+    def within(self, p: np.ndarray, radius: float) -> np.ndarray:
+        """Return the indices of the points within ``radius`` (<= ``cell``) of ``p`` [m]."""
+        centre = np.floor(np.asarray(p, dtype=float) / self.cell).astype(np.int64)
+        offsets = np.array([[i, j, k] for i in (-1, 0, 1) for j in (-1, 0, 1)
+                            for k in (-1, 0, 1)])
+        cells = np.clip(centre + offsets, self.low, self.low + self.span - 1)
+        keys = np.unique(self._key(cells))
+        lo = np.searchsorted(self.sorted_keys, keys, side='left')
+        hi = np.searchsorted(self.sorted_keys, keys, side='right')
+        idx = np.concatenate([self.order[a:b] for a, b in zip(lo, hi)]) if len(keys) else \
+            np.zeros(0, dtype=int)
+        d = self.points[idx] - p
+        return np.sort(idx[np.einsum('pi,pi->p', d, d) <= radius * radius])
+
+
 def sample_shape(shape, spacing: float) -> Tuple[np.ndarray, np.ndarray]:
     """Return (points, outward normals) on a coal collision shape, in its own frame.
 

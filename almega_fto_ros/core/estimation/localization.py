@@ -49,10 +49,9 @@ from typing import List, Optional, Sequence
 
 import numpy as np
 import pinocchio as pin
-from scipy.spatial import cKDTree
 
 from ...errors import MessageError, ParameterError
-from ..dynamics.geometry import BodySurface, body_surfaces, thin
+from ..dynamics.geometry import BodySurface, CellIndex, body_surfaces, thin
 from ..dynamics.model import RobotModel
 
 KINDS = ('point', 'line', 'link', 'none')
@@ -266,7 +265,8 @@ class ContactLocalizer:
         pm = self.model.pin_model
         self._joint_ids = [pm.getJointId(name) for name in self.model.joint_names]
         self._mono = [None if s is None else monomials(s.points) for s in self.surfaces]
-        self._trees = [None if s is None else cKDTree(s.points) for s in self.fine]
+        self._cells = [None if s is None else CellIndex(s.points, 1.5 * self.spacing)
+                       for s in self.fine]
 
     def _evaluate(self, surface: BodySurface, J: np.ndarray, tau: np.ndarray, tau2: float,
                   mono: Optional[np.ndarray] = None) -> tuple:
@@ -328,8 +328,7 @@ class ContactLocalizer:
         best_local = self.surfaces[j].points[int(np.argmin(r2))]
         # step 3: the fine samples around the best one
         fine = self.fine[j]
-        sub = fine.subset(np.asarray(self._trees[j].query_ball_point(best_local,
-                                                                     1.5 * self.spacing)))
+        sub = fine.subset(self._cells[j].within(best_local, 1.5 * self.spacing))
         F_f, r2_f = self._evaluate(sub, J, tau, tau2)
         kf = int(np.argmin(r2_f))
         residual = float(np.sqrt(r2_f[kf]))
