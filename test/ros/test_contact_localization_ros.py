@@ -98,8 +98,10 @@ def test_contact_point_force_and_markers_are_published(tmp_path):
         assert ferrors and np.median(ferrors) < 0.15, ferrors
         full = [m for m in markers if len(m.markers) > 1]
         assert full, 'no marker array with markers'
-        kinds = {mk.type for mk in full[-1].markers}
-        assert {Marker.DELETEALL, Marker.SPHERE, Marker.ARROW, Marker.SPHERE_LIST} <= kinds
+        assert full[-1].markers[0].action == Marker.DELETEALL
+        kinds = {mk.type for mk in full[-1].markers[1:]}
+        assert {Marker.SPHERE, Marker.ARROW, Marker.SPHERE_LIST, Marker.TEXT_VIEW_FACING} <= kinds
+        assert 'link_6' in next(mk.text for mk in full[-1].markers if mk.text)
         assert all(mk.header.frame_id == 'base_link' for mk in full[-1].markers)
         first_full = next(i for i, m in enumerate(markers) if len(m.markers) > 1)
         assert any(len(m.markers) == 1 and m.markers[0].action == Marker.DELETEALL
