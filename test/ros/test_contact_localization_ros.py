@@ -1,7 +1,8 @@
 """Where the arm was hit, through ROS: the simulator's contact body pushes a point of the 6-axis
 Almega's flange (link_6, a point of its collision cylinder: contact.frame and contact.offset);
 fto_observer publishes ~/contact_point, ~/contact_force and ~/contact_markers while the contact
-is flagged, and the link and the fit in /diagnostics.
+is flagged, and the link and the fit in /diagnostics; the run is recorded and ``replay --json``'s
+contact event equals the node's.
 
 The system is started by bringup in lockstep (simulator, controller, observer) on
 ``contact_almega16`` (the observer's model is the plant's, with sensor noise), with the contact
@@ -11,6 +12,7 @@ set up as the ``contact_links`` study does (core/analysis/contact_links.py).
 import json
 
 import numpy as np
+import pytest
 from diagnostic_msgs.msg import DiagnosticArray
 from geometry_msgs.msg import PointStamped, WrenchStamped
 from sensor_msgs.msg import JointState
@@ -18,6 +20,7 @@ from visualization_msgs.msg import Marker, MarkerArray
 
 from almega_fto_ros.core.analysis.contact_links import ContactCase, case_overrides
 from almega_fto_ros.core.dynamics.model import RobotModel
+from almega_fto_ros.offline.replay import ReplayOptions, figures, replay
 from rostest import Collector, ros_env, start_paused_bringup, stop, unique_domain
 
 Q0 = np.array([0.0, 0.3, 0.4, 0.3, 1.0, 0.0])
@@ -60,13 +63,15 @@ def test_contact_point_force_and_markers_are_published(tmp_path):
     """A push on the flange: the observer's contact point within 2 cm of the simulator's
     true one at the same stamp, the force within 15 % of the true force (direction and
     magnitude), markers with the point, the arrow and the link, the link in /diagnostics,
-    and the markers cleared when the contact ends."""
+    the markers cleared when the contact ends, and replay's event (localizations, the peak's
+    stamp, force and point) equal to the node's."""
     domain = unique_domain()
     col = Collector(domain, TOPICS)
     proc = None
     try:
+        bag = tmp_path / 'run.mcap'
         proc = start_paused_bringup(col, ['--scenario', 'contact_almega16', '--mode',
-                                          'lockstep', '--set',
+                                          'lockstep', '--record', str(bag), '--set',
                                           'fto_observer.localization.rate_hz=100.0']
                                     + overrides(), ros_env(domain), tmp_path / 'bringup.log')
         assert col.wait_for('/fto_observer/contact_point', 5, 120.0), \
@@ -109,6 +114,21 @@ def test_contact_point_force_and_markers_are_published(tmp_path):
         diag = observer_diagnostics(col)
         assert diag.get('contact_link') == 'link_6', diag
         assert float(diag['contact_residual_nm']) < 1.0
+        # replay of the recorded bag reports the node's contact: its localizations and the
+        # one with the largest force, equal
+        rep = replay(ReplayOptions(bag=str(bag), t_from='0', progress=False))
+        events = figures(rep)['contacts']
+        assert len(events) == 1 and events[0]['localizations'] == len(points)
+        peak = max(range(len(forces)), key=lambda i: np.linalg.norm(
+            [forces[i].wrench.force.x, forces[i].wrench.force.y, forces[i].wrench.force.z]))
+        f, p = forces[peak], points[peak]
+        assert events[0]['at_s'] == pytest.approx(f.header.stamp.sec + 1e-9 *
+                                                  f.header.stamp.nanosec, abs=1e-9)
+        np.testing.assert_allclose(events[0]['force'], [f.wrench.force.x, f.wrench.force.y,
+                                                        f.wrench.force.z], rtol=1e-9)
+        np.testing.assert_allclose(events[0]['point'], [p.point.x, p.point.y, p.point.z],
+                                   rtol=1e-9)
+        assert events[0]['link'] == 'link_6' and events[0]['kind'] == 'point'
     finally:
         if proc is not None:
             stop(proc)
