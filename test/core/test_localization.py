@@ -361,3 +361,35 @@ def test_the_cell_index_finds_the_points_within_a_radius():
     for p in rng.uniform(-0.25, 0.35, (40, 3)):
         brute = np.flatnonzero(np.linalg.norm(points - p, axis=1) <= 0.03)
         np.testing.assert_array_equal(index.within(p, 0.03), brute)
+
+
+def test_the_study_chooses_exposed_off_grid_points_and_sums_up(almega):
+    """contact_cases: per body the asked number of points x speeds, each at least the
+    clearance from every other body and none a sample of the localizer; summary counts the
+    criteria as documented."""
+    from almega_fto_ros.core.analysis.contact_links import (CaseResult, contact_cases,
+                                                            summary)
+    model, loc = almega
+    q0 = np.array([0.0, 0.3, 0.4, 0.3, 1.0, 0.0])
+    cases = contact_cases(loc, q0, [2, 5], 2, [1.5, 3.0], seed=1)
+    assert [(c.joint, c.omega) for c in cases] == [(2, 1.5), (2, 3.0)] * 2 + [
+        (5, 1.5), (5, 3.0)] * 2
+    for c in cases:
+        assert np.min(np.linalg.norm(loc.fine[c.joint].points - c.point, axis=1)) > 1e-6
+        assert c.link == f'link_{c.joint + 1}'
+    z = np.zeros(3)
+
+    def result(observable, kind, link_right, perr, ferr):
+        from almega_fto_ros.core.estimation.localization import ContactEstimate
+        return CaseResult(cases[0], observable, True, ContactEstimate(kind), z, z, 0.1,
+                          link_right, perr, ferr)
+    nan = float('nan')
+    s = summary([result(True, 'point', True, 0.01, 0.05), result(True, 'point', True, 0.03, 0.2),
+                 result(True, 'link', False, nan, nan), result(False, 'point', True, 0.08, 0.0),
+                 result(False, 'link', True, nan, nan)])
+    assert s['observable'] == 3 and s['observable_point'] == 2
+    assert s['link_right'] == pytest.approx(200 / 3)
+    assert s['point_median'] == pytest.approx(0.02)
+    assert s['force_within_10'] == pytest.approx(100 / 3)
+    assert s['unobservable_as_point'] == 1 and s['wrong_points'] == 1
+    assert s['link_right_all'] == pytest.approx(80.0)
