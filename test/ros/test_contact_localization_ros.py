@@ -2,7 +2,8 @@
 Almega's flange (link_6, a point of its collision cylinder: contact.frame and contact.offset);
 fto_observer publishes ~/contact_point, ~/contact_force and ~/contact_markers while the contact
 is flagged, and the link and the fit in /diagnostics; the run is recorded and ``replay --json``'s
-contact event equals the node's.
+contact event equals the node's; an independent Foxglove client of ``bringup --live`` decodes the
+markers.
 
 The system is started by bringup in lockstep (simulator, controller, observer) on
 ``contact_almega16`` (the observer's model is the plant's, with sensor noise), with the contact
@@ -10,6 +11,8 @@ set up as the ``contact_links`` study does (core/analysis/contact_links.py).
 """
 
 import json
+import re
+import time
 
 import numpy as np
 import pytest
@@ -21,13 +24,17 @@ from visualization_msgs.msg import Marker, MarkerArray
 from almega_fto_ros.core.analysis.contact_links import ContactCase, case_overrides
 from almega_fto_ros.core.dynamics.model import RobotModel
 from almega_fto_ros.offline.replay import ReplayOptions, figures, replay
-from rostest import Collector, ros_env, start_paused_bringup, stop, unique_domain
+from foxclient import FoxgloveClient
+from rostest import Collector, ros_env, start, start_paused_bringup, stop, unique_domain
 
 Q0 = np.array([0.0, 0.3, 0.4, 0.3, 1.0, 0.0])
 #: A point on link_6's cylinder side (radius 0.045 m about x, from x = 0 to 0.02 m), its
 #: outward normal.
 POINT = np.array([0.01, 0.0, 0.045])
 NORMAL = np.array([0.0, 0.0, 1.0])
+MARKERS = '/fto_observer/contact_markers'
+#: The live view's address in bringup's log.
+URL = re.compile(r'live view on (ws://127\.0\.0\.1:\d+)')
 TOPICS = {'/joint_states': JointState,      # the simulator waits for this subscriber too
           '/fto_observer/contact_point': PointStamped,
           '/fto_observer/contact_force': WrenchStamped,
@@ -133,3 +140,41 @@ def test_contact_point_force_and_markers_are_published(tmp_path):
         if proc is not None:
             stop(proc)
         col.close()
+
+
+def test_a_foxglove_client_decodes_the_contact_markers(tmp_path):
+    """``bringup --live`` on the same push: an independent Foxglove client subscribed to
+    ~/contact_markers receives marker arrays whose advertised ros2msg schema decodes to the
+    point (a sphere near the simulator's contact position), the arrow and the highlighted link,
+    and the clearing array after the contact."""
+    domain = unique_domain()
+    log = tmp_path / 'bringup.log'
+    proc = start(['-m', 'almega_fto_ros.cli.bringup', '--scenario', 'contact_almega16',
+                  '--mode', 'lockstep', '--no-status', '--live', '0'] + overrides(),
+                 ros_env(domain), log)
+    client = None
+    try:
+        end = time.monotonic() + 120.0
+        while not (match := URL.search(log.read_text() if log.exists() else '')):
+            assert time.monotonic() < end and proc.poll() is None, log.read_text()[-3000:]
+            time.sleep(0.1)
+        client = FoxgloveClient(match.group(1), [MARKERS])
+        assert proc.wait(240) == 0, log.read_text()[-3000:]
+    finally:
+        stop(proc)
+        if client is not None:
+            client.close()
+    channel = client.advertised()[MARKERS]
+    assert channel['schemaName'] == 'visualization_msgs/msg/MarkerArray'
+    arrays = [m for _, m in client.decode(MARKERS)]
+    full = [a for a in arrays if len(a.markers) > 1]
+    assert full, f'{len(arrays)} marker arrays, none with markers'
+    sphere = next(mk for mk in full[-1].markers if mk.type == Marker.SPHERE)
+    position = np.array([sphere.pose.position.x, sphere.pose.position.y,
+                         sphere.pose.position.z])
+    model = RobotModel.from_name('almega16')
+    over, _, _ = case_overrides(model, ContactCase(5, 'link_6', POINT, NORMAL, 3.0), Q0)
+    assert np.linalg.norm(position - np.array(over['almega_sim']['contact.position'])) < 0.03
+    assert {Marker.ARROW, Marker.SPHERE_LIST} <= {mk.type for mk in full[-1].markers}
+    assert any(len(a.markers) == 1 and a.markers[0].action == Marker.DELETEALL
+               for a in arrays[arrays.index(full[0]):])
