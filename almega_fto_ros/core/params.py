@@ -31,6 +31,7 @@ from typing import Any, Dict, Iterable, List, Mapping, Optional, Sequence, Union
 import yaml
 
 from ..errors import ParameterError, ScenarioError
+from .contact_params import CONTACT_POINT_PARAMS, LOCALIZATION_PARAMS
 
 SIM, CONTROLLER, OBSERVER = 'almega_sim', 'effort_controller', 'fto_observer'
 #: Default real-time rate of the simulator [Hz] (bringup, and a node started alone): what three
@@ -240,22 +241,7 @@ OBSERVER_PARAMS = [
               minimum=0.0),
     ParamSpec('wrench.damping', 0.05, 'Damped-least-squares factor lambda near singularities',
               minimum=0.0),
-    ParamSpec('localization.enabled', True, 'Localize the contact while one is flagged: '
-              '~/contact_point, ~/contact_force, ~/contact_markers '
-              '(core/estimation/localization.py; off by itself without collision geometry)',
-              True),
-    ParamSpec('localization.rate_hz', 50.0, 'Most localizations per second while a contact '
-              'is flagged [Hz]', True, minimum=0.1),
-    ParamSpec('localization.spacing', 0.01, 'Sampling of the collision surfaces [m]', True,
-              minimum=0.002),
-    ParamSpec('localization.friction', 0.5, 'Friction coefficient of the cone the contact '
-              'force lies in [-]', True, minimum=0.0),
-    ParamSpec('localization.tolerance', 0.2, 'Residual margin of the point determination '
-              '[N·m] (the estimate error with an identified model)', True, minimum=0.0),
-    ParamSpec('localization.relative_tolerance', 0.0, 'The margin\'s part relative to '
-              '|tau_hat| [-]', True, minimum=0.0),
-    ParamSpec('localization.ambiguity_radius', 0.03, 'Largest spread of the points explaining '
-              'the torque for a point to be reported [m]', True, minimum=0.0),
+    *(ParamSpec(n, d, text, True, minimum=m) for n, d, text, m in LOCALIZATION_PARAMS),
     ParamSpec('payload.estimate_window', 1.0, '~/estimate_payload: rest time [s]', minimum=0.01),
     ParamSpec('payload.still_speed', 0.01, '~/estimate_payload: still below [rad/s]', minimum=0.0),
     ParamSpec('payload.estimate_apply', True, '~/estimate_payload: apply it as payload.*'),
@@ -482,11 +468,7 @@ CONTACT_PARAMS = [
     ParamSpec('contact.stiffness', 0.0, "Contact stiffness k [N/m] (0: the region's, "
               'ISO/TS 15066 Table A.3)', True, minimum=0.0),
     ParamSpec('contact.damping', 200.0, 'Contact damping d [N·s/m]', True, minimum=0.0),
-    ParamSpec('contact.frame', '', "The frame (a link of the arm) the contact point is fixed "
-              "in ('' : tool_frame)", True),
-    ParamSpec('contact.offset', [0.0, 0.0, 0.0], "The arm's contact point in contact.frame "
-              "[m] (zero: the frame's origin; any point of a link's surface, e.g. from its "
-              'collision geometry)', True),
+    *(ParamSpec(name, default, text, True) for name, default, text in CONTACT_POINT_PARAMS),
 ]
 
 REACTION_PARAMS = [
