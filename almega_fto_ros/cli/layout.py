@@ -2,7 +2,7 @@
 
 The layout (:func:`~almega_fto_ros.system.live_layout.layout_json`): one plot per joint of
 the estimate against the applied disturbance, the collision flag, the wrench at the tool
-frame; what Foxglove imports ("Import layout"). The packaged files are
+frame, and a 3D panel (the arm and the contact markers); what Foxglove imports ("Import layout"). The packaged files are
 ``config/foxglove_layout.json`` (3 axes: the paper's scenarios) and
 ``config/foxglove_layout_almega16.json`` (6 axes); a test checks that they are what this
 command writes.
@@ -28,10 +28,12 @@ def main(argv: Optional[List[str]] = None) -> int:
     ap.add_argument('--joints', type=int, default=3, help='axes of the arm (default 3)')
     ap.add_argument('--namespace', default='', help="the system's namespace (bringup "
                                                     '--namespace)')
+    ap.add_argument('--base-frame', default='base_link',
+                    help="the 3D panel's fixed frame (default base_link)")
     ap.add_argument('-o', '--output', help='file to write (default: stdout)')
     args = ap.parse_args(argv)
     try:
-        text = layout_json(args.joints, args.namespace)
+        text = layout_json(args.joints, args.namespace, args.base_frame)
     except AlmegaFtoError as exc:
         print(f'foxglove_layout: error: {exc}', file=sys.stderr)
         return 2

@@ -3,7 +3,8 @@
 One plot per joint of the estimate τ̂_i (``fto_observer/external_joint_torques``, effort) against
 the applied disturbance τ_d,i (``almega_sim/true_disturbance``) [N·m], both on their header
 stamps; the collision flag as a state transition; the wrench at the tool frame (force [N],
-torque [N·m]). Built with the SDK's own layout types (``foxglove.layouts``), so the text is
+torque [N·m]); beside them a 3D panel (:func:`arm_view`): the arm and where it was hit. Built
+with the SDK's own layout types (``foxglove.layouts``), so the text is
 what Foxglove imports ("Import layout"). The packaged files ``config/foxglove_layout.json``
 (3 axes) and ``config/foxglove_layout_almega16.json`` (6 axes) are its output (the
 ``foxglove_layout`` command writes them; a test checks it).
@@ -16,12 +17,29 @@ from ..errors import ParameterError
 from ..nodes.conversions import in_namespace
 from ..recording.messages import COLLISION, ESTIMATES, TRUTH, WRENCH
 
+#: The observer's contact markers (the 3D panel).
+CONTACT_MARKERS = '/fto_observer/contact_markers'
 #: Colours of the two series of each joint plot: estimate, truth.
 COLOURS = ('#1f77b4', '#d62728')
 
 
-def layout_json(joints: int, namespace: str = '') -> str:
-    """Return the layout (JSON text) for an arm of ``joints`` axes in ``namespace``.
+def arm_view(topic, base_frame: str = 'base_link'):
+    """Return the 3D panel: the arm from ``/robot_description`` posed by ``/joint_states``
+    (Foxglove's URDF layer in joint-states mode: no TF needed), in ``base_frame``, with the
+    observer's contact markers (the point, the force arrow, the link highlighted)."""
+    import foxglove.layouts as fl
+    urdf = fl.BaseRendererUrdfLayerSettings(
+        layer_id='foxglove.Urdf', label='arm', source_type='topic',
+        topic=topic('/robot_description'), control_mode='jointStates',
+        joint_states_topic=topic('/joint_states'), display_mode='auto', order=1)
+    topics = {topic(CONTACT_MARKERS): fl.BaseRendererRosMarkerTopicSettings(visible=True)}
+    return fl.ThreeDeePanel(title='where the arm was hit (3D)', config=fl.ThreeDeeConfig(
+        layers={'arm': urdf}, topics=topics, fixed_frame=base_frame, follow_tf=base_frame))
+
+
+def layout_json(joints: int, namespace: str = '', base_frame: str = 'base_link') -> str:
+    """Return the layout (JSON text) for an arm of ``joints`` axes in ``namespace``, its 3D
+    panel in ``base_frame``.
 
     Raises:
         ParameterError: ``joints`` outside 1..12.
@@ -61,8 +79,10 @@ def layout_json(joints: int, namespace: str = '') -> str:
         show_legend=True, time_window_mode='sliding', following_view_width=10.0))
     bottom = fl.SplitItem(proportion=0.6, content=fl.SplitContainer(direction='row', items=[
         fl.SplitItem(proportion=1, content=flag), fl.SplitItem(proportion=2, content=wrench)]))
-    layout = fl.Layout(content=fl.SplitContainer(direction='column',
-                                                 items=[*joint_rows, bottom]))
+    plots = fl.SplitContainer(direction='column', items=[*joint_rows, bottom])
+    layout = fl.Layout(content=fl.SplitContainer(direction='row', items=[
+        fl.SplitItem(proportion=2, content=plots),
+        fl.SplitItem(proportion=1, content=arm_view(topic, base_frame))]))
     return json.dumps(json.loads(layout.to_json()), indent=1, ensure_ascii=False) + '\n'
 
 

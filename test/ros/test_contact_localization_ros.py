@@ -24,6 +24,7 @@ from visualization_msgs.msg import Marker, MarkerArray
 from almega_fto_ros.core.analysis.contact_links import ContactCase, case_overrides
 from almega_fto_ros.core.dynamics.model import RobotModel
 from almega_fto_ros.offline.replay import ReplayOptions, figures, replay
+from almega_fto_ros.system.live_layout import layout_json
 from foxclient import FoxgloveClient
 from rostest import Collector, ros_env, start, start_paused_bringup, stop, unique_domain
 
@@ -146,7 +147,8 @@ def test_a_foxglove_client_decodes_the_contact_markers(tmp_path):
     """``bringup --live`` on the same push: an independent Foxglove client subscribed to
     ~/contact_markers receives marker arrays whose advertised ros2msg schema decodes to the
     point (a sphere near the simulator's contact position), the arrow and the highlighted link,
-    and the clearing array after the contact."""
+    and the clearing array after the contact; the topics of the layout's 3D panel (the arm's
+    URDF, the joint states, the markers) are all served."""
     domain = unique_domain()
     log = tmp_path / 'bringup.log'
     proc = start(['-m', 'almega_fto_ros.cli.bringup', '--scenario', 'contact_almega16',
@@ -166,6 +168,14 @@ def test_a_foxglove_client_decodes_the_contact_markers(tmp_path):
             client.close()
     channel = client.advertised()[MARKERS]
     assert channel['schemaName'] == 'visualization_msgs/msg/MarkerArray'
+    # the layout's 3D panel: the arm from /robot_description posed by /joint_states, and the
+    # markers, all served by the live view
+    panel = json.loads(layout_json(6))['content']['items'][1]['content']
+    assert panel['panelType'] == 'ThreeDee'
+    arm = panel['config']['layers']['arm']
+    needed = {arm['topic'], arm['jointStatesTopic'], *panel['config']['topics']}
+    assert needed == {'/robot_description', '/joint_states', MARKERS}
+    assert needed <= set(client.advertised())
     arrays = [m for _, m in client.decode(MARKERS)]
     full = [a for a in arrays if len(a.markers) > 1]
     assert full, f'{len(arrays)} marker arrays, none with markers'
