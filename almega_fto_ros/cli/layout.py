@@ -2,10 +2,10 @@
 
 The layout (:func:`~almega_fto_ros.system.live_layout.layout_json`): one plot per joint of
 the estimate against the applied disturbance, the collision flag, the wrench at the tool
-frame, and a 3D panel (the arm and the contact markers); what Foxglove imports ("Import layout"). The packaged files are
-``config/foxglove_layout.json`` (3 axes: the paper's scenarios) and
-``config/foxglove_layout_almega16.json`` (6 axes); a test checks that they are what this
-command writes.
+frame, and a 3D panel (the arm and the contact markers); what Foxglove imports ("Import
+layout"). The packaged files are ``config/foxglove_layout.json`` (3 axes: the paper's
+scenarios) and ``config/foxglove_layout_almega16.json`` (6 axes); a test checks that they
+are what this command writes.
 
 Examples::
 
