@@ -1,7 +1,7 @@
 # The cell cycle of `pick` on a UR5 (the example-robot-data URDF; exact model, no sensor
 # noise): a 2 kg part with its centre of mass a few centimetres off tool0 picked at 3.5 s
 # (rest 3-5 s), placed at 9.5 s and picked again at 10.5 s (rest 9-11 s), and a 150 N push
-# down on the tool at 14 s while it is held. Gains as test/data/ur5_real.yaml (critically
+# down on the tool at 14 s while it is held. Gains as config/scenarios/ur5_real.yaml (critically
 # damped joints at 40 rad/s); thresholds 8 / 12 N·m.
 /**:
   ros__parameters:

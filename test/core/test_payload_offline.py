@@ -1,6 +1,6 @@
 """``almega-fto payload BAG`` (offline/payload.py, core/identification/payload_fit.py): the
 mass, centre of mass and inertia of a part held during a recording with motion, on the
-Almega 16 of the ``identification`` scenario and a UR5 (test/data/ur5_real.yaml), each with
+Almega 16 of the ``identification`` scenario and a UR5 (config/scenarios/ur5_real.yaml), each with
 a 2 kg part (test/payload_runs.py), the arm's model the true plant's (``simulate
 --export-plant``); the params file written is one the nodes and replay take.
 """
@@ -22,11 +22,10 @@ from almega_fto_ros.core.scenario import build_model, build_reference, load_scen
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 from payload_runs import arm_model, PART, run, write_bag  # noqa: E402
 
-DATA = Path(__file__).resolve().parents[1] / 'data'
 #: The runs and the bounds asserted (the issue's: 3 % and 1 cm; these are 1.5-4x the figures
 #: measured, docs/PAYLOAD.md).
 ARMS = {'almega3': dict(scenario='identification', duration=15.0, mass_tol=0.005, com_tol=0.006),
-        'ur5': dict(scenario=str(DATA / 'ur5_real.yaml'), duration=10.0, mass_tol=0.002,
+        'ur5': dict(scenario='ur5_real', duration=10.0, mass_tol=0.002,
                     com_tol=0.001)}
 
 

@@ -13,9 +13,9 @@ the sphere) with a Kelvin-Voigt force that never pulls (no adhesion):
     F = max(0, k delta + d delta_dot) u   for delta > 0,  else 0,   delta_dot = -u . J_v(q) q_dot
 
 so the force depends on the arm's motion and a reaction (stop, float, retract) changes it. Its
-joint torque is the external torque of eq. (1), tau_d = J_v(q)^T F, with J_v the linear
-Jacobian of the contact point in base-aligned axes: J_v = J_v,f - [p - o_f]_x J_w,f from the
-frame's Jacobian (o_f its origin).
+joint torque is the external torque of eq. (1), tau_d = J_v(q)^T F (docs/MATH.md), with J_v
+the linear Jacobian of the contact point in base-aligned axes: J_v = J_v,f - [p - o_f]_x J_w,f
+from the frame's Jacobian (o_f its origin).
 
 Stiffness: the effective spring constant of an ISO/TS 15066 body region (ISO/TS 15066:2016,
 Annex A, Table A.3), with the region's permissible quasi-static contact force of Table A.2 and
