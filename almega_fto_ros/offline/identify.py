@@ -304,6 +304,42 @@ def _observer_gains(name: str, observer_values: Optional[dict]) -> dict:
     return {'K0': 100.0} if name == 'gmo' else {}
 
 
+def read_arm_recording(options) -> tuple:
+    """Read the joint states of a recording and settle the arm's nominal model: the steps
+    ``identify`` and ``payload`` share.
+
+    Args:
+        options: The command's options (``bag``, ``topic``, ``joints``, ``params_file``,
+            ``set``, ``model``, ``urdf``, ...: :class:`IdentifyOptions` or the payload's).
+
+    Returns:
+        ``(stream, model, source, observer_values, cols)``: the joint stream, the nominal
+        :class:`RobotModel` and where it came from, the observer's parameter values (None when
+        the recording has none and a model was named), and the stream's column of each of the
+        model's joints.
+
+    Raises:
+        UsageError: No nominal model, or joints the bag lacks.
+        AlmegaFtoError: A bag that cannot be read, a params file that does not exist.
+    """
+    stream = read_joint_stream(options.bag, topic=options.topic,
+                               joints=list(options.joints) or None, torque='effort')
+    recorded = run_parameters(stream.metadata, options.bag)
+    try:
+        observer_values = _observer_values(recorded, options.params_file, options.set)
+    except AlmegaFtoError:
+        if not (options.model or options.urdf) or options.params_file or options.set:
+            raise
+        observer_values = None
+    model, source = nominal_model(options, list(stream.joint_names), observer_values)
+    names = list(stream.joint_names)
+    missing = [j for j in model.joint_names if j not in names]
+    if missing:
+        raise UsageError(f'topic {options.topic} of {options.bag} has no joint(s) {missing} '
+                         f'(it has {names})')
+    return stream, model, source, observer_values, [names.index(j) for j in model.joint_names]
+
+
 def read_inputs(options: IdentifyOptions) -> IdentifyInputs:
     """Read the recording and settle the nominal model and the outputs (step 1 of the module
     docstring).
@@ -322,22 +358,7 @@ def read_inputs(options: IdentifyOptions) -> IdentifyInputs:
     out_dir = Path(options.out).resolve()
     if out_dir.exists() and not out_dir.is_dir():
         raise UsageError(f'--out {options.out} is not a directory')
-    stream = read_joint_stream(options.bag, topic=options.topic,
-                               joints=list(options.joints) or None, torque='effort')
-    recorded = run_parameters(stream.metadata, options.bag)
-    try:
-        observer_values = _observer_values(recorded, options.params_file, options.set)
-    except AlmegaFtoError:
-        if not (options.model or options.urdf) or options.params_file or options.set:
-            raise
-        observer_values = None
-    model, source = nominal_model(options, list(stream.joint_names), observer_values)
-    names = list(stream.joint_names)
-    missing = [j for j in model.joint_names if j not in names]
-    if missing:
-        raise UsageError(f'topic {options.topic} of {options.bag} has no joint(s) {missing} '
-                         f'(it has {names})')
-    cols = [names.index(j) for j in model.joint_names]
+    stream, model, source, observer_values, cols = read_arm_recording(options)
     t = np.asarray(stream.t, dtype=float)
     q, v, tau = (np.asarray(x, dtype=float)[:, cols]
                  for x in (stream.q, stream.v, stream.effort))

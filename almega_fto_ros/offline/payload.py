@@ -31,11 +31,9 @@ from ..core.dynamics.model import RobotModel
 from ..core.identification.payload import (bare, declared_parameters, payload_values,
                                            PayloadEstimate, VALUE_NAMES)
 from ..core.identification.payload_fit import fit_payload
-from ..errors import AlmegaFtoError, ParameterError
-from ..recording.run_config import run_parameters
-from ..recording.samples import parse_time_bound, read_joint_stream
-from .identify import (_observer_values, check_outputs, nominal_model, SECTIONS, UsageError,
-                       write_outputs)
+from ..errors import ParameterError
+from ..recording.samples import parse_time_bound
+from .identify import check_outputs, read_arm_recording, SECTIONS, write_outputs
 
 
 @dataclass
@@ -114,24 +112,9 @@ def read_inputs(options: PayloadOptions) -> PayloadInputs:
     """
     out = Path(options.out)
     check_outputs([out] + ([Path(options.json)] if options.json else []), options.overwrite)
-    stream = read_joint_stream(options.bag, topic=options.topic,
-                               joints=list(options.joints) or None, torque='effort')
-    recorded = run_parameters(stream.metadata, options.bag)
-    try:
-        values = _observer_values(recorded, options.params_file, options.set)
-    except AlmegaFtoError:
-        if not (options.model or options.urdf) or options.params_file or options.set:
-            raise
-        values = None
-    model, source = nominal_model(options, list(stream.joint_names), values)
+    stream, model, source, _, cols = read_arm_recording(options)
     prior = declared_parameters(model.payload)     # the declared payload: the prior
     model = bare(model)
-    names = list(stream.joint_names)
-    missing = [j for j in model.joint_names if j not in names]
-    if missing:
-        raise UsageError(f'topic {options.topic} of {options.bag} has no joint(s) {missing} '
-                         f'(it has {names})')
-    cols = [names.index(j) for j in model.joint_names]
     t = np.asarray(stream.t, dtype=float)
     duration = float(t[-1]) if t.size else 0.0
     lo = parse_time_bound(options.start, duration) if options.start else 0.0
