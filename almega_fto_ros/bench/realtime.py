@@ -174,7 +174,8 @@ def realtime_run(kind: str, config: str, rate: float, window: float, warmup: flo
                                      '--out', str(workdir / 'probe.json')],
                      env, workdir / 'stall_probe.log', container=False, under_test=False)
         run.instruments.append(probe)
-        start_processes(spec, env, workdir, procs, 'ours' if record else None)
+        start_processes(spec, env, workdir, procs, 'ours' if record else None,
+                        harness.node)
         harness.snapshot = CpuSnapshots({p.name: [p.pid] for p in procs}, [probe.pid])
         first = harness.wait_record(names['sim'], lambda r: r.num('states_published') > 0,
                                     60.0, procs, 'the first state')

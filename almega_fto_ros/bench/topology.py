@@ -16,7 +16,8 @@ import yaml
 
 from ..system.options import BringupOptions
 from ..system.params import child_commands, RECORD_START_SETTLE, RECORDER
-from ..system.supervisor import RECORDED_BEFORE_START, RecorderReady
+from ..system.supervisor import RECORDED_BEFORE_START
+from ..system.watch import recorder_missing
 from .common import BenchError, node_names
 from .processes import Proc, container_cmd
 
@@ -28,8 +29,11 @@ def our_params(workdir: Path, **options) -> Tuple[str, Dict[str, List[str]]]:
     """Write the merged params file as ``bringup`` does; return it and bringup's commands.
 
     ``options``: the fields of :class:`~almega_fto_ros.system.options.BringupOptions` other
-    than the defaults (the scenario is ``paper_table1``, no status line).
+    than the defaults (the scenario is ``paper_table1``, no status line). The simulator is
+    not started paused (``bringup --record`` releases it; here it starts after the recorder
+    is ready, :func:`start_processes`).
     """
+    options['set'] = list(options.get('set', ())) + ['almega_sim.start_paused=false']
     run = BringupOptions(scenario='paper_table1', no_status=True, **options)
     cmds = child_commands(run, str(workdir))
     return str(workdir / 'params.yaml'), cmds
@@ -77,20 +81,21 @@ def realtime_spec(kind: str, layout: str, record: bool, rate: float,
 
 
 def start_processes(spec: Spec, env: Dict[str, str], workdir: Path, procs: List[Proc],
-                    record_kind: Optional[str]) -> List[Proc]:
+                    record_kind: Optional[str], node=None) -> List[Proc]:
     """Start the processes of ``spec`` in order, appending each to ``procs`` as it starts (so
     that the caller's cleanup stops them even when a later one fails); with our recorder,
-    start the simulator only once the recorder has subscribed to the controller's and the
-    observer's topics (as ``bringup --record`` does)."""
+    start the simulator only once the graph (as the rclpy ``node`` sees it) shows the
+    recorder subscribed to the controller's and the observer's topics."""
     for label, cmd, container in spec:
         if record_kind == 'ours' and label in ('sim', 'composed') and procs:
-            wait_recorder(procs[0], procs)
+            wait_recorder(node, procs)
         procs.append(Proc(label, cmd, env, workdir / f'{label}.log', container))
     return procs
 
 
-def wait_recorder(recorder: Proc, procs: Sequence[Proc], timeout: float = 30.0) -> None:
-    """Wait until ``mcap_recorder`` logged a subscription to each topic bringup waits for.
+def wait_recorder(node, procs: Sequence[Proc], timeout: float = 30.0) -> None:
+    """Wait until the graph (as the rclpy ``node`` sees it) shows ``mcap_recorder``
+    subscribed to each topic bringup waits for (:data:`RECORDED_BEFORE_START`).
 
     In the composed layout there is no observer publisher before the container starts, so
     the wait is skipped there (the simulator's handshake waits for the recorder's
@@ -98,15 +103,14 @@ def wait_recorder(recorder: Proc, procs: Sequence[Proc], timeout: float = 30.0) 
     """
     if len(procs) < 3:
         return
-    want = set(RECORDED_BEFORE_START)
     end = time.monotonic() + timeout
     while time.monotonic() < end:
-        seen = set(m.group(1) for m in RecorderReady.PATTERN.finditer(recorder.text()))
-        if want <= seen:
+        if not recorder_missing(node, RECORDED_BEFORE_START):
             return
         for p in procs:
             if not p.alive():
                 raise BenchError(f'{p.name} exited with {p.popen.returncode} before the '
                                  'recorder was ready')
         time.sleep(0.05)
-    raise BenchError(f'the recorder did not subscribe to {sorted(want)} in {timeout:g} s')
+    raise BenchError(f'the recorder did not subscribe to '
+                     f'{recorder_missing(node, RECORDED_BEFORE_START)} in {timeout:g} s')

@@ -12,9 +12,18 @@ status 2 refused its configuration and is never restarted; what a restart means 
 others; start and stop order): :mod:`almega_fto_ros.system.supervisor`. The merged params
 file and the children's command lines: :mod:`almega_fto_ros.system.params`.
 
+``--duration`` is the run, not the wall clock: simulated time from the first state (in
+lockstep the simulator's step count; in real time the time the states' stamps cover), so that
+``--duration 5 --record run.mcap`` records 5 s of states at the rate asked whatever the
+start-up takes; where bringup runs no simulator (``--only`` without ``almega_sim``: a driver's
+system, or the simulator on the other host) it is wall-clock time from the start of its
+children.
+
 Exit status: 0 after Ctrl-C / SIGTERM / ``--duration`` / a complete lockstep run; 1 when a child
-died (without ``--restart``, or beyond ``--max-restarts``) or the bag was left unfinished; 2 on a
-configuration error (refused before any child starts, or reported by a child with status 2).
+died (without ``--restart``, or beyond ``--max-restarts``), the bag was left unfinished, or a run
+with ``--duration`` produced no state (none published within ``--start-timeout``, or none in
+the bag: bringup says how many states the bag holds); 2 on a configuration error (refused
+before any child starts, or reported by a child with status 2).
 
 Children are started from argument lists (never through a shell). Discovery is limited to
 this machine (``ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST``) unless the caller set the variable.
@@ -28,14 +37,15 @@ starts first and serves every topic of the system to Foxglove on ``--live-host``
 children start; a part without the simulator runs until Ctrl-C (or ``--duration`` in real
 time); discovery then has to reach the other host (``ROS_AUTOMATIC_DISCOVERY_RANGE=SUBNET``).
 
-Recording (``--record PATH``): the recorder starts first, then the controller and the
-observer; the simulator only once the recorder has subscribed to their topics, and its first
-state waits for the recorder's ``/joint_states`` subscription too (``wait_subscribers`` + 1,
-``start_settle`` >= 2 s), so the bag holds every sample from the first (about 2 s more
-start-up). The bag is self-describing: its ``almega_fto_ros`` Metadata record holds the
-scenario, the mode, the rate and the merged parameters of the three nodes (see
-:data:`~almega_fto_ros.recording.run_config.METADATA_KEYS`), from which ``report`` rebuilds
-the reference and the events. The recorder is stopped last and given
+Recording (``--record PATH``): every child starts at once; the simulator starts paused and
+bringup releases it (``~/start``) once the ROS graph shows the recorder subscribed to the
+controller's, the observer's and the simulator's topics; its first state waits for the
+recorder's ``/joint_states`` subscription too (``wait_subscribers`` + 1, ``start_settle``), so
+the bag holds every sample from the first. The bag is self-describing: its
+``almega_fto_ros`` Metadata record holds the scenario, the mode, the rate and the merged
+parameters of the three nodes (see
+:data:`~almega_fto_ros.recording.run_config.METADATA_KEYS`), from which ``report`` rebuilds the
+reference and the events. The recorder is stopped last and given
 :data:`~almega_fto_ros.system.supervisor.RECORDER_STOP_TIMEOUT` to finish the file; bringup
 then checks the bag's summary (exit status 1 if the bag was left unfinished) and, in lockstep,
 that every per-sample topic has one message per state.
@@ -56,7 +66,7 @@ from typing import List, Optional
 
 from ..core.params import LIVE_HOST, LIVE_PORT, REALTIME_RATE
 from ..errors import AlmegaFtoError
-from ..system.options import BringupOptions, MAX_RESTARTS
+from ..system.options import BringupOptions, MAX_RESTARTS, START_TIMEOUT
 from ..system.supervisor import run_system
 
 
@@ -75,8 +85,15 @@ def parse_args(argv: Optional[List[str]] = None) -> argparse.Namespace:
                     help=f'control rate [Hz] (default: {REALTIME_RATE:g} in real time, the '
                          'params file in lockstep)')
     ap.add_argument('--duration', type=float, default=0.0,
-                    help='stop after this long [s] (real time: wall clock; lockstep: sim '
-                         'time, default the scenario duration); 0 = until Ctrl-C')
+                    help='the run [s] of simulated time from the first state: --duration 5 '
+                         'is 5 s of states at the rate (lockstep: the simulator\'s step '
+                         'count, default the scenario duration; real time: the states\' '
+                         'stamps, so the start-up does not count); where bringup runs no '
+                         'simulator (--only without almega_sim: a driver\'s system), wall-clock '
+                         'time from the start of its children; 0 = until Ctrl-C')
+    ap.add_argument('--start-timeout', type=float, default=START_TIMEOUT, metavar='S',
+                    help='with --duration, stop (exit 1) when the first state has not come S '
+                         's after the children started (default %(default)g)')
     ap.add_argument('--domain-id', type=int, help='ROS_DOMAIN_ID for every node')
     ap.add_argument('--namespace', default='', metavar='NS',
                     help='run the whole system in this namespace (e.g. /left_arm: topics '

@@ -12,6 +12,8 @@ from ..core.params import LIVE_HOST
 
 #: Default ``max_restarts``: restarts per child before bringup gives up.
 MAX_RESTARTS = 10
+#: Default ``start_timeout`` [s]: a loaded two-core machine starts the system in 2-10 s.
+START_TIMEOUT = 60.0
 
 
 @dataclass
@@ -25,8 +27,12 @@ class BringupOptions:
         mode: ``realtime`` or ``lockstep``.
         rate: Control rate [Hz] (None: ``REALTIME_RATE`` in real time, the params in
             lockstep).
-        duration: Stop after this long [s] (real time: wall clock; lockstep: sim time);
-            0: until stopped (lockstep: the scenario's duration).
+        duration: The run's length [s]: simulated time from the first state (lockstep: the
+            simulator's step count; real time: the time the states cover); where bringup runs
+            no simulator (``only``), wall clock from the children's start; 0: until stopped
+            (lockstep: the scenario's duration).
+        start_timeout: With a duration, give up (exit status 1) when the first state has not
+            come this long after the children started [s].
         domain_id: ``ROS_DOMAIN_ID`` of every child (None: the environment's).
         namespace: The system's ROS namespace ('' for none).
         record: The MCAP file the recorder writes (None: no recorder).
@@ -47,6 +53,7 @@ class BringupOptions:
     mode: str = 'realtime'
     rate: Optional[float] = None
     duration: float = 0.0
+    start_timeout: float = START_TIMEOUT
     domain_id: Optional[int] = None
     namespace: str = ''
     record: Optional[str] = None
@@ -61,4 +68,4 @@ class BringupOptions:
     no_status: bool = False
 
 
-__all__ = ['BringupOptions', 'MAX_RESTARTS']
+__all__ = ['BringupOptions', 'MAX_RESTARTS', 'START_TIMEOUT']

@@ -9,9 +9,11 @@ before any child starts (:func:`check_paths`, and the ``--record`` path in
 :func:`recorder_params`): refused with one :class:`~almega_fto_ros.errors.ParameterError`
 naming the parameter.
 
-Recording (``--record PATH``): the simulator's first state waits for the recorder's
-``/joint_states`` subscription (``wait_subscribers`` + 1, ``start_settle`` >=
-:data:`RECORD_START_SETTLE`, :func:`recording_start_params`); the recorder's section of the
+Recording (``--record PATH``, or ``--peer-recorder``): the simulator starts paused, released by
+bringup once the graph shows the recorder ready (:func:`released_by_bringup`), and its first
+state waits for the recorder's ``/joint_states`` subscription (``wait_subscribers`` + 1,
+``start_settle`` >= :data:`RECORD_START_SETTLE`, :func:`recording_start_params`); the
+recorder's section of the
 params file makes the bag self-describing: its ``almega_fto_ros`` Metadata record holds the
 keys of :data:`~almega_fto_ros.recording.run_config.METADATA_KEYS` (:func:`recorder_params`).
 """
@@ -20,7 +22,7 @@ import os
 import re
 import sys
 from pathlib import Path
-from typing import Dict, List
+from typing import Dict, List, Optional
 
 import yaml
 
@@ -42,10 +44,10 @@ RECORDER = ('mcap_recorder', 'almega_fto_ros.nodes.recorder_node')
 LIVE = ('live', 'almega_fto_ros.nodes.live_node')
 #: Recorder discovery period under bringup [s] (the node's default is 0.5 s).
 RECORD_DISCOVERY_PERIOD = 0.1
-#: Smallest simulator start_settle with --record [s]: many recorder discovery periods, and
-#: time for the recorder's subscriptions to match on the publisher side (DDS discovery here
-#: has second-long hiccups while processes start on two cores).
-RECORD_START_SETTLE = 2.0
+#: Smallest simulator start_settle with --record [s], counted from bringup's release (which
+#: waits until the graph shows the recorder's subscriptions): time for those subscriptions to
+#: match on the publishers' side too, as long as between the simulator and its peers.
+RECORD_START_SETTLE = 0.5
 #: The recorder's progress topic, and how often it reports in a lockstep run [states].
 RECORDER_PROGRESS = 'mcap_recorder/progress'
 RECORD_PROGRESS_EVERY = 5
@@ -60,10 +62,32 @@ def _explicit(sets: List[str], node: str) -> set:
     """Return the parameter names that ``--set`` gives ``node`` (directly or via ``/**``)."""
     names = set()
     for text in sets:
-        target, name, _ = parse_override(text)
+        target, name, _ = parse_override(text, (RECORDER[0], LIVE[0]))
         if target in (node, '/**'):
             names.add(name)
     return names
+
+
+def released_by_bringup(options: BringupOptions) -> bool:
+    """Return whether bringup starts the simulator paused and releases it (``~/start``) once
+    the recorder is ready: with ``--record`` or ``--peer-recorder``, unless ``--set`` gives
+    ``almega_sim.start_paused`` (then the caller's call of ``~/start`` releases it)."""
+    return bool(options.record or options.peer_recorder) and \
+        'start_paused' not in _explicit(options.set, P.SIM)
+
+
+def recorder_topics(options: BringupOptions) -> Optional[List[str]]:
+    """Return the recorder's ``topics`` (``--set mcap_recorder.topics=[...]``) fully
+    qualified in the system's namespace; None when it records every topic."""
+    topics = None
+    for text in options.set:
+        node, name, value = parse_override(text, (RECORDER[0], LIVE[0]))
+        if node == RECORDER[0] and name == 'topics':
+            topics = list(value or []) or None
+    if topics is None:
+        return None
+    ns = options.namespace.rstrip('/')
+    return [t if t.startswith('/') else f'{ns}/{t}' for t in topics]
 
 
 def recording_start_params(sim_values: Dict[str, object], sets: List[str]) -> None:
@@ -76,8 +100,8 @@ def recording_start_params(sim_values: Dict[str, object], sets: List[str]) -> No
     - ``wait_subscribers`` is the configured value + 1 (the recorder is one more
       ``/joint_states`` subscriber), so the first state waits for the recorder;
     - ``start_settle`` is at least :data:`RECORD_START_SETTLE`, several recorder discovery
-      periods, so that the recorder's subscriptions to the other topics (found in the same or
-      the next discovery pass) are matched too.
+      periods, counted from bringup's release, so that the recorder's subscriptions, which
+      the graph showed before the release, are matched on the publishers' side too.
 
     An explicit ``wait_subscribers`` below that count is kept, with a warning on stderr.
 
@@ -313,6 +337,8 @@ def child_commands(options: BringupOptions, workdir: str) -> Dict[str, List[str]
         recording_start_params(merged[P.SIM]['ros__parameters'], options.set)
         if options.mode == 'lockstep':
             lockstep_record_gate(merged[P.SIM]['ros__parameters'], {})
+    if released_by_bringup(options):
+        merged[P.SIM]['ros__parameters']['start_paused'] = True
     if options.record:
         # The recorder's own section (output, discovery, the self-describing metadata) goes
         # into the same file: a YAML string array carries multi-line values intact, a `-p`
@@ -345,4 +371,5 @@ __all__ = ['NAMESPACE_RE', 'check_namespace', 'LIVE', 'live_params', 'NODES', 's
            'REALTIME_RATE', 'RECORDER',
            'RECORD_DISCOVERY_PERIOD', 'RECORD_PROGRESS_EVERY', 'RECORD_START_SETTLE',
            'RECORDER_PROGRESS', 'check_paths', 'child_commands', 'lockstep_record_gate',
-           'recorder_params', 'recording_start_params']
+           'recorder_params', 'recorder_topics', 'recording_start_params',
+           'released_by_bringup']

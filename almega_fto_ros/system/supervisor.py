@@ -12,13 +12,31 @@ state it receives and re-converges (its estimates are missing meanwhile; the con
 compensates only with estimates younger than ``compensation_timeout``); while the controller
 is down the simulator's command watchdog applies zero torque (or holds).
 
-Order: with a recorder, it starts first, then the controller and the observer; the simulator
-only once the recorder has subscribed to their topics (:class:`RecorderReady`, at most
-:data:`RECORDER_READY_TIMEOUT`). Stopping (:func:`stop_all`): SIGINT to the simulator, then
-the controller and the observer, the recorder last (given :data:`RECORDER_STOP_TIMEOUT` to
-finish the file); SIGKILL for stragglers. :func:`check_bag` then reads the bag's summary.
-SIGINT / SIGTERM to bringup end the run (:func:`supervise` installs the handlers). The
-status line (:class:`Monitor`, once a second): sim time, state and estimate rates, RMS
+Order and start: every child starts at once (the live view and the recorder first, the
+simulator last); the simulator's first state waits for its peers anyway (its start handshake).
+With a recorder here (``--record``) or on the other host (``--peer-recorder``), bringup starts
+the simulator paused (``start_paused``, unless ``--set`` gives it) and releases it with a call
+of its ``~/start`` service (:class:`SimRelease`) once the ROS graph shows the recorder node
+subscribed to the controller's and the observer's topics (:data:`RECORDED_BEFORE_START`) and to
+every topic the simulator publishes (:mod:`.watch`: what the recorder offers on the graph, not
+its log), at most :data:`RECORDER_READY_TIMEOUT` after the children started; the simulator's
+first state then waits for the recorder's ``/joint_states`` subscription and ``start_settle``
+too, so the bag holds every state from the first. A restarted simulator is released again.
+
+``--duration``: in lockstep the simulator's own step count (it ends the run); in real time the
+simulated time the states cover, counted from the first state (:meth:`.watch.Watch.covered`:
+``--duration 5`` at 250 Hz is at least 1251 states, a few more while the run stops); where
+bringup runs no simulator (``--only`` without it: a driver's system, or the simulator on the
+other host), wall-clock time from the children's start. A run with a duration whose first
+state has not come ``--start-timeout`` after the children started stops with exit status 1,
+and so does one that ends without a state (a recorded one: whose bag holds no
+``/joint_states``).
+
+Stopping (:func:`stop_all`): SIGINT to the simulator, then the controller and the observer, the
+recorder last (given :data:`RECORDER_STOP_TIMEOUT` to finish the file); SIGKILL for
+stragglers. :func:`check_bag` then reads the bag's summary (with the states it holds).
+SIGINT / SIGTERM to bringup end the run (:func:`supervise` installs the handlers). The status
+line (:meth:`.watch.Watch.line`, once a second): sim time, state and estimate rates, RMS
 estimation error over the last second, collision.
 """
 
@@ -31,27 +49,29 @@ import threading
 import time
 from dataclasses import replace
 from pathlib import Path
-from typing import Callable, Dict, List, Optional, Sequence
+from typing import Callable, Dict, List, Optional, Sequence, Tuple
 
 from ..core import params as P
 from ..nodes.conversions import in_namespace
 from ..errors import ParameterError
 from ..nodes.live_node import is_loopback
 from .options import BringupOptions
-from .params import check_namespace, child_commands, LIVE, NODES, RECORDER
+from .params import (check_namespace, child_commands, LIVE, NODES, RECORDER,
+                     recorder_topics, released_by_bringup)
+from .watch import Watch
 
 STOP_TIMEOUT = 2.5
 #: The recorder gets longer to stop: it writes the last chunk, the summary and the footer [s].
 RECORDER_STOP_TIMEOUT = 15.0
 #: Topics of the controller and the observer the recorder must subscribe to before the
-#: simulator starts (INTERFACES.md), and how long to wait for that [s].
+#: simulator is released (besides the simulator's own), and how long to wait for that [s].
 RECORDED_BEFORE_START = ('/effort_controller/commands', '/fto_observer/external_torque',
                          '/fto_observer/external_joint_torques', '/fto_observer/external_wrench',
                          '/fto_observer/collision')
 RECORDER_READY_TIMEOUT = 30.0
-#: ``--peer-recorder``: subscribers each of those topics must have before the simulator starts
-#: (the recorder's; the simulator, which also takes the commands, is not started yet).
-PEER_RECORDER_SUBSCRIBERS = {t: 1 for t in RECORDED_BEFORE_START}
+#: The simulator's topics the release does not wait for: every node's own (the recorder's
+#: first discovery pass takes them with its own node's).
+NOT_AWAITED = ('/parameter_events', '/rosout')
 #: Topics with one message per sample in lockstep (checked in the bag after the run).
 PER_SAMPLE_TOPICS = ('/joint_states', '/almega_sim/true_disturbance', '/clock') + \
     RECORDED_BEFORE_START
@@ -96,176 +116,60 @@ class Child:
             self.proc.send_signal(sig)
 
 
-class RecorderReady:
-    """Follows the recorder's log to tell when it subscribes to every expected topic.
+class SimRelease:
+    """Releases a simulator that bringup started paused, once the recorder is ready.
 
-    The recorder logs ``recording <topic> [<type>] ...`` when it subscribes to a topic.
+    Polled from the supervision loop (never blocks it): waits until the simulator's
+    ``~/start`` service is on the graph, then until the graph shows the recorder subscribed to
+    ``topics`` and to every topic the simulator publishes (except :data:`NOT_AWAITED` and
+    those the recorder's ``topics`` parameter leaves out), at most ``timeout`` [s] (then a
+    warning, and the release anyway); then calls ``~/start``.
 
     Args:
-        topics: The topics to wait for.
+        watch: bringup's graph view.
+        topics: Fully qualified topics of the other nodes to wait for.
+        recorded: The recorder's ``topics`` parameter (fully qualified; None: every topic).
+        timeout: How long to wait for the recorder [s].
     """
 
-    PATTERN = re.compile(r'\brecording (/\S+) \[')
+    def __init__(self, watch: Watch, topics: Sequence[str], recorded: Optional[Sequence[str]],
+                 timeout: float) -> None:
+        self.watch, self.topics, self.timeout = watch, list(topics), timeout
+        self.recorded = None if recorded is None else set(recorded)
+        self.again()
 
-    def __init__(self, topics: Sequence[str]) -> None:
-        self.expected = set(topics)
-        self.seen: set = set()
-        self.event = threading.Event()
+    def again(self) -> None:
+        """Wait for (and release) the simulator anew: at the start, and after its restart."""
+        self.pending, self.ready, self.since = True, False, time.monotonic()
 
-    def feed(self, line: str) -> None:
-        """Take one line of the recorder's output (called from its relay thread)."""
-        match = self.PATTERN.search(line)
-        if match:
-            self.seen.add(match.group(1))
-            if self.expected <= self.seen:
-                self.event.set()
-
-    def wait(self, children: Dict[str, 'Child'], stopping: threading.Event,
-             timeout: float) -> bool:
-        """Wait until the recorder subscribes to every expected topic.
-
-        Args:
-            children: The children started so far (the wait ends if one exits).
-            stopping: Set by SIGINT/SIGTERM (ends the wait).
-            timeout: Give up after this long [s] (then the run starts anyway, with a warning).
-
-        Returns:
-            True when the recorder is ready.
-        """
-        start = time.monotonic()
-        while not self.event.wait(0.05):
-            if (stopping.is_set() or time.monotonic() - start > timeout
-                    or any(c.poll() is not None for c in children.values())):
-                missing = sorted(self.expected - self.seen)
-                if not stopping.is_set():
-                    print(f'[bringup] WARNING: the recorder has not subscribed to {missing} '
-                          f'after {time.monotonic() - start:.1f} s; starting the simulator '
-                          'anyway (the bag may miss their first messages)', flush=True)
-                return False
-        print(f'[bringup] recorder subscribed to {len(self.expected)} topics in '
-              f'{time.monotonic() - start:.1f} s; starting {P.SIM}', flush=True)
-        return True
-
-
-def wait_peer_recorder(namespace: str, children: Dict[str, 'Child'],
-                       stopping: threading.Event, timeout: float) -> bool:
-    """``--peer-recorder``: wait until the graph shows the other host's recorder (and observer)
-    subscribed to :data:`PEER_RECORDER_SUBSCRIBERS`, as :class:`RecorderReady` does for a local
-    recorder from its log (discovery across machines takes longer than on one, the more so on
-    a loaded one: without this wait the bag missed the first commands).
-
-    Returns:
-        True when they are; False after ``timeout`` [s] (a warning: the run starts anyway), on
-        SIGINT, or when a child exits.
-    """
-    import rclpy
-    context = rclpy.Context()
-    rclpy.init(context=context)
-    node = rclpy.create_node('bringup_peer_wait', context=context)
-    expected = {in_namespace(t, namespace): n for t, n in PEER_RECORDER_SUBSCRIBERS.items()}
-    start = time.monotonic()
-    try:
-        while True:
-            missing = {t: n for t, n in expected.items() if node.count_subscribers(t) < n}
-            if not missing:
-                print(f'[bringup] the peer recorder subscribes to {len(expected)} topics after '
-                      f'{time.monotonic() - start:.1f} s; starting {P.SIM}', flush=True)
-                return True
-            if (stopping.is_set() or time.monotonic() - start > timeout
-                    or any(c.poll() is not None for c in children.values())):
-                if not stopping.is_set():
-                    print(f'[bringup] WARNING: after {time.monotonic() - start:.1f} s these '
-                          f'topics lack the peer recorder\'s subscription: {sorted(missing)}; '
-                          'starting the simulator anyway (the bag may miss their first '
-                          'messages)', flush=True)
-                return False
-            time.sleep(0.05)
-    finally:
-        node.destroy_node()
-        rclpy.try_shutdown(context=context)
-
-
-class Monitor:
-    """Status-line figures from the topics (rclpy node ``bringup_monitor``, raw-free)."""
-
-    def __init__(self, namespace: str = '') -> None:
-        import rclpy
-        from rclpy.executors import SingleThreadedExecutor
-        from rclpy.node import Node
-        from sensor_msgs.msg import JointState
-        from std_msgs.msg import Bool
-
-        from ..nodes.qos import STATE_QOS
-        rclpy.init(args=[])
-        self.rclpy = rclpy
-        self.node = Node('bringup_monitor', namespace=namespace or '/')
-        self.truth: Dict[int, list] = {}
-        self.sq_err = 0.0
-        self.count_err = 0
-        self.states = 0
-        self.estimates = 0
-        self.sim_time = 0.0
-        self.collision = False
-        self.node.create_subscription(JointState, 'almega_sim/true_disturbance',
-                                      self.on_truth, STATE_QOS)
-        self.node.create_subscription(JointState, 'fto_observer/external_joint_torques',
-                                      self.on_estimate, STATE_QOS)
-        self.node.create_subscription(Bool, 'fto_observer/collision', self.on_collision,
-                                      STATE_QOS)
-        self.executor = SingleThreadedExecutor()
-        self.executor.add_node(self.node)
-        self.thread = threading.Thread(target=self._spin, daemon=True)
-        self.thread.start()
-
-    def _spin(self) -> None:
-        try:
-            self.executor.spin()
-        except Exception:  # noqa: BLE001  (shutdown races end the thread quietly)
-            pass
-
-    @staticmethod
-    def _ns(msg) -> int:
-        return msg.header.stamp.sec * 1_000_000_000 + msg.header.stamp.nanosec
-
-    def on_truth(self, msg) -> None:
-        """Keep the true disturbance by stamp (forgotten when the simulator restarts)."""
-        ns = self._ns(msg)
-        if ns < self.sim_time * 1e9 - 0.5e9:  # stamps went back: a new session
-            self.truth.clear()
-        self.truth[ns] = list(msg.effort)
-        self.states += 1
-        self.sim_time = ns / 1e9
-        if len(self.truth) > 5000:
-            for k in sorted(self.truth)[:2500]:
-                del self.truth[k]
-
-    def on_estimate(self, msg) -> None:
-        """Accumulate the squared error of the estimate against the truth of its stamp."""
-        self.estimates += 1
-        truth = self.truth.pop(self._ns(msg), None)
-        if truth is not None and len(truth) == len(msg.effort):
-            self.sq_err += sum((a - b) ** 2 for a, b in zip(msg.effort, truth)) / len(truth)
-            self.count_err += 1
-
-    def on_collision(self, msg) -> None:
-        """Track the collision flag."""
-        self.collision = msg.data
-
-    def line(self, dt: float) -> str:
-        """Return the status line for the last ``dt`` seconds and reset the counters."""
-        rms = (self.sq_err / self.count_err) ** 0.5 if self.count_err else float('nan')
-        text = (f'[bringup] sim t={self.sim_time:8.3f} s  states {self.states / dt:7.1f}/s  '
-                f'estimates {self.estimates / dt:7.1f}/s  rms err {rms:.4g} N·m  '
-                f'collision {"YES" if self.collision else "no"}')
-        self.states = self.estimates = self.count_err = 0
-        self.sq_err = 0.0
-        return text
-
-    def close(self) -> None:
-        """Stop the monitor node."""
-        self.executor.shutdown(timeout_sec=1.0)
-        self.node.destroy_node()
-        self.rclpy.try_shutdown()
+    def poll(self) -> None:
+        """Advance the release by what the graph shows now."""
+        if not self.pending:
+            return
+        waited = time.monotonic() - self.since
+        if not self.ready:
+            if not self.watch.sim_ready() and waited < self.timeout:
+                return
+            topics = set(self.topics) | {t for t in self.watch.sim_topics()
+                                         if t not in NOT_AWAITED}
+            if self.recorded is not None:
+                topics &= self.recorded
+            missing = self.watch.recorder_missing(topics)
+            if missing and waited < self.timeout:
+                return
+            if missing:
+                print(f'[bringup] WARNING: after {waited:.1f} s the graph shows no recorder '
+                      f'subscription on {missing}; starting {P.SIM} anyway (the bag may miss '
+                      'their first messages)', flush=True)
+            else:
+                print(f'[bringup] the recorder subscribes to {len(topics)} topics '
+                      f'{waited:.2f} s after the start; starting {P.SIM}', flush=True)
+            self.ready = True
+        answer = self.watch.release_sim()
+        if answer is not None:
+            self.pending = False
+            if not answer:
+                print(f'[bringup] WARNING: {P.SIM} refused ~/start', flush=True)
 
 
 def describe_exit(code: int) -> str:
@@ -305,15 +209,16 @@ class SimCounts:
         return int(value) if value is not None else None
 
 
-def check_bag(path: Path, lockstep: bool = False,
-              published: Optional[int] = None, namespace: str = '') -> bool:
-    """Print what the recorded bag holds; return whether it was finished (has its summary).
+def check_bag(path: Path, lockstep: bool = False, published: Optional[int] = None,
+              namespace: str = '') -> Tuple[bool, int]:
+    """Print what the recorded bag holds; return whether it was finished and its states.
 
     Reads only the footer and the summary (mcap's seeking reader), so it is quick on any size.
-    In lockstep every state has one message on each topic of :data:`PER_SAMPLE_TOPICS`: with
-    the simulator's ``published`` count, each topic's recorded count is compared with it and
-    the line says ``published = recorded`` or names every topic that differs (a warning,
-    which does not change the result); without it, with the ``/joint_states`` count.
+    The line names the states the bag holds (its ``/joint_states`` messages). In lockstep
+    every state has one message on each topic of :data:`PER_SAMPLE_TOPICS`: with the
+    simulator's ``published`` count, each topic's recorded count is compared with it and the
+    line says ``published = recorded`` or names every topic that differs (a warning, which
+    does not change the result); without it, with the ``/joint_states`` count.
 
     Args:
         path: The ``--record`` file.
@@ -322,7 +227,8 @@ def check_bag(path: Path, lockstep: bool = False,
         namespace: The system's namespace (``bringup --namespace``).
 
     Returns:
-        True when the file has a summary with a Statistics record (the recorder closed it).
+        Whether the file has a summary with a Statistics record (the recorder closed it), and
+        the ``/joint_states`` messages it holds (0 when it is unfinished).
     """
     from mcap.reader import make_reader
     try:
@@ -335,16 +241,17 @@ def check_bag(path: Path, lockstep: bool = False,
     if summary is None or summary.statistics is None:
         print(f'[bringup] WARNING: {path} is incomplete ({why}): the recorder did not finish '
               'it; `report` reads what it holds', flush=True)
-        return False
+        return False, 0
     st = summary.statistics
+    counts = {c.topic: st.channel_message_counts.get(cid, 0)
+              for cid, c in summary.channels.items()}
+    topics = [in_namespace(t, namespace) for t in PER_SAMPLE_TOPICS]
+    recorded = counts.get(topics[0], 0)
     print(f'[bringup] recorded {path}: {st.message_count} messages on {st.channel_count} '
-          f'topics in {st.chunk_count} chunks, {path.stat().st_size / 1e6:.2f} MB, complete',
-          flush=True)
+          f'topics in {st.chunk_count} chunks, {path.stat().st_size / 1e6:.2f} MB, complete; '
+          f'{recorded} states ({topics[0]})', flush=True)
     if lockstep:
-        counts = {c.topic: st.channel_message_counts.get(cid, 0)
-                  for cid, c in summary.channels.items()}
-        topics = [in_namespace(t, namespace) for t in PER_SAMPLE_TOPICS]
-        states = counts.get(topics[0], 0) if published is None else published
+        states = recorded if published is None else published
         what = 'states published' if published is not None else 'states recorded'
         short = {t: counts.get(t, 0) for t in topics if counts.get(t, 0) != states}
         if short:
@@ -354,12 +261,13 @@ def check_bag(path: Path, lockstep: bool = False,
         elif published is not None:
             print(f'[bringup] published = recorded: {states} messages on each of the '
                   f'{len(PER_SAMPLE_TOPICS)} per-sample topics', flush=True)
-    return True
+    return True, recorded
 
 
 def supervise(options: BringupOptions, cmds: Dict[str, List[str]], env: Dict[str, str],
               sim_counts: Optional[SimCounts] = None) -> int:
-    """Start the children, print the status, stop everything; return the exit status.
+    """Start the children, release the simulator, print the status, stop everything; return
+    the exit status (the module docstring says when the run ends and with what status).
 
     ``sim_counts`` (if given) follows the simulator's output for its final counts."""
     stopping = threading.Event()
@@ -370,45 +278,47 @@ def supervise(options: BringupOptions, cmds: Dict[str, List[str]], env: Dict[str
     signal.signal(signal.SIGTERM, on_signal)
 
     children = {}
-    if LIVE[0] in cmds:  # first: a client sees the system from its first message
-        children[LIVE[0]] = Child(LIVE[0], cmds[LIVE[0]], env)
-    if RECORDER[0] in cmds:
-        # The recorder first, then the nodes whose topics it must record from their first
-        # message; the simulator (whose first state starts the data flow) only once the
-        # recorder subscribes to every one of their topics. The simulator's own topics are
-        # covered by its start handshake (see recording_start_params).
-        namespace = options.namespace
-        ready = RecorderReady([in_namespace(t, namespace) for t in RECORDED_BEFORE_START])
-        children[RECORDER[0]] = Child(RECORDER[0], cmds[RECORDER[0]], env, ready.feed)
-        for name in (P.CONTROLLER, P.OBSERVER):
-            if name in cmds:
-                children[name] = Child(name, cmds[name], env)
-        if P.SIM in cmds:  # (with --only, the simulator may run on another host)
-            ready.wait(children, stopping, RECORDER_READY_TIMEOUT)
-    elif options.peer_recorder and P.SIM in cmds:
-        for name in (P.CONTROLLER, P.OBSERVER):
-            if name in cmds:
-                children[name] = Child(name, cmds[name], env)
-        wait_peer_recorder(options.namespace, children, stopping,
-                           RECORDER_READY_TIMEOUT)
-    for name in NODES:
-        if name in cmds and name not in children and not stopping.is_set():
+    for name in (LIVE[0], RECORDER[0], *NODES):  # the live view first: a client sees it all
+        if name in cmds:
             feed = sim_counts.feed if name == P.SIM and sim_counts is not None else None
             children[name] = Child(name, cmds[name], env, feed)
-    monitor = None if options.no_status else Monitor(options.namespace)
+    t0 = time.monotonic()
+    watch = Watch(options.namespace, status=not options.no_status)
+    release = None
+    if P.SIM in cmds and released_by_bringup(options):
+        namespace = options.namespace
+        release = SimRelease(watch, [in_namespace(t, namespace) for t in RECORDED_BEFORE_START],
+                             recorder_topics(options), RECORDER_READY_TIMEOUT)
     started = ', '.join(f'{c.name} (pid {c.proc.pid})' for c in children.values())
     print(f'[bringup] started {started}; mode {options.mode}; '
           f'domain {env.get("ROS_DOMAIN_ID", "0")}', flush=True)
+    sim_here = P.SIM in children
+    counted = options.duration and options.mode == 'realtime'
     code = 0
-    t0 = time.monotonic()
     last = t0
+    first_said = False
     try:
         while not stopping.is_set():
             time.sleep(0.05)
             if stopping.is_set():  # a Ctrl-C reaches the children too: not a death
                 break
             now = time.monotonic()
-            if options.mode == 'realtime' and options.duration and now - t0 >= options.duration:
+            if release is not None:
+                release.poll()
+            if not first_said and watch.first_state is not None:
+                first_said = True
+                print(f'[bringup] first state {watch.first_state - t0:.2f} s after the start',
+                      flush=True)
+            if counted and (watch.covered() >= options.duration - 1e-9 if sim_here
+                            else now - t0 >= options.duration):
+                print(f'[bringup] --duration {options.duration:g} s reached', flush=True)
+                break
+            if (options.duration and sim_here and watch.first_state is None
+                    and now - t0 > options.start_timeout):
+                print(f'[bringup] ERROR: no state {now - t0:.1f} s after the start '
+                      f'(--start-timeout {options.start_timeout:g}); stopping everything',
+                      flush=True)
+                code = 1
                 break
             dead = [(c, c.poll()) for c in children.values() if c.poll() is not None]
             if dead:
@@ -425,6 +335,8 @@ def supervise(options: BringupOptions, cmds: Dict[str, List[str]], env: Dict[str
                 if options.restart and child.restarts < options.max_restarts:
                     child.restarts += 1
                     child.start()
+                    if child.name == P.SIM and release is not None:
+                        release.again()
                     print(f'[bringup] {what}; restarted {child.name} (pid {child.pid}) '
                           f'(restart {child.restarts} of at most {options.max_restarts})',
                           flush=True)
@@ -434,13 +346,19 @@ def supervise(options: BringupOptions, cmds: Dict[str, List[str]], env: Dict[str
                 print(f'[bringup] {what}; stopping everything', flush=True)
                 code = 1
                 break
-            if monitor is not None and now - last >= 1.0:
-                print(monitor.line(now - last), flush=True)
+            if not options.no_status and now - last >= 1.0:
+                print(watch.line(now - last), flush=True)
                 last = now
     finally:
         stop_all(children)
-        if monitor is not None:
-            monitor.close()
+        states = watch.states_total
+        watch.close()
+    published = sim_counts.states_published if sim_counts is not None else None
+    if code == 0 and options.duration and sim_here and (
+            published if published is not None else states) == 0:
+        print(f'[bringup] ERROR: the run asked for --duration {options.duration:g} s and '
+              f'{P.SIM} published no state', flush=True)
+        code = 1
     return code
 
 
@@ -449,17 +367,18 @@ def run_system(options: BringupOptions) -> int:
 
     The options are checked before any child starts. Discovery is limited to this machine
     (``ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST``) unless the caller set the variable; with
-    ``domain_id`` every child (and this process, for the status line) gets that
+    ``domain_id`` every child (and this process, for its graph view) gets that
     ``ROS_DOMAIN_ID``.
 
     Returns:
-        The exit status (``bringup``'s): 0 after a stop or a complete lockstep run, 1 when a
-        child died (beyond ``max_restarts``) or the bag was left unfinished, 2 when a child
+        The exit status (``bringup``'s): 0 after a stop or a complete lockstep run; 1 when a
+        child died (beyond ``max_restarts``), the bag was left unfinished, or a run with a
+        duration produced no state (none published, or none in the bag); 2 when a child
         refused its configuration.
 
     Raises:
-        ParameterError: An invalid option (domain id, ``max_restarts``, namespace, ``live``,
-            ``record`` with ``peer_recorder``, a parameter's path).
+        ParameterError: An invalid option (domain id, ``max_restarts``, ``start_timeout``,
+            namespace, ``live``, ``record`` with ``peer_recorder``, a parameter's path).
     """
     options = replace(options, namespace=check_namespace(options.namespace))
     env = dict(os.environ)
@@ -470,6 +389,8 @@ def run_system(options: BringupOptions) -> int:
         env['ROS_DOMAIN_ID'] = str(options.domain_id)
     if options.max_restarts < 0:
         raise ParameterError('--max-restarts', options.max_restarts, 'an integer >= 0')
+    if not options.start_timeout > 0:
+        raise ParameterError('--start-timeout', options.start_timeout, 'a time > 0 [s]')
     env['PYTHONUNBUFFERED'] = '1'
     if options.peer_recorder and options.record:
         raise ParameterError('--peer-recorder', True, 'either --record (the recorder runs '
@@ -483,10 +404,15 @@ def run_system(options: BringupOptions) -> int:
     sim_counts = SimCounts()
     with tempfile.TemporaryDirectory(prefix='almega_bringup_') as workdir:
         code = supervise(options, child_commands(options, workdir), env, sim_counts)
-    if (options.record and not check_bag(Path(options.record), options.mode == 'lockstep',
-                                         sim_counts.states_published, options.namespace)
-            and code == 0):
-        code = 1
+    if options.record:
+        complete, states = check_bag(Path(options.record), options.mode == 'lockstep',
+                                     sim_counts.states_published, options.namespace)
+        if code == 0 and not complete:
+            code = 1
+        elif code == 0 and options.duration and states == 0:
+            print(f'[bringup] ERROR: the run asked for --duration {options.duration:g} s and '
+                  f'the bag holds no state: not a recording of the run', flush=True)
+            code = 1
     return code
 
 
@@ -519,7 +445,6 @@ def stop_all(children: Dict[str, Child]) -> None:
               f'(exit codes: {ended})', flush=True)
 
 
-__all__ = ['Child', 'Monitor', 'PEER_RECORDER_SUBSCRIBERS', 'PER_SAMPLE_TOPICS',
-           'RECORDED_BEFORE_START', 'wait_peer_recorder',
-           'RECORDER_READY_TIMEOUT', 'RECORDER_STOP_TIMEOUT', 'RecorderReady', 'STOP_TIMEOUT',
+__all__ = ['Child', 'NOT_AWAITED', 'PER_SAMPLE_TOPICS', 'RECORDED_BEFORE_START',
+           'RECORDER_READY_TIMEOUT', 'RECORDER_STOP_TIMEOUT', 'STOP_TIMEOUT', 'SimRelease',
            'SimCounts', 'check_bag', 'describe_exit', 'run_system', 'stop_all', 'supervise']

@@ -1,6 +1,8 @@
 """bringup's options of issue 15 (offline: refused before any child starts, or the children's
 command lines and params file): ``--live``, ``--live-host``, ``--only``, ``--peer-recorder``,
-``--set`` for the recorder and the live view."""
+``--set`` for the recorder and the live view; of issue 32: ``--duration`` counts the run,
+``--start-timeout``, the simulator released by bringup, a bag without a state is not a
+complete run."""
 
 import yaml
 import pytest
@@ -8,7 +10,9 @@ import pytest
 from almega_fto_ros.cli import bringup
 from almega_fto_ros.errors import ParameterError
 from almega_fto_ros.system import supervisor
-from almega_fto_ros.system.params import child_commands
+from almega_fto_ros.recording.writer import BagWriter
+from almega_fto_ros.system.params import (child_commands, RECORD_START_SETTLE, recorder_topics,
+                                          released_by_bringup)
 
 
 def _commands(tmp_path, *argv):
@@ -32,7 +36,8 @@ def test_live_and_only_select_the_children(tmp_path):
     sim = params['almega_sim']['ros__parameters']
     assert list(cmds) == ['almega_sim', 'effort_controller']
     assert sim['lockstep_gates'] == ['mcap_recorder/progress']  # the remote recorder's gate
-    assert sim['wait_subscribers'] == 3 and sim['start_settle'] >= 2.0
+    assert sim['wait_subscribers'] == 3 and sim['start_settle'] >= RECORD_START_SETTLE
+    assert sim['start_paused'] is True  # released by bringup once the peer recorder is ready
 
 
 @pytest.mark.parametrize('argv,name,expected', [
@@ -60,3 +65,55 @@ def test_a_wide_live_host_is_said_loudly(tmp_path, capsys, monkeypatch):
     monkeypatch.setattr(supervisor, 'supervise', lambda *a, **k: 0)
     assert bringup.main(['--live', '--live-host', '0.0.0.0']) == 0
     assert 'readable from the network, without authentication' in capsys.readouterr().out
+
+
+def test_bringup_releases_the_simulator_only_with_a_recorder_and_no_start_paused_of_yours(
+        tmp_path):
+    """With --record bringup starts the simulator paused (it releases it once the graph shows
+    the recorder ready); without a recorder, or with the user's own start_paused, not."""
+    _, params = _commands(tmp_path, '--record', str(tmp_path / 'a.mcap'))
+    assert params['almega_sim']['ros__parameters']['start_paused'] is True
+    for argv in ([], ['--record', str(tmp_path / 'b.mcap'), '--set',
+                      'almega_sim.start_paused=false']):
+        _, params = _commands(tmp_path, *argv)
+        assert params['almega_sim']['ros__parameters'].get('start_paused', False) is False
+        assert not released_by_bringup(bringup.options(bringup.parse_args(argv)))
+    args = bringup.options(bringup.parse_args(
+        ['--namespace', '/left', '--set', 'mcap_recorder.topics=[joint_states, /clock]']))
+    assert recorder_topics(args) == ['/left/joint_states', '/clock']
+    assert recorder_topics(bringup.options(bringup.parse_args([]))) is None
+
+
+def test_help_says_what_duration_counts(capsys):
+    """--help: the duration is simulated time from the first state; wall clock only where
+    bringup runs no simulator."""
+    with pytest.raises(SystemExit):
+        bringup.parse_args(['--help'])
+    text = ' '.join(capsys.readouterr().out.split()).replace('- ', '-')  # argparse's wrapping
+    assert 'simulated time from the first state' in text
+    assert "where bringup runs no simulator (--only without almega_sim: a driver's system), " \
+        'wall-clock time from the start of its children' in text
+
+
+def test_start_timeout_must_be_positive(capsys):
+    assert bringup.main(['--duration', '1', '--start-timeout', '0']) == 2
+    assert "'--start-timeout'" in capsys.readouterr().err
+
+
+def test_a_recorded_run_with_a_duration_and_a_bag_without_states_exits_1(tmp_path, capsys,
+                                                                         monkeypatch):
+    """The bag check names the states the bag holds; a run with --duration whose (finished)
+    bag holds none exits 1 and says so; without --duration it is the user's stop (exit 0)."""
+    bag = tmp_path / 'run.mcap'
+
+    def no_states(*args, **kwargs):
+        writer = BagWriter(str(bag), overwrite=True)
+        writer.close()
+        return 0
+    monkeypatch.setattr(supervisor, 'supervise', no_states)
+    assert bringup.main(['--duration', '2', '--record', str(bag), '--overwrite']) == 1
+    out = capsys.readouterr().out
+    assert 'complete; 0 states (/joint_states)' in out
+    assert 'the run asked for --duration 2 s and the bag holds no state' in out
+    assert bringup.main(['--record', str(bag), '--overwrite']) == 0
+    assert 'complete; 0 states (/joint_states)' in capsys.readouterr().out
