@@ -169,6 +169,10 @@ def ros_markdown(results: Dict[str, object]) -> str:
             else:
                 lines.append(f"| {r['label']} | {r['duration_s']:g} | failed: {r.get('reason')} "
                              '| - | - | - | - |')
+    if results.get('startup'):
+        from .startup import render as render_startup
+        lines += ['', '## Start-up (bringup --record: its children start -> the first state)',
+                  '', render_startup(results['startup'], results.get('startup_summary', []))]
     if results.get('observer'):
         lines += ['', '## The observer alone (fed joint states at a rate)', '',
                   '| rate [Hz] | parameters | states sent [Hz] | observer [cores] | '

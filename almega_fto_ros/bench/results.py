@@ -10,7 +10,8 @@ rendered by :mod:`.render`:
 - ROS (:func:`almega_fto_ros.bench.ros_suite.run_bench_ros`): ``machine``, ``settings``,
   ``targets`` (:func:`ros_targets`), ``realtime`` (one row per run), ``realtime_summary``
   (:func:`summarize_realtime`), ``latency``, ``lockstep`` (one row per run; ``ok`` and, when
-  not, ``reason``), ``profile`` (full run only), ``live`` (:mod:`.live_bridge`);
+  not, ``reason``), ``profile`` (full run only), ``live`` (:mod:`.live_bridge`), ``startup``
+  and ``startup_summary`` (:mod:`.startup`);
 - ``bench.json``: ``{'offline': ..., 'ros': ... or None, 'targets': targets_table(...)}``.
 """
 
@@ -180,6 +181,11 @@ def targets_table(offline: Dict[str, object],
                              f"{r['observer_cores']:.2f} core, {r['lost']} without estimate",
                              r['observer_cores'] <= TARGET_OBSERVER_CORES and r['lost'] == 0
                              if not r['set'] else None))
+    for r in ros.get('startup_summary', []):
+        rows.append(_row(f"start-up, {r['label']}: bringup's children start -> first state "
+                         f"(median of {r['runs']})", f"<= {r['target_s']:g} s",
+                         f"{r['median_s']:.2f} s ({r['min_s']:.2f}-{r['max_s']:.2f} s)",
+                         r['met']))
     for r in ros.get('live', []):
         if r['phase'] == '1 client' and r.get('sim_wall_rate_hz') is not None:
             rows.append(_row(f"simulator rate over a --live run (a client, then none), "

@@ -21,11 +21,14 @@ each described in its module:
    500 and 1000 Hz (its defaults), and at 1 kHz with every output with every state;
 6. ``live`` (:mod:`.live_bridge`): the live view's CPU with one Foxglove client and with
    none, at 250 Hz and 1 kHz, next to the same system without it (``--quick``: 250 Hz, with
-   it only).
+   it only);
+7. ``startup`` (:mod:`.startup`): ``bringup --record``'s start-up, from its children's start
+   to the first state, in real time and in lockstep (3 runs each; ``--quick``: 1).
 
 Targets reported against (issue "Benchmarks", :mod:`.results`): CPU per step <= 1.3 x the
 floor's; sustained rate >= 0.8 x the floor's; 1 kHz without recording if the floor sustains
-it; latency p99 <= 1.5 x the relay's.
+it; latency p99 <= 1.5 x the relay's; the first state <= 1.5 s after bringup's children
+start.
 """
 
 import os
@@ -46,12 +49,13 @@ from .observer_alone import measure as observer_alone
 from .processes import KEEP_LOGS, Domains, set_scheduling
 from .profiling import profile_run
 from .realtime import rate_search
+from .startup import STARTUP_RUNS, startup_run, summarize_startup
 from .results import ros_targets, summarize_realtime
 
 #: Rates tried by the full run [Hz], ascending.
 RATES = (100.0, 200.0, 250.0, 300.0, 400.0, 500.0, 600.0, 750.0, 900.0, 1000.0)
 QUICK_RATES = (250.0,)
-SECTIONS = ('realtime', 'latency', 'lockstep', 'profile', 'observer', 'live')
+SECTIONS = ('realtime', 'latency', 'lockstep', 'profile', 'observer', 'live', 'startup')
 #: The live-view runs' rates [Hz] (``quick``: the first).
 LIVE_RATES = (250.0, 1000.0)
 #: The observer-alone runs: (rate [Hz], parameters) (``quick``: the first).
@@ -89,6 +93,8 @@ class Settings:
         self.latency_layouts = ['processes'] if quick else ['processes', 'composed']
         self.lockstep_duration = lockstep_duration or (1.0 if quick else 5.0)
         self.lockstep_runs = ['bringup'] if quick else list(LOCKSTEP_RUNS)
+        #: Runs of each start-up kind (:data:`~.startup.STARTUP_RUNS`).
+        self.startup_runs = 1 if quick else 3
         #: How long to wait for a quiet machine before each run [s] (0: do not wait).
         self.quiet_timeout = 0.0 if quick else 20.0
         self.drain = 1.0 if quick else DRAIN
@@ -104,7 +110,8 @@ class Settings:
                 'rates_hz': self.rates, 'window_s': self.window, 'warmup_s': self.warmup,
                 'latency_window_s': self.latency_window, 'latency_layouts': self.latency_layouts,
                 'lockstep_duration_s': self.lockstep_duration,
-                'lockstep_runs': self.lockstep_runs, 'quiet_timeout_s': self.quiet_timeout,
+                'lockstep_runs': self.lockstep_runs, 'startup_runs': self.startup_runs,
+                'quiet_timeout_s': self.quiet_timeout,
                 'quiet_load_cores': QUIET_LOAD, 'reference_rate_hz': self.reference_rate,
                 'nice': self.nice, 'scheduling': self.scheduling,
                 'drain_s': self.drain}
@@ -120,7 +127,7 @@ def run_bench_ros(settings: Settings,
         'machine': ros_machine_info(), 'settings': st.as_dict(),
         'targets': ros_targets(),
         'realtime': [], 'realtime_summary': [], 'latency': [], 'lockstep': [],
-        'observer': [], 'live': [],
+        'observer': [], 'live': [], 'startup': [], 'startup_summary': [],
     }
     t0 = time.monotonic()
 
@@ -166,6 +173,12 @@ def run_bench_ros(settings: Settings,
                         log(f"live view {rate:g} Hz, {row['phase']}: "
                             f"{row['live_cores'] if live else '-'} core, machine "
                             f"{row['machine_cores']} cores")
+    if 'startup' in st.sections:
+        for _ in range(st.startup_runs):
+            for which in STARTUP_RUNS:
+                quiet()
+                results['startup'].append(startup_run(which, domains, log))
+        results['startup_summary'] = summarize_startup(results['startup'])
     results['machine']['loadavg_end'] = os.getloadavg()[0]
     results['settings']['total_wall_s'] = time.monotonic() - t0
     return results

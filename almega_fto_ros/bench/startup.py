@@ -142,6 +142,29 @@ def summarize_startup(rows: List[Dict[str, object]]) -> List[Dict[str, object]]:
     return out
 
 
+def render(rows: List[Dict[str, object]], summary: List[Dict[str, object]]) -> str:
+    """Return the Markdown of the start-up runs: one line per run, then the medians."""
+    lines = [f'Target: the first state <= {TARGET_STARTUP_S:g} s after the children start '
+             '(median of the runs).', '',
+             '| run | children -> first state [s] | launch -> first state [s] | '
+             'states recorded / expected | load average (start, end) |',
+             '|---|---:|---:|---:|---|']
+    for r in rows:
+        if r.get('ok'):
+            lines.append(f"| {r['label']} | {r['children_to_first_s']:.2f} | "
+                         f"{r['launch_to_first_s']:.2f} | {r['states_recorded']} / "
+                         f"{r['states_expected']} | {r['loadavg']:.1f}, "
+                         f"{r['loadavg_end']:.1f} |")
+        else:
+            lines.append(f"| {r['label']} | failed: {r.get('reason')} | - | - | "
+                         f"{r['loadavg']:.1f} |")
+    for s in summary:
+        lines.append(f"| {s['label']}: median of {s['runs']} | {s['median_s']:.2f} | - | - | "
+                     f"target {'met' if s['met'] else 'missed'} (range {s['min_s']:.2f} to "
+                     f"{s['max_s']:.2f} s) |")
+    return '\n'.join(lines)
+
+
 def main(argv: Optional[List[str]] = None) -> int:
     """``python -m almega_fto_ros.bench.startup [RUNS [DURATION [KIND,...]]]``: RUNS runs of
     each kind (default 3, every kind of :data:`STARTUP_RUNS`) with ``--duration DURATION``

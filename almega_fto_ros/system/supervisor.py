@@ -150,8 +150,10 @@ class SimRelease:
         if not self.ready:
             if not self.watch.sim_ready() and waited < self.timeout:
                 return
-            topics = set(self.topics) | {t for t in self.watch.sim_topics()
-                                         if t not in NOT_AWAITED}
+            sim_topics = self.watch.sim_topics()
+            if sim_topics is None and waited < self.timeout:
+                return
+            topics = set(self.topics) | {t for t in sim_topics or () if t not in NOT_AWAITED}
             if self.recorded is not None:
                 topics &= self.recorded
             missing = self.watch.recorder_missing(topics)

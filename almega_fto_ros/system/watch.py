@@ -116,11 +116,18 @@ class Watch:
         creates it after all its publishers)."""
         return self._start.service_is_ready()
 
-    def sim_topics(self) -> List[str]:
+    def sim_topics(self) -> Optional[List[str]]:
         """Return the (fully qualified) topics the simulator publishes, as the graph shows
-        them."""
-        return sorted(topic for topic, _ in self.node.get_publisher_names_and_types_by_node(
-            P.SIM, self.namespace or '/'))
+        them; None while the graph does not know the simulator node yet (its endpoints can
+        come before the node's name)."""
+        ns = self.namespace or '/'
+        if (P.SIM, ns) not in self.node.get_node_names_and_namespaces():
+            return None
+        try:
+            found = self.node.get_publisher_names_and_types_by_node(P.SIM, ns)
+        except Exception:  # noqa: BLE001  (rclpy: the node is gone again, or not known yet)
+            return None
+        return sorted(topic for topic, _ in found)
 
     def release_sim(self) -> Optional[bool]:
         """Call the simulator's ``~/start`` (once per call of this method until it answers).

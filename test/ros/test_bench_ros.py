@@ -88,7 +88,14 @@ def test_quick_bench_ros_writes_complete_tables(tmp_path):
     assert [r['phase'] for r in live] == ['1 client', 'no client']
     assert all(0 < r['live_cores'] < 2 for r in live), live
     assert live[0]['forwarded_per_s'] > 0 and live[1]['forwarded_per_s'] == 0, live
-    assert len(table_rows) == len(summary) + len(rows) + 2 + 1 + 1 + len(live)
+    startup, startup_summary = results['startup'], results['startup_summary']
+    assert [r['run'] for r in startup] == ['realtime_record', 'lockstep_record'], startup
+    for r in startup:   # --quick: one run of each; the bag holds every state from the first
+        assert r['ok'] and 0 < r['children_to_first_s'] < r['launch_to_first_s'], r
+        assert r['states_recorded'] >= r['states_expected'], r
+    assert [s['runs'] for s in startup_summary] == [1, 1], startup_summary
+    assert len(table_rows) == len(summary) + len(rows) + 2 + 1 + 1 + len(live) + \
+        len(startup) + len(startup_summary)
     for line in table_rows:
         cells = [c.strip() for c in line.strip('|').split('|')]
         assert not any(re.search(r'\b(nan|inf)\b', c) for c in cells), line
@@ -114,6 +121,8 @@ def test_quick_bench_ros_writes_complete_tables(tmp_path):
     assert sim_rate['measured'] == f"{live[0]['sim_wall_rate_hz']:.1f} Hz", sim_rate
     assert sim_rate['met'] == (live[0]['sim_wall_rate_hz']
                                >= model.TARGET_LIVE_RATE_FRACTION * 250.0), sim_rate
+    starts = [r for r in doc['targets'] if r['measure'].startswith('start-up')]
+    assert len(starts) == 2 and all(isinstance(r['met'], bool) for r in starts), starts
     combined = (tmp_path / 'bench.md').read_text()
     assert '## Targets' in combined and '### Latency' in combined
 
