@@ -29,6 +29,8 @@ from ..core import params as P
 
 #: The recorder's node name.
 RECORDER_NODE = 'mcap_recorder'
+#: A call of the simulator's ``~/start`` unanswered this long is made again [s].
+CALL_RETRY = 1.0
 
 
 def recorder_missing(node, topics: Iterable[str], namespace: str = '') -> List[str]:
@@ -93,6 +95,7 @@ class Watch:
                                           STATE_QOS)
         self._start = self.node.create_client(Trigger, f'{P.SIM}/start')
         self._call = None
+        self._called = 0.0
         self.executor = SingleThreadedExecutor(context=self.context)
         self.executor.add_node(self.node)
         self.thread = threading.Thread(target=self._spin, daemon=True)
@@ -130,22 +133,31 @@ class Watch:
         return sorted(topic for topic, _ in found)
 
     def release_sim(self) -> Optional[bool]:
-        """Call the simulator's ``~/start`` (once per call of this method until it answers).
+        """Call the simulator's ``~/start``; poll again until it answers.
+
+        A call unanswered for :data:`CALL_RETRY` is dropped and made again: after a restart
+        the graph can still show the dead simulator's service, whose requests nobody takes.
 
         Returns:
             None while the call is pending (or the service not there yet); then whether the
-            simulator accepted it.
+            simulator took it (``already started`` counts: an earlier call reached it).
         """
+        if self._call is not None and not self._call.done() and \
+                time.monotonic() - self._called > CALL_RETRY:
+            self._start.remove_pending_request(self._call)
+            self._call = None
         if self._call is None:
             if not self._start.service_is_ready():
                 return None
             from std_srvs.srv import Trigger
-            self._call = self._start.call_async(Trigger.Request())
+            self._call, self._called = self._start.call_async(Trigger.Request()), \
+                time.monotonic()
             return None
         if not self._call.done():
             return None
         result, self._call = self._call.result(), None
-        return bool(result is not None and result.success)
+        return bool(result is not None and (result.success
+                                            or result.message == 'already started'))
 
     # -- the states --------------------------------------------------------------------------
 
@@ -209,4 +221,4 @@ class Watch:
         self.rclpy.try_shutdown(context=self.context)
 
 
-__all__ = ['RECORDER_NODE', 'Watch', 'recorder_missing']
+__all__ = ['CALL_RETRY', 'RECORDER_NODE', 'Watch', 'recorder_missing']
