@@ -215,8 +215,13 @@ class Watch:
         return text
 
     def close(self) -> None:
-        """Stop the node and its context."""
-        self.executor.shutdown(timeout_sec=1.0)
+        """Stop spinning, wait for the spin thread, then destroy the client, the node and the
+        context (in that order: a thread still spinning in rcl at exit aborts the process)."""
+        self.executor.shutdown(timeout_sec=2.0)
+        self.thread.join(timeout=5.0)
+        if self._call is not None and not self._call.done():
+            self._start.remove_pending_request(self._call)
+        self.node.destroy_client(self._start)
         self.node.destroy_node()
         self.rclpy.try_shutdown(context=self.context)
 

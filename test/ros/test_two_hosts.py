@@ -10,6 +10,7 @@ skipped with the reason.
 """
 
 import os
+import re
 import shutil
 import signal
 import subprocess
@@ -125,7 +126,10 @@ def test_two_hosts_same_estimates(two_hosts, tmp_path):
     log_a = (tmp_path / 'a.log').read_text()
     log_b = (tmp_path / 'b.log').read_text()
     assert 'lockstep run complete' in log_a, log_a[-2000:]
-    assert 'the peer recorder subscribes to 5 topics' in log_a, log_a[-2000:]
+    # released from the graph: host B's recorder on the controller's, the observer's and the
+    # simulator's topics
+    assert re.search(r'the recorder subscribes to \d+ topics [\d.]+ s after the start; '
+                     r'starting almega_sim', log_a), log_a[-2000:]
     assert 'fto_observer' not in log_a.split('[bringup] started')[1].split('\n')[0]
     assert 'almega_sim' not in log_b.split('[bringup] started')[1].split('\n')[0]
     assert 'WARNING' not in log_b, log_b[-2000:]
