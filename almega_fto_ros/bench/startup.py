@@ -98,7 +98,7 @@ def startup_run(which: str, domains: Domains, log: Callable[[str], None] = print
         if code != 0 or not match or not starts:
             raise BenchError(f'bringup ended with {code}, first state '
                              f'{"seen" if match else "not seen"}, {len(starts)} children: '
-                             + text[-600:].replace('\n', ' | '))
+                             + text[-600:].replace('\n', ' / '))
         first = float(match.group(1))
         row['children_to_first_s'] = first - min(starts.values())
         row['launch_to_first_s'] = first - launched
@@ -156,8 +156,8 @@ def render(rows: List[Dict[str, object]], summary: List[Dict[str, object]]) -> s
                          f"{r['states_expected']} | {r['loadavg']:.1f}, "
                          f"{r['loadavg_end']:.1f} |")
         else:
-            lines.append(f"| {r['label']} | failed: {r.get('reason')} | - | - | "
-                         f"{r['loadavg']:.1f} |")
+            reason = str(r.get('reason')).replace('|', '/')
+            lines.append(f"| {r['label']} | failed: {reason} | - | - | {r['loadavg']:.1f} |")
     for s in summary:
         lines.append(f"| {s['label']}: median of {s['runs']} | {s['median_s']:.2f} | - | - | "
                      f"target {'met' if s['met'] else 'missed'} (range {s['min_s']:.2f} to "

@@ -22,6 +22,9 @@ every topic the simulator publishes (:mod:`.watch`: what the recorder offers on 
 its log), at most :data:`RECORDER_READY_TIMEOUT` after the children started; the simulator's
 first state then waits for the recorder's ``/joint_states`` subscription and ``start_settle``
 too, so the bag holds every state from the first. A restarted simulator is released again.
+With a ``start_paused`` of the user's (whose own call of ``~/start`` releases the simulator),
+bringup starts the simulator's process only once the graph shows the recorder subscribed to
+:data:`RECORDED_BEFORE_START`.
 
 ``--duration``: in lockstep the simulator's own step count (it ends the run); in real time the
 simulated time the states cover, counted from the first state (:meth:`.watch.Watch.covered`:
@@ -125,17 +128,23 @@ class SimRelease:
     those the recorder's ``topics`` parameter leaves out), at most ``timeout`` [s] (then a
     warning, and the release anyway); then calls ``~/start``.
 
+    With ``start_sim`` (the simulator is not started yet: a ``start_paused`` of the user's,
+    whose own call of ``~/start`` releases it) the wait is for ``topics`` only and its end
+    starts the simulator's process instead.
+
     Args:
         watch: bringup's graph view.
         topics: Fully qualified topics of the other nodes to wait for.
         recorded: The recorder's ``topics`` parameter (fully qualified; None: every topic).
         timeout: How long to wait for the recorder [s].
+        start_sim: Starts the simulator's process (None: it runs, paused).
     """
 
     def __init__(self, watch: Watch, topics: Sequence[str], recorded: Optional[Sequence[str]],
-                 timeout: float) -> None:
+                 timeout: float, start_sim: Optional[Callable[[], None]] = None) -> None:
         self.watch, self.topics, self.timeout = watch, list(topics), timeout
         self.recorded = None if recorded is None else set(recorded)
+        self.start_sim = start_sim
         self.again()
 
     def again(self) -> None:
@@ -148,11 +157,13 @@ class SimRelease:
             return
         waited = time.monotonic() - self.since
         if not self.ready:
-            if not self.watch.sim_ready() and waited < self.timeout:
-                return
-            sim_topics = self.watch.sim_topics()
-            if sim_topics is None and waited < self.timeout:
-                return
+            sim_topics: Optional[List[str]] = []
+            if self.start_sim is None:
+                if not self.watch.sim_ready() and waited < self.timeout:
+                    return
+                sim_topics = self.watch.sim_topics()
+                if sim_topics is None and waited < self.timeout:
+                    return
             topics = set(self.topics) | {t for t in sim_topics or () if t not in NOT_AWAITED}
             if self.recorded is not None:
                 topics &= self.recorded
@@ -167,6 +178,10 @@ class SimRelease:
                 print(f'[bringup] the recorder subscribes to {len(topics)} topics '
                       f'{waited:.2f} s after the start; starting {P.SIM}', flush=True)
             self.ready = True
+        if self.start_sim is not None:
+            self.start_sim()
+            self.pending = False
+            return
         answer = self.watch.release_sim()
         if answer is not None:
             self.pending = False
@@ -280,21 +295,28 @@ def supervise(options: BringupOptions, cmds: Dict[str, List[str]], env: Dict[str
     signal.signal(signal.SIGTERM, on_signal)
 
     children = {}
+    sim_here = P.SIM in cmds
+    released = sim_here and released_by_bringup(options)
+    # a start_paused of the user's: the simulator starts once the recorder is ready
+    deferred = sim_here and not released and bool(options.record or options.peer_recorder)
+
+    def start(name: str) -> None:
+        feed = sim_counts.feed if name == P.SIM and sim_counts is not None else None
+        children[name] = Child(name, cmds[name], env, feed)
     for name in (LIVE[0], RECORDER[0], *NODES):  # the live view first: a client sees it all
-        if name in cmds:
-            feed = sim_counts.feed if name == P.SIM and sim_counts is not None else None
-            children[name] = Child(name, cmds[name], env, feed)
+        if name in cmds and not (deferred and name == P.SIM):
+            start(name)
     t0 = time.monotonic()
     watch = Watch(options.namespace, status=not options.no_status)
     release = None
-    if P.SIM in cmds and released_by_bringup(options):
+    if released or deferred:
         namespace = options.namespace
         release = SimRelease(watch, [in_namespace(t, namespace) for t in RECORDED_BEFORE_START],
-                             recorder_topics(options), RECORDER_READY_TIMEOUT)
+                             recorder_topics(options), RECORDER_READY_TIMEOUT,
+                             (lambda: start(P.SIM)) if deferred else None)
     started = ', '.join(f'{c.name} (pid {c.proc.pid})' for c in children.values())
     print(f'[bringup] started {started}; mode {options.mode}; '
           f'domain {env.get("ROS_DOMAIN_ID", "0")}', flush=True)
-    sim_here = P.SIM in children
     counted = options.duration and options.mode == 'realtime'
     code = 0
     last = t0
@@ -337,7 +359,7 @@ def supervise(options: BringupOptions, cmds: Dict[str, List[str]], env: Dict[str
                 if options.restart and child.restarts < options.max_restarts:
                     child.restarts += 1
                     child.start()
-                    if child.name == P.SIM and release is not None:
+                    if child.name == P.SIM and released:
                         release.again()
                     print(f'[bringup] {what}; restarted {child.name} (pid {child.pid}) '
                           f'(restart {child.restarts} of at most {options.max_restarts})',
