@@ -51,8 +51,10 @@ expected); the plant's friction and ``duration`` define the run and are refused 
 
 Service ``~/start`` (std_srvs/Trigger): with ``start_paused``, the first state waits for this
 call as well as for the peers (a tool or test that must see the run from its first message
-calls it once its own subscriptions are matched); without it the call only reports that the
-simulator is not paused.
+calls it once its own subscriptions are matched), and ``start_settle`` counts from the call
+too unless ``start_settle_from_call`` is false (then from the peers' match only: ``bringup``'s
+release, which comes once the graph shows the recorder's subscriptions); without
+``start_paused`` the call only reports that the simulator is not paused.
 
 A (re)started simulator always starts from the initial state (``initial_position``,
 ``initial_velocity``) at t = 0: after a restart the stamps go backwards and consumers start a
@@ -275,7 +277,8 @@ class AlmegaSim(Node):
             response.message = 'not paused: starting once every peer is matched'
         else:
             self.start_requested = True
-            self.matched_since = None   # start_settle counts from the call too
+            if self.p['start_settle_from_call']:
+                self.matched_since = None   # start_settle counts from the call too
             response.success, response.message = True, 'starting once every peer is matched'
             self.get_logger().info('~/start called: starting once every peer is matched')
         return response

@@ -44,9 +44,10 @@ RECORDER = ('mcap_recorder', 'almega_fto_ros.nodes.recorder_node')
 LIVE = ('live', 'almega_fto_ros.nodes.live_node')
 #: Recorder discovery period under bringup [s] (the node's default is 0.5 s).
 RECORD_DISCOVERY_PERIOD = 0.1
-#: Smallest simulator start_settle with --record [s], counted from bringup's release (which
-#: waits until the graph shows the recorder's subscriptions): time for those subscriptions to
-#: match on the publishers' side too, as long as between the simulator and its peers.
+#: Smallest simulator start_settle with --record [s]: the peers' settle, as without the
+#: recorder. It does not count from bringup's release (``start_settle_from_call`` false):
+#: the release waits until a third process's graph shows the recorder's subscriptions, and
+#: the publishers had matched them by then in every trial (8 of 8 at load 9 on two cores).
 RECORD_START_SETTLE = 0.5
 #: The recorder's progress topic, and how often it reports in a lockstep run [states].
 RECORDER_PROGRESS = 'mcap_recorder/progress'
@@ -99,9 +100,7 @@ def recording_start_params(sim_values: Dict[str, object], sets: List[str]) -> No
 
     - ``wait_subscribers`` is the configured value + 1 (the recorder is one more
       ``/joint_states`` subscriber), so the first state waits for the recorder;
-    - ``start_settle`` is at least :data:`RECORD_START_SETTLE`, several recorder discovery
-      periods, counted from bringup's release, so that the recorder's subscriptions, which
-      the graph showed before the release, are matched on the publishers' side too.
+    - ``start_settle`` is at least :data:`RECORD_START_SETTLE`.
 
     An explicit ``wait_subscribers`` below that count is kept, with a warning on stderr.
 
@@ -338,7 +337,11 @@ def child_commands(options: BringupOptions, workdir: str) -> Dict[str, List[str]
         if options.mode == 'lockstep':
             lockstep_record_gate(merged[P.SIM]['ros__parameters'], {})
     if released_by_bringup(options):
+        # released once the graph shows the recorder's subscriptions: the publishers have
+        # matched them by then (start_settle_from_call), the peers' settle may be over
         merged[P.SIM]['ros__parameters']['start_paused'] = True
+        if 'start_settle_from_call' not in _explicit(options.set, P.SIM):
+            merged[P.SIM]['ros__parameters']['start_settle_from_call'] = False
     if options.record:
         # The recorder's own section (output, discovery, the self-describing metadata) goes
         # into the same file: a YAML string array carries multi-line values intact, a `-p`
