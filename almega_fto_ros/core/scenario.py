@@ -7,18 +7,20 @@ parameters) and the offline ``simulate`` run, so both see identical objects.
 
 import math
 import sys
+from contextlib import contextmanager
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Dict, List, Mapping, Optional, Sequence
+from typing import Dict, Iterator, List, Mapping, Optional, Sequence, Tuple
 
-from ..errors import ParameterError, ScenarioError
+from ..errors import AlmegaFtoError, JointCountError, ParameterError, ScenarioError
 from ..resources import config_path, resolve_package_uri, share_dir
 from . import params as P
 from .sim.contact import contact_from_params
 from .control.controller import Reference, TrackingController
 from .sim.disturbances import Sum, disturbance_from_params
 from .dynamics.model import Friction, RobotModel, as_vector
-from .sim.plant import plant_model
+from .dynamics.payload import Payload
+from .sim.plant import part_cycle, plant_model
 from .control.reaction import ReactionConfig, ReactiveController
 from .sim.simulator import (EffortSensor, JointStops, SensorNoise, Simulator,
                             StreamTiming)
@@ -67,7 +69,23 @@ def build_model(values: dict) -> RobotModel:
         model = RobotModel.from_name(values['model'], joints, **kwargs)
     model.set_gravity(values['gravity'])
     model.friction = Friction.from_values(values, model.n)
+    payload = payload_of(values)
+    if payload is not None and not payload.is_zero:
+        model.set_payload(payload)
     return model
+
+
+def payload_of(values: Mapping) -> Optional[Payload]:
+    """Return the :class:`Payload` of ``payload.*`` parameters (None when the node has none:
+    ``almega_sim``, whose plant carries ``plant.payload.*`` and ``plant.part.*``).
+
+    Raises:
+        ParameterError: Naming ``payload.mass``, ``payload.com`` or ``payload.inertia``.
+    """
+    if 'payload.mass' not in values:
+        return None
+    return Payload.from_values(values['payload.mass'], values['payload.com'],
+                               values['payload.inertia'])
 
 
 def plant_substeps(values: dict) -> int:
@@ -118,7 +136,7 @@ def build_simulator(values: dict, model: RobotModel) -> Simulator:
     return Simulator(model, 1.0 / values['rate_hz'], plant_substeps(values),
                      values['integrator'], Sum(parts), values['enforce_joint_limits'],
                      JointStops(values['joint_stops.stiffness'], values['joint_stops.damping']),
-                     noise, effort, timing, contact_from_params(values))
+                     noise, effort, timing, contact_from_params(values), part_cycle(values))
 
 
 def build_plant(values: dict) -> RobotModel:
@@ -145,7 +163,9 @@ def build_reference(values: dict, n: int) -> Reference:
                                  values['reference.offset'],
                                  harmonics=values['reference.harmonics'],
                                  fourier_a=values['reference.fourier_a'],
-                                 fourier_b=values['reference.fourier_b'])
+                                 fourier_b=values['reference.fourier_b'],
+                                 rest_times=values['reference.rest_times'],
+                                 rest_ramp=values['reference.rest_ramp'])
 
 
 def build_controller(values: dict, model: RobotModel) -> TrackingController:
@@ -234,11 +254,16 @@ class Scenario:
         files: The params files among its layers, in the order they apply (a layer given as
             a mapping is not a file: it is left out).
         values: ``{node: {parameter: value}}`` with schema defaults filled in.
+        layers: Every layer in the order it applies, as ``(label, layer)``: the label says
+            where a value came from in an error (``scenario paper_table1 (PATH)``,
+            ``params file PATH``, ``--set``), the layer is a file, a params mapping or, for
+            ``--set``, the overrides ``{node: {parameter: value}}``.
     """
 
     name: str
     files: List[Path]
     values: Dict[str, dict] = field(default_factory=dict)
+    layers: List[Tuple[str, object]] = field(default_factory=list)
 
     @property
     def rate_hz(self) -> float:
@@ -250,9 +275,74 @@ class Scenario:
         """Return the run length [s]."""
         return self.values[P.SIM]['duration']
 
+    def origin(self, name: str, value) -> Optional[str]:
+        """Return the label of the last layer that sets parameter ``name`` to ``value`` (for
+        any node, or ``/**``), or None when no layer does (a schema default)."""
+        for label, layer in reversed(self.layers):
+            sections = (layer if label == OVERRIDES_LABEL
+                        else P.read_params_file(layer)).values()
+            if any(name in params and _same(params[name], value) for params in sections):
+                return label
+        return None
+
+    def explain(self, exc: AlmegaFtoError) -> AlmegaFtoError:
+        """Return ``exc`` with the layer its value came from, and for a per-joint list of
+        another arm's length from a packaged scenario the fix; other errors unchanged."""
+        if not isinstance(exc, ParameterError) or getattr(exc, 'origin', None):
+            return exc
+        origin = self.origin(exc.name.split('.', 1)[-1] if exc.name.split('.', 1)[0]
+                             in P.NODES else exc.name, exc.value)
+        if origin is None:
+            return exc
+        expected = f'{exc.expected}; the value comes from {origin}'
+        if isinstance(exc, JointCountError):
+            if origin.startswith('scenario ') and not origin.startswith(
+                    ('scenario file ', f'scenario {ANY_ARM} ')):
+                count = len(exc.value) if isinstance(exc.value, (list, tuple)) else '?'
+                expected += (f", whose per-joint values are the Almega's ({count} joints) and "
+                             f'this arm has {exc.joints}: use --scenario {ANY_ARM} (no per-joint '
+                             'values), then the arm\'s own from `almega-fto identify` and '
+                             '`almega-fto calibrate` (--params-file)')
+            else:
+                expected += f': give {exc.joints} values there, one per joint of the arm'
+            explained = JointCountError(exc.name, exc.value, expected, exc.joints)
+        else:
+            explained = ParameterError(exc.name, exc.value, expected)
+        explained.origin = origin
+        return explained
+
+    @contextmanager
+    def naming_layers(self) -> Iterator[None]:
+        """Re-raise a :class:`ParameterError` of the block with its layer (:meth:`explain`)."""
+        try:
+            yield
+        except ParameterError as exc:
+            raise self.explain(exc) from exc
+
+
+def _same(a, b) -> bool:
+    """Return whether two parameter values are equal (False where == is not a truth)."""
+    try:
+        return bool(a == b)
+    except (TypeError, ValueError):
+        return False
+
 
 #: The name of a scenario given as a mapping, when the caller gives none.
 MAPPING_SCENARIO = 'params'
+#: The label of the overrides among a scenario's layers (what ``--set`` gives).
+OVERRIDES_LABEL = '--set'
+
+
+def _layer_label(kind: str, layer: P.ParamsLayer, name: str) -> str:
+    """Return how an error names a layer: ``scenario NAME (PATH)``, ``params file PATH``,
+    ``system file PATH``, or ``the parameters of NAME`` for a mapping (a bag's)."""
+    if isinstance(layer, Mapping):
+        return f'the parameters of {name}'
+    if kind == 'scenario':
+        packaged = Path(layer).parent == share_dir() / 'config' / 'scenarios'
+        return f'scenario {Path(layer).stem} ({layer})' if packaged else f'scenario file {layer}'
+    return f'{kind} {layer}'
 
 
 def load_scenario(scenario: P.ParamsLayer = 'paper_table1',
@@ -286,13 +376,19 @@ def load_scenario(scenario: P.ParamsLayer = 'paper_table1',
                 raise ScenarioError(f'params file {extra} does not exist')
         layers.append(extra)
     overrides = overrides or {}
-    values = {}
-    for node in P.NODES:
-        node_over = {**overrides.get('/**', {}), **overrides.get(node, {})}
-        values[node] = P.with_defaults(node, P.node_params(layers, node, node_over))
     if name is None:
         name = MAPPING_SCENARIO if isinstance(base, Mapping) else base.stem
-    return Scenario(name, [layer for layer in layers if isinstance(layer, Path)], values)
+    kinds = ['system file', 'scenario'] + ['params file'] * (len(layers) - 2)
+    labelled = [(_layer_label(k, layer, name), layer) for k, layer in zip(kinds, layers)]
+    if overrides:
+        labelled.append((OVERRIDES_LABEL, overrides))
+    loaded = Scenario(name, [layer for layer in layers if isinstance(layer, Path)], {},
+                      labelled)
+    with loaded.naming_layers():
+        for node in P.NODES:
+            node_over = {**overrides.get('/**', {}), **overrides.get(node, {})}
+            loaded.values[node] = P.with_defaults(node, P.node_params(layers, node, node_over))
+    return loaded
 
 
 def parse_override(text: str, extra_nodes: tuple = ()) -> tuple:
@@ -339,6 +435,6 @@ def initial_state(values: dict, n: int):
 
 __all__ = ['Scenario', 'load_scenario', 'build_model', 'build_plant', 'build_simulator',
            'build_reference', 'build_controller', 'build_reactive_controller',
-           'build_observer', 'build_detector',
+           'build_observer', 'build_detector', 'payload_of',
            'list_scenarios', 'overrides_from', 'parse_override', 'initial_state',
            'thresholds_set']

@@ -1,7 +1,7 @@
 """A UR5 or Panda user's first hour, as the README's "Your arm in five commands" tells it.
 
 On each arm (the example-robot-data URDF as the nominal model; a simulated plant with the
-``real_arm``-style error of test/data/<arm>_real.yaml: perturbed bodies, a payload, sigmoid
+``real_arm``-style error of config/scenarios/<arm>_real.yaml: perturbed bodies, a payload, sigmoid
 friction, torque and velocity noise, stamp jitter and drops):
 
 1. ``almega-fto excite`` -> the excitation trajectory;

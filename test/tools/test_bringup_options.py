@@ -72,11 +72,15 @@ def test_bringup_releases_the_simulator_only_with_a_recorder_and_no_start_paused
     """With --record bringup starts the simulator paused (it releases it once the graph shows
     the recorder ready); without a recorder, or with the user's own start_paused, not."""
     _, params = _commands(tmp_path, '--record', str(tmp_path / 'a.mcap'))
-    assert params['almega_sim']['ros__parameters']['start_paused'] is True
+    sim = params['almega_sim']['ros__parameters']
+    # the settle counts from the peers' match: the release comes once the graph shows the
+    # recorder's subscriptions
+    assert sim['start_paused'] is True and sim['start_settle_from_call'] is False
     for argv in ([], ['--record', str(tmp_path / 'b.mcap'), '--set',
                       'almega_sim.start_paused=false']):
         _, params = _commands(tmp_path, *argv)
-        assert params['almega_sim']['ros__parameters'].get('start_paused', False) is False
+        sim = params['almega_sim']['ros__parameters']
+        assert sim.get('start_paused', False) is False and 'start_settle_from_call' not in sim
         assert not released_by_bringup(bringup.options(bringup.parse_args(argv)))
     args = bringup.options(bringup.parse_args(
         ['--namespace', '/left', '--set', 'mcap_recorder.topics=[joint_states, /clock]']))

@@ -8,8 +8,8 @@ On ``q_ddot = M^-1(q) tau_a + M^-1(q) tau_d`` with the known torque
     e = q_dot - z1,   tau_hat_d = M(q) z2                             (20)
     alpha1 = alpha,  alpha2 = 2 alpha - 1,  1/2 < alpha <= 1
 
-z1 estimates q_dot and z2 estimates ``M^-1 tau_d`` (the seed's "z_b1 = q_dot, z_b2 = ..." for
-this form mixes the names of the full-order form; see MATH.md). With alpha = 1 the error
+z1 estimates q_dot and z2 estimates ``M^-1 tau_d`` (the paper's "z_b1 = q_dot, z_b2 = ..." for
+this form mixes the names of the full-order form; see docs/MATH.md). With alpha = 1 the error
 dynamics are linear with characteristic polynomial ``s^2 + K1 s + K2`` per joint, as for the
 momentum form; for a constant tau_d on a moving arm, though, ``M^-1 tau_d`` varies with q, so
 z2 tracks a moving target (the momentum form, eq. (24)-(25), does not have that lag).
@@ -93,6 +93,13 @@ class ReducedFTO(SecondOrderFTO):
         self._z1 = v - e
         self._Minv, self._b = Minv, b
         self._tau_d_hat = terms.M.dot(self._z2)
+
+    def _rebase(self, q: np.ndarray, v: np.ndarray, before: DynamicsTerms,
+                after: DynamicsTerms) -> None:
+        """A new model (payload): keep ``z1`` and the estimate ``tau_hat_d = M z2``, so
+        ``z2 = M_new^-1 tau_hat_d``; the interval's start terms from the new model."""
+        self._Minv, self._b = acceleration_terms(v, after)
+        self._z2 = self._Minv.dot(before.M.dot(self._z2))
 
     def state(self) -> Dict[str, np.ndarray]:
         """Return ``{'z1': q_dot_hat [rad/s], 'z2': M^-1 tau_hat_d [rad/s²]}`` of eq. (18)-(19)."""

@@ -1,6 +1,6 @@
 """Generalized-momentum observer (GMO), the paper's baseline, eq. (5)-(9).
 
-Continuous time (De Luca & Mattone 2003; the seed's eq. (5) and (8) lack their dots)::
+Continuous time (De Luca & Mattone 2003; the paper prints eq. (5) and (8) without their dots)::
 
     p_hat_dot = tau + C^T q_dot - G - tau_f + r                       (5)
     r         = K0 (p - p_hat),     tau_hat_d = r                     (6)
@@ -101,6 +101,13 @@ class GMO(Observer):
         self._p_hat = predicted + h_theta * r
         self._r = r
         self._tau_d_hat = r.copy()
+
+    def _rebase(self, q: np.ndarray, v: np.ndarray, before: DynamicsTerms,
+                after: DynamicsTerms) -> None:
+        """A new model (payload): shift ``p_hat`` by the change of ``p`` at the last sample,
+        so that ``r = K0 (p - p_hat)`` is unchanged, and restart the integral there."""
+        p_new = self._phi.start(v, after)
+        self._p_hat = self._p_hat + (p_new - before.M.dot(v))
 
     def state(self) -> Dict[str, np.ndarray]:
         """Return ``{'p_hat': p_hat [N·m·s], 'r': r = tau_hat_d [N·m]}`` of eq. (5)-(6)."""
