@@ -524,8 +524,7 @@ SIM_NODE_PARAMS = [
               'state is published [s]', True, minimum=0.0),
     ParamSpec('start_paused', False, 'Publish the first state only after a ~/start call '
               '(and the peers, as always)', True),
-    ParamSpec('start_settle_from_call', True, 'With start_paused, count start_settle from '
-              'the ~/start call too (false: from the peers\' match only)', True),
+    ParamSpec('start_settle_from_call', True, 'start_settle also counts from ~/start', True),
     ParamSpec('exit_at_end', True, 'In lockstep, exit when duration is reached', True),
     ParamSpec('sensor_data_qos', False, 'Publish the state best-effort (sensor data QoS)',
               True),

@@ -67,8 +67,8 @@ STOP_TIMEOUT = 2.5
 #: The recorder gets longer to stop: it writes the last chunk, the summary and the footer [s].
 RECORDER_STOP_TIMEOUT = 15.0
 #: Topics of the controller and the observer the recorder must subscribe to before the
-#: simulator is released (besides the simulator's own; docs/ROS.md, "Recording and the
-#: report"), and how long to wait for that [s].
+#: simulator is released, besides its own (docs/ROS.md, "Recording and the report"), and
+#: how long to wait for that [s].
 RECORDED_BEFORE_START = ('/effort_controller/commands', '/fto_observer/external_torque',
                          '/fto_observer/external_joint_torques', '/fto_observer/external_wrench',
                          '/fto_observer/collision')
