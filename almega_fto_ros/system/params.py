@@ -47,7 +47,7 @@ RECORD_DISCOVERY_PERIOD = 0.1
 #: Smallest simulator start_settle with --record [s]: the peers' settle, as without the
 #: recorder. It does not count from bringup's release (``start_settle_from_call`` false):
 #: the release waits until a third process's graph shows the recorder's subscriptions, and
-#: the publishers had matched them by then in every trial (8 of 8 at load 9 on two cores).
+#: the publishers had matched them by then in every trial (bench/match_lag.py: 16 of 16).
 RECORD_START_SETTLE = 0.5
 #: The recorder's progress topic, and how often it reports in a lockstep run [states].
 RECORDER_PROGRESS = 'mcap_recorder/progress'
