@@ -5,9 +5,16 @@ the benchmarks), ``ros/``. Every test under ``ros/`` starts ROS processes and is
 its folder (``pytest -m ros`` runs them, ``-m "not ros"`` the offline rest; a test elsewhere that
 starts a node carries the mark itself): CI runs the ROS tests with one core kept busy
 (``scripts/test.sh --ci``). A test that bounds a wall-clock time is marked ``deadline('<the
-requirement>')`` (test_structure.py refuses any other).
+requirement>')`` (test_structure.py refuses any other). A ROS test marked ``offline_stream``
+(mostly offline work, no real-time bound) runs in CI's offline stream (``scripts/test.sh``).
+
+Under ``CI=true`` (CI's environment) a skipped test is a failure: every test's precondition
+(root for the two-host test, the compiled kernel, colcon, ``check_urdf``, example-robot-data, the
+venv) holds on CI's machine, so a skip there hides a missing install step or a broken set-up,
+and the documented counts (docs/TESTING.md) have no skip.
 """
 
+import os
 from pathlib import Path
 
 import pytest
@@ -22,6 +29,10 @@ ROS_TESTS = Path(__file__).resolve().parent / 'ros'
 
 def pytest_configure(config) -> None:
     config.addinivalue_line('markers', 'ros: the test starts ROS processes')
+    config.addinivalue_line('markers', 'offline_stream: a ROS test that bounds nothing in real '
+                            'time (it feeds its nodes itself, or runs them in lockstep) and is '
+                            'mostly offline work: scripts/test.sh --ci runs it with the offline '
+                            'tests, beside the ROS tests')
     config.addinivalue_line('markers', 'deadline(requirement): the test asserts a wall-clock '
                             'bound that is a stated requirement of the system (the only '
                             'timed assertions allowed: test_structure.py)')
@@ -31,6 +42,34 @@ def pytest_collection_modifyitems(config, items) -> None:
     for item in items:
         if ROS_TESTS in Path(str(item.fspath)).resolve().parents:
             item.add_marker(pytest.mark.ros)
+
+
+def ci() -> bool:
+    """Return whether this run is CI's (``CI=true``, as CI's environment sets it)."""
+    return os.environ.get('CI', '').lower() == 'true'
+
+
+def _fail_skip_in_ci(report) -> None:
+    """Under ``CI=true``, turn a skipped report into a failed one naming the skip's reason."""
+    if ci() and report.skipped and not hasattr(report, 'wasxfail'):
+        reason = report.longrepr[2] if isinstance(report.longrepr, tuple) else report.longrepr
+        report.outcome = 'failed'
+        report.longrepr = (f'CI=true: this must run in CI, and it skipped: {reason} '
+                           '(the set-up is missing something it needs)')
+
+
+@pytest.hookimpl(hookwrapper=True)
+def pytest_runtest_makereport(item, call):
+    """A test's skip under ``CI=true`` is a failure."""
+    outcome = yield
+    _fail_skip_in_ci(outcome.get_result())
+
+
+@pytest.hookimpl(hookwrapper=True)
+def pytest_make_collect_report(collector):
+    """A module's skip (``pytest.importorskip`` at import) under ``CI=true`` is a failure."""
+    outcome = yield
+    _fail_skip_in_ci(outcome.get_result())
 
 
 @pytest.fixture

@@ -86,7 +86,8 @@ def summarize_realtime(rows: List[Dict[str, object]], reference_rate: float) -> 
             'cpu_ratio': ref['ours'] / ref['floor'],
             'highest_rate_both_pass_hz': max(both) if both else 0.0,
             'cpu_ratio_by_rate': {f'{k:g}': v for k, v in sorted(by_rate.items())},
-            # The CPU of one run varies by +-20 % with the load of the host (see docs/BENCHMARKS.md):
+            # The CPU of one run varies by +-20 % with the load of the host (see
+            # docs/BENCHMARKS.md):
             # the median over every rate both sides ran is the robust figure.
             'cpu_ratio_median': float(np.median(list(by_rate.values()))) if by_rate
             else math.nan,
@@ -135,6 +136,11 @@ def targets_table(offline: Dict[str, object],
         rows.append(_row(f"offline closed loop, {r['run']}, {r['rate_hz']:.0f} Hz",
                          f'>= {TARGET_X_REAL_TIME:g} x real time',
                          f"{r['x_real_time']:.1f} x", r['x_real_time'] >= TARGET_X_REAL_TIME))
+    for r in offline.get('localization', []):
+        rows.append(_row(f"contact localization per flagged state, {r['model']}",
+                         f"<= {r['target_ms']:g} ms CPU (median)",
+                         f"{r['cpu_median_ms']:.2f} ms CPU (p99 {r['cpu_p99_ms']:.2f}; wall "
+                         f"{r['median_ms']:.2f})", r['cpu_median_ms'] <= r['target_ms']))
     for r in offline.get('tools', []):
         if r['target_s'] is not None:
             rows.append(_row(r['tool'], f"< {r['target_s']:g} s", f"{r['seconds']:.2f} s",

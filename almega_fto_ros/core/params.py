@@ -31,11 +31,12 @@ from typing import Any, Dict, Iterable, List, Mapping, Optional, Sequence, Union
 import yaml
 
 from ..errors import ParameterError, ScenarioError
+from .contact_params import CONTACT_POINT_PARAMS, LOCALIZATION_PARAMS
 
 SIM, CONTROLLER, OBSERVER = 'almega_sim', 'effort_controller', 'fto_observer'
 #: Default real-time rate of the simulator [Hz] (bringup, and a node started alone): what three
-#: rclpy processes sustain on two cores with margin (docs/ROS.md, "Rates and CPU"); lockstep runs at
-#: the params file's rate (1 kHz).
+#: rclpy processes sustain on two cores with margin (docs/ROS.md, "Rates and CPU"); lockstep runs
+#: at the params file's rate (1 kHz).
 REALTIME_RATE = 250.0
 #: The live view's WebSocket defaults (``live`` node, ``bringup --live``): Foxglove's port, and
 #: the loopback address only (the protocol has no authentication).
@@ -240,6 +241,7 @@ OBSERVER_PARAMS = [
               minimum=0.0),
     ParamSpec('wrench.damping', 0.05, 'Damped-least-squares factor lambda near singularities',
               minimum=0.0),
+    *(ParamSpec(n, d, text, True, minimum=m) for n, d, text, m in LOCALIZATION_PARAMS),
     ParamSpec('payload.estimate_window', 1.0, '~/estimate_payload: rest time [s]', minimum=0.01),
     ParamSpec('payload.still_speed', 0.01, '~/estimate_payload: still below [rad/s]', minimum=0.0),
     ParamSpec('payload.estimate_apply', True, '~/estimate_payload: apply it as payload.*'),
@@ -466,8 +468,7 @@ CONTACT_PARAMS = [
     ParamSpec('contact.stiffness', 0.0, "Contact stiffness k [N/m] (0: the region's, "
               'ISO/TS 15066 Table A.3)', True, minimum=0.0),
     ParamSpec('contact.damping', 200.0, 'Contact damping d [N·s/m]', True, minimum=0.0),
-    ParamSpec('contact.frame', '', "The arm's contact point: this frame's origin ('' : "
-              'tool_frame)', True),
+    *(ParamSpec(name, default, text, True) for name, default, text in CONTACT_POINT_PARAMS),
 ]
 
 REACTION_PARAMS = [
