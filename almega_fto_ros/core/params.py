@@ -519,8 +519,7 @@ SIM_NODE_PARAMS = [
     ParamSpec('lockstep_window', 20, 'In lockstep, most states published ahead of the '
               'slowest gate', True, minimum=1, maximum=90),
     ParamSpec('wait_subscribers', 2, '/joint_states subscribers to wait for before the '
-              'first state (both modes; also waits for a command publisher)', True,
-              minimum=0),
+              'first state (both modes; also waits for a command publisher)', True, minimum=0),
     ParamSpec('start_settle', 0.5, 'Time every peer must stay matched before the first '
               'state is published [s]', True, minimum=0.0),
     ParamSpec('start_paused', False, 'Publish the first state only after a ~/start call '
