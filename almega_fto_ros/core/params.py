@@ -519,12 +519,12 @@ SIM_NODE_PARAMS = [
     ParamSpec('lockstep_window', 20, 'In lockstep, most states published ahead of the '
               'slowest gate', True, minimum=1, maximum=90),
     ParamSpec('wait_subscribers', 2, '/joint_states subscribers to wait for before the '
-              'first state (both modes; also waits for a command publisher)', True,
-              minimum=0),
+              'first state (both modes; also waits for a command publisher)', True, minimum=0),
     ParamSpec('start_settle', 0.5, 'Time every peer must stay matched before the first '
               'state is published [s]', True, minimum=0.0),
     ParamSpec('start_paused', False, 'Publish the first state only after a ~/start call '
               '(and the peers, as always)', True),
+    ParamSpec('start_settle_from_call', True, 'start_settle also counts from ~/start', True),
     ParamSpec('exit_at_end', True, 'In lockstep, exit when duration is reached', True),
     ParamSpec('sensor_data_qos', False, 'Publish the state best-effort (sensor data QoS)',
               True),
