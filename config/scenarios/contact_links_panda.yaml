@@ -1,7 +1,7 @@
 # contact_links.yaml on a Franka Panda (the example-robot-data URDF and its collision meshes,
 # the 7 arm joints; the fingers locked) as a realistic plant: every body off by up to +-25 %
 # (COM 1 cm), a 1 kg payload, sigmoid friction, 0.1 N·m link-torque-sensor noise, velocity
-# noise, stamp jitter and drops (as test/data/panda_real.yaml); computed-torque control about
+# noise, stamp jitter and drops (as config/scenarios/panda_real.yaml); computed-torque control about
 # the "ready" pose. `contact_links --scenario contact_links_panda` sets the contacts.
 /**:
   ros__parameters:

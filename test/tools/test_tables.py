@@ -19,8 +19,6 @@ from almega_fto_ros.cli import compare, contact_table
 from plotted import capture
 from rostest import ROOT
 
-DOCS = ROOT / 'docs'
-
 
 def markdown_tables(text: str) -> List[List[List[str]]]:
     """Return every Markdown table of ``text``: its rows (header first, the ``---`` line
@@ -77,7 +75,7 @@ def test_contact_table_prints_the_documented_table(scenario, which, capsys, monk
     """``contact_table --scenario S --plot F``: every row of collision_reaction.md's table for
     S (4 strategies x 2 speeds, every column) at the doc's precision; the figure has one axes
     per strategy, each the strategy's |F| (its peak the table's) and the two limits."""
-    documented = table_with((DOCS / 'collision_reaction.md').read_text(), 'strategy', 'ω')
+    documented = table_with((ROOT / 'docs/collision_reaction.md').read_text(), 'strategy', 'ω')
     assert len(documented) == 2, 'the 3-axis and the 6-axis table'
     doc = rows_by_key(documented[which], 2)
     figures = capture(monkeypatch)
@@ -102,9 +100,9 @@ def test_contact_table_prints_the_documented_table(scenario, which, capsys, monk
 
 
 def test_compare_prints_the_documented_table(capsys):
-    """``compare`` (its default 20 s noisy run): every row of RESULTS.md's observer table, every
-    column but the wall-clock cost, at the doc's precision."""
-    documented = table_with((DOCS / 'RESULTS.md').read_text(), 'observer', 'alpha')
+    """``compare`` (its default 20 s noisy run): every row of docs/RESULTS.md's observer table,
+    every column but the wall-clock cost, at the doc's precision."""
+    documented = table_with((ROOT / 'docs/RESULTS.md').read_text(), 'observer', 'alpha')
     assert len(documented) == 1
     doc = rows_by_key(documented[0], 2)
     assert compare.main([]) == 0
