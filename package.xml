@@ -12,8 +12,10 @@
   <license>Apache-2.0</license>
 
   <!-- ROS packages: every node -->
-  <!-- the compiled kernel (core/estimation/kernel/kernel.cpp, optional: without it the Python reference
-       runs): Pinocchio's C++ headers and libraries, Eigen, pybind11 -->
+  <!-- the compiled kernel (core/estimation/kernel/, CMake with find_package(pinocchio); without
+       these the Python reference runs, with them a failed build fails): Pinocchio's CMake package,
+       Eigen, pybind11 -->
+  <buildtool_depend>cmake</buildtool_depend>
   <build_depend>pinocchio</build_depend>
   <build_depend>eigen</build_depend>
   <build_depend>pybind11-dev</build_depend>

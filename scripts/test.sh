@@ -39,6 +39,9 @@ trap stop_load EXIT
 echo "[test] flake8" >&2
 python -m flake8 almega_fto_ros test urdf setup.py
 if [[ $CI_MODE == 1 ]]; then
+  # CI requires the compiled kernel: without it the kernel's tests fail (not skip), so a
+  # broken build cannot pass as the Python path (test/core/test_kernel.py)
+  export ALMEGA_FTO_REQUIRE_KERNEL=1
   # the offline tests on two workers (pytest-xdist), a file's tests on one of them (module
   # fixtures computed once); the ROS tests stay serial: their real-time bounds are per test
   echo "[test] offline tests (2 workers)" >&2

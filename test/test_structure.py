@@ -451,3 +451,78 @@ def test_the_wall_clock_rule_finds_timed_assertions():
         '    duration = run.t[-1] - run.t[0]\n'
         '    assert duration > 9.9\n')}
     assert wall_clock_bounds(fine) == []
+
+
+#: Directories whose modules talk to the rest of the package through public names only.
+PUBLIC_ONLY = ('almega_fto_ros/core/estimation/kernel',)
+
+
+def _private(name: str) -> bool:
+    return name.startswith('_') and not (name.startswith('__') and name.endswith('__'))
+
+
+def private_access(sources: Dict[str, str]) -> List[str]:
+    """Return the private names ``sources`` (one directory's modules: name -> text) take from
+    other modules: a private attribute read that no module of the directory defines (def,
+    class, module-level name, or ``self._x = ...``), a private name imported from a module
+    outside it, and a private attribute set on anything but ``self`` (patched onto an object).
+    """
+    trees = {name: ast.parse(text) for name, text in sources.items()}
+    own: Set[str] = set()
+    for tree in trees.values():
+        for node in ast.walk(tree):
+            if isinstance(node, (ast.FunctionDef, ast.AsyncFunctionDef, ast.ClassDef)):
+                own.add(node.name)
+            elif isinstance(node, ast.Name) and isinstance(node.ctx, ast.Store):
+                own.add(node.id)
+            elif (isinstance(node, ast.Attribute) and isinstance(node.ctx, ast.Store)
+                  and isinstance(node.value, ast.Name) and node.value.id == 'self'):
+                own.add(node.attr)
+            elif isinstance(node, ast.ImportFrom) and node.level == 1 and node.module is None:
+                own.update(alias.asname or alias.name for alias in node.names)
+    found = []
+    for name, tree in sorted(trees.items()):
+        for node in ast.walk(tree):
+            if isinstance(node, ast.ImportFrom) and not (node.level == 1 and node.module is None):
+                found += [(name, node.lineno, f'imports {alias.name} from {node.module}')
+                          for alias in node.names if _private(alias.name)]
+            if not (isinstance(node, ast.Attribute) and _private(node.attr)):
+                continue
+            if isinstance(node.ctx, ast.Store):
+                if not (isinstance(node.value, ast.Name) and node.value.id == 'self'):
+                    found.append((name, node.lineno, f'sets {node.attr} on another object'))
+            elif node.attr not in own:
+                found.append((name, node.lineno, f'reads {node.attr}'))
+    return [f'{name}:{line} {what}' for name, line, what in sorted(found)]
+
+
+def test_kernel_uses_public_names_of_other_modules():
+    """Check that the compiled kernel's Python side (:data:`PUBLIC_ONLY`) reads no private
+    attribute of another module and patches nothing onto the objects it is given: it talks
+    to the observers, the detector, the stream and the model through their public methods."""
+    for directory in PUBLIC_ONLY:
+        sources = {p.name: p.read_text() for p in sorted((ROOT / directory).glob('*.py'))}
+        assert sources, directory
+        assert private_access(sources) == [], directory
+
+
+def test_the_private_access_rule_finds_violations():
+    """Check the rule on a small module: a private attribute of a parameter, of another
+    module, an imported private name and an attribute patched onto an argument are found; the
+    module's own private methods, attributes and its extension are not."""
+    found = private_access({'k.py': (
+        'from . import _ext\n'
+        'from ..friction import _GAUSS, FRICTION_MODELS\n'
+        'from .. import friction\n'
+        'class A:\n'
+        '    def __init__(self, model):\n'
+        '        self._k = _ext.Thing()\n'
+        '        self._sync()\n'
+        '        model._cache = self._k\n'
+        '    def _sync(self):\n'
+        '        return friction._SHORT, self._k, self.__class__\n'
+        'def run(stream, observer):\n'
+        '    return stream._held, observer._k, observer._initialized\n')})
+    assert [f.split(' ', 1)[1] for f in found] == [
+        'imports _GAUSS from friction', 'sets _cache on another object', 'reads _SHORT',
+        'reads _held', 'reads _initialized']

@@ -31,7 +31,10 @@ UR5 = 'package://example-robot-data/robots/ur_description/urdf/ur5_robot.urdf'
 PANDA = 'package://example-robot-data/robots/panda_description/urdf/panda.urdf'
 RTOL = 1e-11
 
-needs_kernel = pytest.mark.skipif(not kernel.available(), reason=kernel.describe())
+#: Set by ``scripts/test.sh --ci``: a kernel that is not built fails the kernel's tests.
+REQUIRE = 'ALMEGA_FTO_REQUIRE_KERNEL'
+needs_kernel = pytest.mark.skipif(not kernel.available() and not os.environ.get(REQUIRE),
+                                  reason=kernel.describe())
 
 
 def arm(name: str) -> RobotModel:
@@ -122,10 +125,10 @@ def test_compiled_equals_python(arm_name, friction_model):
     for name, gains in CONFIGS:
         gains = gains_for(gains, n)
         ref = stream(OBSERVERS[name](model.copy(), **gains), n, False)
-        assert type(ref.observer) is OBSERVERS[name] and not ref._fused
+        assert type(ref.observer) is OBSERVERS[name] and not ref.fused
         res_py = run_stream(ref, stamps, q, v, tau)
         comp = stream(make_observer(name, model.copy(), **gains), n, True)
-        assert isinstance(comp.observer, kernel.COMPILED[name]) and comp._fused
+        assert isinstance(comp.observer, kernel.COMPILED[name]) and comp.fused
         res_c = run_stream(comp, stamps, q, v, tau)
         scale = np.nanmax(np.abs(res_py.tau_hat))
         assert scale > 10.0                      # the contact is seen
@@ -244,7 +247,12 @@ def test_python_path_is_selectable_and_said(monkeypatch):
 
 def test_the_kernel_is_built():
     """The set-up (pip install, colcon build) builds the kernel here: a silent fall-back to
-    Python would hide a broken build (unless the Python path is chosen: ALMEGA_FTO_KERNEL)."""
+    Python would hide a broken build. Required where ``ALMEGA_FTO_REQUIRE_KERNEL`` is set
+    (``scripts/test.sh --ci``); elsewhere also, unless the Python path is chosen
+    (ALMEGA_FTO_KERNEL=python)."""
+    if os.environ.get(REQUIRE):
+        assert kernel.built(), kernel.describe()
+        return
     if os.environ.get(kernel.ENV, '').lower() == 'python':
         pytest.skip(f'{kernel.ENV}=python: the Python reference is selected')
-    assert kernel._kernel is not None, kernel.describe()
+    assert kernel.built(), kernel.describe()

@@ -17,9 +17,7 @@ from almega_fto_ros.core.estimation.collision import CollisionDetector
 from almega_fto_ros.core.estimation.observers import make_observer, OBSERVERS
 from almega_fto_ros.core.estimation.stream import run_stream
 from almega_fto_ros.errors import MessageError, ParameterError
-from test_kernel import arm, friction, push_all, recording, RTOL, stream
-
-needs_kernel = pytest.mark.skipif(not kernel.available(), reason=kernel.describe())
+from test_kernel import arm, friction, needs_kernel, push_all, recording, RTOL, stream
 
 
 def _readonly(x: np.ndarray) -> np.ndarray:

@@ -18,22 +18,59 @@ COLCON = Path(sys.executable).parent / 'colcon'
 EXECUTABLES = ['almega_sim', 'effort_controller', 'fto_observer', 'mcap_recorder', 'bringup',
                'live', 'almega-fto']
 VERBS = ['report', 'compare', 'bench', 'replay', 'identify', 'excite', 'calibrate', 'tune']
+#: Runs the installed kernel: compiled, from the install space, equal to the Python GMO.
+KERNEL_CHECK = """
+import sys
+import numpy as np
+from almega_fto_ros.core.dynamics.model import RobotModel
+from almega_fto_ros.core.estimation import kernel
+from almega_fto_ros.core.estimation.observers import GMO, make_observer
+assert kernel.available() and kernel.__file__.startswith(sys.argv[1]), kernel.__file__
+model = RobotModel.from_name('almega16')
+cc, py = make_observer('gmo', model.copy(), K0=50.0), GMO(model.copy(), K0=50.0)
+assert type(cc) is kernel.CompiledGMO
+rng = np.random.default_rng(0)
+for k in range(50):
+    q, v, tau = rng.standard_normal((3, model.n))
+    a, b = py.update(q, v, tau, 1e-3), cc.update(q, v, tau, 1e-3)
+    assert np.allclose(a, b, rtol=1e-12, atol=1e-10), (a, b)
+print('ok', kernel.describe())
+"""
+
+
+def ros_style_prefix(root: Path) -> Path:
+    """Present the ``pin`` wheel's prefix (Pinocchio, its CMake package and dependencies) as a
+    ROS install, ``root/opt/ros/jazzy``; return it."""
+    cmeel = pytest.importorskip('cmeel')
+    wheel = Path(cmeel.__file__).resolve().parents[1] / 'cmeel.prefix'
+    ros = root / 'opt' / 'ros' / 'jazzy'
+    ros.mkdir(parents=True)
+    for part in ('include', 'lib', 'share'):
+        (ros / part).symlink_to(wheel / part)
+    return ros
 
 
 @pytest.fixture(scope='module')
 def install(tmp_path_factory):
-    """colcon build into a temporary directory; return the install base."""
+    """colcon build into a temporary directory, as on a ROS machine: Pinocchio found only
+    through CMAKE_PREFIX_PATH (the wheel's prefix as /opt/ros/jazzy; setup.py's look at
+    sys.path disabled, ALMEGA_FTO_KERNEL_NO_SYS_PATH); return the install base."""
     if not COLCON.exists():
         pytest.skip(f'colcon not installed next to {sys.executable}')
+    pybind11 = pytest.importorskip('pybind11')
     tmp = tmp_path_factory.mktemp('colcon')
     src = tmp / 'src' / 'almega_fto_ros'
     shutil.copytree(ROOT, src, ignore=shutil.ignore_patterns(
         '.git', '.venv', 'out', 'build', 'install', 'log', '__pycache__', '*.egg-info',
         '*.so'))  # the kernel is compiled by colcon, not copied from an editable install
+    env = {k: v for k, v in os.environ.items() if k not in ('ALMEGA_FTO_NO_KERNEL',)}
+    env['CMAKE_PREFIX_PATH'] = os.pathsep.join([str(ros_style_prefix(tmp)),
+                                                pybind11.get_cmake_dir()])
+    env['ALMEGA_FTO_KERNEL_NO_SYS_PATH'] = '1'
     proc = subprocess.run([str(COLCON), '--log-base', str(tmp / 'log'), 'build',
                            '--base-paths', str(tmp / 'src'), '--build-base', str(tmp / 'build'),
                            '--install-base', str(tmp / 'install')],
-                          cwd=tmp, capture_output=True, text=True, timeout=1200)
+                          cwd=tmp, env=env, capture_output=True, text=True, timeout=1800)
     assert proc.returncode == 0, proc.stdout + proc.stderr
     return tmp / 'install'
 
@@ -64,12 +101,18 @@ def test_layout_of_the_install_space(install):
 
 
 def test_the_install_space_runs_the_compiled_kernel(install):
-    """colcon compiles the kernel (core/estimation/kernel/kernel.cpp) into the install space,
-    and the installed package runs it (what the observer node logs at start)."""
-    out = run_installed(install, [sys.executable, '-c', 'from almega_fto_ros.core.estimation '
-                                  'import kernel; print(kernel.describe(), kernel.__file__)'])
+    """colcon compiles the kernel (core/estimation/kernel/, through setup.py's CMake step, as
+    pip install does) into the install space against the Pinocchio CMake found on
+    CMAKE_PREFIX_PATH (the ROS-style prefix), and the installed package runs it (what the
+    observer node logs at start) with the Python reference's figures."""
+    caches = list((install.parent / 'build').rglob('kernel/CMakeCache.txt'))
+    assert len(caches) == 1, caches
+    found = [line for line in caches[0].read_text().splitlines()
+             if line.startswith('pinocchio_DIR:')]
+    assert found and str(install.parent / 'opt' / 'ros' / 'jazzy') in found[0], found
+    out = run_installed(install, [sys.executable, '-c', KERNEL_CHECK, str(install)])
     assert out.returncode == 0, out.stderr
-    assert out.stdout.startswith('compiled kernel') and str(install) in out.stdout, out.stdout
+    assert out.stdout.startswith('ok compiled kernel'), out.stdout
 
 
 def test_installed_tools_start(install):

@@ -50,13 +50,13 @@ FRICTION_MODELS = ('coulomb_viscous', 'stribeck', 'sigmoid')
 #: Steps of the scaled velocity (v / eps, or phi2 v for the sigmoid) shorter than this are
 #: averaged by the midpoint rule with its second-order correction (error ~1e-14 there), longer
 #: ones by the closed form (whose difference of antiderivatives would lose digits below it).
-_SHORT_STEP = 1e-3
+SHORT_STEP = 1e-3
 #: Stribeck mean: the factor exp(-(q_dot / v_s)^2) tanh(q_dot / eps) is integrated by
 #: 4-point Gauss-Legendre on pieces of at most half the smaller of eps and v_s, over the part
 #: of the path where it is not negligible (|q_dot| < 6 v_s), with at most this many pieces.
-_STRIBECK_REACH = 6.0
-_STRIBECK_MAX_PIECES = 128
-_GAUSS_X, _GAUSS_W = np.polynomial.legendre.leggauss(4)
+STRIBECK_REACH = 6.0
+STRIBECK_MAX_PIECES = 128
+GAUSS_X, GAUSS_W = np.polynomial.legendre.leggauss(4)
 
 
 def _log_cosh(x: np.ndarray) -> np.ndarray:
@@ -92,7 +92,7 @@ def _mean_of(f, antiderivative, curvature, x0: np.ndarray, x1: np.ndarray) -> np
     antiderivative over the length, or for a short step ``f(m) + f''(m) d² / 24``."""
     d = x1 - x0
     mid = 0.5 * (x0 + x1)
-    short = np.abs(d) < _SHORT_STEP
+    short = np.abs(d) < SHORT_STEP
     if short.all():
         return f(mid) + curvature(mid) * d * d / 24.0
     mean = (antiderivative(x1) - antiderivative(x0)) / np.where(short, 1.0, d)
@@ -112,7 +112,7 @@ _LN2 = math.log(2.0)
 def _tanh_mean_scalar(a: float, b: float) -> float:
     """Mean of tanh over [a, b]: the formulas of :func:`_mean_of` for one joint."""
     d = b - a
-    if abs(d) < _SHORT_STEP:
+    if abs(d) < SHORT_STEP:
         t = math.tanh(0.5 * (a + b))
         return t + -2.0 * t * (1.0 - t * t) * d * d / 24.0
     fa, fb = abs(a), abs(b)
@@ -170,6 +170,17 @@ class Friction:
         # Constant of the sigmoid model: its value at q_dot = 0 (so that tau_f(0) = offset).
         self._sigmoid0 = self.phi1 / (1.0 + np.exp(-self.phi2 * self.phi3))
         self._has_offset = bool(np.any(self.offset != 0.0))
+
+    @property
+    def sigmoid_at_zero(self) -> np.ndarray:
+        """The sigmoid term at q_dot = 0, ``phi1 / (1 + exp(-phi2 phi3))`` [N·m] per joint: the
+        sigmoid model subtracts it so that tau_f(0) = offset (a copy)."""
+        return self._sigmoid0.copy()
+
+    @property
+    def has_offset(self) -> bool:
+        """Whether any joint has a non-zero constant torque ``offset``."""
+        return self._has_offset
 
     @classmethod
     def zero(cls, n: int) -> 'Friction':
@@ -273,15 +284,15 @@ class Friction:
         d = v1 - v0
         moving = d != 0.0
         step = np.where(moving, d, 1.0)
-        reach = _STRIBECK_REACH * vs
+        reach = STRIBECK_REACH * vs
         ta, tb = (-reach - v0) / step, (reach - v0) / step
         lo = np.where(moving, np.clip(np.minimum(ta, tb), 0.0, 1.0), 0.0)
         hi = np.where(moving, np.clip(np.maximum(ta, tb), 0.0, 1.0), 1.0)
         inside = np.abs(d) * (hi - lo)
         pieces = int(np.clip(np.ceil(np.max(inside) / (0.5 * min(eps, float(vs.min())))),
-                             1, _STRIBECK_MAX_PIECES))
-        x = ((np.arange(pieces)[:, None] + 0.5 * (_GAUSS_X + 1.0)) / pieces).ravel()
-        w = np.tile(_GAUSS_W / (2.0 * pieces), pieces)
+                             1, STRIBECK_MAX_PIECES))
+        x = ((np.arange(pieces)[:, None] + 0.5 * (GAUSS_X + 1.0)) / pieces).ravel()
+        w = np.tile(GAUSS_W / (2.0 * pieces), pieces)
         t = lo + (hi - lo) * x[:, None]
         v = v0 + d * t
         bump = w.dot(np.exp(-(v / vs) ** 2) * np.tanh(v / eps)) * (hi - lo)

@@ -230,9 +230,15 @@ class CollisionDetector:
         """The state after the last :meth:`update` (all clear after construction or reset)."""
         return self._state
 
-    def _checked(self, t, tau_hat) -> tuple:
-        """Return ``(t, tau_hat)`` as a float and a float array, or raise MessageError (see
-        :meth:`update`)."""
+    @property
+    def last_time(self) -> Optional[float]:
+        """The time of the last accepted sample [s]; None after construction, :meth:`reset` or
+        :meth:`new_stream`."""
+        return self._last_t
+
+    def check_sample(self, t, tau_hat) -> tuple:
+        """Return ``(t, tau_hat)`` as a float and a float array, or raise MessageError (the
+        checks of :meth:`update`; nothing changes)."""
         try:
             t = float(t)
         except (TypeError, ValueError):
@@ -240,9 +246,10 @@ class CollisionDetector:
                 from None
         if not np.isfinite(t):
             raise MessageError(f'collision detector: non-finite sample time {t}')
-        if self._last_t is not None and t < self._last_t:
+        last = self.last_time
+        if last is not None and t < last:
             raise MessageError(f'collision detector: sample time {t} s is earlier than the '
-                               f'previous one {self._last_t} s')
+                               f'previous one {last} s')
         try:
             tau = np.asarray(tau_hat, dtype=float)
         except (TypeError, ValueError):
@@ -271,7 +278,7 @@ class CollisionDetector:
                 ``tau_hat`` has the wrong length or a non-finite value. The detector's state
                 is left unchanged.
         """
-        t, tau = self._checked(t, tau_hat)
+        t, tau = self.check_sample(t, tau_hat)
         mag = np.abs(tau)
         if self._quiet and (mag <= self.contact_threshold).all():
             # Fast path, exact: no level was active or running and no joint is above either

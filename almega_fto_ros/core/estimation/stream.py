@@ -62,6 +62,10 @@ NS = 1_000_000_000
 DEFAULT_MAX_GAP = 0.05
 #: Stamp steps whose median is the learned period when no nominal rate is given.
 LEARN_STEPS = 11
+#: :attr:`Plan.action` per state: not used, (re)initialises the observer, updates it.
+SKIP, INITIALISE, UPDATE = 0, 1, 2
+#: :attr:`Plan.detector` where the stream restarts (the detector's new stream).
+NEW_STREAM = 1
 
 
 @dataclass
@@ -152,6 +156,19 @@ class EstimationStream:
         """Whether observer and detector are compiled: one kernel call per state, and a
         recording in one call (:func:`~.kernel.run_batch`)."""
         return self._fused
+
+    @property
+    def holding(self) -> bool:
+        """Whether a state whose stamp jumps is held back, waiting for the next :meth:`push`
+        to decide it (module docstring, outlier stamps)."""
+        return self._held is not None
+
+    def hold(self, ns: int, q, v, tau, convert: bool = True) -> None:
+        """Hold back a state whose stamp jumps, as :meth:`push` does, for the next push to
+        decide (what a batch leaves undecided: :meth:`plan` with ``final=False``)."""
+        self._held = (int(ns), np.array(q, dtype=float),
+                      None if v is None else np.array(v, dtype=float),
+                      None if tau is None else np.array(tau, dtype=float), convert)
 
     def configure(self, max_gap: Optional[float] = None, effort_scale=None,
                   effort_offset=None) -> None:
@@ -381,11 +398,11 @@ class EstimationStream:
             out = Outcome()
             dt = self._admit(stamps[k], out)
             if out.new_stream:
-                plan.detector[k] = 1
+                plan.detector[k] = NEW_STREAM
             if dt is None:
                 plan.rejected[out.rejected] = plan.rejected.get(out.rejected, 0) + 1
                 return
-            plan.action[k] = 1 if dt == 0.0 else 2
+            plan.action[k] = INITIALISE if dt == 0.0 else UPDATE
             plan.h[k] = dt
             self._commit(stamps[k], out)
 
@@ -424,8 +441,10 @@ class Plan:
     """The stamp rules' decisions for a recording (:meth:`EstimationStream.plan`).
 
     Attributes:
-        action: Per state: 0 not used, 1 (re)initialises the observer, 2 updates it.
-        detector: Per state: 1 where the stream restarts (the detector's new stream).
+        action: Per state: :data:`SKIP` (not used), :data:`INITIALISE` (the observer
+            (re)starts there) or :data:`UPDATE`.
+        detector: Per state: :data:`NEW_STREAM` where the stream restarts (the detector's new
+            stream), else 0.
         h: The observer's step per updating state [s].
         rejected: Rejected states per reason.
         held: Index of a last state left undecided (``plan(final=False)``), else None.
@@ -436,6 +455,21 @@ class Plan:
     h: np.ndarray
     rejected: dict
     held: Optional[int] = None
+
+    @property
+    def initialises(self) -> np.ndarray:
+        """Per state: the observer (re)starts there, (N,) bool."""
+        return self.action == INITIALISE
+
+    @property
+    def updates(self) -> np.ndarray:
+        """Per state: the observer updates over ``h``, (N,) bool."""
+        return self.action == UPDATE
+
+    @property
+    def new_streams(self) -> np.ndarray:
+        """Per state: the detector starts a new stream first, (N,) bool."""
+        return self.detector == NEW_STREAM
 
 
 @dataclass

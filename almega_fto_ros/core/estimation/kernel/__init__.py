@@ -1,8 +1,10 @@
 """The compiled kernel of the momentum observers, and the switch between it and Python.
 
-One C++ call per sample (``kernel.cpp``, built by ``pip install`` / ``colcon build`` against
-the Pinocchio C++ library the ``pin`` wheel ships) does what a sample of the GMO (eq. (5)-(9))
-or the momentum FTO (eq. (24)-(25)) needs:
+One C++ call per sample does what a sample of the GMO (eq. (5)-(9)) or the momentum FTO
+(eq. (24)-(25)) needs. The algorithms are plain C++ headers (``include/almega_fto/``: no
+Python types), ``bindings.cpp`` the one thin layer that exposes them (named arguments,
+docstrings, enums); ``pip install`` and ``colcon build`` compile it against Pinocchio's C++
+library:
 
 - the model terms ``p = M(q) q_dot`` and ``C^T(q, q_dot) q_dot - G(q)`` (CRBA, the
   Christoffel Coriolis matrix and the gravity torque, as :meth:`RobotModel.sample_terms`);
@@ -17,10 +19,14 @@ A recording runs in one call (:func:`run_batch`): the stream rules decide every 
 
 The Python modules stay the reference: the compiled classes below are subclasses of the
 Python ones that keep their validation, parameters and interface and replace only the
-arithmetic of a sample; ``test/core/test_kernel.py`` runs both on the same streams. The C++ follows
-the Python's order of floating-point operations, so both agree to roundoff (the matrix-vector
-products are summed in another order than numpy's BLAS, and numpy's vectorized ``tanh`` and
-power may differ from the C library's in the last bit).
+arithmetic of a sample. They use only public names of the other modules, and the numerical
+constants both sides share are defined once, in the Python modules, and given to the C++
+objects (:data:`CONSTANTS`). Any input a numpy user passes (strided, Fortran-ordered, integer,
+read-only, lists) is converted once, or refused with the Python classes' error.
+``test/core/test_kernel.py`` and ``test_kernel_inputs.py`` run both on the same streams and
+inputs. The C++ follows the Python's order of floating-point operations, so both agree to
+roundoff (the matrix-vector products are summed in another order than numpy's BLAS, and
+numpy's vectorized ``tanh`` and power may differ from the C library's in the last bit).
 
 The reduced and full FTO (eq. (13)-(20)) need M^-1 and do not share this kernel; they stay
 Python.
@@ -30,14 +36,17 @@ not ``python``; :func:`describe` says which (the observer node logs it at start)
 """
 
 import os
-from typing import Optional, Tuple
+import weakref
+from dataclasses import fields
+from typing import Dict, Optional, Tuple
 
 import numpy as np
 
 from ....errors import MessageError
-from ..collision import CollisionDetector, CollisionState
-from ...dynamics.friction import _GAUSS_W, _GAUSS_X, FRICTION_MODELS
+from ..collision import CollisionDetector, CollisionState, TIME_EPS
+from ...dynamics import friction as _friction
 from ...dynamics.model import RobotModel
+from ..observers import implicit as _implicit
 from ..observers.base import check_dt, check_sample
 from ..observers.fto_momentum import MomentumFTO
 from ..observers.gmo import GMO
@@ -50,15 +59,44 @@ except ImportError as exc:          # not built (no compiler, no headers): the P
     _kernel = None
     _IMPORT_ERROR = str(exc)
 
-_update = _kernel.update if _kernel is not None else None
 #: Environment variable that selects the path: ``python`` forces the Python reference.
 ENV = 'ALMEGA_FTO_KERNEL'
 _FLOAT = np.dtype(float)
 
 
+def _constants():
+    """The numerical constants of the Python reference, for the C++ objects."""
+    k = _kernel.Constants()
+    k.short_step = _friction.SHORT_STEP
+    k.stribeck_reach = _friction.STRIBECK_REACH
+    k.stribeck_max_pieces = _friction.STRIBECK_MAX_PIECES
+    k.gauss_x = [float(x) for x in _friction.GAUSS_X]
+    k.gauss_w = [float(x) for x in _friction.GAUSS_W]
+    k.rtol = _implicit.RTOL
+    k.max_iter = _implicit.MAX_ITER
+    k.polish_above = _implicit.POLISH_ABOVE
+    k.eps4 = _implicit.EPS4
+    k.log_tiny = _implicit.LOG_TINY
+    k.time_eps = TIME_EPS
+    return k
+
+
+#: The constants given to every C++ object (None without the kernel).
+CONSTANTS = _constants() if _kernel is not None else None
+if _kernel is not None:
+    _update = _kernel.update
+    _FRICTION_MODELS = {name: _kernel.FrictionModel.__members__[name]
+                        for name in _friction.FRICTION_MODELS}
+
+
 def available() -> bool:
     """Whether the compiled kernel is built and selected (see the module docstring)."""
     return _kernel is not None and os.environ.get(ENV, '').lower() != 'python'
+
+
+def built() -> bool:
+    """Whether the compiled kernel is built (selected or not)."""
+    return _kernel is not None
 
 
 def describe() -> str:
@@ -72,28 +110,36 @@ def describe() -> str:
 
 # --- the model on the C++ side ---------------------------------------------------------------
 
+#: The C++ model of each RobotModel in use: id -> (serialized Pinocchio model, Dynamics).
+_DYNAMICS: Dict[int, Tuple[str, object]] = {}
+
+
 def dynamics_of(model: RobotModel):
     """Return the C++ model of ``model`` (built from its Pinocchio model, gravity included).
 
-    Built again whenever the Pinocchio model changed (new inertias or gravity): the check is
-    the serialized text, about 0.3 ms, done when an observer (re)starts.
+    Built again whenever the Pinocchio model changed (new inertias, a payload, gravity): the
+    check is the serialized text, about 0.3 ms, done when an observer (re)starts. One per
+    model object (its workspace is used by one thread at a time); forgotten with the model.
     """
     text = model.pin_model.saveToString()
-    cached = getattr(model, '_kernel_dynamics', None)
+    key = id(model)
+    cached = _DYNAMICS.get(key)
     if cached is not None and cached[0] == text:
         return cached[1]
+    if cached is None:
+        weakref.finalize(model, _DYNAMICS.pop, key, None)
     dyn = _kernel.Dynamics(text)
-    model._kernel_dynamics = (text, dyn)
+    _DYNAMICS[key] = (text, dyn)
     return dyn
 
 
 def _push_friction(k, friction) -> None:
     """Give the C++ observer the model's friction (:class:`Friction`, all three models)."""
-    k.set_friction(FRICTION_MODELS.index(friction.model), float(friction.epsilon),
-                   friction.coulomb, friction.viscous, friction.static,
-                   friction.stribeck_velocity, friction.phi1, friction.phi2, friction.phi3,
-                   friction.offset, friction._sigmoid0, bool(friction._has_offset),
-                   _GAUSS_X, _GAUSS_W)
+    k.set_friction(model=_FRICTION_MODELS[friction.model], epsilon=float(friction.epsilon),
+                   coulomb=friction.coulomb, viscous=friction.viscous, static=friction.static,
+                   stribeck_velocity=friction.stribeck_velocity, phi1=friction.phi1,
+                   phi2=friction.phi2, phi3=friction.phi3, offset=friction.offset,
+                   sigmoid_at_zero=friction.sigmoid_at_zero, has_offset=friction.has_offset)
 
 
 # --- observers -----------------------------------------------------------------------------
@@ -105,24 +151,36 @@ class _Compiled:
     the C++ object ``_k``.
     """
 
-    KIND = 0
-
     def __init__(self, model: RobotModel, **gains) -> None:
         self._dyn = dynamics_of(model)
-        self._k = _kernel.MomentumObserver(self._dyn, self.KIND)
+        self._k = self._new_kernel(self._dyn)
         super().__init__(model, **gains)
+
+    def _new_kernel(self, dyn):
+        return _kernel.MomentumObserver(dyn, _kernel.ObserverKind.__members__[self.name],
+                                        CONSTANTS)
 
     def _sync(self) -> None:
         """Bring the C++ side up to the model (rebuilt if it changed) and its friction."""
         dyn = dynamics_of(self.model)
         if dyn is not self._dyn:
             self._dyn = dyn
-            self._k = _kernel.MomentumObserver(dyn, self.KIND)
+            self._k = self._new_kernel(dyn)
             self._push_gains()
         _push_friction(self._k, self.model.friction)
 
     def _push_gains(self) -> None:
         raise NotImplementedError
+
+    def set_gains(self, **gains) -> None:
+        """Change tuning parameters (see :meth:`Observer.set_gains`), on both sides."""
+        super().set_gains(**gains)
+        self._push_gains()
+
+    @property
+    def initialized(self) -> bool:
+        """Whether the observer has been reset (explicitly or by its first sample)."""
+        return self._k.initialized
 
     def reset(self, q, v, tau_d0=None) -> None:
         """Initialise the state from a measured state (see :meth:`Observer.reset`)."""
@@ -131,24 +189,22 @@ class _Compiled:
         tau_d0 = np.zeros(self.n) if tau_d0 is None else as_vector('tau_d0', tau_d0, self.n)
         self._sync()
         self._k.reset(q, v, tau_d0)
-        self._initialized = True
 
     def update(self, q, v, tau, dt) -> np.ndarray:
         """Process one sample (see :meth:`Observer.update`): one call of the kernel."""
-        if not self._initialized:
+        if not self._k.initialized:
             self._sync()
-        out = _update(self._k, None, q, v, tau, dt)
-        if out is None:             # not C-ordered finite float vectors (or dt): convert
-            out = _update(self._k, None, *self._converted(q, v, tau, dt))
+        out = _update(self._k, q, v, tau, dt)
+        if out is None:             # not finite float vectors (or dt): convert once, or raise
+            out = _update(self._k, *self._converted(q, v, tau, dt))
             if out is None:
                 raise RuntimeError('compiled kernel: a checked sample was refused')
-        self._initialized = True
         return out
 
     def _converted(self, q, v, tau, dt) -> tuple:
         """Return ``(q, v, tau, h)`` as C-contiguous finite float vectors of length n and a
-        float, converted once (strided, Fortran-ordered, integer, read-only or lists), or raise
-        the :class:`~almega_fto_ros.errors.ParameterError` of the Python class."""
+        float, converted once (integer, lists, ...), or raise the
+        :class:`~almega_fto_ros.errors.ParameterError` of the Python class."""
         h = check_dt(dt)
         return (*(np.ascontiguousarray(x) for x in check_sample(self.n, q, v, tau)), h)
 
@@ -156,59 +212,45 @@ class _Compiled:
                       t: float) -> Tuple[np.ndarray, CollisionState]:
         """The observer's update and the detector's at time t [s] in one kernel call (the
         EstimationStream's step); returns ``(tau_hat, the detector's state)``."""
-        res = _update(self._k, detector._k, q, v, tau, dt, t)
+        res = _update(self._k, q, v, tau, dt, detector._k, t)
         if res is None:
-            res = _update(self._k, detector._k, *self._converted(q, v, tau, dt), t)
+            res = _update(self._k, *self._converted(q, v, tau, dt), detector._k, t)
             if res is None:
                 raise RuntimeError('compiled kernel: a checked sample was refused')
-        out, code = res
-        if code:
-            detector._raise(t, out)
-        self._initialized = True
+        out, accepted = res
+        if not accepted:
+            detector.refuse(t, out)
         return out, detector.state
 
     @property
     def tau_d_hat(self) -> np.ndarray:
         """Return a copy of the estimate tau_hat_d [N·m], shape (n,)."""
-        return self._k.tau_hat() if self._initialized else np.zeros(self.n)
+        return self._k.tau_hat if self._k.initialized else np.zeros(self.n)
 
 
 class CompiledGMO(_Compiled, GMO):
     """:class:`GMO` with the compiled sample (same gains, state and results)."""
 
-    KIND = 0
-
-    def _gains_changed(self) -> None:
-        """Give the gains to the C++ side (it keeps the estimate continuous, as GMO does)."""
-        self._push_gains()
-
     def _push_gains(self) -> None:
-        self._k.set_gmo_gains(self._gains['K0'], self._gains['theta'])
+        """Give the gains to the C++ side (it keeps the estimate continuous, as GMO does)."""
+        g = self.gains
+        self._k.set_gmo_gains(K0=g['K0'], theta=g['theta'])
 
     def state(self) -> dict:
         """Return ``{'p_hat': p_hat [N·m·s], 'r': r = tau_hat_d [N·m]}`` of eq. (5)-(6)."""
-        p_hat, r = self._k.state()
-        return {'p_hat': p_hat, 'r': r}
+        return {'p_hat': self._k.momentum, 'r': self._k.tau_hat}
 
 
 class CompiledMomentumFTO(_Compiled, MomentumFTO):
     """:class:`MomentumFTO` with the compiled sample (same gains, state and results)."""
 
-    KIND = 1
-
-    def _gains_changed(self) -> None:
-        """Derive the exponents (as the Python class) and give the gains to the C++ side."""
-        MomentumFTO._gains_changed(self)
-        self._push_gains()
-
     def _push_gains(self) -> None:
-        g = self._gains
-        self._k.set_fto_gains(g['K1'], g['K2'], g['alpha'], g['theta'])
+        g = self.gains
+        self._k.set_fto_gains(K1=g['K1'], K2=g['K2'], alpha=g['alpha'], theta=g['theta'])
 
     def state(self) -> dict:
         """Return ``{'z1': p_hat [N·m·s], 'z2': tau_hat_d [N·m]}`` of eq. (24)-(25)."""
-        z1, z2 = self._k.state()
-        return {'z1': z1, 'z2': z2}
+        return {'z1': self._k.momentum, 'z2': self._k.tau_hat}
 
 
 #: The compiled classes by observer name.
@@ -222,20 +264,25 @@ def observer_class(name: str, cls: type) -> type:
 
 # --- detector ------------------------------------------------------------------------------
 
+_STATE_FIELDS = tuple(f.name for f in fields(CollisionState))
+
+
 class CompiledDetector(CollisionDetector):
     """:class:`CollisionDetector` with the compiled update (same rules, state and errors)."""
 
     def reset(self) -> None:
         """Clear the latch, both levels, the timers and the last sample time."""
         if not hasattr(self, '_k'):
-            self._k = _kernel.Detector(self.n)
-        self._push()
+            self._k = _kernel.Detector(self.n, CONSTANTS)
+            self._push()
         self._k.reset()
         self._version = -1
 
     def _push(self) -> None:
-        self._k.set_thresholds(self.contact_threshold, self.collision_threshold,
-                               float(self.hysteresis_ratio), float(self.min_duration))
+        self._k.set_thresholds(contact=self.contact_threshold,
+                               collision=self.collision_threshold,
+                               hysteresis_ratio=float(self.hysteresis_ratio),
+                               min_duration=float(self.min_duration))
 
     def set_thresholds(self, contact=None, collision=None, hysteresis_ratio=None,
                        min_duration=None) -> None:
@@ -248,30 +295,34 @@ class CompiledDetector(CollisionDetector):
         self._k.new_stream()
 
     @property
+    def last_time(self) -> Optional[float]:
+        """The time of the last accepted sample [s], or None (see the Python class)."""
+        return self._k.last_time
+
+    @property
     def state(self) -> CollisionState:
         """The state after the last :meth:`update` (all clear after construction or reset)."""
         version = self._k.version
         if version != self._version:
             self._version = version
-            self._cached = CollisionState(*self._k.state())
+            s = self._k.state
+            self._cached = CollisionState(**{name: getattr(s, name) for name in _STATE_FIELDS})
         return self._cached
 
     def update(self, t: float, tau_hat) -> CollisionState:
         """Process one sample (see :meth:`CollisionDetector.update`)."""
         if not (type(t) is float and type(tau_hat) is np.ndarray and tau_hat.dtype is _FLOAT
                 and tau_hat.shape == (self.n,)):
-            t, tau_hat = self._sync_checked(t, tau_hat)
-        if self._k.update(t, tau_hat):
-            self._raise(t, tau_hat)
+            t, tau_hat = self.check_sample(t, tau_hat)
+        if not self._k.update(t, tau_hat):
+            self.refuse(t, tau_hat)
         return self.state
 
-    def _sync_checked(self, t, tau_hat) -> tuple:
-        self._last_t = self._k.internals()[6]
-        return self._checked(t, tau_hat)
-
-    def _raise(self, t, tau_hat) -> None:
-        self._sync_checked(t, tau_hat)
-        raise MessageError(f'collision detector: cannot use sample {t} s')  # not reached
+    def refuse(self, t, tau_hat) -> None:
+        """Raise the :class:`MessageError` the Python class raises for a sample the kernel
+        refused (a non-finite value, a time before the last one)."""
+        self.check_sample(t, tau_hat)
+        raise MessageError(f'collision detector: cannot use sample {t} s')
 
 
 def detector_class() -> type:
@@ -287,15 +338,14 @@ def fuses(observer, detector) -> bool:
 
 # --- recordings ----------------------------------------------------------------------------
 
-def run_batch(stream, stamp_ns: np.ndarray, q: np.ndarray, v: np.ndarray, effort: np.ndarray,
-              convert: bool, terms: Optional[Tuple[np.ndarray, np.ndarray]] = None,
-              final: bool = True):
+def run_batch(stream, stamp_ns, q, v, effort, convert: bool,
+              terms: Optional[Tuple[np.ndarray, np.ndarray]] = None, final: bool = True):
     """Run a whole recording through a compiled stream in one kernel call.
 
     Args:
         stream: An :class:`~almega_fto_ros.core.estimation.stream.EstimationStream` whose observer
             and detector are compiled (else None is returned: the caller goes state by state).
-        stamp_ns, q, v, effort, convert: As :func:`~..stream.run_stream`.
+        stamp_ns, q, v, effort, convert: As :func:`~..stream.run_stream` (any layout).
         terms: ``(p, rigid)`` of every state from :func:`recording_terms` of the same model
             and states (shared by the candidates of a tuning grid), or None.
         final: The recording ends here (see :meth:`EstimationStream.plan`); else a last
@@ -305,7 +355,7 @@ def run_batch(stream, stamp_ns: np.ndarray, q: np.ndarray, v: np.ndarray, effort
         ``(tau_hat, used, contact, collision, rejected)`` or None (see ``stream``; also when
         an input is not finite, where the state-by-state path raises its error).
     """
-    if not stream._fused or stream._held is not None:
+    if not stream.fused or stream.holding:
         return None
     q = np.ascontiguousarray(q, dtype=float)
     v = np.ascontiguousarray(v, dtype=float)
@@ -313,24 +363,20 @@ def run_batch(stream, stamp_ns: np.ndarray, q: np.ndarray, v: np.ndarray, effort
     tau = np.ascontiguousarray(stream.torque(tau) if convert else tau)
     if not (np.isfinite(q).all() and np.isfinite(v).all() and np.isfinite(tau).all()):
         return None
-    plan = stream.plan([int(x) for x in stamp_ns], final)
+    stamps = np.asarray(stamp_ns, dtype=np.int64)
+    plan = stream.plan(stamps.tolist(), final)
     observer, detector = stream.observer, stream.detector
     observer._sync()
-    if terms is None:
-        p = rigid = q
-    else:
-        p, rigid = (np.ascontiguousarray(x, dtype=float) for x in terms)
-    tau_hat, contact, collision, done, error = _kernel.run_batch(
-        observer._k, detector._k, p, rigid, q, v, tau, plan.action, plan.detector, plan.h,
-        np.asarray(stamp_ns, dtype=np.int64) / 1e9, terms is not None)
-    if error:
+    p, rigid = (None, None) if terms is None else terms
+    tau_hat, contact, collision, done, refused = _kernel.run_batch(
+        observer._k, detector._k, q=q, v=v, tau=tau, initialise=plan.initialises,
+        step=plan.updates, new_stream=plan.new_streams, h=plan.h, t=stamps / 1e9, p=p,
+        rigid=rigid)
+    if refused:
         raise MessageError(f'collision detector: non-finite estimate at state {done}')
-    if (plan.action > 0).any():
-        observer._initialized = True
     if plan.held is not None:
         k = plan.held
-        stream._held = (int(stamp_ns[k]), q[k].copy(), v[k].copy(), np.array(effort[k], float),
-                        convert)
+        stream.hold(int(stamps[k]), q[k], v[k], np.asarray(effort, dtype=float)[k], convert)
     return tau_hat, plan.action > 0, contact, collision, plan.rejected
 
 

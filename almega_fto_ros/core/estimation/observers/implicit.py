@@ -197,13 +197,13 @@ def _solve_one(c: float, scale: float, terms: Tuple[_Term, ...], bounds: Tuple[_
         u_term -= log_m_inv_b
         if u_term < u_lo:
             u_lo = u_term
-    if u_hi < _LOG_TINY:
+    if u_hi < LOG_TINY:
         return 0.0          # the root underflows
-    if u_lo < _LOG_TINY:
-        u_lo = _LOG_TINY
+    if u_lo < LOG_TINY:
+        u_lo = LOG_TINY
     # Relative tolerance on y is absolute on u, but not below u's own rounding
     # (max(|u_lo|, |u_hi|) = max(-u_lo, u_hi) since u_lo <= u_hi).
-    tol = rtol + _EPS4 * (u_hi if u_hi > -u_lo else -u_lo)
+    tol = rtol + EPS4 * (u_hi if u_hi > -u_lo else -u_lo)
     u = u_hi
     if guess is not None and guess != 0.0 and (guess > 0.0) == (c > 0.0):
         u_guess = math.log(abs(guess))
@@ -237,7 +237,7 @@ def _solve_one(c: float, scale: float, terms: Tuple[_Term, ...], bounds: Tuple[_
         if du <= tol or (halley and du <= cubic_tol):
             break
     y = exp(u)
-    if u > _POLISH_ABOVE or u < -_POLISH_ABOVE:
+    if u > POLISH_ABOVE or u < -POLISH_ABOVE:
         # One Newton step on f(y) itself recovers the digits exp(u) loses for large |u|.
         try:
             f, df = y - t, 0.0
@@ -287,8 +287,8 @@ def solve_signed_power_sum(c, coefficients: Sequence, exponents: Sequence, *,
 
 
 #: Four units of roundoff, the floor of the convergence test in u = ln y.
-_EPS4 = 4.0 * float(np.finfo(float).eps)
+EPS4 = 4.0 * float(np.finfo(float).eps)
 #: Log of the smallest positive double, the floor of the bracket in u = ln y.
-_LOG_TINY = float(np.log(np.nextafter(0.0, 1.0)))
+LOG_TINY = float(np.log(np.nextafter(0.0, 1.0)))
 #: Beyond this |ln y| exp(u) loses more than ~3e-15 relative and a final polish step is taken.
-_POLISH_ABOVE = 30.0
+POLISH_ABOVE = 30.0

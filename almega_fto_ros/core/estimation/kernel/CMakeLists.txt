@@ -1,0 +1,33 @@
+# The compiled kernel of the momentum observers: one Python extension module, _kernel, built
+# against Pinocchio's CMake package wherever it is installed (the pin wheel's cmeel.prefix, a
+# ROS install under /opt/ros, a system install), found through CMAKE_PREFIX_PATH.
+# setup.py runs this for pip install, scripts/env.sh and colcon build alike.
+cmake_minimum_required(VERSION 3.16)
+project(almega_fto_kernel LANGUAGES CXX)
+
+set(CMAKE_CXX_STANDARD 17)
+set(CMAKE_CXX_STANDARD_REQUIRED ON)
+if(NOT CMAKE_BUILD_TYPE)
+  set(CMAKE_BUILD_TYPE Release)
+endif()
+
+find_package(pinocchio REQUIRED)
+find_package(Python REQUIRED COMPONENTS Interpreter Development.Module)
+find_package(pybind11 CONFIG REQUIRED)
+
+# NO_EXTRAS: no link-time optimization, as the previous setuptools build (LTO compiles the
+# whole module again at link time).
+pybind11_add_module(_kernel MODULE NO_EXTRAS bindings.cpp)
+target_include_directories(_kernel PRIVATE ${CMAKE_CURRENT_SOURCE_DIR}/include)
+# The model, its algorithms and serialization: Pinocchio's headers target (its compile
+# definitions, Eigen, Boost) and the pinocchio_default library with its explicit template
+# instantiations. Not the target pinocchio::pinocchio_default itself: it carries
+# PINOCCHIO_WITH_COLLISION, which pulls coal's headers into every file (a slower build for
+# nothing the kernel uses).
+target_link_libraries(_kernel PRIVATE pinocchio::pinocchio_headers
+                      $<TARGET_FILE:pinocchio::pinocchio_default>)
+target_compile_definitions(_kernel PRIVATE PINOCCHIO_ENABLE_TEMPLATE_INSTANTIATION)
+target_compile_options(_kernel PRIVATE -O2 -g0 -Wno-deprecated-declarations)
+# The module is copied next to the package's sources (setup.py); it finds Pinocchio's
+# libraries where it was linked against them.
+set_target_properties(_kernel PROPERTIES BUILD_WITH_INSTALL_RPATH OFF)
