@@ -206,3 +206,23 @@ def test_unusable_inputs_are_refused_by_name(data, name):
     assert_same_observer(cc, py, 1.0)
     with pytest.raises(ParameterError, match="'tau_d0'"):
         cc.reset(q[0], v[0], tau_d0=np.zeros((n, 2))[:, 0][:2])
+
+
+@needs_kernel
+def test_recordings_of_the_wrong_shape_are_refused_by_name(data):
+    """The batch of a recording, on both paths: a table of the wrong shape or not numeric is
+    refused naming the argument; nothing is run."""
+    model, stamps, q, v, tau = data
+    n = model.n
+    bad = [('q', (stamps, q[:, :2], v, tau)), ('v', (stamps, q, v[:-1], tau)),
+           ('effort', (stamps, q, v, tau.ravel())), ('stamp_ns', (stamps[:, None], q, v, tau)),
+           ('effort', (stamps, q, v, [['a'] * n] * len(q)))]
+    for compiled in (False, True):
+        observer = (make_observer('gmo', model.copy()) if compiled
+                    else OBSERVERS['gmo'](model.copy()))
+        s = stream(observer, n, compiled)
+        assert s.fused == compiled
+        for arg, call in bad:
+            with pytest.raises(ParameterError, match=f"'{arg}'"):
+                run_stream(s, *call)
+        assert s.updates == 0 and not s.observer.initialized

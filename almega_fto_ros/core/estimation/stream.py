@@ -55,7 +55,7 @@ from ...errors import ParameterError
 from .collision import CollisionDetector, CollisionState
 from .kernel import fuses, run_batch
 from ..dynamics.model import as_vector
-from .observers.base import Observer
+from .observers.base import check_recording, Observer
 
 NS = 1_000_000_000
 #: Default of ``max_gap`` [s]: real 1 kHz logs have steps of up to 9 ms; bridge those.
@@ -524,10 +524,13 @@ def run_stream(stream: EstimationStream, stamp_ns: np.ndarray, q: np.ndarray, v:
 
     Any array layout, integer arrays and nested lists are taken (converted once).
 
+    Raises:
+        ParameterError: Naming an argument that is not numeric or not of its shape.
+
     Returns:
         The :class:`StreamResult`.
     """
-    q, v, effort = (np.asarray(x, dtype=float) for x in (q, v, effort))
+    stamp_ns, q, v, effort = check_recording(stream.observer.n, stamp_ns, q, v, effort)
     batch = run_batch(stream, stamp_ns, q, v, effort, convert)
     if batch is not None:
         tau_hat, used, contact, collision, rejected = batch

@@ -47,7 +47,7 @@ from ..collision import CollisionDetector, CollisionState, TIME_EPS
 from ...dynamics import friction as _friction
 from ...dynamics.model import RobotModel
 from ..observers import implicit as _implicit
-from ..observers.base import check_dt, check_sample
+from ..observers.base import check_dt, check_recording, check_sample
 from ..observers.fto_momentum import MomentumFTO
 from ..observers.gmo import GMO
 from ...validation import as_vector
@@ -354,16 +354,17 @@ def run_batch(stream, stamp_ns, q, v, effort, convert: bool,
     Returns:
         ``(tau_hat, used, contact, collision, rejected)`` or None (see ``stream``; also when
         an input is not finite, where the state-by-state path raises its error).
+
+    Raises:
+        ParameterError: Naming an argument that is not numeric or not of its shape.
     """
     if not stream.fused or stream.holding:
         return None
-    q = np.ascontiguousarray(q, dtype=float)
-    v = np.ascontiguousarray(v, dtype=float)
-    tau = np.asarray(effort, dtype=float)
-    tau = np.ascontiguousarray(stream.torque(tau) if convert else tau)
+    stamps, q, v, effort = check_recording(stream.observer.n, stamp_ns, q, v, effort)
+    q, v = np.ascontiguousarray(q), np.ascontiguousarray(v)
+    tau = np.ascontiguousarray(stream.torque(effort) if convert else effort)
     if not (np.isfinite(q).all() and np.isfinite(v).all() and np.isfinite(tau).all()):
         return None
-    stamps = np.asarray(stamp_ns, dtype=np.int64)
     plan = stream.plan(stamps.tolist(), final)
     observer, detector = stream.observer, stream.detector
     observer._sync()
@@ -376,7 +377,7 @@ def run_batch(stream, stamp_ns, q, v, effort, convert: bool,
         raise MessageError(f'collision detector: non-finite estimate at state {done}')
     if plan.held is not None:
         k = plan.held
-        stream.hold(int(stamps[k]), q[k], v[k], np.asarray(effort, dtype=float)[k], convert)
+        stream.hold(int(stamps[k]), q[k], v[k], effort[k], convert)
     return tau_hat, plan.action > 0, contact, collision, plan.rejected
 
 

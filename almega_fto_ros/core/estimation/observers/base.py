@@ -124,6 +124,32 @@ def check_sample(n: int, q, v, tau) -> Tuple[np.ndarray, np.ndarray, np.ndarray]
     return as_vector('q', q, n), as_vector('v', v, n), as_vector('tau', tau, n)
 
 
+def check_recording(n: int, stamp_ns, q, v, effort) -> Tuple[np.ndarray, ...]:
+    """Return a recording's ``stamp_ns`` (N,) int64 and ``q``, ``v``, ``effort`` (N, n) float
+    arrays, converted once from any layout or nested lists (views are not copied).
+
+    Raises:
+        ParameterError: Naming the first argument that is not numeric or not of its shape.
+    """
+    try:
+        stamps = np.asarray(stamp_ns, dtype=np.int64)
+    except (TypeError, ValueError):
+        raise ParameterError('stamp_ns', stamp_ns, 'integer stamps [ns]') from None
+    if stamps.ndim != 1:
+        raise ParameterError('stamp_ns', stamps.shape, 'a vector of stamps [ns]')
+    out = [stamps]
+    for name, x in (('q', q), ('v', v), ('effort', effort)):
+        try:
+            arr = np.asarray(x, dtype=float)
+        except (TypeError, ValueError):
+            raise ParameterError(name, x, f'numbers, shape ({len(stamps)}, {n})') from None
+        if arr.shape != (len(stamps), n):
+            raise ParameterError(name, arr.shape, f'shape ({len(stamps)}, {n}): one row per '
+                                 'stamp, one column per joint')
+        out.append(arr)
+    return tuple(out)
+
+
 class Observer(ABC):
     """Abstract joint-disturbance observer (GMO or FTO), one sample per :meth:`update` call.
 
