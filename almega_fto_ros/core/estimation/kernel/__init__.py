@@ -154,6 +154,9 @@ class _Compiled:
     def __init__(self, model: RobotModel, **gains) -> None:
         self._dyn = dynamics_of(model)
         self._k = self._new_kernel(self._dyn)
+        #: Whether the C++ side is in sync with the model since the last (re)start (a Python
+        #: flag: one attribute read per sample instead of a call into the extension).
+        self._synced = False
         super().__init__(model, **gains)
 
     def _new_kernel(self, dyn):
@@ -168,6 +171,7 @@ class _Compiled:
             self._k = self._new_kernel(dyn)
             self._push_gains()
         _push_friction(self._k, self.model.friction)
+        self._synced = True
 
     def _push_gains(self) -> None:
         raise NotImplementedError
@@ -192,7 +196,7 @@ class _Compiled:
 
     def update(self, q, v, tau, dt) -> np.ndarray:
         """Process one sample (see :meth:`Observer.update`): one call of the kernel."""
-        if not self._k.initialized:
+        if not self._synced:        # the first sample after construction: the model now
             self._sync()
         out = _update(self._k, q, v, tau, dt)
         if out is None:             # not finite float vectors (or dt): convert once, or raise
