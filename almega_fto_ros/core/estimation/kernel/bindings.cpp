@@ -274,6 +274,9 @@ PYBIND11_MODULE(_kernel, m) {
           "model"_a, "epsilon"_a, "coulomb"_a, "viscous"_a, "static"_a, "stribeck_velocity"_a,
           "phi1"_a, "phi2"_a, "phi3"_a, "offset"_a, "sigmoid_at_zero"_a, "has_offset"_a,
           "The model's friction (the fields of dynamics.friction.Friction).")
+      .def("rebase", &MomentumObserver::rebase, "dynamics"_a,
+           "Use a new model (a changed payload) from the next sample on: the state is "
+           "re-anchored at the last sample, the estimate kept (Observer.set_payload).")
       .def(
           "reset",
           [](MomentumObserver& o, const Array& q, const Array& v, const Array& tau_d0) {

@@ -53,6 +53,7 @@ inline std::ptrdiff_t run_batch(MomentumObserver& obs, Detector& det, const Batc
         obs.reset(in.q + o, in.v + o, zero.data());
       } else if (in.p != nullptr) {
         obs.step_terms(in.p + o, in.rigid + o, in.v + o, in.tau + o, in.h[k]);
+        obs.remember_q(in.q + o);
       } else {
         obs.step(in.q + o, in.v + o, in.tau + o, in.h[k]);
       }

@@ -25,7 +25,8 @@ class MomentumObserver {
  public:
   MomentumObserver(std::shared_ptr<Dynamics> dyn, ObserverKind kind, const Constants& k)
       : dyn_(std::move(dyn)), kind_(kind), n_(dyn_->n()), k_(k) {
-    for (Eigen::VectorXd* x : {&a_, &b_, &c_, &d_, &rigid_prev_, &v_prev_, &p_, &rigid_,
+    for (Eigen::VectorXd* x : {&a_, &b_, &c_, &d_, &rigid_prev_, &v_prev_, &q_prev_, &p_,
+                               &rigid_,
                                &tau_hat_, &work_, &fmean_, &e_, &g1_, &g2_, &theta_, &alpha1_,
                                &alpha2_, &k0_used_}) {
       x->setZero(n_);
@@ -94,7 +95,10 @@ class MomentumObserver {
   // Observer.reset with its model terms: the state from (q, q_dot) and tau_d0.
   void reset(const double* q, const double* v, const double* tau_d0) {
     dyn_->terms(q, v, p_.data(), rigid_prev_.data());
-    for (int i = 0; i < n_; ++i) v_prev_[i] = v[i];
+    for (int i = 0; i < n_; ++i) {
+      v_prev_[i] = v[i];
+      q_prev_[i] = q[i];
+    }
     if (kind_ == ObserverKind::kGMO) {  // r = tau_d0, p_hat = p - tau_d0 / K0
       for (int i = 0; i < n_; ++i) {
         b_[i] = tau_d0[i];
@@ -114,6 +118,27 @@ class MomentumObserver {
   void step(const double* q, const double* v, const double* tau, double h) {
     dyn_->terms(q, v, p_.data(), rigid_.data());
     step_terms(p_.data(), rigid_.data(), v, tau, h);
+    remember_q(q);
+  }
+
+  // The position of the last sample (step_terms has none; run_batch gives it here).
+  void remember_q(const double* q) {
+    for (int i = 0; i < n_; ++i) q_prev_[i] = q[i];
+  }
+
+  // A new model (a payload changed, Observer.set_payload): re-anchor the state at the last
+  // sample, as GMO._rebase / MomentumFTO._rebase: p_hat or z1 shifted by the change of
+  // p = M q_dot there (the estimate is kept), the integral restarted there with the new
+  // model's C^T q_dot - G. From the next sample on the new model alone is used.
+  void rebase(std::shared_ptr<Dynamics> dyn) {
+    if (dyn->n() != n_) throw std::invalid_argument("rebase: the new model has another n");
+    if (initialized_) {
+      Eigen::VectorXd p_old(n_), r_old(n_), p_new(n_);
+      dyn_->terms(q_prev_.data(), v_prev_.data(), p_old.data(), r_old.data());
+      dyn->terms(q_prev_.data(), v_prev_.data(), p_new.data(), rigid_prev_.data());
+      for (int i = 0; i < n_; ++i) a_[i] = a_[i] + (p_new[i] - p_old[i]);
+    }
+    dyn_ = std::move(dyn);
   }
 
   // The same from precomputed terms p, rigid of the sample.
@@ -200,7 +225,7 @@ class MomentumObserver {
   Eigen::VectorXd c_, d_, den_;
   SignedPowerSum solver_;
   Eigen::VectorXd a_, b_;                 // GMO: p_hat, r; FTO: z1, z2
-  Eigen::VectorXd rigid_prev_, v_prev_;   // PhiIntegral's memory of the previous sample
+  Eigen::VectorXd rigid_prev_, v_prev_, q_prev_;  // PhiIntegral's memory of the last sample
   Eigen::VectorXd p_, rigid_, tau_hat_, work_, fmean_, e_;
   bool initialized_ = false;
 };
