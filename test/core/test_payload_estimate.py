@@ -25,7 +25,6 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 from arm_recordings import nominal  # noqa: E402
 from payload_runs import arm_model, PART, RestPoses, run  # noqa: E402
 
-DATA = Path(__file__).resolve().parents[1] / 'data'
 TRUE = payload_parameters(PART['mass'], PART['com'], [0.4 * 2.0 * 0.06 ** 2] * 3 + [0.0] * 3)
 
 
@@ -125,7 +124,7 @@ def test_refusals_name_the_reason():
 REST = {
     'almega3': dict(scenario='real_arm', hold=1.5, mass_tol=0.01, com_tol=0.005,
                     poses=[[0.3, -0.4, 0.8], [-0.3, 0.5, -0.3], [0.6, 0.2, 1.4]]),
-    'ur5': dict(scenario=str(DATA / 'ur5_real.yaml'), hold=3.0, mass_tol=0.002, com_tol=0.001,
+    'ur5': dict(scenario='ur5_real', hold=3.0, mass_tol=0.002, com_tol=0.001,
                 poses=[[0.0, -1.2, 1.0, -0.5, 1.2, 0.0], [0.5, -1.0, 1.4, 0.8, -0.6, 0.7],
                        [-0.4, -1.6, 0.8, -1.5, 0.4, -0.8]]),
 }

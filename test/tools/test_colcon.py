@@ -105,7 +105,8 @@ def test_the_install_space_runs_the_compiled_kernel(install):
     pip install does) into the install space against the Pinocchio CMake found on
     CMAKE_PREFIX_PATH (the ROS-style prefix), and the installed package runs it (what the
     observer node logs at start) with the Python reference's figures."""
-    caches = list((install.parent / 'build').rglob('kernel/CMakeCache.txt'))
+    caches = [p for p in (install.parent / 'build').rglob('CMakeCache.txt')
+              if p.parent.name == 'kernel']
     assert len(caches) == 1, caches
     found = [line for line in caches[0].read_text().splitlines()
              if line.startswith('pinocchio_DIR:')]

@@ -12,12 +12,12 @@
 #include <string>
 #include <vector>
 
-#include "almega_fto/batch.hpp"
-#include "almega_fto/constants.hpp"
-#include "almega_fto/detector.hpp"
-#include "almega_fto/dynamics.hpp"
-#include "almega_fto/friction.hpp"
-#include "almega_fto/momentum_observer.hpp"
+#include "include/almega_fto/batch.hpp"
+#include "include/almega_fto/constants.hpp"
+#include "include/almega_fto/detector.hpp"
+#include "include/almega_fto/dynamics.hpp"
+#include "include/almega_fto/friction.hpp"
+#include "include/almega_fto/momentum_observer.hpp"
 
 namespace py = pybind11;
 using namespace py::literals;

@@ -9,9 +9,9 @@
 #include <limits>
 #include <vector>
 
-#include "almega_fto/detector.hpp"
-#include "almega_fto/dynamics.hpp"
-#include "almega_fto/momentum_observer.hpp"
+#include "detector.hpp"
+#include "dynamics.hpp"
+#include "momentum_observer.hpp"
 
 namespace almega_fto {
 

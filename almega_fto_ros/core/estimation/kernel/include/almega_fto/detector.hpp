@@ -13,7 +13,7 @@
 #include <string>
 #include <vector>
 
-#include "almega_fto/constants.hpp"
+#include "constants.hpp"
 
 namespace almega_fto {
 

@@ -9,7 +9,7 @@
 #include <cmath>
 #include <vector>
 
-#include "almega_fto/constants.hpp"
+#include "constants.hpp"
 
 namespace almega_fto {
 

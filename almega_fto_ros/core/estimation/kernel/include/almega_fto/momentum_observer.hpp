@@ -12,10 +12,10 @@
 #include <string>
 #include <utility>
 
-#include "almega_fto/constants.hpp"
-#include "almega_fto/dynamics.hpp"
-#include "almega_fto/friction.hpp"
-#include "almega_fto/signed_power_sum.hpp"
+#include "constants.hpp"
+#include "dynamics.hpp"
+#include "friction.hpp"
+#include "signed_power_sum.hpp"
 
 namespace almega_fto {
 

@@ -11,7 +11,7 @@
 #include <utility>
 #include <vector>
 
-#include "almega_fto/constants.hpp"
+#include "constants.hpp"
 
 namespace almega_fto {
 
