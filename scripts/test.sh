@@ -46,6 +46,9 @@ trap cleanup EXIT
 echo "[test] flake8" >&2
 python -m flake8 almega_fto_ros test urdf setup.py
 if [[ $CI_MODE == 1 ]]; then
+  # CI requires the compiled kernel: without it the kernel's tests fail (not skip), so a
+  # broken build cannot pass as the Python path (test/core/test_kernel.py)
+  export ALMEGA_FTO_REQUIRE_KERNEL=1
   # The ROS tests run one at a time under load (their real-time bounds are per test, gated on
   # the other load each measures): the load is the offline tests, run at the same time on one
   # worker (they are CPU-bound: about one core; they took 2:47 on two workers before, then

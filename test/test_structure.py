@@ -19,6 +19,9 @@
   attributes rclpy's ``Node`` keeps (``self._clock``: shadowing one breaks rclpy)
   (:func:`private_rclpy_uses`).
 - No test bounds a wall-clock time unless it is marked a stated deadline: test_wall_clock_rule.py.
+- The compiled kernel's Python side (:data:`PUBLIC_ONLY`) reads no private attribute of
+  another module and patches nothing onto the objects it is given
+  (:func:`public_names.private_access`).
 """
 
 import ast
@@ -26,6 +29,8 @@ import subprocess
 import sys
 from pathlib import Path
 from typing import Dict, List, Set, Tuple
+
+from public_names import private_access
 
 ROOT = Path(__file__).resolve().parents[1]
 TEST_DIR = ROOT / 'test'
@@ -351,3 +356,39 @@ def test_benchmark_commands_are_thin():
         name = rel[:-len('.py')].replace('/', '.')
         commands = {m for m in graph[name] if m.startswith(f'{PACKAGE}.cli.')}
         assert not commands, (rel, commands)
+
+
+#: Directories whose modules talk to the rest of the package through public names only.
+PUBLIC_ONLY = ('almega_fto_ros/core/estimation/kernel',)
+
+
+def test_kernel_uses_public_names_of_other_modules():
+    """Check that the compiled kernel's Python side (:data:`PUBLIC_ONLY`) reads no private
+    attribute of another module and patches nothing onto the objects it is given: it talks
+    to the observers, the detector, the stream and the model through their public methods."""
+    for directory in PUBLIC_ONLY:
+        sources = {p.name: p.read_text() for p in sorted((ROOT / directory).glob('*.py'))}
+        assert sources, directory
+        assert private_access(sources) == [], directory
+
+
+def test_the_private_access_rule_finds_violations():
+    """Check the rule on a small module: a private attribute of a parameter, of another
+    module, an imported private name and an attribute patched onto an argument are found; the
+    module's own private methods, attributes and its extension are not."""
+    found = private_access({'k.py': (
+        'from . import _ext\n'
+        'from ..friction import _GAUSS, FRICTION_MODELS\n'
+        'from .. import friction\n'
+        'class A:\n'
+        '    def __init__(self, model):\n'
+        '        self._k = _ext.Thing()\n'
+        '        self._sync()\n'
+        '        model._cache = self._k\n'
+        '    def _sync(self):\n'
+        '        return friction._SHORT, self._k, self.__class__\n'
+        'def run(stream, observer):\n'
+        '    return stream._held, observer._k, observer._initialized\n')})
+    assert [f.split(' ', 1)[1] for f in found] == [
+        'imports _GAUSS from friction', 'sets _cache on another object', 'reads _SHORT',
+        'reads _held', 'reads _initialized']
