@@ -80,8 +80,22 @@ if [[ $CI_MODE == 1 ]]; then
     exit 1
   fi
   echo "[test] idle stage: ${IDLE_TESTS[*]}" >&2
-  ALMEGA_IDLE_STAGE=1 python -m pytest -q "${IDLE_TESTS[@]}" "$@"
-  exit 0
+  # The idle claims need an idle machine, and each test first asserts that it measured one
+  # ("the machine is not idle"): a run that something else disturbed (a VM neighbour, the
+  # system's own housekeeping) is run again, up to three times; any other failure fails at
+  # once.
+  IDLE_LOG="$(mktemp)"
+  for attempt in 1 2 3; do
+    set +e
+    ALMEGA_IDLE_STAGE=1 python -m pytest -q "${IDLE_TESTS[@]}" "$@" >"$IDLE_LOG" 2>&1
+    IDLE_RC=$?
+    set -e
+    cat "$IDLE_LOG"
+    if [[ $IDLE_RC == 0 ]] || ! grep -q 'the machine is not idle' "$IDLE_LOG"; then break; fi
+    echo "[test] idle stage: the machine was not idle (attempt $attempt of 3)" >&2
+  done
+  rm -f "$IDLE_LOG"
+  exit "$IDLE_RC"
 fi
 [[ $LOAD == 1 ]] && start_load
 python -m pytest -q "$@"
