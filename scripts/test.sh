@@ -3,12 +3,11 @@
 # Usage: scripts/test.sh [--under-load] [--ci] [extra pytest arguments]
 #   --under-load  keep one core busy (a spinning process this script starts and stops) while
 #                 the tests run: a busy laptop or robot computer
-#   --ci          what CI runs: flake8, then the ROS tests (marker "ros", one at a time) with
-#                 one core kept busy by the offline tests (the rest, one worker, at the same
-#                 time; the spinning process of --under-load once they are done), then the idle
-#                 stage: the tests whose claims are made for an idle machine (IDLE_TESTS), once
-#                 more with nothing else running, ALMEGA_IDLE_STAGE=1 (they then assert that
-#                 they measured it idle)
+#   --ci          what CI runs: flake8, the offline tests (two workers), then the ROS tests
+#                 (marker "ros", one at a time) with one core kept busy as --under-load does,
+#                 then the idle stage: the tests whose claims are made for an idle machine
+#                 (IDLE_TESTS), once more with nothing else running, ALMEGA_IDLE_STAGE=1 (they
+#                 then assert that they measured it idle)
 set -euo pipefail
 source "$(dirname "${BASH_SOURCE[0]}")/env.sh"
 # One BLAS thread per process: the tests' matrices are small, and OpenBLAS's spinning worker
@@ -37,48 +36,27 @@ start_load() {
 stop_load() {
   if [[ -n "$LOAD_PID" ]]; then kill "$LOAD_PID" 2>/dev/null || true; wait "$LOAD_PID" 2>/dev/null || true; LOAD_PID=""; fi
 }
-OFFLINE_PID=""
-cleanup() {
-  stop_load
-  if [[ -n "$OFFLINE_PID" ]]; then kill "$OFFLINE_PID" 2>/dev/null || true; fi
-}
-trap cleanup EXIT
+trap stop_load EXIT
 echo "[test] flake8" >&2
 python -m flake8 almega_fto_ros test urdf setup.py
 if [[ $CI_MODE == 1 ]]; then
   # CI requires the compiled kernel: without it the kernel's tests fail (not skip), so a
   # broken build cannot pass as the Python path (test/core/test_kernel.py)
   export ALMEGA_FTO_REQUIRE_KERNEL=1
-  # The ROS tests run one at a time under load (their real-time bounds are per test, gated on
-  # the other load each measures): the load is the offline tests, run at the same time on one
-  # worker (they are CPU-bound: about one core; they took 2:47 on two workers before, then
-  # the ROS tests 6:58 behind a spinning process), and the spinning process once the offline
-  # tests are done. Each stage has its own half of the ROS domain ids (test/rostest.py).
-  OFFLINE_LOG="$(mktemp)"
-  echo "[test] offline tests (one worker, output at their end) and the ROS tests under load" >&2
-  # (with them the ROS tests marked offline_stream: mostly offline work, no real-time bound)
-  ALMEGA_TEST_DOMAINS=101-200 python -m pytest -q -m "not ros or offline_stream" "$@" \
-    >"$OFFLINE_LOG" 2>&1 &
-  OFFLINE_PID=$!
-  # the load after the offline tests: this subshell waits for them, then spins
-  ( while kill -0 "$OFFLINE_PID" 2>/dev/null; do sleep 1; done
-    echo "[test] offline tests done: load: one spinning process" >&2
-    exec python -c 'while True: pass' ) &
-  LOAD_PID=$!
-  ROS_RC=0
-  ALMEGA_TEST_DOMAINS=1-100 python -m pytest -q -m "ros and not offline_stream" "$@" \
-    || ROS_RC=$?
-  OFFLINE_RC=0
-  wait "$OFFLINE_PID" || OFFLINE_RC=$?
-  OFFLINE_PID=""
+  # The offline tests first, on two workers (pytest-xdist, a file's tests on one worker: module
+  # fixtures computed once), with the ROS tests marked offline_stream (mostly offline work, no
+  # real-time bound); then the ROS tests one at a time under load (one spinning process):
+  # their real-time bounds are per test, gated on the other load each measures. (Running the
+  # offline tests beside the ROS tests as their load was tried on 2026-12-25: the offline
+  # tests' compiles take both cores at times, and three real-time ROS tests failed in one of
+  # two clean runs.) Each stage has its own half of the ROS domain ids (test/rostest.py).
+  echo "[test] offline tests (2 workers)" >&2
+  ALMEGA_TEST_DOMAINS=101-200 python -m pytest -q -m "not ros or offline_stream" -n 2 \
+    --dist loadfile "$@"
+  echo "[test] ROS tests under load" >&2
+  start_load
+  ALMEGA_TEST_DOMAINS=1-100 python -m pytest -q -m "ros and not offline_stream" "$@"
   stop_load
-  echo "[test] offline tests:" >&2
-  cat "$OFFLINE_LOG"
-  rm -f "$OFFLINE_LOG"
-  if [[ $OFFLINE_RC != 0 || $ROS_RC != 0 ]]; then
-    echo "[test] FAILED: offline tests exit $OFFLINE_RC, ROS tests exit $ROS_RC" >&2
-    exit 1
-  fi
   echo "[test] idle stage: ${IDLE_TESTS[*]}" >&2
   # The idle claims need an idle machine, and each test first asserts that it measured one
   # ("the machine is not idle"): a run that something else disturbed (a VM neighbour, the

@@ -32,7 +32,7 @@ def pytest_configure(config) -> None:
     config.addinivalue_line('markers', 'offline_stream: a ROS test that bounds nothing in real '
                             'time (it feeds its nodes itself, or runs them in lockstep) and is '
                             'mostly offline work: scripts/test.sh --ci runs it with the offline '
-                            'tests, beside the ROS tests')
+                            'tests, before the ROS tests')
     config.addinivalue_line('markers', 'deadline(requirement): the test asserts a wall-clock '
                             'bound that is a stated requirement of the system (the only '
                             'timed assertions allowed: test_structure.py)')

@@ -36,7 +36,7 @@ from rostest import observer_on_description, stop, unique_domain
 
 pytest.importorskip('cmeel')
 #: Offline tools for ~25 s of CPU per arm and a node fed by the test (no real-time bound): CI
-#: runs it in the offline stream, beside the ROS tests (scripts/test.sh --ci).
+#: runs it in the offline stream, before the ROS tests (scripts/test.sh --ci).
 pytestmark = pytest.mark.offline_stream
 NS = 1_000_000_000
 OTHER_SEEDS = ['--set', 'almega_sim.noise.seed=11', '--set', 'almega_sim.effort_sensor.seed=12',
