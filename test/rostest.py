@@ -14,7 +14,7 @@ import threading
 import time
 from collections import defaultdict
 from pathlib import Path
-from typing import Dict, Iterator, List, Optional
+from typing import Dict, Iterator, List, Optional, Sequence
 
 import pytest
 
@@ -181,6 +181,27 @@ def start_paused_bringup(col: 'Collector', args: List[str], env: Dict[str, str],
         stop(proc)
         raise
     return proc
+
+
+def release_when_subscribed(col: 'Collector', wanted: Dict[str, Sequence[str]],
+                            timeout: float = 120.0) -> None:
+    """Wait until ``col``'s graph shows each node of ``wanted[topic]`` subscribed to that
+    topic, then start a paused simulator with ``/almega_sim/start`` (a lockstep run is over in
+    seconds: a subscriber that is not matched before the release misses its beginning). By the
+    time a third process's graph shows a subscription its publisher has matched it
+    (docs/ROS.md, "Start-up and duration"), and the simulator's ``start_settle`` follows."""
+    end = time.monotonic() + timeout
+    while True:
+        missing = {topic: sorted(set(nodes) - {info.node_name for info in
+                                               col.node.get_subscriptions_info_by_topic(topic)})
+                   for topic, nodes in wanted.items()}
+        missing = {topic: nodes for topic, nodes in missing.items() if nodes}
+        if not missing:
+            break
+        assert time.monotonic() < end, f'not subscribed within {timeout} s: {missing}'
+        time.sleep(0.05)
+    response = col.trigger('/almega_sim/start')
+    assert response is not None and response.success, response
 
 
 class Collector:

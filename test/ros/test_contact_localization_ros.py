@@ -26,7 +26,8 @@ from almega_fto_ros.core.dynamics.model import RobotModel
 from almega_fto_ros.offline.replay import ReplayOptions, figures, replay
 from almega_fto_ros.system.live_layout import layout_json
 from foxclient import FoxgloveClient
-from rostest import Collector, ros_env, start, start_paused_bringup, stop, unique_domain
+from rostest import (Collector, release_when_subscribed, ros_env, start, start_paused_bringup,
+                     stop, unique_domain)
 
 Q0 = np.array([0.0, 0.3, 0.4, 0.3, 1.0, 0.0])
 #: A point on link_6's cylinder side (radius 0.045 m about x, from x = 0 to 0.02 m), its
@@ -151,8 +152,10 @@ def test_a_foxglove_client_decodes_the_contact_markers(tmp_path):
     URDF, the joint states, the markers) are all served."""
     domain = unique_domain()
     log = tmp_path / 'bringup.log'
+    col = Collector(domain, {})
     proc = start(['-m', 'almega_fto_ros.cli.bringup', '--scenario', 'contact_almega16',
-                  '--mode', 'lockstep', '--no-status', '--live', '0'] + overrides(),
+                  '--mode', 'lockstep', '--no-status', '--live', '0',
+                  '--set', 'almega_sim.start_paused=true'] + overrides(),
                  ros_env(domain), log)
     client = None
     try:
@@ -161,9 +164,12 @@ def test_a_foxglove_client_decodes_the_contact_markers(tmp_path):
             assert time.monotonic() < end and proc.poll() is None, log.read_text()[-3000:]
             time.sleep(0.1)
         client = FoxgloveClient(match.group(1), [MARKERS])
+        # a lockstep run is over in seconds: the simulator starts once the live view forwards
+        release_when_subscribed(col, {MARKERS: ['live']})
         assert proc.wait(240) == 0, log.read_text()[-3000:]
     finally:
         stop(proc)
+        col.close()
         if client is not None:
             client.close()
     channel = client.advertised()[MARKERS]

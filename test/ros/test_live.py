@@ -15,7 +15,8 @@ from almega_fto_ros.resources import config_path
 
 import soak
 from foxclient import FoxgloveClient
-from rostest import Collector, OtherLoad, ros_env, start, stop, unique_domain
+from rostest import (Collector, OtherLoad, release_when_subscribed, ros_env, start, stop,
+                     unique_domain)
 
 NS = 1_000_000_000
 ESTIMATE = '/fto_observer/external_joint_torques'
@@ -66,28 +67,32 @@ def test_layout_files_are_what_the_command_writes():
     assert '/left_arm/fto_observer/collision' in layout_json(3, '/left_arm')
 
 
-@pytest.mark.xfail(strict=False, reason='since the faster start of bringup (2026-12-25) the '
-                   'client received 665 and 326 of the 1001 estimates in two of three CI runs '
-                   '(the lockstep run outpaces the live view; under investigation)')
 def test_live_client_sees_the_bag_values(tmp_path):
     """A lockstep run with ``--record`` and ``--live``: an independent client that subscribes
     the estimate and the truth receives (nearly) every state's message, each byte for byte the
     bag's message of that stamp, with the advertised ros2msg schema decoding to the bag's
-    values; the run itself is unaffected (published = recorded on every per-sample topic)."""
+    values; the run itself is unaffected (published = recorded on every per-sample topic).
+    The simulator starts paused and the test releases it once the graph shows the live view
+    and the recorder subscribed (docs/ROS.md, "Live view": a lockstep run is over in seconds)."""
     domain = unique_domain()
     log = tmp_path / 'bringup.log'
     bag = tmp_path / 'run.mcap'
+    col = Collector(domain, {})
     proc = start(['-m', 'almega_fto_ros.cli.bringup', '--scenario', 'default', '--mode',
                   'lockstep', '--duration', '1', '--no-status', '--record', str(bag),
-                  '--live', '0'], ros_env(domain), log)
+                  '--live', '0', '--set', 'almega_sim.start_paused=true'], ros_env(domain), log)
     client = None
     try:
         url = _wait_log(log, URL, 120, proc).group(1)
         client = FoxgloveClient(url, [ESTIMATE, TRUTH])
+        release_when_subscribed(col, {ESTIMATE: ['live', 'mcap_recorder'],
+                                      TRUTH: ['live', 'mcap_recorder'],
+                                      STATES: ['mcap_recorder']})
         assert proc.wait(240) == 0, log.read_text()[-3000:]
         assert client.closed.wait(30), 'the server did not close the connection at the end'
     finally:
         stop(proc)
+        col.close()
         if client is not None:
             client.close()
     text = log.read_text()

@@ -12,7 +12,7 @@ import signal
 import sys
 import time
 from pathlib import Path
-from typing import Dict, List, Tuple
+from typing import Dict, List, Optional, Tuple
 
 import numpy as np
 import pytest
@@ -308,11 +308,29 @@ def _bag_sessions(bag: Path):
     return sessions
 
 
-def _initialised_at(log: str) -> List[int]:
-    """Return the stamps [ns] the observer says it (re)initialised from, in order."""
-    return [int(round(float(t) * 250)) * NS // 250 for t in
-            re.findall(r'\[fto_observer\].*observer initialised from the state at t = (\S+) s',
-                       log)]
+def _initialised_at(log: str) -> List[Tuple[int, int]]:
+    """Return (offset in the log, stamp [ns]) of each state the observer says it
+    (re)initialised from, in log order."""
+    return [(m.start(), int(round(float(m.group(1)) * 250)) * NS // 250) for m in
+            re.finditer(r'\[fto_observer\].*observer initialised from the state at t = (\S+) s',
+                        log)]
+
+
+def _windows(log: str) -> List[Tuple[int, Optional[int]]]:
+    """Return the two spans the restart test compares, as (first stamp, end stamp or None)
+    [ns]: from the restarted observer's first initialisation, and from the restarted
+    simulator's first state (t = 0), each up to the observer's next initialisation. A gap of
+    more than ``max_gap`` in the states the observer received (a stall of the loaded machine
+    while a killed node restarts) re-initialises it too: it ends a span."""
+    starts = _initialised_at(log)
+    spans = []
+    for name in ('fto_observer', 'almega_sim'):
+        at = log.index(f'restarted {name} (pid')
+        i = next(k for k, (offset, _) in enumerate(starts) if offset > at)
+        nxt = starts[i + 1][1] if i + 1 < len(starts) else None
+        spans.append((starts[i][1], nxt if nxt is not None and nxt > starts[i][1] else None))
+    assert spans[1][0] == 0, starts  # the restarted simulator starts again at t = 0
+    return spans
 
 
 def _errors(estimates: Dict[int, np.ndarray], truth: Dict[int, np.ndarray], start_ns: int,
@@ -337,14 +355,15 @@ def test_restarts_are_reported_with_the_new_pid_and_a_clean_stop(restart_run):
     assert BagReader(run['bag']).scan().complete
 
 
-def _replay_session(session: dict, start_ns: int,
-                    node: Dict[int, np.ndarray]) -> Tuple[Dict[int, np.ndarray], int]:
+def _replay_session(session: dict, start_ns: int, node: Dict[int, np.ndarray],
+                    end_ns: Optional[int] = None) -> Tuple[Dict[int, np.ndarray], int]:
     """Push the session's recorded states from ``start_ns`` on through a fresh observer of the
     restart run's parameters: what the restarted fto_observer computed from the states it got.
     A state in the span of the node's recorded estimates without an estimate of its own is one
     the node did not receive (a restarted node can miss a state while its match completes; it
-    bridges the gap): the replay leaves it out too. Stops at the first gap of the recording.
-    Returns (estimates by stamp, the states left out)."""
+    bridges the gap): the replay leaves it out too. Stops at the first gap of the recording
+    and at ``end_ns`` (the node's next initialisation). Returns (estimates by stamp, the
+    states left out)."""
     sets = dict(text.split('=', 1) for text in RESTART_SETS if text.startswith('fto_observer'))
     overrides = {'/**': {'rate_hz': 250.0},
                  'fto_observer': {k.split('.', 1)[1]: float(v) for k, v in sets.items()}}
@@ -356,7 +375,8 @@ def _replay_session(session: dict, start_ns: int,
         ns = stamp_ns(m.msg)
         if ns < start_ns:
             continue
-        if last is not None and ns - last > 1.5 * NS / 250:
+        ended = end_ns is not None and ns >= end_ns
+        if ended or (last is not None and ns - last > 1.5 * NS / 250):
             break
         last = ns
         if span[0] <= ns <= span[1] and ns not in node:
@@ -393,16 +413,15 @@ def test_restarted_observer_reconverges_within_100_ms(restart_run):
     run = restart_run
     load = run['load']
     first, second = _bag_sessions(run['bag'])
-    starts = _initialised_at(run['log'])
-    assert len(starts) == 3 and starts[2] == 0, starts  # start, observer restart, sim restart
+    (start_1, end_1), (start_2, end_2) = _windows(run['log'])
     missed_before = 0  # the restarted process counts from zero; session 2 adds to it
-    for session, start_ns in ((first, starts[1]), (second, 0)):
+    for session, start_ns, end_ns in ((first, start_1, end_1), (second, start_2, end_2)):
         truth = {stamp_ns(m.msg): np.array(m.msg.effort)
                  for m in session['/almega_sim/true_disturbance']}
         node = {stamp_ns(m.msg): np.array(m.msg.effort)
                 for m in session['/fto_observer/external_joint_torques']
-                if start_ns <= stamp_ns(m.msg)}
-        replayed, left_out = _replay_session(session, start_ns, node)
+                if start_ns <= stamp_ns(m.msg) < (end_ns or np.inf)}
+        replayed, left_out = _replay_session(session, start_ns, node, end_ns)
         missed = _states_missed(session)
         # The replay saw what the node saw when the node's own count of missed states says
         # so; a state missed before the recorder matched the node's new publishers (up to
