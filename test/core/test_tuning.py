@@ -19,9 +19,11 @@ from almega_fto_ros.cli import replay as replay_cli
 from almega_fto_ros.cli import tune as tune_cli
 from almega_fto_ros.cli.simulate import export_plant
 from almega_fto_ros.offline.thresholds import thresholds
+from almega_fto_ros.offline.replay import load, ReplayOptions
 from almega_fto_ros.offline.tune import FIGURE
 from almega_fto_ros.core.analysis import tuning as T
 from almega_fto_ros.core.closed_loop import run_closed_loop
+from almega_fto_ros.core.dynamics.model import as_vector
 from almega_fto_ros.core.estimation import kernel
 from almega_fto_ros.core.estimation.stream import build_stream, run_stream
 from almega_fto_ros.core.scenario import build_model, load_scenario
@@ -248,6 +250,13 @@ def test_tune_command_on_the_real_arm(real_bag, tmp_path, capsys, monkeypatch):
             assert len(at) == (2 if c['chosen'] else 1), (c['label'], at)
             if c[key] is not None:
                 np.testing.assert_allclose(at[:, 1], 1e3 * c[key], rtol=1e-12)
+    # every figure of the table is what replay's pipeline gives on the bag (not the tuning's
+    # own loop); the chosen row's as printed
+    figures = _check_table_against_replays(data, bag, plant)
+    with capsys.disabled():
+        print(f'\nFIGURE {figures}')
+    (line,) = [x for x in printed.out.splitlines() if x[4:5] == '*']
+    assert chosen['label'] in line and f"{1e3 * chosen['worst_step_delay_s']:.1f}" in line
     tree = yaml.safe_load(out.read_text())['fto_observer']['ros__parameters']
     assert tree['observer'] == chosen['observer']
     assert tree['collision']['collision_threshold'] == chosen['collision_threshold']
@@ -258,6 +267,73 @@ def test_tune_command_on_the_real_arm(real_bag, tmp_path, capsys, monkeypatch):
     assert f'observer {chosen["observer"]} ' in capsys.readouterr().out
     assert json.loads((tmp_path / 'replay.json').read_text())['collision'][
         'flagged_states'] == 0
+
+
+def _check_table_against_replays(data: dict, bag, plant) -> None:
+    """Recompute tune's JSON from replays of the bag through ``run_stream`` (replay's pipeline,
+    from state 0, each row's observer, gains and thresholds): every row's residual peaks,
+    thresholds (calibrate's defaults: margin 1.5, ratio 1.5, floor 0.5 N·m, 4 decimals),
+    margin and first false positive; the chosen row's delay for every reference contact, the
+    bag's torque lowered by the contact over its window (module docstring of
+    ``core/analysis/tuning.py``)."""
+    stream, _, values, model = load(ReplayOptions(str(bag), progress=False,
+                                                  params_file=[str(plant)]))
+    t, n = stream.t, len(stream.joint_names)
+    tau = (as_vector('effort_scale', values['effort_scale'], n) * stream.effort
+           + as_vector('effort_offset', values['effort_offset'], n))
+
+    def replayed(row, torque, end=len(t)):
+        v = {**values, **row['gains'], 'collision.contact_threshold': row['contact_threshold'],
+             'collision.collision_threshold': row['collision_threshold']}
+        return run_stream(build_stream(v, model, row['observer']), stream.stamp_ns[:end],
+                          stream.q[:end], stream.v[:end], torque[:end], convert=False)
+
+    kf, ks, ke = (data['parts'][k] for k in ('k_from', 'k_split', 'k_end'))
+    assert 0 <= kf < ks < ke == len(t)
+    for row in data['candidates']:
+        r = replayed(row, tau)
+        peak = np.nanmax(np.abs(r.tau_hat[kf:ks]), axis=0)
+        np.testing.assert_allclose(row['peak'], peak, rtol=1e-9, err_msg=row['label'])
+        contact = np.maximum(1.5 * peak, 0.5)
+        np.testing.assert_allclose(row['contact_threshold'], contact, atol=5.1e-5)
+        np.testing.assert_allclose(row['collision_threshold'], 1.5 * contact, atol=1.1e-4)
+        validation = np.nanmax(np.abs(r.tau_hat[ks:ke]), axis=0)
+        np.testing.assert_allclose(row['validation_peak'], validation, rtol=1e-9)
+        assert row['margin'] == pytest.approx(
+            np.min(np.array(row['collision_threshold']) / validation), rel=1e-12)
+        assert not r.collision[:ks].any(), row['label']
+        flagged = np.flatnonzero(r.collision[ks:ke])
+        assert (row['false_positives'] > 0) == (len(flagged) > 0), row['label']
+        assert row['first_false_positive_s'] == (float(t[ks + flagged[0]]) if len(flagged)
+                                                 else None), row['label']
+    (chosen,) = [row for row in data['candidates'] if row['chosen']]
+    names = list(stream.joint_names)
+    for c in chosen['contacts']:
+        k0 = int(np.searchsorted(t, c['t_start']))
+        assert t[k0] == c['t_start']
+        stop = min(int(np.searchsorted(t, t[k0] + 0.3 + 1e-6, 'right')), ke)
+        torque = tau.copy()
+        what, sign_size = c['label'].split(' ')[:2]
+        if c['kind'] == 'step':
+            torque[k0 + 1:stop, names.index(what)] -= float(sign_size)
+        else:
+            axis = 'xyz'.index(sign_size[1])
+            f = np.zeros(3)
+            f[axis] = 150.0 if sign_size[0] == '+' else -150.0
+            J = [model.tool_jacobian(stream.q[k])[:3] for k in range(k0, stop)]
+            for k in range(k0 + 1, stop):
+                torque[k] -= 0.5 * (J[k - 1 - k0] + J[k - k0]).T @ f
+        r = replayed(chosen, torque, stop)
+        for key, flags in (('delay_s', r.collision), ('contact_delay_s',
+                                                      r.contact | r.collision)):
+            hit = np.flatnonzero(flags[k0 + 1:stop])
+            want = float(t[k0 + 1 + hit[0]] - t[k0]) if len(hit) else None
+            assert c[key] == (None if want is None else pytest.approx(want, abs=1e-9)), \
+                (c['label'], key, c[key], want)
+    return (f"tune's chosen {chosen['label']}: contact thresholds "
+            f"{chosen['contact_threshold']}, worst step / tool delay "
+            f"{1e3 * chosen['worst_step_delay_s']:.1f} / "
+            f"{1e3 * chosen['worst_tool_delay_s']:.1f} ms")
 
 
 def test_no_admissible_candidate_exits_1(real_bag, tmp_path, capsys):
