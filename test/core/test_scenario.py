@@ -207,6 +207,79 @@ def test_simulate_command_prints_summary_and_writes_series(tmp_path, capsys):
     assert header[:2] == ['t', 'q[0]'] and 'tau_hat/fto_momentum[2]' in header
 
 
+def _printed_tables(text: str) -> dict:
+    """Return the printed metrics tables: title -> {joint: [cells]}."""
+    tables, lines = {}, text.splitlines()
+    for i, line in enumerate(lines[2:], 2):
+        if set(line) <= set('- ') and '-' in line and lines[i - 1].startswith('joint'):
+            rows, k = {}, i + 1
+            while k < len(lines) and lines[k].strip():
+                cells = lines[k].split()
+                rows[cells[0]] = cells[1:]
+                k += 1
+            tables[lines[i - 2]] = rows
+    return tables
+
+
+def test_simulate_json_holds_the_runs_figures(tmp_path, capsys):
+    """``simulate --json``'s figures are the run's, recomputed here from its time series with
+    numpy alone (tracking RMS / max / relative over the run; each estimate's RMS and max from
+    0.5 s on without 5.0-5.1 s; the 2 % settling of the 20 N·m step at 5 s; the collision
+    flag's delay and that it never rose before); the printed tables show the same values, and
+    they are near docs/RESULTS.md's (within 1.5x: tracking 0.043 % on axes 1-2 (Table 1);
+    momentum FTO alpha = 1 RMS 0.0142 N·m, max 0.0201 N·m, settling 59 ms; GMO 0.0071, 0.01,
+    40 ms). 6 s of paper_step, about 2 s."""
+    out, js = tmp_path / 'run.npz', tmp_path / 'm.json'
+    assert simulate.main(['--scenario', 'paper_step', '--duration', '6', '--observers',
+                          'fto_momentum,gmo', '--out', str(out), '--json', str(js)]) == 0
+    printed = _printed_tables(capsys.readouterr().out)
+    tables, run = json.loads(js.read_text()), np.load(out)
+    t = run['t']
+    assert len(t) == 6001 and t[-1] == pytest.approx(6.0)
+
+    def column(table, name):
+        return np.array([np.nan if v is None else v
+                         for v in tables[table]['columns'][name]['values']])
+
+    e = run['q_des'] - run['q_true']
+    rms = np.sqrt((e ** 2).mean(0))
+    np.testing.assert_allclose(column('tracking', 'rms'), rms, rtol=1e-12)
+    np.testing.assert_allclose(column('tracking', 'max'), np.abs(e).max(0), rtol=1e-12)
+    relative = 100 * rms / np.sqrt((run['q_des'] ** 2).mean(0))
+    np.testing.assert_allclose(column('tracking', 'relative'), relative, rtol=1e-12)
+    assert np.all(relative[:2] < 1.5 * 0.043) and np.all(relative[:2] > 0.043 / 1.5)
+    steady = (t >= 0.5) & ~((t >= 5.0) & (t < 5.1))
+    after = t >= 5.0
+    documented = {'fto_momentum': (0.0142, 0.0201, 59.0), 'gmo': (0.0071, 0.01, 40.0)}
+    for name, (doc_rms, doc_max, doc_settle) in documented.items():
+        err = run[f'tau_hat/{name}'] - run['tau_d']
+        np.testing.assert_allclose(column(name, 'rms'), np.sqrt((err[steady] ** 2).mean(0)),
+                                   rtol=1e-12)
+        np.testing.assert_allclose(column(name, 'max'), np.abs(err[steady]).max(0),
+                                   rtol=1e-12)
+        outside = np.abs(err[after]) > 0.02 * 20.0
+        last = [np.flatnonzero(outside[:, i])[-1] for i in range(3)]
+        settle = np.array([1e3 * (t[after][k + 1] - 5.0) for k in last])
+        np.testing.assert_allclose(column(name, 'settle 2% step20'), settle, atol=1e-9)
+        for got, doc in ((column(name, 'rms'), doc_rms), (column(name, 'max'), doc_max),
+                         (settle, doc_settle)):
+            assert np.all(got < 1.5 * doc) and np.all(got > doc / 1.5), (name, got, doc)
+    flag = run['collision'].astype(bool)
+    assert not flag[t < 5.0].any() and flag[-1]
+    delay = 1e3 * (t[after][flag[after]][0] - 5.0)
+    assert column('collision', 'delay step20')[0] == pytest.approx(delay, abs=1e-9)
+    assert 0 < delay <= 15.0        # two hold times of the tuned thresholds, under 1.5 x 10 ms
+    assert column('collision', 'false positives')[0] == 0
+    assert column('collision', 'flagged outside events')[0] == 0
+    # the printed tables: the same values, 4 significant digits
+    for key, table in tables.items():
+        rows = printed[table['title']]
+        for r, joint in enumerate(table['joints']):
+            want = [('nan' if c['values'][r] is None else f"{c['values'][r]:.4g}")
+                    for c in table['columns'].values()]
+            assert rows[joint] == want, (key, joint)
+
+
 def test_simulate_plots_figures(tmp_path, monkeypatch, capsys):
     """--plot writes the paper's Figures 3-7 and the estimate and collision figures as PNG;
     what they plot is the run's data: the same run offline gives every line's values."""
