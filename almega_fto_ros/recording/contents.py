@@ -131,8 +131,11 @@ def read_contents(files: Sequence[Path], bar: Optional[tqdm] = None,
     out.joint_names = named
     joints = JointMap(named)
 
-    def skip(reason: str) -> None:
-        out.skipped[reason] = out.skipped.get(reason, 0) + 1
+    def skip(reason: str, count: int = 1) -> None:
+        out.skipped[reason] = out.skipped.get(reason, 0) + count
+
+    for topic, count in stats.malformed.items():   # payloads that did not decode
+        skip(f'{name[topic]}: malformed CDR', count)
 
     for log_time, msg in raw[ESTIMATES]:
         value = joints.take(msg.name, msg.effort)

@@ -43,6 +43,11 @@ class SampleError(BagError):
     """A bag that gives no samples: a topic or joints missing, or no usable sample."""
 
 
+class PayloadError(BagError):
+    """One payload of a decodable channel does not decode (a malformed message: truncated,
+    or not of the channel's type); the readers of samples set it aside and count it."""
+
+
 # -- files, counts, progress ---------------------------------------------------------------
 
 
@@ -202,7 +207,8 @@ class _ChannelDecoder:
         """Return the decoded payload.
 
         Raises:
-            BagError: The payload cannot be decoded.
+            PayloadError: The payload cannot be decoded.
+            BagError: The channel's schema or encoding cannot be decoded at all.
         """
         if self.fast is not None and is_plain_cdr(data):
             try:
@@ -214,8 +220,8 @@ class _ChannelDecoder:
         except BagError:
             raise
         except Exception as exc:  # the decoder raises assorted errors
-            raise BagError(f'{self.path}: cannot decode a message on {self.channel.topic} '
-                           f'({type(exc).__name__}: {exc})') from None
+            raise PayloadError(f'{self.path}: cannot decode a message on {self.channel.topic} '
+                               f'({type(exc).__name__}: {exc})') from None
         return _from_generic(self.type_name, msg)
 
 
@@ -232,7 +238,9 @@ def iter_messages(path: Path, topics: Sequence[str], stats: ReadStats,
     """Yield the messages of ``topics`` of one MCAP file, decoded, in file order.
 
     JointState gives a :class:`JointStateMsg`, Float64MultiArray its ``data`` array, Bool a
-    bool; other types the message of mcap-ros2-support. Stops quietly at a truncation.
+    bool; other types the message of mcap-ros2-support. Stops quietly at a truncation. A
+    payload that does not decode (:class:`PayloadError`: the recorder records what the wire
+    carried) is left out and counted in ``stats.malformed`` under its topic.
 
     Args:
         path: The ``.mcap`` file.
@@ -244,8 +252,8 @@ def iter_messages(path: Path, topics: Sequence[str], stats: ReadStats,
         :class:`RawMessage` tuples.
 
     Raises:
-        BagError: Not an MCAP bag, a payload that cannot be decoded, or a topic of another
-            type than ``expected``.
+        BagError: Not an MCAP bag, a channel whose schema or encoding cannot be decoded, or a
+            topic of another type than ``expected``.
     """
     path = Path(path)
     if not path.is_file():
@@ -277,7 +285,12 @@ def iter_messages(path: Path, topics: Sequence[str], stats: ReadStats,
                         unwanted.add(record.channel_id)
                 if decoder is None:
                     continue
-                value = decoder(record.data)
+                try:
+                    value = decoder(record.data)
+                except PayloadError:
+                    topic = decoder.channel.topic
+                    stats.malformed[topic] = stats.malformed.get(topic, 0) + 1
+                    continue
                 stats.messages += 1
                 yield RawMessage(decoder.channel.topic, record.log_time, value)
             elif isinstance(record, Channel):
@@ -300,6 +313,8 @@ def merge_stats(total: ReadStats, part: ReadStats) -> None:
     total.complete = total.complete and part.complete
     total.error = total.error or part.error
     total.topics.update(part.topics)
+    for topic, count in part.malformed.items():
+        total.malformed[topic] = total.malformed.get(topic, 0) + count
 
 
 def _read_files(files: Sequence[Path], topics: Sequence[str], bar: Optional[tqdm],

@@ -71,6 +71,8 @@ class ReadStats:
         statistics: The Statistics record of the summary, when the file has one.
         topics: ``{topic: message type}`` of every channel seen.
         metadata: ``{name: {key: value}}`` of every Metadata record seen.
+        malformed: ``{topic: count}`` of the payloads that did not decode, which the samples'
+            readers set aside (:func:`~.messages.iter_messages`).
     """
 
     profile: str = ''
@@ -81,6 +83,7 @@ class ReadStats:
     statistics: Optional[Statistics] = None
     topics: Dict[str, str] = field(default_factory=dict)
     metadata: Dict[str, Dict[str, str]] = field(default_factory=dict)
+    malformed: Dict[str, int] = field(default_factory=dict)
 
 
 def _records(stream: '_FileRecords', stats: ReadStats, path: Path,

@@ -52,6 +52,7 @@ EFFORT = 'effort'
 
 #: Reasons a JointState sample is skipped (keys of :attr:`JointStream.skipped`), in the order
 #: they are checked: a sample is counted once, under the first that applies.
+SKIP_MALFORMED = 'malformed CDR'  # the payload does not decode (set aside while reading)
 SKIP_MISSING_JOINTS = 'missing joints'
 SKIP_DUPLICATE_NAMES = 'duplicate joint names'
 SKIP_LENGTHS = 'wrong array lengths'
@@ -252,13 +253,14 @@ def read_joint_stream(path: Union[str, os.PathLike], topic: str = STATES,
     the last command received (by log time) strictly before it.
 
     A sample is skipped, and counted in ``skipped`` under the first reason that applies, in
-    this order (the ``SKIP_*`` keys): a joint missing from its names, a name listed twice, an
-    array whose length is not that of the names (velocity may be empty; effort is not read
-    with a command topic), a NaN or infinite value in q, v or effort, no command received
-    before it, a non-finite command held, a stamp equal to or before that of the last sample
-    kept (the stamps of the stream increase strictly). Commands whose length is
-    not ``len(joints)`` are set aside (the previous one holds), counted as
-    ``'<torque topic>: wrong length'``; truth messages that do not name every joint as
+    this order (the ``SKIP_*`` keys): a payload that does not decode (``'malformed CDR'``;
+    on the torque or truth topic ``'<topic>: malformed CDR'``), a joint missing from its
+    names, a name listed twice, an array whose length is not that of the names (velocity
+    may be empty; effort is not read with a command topic), a NaN or infinite value in q, v
+    or effort, no command received before it, a non-finite command held, a stamp equal to
+    or before that of the last sample kept (the stamps of the stream increase strictly).
+    Commands whose length is not ``len(joints)`` are set aside (the previous one holds),
+    counted as ``'<torque topic>: wrong length'``; truth messages that do not name every joint as
     ``'<truth topic>: missing joints or wrong length'``, a repeated truth stamp as
     ``'<truth topic>: repeated stamp'`` (the first wins).
 
@@ -347,6 +349,10 @@ def read_joint_stream(path: Union[str, os.PathLike], topic: str = STATES,
     n = len(joint_names)
     joint_map = JointMap(joint_names)
     skipped: Dict[str, int] = {}
+    for name in wanted:
+        if stats.malformed.get(name):
+            _add(skipped, SKIP_MALFORMED if name == topic else f'{name}: {SKIP_MALFORMED}',
+                 stats.malformed[name])
     rows, q, v, effort, has_v = _map_states(states, joint_map, not commands, skipped)
     log = np.asarray(state_log, dtype=np.int64)[rows]
     stamps = np.array([states[i].stamp_ns for i in rows], dtype=np.int64)
