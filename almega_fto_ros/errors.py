@@ -65,7 +65,17 @@ class BagConfigError(ScenarioError):
 
 
 class MessageError(AlmegaFtoError, ValueError):
-    """An incoming message is malformed (wrong length, non-finite value, unknown names)."""
+    """An incoming message is malformed (wrong length, non-finite value, unknown names).
+
+    Args:
+        message: What is wrong, with the values (the log line).
+        kind: The reason without the values (a node's reject counter, so that varied bad
+            messages add no counter each); default: ``message``.
+    """
+
+    def __init__(self, message: str, kind: str = '') -> None:
+        super().__init__(message)
+        self.kind = kind or message
 
 
 def _short(value: Any, limit: int = 120) -> str:

@@ -105,7 +105,7 @@ class EffortController(Node):
         try:
             ns, q, v, _ = self.mapper.convert_cdr(data)
         except MessageError as exc:
-            self.rejects('joint_states', str(exc))
+            self.rejects('joint_states', str(exc), key=exc.kind)
             return
         self.states += 1
         if self.last_ns is not None and ns < self.last_ns:
@@ -150,7 +150,7 @@ class EffortController(Node):
             idx = self.est_mapper.index(msg.name)
             est = self.est_mapper.field(msg, 'effort', idx, True)
         except MessageError as exc:
-            self.rejects('external_joint_torques', str(exc))
+            self.rejects('external_joint_torques', str(exc), key=exc.kind)
             return
         self.last_estimate = (ns, est)
         if self.lockstep:

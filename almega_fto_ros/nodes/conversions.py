@@ -74,10 +74,10 @@ class JointStateMapper:
             return self._cache[key]
         if len(set(key)) != len(key):
             dup = sorted({n for n in key if key.count(n) > 1})
-            raise MessageError(f'duplicated joint names {dup}')
+            raise MessageError(f'duplicated joint names {dup}', 'duplicated joint names')
         missing = [n for n in self.joint_names if n not in key]
         if missing:
-            raise MessageError(f'missing joints {missing} (got {list(key)})')
+            raise MessageError(f'missing joints {missing} (got {list(key)})', 'missing joints')
         idx = [key.index(n) for n in self.joint_names]
         idx = None if idx == list(range(len(key))) else np.array(idx, dtype=np.intp)
         if len(self._cache) < 16:
@@ -97,7 +97,8 @@ class JointStateMapper:
                 raise MessageError(f'empty {name}')
             return None
         if len(values) != len(msg.name):
-            raise MessageError(f'{name} has {len(values)} values for {len(msg.name)} names')
+            raise MessageError(f'{name} has {len(values)} values for {len(msg.name)} names',
+                               f'wrong {name} length')
         arr = (np.array(values, dtype=float) if idx is None
                else np.asarray(values, dtype=float)[idx])
         if not np.isfinite(arr).all():
@@ -130,7 +131,7 @@ class JointStateMapper:
         try:
             msg = self._decode(data)
         except (ValueError, struct.error, IndexError, KeyError) as exc:
-            raise MessageError(f'malformed CDR payload ({exc})') from None
+            raise MessageError(f'malformed CDR payload ({exc})', 'malformed CDR payload') from None
         return self.convert(msg, need_effort, need_velocity)
 
 
@@ -141,7 +142,7 @@ def check_command(data: Sequence[float], n: int) -> np.ndarray:
         MessageError: On a wrong length or a non-finite value.
     """
     if len(data) != n:
-        raise MessageError(f'command has {len(data)} values, expected {n}')
+        raise MessageError(f'command has {len(data)} values, expected {n}', 'wrong command length')
     arr = np.asarray(data, dtype=float)
     if not np.all(np.isfinite(arr)):
         raise MessageError('non-finite command value')

@@ -176,7 +176,7 @@ class FtoObserver(Node):
         try:
             self.command = check_command(msg.data, self.n)
         except MessageError as exc:
-            self.rejects('command', str(exc))
+            self.rejects('command', str(exc), key=exc.kind)
 
     def on_state(self, data: bytes) -> None:
         """Update the observer from one state (its CDR bytes) and publish the estimates."""
@@ -184,7 +184,7 @@ class FtoObserver(Node):
             ns, q, v, effort = self.mapper.convert_cdr(data, need_effort=self.use_effort,
                                                        need_velocity=False)
         except MessageError as exc:
-            self.rejects('joint_states', str(exc))
+            self.rejects('joint_states', str(exc), key=exc.kind)
             return
         out = self.stream.push(ns, q, v, effort if self.use_effort else self.command,
                                convert=self.use_effort)

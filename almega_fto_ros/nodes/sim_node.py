@@ -186,7 +186,7 @@ class AlmegaSim(Node):
         try:
             self.command = check_command(msg.data, self.n)
         except MessageError as exc:
-            self.rejects('command', str(exc))
+            self.rejects('command', str(exc), key=exc.kind)
             return
         self.commands_received += 1
         if self.command_time is None and self.started and not self.lockstep:
