@@ -12,7 +12,7 @@ from typing import Dict, Optional, Sequence, Tuple
 
 import numpy as np
 
-from ..recording.cdr import JointStateDecoder
+from ..recording.cdr import decode_float64_multi_array, is_plain_cdr, JointStateDecoder
 
 from ..errors import MessageError
 
@@ -21,6 +21,8 @@ NS = 1_000_000_000
 #: namespaced recorder records them too. Not ``/clock``: two lockstep systems on one graph would
 #: fight over one simulation time, so ``bringup --namespace NS`` gives each its own ``NS/clock``.
 GLOBAL_TOPICS = ('/diagnostics', '/rosout', '/tf', '/tf_static')
+#: The reject reason of a payload that does not decode (:class:`MessageError` ``kind``).
+MALFORMED = 'malformed CDR payload'
 
 
 def in_namespace(topic: str, namespace: str = '') -> str:
@@ -131,8 +133,26 @@ class JointStateMapper:
         try:
             msg = self._decode(data)
         except (ValueError, struct.error, IndexError, KeyError) as exc:
-            raise MessageError(f'malformed CDR payload ({exc})', 'malformed CDR payload') from None
+            raise MessageError(f'malformed CDR payload ({exc})', MALFORMED) from None
         return self.convert(msg, need_effort, need_velocity)
+
+
+def check_command_cdr(data: bytes, n: int) -> np.ndarray:
+    """:func:`check_command` of a raw subscription's CDR bytes (``std_msgs/Float64MultiArray``,
+    decoded here: a typed subscription drops a payload it cannot deserialize before the node
+    sees it, uncounted).
+
+    Raises:
+        MessageError: On a malformed payload or an invalid command.
+    """
+    if not is_plain_cdr(data):
+        raise MessageError(f'malformed CDR payload ({len(data)} bytes, not plain CDR)',
+                           MALFORMED)
+    try:
+        values = decode_float64_multi_array(data)
+    except (ValueError, struct.error, IndexError, KeyError) as exc:
+        raise MessageError(f'malformed CDR payload ({exc})', MALFORMED) from None
+    return check_command(values, n)
 
 
 def check_command(data: Sequence[float], n: int) -> np.ndarray:

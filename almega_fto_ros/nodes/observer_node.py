@@ -79,7 +79,7 @@ from ..core.identification.payload import bare, declared_parameters, PayloadEsti
 from ..core.identification.payload_rest import RestEstimator
 from ..errors import MessageError, ParameterError
 from .contact_output import ContactOutput
-from .conversions import NS, JointStateMapper, check_command
+from .conversions import NS, JointStateMapper, check_command_cdr
 from .diagnostics import ERROR, OK, STALE, WARN, Rejects, diagnostics_message
 from .executor import FastLane, run_node, steady_timer
 from .parameters import (PAYLOAD_NAMES, RuntimeParameters, declare_schema, model_source,
@@ -130,7 +130,8 @@ class FtoObserver(Node):
             raw=True)])
         if not self.use_effort:  # each subscription costs ~0.3 ms of CPU per message
             self.fast_lane.add(self.create_subscription(
-                Float64MultiArray, self.p['command_topic'], self.on_command, STATE_QOS))
+                Float64MultiArray, self.p['command_topic'], self.on_command, STATE_QOS,
+                raw=True))  # raw: conversions.check_command_cdr
         self.create_service(Trigger, '~/reset', self.on_reset)
         self.rest = RestEstimator(bare(self.model), window=self.p['payload.estimate_window'],
                                   still_speed=self.p['payload.still_speed'])
@@ -171,10 +172,10 @@ class FtoObserver(Node):
 
     # --- inputs ----------------------------------------------------------------------------
 
-    def on_command(self, msg: Float64MultiArray) -> None:
-        """Hold the last valid command (torque source ``command``)."""
+    def on_command(self, data: bytes) -> None:
+        """Hold the last valid command (its CDR bytes; torque source ``command``)."""
         try:
-            self.command = check_command(msg.data, self.n)
+            self.command = check_command_cdr(data, self.n)
         except MessageError as exc:
             self.rejects('command', str(exc), key=exc.kind)
 

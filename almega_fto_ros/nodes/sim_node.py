@@ -76,7 +76,7 @@ from diagnostic_msgs.msg import DiagnosticArray
 from ..core import params as P
 from ..core.scenario import build_model, build_plant, build_simulator, initial_state
 from ..errors import MessageError
-from .conversions import check_command, ns_to_stamp, seconds_to_ns, stamp_to_ns
+from .conversions import check_command_cdr, ns_to_stamp, seconds_to_ns, stamp_to_ns
 from .diagnostics import OK, WARN, Rejects, TickMonitor, diagnostics_message
 from .executor import FastLane, run_node, steady_timer
 from .parameters import RuntimeParameters, declare_schema
@@ -122,8 +122,8 @@ class AlmegaSim(Node):
                 self.create_publisher(Vector3Stamped, '~/contact_penetration', STATE_QOS))
         self.pub_diag = self.create_publisher(DiagnosticArray, '/diagnostics', 10)
         self.pub_clock = self.create_publisher(Clock, '/clock', 10) if self.lockstep else None
-        self.sub_command = self.create_subscription(
-            Float64MultiArray, self.p['command_topic'], self.on_command, STATE_QOS)
+        self.sub_command = self.create_subscription(  # raw: conversions.check_command_cdr
+            Float64MultiArray, self.p['command_topic'], self.on_command, STATE_QOS, raw=True)
         self.wait_observer = self.lockstep and self.p['lockstep_wait_observer']
         self.sub_estimate = None
         if self.wait_observer:
@@ -181,10 +181,10 @@ class AlmegaSim(Node):
 
     # --- inputs ----------------------------------------------------------------------------
 
-    def on_command(self, msg: Float64MultiArray) -> None:
-        """Accept a valid command; reject (count, log) a malformed one."""
+    def on_command(self, data: bytes) -> None:
+        """Accept a valid command (its CDR bytes); reject (count, log) a malformed one."""
         try:
-            self.command = check_command(msg.data, self.n)
+            self.command = check_command_cdr(data, self.n)
         except MessageError as exc:
             self.rejects('command', str(exc), key=exc.kind)
             return

@@ -10,7 +10,6 @@ answering good states. ``almega_sim`` gets a truncated command payload and an in
 import time
 
 import numpy as np
-import pytest
 from diagnostic_msgs.msg import DiagnosticArray
 from rclpy.serialization import serialize_message
 from sensor_msgs.msg import JointState
@@ -145,12 +144,13 @@ def test_simulator_rejects_an_infinite_command(tmp_path):
     assert 'rejected command: non-finite command value' in text, text[-2000:]
 
 
-@pytest.mark.xfail(strict=True, reason="almega_sim's command subscription is typed: rclpy drops "
-                   'a payload it cannot deserialize before the node sees it (not counted, not '
-                   'logged; found by this test, 2026-12-25); the other nodes take raw CDR')
 def test_simulator_counts_a_malformed_command(tmp_path):
-    """A truncated CDR command is rejected, counted and logged like any bad command."""
+    """A truncated CDR command and one that is not CDR are rejected, counted and logged (once:
+    the log is throttled per input) like any bad command. Its command subscription was typed
+    until 2026-12-25: rclpy dropped such a payload before the node saw it; it takes the CDR
+    bytes now and decodes them itself (``conversions.check_command_cdr``)."""
     truncated = serialize_message(Float64MultiArray(data=[1.0, 2.0, 3.0]))[:10]
-    values, text = simulator_fed(tmp_path, truncated)
-    assert int(values['rejected_commands']) == 1, (values, text[-2000:])
-    assert 'rejected command: ' in text, text[-2000:]
+    values, text = simulator_fed(tmp_path, truncated, b'\x07\x07 not CDR at all')
+    assert int(values['rejected_commands']) == 2, (values, text[-2000:])
+    assert int(values['commands_received']) == 1, values
+    assert text.count('rejected command: malformed CDR payload') == 1, text[-2000:]
