@@ -485,15 +485,15 @@ REACTION_PARAMS = [
               'estimated external torque [-]', True, per_joint=True),
     ParamSpec('reaction.damping', 0.0, 'Joint damping D during float and reflex [N·m·s/rad]',
               True, per_joint=True),
-    ParamSpec('reaction.reflex_duration', 0.2, 'Length of the reflex before the hold [s]',
-              True, minimum=0.001),
-    ParamSpec('reaction.flag_topic', 'fto_observer/collision', "The observer's collision "
-              'flag (std_msgs/Bool)', True),
+    ParamSpec('reaction.reflex_duration', 0.2, 'Reflex length, then hold [s]', True, minimum=1e-3),
+    ParamSpec('reaction.flag_topic', 'fto_observer/collision', 'Collision flag (Bool)', True),
     ParamSpec('reaction.service', '', 'Real arm: a service called on the rising edge of the '
               "flag (a driver's stop, a controller switch; '' : none)", True),
     ParamSpec('reaction.service_type', 'trigger', 'Its type: std_srvs/srv/Trigger or '
               'std_srvs/srv/SetBool', True, choices=('trigger', 'set_bool')),
     ParamSpec('reaction.service_value', True, 'SetBool: the data field of the request', True),
+    ParamSpec('reaction.service_timeout', 0.5, 'Real arm: the service absent after a '
+              'collision, or a call unanswered, this long is reported [s]', True, minimum=1e-3),
     ParamSpec('reaction.stop_topic', '', 'Real arm: a topic on which std_msgs/Empty is '
               "published on the rising edge of the flag ('' : none)", True),
 ]

@@ -24,7 +24,12 @@ state that changed it: ``mode``, ``flag_time``, ``reaction_time``, ``flag_to_rea
 Real-arm action, on a new collision (the rising edge of the flag while not engaged: once per
 collision, not again until ``~/reset`` when latched): call ``reaction.service`` (a
 std_srvs/Trigger or SetBool, e.g. a driver's stop or a controller switch) and/or publish
-std_msgs/Empty on ``reaction.stop_topic``. The flag-to-reaction time is measured from the
+std_msgs/Empty on ``reaction.stop_topic``. Each outcome of the call is counted
+(``actions_*`` in ``~/reaction`` and ``/diagnostics``) and every failure logged, with ERROR in
+``/diagnostics`` from then on: the service absent ``reaction.service_timeout`` after the
+collision (``unavailable``; it is still called once it appears), a call unanswered for as
+long (``timed_out``; the request is dropped), an answer with ``success`` false or an error
+(``failed``). The flag-to-reaction time is measured from the
 newest state received when the flag arrived to the state answered by the first reaction
 command. None of this is a safety function: it runs in a non-real-time process on a
 best-effort flag (README, "Collision reaction").
@@ -50,7 +55,7 @@ from ..core import params as P
 from ..core.scenario import build_model, build_reactive_controller
 from ..errors import MessageError
 from .conversions import NS, JointStateMapper, stamp_to_ns
-from .diagnostics import OK, WARN, Rejects, diagnostics_message
+from .diagnostics import ERROR, OK, WARN, Rejects, diagnostics_message
 from .executor import FastLane, run_node, steady_timer
 from .parameters import (PAYLOAD_NAMES, RuntimeParameters, declare_schema, model_source,
                          prepare_payload)
@@ -212,10 +217,14 @@ class EffortController(Node):
                 self.action_request.data = bool(p['reaction.service_value'])
         self.pub_stop = (self.create_publisher(Empty, p['reaction.stop_topic'], 10)
                          if p['reaction.stop_topic'] else None)
-        self.actions = {'sent': 0, 'failed': 0, 'succeeded': 0}
+        self.actions = {'sent': 0, 'failed': 0, 'succeeded': 0, 'timed_out': 0,
+                        'unavailable': 0}
         self.action_due: Optional[float] = None  # monotonic time of a call not yet made
+        self.action_missing_reported = False
+        self.action_call = None   # (future, monotonic time sent) of the call not yet answered
+        self.action_timeout = float(p['reaction.service_timeout'])
         if self.action_client is not None:
-            steady_timer(self, 0.01, self.retry_action)
+            steady_timer(self, 0.01, self.watch_action)
         self.sub_flag = None
         self.flags: deque = deque()   # lockstep: flags not yet paired with their state
         if self.strategy != 'none' or self.action_client is not None or self.pub_stop:
@@ -253,24 +262,57 @@ class EffortController(Node):
                 self.get_logger().error(f"reaction service {self.p['reaction.service']} is "
                                         'not available: calling it once it is')
                 self.action_due = time.monotonic()
+                self.action_missing_reported = False
             return
+        self.call_action()
+
+    def call_action(self) -> None:
+        """Send the reaction service's request (its answer: :meth:`on_acted`)."""
         self.action_due = None
         self.actions['sent'] += 1
-        self.action_client.call_async(self.action_request).add_done_callback(self.on_acted)
+        future = self.action_client.call_async(self.action_request)
+        self.action_call = (future, time.monotonic())
+        future.add_done_callback(self.on_acted)
 
-    def retry_action(self) -> None:
-        """Call a reaction service that was not available at the collision, once it is."""
-        if self.action_due is not None and self.action_client.service_is_ready():
-            self.act()
+    def watch_action(self) -> None:
+        """Every 10 ms: call a reaction service that was absent at the collision once it is
+        there; report it absent, or a call unanswered, ``reaction.service_timeout`` on."""
+        now, timeout = time.monotonic(), self.action_timeout
+        name = self.p['reaction.service']
+        if self.action_due is not None:
+            if self.action_client.service_is_ready():
+                self.call_action()
+            elif not self.action_missing_reported and now - self.action_due >= timeout:
+                self.action_missing_reported = True
+                self.actions['unavailable'] += 1
+                self.get_logger().error(f'reaction service {name} still not available '
+                                        f'{timeout:g} s after the collision: the arm was not '
+                                        'stopped by it (calling it once it is)')
+        if self.action_call is not None and now - self.action_call[1] >= timeout:
+            future, _ = self.action_call
+            self.action_call = None
+            self.action_client.remove_pending_request(future)
+            self.actions['timed_out'] += 1
+            self.get_logger().error(f'reaction service {name} did not answer within '
+                                    f'{timeout:g} s: the arm may not have stopped (request '
+                                    'dropped)')
 
     def on_acted(self, future) -> None:
-        """Log and count the answer of the reaction service."""
-        response = future.result()
-        ok = response is not None and response.success
+        """Log and count the answer of the reaction service (an answer after the timeout,
+        whose request was dropped, is not taken)."""
+        if self.action_call is None or self.action_call[0] is not future:
+            return
+        self.action_call = None
+        try:
+            response, why = future.result(), ''
+        except Exception as exc:  # noqa: BLE001  (rclpy passes on what the call raised)
+            response, why = None, f'{type(exc).__name__}: {exc}'
+        ok = response is not None and bool(response.success)
         self.actions['succeeded' if ok else 'failed'] += 1
         if not ok:
+            why = why or getattr(response, 'message', '') or 'no answer'
             self.get_logger().error(f"reaction service {self.p['reaction.service']} "
-                                    f"failed: {getattr(response, 'message', '')}")
+                                    f'failed: {why}')
 
     def on_reset(self, request, response):
         """``~/reset``: end the reaction (tracking from the next state)."""
@@ -344,8 +386,12 @@ class EffortController(Node):
 
     def publish_diagnostics(self) -> None:
         """Publish the ~1 Hz status."""
-        level = WARN if self.rejects.total else OK
-        self.pub_diag.publish(diagnostics_message(self, level, 'running', {
+        a = self.actions
+        failures = a['failed'] + a['timed_out'] + a['unavailable']
+        level = ERROR if failures else WARN if self.rejects.total else OK
+        message = (f'reaction service: {a["failed"]} failed, {a["timed_out"]} timed out, '
+                   f'{a["unavailable"]} unavailable' if failures else 'running')
+        self.pub_diag.publish(diagnostics_message(self, level, message, {
             'states_received': self.states, 'commands_published': self.commands,
             'rejected_inputs': self.rejects.total,
             'restarts_detected': self.restarts_detected,
