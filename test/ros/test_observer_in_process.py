@@ -105,6 +105,9 @@ def test_observer_with_commands_rejects_malformed_ones_and_states_before_any(ros
     node = FtoObserver(context=ros[0], parameter_overrides=[
         Parameter('torque_source', value='command')])
     try:
+        # both inputs raw: the node gets the bytes (a typed subscription drops what rclpy
+        # cannot deserialize before the node sees it)
+        assert [sub.raw for sub in node.fast_lane.subscriptions] == [True, True]
         out = Outputs(node)
         node.rejects.LOG_PERIOD = 0.0
         capfd.readouterr()
