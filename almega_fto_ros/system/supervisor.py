@@ -35,6 +35,11 @@ state has not come ``--start-timeout`` after the children started stops with exi
 and so does one that ends without a state (a recorded one: whose bag holds no
 ``/joint_states``).
 
+Bringup killed (SIGKILL, a crash: nothing of its own can stop the children): every child is
+started through :data:`DIE_WITH_PARENT`, which asks the kernel (Linux ``PR_SET_PDEATHSIG``)
+for SIGTERM when bringup dies and then executes the node in place (same pid); each node then
+stops as after a SIGTERM (the recorder finishes the bag), and none is left running.
+
 Stopping (:func:`stop_all`): SIGINT to the simulator, then the controller and the observer, the
 recorder last (given :data:`RECORDER_STOP_TIMEOUT` to finish the file); SIGKILL for
 stragglers. :func:`check_bag` then reads the bag's summary (with the states it holds).
@@ -47,6 +52,7 @@ import os
 import re
 import signal
 import subprocess
+import sys
 import tempfile
 import threading
 import time
@@ -81,8 +87,29 @@ PER_SAMPLE_TOPICS = ('/joint_states', '/almega_sim/true_disturbance', '/clock') 
     RECORDED_BEFORE_START
 
 
+#: Run by ``python -c`` before a child's command with bringup's pid and the command: SIGTERM
+#: to the child when bringup dies (``prctl(PR_SET_PDEATHSIG)``, kept across ``exec``; where
+#: there is no prctl, nothing), exit at once if bringup died already, then exec the command.
+#: Every child is started from bringup's main thread (the signal follows the thread that
+#: forked, not the process).
+DIE_WITH_PARENT = ('import ctypes, os, signal, sys\n'
+                   'try:\n'
+                   '    ctypes.CDLL(None).prctl(1, signal.SIGTERM)  # 1: PR_SET_PDEATHSIG\n'
+                   'except (AttributeError, OSError):\n'
+                   '    pass\n'
+                   'if os.getppid() != int(sys.argv[1]):\n'
+                   '    sys.exit(1)\n'
+                   'os.execvp(sys.argv[2], sys.argv[2:])\n')
+
+
+def dying_with_parent(cmd: List[str]) -> List[str]:
+    """Return ``cmd`` started through :data:`DIE_WITH_PARENT` (this process the parent)."""
+    return [sys.executable, '-c', DIE_WITH_PARENT, str(os.getpid()), *cmd]
+
+
 class Child:
-    """One child process with its output relayed line by line with a name prefix."""
+    """One child process with its output relayed line by line with a name prefix; it dies
+    with this process (:data:`DIE_WITH_PARENT`)."""
 
     def __init__(self, name: str, cmd: List[str], env: Dict[str, str],
                  on_line: Optional[Callable[[str], None]] = None) -> None:
@@ -94,7 +121,8 @@ class Child:
 
     def start(self) -> None:
         """Start (or restart) the process."""
-        self.proc = subprocess.Popen(self.cmd, env=self.env, stdout=subprocess.PIPE,
+        self.proc = subprocess.Popen(dying_with_parent(self.cmd), env=self.env,
+                                     stdout=subprocess.PIPE,
                                      stderr=subprocess.STDOUT, stdin=subprocess.DEVNULL,
                                      text=True, bufsize=1)
         threading.Thread(target=self._relay, args=(self.proc,), daemon=True).start()
