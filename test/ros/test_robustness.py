@@ -26,6 +26,7 @@ from almega_fto_ros.core.dynamics.model import RobotModel
 from almega_fto_ros.core.scenario import build_model, load_scenario
 from almega_fto_ros.nodes.diagnostics import TickMonitor
 from almega_fto_ros.recording.reader import BagReader, read_bag
+from almega_fto_ros.system.supervisor import check_bag
 
 import soak
 from rostest import Collector, OtherLoad, ros_env, start, stop, unique_domain
@@ -189,27 +190,45 @@ def test_domain_id_reaches_every_child(monkeypatch, tmp_path):
 
 def test_killed_child_is_named_with_its_signal_and_bringup_exits_1(tmp_path):
     """kill -9 of each node in turn (one bringup per node, run side by side) during a real-time
-    run: bringup names the child, its pid and the signal, stops the others and exits 1."""
-    runs = {}
+    run: bringup names the child, its pid and the signal, stops the others and exits 1. A
+    fourth run, with ``--record``, has bringup itself killed with SIGKILL: every child ends
+    anyway (SIGTERM from the kernel, ``supervisor.DIE_WITH_PARENT``) and the recorder
+    finishes the bag (complete, with the states)."""
+    runs, pids = {}, {}
+    bag = tmp_path / 'killed.mcap'
     try:
-        for name in ('almega_sim', 'effort_controller', 'fto_observer'):
+        for name in ('almega_sim', 'effort_controller', 'fto_observer', 'bringup'):
             log = tmp_path / f'{name}.log'
-            runs[name] = (start(bringup_cmd('--no-status', '--rate', '100'),
+            extra = ['--record', str(bag)] if name == 'bringup' else []
+            runs[name] = (start(bringup_cmd('--no-status', '--rate', '100', *extra),
                                 ros_env(unique_domain()), log), log)
-        pids = {}
         for name, (proc, log) in runs.items():
             assert wait_log(log, r'first state published', 60, proc), read(log)[-2000:]
             pids[name] = soak.child_pids(read(log))
         for name, (proc, log) in runs.items():  # the loop is closed: the arm steps
             assert wait_log(log, FIRST_COMMAND, 60, proc), read(log)[-2000:]
-        for name in runs:
-            os.kill(pids[name][name], signal.SIGKILL)
+        for name, (proc, _) in runs.items():
+            os.kill(proc.pid if name == 'bringup' else pids[name][name], signal.SIGKILL)
         codes = {name: proc.wait(30) for name, (proc, _) in runs.items()}
+        end = time.monotonic() + 30
+        while any(alive(p) for p in pids['bringup'].values()) and time.monotonic() < end:
+            time.sleep(0.05)       # the orphans' SIGTERM stop (the recorder's, up to 15 s)
     finally:
         for proc, _ in runs.values():
             stop(proc)
+        left = [p for pid in pids.values() for p in pid.values() if alive(p)]
+        for pid in left:
+            os.kill(pid, signal.SIGKILL)
+    assert not left, f'children left running: {left}'
     for name, (_, log) in runs.items():
         text = read(log)
+        if name == 'bringup':
+            assert codes[name] == -signal.SIGKILL, text[-2000:]
+            assert set(pids[name]) == {'almega_sim', 'effort_controller', 'fto_observer',
+                                       'mcap_recorder'}, pids
+            complete, states = check_bag(bag)
+            assert complete and states > 0, (complete, states)
+            continue
         assert codes[name] == 1, text[-2000:]
         pid = pids[name][name]
         assert (f'[bringup] {name} (pid {pid}) killed by signal SIGKILL (9); stopping '
