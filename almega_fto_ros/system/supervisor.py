@@ -3,7 +3,10 @@
 Supervision: a child that dies is named with its pid and how it ended (``exited with status N``
 or ``killed by signal SIGKILL``); bringup then stops everything and exits 1. With ``--restart``
 it restarts the child instead (``restarted <name> (pid N)``), at most ``--max-restarts`` times
-per child. A child that exits with status 2 refused its configuration (a bad parameter, an
+per child; a restarted recorder cannot go on with the killed one's file (it stopped mid-chunk),
+so it records into ``<stem>.restart<k>.mcap`` beside it (:func:`restart_recorder`, said in the
+restart line); the earlier files are reported unfinished after the run, the last one decides
+the exit status. A child that exits with status 2 refused its configuration (a bad parameter, an
 unreadable or unsuitable robot description): it is never restarted, and bringup exits 2. What a
 restart means for the others: a restarted simulator starts again from the initial state at
 t = 0 (the observer and the controller see the stamps go back and start a new session, the
@@ -310,12 +313,35 @@ def check_bag(path: Path, lockstep: bool = False, published: Optional[int] = Non
     return True, recorded
 
 
+def restart_recorder(child: Child, options: BringupOptions, bags: List[Path]) -> Path:
+    """Point the recorder's command at a new bag before its restart (the first free
+    ``<stem>.restart<k>.mcap`` beside ``--record``; any with ``--overwrite``), through one
+    more params file beside its own (a later file wins); append it to ``bags``; return it."""
+    import yaml
+    first = Path(options.record)
+    k = len(bags) + 1
+    path = first.with_name(f'{first.stem}.restart{k}{first.suffix}')
+    while path.exists() and not options.overwrite:
+        k += 1
+        path = first.with_name(f'{first.stem}.restart{k}{first.suffix}')
+    own = Path(child.cmd[child.cmd.index('--params-file') + 1])
+    extra = own.with_name(f'recorder_restart{len(bags) + 1}.yaml')
+    node = f'{options.namespace}/{RECORDER[0]}' if options.namespace else RECORDER[0]
+    extra.write_text(yaml.safe_dump({node: {'ros__parameters': {'output': str(path)}}}))
+    child.cmd = [*child.cmd, '--params-file', str(extra)]
+    bags.append(path)
+    return path
+
+
 def supervise(options: BringupOptions, cmds: Dict[str, List[str]], env: Dict[str, str],
-              sim_counts: Optional[SimCounts] = None) -> int:
+              sim_counts: Optional[SimCounts] = None,
+              bags: Optional[List[Path]] = None) -> int:
     """Start the children, release the simulator, print the status, stop everything; return
     the exit status (the module docstring says when the run ends and with what status).
 
-    ``sim_counts`` (if given) follows the simulator's output for its final counts."""
+    ``sim_counts`` (if given) follows the simulator's output for its final counts; ``bags``
+    (if given) gets the bag of each restarted recorder (:func:`restart_recorder`)."""
+    bags = [] if bags is None else bags
     stopping = threading.Event()
 
     def on_signal(signum, frame):
@@ -387,12 +413,17 @@ def supervise(options: BringupOptions, cmds: Dict[str, List[str]], env: Dict[str
                     break
                 if options.restart and child.restarts < options.max_restarts:
                     child.restarts += 1
+                    into = ''
+                    if child.name == RECORDER[0] and options.record:
+                        before = bags[-1] if bags else options.record
+                        into = (f', recording into {restart_recorder(child, options, bags)} '
+                                f'({before} ends where it was killed)')
                     child.start()
                     if child.name == P.SIM and released:
                         release.again()
                     print(f'[bringup] {what}; restarted {child.name} (pid {child.pid}) '
-                          f'(restart {child.restarts} of at most {options.max_restarts})',
-                          flush=True)
+                          f'(restart {child.restarts} of at most {options.max_restarts})'
+                          f'{into}', flush=True)
                     continue
                 if options.restart:
                     what += f' after {child.restarts} restarts (--max-restarts)'
@@ -456,10 +487,14 @@ def run_system(options: BringupOptions) -> int:
                        if k in env})
     sim_counts = SimCounts()
     with tempfile.TemporaryDirectory(prefix='almega_bringup_') as workdir:
-        code = supervise(options, child_commands(options, workdir), env, sim_counts)
+        bags: List[Path] = []
+        code = supervise(options, child_commands(options, workdir), env, sim_counts, bags)
     if options.record:
-        complete, states = check_bag(Path(options.record), options.mode == 'lockstep',
-                                     sim_counts.states_published, options.namespace)
+        for earlier in [Path(options.record), *bags][:-1]:   # killed recorders' files
+            check_bag(earlier, namespace=options.namespace)
+        complete, states = check_bag(Path(bags[-1] if bags else options.record),
+                                     options.mode == 'lockstep', sim_counts.states_published,
+                                     options.namespace)
         if code == 0 and not complete:
             code = 1
         elif code == 0 and options.duration and states == 0:
