@@ -7,6 +7,10 @@ starts a node carries the mark itself): CI runs the ROS tests with one core kept
 (``scripts/test.sh --ci``). A test that bounds a wall-clock time is marked ``deadline('<the
 requirement>')`` (test_structure.py refuses any other). A ROS test marked ``offline_stream``
 (mostly offline work, no real-time bound) runs in CI's offline stream (``scripts/test.sh``).
+A ROS test marked ``realtime`` (a system against the wall clock: its figures depend on the
+load; every ``deadline`` test has the mark) runs in CI one at a time with one core kept busy,
+the other ROS tests (lockstep, in-process, refused start-ups: load-proof by their events) on
+two workers.
 
 Under ``CI=true`` (CI's environment) a skipped test is a failure: every test's precondition
 (root for the two-host test, the compiled kernel, colcon, ``check_urdf``, example-robot-data, the
@@ -36,12 +40,24 @@ def pytest_configure(config) -> None:
     config.addinivalue_line('markers', 'deadline(requirement): the test asserts a wall-clock '
                             'bound that is a stated requirement of the system (the only '
                             'timed assertions allowed: test_structure.py)')
+    config.addinivalue_line('markers', 'realtime: a ROS test whose figures depend on the '
+                            "machine's load (a system running against the wall clock); "
+                            'scripts/test.sh --ci runs these one at a time under load, the '
+                            'other ROS tests on two workers. Every deadline test, and every '
+                            'test of a real-time run fixture (REALTIME_FIXTURES), has it')
+
+
+#: Module fixtures that are one real-time bringup run each: a test of one is ``realtime``.
+REALTIME_FIXTURES = frozenset({'restart_run', 'soak_run'})
 
 
 def pytest_collection_modifyitems(config, items) -> None:
     for item in items:
         if ROS_TESTS in Path(str(item.fspath)).resolve().parents:
             item.add_marker(pytest.mark.ros)
+        if item.get_closest_marker('deadline') is not None or \
+                REALTIME_FIXTURES & set(getattr(item, 'fixturenames', ())):
+            item.add_marker(pytest.mark.realtime)
 
 
 def ci() -> bool:

@@ -15,6 +15,8 @@ import subprocess
 import sys
 from collections import Counter
 
+import pytest
+
 from almega_fto_ros.recording import read_bag
 
 from rostest import ros_env, unique_domain
@@ -62,6 +64,7 @@ def stamp(msg) -> int:
     return msg.header.stamp.sec * NS + msg.header.stamp.nanosec
 
 
+@pytest.mark.realtime
 def test_realtime_duration_records_its_states_with_the_recorder_log_silenced(tmp_path):
     """``bringup --duration 2 --record BAG`` in real time, the recorder's log silenced: exit 0,
     the bag holds >= 95 % of 2 s x 250 Hz states on /joint_states and on each observer

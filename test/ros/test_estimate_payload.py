@@ -19,6 +19,7 @@ import time
 from pathlib import Path
 
 import numpy as np
+import pytest
 from rclpy.serialization import serialize_message
 from sensor_msgs.msg import JointState
 from std_srvs.srv import Trigger
@@ -127,6 +128,7 @@ def test_estimate_payload_service(ros):
         node.destroy_node()
 
 
+@pytest.mark.realtime
 def test_realtime_estimate_payload_while_running(tmp_path):
     """bringup in real time (250 Hz), the arm resting at a pose holding a 2 kg part whose
     mass the cell program declared (its centre of mass not: the part reads as 0.78 N·m); the

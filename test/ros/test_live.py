@@ -73,7 +73,8 @@ def test_live_client_sees_the_bag_values(tmp_path):
     bag's message of that stamp, with the advertised ros2msg schema decoding to the bag's
     values; the run itself is unaffected (published = recorded on every per-sample topic).
     The simulator starts paused and the test releases it once the graph shows the live view
-    and the recorder subscribed (docs/ROS.md, "Live view": a lockstep run is over in seconds)."""
+    and the recorder subscribed (docs/ROS.md, "Live view (Foxglove)": a lockstep run is over
+    in seconds)."""
     domain = unique_domain()
     log = tmp_path / 'bringup.log'
     bag = tmp_path / 'run.mcap'

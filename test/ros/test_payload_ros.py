@@ -17,6 +17,7 @@ flag).
 import time
 
 import numpy as np
+import pytest
 from rcl_interfaces.srv import GetParameters, SetParameters, SetParametersAtomically
 from rclpy.parameter import Parameter, parameter_value_to_python
 from sensor_msgs.msg import JointState
@@ -165,6 +166,7 @@ def _estimates_since(col, t0_wall: float):
     return np.array([list(m.effort) for m, t in zip(msgs, times) if t >= t0_wall])
 
 
+@pytest.mark.realtime
 def test_realtime_payload_set_while_running(tmp_path):
     """bringup in real time, the arm holding a 2 kg part the observer is not told of (its
     detector off): the part reads as 5-10 N·m on joint 2; ``payload.mass 2.0`` alone takes

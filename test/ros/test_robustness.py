@@ -187,6 +187,7 @@ def test_domain_id_reaches_every_child(monkeypatch, tmp_path):
 
 # -- faults: a child killed with SIGKILL ------------------------------------------------------
 
+@pytest.mark.realtime
 def test_killed_child_is_named_with_its_signal_and_bringup_exits_1(tmp_path):
     """kill -9 of each node in turn (one bringup per node, run side by side) during a real-time
     run: bringup names the child, its pid and the signal, stops the others and exits 1."""
@@ -495,6 +496,7 @@ def test_after_a_simulator_restart_controller_and_recorder_carry_on(restart_run)
 
 # -- the simulator's inputs: watchdog, two commanders, saturation -----------------------------
 
+@pytest.mark.realtime
 def test_sim_watchdog_two_command_publishers_and_saturation(tmp_path):
     """almega_sim alone, commanded by the test: two publishers on the command topic give WARN
     with their count; a command beyond the effort limit is clipped to it and counted in

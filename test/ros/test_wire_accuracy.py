@@ -9,9 +9,13 @@ answers late, the high-gain loop rings, and the sampled observer lags that motio
 offline maximum, is asserted whatever the load measured. The 20-run
 version: scripts/wire_accuracy.sh."""
 
+import pytest
+
 from almega_fto_ros.bench import wire_accuracy as wa
 
 from rostest import assert_idle, idle_stage, unique_domain
+
+pytestmark = pytest.mark.realtime
 
 
 def test_realtime_estimate_on_the_wire_stays_within_twice_the_offline_maximum(tmp_path):

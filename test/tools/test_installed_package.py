@@ -19,6 +19,8 @@ from pathlib import Path
 
 import pytest
 
+from bench_tables import check_quick_bench
+
 ROOT = Path(__file__).resolve().parents[2]
 #: What setup.py installs from (the tracked files of these, as a release would have them).
 SOURCES = ['setup.py', 'setup.cfg', 'package.xml', 'resource', 'almega_fto_ros', 'urdf',
@@ -74,9 +76,10 @@ def _outside_env(site: Path, hooks: Path) -> dict:
 
 @pytest.mark.ros
 def test_bench_quick_runs_from_a_package_installed_outside_the_checkout(tmp_path):
-    """``almega-fto bench --quick`` of the installed copy exits 0 with every table, the
-    7-axis replay and tune rows included; every module and the share directory it uses are
-    the installed ones."""
+    """``almega-fto bench --quick`` of the installed copy exits 0 with every table complete
+    and finite (:func:`bench_tables.check_quick_bench`: the one quick bench run of the suite),
+    the 7-axis replay and tune rows included; every module and the share directory it uses
+    are the installed ones."""
     site = _install(tmp_path)
     assert (site / 'share' / 'almega_fto_ros' / 'config' / 'scenarios' / 'panda_real.yaml'
             ).is_file()
@@ -105,3 +108,4 @@ def test_bench_quick_runs_from_a_package_installed_outside_the_checkout(tmp_path
     assert any(t.startswith('replay fto_momentum') and '7-axis' in t for t in tools), tools
     assert any(t.startswith('tune') for t in tools), tools
     assert (out / 'bench.md').is_file() and (out / 'bench_ros.json').is_file()
+    check_quick_bench(out)
