@@ -14,6 +14,8 @@ import signal
 import socket
 import time
 
+import pytest
+
 from almega_fto_ros.recording import BagError
 from almega_fto_ros.recording.samples import read_joint_stream
 from almega_fto_ros.system.supervisor import check_bag
@@ -47,6 +49,7 @@ def wait_until(predicate, timeout: float, what: str) -> None:
         time.sleep(0.2)
 
 
+@pytest.mark.realtime
 def test_recorder_and_live_view_restarted(tmp_path):
     """About 15 s (one bringup run)."""
     log, bag = tmp_path / 'bringup.log', tmp_path / 'run.mcap'
