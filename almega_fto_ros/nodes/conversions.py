@@ -163,7 +163,7 @@ def check_command(data: Sequence[float], n: int) -> np.ndarray:
     """
     if len(data) != n:
         raise MessageError(f'command has {len(data)} values, expected {n}', 'wrong command length')
-    arr = np.asarray(data, dtype=float)
+    arr = np.array(data, dtype=float)  # a copy: a raw payload's array is a read-only view
     if not np.all(np.isfinite(arr)):
         raise MessageError('non-finite command value')
     return arr
