@@ -54,7 +54,7 @@ from std_srvs.srv import SetBool, Trigger
 from ..core import params as P
 from ..core.scenario import build_model, build_reactive_controller
 from ..errors import MessageError
-from .conversions import NS, JointStateMapper, stamp_to_ns
+from .conversions import NS, JointStateMapper
 from .diagnostics import ERROR, OK, WARN, Rejects, diagnostics_message
 from .executor import FastLane, run_node, steady_timer
 from .parameters import (PAYLOAD_NAMES, RuntimeParameters, declare_schema, model_source,
@@ -146,12 +146,14 @@ class EffortController(Node):
         self.flags.clear()
         self.last_ns = None
 
-    def on_estimate(self, msg: JointState) -> None:
-        """Keep the newest estimate (and, in lockstep, match it to the pending state)."""
+    def on_estimate(self, data: bytes) -> None:
+        """Keep the newest estimate (its CDR bytes; in lockstep, match it to the pending
+        state)."""
         if not self.wants_estimates():
             return
         try:
-            ns = stamp_to_ns(msg.header.stamp)
+            msg = self.est_mapper.decode(data)
+            ns = msg.stamp_ns
             idx = self.est_mapper.index(msg.name)
             est = self.est_mapper.field(msg, 'effort', idx, True)
         except MessageError as exc:
@@ -374,8 +376,8 @@ class EffortController(Node):
     def subscribe_estimates(self, on: bool) -> None:
         """Subscribe to the observer's stamped estimate while compensating, else not."""
         if on and self.sub_estimate is None:
-            self.sub_estimate = self.create_subscription(
-                JointState, self.p['estimate_topic'], self.on_estimate, STATE_QOS)
+            self.sub_estimate = self.create_subscription(  # raw: JointStateMapper.decode
+                JointState, self.p['estimate_topic'], self.on_estimate, STATE_QOS, raw=True)
             self.fast_lane.add(self.sub_estimate)
         elif not on and self.sub_estimate is not None:
             self.fast_lane.remove(self.sub_estimate)

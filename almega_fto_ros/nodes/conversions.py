@@ -130,11 +130,19 @@ class JointStateMapper:
         Raises:
             MessageError: On a malformed payload or any invalid content.
         """
+        return self.convert(self.decode(data), need_effort, need_velocity)
+
+    def decode(self, data: bytes):
+        """Return a raw subscription's JointState CDR bytes decoded
+        (:class:`~almega_fto_ros.recording.cdr.JointStateMsg`: ``stamp_ns``, ``name``, arrays).
+
+        Raises:
+            MessageError: On a malformed payload.
+        """
         try:
-            msg = self._decode(data)
+            return self._decode(data)
         except (ValueError, struct.error, IndexError, KeyError) as exc:
             raise MessageError(f'malformed CDR payload ({exc})', MALFORMED) from None
-        return self.convert(msg, need_effort, need_velocity)
 
 
 def check_command_cdr(data: bytes, n: int) -> np.ndarray:

@@ -53,10 +53,11 @@ def diag(col, name):
 
 
 def test_controller_rejects_bad_states_and_estimates_counts_and_logs_them(tmp_path):
-    """Four bad states (one a truncated CDR payload) and two bad estimates: six rejected
-    inputs in the diagnostics, the log names both topics (a topic's rejects do not hide the
-    other's), no command for a bad state, and the good states before and after get theirs
-    (the node keeps running)."""
+    """Four bad states (one a truncated CDR payload) and three bad estimates (one truncated:
+    the estimate subscription is raw too since 2026-12-25; a typed one let rclpy drop it
+    unseen): seven rejected inputs in the diagnostics, the log names both topics (a topic's
+    rejects do not hide the other's), no command for a bad state, and the good states before
+    and after get theirs (the node keeps running)."""
     domain = unique_domain()
     col = Collector(domain, {COMMANDS: Float64MultiArray, '/diagnostics': DiagnosticArray})
     states = col.node.create_publisher(JointState, '/joint_states', 100)
@@ -85,9 +86,10 @@ def test_controller_rejects_bad_states_and_estimates_counts_and_logs_them(tmp_pa
         estimates.publish(joint_state(1, effort=(1.0, float('nan'), 0.0)))
         estimates.publish(joint_state(1, names=['joint_1', 'joint_2'], q=(0, 0), v=(0, 0),
                                       effort=(1.0, 2.0)))
+        estimates.publish(serialize_message(joint_state(1))[:40])   # a truncated estimate
         states.publish(joint_state(2))
         assert col.wait_for(COMMANDS, 2, 20), log.read_text()[-2000:]
-        wait(lambda: int(diag(col, '/effort_controller').get('rejected_inputs', 0)) >= 6, 30,
+        wait(lambda: int(diag(col, '/effort_controller').get('rejected_inputs', 0)) >= 7, 30,
              (diag(col, '/effort_controller'), log.read_text()[-2000:]))
         values = diag(col, '/effort_controller')
         assert proc.poll() is None, log.read_text()[-2000:]
@@ -95,7 +97,7 @@ def test_controller_rejects_bad_states_and_estimates_counts_and_logs_them(tmp_pa
         stop(proc)
         col.close()
     text = log.read_text()
-    assert int(values['rejected_inputs']) == 6, values
+    assert int(values['rejected_inputs']) == 7, values
     # one line per input and second (nodes/diagnostics.py's Rejects): each topic is named
     assert 'rejected joint_states: ' in text, text[-2000:]
     assert 'rejected external_joint_torques: ' in text, text[-2000:]
