@@ -34,12 +34,14 @@ def test_a_failing_build_stops_the_install_loudly(tmp_path):
     for name in ('setup.py', 'setup.cfg', 'package.xml', 'README.md'):
         shutil.copy(ROOT / name, src / name)
     bindings = src / KERNEL / 'bindings.cpp'
-    bindings.write_text('#error a broken kernel source\n' + bindings.read_text())
+    # a missing header is a fatal error: the compiler stops at once (an #error would let it
+    # compile the rest of the file, Pinocchio's headers and all: a minute of CPU for nothing)
+    bindings.write_text('#include "a_broken_kernel_source.hpp"\n' + bindings.read_text())
     out = subprocess.run([sys.executable, 'setup.py', 'build_ext', '--inplace', '--build-temp',
                           str(tmp_path / 'build')], cwd=src, env=_env(), capture_output=True,
                          text=True, timeout=600)
     assert out.returncode != 0
-    assert 'a broken kernel source' in out.stdout + out.stderr
+    assert 'a_broken_kernel_source.hpp' in out.stdout + out.stderr
     assert 'the compiled kernel did not build' in out.stderr, out.stderr
     assert 'ALMEGA_FTO_NO_KERNEL=1' in out.stderr, out.stderr
 
