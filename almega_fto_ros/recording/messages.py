@@ -19,8 +19,8 @@ from pathlib import Path
 import re
 import struct
 import sys
-from typing import (Any, Callable, Dict, Iterator, List, NamedTuple, Optional, Sequence, TextIO,
-                    Tuple, Union)
+from typing import (Any, Callable, Container, Dict, Iterator, List, NamedTuple, Optional,
+                    Sequence, TextIO, Tuple, Union)
 
 from mcap.records import Channel, Message, Metadata, Schema, Statistics
 import numpy as np
@@ -261,17 +261,8 @@ def iter_messages(path: Path, topics: Sequence[str], stats: ReadStats,
             if isinstance(record, Message):
                 decoder = decoders.get(record.channel_id, False)
                 if decoder is False:
-                    channel = channels.get(record.channel_id)
-                    if channel is None:
-                        raise BagError(f'{path}: message on unknown channel '
-                                       f'{record.channel_id}')
-                    decoder = None
-                    if channel.topic in wanted:
-                        decoder = _ChannelDecoder(path, channel, schemas.get(channel.schema_id))
-                        want = expected.get(channel.topic)
-                        if want and decoder.type_name != want:
-                            raise SampleError(f'{path}: topic {channel.topic} has type '
-                                              f'{decoder.type_name or "unknown"}, not {want}')
+                    decoder = channel_decoder(path, record.channel_id, channels, schemas,
+                                              wanted, expected)
                     decoders[record.channel_id] = decoder
                     if decoder is None:
                         unwanted.add(record.channel_id)
@@ -280,16 +271,45 @@ def iter_messages(path: Path, topics: Sequence[str], stats: ReadStats,
                 value = decoder(record.data)
                 stats.messages += 1
                 yield RawMessage(decoder.channel.topic, record.log_time, value)
-            elif isinstance(record, Channel):
-                channels[record.id] = record
-                schema = schemas.get(record.schema_id)
-                stats.topics[record.topic] = schema.name if schema is not None else ''
-            elif isinstance(record, Schema):
-                schemas[record.id] = record
-            elif isinstance(record, Metadata):
-                stats.metadata[record.name] = dict(record.metadata)
-            elif isinstance(record, Statistics):
-                stats.statistics = record
+            else:
+                take_record(record, channels, schemas, stats)
+
+
+def channel_decoder(path: Path, channel_id: int, channels: Dict[int, Channel],
+                    schemas: Dict[int, Schema], wanted: Container[str],
+                    expected: Dict[str, str]) -> Optional[_ChannelDecoder]:
+    """Return the decoder of a channel at its first message (None: a topic not wanted).
+
+    Raises:
+        BagError: The channel is unknown (no Channel record before its message).
+        SampleError: Its topic has another type than ``expected`` says.
+    """
+    channel = channels.get(channel_id)
+    if channel is None:
+        raise BagError(f'{path}: message on unknown channel {channel_id}')
+    if channel.topic not in wanted:
+        return None
+    decoder = _ChannelDecoder(path, channel, schemas.get(channel.schema_id))
+    want = expected.get(channel.topic)
+    if want and decoder.type_name != want:
+        raise SampleError(f'{path}: topic {channel.topic} has type '
+                          f'{decoder.type_name or "unknown"}, not {want}')
+    return decoder
+
+
+def take_record(record: Any, channels: Dict[int, Channel], schemas: Dict[int, Schema],
+                stats: ReadStats) -> None:
+    """Note a record other than a message: a channel, schema, metadata or statistics."""
+    if isinstance(record, Channel):
+        channels[record.id] = record
+        schema = schemas.get(record.schema_id)
+        stats.topics[record.topic] = schema.name if schema is not None else ''
+    elif isinstance(record, Schema):
+        schemas[record.id] = record
+    elif isinstance(record, Metadata):
+        stats.metadata[record.name] = dict(record.metadata)
+    elif isinstance(record, Statistics):
+        stats.statistics = record
 
 
 def merge_stats(total: ReadStats, part: ReadStats) -> None:

@@ -16,7 +16,7 @@ import mmap
 import struct
 import zlib
 from typing import (Any, Callable, Container, Dict, Iterable, Iterator, List, NamedTuple,
-                    Optional, Set, Union)
+                    Optional, Set, Tuple, Union)
 
 from mcap.exceptions import InvalidMagic, McapError
 from mcap.data_stream import ReadDataStream
@@ -84,11 +84,14 @@ class ReadStats:
 
 
 def _records(stream: '_FileRecords', stats: ReadStats, path: Path,
-             skip: Container[int] = ()) -> Iterator[Any]:
+             skip: Container[int] = (),
+             split: Optional[Callable[[Chunk, Container[int]], List[Any]]] = None
+             ) -> Iterator[Any]:
     """Yield the records of the file, chunks broken up; stop quietly at damage past the header.
 
     Messages of the channels in ``skip`` (which the caller may fill while it reads) are left
-    out of the chunks they are in.
+    out of the chunks they are in. ``split`` breaks a chunk up instead of :func:`breakup`
+    (the compiled bag read: :func:`framed_chunk`); what it raises counts as damage.
 
     Raises:
         BagError: The file does not start with the MCAP magic and a Header record.
@@ -104,7 +107,7 @@ def _records(stream: '_FileRecords', stats: ReadStats, path: Path,
     while True:
         try:
             record = next(iterator)
-            inner = breakup(record, skip) if isinstance(record, Chunk) else None
+            inner = (split or breakup)(record, skip) if isinstance(record, Chunk) else None
         except StopIteration:
             stats.complete = True
             return
@@ -180,6 +183,37 @@ def breakup(chunk: Chunk, skip: Container[int] = ()) -> List[Any]:
         elif opcode in (_OP_SCHEMA, _OP_CHANNEL):
             append(_READ[opcode].read(ReadDataStream(BytesIO(data[body:pos]))))
     return records
+
+
+class FramedChunk(NamedTuple):
+    """A chunk's records, decompressed, for the compiled walk (:func:`framed_chunk`).
+
+    Attributes:
+        data: The records (bytes).
+        others: Its Schema and Channel records, parsed, each with where its content starts
+            and where it ends in ``data`` (byte offsets), in order.
+    """
+
+    data: bytes
+    others: List[Tuple[Any, int, int]]
+
+
+def framed_chunk(chunk: Chunk, framing: Callable[[bytes], Optional[list]]) -> List[Any]:
+    """Return ``[FramedChunk]``: a chunk decompressed (:func:`chunk_bytes`) with its Schema and
+    Channel records parsed, its framing checked by ``framing`` (the kernel's: None when a
+    record runs past the chunk, else ``[(opcode, body, end)]`` of those records).
+
+    Raises:
+        McapError, EOFError: A damaged chunk: what :func:`breakup` raises on it.
+    """
+    data = chunk_bytes(chunk)
+    found = framing(data)
+    if found is None:
+        breakup(chunk)      # raises the reference's error
+        raise EOFError('a record runs past the end of its chunk')
+    others = [(_READ[opcode].read(ReadDataStream(BytesIO(data[body:end]))), body, end)
+              for opcode, body, end in found]
+    return [FramedChunk(data, others)]
 
 
 #: The MCAP magic that opens and closes a file.
@@ -439,5 +473,5 @@ def count_messages(path: Union[str, os.PathLike]) -> Dict[str, int]:
     return counts
 
 
-__all__: List[str] = ['BagError', 'BagMessage', 'BagReader', 'ReadStats', 'count_messages',
-                      'read_bag', 'read_metadata']
+__all__: List[str] = ['BagError', 'BagMessage', 'BagReader', 'FramedChunk', 'ReadStats',
+                      'count_messages', 'framed_chunk', 'read_bag', 'read_metadata']

@@ -99,6 +99,12 @@ def built() -> bool:
     return _kernel is not None
 
 
+def extension():
+    """Return the compiled extension module when :func:`available`, else None (its ``bag``
+    submodule is the compiled bag read of :mod:`almega_fto_ros.recording.columns`)."""
+    return _kernel if available() else None
+
+
 def describe() -> str:
     """Return one line saying which implementation of the observers' sample runs."""
     if available():

@@ -171,6 +171,9 @@ py::tuple terms_batch(Dynamics& dyn, const Array& q, const Array& v) {
 
 }  // namespace
 
+// bindings_bag.cpp: the bag read (submodule _kernel.bag).
+void register_bag(py::module_& m);
+
 PYBIND11_MODULE(_kernel, m) {
   m.doc() = "The compiled sample of the momentum observers and the collision detector "
             "(C++ headers include/almega_fto/*.hpp; Python side: "
@@ -364,4 +367,5 @@ PYBIND11_MODULE(_kernel, m) {
         "estimate of the last state done.");
   m.def("terms_batch", &terms_batch, "dynamics"_a, "q"_a, "v"_a,
         "(p, rigid) of every state of (N, n) tables q [rad], v [rad/s], as Dynamics.terms.");
+  register_bag(m);
 }
