@@ -27,8 +27,9 @@ from typing import Dict, List, Optional, Sequence, TextIO, Tuple, Union
 import numpy as np
 from tqdm import tqdm
 
-from .cdr import BOOL, JOINT_STATE, JointStateMsg, NS
-from .messages import (_read_files, bag_files, COLLISION, ESTIMATES, JointMap, progress,
+from .cdr import BOOL, JOINT_STATE, NS
+from .columns import read_columns
+from .messages import (bag_files, COLLISION, ESTIMATES, JointMap, progress,
                        SampleError, STATES, summary_counts, TRUTH)
 from .reader import ReadStats
 
@@ -111,22 +112,21 @@ def read_contents(files: Sequence[Path], bar: Optional[tqdm] = None,
     expected = {STATES: JOINT_STATE, TRUTH: JOINT_STATE, ESTIMATES: JOINT_STATE,
                 COLLISION: BOOL}
     name = {namespace + t: t for t in TOPICS}
-    messages, stats, metadata = _read_files(files, list(name), bar,
-                                            {namespace + t: v for t, v in expected.items()})
+    columns, others, stats, metadata = read_columns(
+        files, list(name), bar, {namespace + t: v for t, v in expected.items()})
     out = BagContents(counts={t: 0 for t in TOPICS}, stats=stats, metadata=metadata,
                       namespace=namespace)
-    raw: Dict[str, List[Tuple[int, JointStateMsg]]] = {t: [] for t in REQUIRED}
-    for m in messages:
-        topic = name[m.topic]
-        out.counts[topic] += 1
-        if topic == COLLISION:
-            out.flags.append((m.log_time_ns, bool(m.value)))
-        else:
-            raw[topic].append((m.log_time_ns, m.value))
-    named = next((list(msg.name) for topic in (ESTIMATES, STATES)
-                  for _, msg in raw[topic] if msg.name), None)
+    raw = {name[t]: c for t, c in columns.items()}
+    for t, c in raw.items():
+        out.counts[t] = len(c)
+    for m in others:            # the collision flags
+        out.counts[name[m.topic]] += 1
+        out.flags.append((m.log_time_ns, bool(m.value)))
+    named = next((list(first) for first in (raw[t].first_names() for t in (ESTIMATES, STATES)
+                                            if t in raw) if first), None)
     if named is None:
-        width = next((len(msg.effort) for topic in REQUIRED for _, msg in raw[topic]), 0)
+        width = next((int(raw[t].layouts[raw[t].layout[0]].counts[2]) for t in REQUIRED
+                      if t in raw), 0)
         named = [f'joint_{i + 1}' for i in range(width)]
     out.joint_names = named
     joints = JointMap(named)
@@ -134,28 +134,35 @@ def read_contents(files: Sequence[Path], bar: Optional[tqdm] = None,
     def skip(reason: str) -> None:
         out.skipped[reason] = out.skipped.get(reason, 0) + 1
 
-    for log_time, msg in raw[ESTIMATES]:
-        value = joints.take(msg.name, msg.effort)
-        if value is None:
-            skip(f'{ESTIMATES}: joint names or effort length')
-        elif msg.stamp_ns in out.estimates:
-            skip(f'{ESTIMATES}: repeated stamp')
-        else:
-            out.estimates[msg.stamp_ns] = value
-            out.estimate_log.append((log_time, msg.stamp_ns))
-    for _, msg in raw[TRUTH]:
-        value = joints.take(msg.name, msg.effort)
-        if value is None:
-            skip(f'{TRUTH}: joint names or effort length')
-        else:
-            out.truth[msg.stamp_ns] = value
-    for _, msg in raw[STATES]:
-        q = joints.take(msg.name, msg.position)
-        tau = joints.take(msg.name, msg.effort)
-        if q is None or tau is None:
-            skip(f'{STATES}: joint names, position or effort length')
-        else:
-            out.states[msg.stamp_ns] = (q, tau)
+    if ESTIMATES in raw:
+        c = raw[ESTIMATES]
+        ok, values = c.take(joints, 2)
+        for i, (stamp, log_time, good) in enumerate(zip(c.stamp_ns.tolist(), c.log_ns.tolist(),
+                                                        ok.tolist())):
+            if not good:
+                skip(f'{ESTIMATES}: joint names or effort length')
+            elif stamp in out.estimates:
+                skip(f'{ESTIMATES}: repeated stamp')
+            else:
+                out.estimates[stamp] = values[i]
+                out.estimate_log.append((log_time, stamp))
+    if TRUTH in raw:
+        c = raw[TRUTH]
+        ok, values = c.take(joints, 2)
+        for i, (stamp, good) in enumerate(zip(c.stamp_ns.tolist(), ok.tolist())):
+            if good:
+                out.truth[stamp] = values[i]
+            else:
+                skip(f'{TRUTH}: joint names or effort length')
+    if STATES in raw:
+        c = raw[STATES]
+        ok_q, q = c.take(joints, 0)
+        ok_tau, tau = c.take(joints, 2)
+        for i, (stamp, good) in enumerate(zip(c.stamp_ns.tolist(), (ok_q & ok_tau).tolist())):
+            if good:
+                out.states[stamp] = (q[i], tau[i])
+            else:
+                skip(f'{STATES}: joint names, position or effort length')
     out.seconds = time.perf_counter() - start
     return out
 

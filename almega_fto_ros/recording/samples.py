@@ -38,11 +38,12 @@ from tqdm import tqdm
 
 from ..errors import ParameterError
 from .cdr import BOOL, FLOAT64_MULTI_ARRAY, JOINT_STATE, JointStateMsg, NS  # noqa: F401
+from .columns import JointStateColumns, read_columns
 from .contents import (align_contents, AlignedSamples, BagContents, check_topics,  # noqa: F401
                        collision_at, load_contents, missing_topics_message,
                        PROGRESS_MIN_MESSAGES, read_contents, REQUIRED, sample_times, TOPICS,
                        WALL_CLOCK_STAMP)
-from .messages import (_ChannelDecoder, _read_files, bag_files, COLLISION,  # noqa: F401
+from .messages import (_ChannelDecoder, bag_files, COLLISION,  # noqa: F401
                        COMMANDS, ESTIMATES, iter_messages, JointMap, merge_stats, progress,
                        RawMessage, SampleError, STATES, summary_counts, TRUTH)
 from .reader import ReadStats
@@ -190,44 +191,37 @@ def _add(skipped: Dict[str, int], reason: str, count: int = 1) -> None:
         skipped[reason] = skipped.get(reason, 0) + int(count)
 
 
-def _map_states(msgs: List[JointStateMsg], joints: JointMap, need_effort: bool,
+def _map_states(states: JointStateColumns, joints: JointMap, need_effort: bool,
                 skipped: Dict[str, int]) -> Tuple[np.ndarray, ...]:
-    """Map the state messages by name and check them; return the rows kept, in file order.
+    """Map the state messages by name (once per layout) and check them; return the rows
+    kept, in file order.
 
     Returns:
         ``(message index, q, v, effort or None, has velocity)`` of the messages kept.
     """
     n = len(joints.names)
-    groups: Dict[tuple, List[int]] = {}
-    for i, m in enumerate(msgs):
-        key = (m.name, m.position.size, m.velocity.size, m.effort.size)
-        groups.setdefault(key, []).append(i)
     rows, qs, vs, es, hv = [], [], [], [], []
-    for (names, n_pos, n_vel, n_eff), members in groups.items():
+    for layout in states.layouts:
+        names, (n_pos, n_vel, n_eff), members = layout.names, layout.counts, layout.rows
         index = joints.index(names)
         width = len(names) if names else n
         if index is None:
-            _add(skipped, SKIP_MISSING_JOINTS, len(members))
+            _add(skipped, SKIP_MISSING_JOINTS, members.size)
             continue
         if len(set(names)) != len(names):
-            _add(skipped, SKIP_DUPLICATE_NAMES, len(members))
+            _add(skipped, SKIP_DUPLICATE_NAMES, members.size)
             continue
         if n_pos != width or n_vel not in (0, width) or (need_effort and n_eff != width):
-            _add(skipped, SKIP_LENGTHS, len(members))
+            _add(skipped, SKIP_LENGTHS, members.size)
             continue
-        members_arr = np.array(members, dtype=np.intp)
-        q = np.stack([msgs[i].position for i in members])[:, index].astype(float)
-        if n_vel:
-            v = np.stack([msgs[i].velocity for i in members])[:, index].astype(float)
-        else:
-            v = np.full((len(members), n), np.nan)
-        e = (np.stack([msgs[i].effort for i in members])[:, index].astype(float)
-             if need_effort else np.zeros((len(members), n)))
+        q = layout.field(0)[:, index]
+        v = layout.field(1)[:, index] if n_vel else np.full((members.size, n), np.nan)
+        e = layout.field(2)[:, index] if need_effort else np.zeros((members.size, n))
         ok = np.isfinite(q).all(axis=1) & np.isfinite(e).all(axis=1)
         if n_vel:
             ok &= np.isfinite(v).all(axis=1)
         _add(skipped, SKIP_NON_FINITE, int((~ok).sum()))
-        rows.append(members_arr[ok])
+        rows.append(members[ok].astype(np.intp))
         qs.append(q[ok])
         vs.append(v[ok])
         es.append(e[ok])
@@ -237,6 +231,26 @@ def _map_states(msgs: List[JointStateMsg], joints: JointMap, need_effort: bool,
         return np.zeros(0, dtype=np.intp), empty, empty, empty, np.zeros(0, dtype=bool)
     order = np.argsort(np.concatenate(rows), kind='stable')
     return tuple(np.concatenate(a)[order] for a in (rows, qs, vs, es, hv))
+
+
+def _add_in_order(skipped: Dict[str, int], found: Sequence[Tuple[str, np.ndarray]]) -> None:
+    """Count ``(reason, indices)`` pairs, the reasons in the order of their first index (as a
+    message-by-message count would have met them)."""
+    for reason, where in sorted((f for f in found if f[1].size), key=lambda f: f[1][0]):
+        _add(skipped, reason, where.size)
+
+
+def _increasing(stamps: np.ndarray, skipped: Dict[str, int]) -> np.ndarray:
+    """Return which stamps are kept: each above every stamp before it (the stamps of the
+    stream increase strictly); count the others as repeated or backwards."""
+    before = np.empty_like(stamps)
+    if stamps.size:
+        before[0] = np.iinfo(np.int64).min
+        np.maximum.accumulate(stamps[:-1], out=before[1:])
+    keep = stamps > before
+    _add_in_order(skipped, [(SKIP_REPEATED, np.flatnonzero(stamps == before)),
+                            (SKIP_BACKWARDS, np.flatnonzero(stamps < before))])
+    return keep
 
 
 def read_joint_stream(path: Union[str, os.PathLike], topic: str = STATES,
@@ -286,7 +300,8 @@ def read_joint_stream(path: Union[str, os.PathLike], topic: str = STATES,
     commands = torque != EFFORT
     wanted = [topic] + ([torque] if commands else [])
     truth_topic = truth_topic or None
-    if truth_topic and truth_topic not in wanted:
+    truth_read = bool(truth_topic) and truth_topic not in wanted
+    if truth_read:
         wanted.append(truth_topic)
     counts_summary, present = summary_counts(files)
 
@@ -307,36 +322,30 @@ def read_joint_stream(path: Union[str, os.PathLike], topic: str = STATES,
         expected.setdefault(truth_topic, JOINT_STATE)
     bar = _progress(total, f'reading {Path(path).name}', progress)
     try:
-        messages, stats, metadata = _read_files(files, wanted, bar, expected)
+        columns, others, stats, metadata = read_columns(files, wanted, bar, expected)
     finally:
         bar.close()
     for name in wanted[:2 if commands else 1]:
         if name not in stats.topics:
             raise lacks(name, sorted(stats.topics))
     counts = {t: 0 for t in wanted if t in stats.topics}
-    states: List[JointStateMsg] = []
-    state_log: List[int] = []
+    for t, c in columns.items():
+        counts[t] = len(c)
     command_log: List[int] = []
     command_values: List[np.ndarray] = []
-    truths: List[JointStateMsg] = []
-    for m in messages:
+    for m in others:
         counts[m.topic] += 1
-        if m.topic == topic:
-            states.append(m.value)
-            state_log.append(m.log_time_ns)
-        elif m.topic == torque and commands:
-            command_log.append(m.log_time_ns)
-            command_values.append(m.value)
-        else:
-            truths.append(m.value)
-    if not states:
+        command_log.append(m.log_time_ns)
+        command_values.append(m.value)
+    states = columns.get(topic)
+    if states is None:
         raise SampleError(f'{path}: no message on {topic}')
     seen: Dict[str, None] = {}
-    for names in dict.fromkeys(m.name for m in states):  # the distinct name lists
+    for names in states.distinct_names():
         seen.update(dict.fromkeys(names))
     if joints is None:
-        first = next((m.name for m in states if m.name), None)
-        width = states[0].position.size
+        first = states.first_names()
+        width = states.layouts[states.layout[0]].counts[0]
         joint_names = list(first) if first else [f'joint_{i + 1}' for i in range(width)]
     else:
         joint_names = [str(j) for j in joints]
@@ -348,8 +357,8 @@ def read_joint_stream(path: Union[str, os.PathLike], topic: str = STATES,
     joint_map = JointMap(joint_names)
     skipped: Dict[str, int] = {}
     rows, q, v, effort, has_v = _map_states(states, joint_map, not commands, skipped)
-    log = np.asarray(state_log, dtype=np.int64)[rows]
-    stamps = np.array([states[i].stamp_ns for i in rows], dtype=np.int64)
+    log = states.log_ns[rows]
+    stamps = states.stamp_ns[rows]
     if commands:
         ok = [i for i, c in enumerate(command_values) if c.size == n]
         _add(skipped, f'{torque}: wrong length', len(command_values) - len(ok))
@@ -368,14 +377,7 @@ def read_joint_stream(path: Union[str, os.PathLike], topic: str = STATES,
         _add(skipped, SKIP_NON_FINITE, int((~finite).sum()))
         rows, q, v, has_v, stamps, effort = (a[finite] for a in
                                              (rows, q, v, has_v, stamps, effort))
-    keep = np.zeros(stamps.size, dtype=bool)
-    last = None
-    for i, s in enumerate(stamps.tolist()):
-        if last is not None and s <= last:
-            _add(skipped, SKIP_REPEATED if s == last else SKIP_BACKWARDS)
-        else:
-            keep[i] = True
-            last = s
+    keep = _increasing(stamps, skipped)
     stamps, q, v, effort, has_v = stamps[keep], q[keep], v[keep], effort[keep], has_v[keep]
     if stamps.size == 0:
         why = ', '.join(f'{r} {c}' for r, c in skipped.items()) or 'none'
@@ -383,6 +385,7 @@ def read_joint_stream(path: Union[str, os.PathLike], topic: str = STATES,
                           f'joints {joint_names}; skipped: {why})')
     truth = None
     if truth_topic and truth_topic in stats.topics:
+        truths = columns.get(truth_topic) if truth_read else None
         truth = _align_truth(truths, joint_map, stamps, truth_topic, skipped)
     return JointStream(joint_names=joint_names, stamp_ns=stamps,
                        t=(stamps - stamps[0]).astype(float) / NS, q=q, v=v, effort=effort,
@@ -396,23 +399,24 @@ def _progress(total: Optional[int], label: str, enabled: Optional[bool]) -> tqdm
     return progress(total, label, enabled)
 
 
-def _align_truth(truths: List[JointStateMsg], joints: JointMap, stamps: np.ndarray,
+def _align_truth(truths: Optional[JointStateColumns], joints: JointMap, stamps: np.ndarray,
                  topic: str, skipped: Dict[str, int]) -> np.ndarray:
-    """Return the truth effort at each sample stamp (NaN rows where there is none)."""
-    by_stamp: Dict[int, np.ndarray] = {}
-    for m in truths:
-        value = joints.take(m.name, m.effort)
-        if value is None:
-            _add(skipped, f'{topic}: missing joints or wrong length')
-        elif m.stamp_ns in by_stamp:
-            _add(skipped, f'{topic}: repeated stamp')
-        else:
-            by_stamp[m.stamp_ns] = value
+    """Return the truth effort at each sample stamp (NaN rows where there is none); the first
+    truth message of a stamp counts, the later ones are counted as repeated."""
     out = np.full((stamps.size, len(joints.names)), np.nan)
-    for i, s in enumerate(stamps.tolist()):
-        value = by_stamp.get(s)
-        if value is not None:
-            out[i] = value
+    if truths is None or not len(truths):
+        return out
+    ok, values = truths.take(joints, 2)
+    good = np.flatnonzero(ok)
+    unique, first = np.unique(truths.stamp_ns[good], return_index=True)
+    repeated = np.ones(good.size, dtype=bool)
+    repeated[first] = False
+    _add_in_order(skipped, [(f'{topic}: missing joints or wrong length', np.flatnonzero(~ok)),
+                            (f'{topic}: repeated stamp', good[repeated])])
+    if unique.size:
+        at = np.minimum(np.searchsorted(unique, stamps), unique.size - 1)
+        hit = unique[at] == stamps
+        out[hit] = values[good[first[at[hit]]]]
     return out
 
 
