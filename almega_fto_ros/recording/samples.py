@@ -229,6 +229,8 @@ def _map_states(states: JointStateColumns, joints: JointMap, need_effort: bool,
     if not rows:
         empty = np.zeros((0, n))
         return np.zeros(0, dtype=np.intp), empty, empty, empty, np.zeros(0, dtype=bool)
+    if len(rows) == 1:          # one layout: its rows are in file order already
+        return rows[0], qs[0], vs[0], es[0], hv[0]
     order = np.argsort(np.concatenate(rows), kind='stable')
     return tuple(np.concatenate(a)[order] for a in (rows, qs, vs, es, hv))
 
