@@ -236,6 +236,7 @@ class _CompiledFile:
         if not self.path.is_file():
             raise BagError(f'{self.path} is not a file')
         self.stats = stats
+        self.columns.clear_channels()       # this file's channel ids are its own
         framing = self.bag.framing
 
         def split(chunk, _skip):

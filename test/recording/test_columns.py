@@ -14,6 +14,7 @@ import os
 from pathlib import Path
 
 from mcap.reader import make_reader
+from mcap.writer import CompressionType, Writer as McapWriter
 import numpy as np
 import pytest
 from rosbags.rosbag2 import StoragePlugin, Writer
@@ -22,7 +23,8 @@ from rosbags.typesys import get_typestore, Stores
 from almega_fto_ros.core.closed_loop import run_closed_loop
 from almega_fto_ros.core.estimation import kernel
 from almega_fto_ros.core.scenario import load_scenario
-from almega_fto_ros.recording import BagWriter, JointMap, read_joint_stream, write_run_bag
+from almega_fto_ros.recording import (BagWriter, JointMap, message_schema, read_joint_stream,
+                                      write_run_bag)
 from almega_fto_ros.recording.cdr import BOOL, FLOAT64_MULTI_ARRAY, JOINT_STATE
 from almega_fto_ros.recording.columns import read_columns
 from almega_fto_ros.recording.contents import read_contents
@@ -265,3 +267,51 @@ def test_a_malformed_payload_fails_alike(monkeypatch, tmp_path):
     compiled, reference = both(monkeypatch, read_joint_stream, path)
     assert isinstance(compiled, BagError) and 'cannot decode a message on' in str(compiled)
     assert_same(compiled, reference)
+
+
+def mcap_file(path: Path, topics, messages, **options) -> None:
+    """Write ``(topic, payload, log time)`` messages with the mcap library's own writer, the
+    channels registered in the order of ``topics``."""
+    with open(path, 'wb') as f:
+        writer = McapWriter(f, **options)
+        writer.start(profile='ros2', library='test')
+        ids = {}
+        for topic in topics:
+            schema = message_schema(JOINT_STATE)
+            sid = writer.register_schema(name=schema.name, encoding='ros2msg',
+                                         data=schema.text.encode())
+            ids[topic] = writer.register_channel(topic=topic, message_encoding='cdr',
+                                                 schema_id=sid)
+        for topic, data, log in messages:
+            writer.add_message(channel_id=ids[topic], log_time=log, data=data,
+                               publish_time=log)
+        writer.finish()
+
+
+def test_a_directory_of_files_with_their_own_channel_ids(monkeypatch, tmp_path):
+    """Three files of one rosbag2 directory, written by the mcap library: zstd chunks, lz4
+    chunks, no chunks; the two topics' channel ids swapped from one file to the next, the
+    stamps restarting in the last file."""
+    directory = tmp_path / 'split'
+    directory.mkdir()
+    rng = np.random.default_rng(11)
+    options = [{'compression': CompressionType.ZSTD, 'chunk_size': 2000},
+               {'compression': CompressionType.LZ4, 'chunk_size': 2000},
+               {'use_chunking': False}]
+    for i, option in enumerate(options):
+        messages = []
+        for k in range(60):
+            stamp = (0 if i == 2 else i * 60) * 1_000_000 + k * 1_000_000
+            names = JOINTS if k % 20 < 10 else JOINTS[::-1]
+            messages.append((STATES, joint_state_cdr(stamp, names, *rng.normal(size=(3, 3))),
+                             stamp + 10))
+            messages.append((TRUTH, joint_state_cdr(stamp, names[::-1], [], [],
+                                                    rng.normal(size=3)), stamp + 20))
+        topics = [STATES, TRUTH] if i % 2 == 0 else [TRUTH, STATES]
+        mcap_file(directory / f'run_{i}.mcap', topics, messages, **option)
+    expected = {STATES: JOINT_STATE, TRUTH: JOINT_STATE}
+    assert_reads_equal(monkeypatch, directory, list(expected), expected, joints=JOINTS)
+    stream = read_joint_stream(directory, joints=JOINTS)
+    assert len(stream) == 120
+    assert stream.skipped == {'backwards stamp': 60, f'{TRUTH}: repeated stamp': 60}
+    assert np.isfinite(stream.truth).all()

@@ -6,6 +6,7 @@
 #include <pybind11/pybind11.h>
 #include <pybind11/stl.h>
 
+#include <algorithm>
 #include <array>
 #include <cstdint>
 #include <string>
@@ -128,6 +129,8 @@ void register_bag(py::module_& m) {
            "Say what run() does with the messages of channel (an MCAP channel id); table: "
            "the table of action 'table'.")
       .def("action", &BagColumns::action, "channel"_a, "The action of a channel.")
+      .def("clear_channels", &BagColumns::clear_channels,
+           "Forget every channel's action (before a new file: its channel ids are its own).")
       .def("run", &run, "data"_a, "pos"_a, "stop"_a,
            "Decode the Message records of a framed chunk (bytes) from byte pos to stop "
            "(record boundaries): 'skip' channels passed over, 'table' channels' payloads "

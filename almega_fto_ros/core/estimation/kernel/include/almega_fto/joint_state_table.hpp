@@ -10,6 +10,7 @@
 
 #pragma once
 
+#include <algorithm>
 #include <array>
 #include <cstddef>
 #include <cstdint>
@@ -144,6 +145,11 @@ class BagColumns {
   void set_channel(std::uint16_t channel, ChannelAction action, int table) {
     actions_[channel] = action;
     table_of_[channel] = action == ChannelAction::kTable ? table : -1;
+  }
+  // Forget every channel's action (a new file: its channel ids are its own).
+  void clear_channels() {
+    std::fill(actions_.begin(), actions_.end(), ChannelAction::kUndecided);
+    std::fill(table_of_.begin(), table_of_.end(), -1);
   }
   ChannelAction action(std::uint16_t channel) const { return actions_[channel]; }
   int table_of(std::uint16_t channel) const { return table_of_[channel]; }
