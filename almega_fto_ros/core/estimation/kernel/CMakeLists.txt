@@ -17,7 +17,9 @@ find_package(pybind11 CONFIG REQUIRED)
 
 # NO_EXTRAS: no link-time optimization, as the previous setuptools build (LTO compiles the
 # whole module again at link time).
-pybind11_add_module(_kernel MODULE NO_EXTRAS bindings.cpp bindings_bag.cpp)
+pybind11_add_module(_kernel MODULE NO_EXTRAS bindings.cpp)
+# The bag read's bindings (the submodule _kernel.bag).
+target_sources(_kernel PRIVATE bindings_bag.cpp)
 target_include_directories(_kernel PRIVATE ${CMAKE_CURRENT_SOURCE_DIR}/include)
 # The model, its algorithms and serialization: Pinocchio's headers target (its compile
 # definitions, Eigen, Boost) and the pinocchio_default library with its explicit template

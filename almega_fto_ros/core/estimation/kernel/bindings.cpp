@@ -34,6 +34,9 @@ using Vec = Eigen::VectorXd;
 using Array = py::array_t<double, py::array::c_style | py::array::forcecast>;
 using Flags = py::array_t<bool, py::array::c_style | py::array::forcecast>;
 
+// bindings_bag.cpp: the bag read (the submodule _kernel.bag).
+void register_bag(py::module_& m);
+
 namespace {
 
 const double* vector_data(const Array& a, py::ssize_t n, const char* name) {
@@ -171,13 +174,11 @@ py::tuple terms_batch(Dynamics& dyn, const Array& q, const Array& v) {
 
 }  // namespace
 
-// bindings_bag.cpp: the bag read (submodule _kernel.bag).
-void register_bag(py::module_& m);
-
 PYBIND11_MODULE(_kernel, m) {
   m.doc() = "The compiled sample of the momentum observers and the collision detector "
             "(C++ headers include/almega_fto/*.hpp; Python side: "
             "almega_fto_ros.core.estimation.kernel).";
+  register_bag(m);
 
   py::class_<Constants>(m, "Constants",
                         "The numerical constants shared with the Python reference (defined in "
@@ -367,5 +368,4 @@ PYBIND11_MODULE(_kernel, m) {
         "estimate of the last state done.");
   m.def("terms_batch", &terms_batch, "dynamics"_a, "q"_a, "v"_a,
         "(p, rigid) of every state of (N, n) tables q [rad], v [rad/s], as Dynamics.terms.");
-  register_bag(m);
 }
