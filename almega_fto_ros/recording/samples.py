@@ -10,8 +10,9 @@ Shared by ``report``, ``replay``, ``identify`` and ``calibrate``. Two readers:
   truth, states, collision flags), per stamp, then the samples that have all three.
 
 Layout: the bag's files, progress bar, decoded messages and :class:`JointMap` are in
-:mod:`.messages`, the fast CDR decoders in :mod:`.cdr`, the report's per-stamp series and
-their alignment in :mod:`.contents`; this module has the joint stream
+:mod:`.messages`, the fast CDR decoders in :mod:`.cdr`, the JointState topics as per-layout
+tables (read by the compiled kernel, or by the Python reference) in :mod:`.columns`, the
+report's per-stamp series and their alignment in :mod:`.contents`; this module has the joint stream
 (:func:`read_joint_stream`, :func:`parse_time_bound`) and re-exports the others' public names,
 so that ``from almega_fto_ros.recording.samples import ...`` keeps working.
 
@@ -19,11 +20,13 @@ Joint mapping: every JointState is mapped by ``name`` (:class:`JointMap`), never
 driver's message may carry more joints (a gripper) in any order. A message without names is
 taken positionally when its arrays have exactly one value per joint.
 
-Decoding: the CDR payloads of JointState, Float64MultiArray and Bool (plain CDR, either byte
-order) are decoded by :mod:`.cdr`, straight into numpy arrays; any other encoding or type goes
-through mcap-ros2-support's decoder (from the schema in the bag), as :func:`~.reader.read_bag`
-does. A truncated bag (killed recorder) is read up to its last complete chunk;
-:class:`~.reader.ReadStats` says how much was recovered.
+Decoding: the JointStates are decoded by the compiled kernel into per-layout tables
+(:func:`~.columns.read_columns`, the names mapped once per name list) when it is built; the
+Python reference, and every payload the kernel leaves, decode the CDR payloads of JointState,
+Float64MultiArray and Bool (plain CDR, either byte order) with :mod:`.cdr`, straight into
+numpy arrays; any other encoding or type goes through mcap-ros2-support's decoder (from the
+schema in the bag), as :func:`~.reader.read_bag` does. A truncated bag (killed recorder) is
+read up to its last complete chunk; :class:`~.reader.ReadStats` says how much was recovered.
 """
 
 from dataclasses import dataclass, replace
