@@ -393,3 +393,19 @@ def test_the_study_chooses_exposed_off_grid_points_and_sums_up(almega):
     assert s['force_within_10'] == pytest.approx(100 / 3)
     assert s['unobservable_as_point'] == 1 and s['wrong_points'] == 1
     assert s['link_right_all'] == pytest.approx(80.0)
+
+
+def test_a_wrist_contact_mimicked_by_the_forearm_lists_both_links(almega):
+    """The estimate of a study contact on the Almega's wrist housing (link_5, 180 N nearly
+    through axis 5: 0.1 N·m on joint 5, under the estimate's error) is explained as well by a
+    forearm point: the localizer must list link_5, the true link, among the links (the
+    coarse grid's error, |F| times half its spacing, once hid it and the forearm came alone:
+    a wrong link), and name no point off link_5."""
+    _, loc = almega
+    q = [1e-4, 0.3076, 0.3968, 0.2933, 0.9849, 0.0016]
+    tau_hat = [-10.60, -110.54, -12.23, -0.59, -0.09, -0.13]
+    est = loc.localize(q, tau_hat, 2)
+    assert 'link_5' in est.links and est.link in est.links
+    assert est.kind != 'point' or est.link == 'link_5'
+    for link in est.links:      # every link listed holds a point within the margin
+        assert link in ('link_4', 'link_5')

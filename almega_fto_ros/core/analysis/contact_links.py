@@ -16,9 +16,14 @@ speed a omega cos(omega t_c) and the reference goes a (1 - s_c) [m] beyond it.
 At the sample of the largest true force the observer's estimate tau_d_hat is localized
 (:class:`~..estimation.localization.ContactLocalizer`, candidates from the isolated joint: the
 highest one above its contact threshold) and compared with the truth; the contact is
-*observable* when the localizer, given the exact torque J_c(p)^T F of the true contact and its
-link, determines a point with its margins doubled (:data:`OBSERVABILITY_MARGIN`: the pose,
-not the estimate, decides it, with room for the estimate's error).
+*observable* when the localizer, given the exact torque J_c(p)^T F of the true contact and
+every body as a candidate, determines a point with its margins doubled
+(:data:`OBSERVABILITY_MARGIN`: the pose, not the estimate, decides it, with room for the
+estimate's error). Every body, not the true one and those beyond it: the estimate's candidates
+start at the isolated joint, which can be below the true one (a normal force on a cylinder
+around its own joint's axis leaves that joint's torque at zero, and a point of the body before
+explains it as well). A right link is the true one named alone; a wrong link is one whose
+``links`` do not include the true one (an ambiguous estimate lists it among others).
 
 Pure numpy + Pinocchio: no rclpy.
 """
@@ -79,7 +84,8 @@ class CaseResult:
         true_point: The true contact point, base frame [m].
         true_force: The true force on the arm [N].
         speed: The point's speed when it touched the plane [m/s].
-        link_right: The estimate names the true link.
+        link_right: The estimate names the true link and no other (its ``links`` are the
+            true link alone).
         point_error: |p_hat - p| [m] (NaN without a point).
         force_error: (peak |F_hat| - peak |F|) / peak |F| over the contact [-] (NaN without
             a force).
@@ -95,6 +101,20 @@ class CaseResult:
     link_right: bool
     point_error: float
     force_error: float
+
+    @property
+    def link_wrong(self) -> bool:
+        """The estimate does not name the true link among its links (a wrong link; an
+        ambiguous estimate that lists it is not)."""
+        est = self.estimate
+        return (est is not None and est.kind != 'none' and
+                self.case.link not in (est.links or [est.link]))
+
+    @property
+    def ambiguous(self) -> bool:
+        """The estimate names more than one link, the true one among them."""
+        return (self.estimate is not None and len(self.estimate.links) > 1 and
+                not self.link_wrong)
 
 
 def contact_cases(localizer: ContactLocalizer, q0: np.ndarray, joints: Sequence[int],
@@ -203,11 +223,12 @@ def evaluate_case(case: ContactCase, localizer: ContactLocalizer, q: np.ndarray,
     strict = copy.copy(localizer)
     strict.tolerance *= OBSERVABILITY_MARGIN
     strict.relative_tolerance *= OBSERVABILITY_MARGIN
-    truth = strict.localize(q_true[k], tau_true, case.joint)
+    truth = strict.localize(q_true[k], tau_true)
     observable = truth.kind == 'point'
     isolated = isolated_joint(tau_hat[k], threshold)
     est = None if isolated is None else localizer.localize(q[k], tau_hat[k], isolated)
-    link_right = est is not None and est.kind != 'none' and est.joint == case.joint
+    link_right = (est is not None and est.kind != 'none' and est.link == case.link and
+                  set(est.links or [est.link]) == {case.link})
     perr = (float(np.linalg.norm(est.point - point[k])) if est is not None and
             est.point is not None else float('nan'))
     ferr = float('nan')
@@ -230,8 +251,9 @@ def summary(results: Sequence[CaseResult]) -> dict:
     ones with a point), force_within_10 (share of the observable ones with |F| within 10 %,
     %), unobservable, unobservable_as_point (reported as a point although the pose does not
     determine it with the doubled margins), wrong_points (points, observable or not, more
-    than :data:`WRONG_POINT` from the truth), link_right_all (share of all detected contacts,
-    %), detected.
+    than :data:`WRONG_POINT` from the truth), wrong_links (contacts, observable or not, whose
+    estimate does not list the true link), ambiguous (observable / all: the true link
+    listed with others), link_right_all (share of all detected contacts, %), detected.
     """
     obs = [r for r in results if r.observable]
     pts = np.array([r.point_error for r in obs if np.isfinite(r.point_error)])
@@ -254,6 +276,9 @@ def summary(results: Sequence[CaseResult]) -> dict:
         'unobservable_as_point': sum(1 for r in unobs if r.estimate is not None and
                                      r.estimate.kind == 'point'),
         'wrong_points': sum(1 for r in results if r.point_error > WRONG_POINT),
+        'wrong_links': sum(1 for r in results if r.link_wrong),
+        'ambiguous_observable': sum(1 for r in obs if r.ambiguous),
+        'ambiguous': sum(1 for r in results if r.ambiguous),
         'link_right_all': share(sum(r.link_right for r in detected), len(detected)),
         'detected': len(detected),
     }

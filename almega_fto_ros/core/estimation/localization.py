@@ -324,29 +324,40 @@ class ContactLocalizer:
             F, r2 = self._evaluate(self.surfaces[j], J, tau, tau2, self._mono[j])
             found.append((j, J, pd.oMi[jid], r2))
         margin = self.tolerance + self.relative_tolerance * tau_norm
-        j, J, M, r2 = min(found, key=lambda f: float(f[3].min()))
-        best_local = self.surfaces[j].points[int(np.argmin(r2))]
-        # step 3: the fine samples around the best one
-        fine = self.fine[j]
-        sub = fine.subset(self._cells[j].within(best_local, 1.5 * self.spacing))
-        F_f, r2_f = self._evaluate(sub, J, tau, tau2)
-        kf = int(np.argmin(r2_f))
-        residual = float(np.sqrt(r2_f[kf]))
+        # step 3: on every candidate body, the fine samples around its best sample (the
+        # coarse grid's own error, up to |F| times half its spacing, would decide otherwise)
+        refined = []
+        for jb, Jb, _, r2b in found:
+            near = self._cells[jb].within(self.surfaces[jb].points[int(np.argmin(r2b))],
+                                          1.5 * self.spacing)
+            sub = self.fine[jb].subset(near)
+            F_f, r2_f = self._evaluate(sub, Jb, tau, tau2)
+            kf = int(np.argmin(r2_f))
+            refined.append((float(r2_f[kf]), sub, kf, F_f[kf]))
+        best = min(range(len(found)), key=lambda i: refined[i][0])
+        j, J, M, _ = found[best]
+        r2_best, sub, kf, F_best = refined[best]
+        residual = float(np.sqrt(r2_best))
         R, o = M.rotation, M.translation
-        point, normal, force = M.act(sub.points[kf]), R @ sub.normals[kf], R @ F_f[kf]
+        point, normal, force = M.act(sub.points[kf]), R @ sub.normals[kf], R @ F_best
         link = sub.links[int(sub.link_index[kf])]
-        # step 4: the points that explain the torque as well, on every candidate body
+        # step 4: the points that explain the torque as well, on every candidate body: its
+        # samples within the limit and its refined best point
         limit = residual ** 2 + margin ** 2
         spread = 0.0
         links: List[str] = []
-        for jb, _, Mb, r2b in found:
+        for (jb, _, Mb, r2b), (r2_fb, sub_b, kb, _) in zip(found, refined):
             close = r2b <= limit
-            if close.any():
-                sb = self.surfaces[jb]
-                links += [sb.links[i] for i in np.unique(sb.link_index[close])
-                          if sb.links[i] not in links]
-                pts = self.surfaces[jb].points[close] @ Mb.rotation.T + Mb.translation
-                spread = max(spread, float(np.linalg.norm(pts - point, axis=1).max()))
+            sb = self.surfaces[jb]
+            names = [sb.links[i] for i in np.unique(sb.link_index[close])]
+            pts = sb.points[close]
+            if r2_fb <= limit:
+                names.append(sub_b.links[int(sub_b.link_index[kb])])
+                pts = np.vstack([pts, sub_b.points[kb]])
+            links += [name for name in dict.fromkeys(names) if name not in links]
+            if len(pts):
+                world = pts @ Mb.rotation.T + Mb.translation
+                spread = max(spread, float(np.linalg.norm(world - point, axis=1).max()))
         J = pin.getJointJacobian(pm, pd, self._joint_ids[j],
                                  pin.ReferenceFrame.LOCAL_WORLD_ALIGNED)
         sv = np.linalg.svd(J, compute_uv=False)
