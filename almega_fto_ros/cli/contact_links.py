@@ -8,14 +8,19 @@ criteria (right link in >= 95 % of the observable contacts, point error median <
 95th percentile <= 5 cm, |F| within 10 % at the peak, the unobservable ones never reported as
 a point).
 
-The observer's model: ``plant`` (default) gives it the plant's true inertias and friction,
-what identification recovers (docs/REAL_ARM.md: the identified residual equals the true
-model's to 0.1 %); ``nominal`` the URDF and the scenario's friction guess.
+The observer's model: ``identified`` (default) runs the real-arm path of docs/REAL_ARM.md
+first: an excitation trajectory (``excite``'s optimizer: 4 harmonics, 10 s period) played
+contact-free on the scenario's plant for ``--identification-duration`` seconds, the
+recorded states (measured positions, velocities and effort, stamps with jitter, the dropped
+ones missing) identified as ``identify`` does, and the identified URDF and friction given to
+the observer; ``plant`` gives it the plant's true inertias and friction (what identification
+recovers at best); ``nominal`` the URDF and the scenario's friction guess.
 
 Examples::
 
     contact_links                                    # the Almega 16, 6 axes
     contact_links --scenario contact_links_panda     # the Panda (collision meshes)
+    contact_links --observer-model plant             # the true plant's model instead
     contact_links --json out/contact_links.json
 
 Exit status: 0 on success, 2 on a bad scenario, parameter or argument.
@@ -34,11 +39,15 @@ from ..core import params as P
 from ..core.analysis.contact_links import (case_overrides, contact_cases, evaluate_case,
                                            summary)
 from ..core.closed_loop import run_closed_loop
+from ..core.dynamics.model import RobotModel
 from ..core.dynamics.urdf_io import body_inertias, urdf_with_inertials
 from ..core.estimation.localization import ContactLocalizer
+from ..core.identification import identify
+from ..core.identification.excitation import optimize_excitation
 from ..core.scenario import build_model, build_plant, load_scenario
 from ..errors import ParameterError
 from .config import run_command
+from .excite import params_document
 
 
 def parse_args(argv: Optional[List[str]] = None) -> argparse.Namespace:
@@ -50,9 +59,12 @@ def parse_args(argv: Optional[List[str]] = None) -> argparse.Namespace:
                     help='reference frequencies [rad/s]: the two speeds (default 1.5,3.0)')
     ap.add_argument('--first-link', type=int, default=3,
                     help='1-based first link hit (default 3: the third)')
-    ap.add_argument('--observer-model', choices=('plant', 'nominal'), default='plant',
-                    help="the observer's model (default plant: the identified model's "
-                    'stand-in)')
+    ap.add_argument('--observer-model', choices=('identified', 'plant', 'nominal'),
+                    default='identified',
+                    help="the observer's model (default identified: excitation run on the "
+                    'plant, then identify; plant: its true inertias and friction)')
+    ap.add_argument('--identification-duration', type=float, default=30.0,
+                    help='length of the contact-free excitation run [s] (default 30)')
     ap.add_argument('--seed', type=int, default=0, help='seed of the point choice')
     ap.add_argument('--json', metavar='FILE', help='write the rows and the summary as JSON')
     ap.add_argument('--save', metavar='DIR',
@@ -68,6 +80,41 @@ def observer_model_overrides(sim_values: dict, obs_values: dict) -> dict:
     urdf = urdf_with_inertials(nominal.urdf_xml, nominal, body_inertias(plant))
     friction = {k: v for k, v in sim_values.items() if k.startswith('friction.')}
     return {'robot_description': urdf, **friction}
+
+
+def identified_observer_overrides(scenario: str, model: RobotModel, duration: float,
+                                  seed: int = 0) -> tuple:
+    """Identify the scenario's plant as on a real arm (module docstring); return (the
+    observer's overrides: the identified URDF and friction, the :class:`Identification`,
+    the excitation's condition number)."""
+    traj = optimize_excitation(model, 4, restarts=1, max_iter=40, seed=seed)
+    over = {P.SIM: {'duration': float(duration), 'contact.enabled': False}}
+    r = run_closed_loop(load_scenario(scenario, over, extra_files=[params_document(traj)]))
+    used = r.received
+    result = identify(model, r.stamp[used], r.q[used], r.v[used], r.effort[used])
+    return ({'robot_description': result.urdf_xml, **result.model.friction.to_params()},
+            result, float(traj.info['condition']))
+
+
+def observer_overrides(args: argparse.Namespace, sim_v: dict, obs_v: dict,
+                       model: RobotModel) -> dict:
+    """Return the observer's overrides of ``--observer-model`` (printing what was done)."""
+    if args.observer_model == 'nominal':
+        return {}
+    if args.observer_model == 'plant':
+        return observer_model_overrides(sim_v, obs_v)
+    if not (np.isfinite(args.identification_duration) and args.identification_duration >= 10):
+        raise ParameterError('--identification-duration', args.identification_duration,
+                             'a duration >= 10 [s]')
+    start = time.perf_counter()
+    over, result, condition = identified_observer_overrides(
+        args.scenario, model, args.identification_duration)
+    print(f'identified on a {args.identification_duration:g} s excitation run (condition '
+          f'number {condition:.3g}; {result.rank} base parameters; friction '
+          f'{result.friction_model}) in {time.perf_counter() - start:.0f} s; holdout residual '
+          f'RMS nominal {np.round(result.rms_holdout_nominal, 2).tolist()} -> identified '
+          f'{np.round(result.rms_holdout, 2).tolist()} N·m')
+    return over
 
 
 def run(args: argparse.Namespace) -> int:
@@ -88,7 +135,7 @@ def run(args: argparse.Namespace) -> int:
     start = time.perf_counter()
     localizer = ContactLocalizer(model)
     setup = time.perf_counter() - start
-    obs_over = observer_model_overrides(sim_v, obs_v) if args.observer_model == 'plant' else {}
+    obs_over = observer_overrides(args, sim_v, obs_v, model)
     q0 = np.asarray(ctl_v['reference.offset'], dtype=float) * np.ones(model.n)
     cases = contact_cases(localizer, q0, range(args.first_link - 1, model.n), args.points,
                           omegas, args.seed)
@@ -114,7 +161,7 @@ def run(args: argparse.Namespace) -> int:
                             r.contact_force, r.contact_point, threshold, speed)
         results.append(res)
         est = res.estimate
-        kind = 'not detected' if est is None else f'{est.kind} ({est.link})'
+        kind = 'not detected' if est is None else f'{est.kind} ({", ".join(est.links)})'
         print(f'| {case.link} | {np.round(case.point, 3).tolist()} | {speed:.3f} | '
               f'{np.linalg.norm(res.true_force):.0f} | {"yes" if res.observable else "no"} | '
               f'{kind} | {"yes" if res.link_right else "no"} | {res.point_error * 100:.2f} | '
@@ -125,6 +172,8 @@ def run(args: argparse.Namespace) -> int:
                      'observable': res.observable, 'detected': res.detected,
                      'kind': None if est is None else est.kind,
                      'estimated_link': None if est is None else est.link,
+                     'estimated_links': [] if est is None else est.links,
+                     'link_wrong': res.link_wrong,
                      'link_right': res.link_right, 'point_error': res.point_error,
                      'force_error': res.force_error, 'omega': case.omega,
                      'normal': case.normal.tolist()})
@@ -137,8 +186,10 @@ def run(args: argparse.Namespace) -> int:
           f"{s['force_within_10']:.0f} %")
     print(f"unobservable: {s['unobservable']}, reported as a point: "
           f"{s['unobservable_as_point']}; wrong points (> 5 cm) over all contacts: "
-          f"{s['wrong_points']} (target 0); right link over all {s['detected']} detected "
-          f"contacts: {s['link_right_all']:.0f} %")
+          f"{s['wrong_points']} (target 0); wrong links (the true one not listed): "
+          f"{s['wrong_links']} (target 0); ambiguous (the true link listed with others): "
+          f"{s['ambiguous_observable']} observable, {s['ambiguous']} in all; right link over "
+          f"all {s['detected']} detected contacts: {s['link_right_all']:.0f} %")
     if args.json:
         with open(args.json, 'w') as fh:
             json.dump({'scenario': base.name, 'observer_model': args.observer_model,

@@ -379,20 +379,26 @@ def test_the_study_chooses_exposed_off_grid_points_and_sums_up(almega):
         assert c.link == f'link_{c.joint + 1}'
     z = np.zeros(3)
 
-    def result(observable, kind, link_right, perr, ferr):
+    def result(observable, kind, link_right, perr, ferr, links=('link_3',)):
         from almega_fto_ros.core.estimation.localization import ContactEstimate
-        return CaseResult(cases[0], observable, True, ContactEstimate(kind), z, z, 0.1,
-                          link_right, perr, ferr)
+        est = ContactEstimate(kind, links[-1], 2, links=list(links))
+        return CaseResult(cases[0], observable, True, est, z, z, 0.1, link_right, perr, ferr)
     nan = float('nan')
-    s = summary([result(True, 'point', True, 0.01, 0.05), result(True, 'point', True, 0.03, 0.2),
-                 result(True, 'link', False, nan, nan), result(False, 'point', True, 0.08, 0.0),
-                 result(False, 'link', True, nan, nan)])
+    both = ('link_3', 'link_4')
+    results = [result(True, 'point', True, 0.01, 0.05), result(True, 'point', True, 0.03, 0.2),
+               result(True, 'link', False, nan, nan, both),
+               result(False, 'point', True, 0.08, 0.0),
+               result(False, 'link', False, nan, nan, ('link_4',))]
+    assert [r.ambiguous for r in results] == [False, False, True, False, False]
+    assert [r.link_wrong for r in results] == [False] * 4 + [True]
+    s = summary(results)
     assert s['observable'] == 3 and s['observable_point'] == 2
     assert s['link_right'] == pytest.approx(200 / 3)
     assert s['point_median'] == pytest.approx(0.02)
     assert s['force_within_10'] == pytest.approx(100 / 3)
     assert s['unobservable_as_point'] == 1 and s['wrong_points'] == 1
-    assert s['link_right_all'] == pytest.approx(80.0)
+    assert s['link_right_all'] == pytest.approx(60.0)
+    assert s['wrong_links'] == 1 and s['ambiguous'] == s['ambiguous_observable'] == 1
 
 
 def test_a_wrist_contact_mimicked_by_the_forearm_lists_both_links(almega):

@@ -46,6 +46,10 @@ from ..estimation.localization import ContactEstimate, ContactLocalizer
 CASE_SPACING = 0.0037
 
 
+#: Largest |J_c^+ n| of a contact point, per joint [rad/m] (2 rad for the study's 0.1 m
+#: travel): a point the joints can hardly move along its normal (J_c nearly singular there:
+#: 400 rad/m at a point of the Almega's link_3, whose run diverged) is not a case.
+MAX_MOTION = 20.0
 #: A reported point farther than this from the true one is a wrong point [m].
 WRONG_POINT = 0.05
 #: The truth's determination test uses the localizer's margins times this: a contact is
@@ -119,16 +123,18 @@ class CaseResult:
 
 def contact_cases(localizer: ContactLocalizer, q0: np.ndarray, joints: Sequence[int],
                   points: int, omegas: Sequence[float], seed: int = 0,
-                  clearance: float = 0.015, spacing: float = CASE_SPACING) -> List[ContactCase]:
+                  clearance: float = 0.015, spacing: float = CASE_SPACING,
+                  max_motion: float = MAX_MOTION) -> List[ContactCase]:
     """Choose ``points`` exposed surface points per body of ``joints`` (each at every omega),
-    from a sampling of the surfaces at ``spacing`` [m], off the localizer's grids.
+    from a sampling of the surfaces at ``spacing`` [m], off the localizer's grids, that the
+    joints can run along their normal (:func:`normal_motion` at most ``max_motion`` [rad/m]).
 
     Raises:
-        ValueError: When a body has fewer exposed points than asked.
+        ValueError: When a body has fewer such points than asked.
     """
     model = localizer.model
     pm, pd = model.pin_model, model.pin_data
-    pin.forwardKinematics(pm, pd, q0)
+    pin.computeJointJacobians(pm, pd, q0)
     surfaces = body_surfaces(model, spacing)
     world = []
     for s in surfaces:
@@ -144,12 +150,15 @@ def contact_cases(localizer: ContactLocalizer, q0: np.ndarray, joints: Sequence[
         others = np.vstack([w for k, w in enumerate(world) if w is not None and k != j])
         chosen = []
         for k in rng.permutation(len(s.points)):
-            if np.min(np.linalg.norm(others - world[j][k], axis=1)) >= clearance:
+            if (np.min(np.linalg.norm(others - world[j][k], axis=1)) >= clearance and
+                    np.abs(normal_motion(model, j, s.points[k], s.normals[k])).max()
+                    <= max_motion):
                 chosen.append(k)
                 if len(chosen) == points:
                     break
         if len(chosen) < points:
-            raise ValueError(f'body of joint {j} has {len(chosen)} exposed points, not {points}')
+            raise ValueError(f'body of joint {j} has {len(chosen)} exposed points that the '
+                             f'joints can move along their normal, not {points}')
         for k in chosen:
             for omega in omegas:
                 cases.append(ContactCase(j, s.links[int(s.link_index[k])], s.points[k].copy(),
@@ -157,20 +166,30 @@ def contact_cases(localizer: ContactLocalizer, q0: np.ndarray, joints: Sequence[
     return cases
 
 
+def normal_motion(model: RobotModel, joint: int, point: np.ndarray,
+                  normal: np.ndarray) -> np.ndarray:
+    """Return dq = J_c^+ n [rad/m], the least joint motion that moves ``point`` (in the frame
+    of ``joint``) along its normal n at unit speed, at the pose of the model's last
+    ``computeJointJacobians`` (module docstring)."""
+    pm, pd = model.pin_model, model.pin_data
+    jid = pm.getJointId(model.joint_names[joint])
+    placement = pd.oMi[jid]
+    p = placement.act(point)
+    J = pin.getJointJacobian(pm, pd, jid, pin.ReferenceFrame.LOCAL_WORLD_ALIGNED)
+    jc = J[:3] - pin.skew(p - placement.translation) @ J[3:]
+    return np.linalg.pinv(jc) @ (placement.rotation @ normal)
+
+
 def case_overrides(model: RobotModel, case: ContactCase, q0: np.ndarray,
                    travel: float = 0.1, s_contact: float = 0.94) -> tuple:
     """Return (overrides by node, contact time [s], contact speed [m/s]) of a case (module
     docstring; ``travel`` is a [m], ``s_contact`` is s_c)."""
     pm, pd = model.pin_model, model.pin_data
-    jid = pm.getJointId(model.joint_names[case.joint])
     pin.computeJointJacobians(pm, pd, q0)
-    placement = pd.oMi[jid]
+    placement = pd.oMi[pm.getJointId(model.joint_names[case.joint])]
     p = placement.act(case.point)
     n = placement.rotation @ case.normal
-    J = pin.getJointJacobian(pm, pd, jid, pin.ReferenceFrame.LOCAL_WORLD_ALIGNED)
-    jc = J[:3] - pin.skew(p - placement.translation) @ J[3:]
-    dq = np.linalg.pinv(jc) @ n
-    amplitude = travel * dq
+    amplitude = travel * normal_motion(model, case.joint, case.point, case.normal)
     q_start = q0 - s_contact * amplitude
     frame = pm.getFrameId(case.link)
     offset = pm.frames[frame].placement.actInv(case.point)   # the frame moves with joint j

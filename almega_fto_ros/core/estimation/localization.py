@@ -26,11 +26,15 @@ filter", IROS 2016) without its motion model (each flagged state is solved on it
    (:mod:`~..dynamics.geometry`, about ``spacing`` apart), the best F in the cone: the
    unconstrained minimizer N^-1 b when it is in the cone, else the better of the force along
    the inward normal and along the cone's edge nearest to N^-1 b (each scaled optimally).
-3. The best sample over all candidate bodies (a body whose own joint does not feel the force,
-   e.g. a normal force on a cylinder around its joint's axis, is mimicked by the body before
-   it: step 4 then finds the two and reports no point), and around it the same search on the
-   surface sampled ``refine`` times finer.
-4. Determination: the samples whose squared residual is within margin^2 of the best one
+3. On every candidate body, around its best sample, the same search on the surface sampled
+   ``refine`` times finer; the best of these refined points over the bodies (a body whose own
+   joint does not feel the force, e.g. a normal force on a cylinder around its joint's axis,
+   is mimicked by the body before it: step 4 then finds the two and reports no point). Each
+   body is refined, not only the best one: a sample ``spacing`` / 2 off the optimum costs up
+   to about |F| ``spacing`` / 2 of residual (0.9 N·m at 180 N and 1 cm), more than the
+   margin, so the coarse samples alone can hide a body that explains the torque as well.
+4. Determination: the samples (and the bodies' refined points) whose squared residual is
+   within margin^2 of the best one
    (margin = ``tolerance`` + ``relative_tolerance`` |tau_d_hat|: the estimate's error, noise and
    model error) form the set of points that explain the torque as well. When that
    set lies within ``ambiguity_radius`` of the best point, the point is determined (kind
