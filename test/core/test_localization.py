@@ -415,3 +415,24 @@ def test_a_wrist_contact_mimicked_by_the_forearm_lists_both_links(almega):
     assert est.kind != 'point' or est.link == 'link_5'
     for link in est.links:      # every link listed holds a point within the margin
         assert link in ('link_4', 'link_5')
+
+
+def test_the_cone_fit_residual_is_the_residual_of_its_force(almega):
+    """Wherever N = J_c J_c^T is nearly singular (the Almega's link_2, moved by two joints),
+    the residual cone_fit returns is |tau - J_c^T F| of the force it returns: the short form
+    tau2 - F.b, true only for an exact solve, gave 0 N·m at points of link_2 for a residual
+    of 5 N·m (a study contact on link_3 then named link_2, a wrong link)."""
+    model, loc = almega
+    q = np.array([0.0, 0.31, 0.40, 0.29, 0.98, 0.0])
+    tau = np.array([93.81, -1.23, 0.15, -0.07, 0.04, -0.18])
+    pm, pd = model.pin_model, model.pin_data
+    pin.computeJointJacobians(pm, pd, q)
+    J = pin.getJointJacobian(pm, pd, pm.getJointId(model.joint_names[1]),
+                             pin.ReferenceFrame.LOCAL)
+    v, w, s = J[:3, :2], J[3:, :2], loc.fine[1]
+    Jc = v[None] + np.cross(w.T[None, :, :], s.points[:, None, :]).transpose(0, 2, 1)
+    F, r2 = cone_fit(np.einsum('pai,pbi->pab', Jc, Jc), np.einsum('pai,i->pa', Jc, tau[:2]),
+                     float(tau @ tau), -s.normals, 0.5)
+    direct = np.sum((tau[:2] - np.einsum('pai,pa->pi', Jc, F)) ** 2, axis=1) + tau[2:] @ tau[2:]
+    np.testing.assert_allclose(np.sqrt(r2), np.sqrt(direct), atol=1e-6)
+    assert np.sqrt(r2).min() > 0.24        # |tau| beyond joint 2 and the best fit of joint 2

@@ -201,7 +201,11 @@ def cone_fit(N: np.ndarray, b: np.ndarray, tau2: float, inward: np.ndarray,
     ft = F - fn[:, None] * inward
     ftn = np.sqrt(np.einsum('pi,pi->p', ft, ft))
     inside = (fn >= 0) & (ftn <= mu * fn + 1e-12)
-    best = np.where(inside, tau2 - np.einsum('pi,pi->p', F, b), np.inf)
+    # the residual of F as it is (tau2 - 2 F.b + F^T N F), not tau2 - F.b, which holds only
+    # where N F = b: where N is nearly singular (a body moved by two joints) the cofactor
+    # solve is off and the short form gave 0 N·m for a residual of 5 N·m
+    r2 = tau2 - 2.0 * np.einsum('pi,pi->p', F, b) + _quadratic(N, F)
+    best = np.where(inside, r2, np.inf)
     if inside.all():
         return F, np.maximum(best, 0.0)
     best_F = F.copy()
