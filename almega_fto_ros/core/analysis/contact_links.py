@@ -22,8 +22,9 @@ every body as a candidate, determines a point with its margins doubled
 estimate's error). Every body, not the true one and those beyond it: the estimate's candidates
 start at the isolated joint, which can be below the true one (a normal force on a cylinder
 around its own joint's axis leaves that joint's torque at zero, and a point of the body before
-explains it as well). A right link is the true one named alone; a wrong link is one whose
-``links`` do not include the true one (an ambiguous estimate lists it among others).
+explains it as well). A right link is a point on the true link, or the true link named
+alone; a wrong link is an estimate whose ``links`` do not include the true one; else the
+estimate is ambiguous (it lists the true link among others).
 
 Pure numpy + Pinocchio: no rclpy.
 """
@@ -88,8 +89,10 @@ class CaseResult:
         true_point: The true contact point, base frame [m].
         true_force: The true force on the arm [N].
         speed: The point's speed when it touched the plane [m/s].
-        link_right: The estimate names the true link and no other (its ``links`` are the
-            true link alone).
+        link_right: The estimate names the true link: kind ``point`` on it (the point is
+            determined: its link is, even where a neighbouring link of the same body holds
+            points within the margin, all within ``ambiguity_radius``), else the true link
+            alone in its ``links``.
         point_error: |p_hat - p| [m] (NaN without a point).
         force_error: (peak |F_hat| - peak |F|) / peak |F| over the contact [-] (NaN without
             a force).
@@ -116,9 +119,10 @@ class CaseResult:
 
     @property
     def ambiguous(self) -> bool:
-        """The estimate names more than one link, the true one among them."""
-        return (self.estimate is not None and len(self.estimate.links) > 1 and
-                not self.link_wrong)
+        """The estimate lists the true link among others, no point on it (neither right nor
+        wrong)."""
+        return (self.estimate is not None and self.estimate.kind != 'none' and
+                not self.link_right and not self.link_wrong)
 
 
 def contact_cases(localizer: ContactLocalizer, q0: np.ndarray, joints: Sequence[int],
@@ -247,7 +251,7 @@ def evaluate_case(case: ContactCase, localizer: ContactLocalizer, q: np.ndarray,
     isolated = isolated_joint(tau_hat[k], threshold)
     est = None if isolated is None else localizer.localize(q[k], tau_hat[k], isolated)
     link_right = (est is not None and est.kind != 'none' and est.link == case.link and
-                  set(est.links or [est.link]) == {case.link})
+                  (est.kind == 'point' or set(est.links or [est.link]) == {case.link}))
     perr = (float(np.linalg.norm(est.point - point[k])) if est is not None and
             est.point is not None else float('nan'))
     ferr = float('nan')
