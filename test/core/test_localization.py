@@ -436,3 +436,33 @@ def test_the_cone_fit_residual_is_the_residual_of_its_force(almega):
     direct = np.sum((tau[:2] - np.einsum('pai,pa->pi', Jc, F)) ** 2, axis=1) + tau[2:] @ tau[2:]
     np.testing.assert_allclose(np.sqrt(r2), np.sqrt(direct), atol=1e-6)
     assert np.sqrt(r2).min() > 0.24        # |tau| beyond joint 2 and the best fit of joint 2
+
+
+@pytest.mark.parametrize('link, q, tau_hat, point, force, observable', [
+    # the wrist housing, 180 N nearly through axis 5 (0.12 N·m on joint 5): a forearm point
+    # explains the exact torque as well; the estimate lists link_5 among its links
+    ('link_5', [1e-4, 0.3076, 0.3968, 0.2933, 0.9849, 0.0016],
+     [-10.60, -110.54, -12.23, -0.59, -0.09, -0.13], [0.9410, -0.0147, 0.5460],
+     [-117.13, -8.91, 136.33], False),
+    # the flange's end face, 66 N off axis 6: the point is determined and found
+    ('link_6', [0.0049, 0.2995, 0.3995, 0.2665, 0.9794, -0.0141],
+     [-55.44, 7.05, 6.85, -4.87, -0.78, -0.09], [0.8941, 0.0676, 0.5226],
+     [-3.25, -63.59, -16.07], True)])
+def test_observable_means_no_other_body_explains_the_exact_torque(almega, link, q, tau_hat,
+                                                                  point, force, observable):
+    """evaluate_case (one sample: the study's peak): a contact is observable only when no
+    point of any body, the bodies before the true one included, explains the exact torque as
+    well; the estimate never names a wrong link (two study contacts, contact_links.yaml)."""
+    from almega_fto_ros.core.analysis.contact_links import ContactCase, evaluate_case
+    _, loc = almega
+    joint = int(link[-1]) - 1
+    case = ContactCase(joint, link, np.zeros(3), np.array([0.0, 0.0, 1.0]), 1.5)
+    threshold = np.array([4.14, 3.6, 1.58, 2.0, 2.0, 1.5])
+    r = evaluate_case(case, loc, np.array([q]), np.array([q]), np.array([tau_hat]),
+                      np.array([force]), np.array([point]), threshold, 0.05)
+    assert r.observable is observable and not r.link_wrong
+    if observable:
+        assert r.link_right and r.estimate.kind == 'point' and r.point_error < 0.005
+        assert abs(r.force_error) < 0.03
+    else:
+        assert r.ambiguous and 'link_4' in r.estimate.links
