@@ -466,3 +466,12 @@ def test_observable_means_no_other_body_explains_the_exact_torque(almega, link, 
         assert abs(r.force_error) < 0.03
     else:
         assert r.ambiguous and 'link_4' in r.estimate.links
+
+
+def test_contact_links_refuses_a_too_short_identification_run(capsys):
+    """contact_links --observer-model identified (the default) with a 5 s excitation run:
+    exit status 2 and an error naming the option, before any run."""
+    from almega_fto_ros.cli import contact_links
+    assert contact_links.main(['--identification-duration', '5', '--points', '1']) == 2
+    err = capsys.readouterr().err
+    assert '--identification-duration' in err and '>= 10' in err
