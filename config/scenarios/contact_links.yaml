@@ -7,7 +7,8 @@
 # its surface (contact.offset), the plane the point runs into (contact.position, normal: facing
 # the surface there), and a sine reference that moves the point along its outward normal into
 # the plane (effort_controller.reference, almega_sim.initial_*); the observer's model is the
-# plant's (what identification gives: docs/REAL_ARM.md) unless --observer-model nominal.
+# one identified on a contact-free excitation run of this plant (docs/REAL_ARM.md's path),
+# or with --observer-model plant the plant's own, with nominal the URDF's.
 /**:
   ros__parameters:
     model: almega16
