@@ -89,8 +89,8 @@ class ContactEstimate:
         local_point: The best point found in the joint's frame [m] (whatever the kind; a
             point only for kind ``point``), for :meth:`ContactLocalizer.force_at`.
         local_normal: Its outward normal in that frame.
-        links: Every link with a point that explains the torque as well (step 4), base first:
-            for kind ``link``, where the contact may be.
+        links: Every link with a point that explains the torque as well (step 4), base first,
+            ``link`` always among them: for kind ``link``, where the contact may be.
     """
 
     kind: str
