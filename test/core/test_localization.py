@@ -475,3 +475,19 @@ def test_contact_links_refuses_a_too_short_identification_run(capsys):
     assert contact_links.main(['--identification-duration', '5', '--points', '1']) == 2
     err = capsys.readouterr().err
     assert '--identification-duration' in err and '>= 10' in err
+
+
+def test_the_reported_link_is_always_among_the_links(almega):
+    """Random contacts on links 3 to 6 of the Almega (as the bench draws them, 0.2 N·m of
+    noise): every estimate lists its own link in ``links`` (the refined best point of a body
+    is within the limit; the coarse samples alone once left ``links`` empty)."""
+    model, loc = almega
+    rng = np.random.default_rng(7)
+    for _ in range(20):
+        q = rng.uniform(0.5 * model.position_lower, 0.5 * model.position_upper)
+        j = int(rng.integers(2, model.n))
+        s = loc.fine[j]
+        k = int(rng.integers(len(s.points)))
+        tau, _, _ = true_torque(model, q, j, s.points[k], -s.normals[k], 60.0)
+        est = loc.localize(q, tau + rng.normal(0.0, 0.2, model.n), j - 1)
+        assert est.kind != 'none' and est.link in est.links, (est.kind, est.link, est.links)
