@@ -16,9 +16,15 @@ speed a omega cos(omega t_c) and the reference goes a (1 - s_c) [m] beyond it.
 At the sample of the largest true force the observer's estimate tau_d_hat is localized
 (:class:`~..estimation.localization.ContactLocalizer`, candidates from the isolated joint: the
 highest one above its contact threshold) and compared with the truth; the contact is
-*observable* when the localizer, given the exact torque J_c(p)^T F of the true contact and its
-link, determines a point with its margins doubled (:data:`OBSERVABILITY_MARGIN`: the pose,
-not the estimate, decides it, with room for the estimate's error).
+*observable* when the localizer, given the exact torque J_c(p)^T F of the true contact and
+every body as a candidate, determines a point with its margins doubled
+(:data:`OBSERVABILITY_MARGIN`: the pose, not the estimate, decides it, with room for the
+estimate's error). Every body, not the true one and those beyond it: the estimate's candidates
+start at the isolated joint, which can be below the true one (a normal force on a cylinder
+around its own joint's axis leaves that joint's torque at zero, and a point of the body before
+explains it as well). A right link is a point on the true link, or the true link named
+alone; a wrong link is an estimate whose ``links`` do not include the true one; else the
+estimate is ambiguous (it lists the true link among others).
 
 Pure numpy + Pinocchio: no rclpy.
 """
@@ -41,6 +47,10 @@ from ..estimation.localization import ContactEstimate, ContactLocalizer
 CASE_SPACING = 0.0037
 
 
+#: Largest |J_c^+ n| of a contact point, per joint [rad/m] (2 rad for the study's 0.1 m
+#: travel): a point the joints can hardly move along its normal (J_c nearly singular there:
+#: 400 rad/m at a point of the Almega's link_3, whose run diverged) is not a case.
+MAX_MOTION = 20.0
 #: A reported point farther than this from the true one is a wrong point [m].
 WRONG_POINT = 0.05
 #: The truth's determination test uses the localizer's margins times this: a contact is
@@ -79,7 +89,10 @@ class CaseResult:
         true_point: The true contact point, base frame [m].
         true_force: The true force on the arm [N].
         speed: The point's speed when it touched the plane [m/s].
-        link_right: The estimate names the true link.
+        link_right: The estimate names the true link: kind ``point`` on it (the point is
+            determined: its link is, even where a neighbouring link of the same body holds
+            points within the margin, all within ``ambiguity_radius``), else the true link
+            alone in its ``links``.
         point_error: |p_hat - p| [m] (NaN without a point).
         force_error: (peak |F_hat| - peak |F|) / peak |F| over the contact [-] (NaN without
             a force).
@@ -96,19 +109,36 @@ class CaseResult:
     point_error: float
     force_error: float
 
+    @property
+    def link_wrong(self) -> bool:
+        """The estimate does not name the true link among its links (a wrong link; an
+        ambiguous estimate that lists it is not)."""
+        est = self.estimate
+        return (est is not None and est.kind != 'none' and
+                self.case.link not in (est.links or [est.link]))
+
+    @property
+    def ambiguous(self) -> bool:
+        """The estimate lists the true link among others, no point on it (neither right nor
+        wrong)."""
+        return (self.estimate is not None and self.estimate.kind != 'none' and
+                not self.link_right and not self.link_wrong)
+
 
 def contact_cases(localizer: ContactLocalizer, q0: np.ndarray, joints: Sequence[int],
                   points: int, omegas: Sequence[float], seed: int = 0,
-                  clearance: float = 0.015, spacing: float = CASE_SPACING) -> List[ContactCase]:
+                  clearance: float = 0.015, spacing: float = CASE_SPACING,
+                  max_motion: float = MAX_MOTION) -> List[ContactCase]:
     """Choose ``points`` exposed surface points per body of ``joints`` (each at every omega),
-    from a sampling of the surfaces at ``spacing`` [m], off the localizer's grids.
+    from a sampling of the surfaces at ``spacing`` [m], off the localizer's grids, that the
+    joints can run along their normal (:func:`normal_motion` at most ``max_motion`` [rad/m]).
 
     Raises:
-        ValueError: When a body has fewer exposed points than asked.
+        ValueError: When a body has fewer such points than asked.
     """
     model = localizer.model
     pm, pd = model.pin_model, model.pin_data
-    pin.forwardKinematics(pm, pd, q0)
+    pin.computeJointJacobians(pm, pd, q0)
     surfaces = body_surfaces(model, spacing)
     world = []
     for s in surfaces:
@@ -124,12 +154,15 @@ def contact_cases(localizer: ContactLocalizer, q0: np.ndarray, joints: Sequence[
         others = np.vstack([w for k, w in enumerate(world) if w is not None and k != j])
         chosen = []
         for k in rng.permutation(len(s.points)):
-            if np.min(np.linalg.norm(others - world[j][k], axis=1)) >= clearance:
+            if (np.min(np.linalg.norm(others - world[j][k], axis=1)) >= clearance and
+                    np.abs(normal_motion(model, j, s.points[k], s.normals[k])).max()
+                    <= max_motion):
                 chosen.append(k)
                 if len(chosen) == points:
                     break
         if len(chosen) < points:
-            raise ValueError(f'body of joint {j} has {len(chosen)} exposed points, not {points}')
+            raise ValueError(f'body of joint {j} has {len(chosen)} exposed points that the '
+                             f'joints can move along their normal, not {points}')
         for k in chosen:
             for omega in omegas:
                 cases.append(ContactCase(j, s.links[int(s.link_index[k])], s.points[k].copy(),
@@ -137,20 +170,30 @@ def contact_cases(localizer: ContactLocalizer, q0: np.ndarray, joints: Sequence[
     return cases
 
 
+def normal_motion(model: RobotModel, joint: int, point: np.ndarray,
+                  normal: np.ndarray) -> np.ndarray:
+    """Return dq = J_c^+ n [rad/m], the least joint motion that moves ``point`` (in the frame
+    of ``joint``) along its normal n at unit speed, at the pose of the model's last
+    ``computeJointJacobians`` (module docstring)."""
+    pm, pd = model.pin_model, model.pin_data
+    jid = pm.getJointId(model.joint_names[joint])
+    placement = pd.oMi[jid]
+    p = placement.act(point)
+    J = pin.getJointJacobian(pm, pd, jid, pin.ReferenceFrame.LOCAL_WORLD_ALIGNED)
+    jc = J[:3] - pin.skew(p - placement.translation) @ J[3:]
+    return np.linalg.pinv(jc) @ (placement.rotation @ normal)
+
+
 def case_overrides(model: RobotModel, case: ContactCase, q0: np.ndarray,
                    travel: float = 0.1, s_contact: float = 0.94) -> tuple:
     """Return (overrides by node, contact time [s], contact speed [m/s]) of a case (module
     docstring; ``travel`` is a [m], ``s_contact`` is s_c)."""
     pm, pd = model.pin_model, model.pin_data
-    jid = pm.getJointId(model.joint_names[case.joint])
     pin.computeJointJacobians(pm, pd, q0)
-    placement = pd.oMi[jid]
+    placement = pd.oMi[pm.getJointId(model.joint_names[case.joint])]
     p = placement.act(case.point)
     n = placement.rotation @ case.normal
-    J = pin.getJointJacobian(pm, pd, jid, pin.ReferenceFrame.LOCAL_WORLD_ALIGNED)
-    jc = J[:3] - pin.skew(p - placement.translation) @ J[3:]
-    dq = np.linalg.pinv(jc) @ n
-    amplitude = travel * dq
+    amplitude = travel * normal_motion(model, case.joint, case.point, case.normal)
     q_start = q0 - s_contact * amplitude
     frame = pm.getFrameId(case.link)
     offset = pm.frames[frame].placement.actInv(case.point)   # the frame moves with joint j
@@ -203,11 +246,12 @@ def evaluate_case(case: ContactCase, localizer: ContactLocalizer, q: np.ndarray,
     strict = copy.copy(localizer)
     strict.tolerance *= OBSERVABILITY_MARGIN
     strict.relative_tolerance *= OBSERVABILITY_MARGIN
-    truth = strict.localize(q_true[k], tau_true, case.joint)
+    truth = strict.localize(q_true[k], tau_true)
     observable = truth.kind == 'point'
     isolated = isolated_joint(tau_hat[k], threshold)
     est = None if isolated is None else localizer.localize(q[k], tau_hat[k], isolated)
-    link_right = est is not None and est.kind != 'none' and est.joint == case.joint
+    link_right = (est is not None and est.kind != 'none' and est.link == case.link and
+                  (est.kind == 'point' or set(est.links or [est.link]) == {case.link}))
     perr = (float(np.linalg.norm(est.point - point[k])) if est is not None and
             est.point is not None else float('nan'))
     ferr = float('nan')
@@ -230,8 +274,9 @@ def summary(results: Sequence[CaseResult]) -> dict:
     ones with a point), force_within_10 (share of the observable ones with |F| within 10 %,
     %), unobservable, unobservable_as_point (reported as a point although the pose does not
     determine it with the doubled margins), wrong_points (points, observable or not, more
-    than :data:`WRONG_POINT` from the truth), link_right_all (share of all detected contacts,
-    %), detected.
+    than :data:`WRONG_POINT` from the truth), wrong_links (contacts, observable or not, whose
+    estimate does not list the true link), ambiguous (observable / all: the true link
+    listed with others), link_right_all (share of all detected contacts, %), detected.
     """
     obs = [r for r in results if r.observable]
     pts = np.array([r.point_error for r in obs if np.isfinite(r.point_error)])
@@ -254,6 +299,9 @@ def summary(results: Sequence[CaseResult]) -> dict:
         'unobservable_as_point': sum(1 for r in unobs if r.estimate is not None and
                                      r.estimate.kind == 'point'),
         'wrong_points': sum(1 for r in results if r.point_error > WRONG_POINT),
+        'wrong_links': sum(1 for r in results if r.link_wrong),
+        'ambiguous_observable': sum(1 for r in obs if r.ambiguous),
+        'ambiguous': sum(1 for r in results if r.ambiguous),
         'link_right_all': share(sum(r.link_right for r in detected), len(detected)),
         'detected': len(detected),
     }
