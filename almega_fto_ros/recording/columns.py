@@ -36,7 +36,7 @@ from tqdm import tqdm
 
 from .cdr import JOINT_STATE, JointStateDecoder, JointStateMsg
 from .messages import (_read_files, BagError, channel_decoder, JointMap, merge_stats,
-                       RawMessage, take_record)
+                       PayloadError, RawMessage, take_record)
 from .reader import _records, _stream, framed_chunk, FramedChunk, ReadStats
 
 #: A record's header (opcode, length) and a Message record's fixed fields (MCAP).
@@ -296,13 +296,17 @@ class _CompiledFile:
             return 0
         topic = decoder.channel.topic
         table = self.table_of.get(topic)
-        if table is None:
-            self.others.append(RawMessage(topic, log_time, decoder(payload)))
-        elif not (isinstance(decoder.fast, JointStateDecoder)
-                  and self.columns.add_payload(table, payload, log_time)):
-            m = decoder(payload)
-            self.columns.add_decoded(table, m.stamp_ns, log_time, list(m.name), m.position,
-                                     m.velocity, m.effort)
+        try:
+            if table is None:
+                self.others.append(RawMessage(topic, log_time, decoder(payload)))
+            elif not (isinstance(decoder.fast, JointStateDecoder)
+                      and self.columns.add_payload(table, payload, log_time)):
+                m = decoder(payload)
+                self.columns.add_decoded(table, m.stamp_ns, log_time, list(m.name),
+                                         m.position, m.velocity, m.effort)
+        except PayloadError:  # left out and counted, as the reference does (iter_messages)
+            self.stats.malformed[topic] = self.stats.malformed.get(topic, 0) + 1
+            return 0
         return 1
 
 

@@ -28,6 +28,7 @@ from almega_fto_ros.recording import (BagWriter, JointMap, message_schema, read_
 from almega_fto_ros.recording.cdr import BOOL, FLOAT64_MULTI_ARRAY, JOINT_STATE
 from almega_fto_ros.recording.columns import read_columns
 from almega_fto_ros.recording.contents import read_contents
+from almega_fto_ros.recording.samples import SKIP_MALFORMED
 from almega_fto_ros.recording.messages import (bag_files, COLLISION, ESTIMATES, iter_messages,
                                                STATES, TRUTH)
 from almega_fto_ros.recording.reader import BagError, ReadStats
@@ -257,7 +258,8 @@ def test_truncated_and_damaged_bags(monkeypatch, tmp_path):
 
 def test_a_malformed_payload_fails_alike(monkeypatch, tmp_path):
     """A JointState whose effort runs past the payload's end, amid good ones: the kernel
-    leaves it to the Python decoders, and both paths raise the same error."""
+    leaves it to the Python decoders, and both paths set it aside alike (counted as
+    ``malformed CDR``), the other four states read."""
     path = tmp_path / 'malformed.mcap'
     with BagWriter(path, clock=lambda: 0.0) as writer:
         writer.add_topic(STATES, JOINT_STATE)
@@ -265,7 +267,8 @@ def test_a_malformed_payload_fails_alike(monkeypatch, tmp_path):
             data = joint_state_cdr(k * 1000, JOINTS, [0.1] * 3, [0.2] * 3, [0.3] * 3)
             writer.write(STATES, data[:-12] if k == 3 else data, k * 1000 + 1)
     compiled, reference = both(monkeypatch, read_joint_stream, path)
-    assert isinstance(compiled, BagError) and 'cannot decode a message on' in str(compiled)
+    assert list(compiled.stamp_ns) == [0, 1000, 2000, 4000], compiled
+    assert compiled.skipped.get(SKIP_MALFORMED) == 1, compiled.skipped
     assert_same(compiled, reference)
 
 
