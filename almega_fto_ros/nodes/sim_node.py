@@ -86,6 +86,9 @@ from .raw_messages import RawStamped
 #: Real time: while no command answered the first state, the initial state is published again
 #: this often [s] (the arm is held until the first command).
 START_REPUBLISH = 0.5
+#: Lockstep: a run that has not stepped for this long [s] of wall-clock time says what it
+#: waits for (the command, the observer's estimate, a gate), once per such stall.
+LOCKSTEP_STALL = 10.0
 
 
 class AlmegaSim(Node):
@@ -158,6 +161,8 @@ class AlmegaSim(Node):
         self.published = 0
         self.started = False
         self.finished = False
+        self.last_step_wall = time.monotonic()
+        self.stall_reported = False
         self.steps_end = (int(round(self.p['duration'] * self.p['rate_hz']))
                           if self.p['duration'] > 0 else None)
         self.sample = self.sim.reset(*initial_state(self.p, self.n))
@@ -244,6 +249,7 @@ class AlmegaSim(Node):
     def step(self, tau) -> None:
         """Advance one control interval with ``tau`` held."""
         self.sample = self.sim.step(tau)
+        self.last_step_wall, self.stall_reported = time.monotonic(), False
         if self.sample.saturated.any():
             self.saturated_steps += 1
 
@@ -288,6 +294,7 @@ class AlmegaSim(Node):
         if self.started or not self.peers_ready():
             return
         self.started = True
+        self.last_step_wall = time.monotonic()
         self.start_timer.cancel()
         self.command_pending = False
         self.log_start()
@@ -411,8 +418,33 @@ class AlmegaSim(Node):
             self.watchdog_steps = steps
         return apply
 
+    def waiting_for(self) -> str:
+        """Lockstep: what the current state waits for before the next step."""
+        if not self.started:
+            return 'its peers (start handshake)'
+        if not self.command_pending:
+            return (f'the command answering the state at t = {self.sample.t:g} s '
+                    f'({self.commands_received} commands received)')
+        if self.wait_observer and self.estimate_ns < seconds_to_ns(self.sample.stamp):
+            last = (f'last estimate t = {self.estimate_ns / 1e9:g} s' if self.estimate_ns >= 0
+                    else 'no estimate yet')
+            return f'the estimate of the state at t = {self.sample.t:g} s ({last})'
+        return ', '.join(f'{t}: {n} of {self.published} states'
+                         for t, n in self.gate_progress.items()) or 'nothing'
+
+    def check_stall(self) -> None:
+        """Lockstep: warn (once per stall) when no step came for :data:`LOCKSTEP_STALL`."""
+        if not self.lockstep or self.finished or not self.started:
+            return
+        stalled = time.monotonic() - self.last_step_wall
+        if stalled >= LOCKSTEP_STALL and not self.stall_reported:
+            self.stall_reported = True
+            self.get_logger().warning(f'lockstep: no step for {stalled:.1f} s, waiting for '
+                                      f'{self.waiting_for()}')
+
     def publish_diagnostics(self) -> None:
         """Publish the ~1 Hz status."""
+        self.check_stall()
         pubs = self.count_publishers(self.sub_command.topic_name)
         level = OK
         message = 'running'
