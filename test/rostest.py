@@ -137,12 +137,38 @@ def in_process_ros_env(domain: int) -> Iterator[None]:
         yield
 
 
+class Unfinished(subprocess.TimeoutExpired):
+    """A started process did not end in time; its message ends with the tail of its log."""
+
+    def __init__(self, cmd, timeout: float, log: Path) -> None:
+        super().__init__(cmd, timeout)
+        self.log = log
+
+    def __str__(self) -> str:
+        tail = self.log.read_text(errors='replace')[-4000:] if self.log.exists() else ''
+        return f'{super().__str__()}; its log ({self.log}) ends:\n{tail}'
+
+
+class Started(subprocess.Popen):
+    """A process of :func:`start`: ``wait`` past its timeout raises :class:`Unfinished`
+    (a :class:`subprocess.TimeoutExpired` that shows the log: a hung run says where)."""
+
+    log: Path
+
+    def wait(self, timeout: Optional[float] = None):
+        try:
+            return super().wait(timeout)
+        except subprocess.TimeoutExpired:
+            raise Unfinished(self.args, timeout, self.log) from None
+
+
 def start(args: List[str], env: Dict[str, str], log: Path) -> subprocess.Popen:
     """Start ``python -m ...`` with output to ``log`` (own process group)."""
     fh = open(log, 'w')
-    return subprocess.Popen([sys.executable] + args, env=env, stdout=fh,
-                            stderr=subprocess.STDOUT, stdin=subprocess.DEVNULL,
-                            start_new_session=True)
+    proc = Started([sys.executable] + args, env=env, stdout=fh, stderr=subprocess.STDOUT,
+                   stdin=subprocess.DEVNULL, start_new_session=True)
+    proc.log = Path(log)
+    return proc
 
 
 def stop(proc: subprocess.Popen, timeout: float = 5.0) -> Optional[int]:
