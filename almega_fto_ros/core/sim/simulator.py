@@ -32,15 +32,25 @@ interval (the two mid-point stages share one time, the last stage and the sample
 and RK4 combines the stages on the stacked state ``[q; q_dot]``: the same floating-point
 operations, in the same order, as stage by stage on q and q_dot, so the trajectory is the
 same to the last bit.
+
+Compiled: with the kernel built (``pip install``, ``colcon build``), :meth:`Simulator.step`
+runs the interval's integration, the profiles, the stops, the contact and the sample's tau_d
+in one C++ call (:class:`~..estimation.kernel.plant.CompiledPlant`), in this module's order of
+operations; this Python code stays the reference (``compiled=False``, or
+``ALMEGA_FTO_KERNEL=python``) and both agree to roundoff on every packaged scenario
+(``test/core/test_plant_kernel.py``).
 """
 
 import math
+import operator
 from dataclasses import dataclass
 from typing import Dict, Optional, Tuple
 
 import numpy as np
 
 from ...errors import ParameterError
+from ..estimation import kernel
+from ..estimation.kernel.plant import CompiledPlant
 from .contact import ContactBody, ContactState
 from .disturbances import Constant, Disturbance, Pulse, Sinusoid, Step, Sum
 from .plant import PartCycle
@@ -288,6 +298,9 @@ class Simulator:
         contact: A spring-damper obstacle (none if omitted).
         picks: The part the plant picks and places (none if omitted); it changes the payload
             of ``model`` (give the simulator a model of its own).
+        compiled: Integrate in the compiled kernel (:class:`~..estimation.kernel.plant.
+            CompiledPlant`, the same results to roundoff); None: when the kernel is available
+            (``ALMEGA_FTO_KERNEL`` not ``python``); False: the Python reference.
 
     Raises:
         ParameterError: On a non-positive dt or substeps, or an unknown integrator.
@@ -300,7 +313,8 @@ class Simulator:
                  effort_sensor: Optional[EffortSensor] = None,
                  timing: Optional[StreamTiming] = None,
                  contact: Optional[ContactBody] = None,
-                 picks: Optional[PartCycle] = None) -> None:
+                 picks: Optional[PartCycle] = None,
+                 compiled: Optional[bool] = None) -> None:
         if not (np.isfinite(dt) and dt > 0):
             raise ParameterError('dt', dt, 'a control interval > 0 [s]')
         if int(substeps) != substeps or substeps < 1:
@@ -319,6 +333,11 @@ class Simulator:
         self.timing = timing
         self.contact = contact
         self.picks = picks
+        if compiled and not kernel.built():
+            raise ParameterError('compiled', compiled, f'False or None: {kernel.describe()}')
+        #: Whether :meth:`step` integrates in the compiled kernel.
+        self.compiled = kernel.available() if compiled is None else bool(compiled)
+        self._plant: Optional[CompiledPlant] = None
         self._next_pick = -math.inf
         self.t = 0.0
         self.k = 0
@@ -387,12 +406,19 @@ class Simulator:
         tau_cmd = _command(tau_cmd, self.model.n)
         if self.timing is not None:
             tau_cmd = self.timing.command(tau_cmd)
-        tau, saturated = self.saturate(tau_cmd)
-        h = self.dt / self.substeps
-        q, v = self.q, self.v
         t0 = self.k * self.dt
         if t0 >= self._next_pick:
             self._pick(t0)
+        if self.compiled:            # saturate, integrate, tau_d and contact in one call
+            self.k += 1
+            self.t = self.k * self.dt
+            self.q, self.v, tau, saturated, tau_d, contact = self.compiled_plant().step(
+                self.q, self.v, tau_cmd, t0, self.t)
+            return self._sample(tau, saturated, tau_d=tau_d,
+                                contact=None if contact is None else ContactState(*contact))
+        tau, saturated = self.saturate(tau_cmd)
+        h = self.dt / self.substeps
+        q, v = self.q, self.v
         cache: Optional[Dict[float, np.ndarray]] = {} if time_only(self.disturbance) else None
         for i in range(self.substeps):
             t = t0 + i * h
@@ -415,6 +441,20 @@ class Simulator:
         self.q, self.v = q, v
         return self._sample(tau, saturated, cache)
 
+    def compiled_plant(self) -> CompiledPlant:
+        """Return the compiled plant of the current configuration (built again when the model's
+        Pinocchio model, friction or effort limits, the disturbance, the stops or the contact
+        is another object than at the last build: a pick or place gives the model a new
+        Pinocchio model)."""
+        stops = self.stops if self.enforce_joint_limits else None
+        key = CompiledPlant.key_of(self.model, self.disturbance, stops, self.contact)
+        plant = self._plant
+        if plant is None or not all(map(operator.is_, key, plant.key)):
+            plant = self._plant = CompiledPlant(self.model, self.dt, self.substeps,
+                                                self.integrator, self.disturbance, stops,
+                                                self.contact)
+        return plant
+
     def _pick(self, t: float) -> None:
         """Give the plant the payload of the part cycle at time t [s] (a pick or a place)."""
         if self.picks is None:
@@ -425,15 +465,18 @@ class Simulator:
             self.model.set_payload(payload)
         self._next_pick = self.picks.next_change(t)
 
-    def _sample(self, tau, saturated, cache=None) -> Sample:
+    def _sample(self, tau, saturated, cache=None, tau_d=None, contact=None) -> Sample:
+        """The sample at the current state; ``tau_d`` and ``contact`` there if known (the
+        compiled plant's), else computed."""
         qm, vm = (self.q, self.v) if self.noise is None else self.noise.measure(self.q, self.v)
         effort = tau.copy() if self.effort_sensor is None else self.effort_sensor.measure(tau)
         stamp, received = ((self.t, True) if self.timing is None
                            else self.timing.next(self.t, self.dt, self.k == 0))
-        contact = (None if self.contact is None
-                   else self.contact.evaluate(self.q, self.v, self.model)[0])
-        return Sample(t=self.t, q=qm.copy(), v=vm.copy(), tau=tau.copy(),
-                      tau_d=self._external_torque(self.t, self.q, self.v, cache),
+        if tau_d is None:
+            tau_d = self._external_torque(self.t, self.q, self.v, cache)
+            contact = (None if self.contact is None
+                       else self.contact.evaluate(self.q, self.v, self.model)[0])
+        return Sample(t=self.t, q=qm.copy(), v=vm.copy(), tau=tau.copy(), tau_d=tau_d,
                       q_true=self.q.copy(), v_true=self.v.copy(), saturated=saturated,
                       effort=effort, stamp=stamp, received=received, contact=contact)
 

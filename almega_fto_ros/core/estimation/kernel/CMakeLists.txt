@@ -17,7 +17,7 @@ find_package(pybind11 CONFIG REQUIRED)
 
 # NO_EXTRAS: no link-time optimization, as the previous setuptools build (LTO compiles the
 # whole module again at link time).
-pybind11_add_module(_kernel MODULE NO_EXTRAS bindings.cpp)
+pybind11_add_module(_kernel MODULE NO_EXTRAS bindings.cpp bindings_plant.cpp)
 target_include_directories(_kernel PRIVATE ${CMAKE_CURRENT_SOURCE_DIR}/include)
 # The model, its algorithms and serialization: Pinocchio's headers target (its compile
 # definitions, Eigen, Boost) and the pinocchio_default library with its explicit template
@@ -28,6 +28,9 @@ target_link_libraries(_kernel PRIVATE pinocchio::pinocchio_headers
                       $<TARGET_FILE:pinocchio::pinocchio_default>)
 target_compile_definitions(_kernel PRIVATE PINOCCHIO_ENABLE_TEMPLATE_INSTANTIATION)
 target_compile_options(_kernel PRIVATE -O2 -g0 -Wno-deprecated-declarations)
+# The plant equals the Python reference to roundoff: no fused multiply-add where the Python
+# rounds each product (the default on targets with FMA, e.g. aarch64).
+set_source_files_properties(bindings_plant.cpp PROPERTIES COMPILE_OPTIONS -ffp-contract=off)
 # The module is copied next to the package's sources (setup.py); it finds Pinocchio's
 # libraries where it was linked against them.
 set_target_properties(_kernel PROPERTIES BUILD_WITH_INSTALL_RPATH OFF)

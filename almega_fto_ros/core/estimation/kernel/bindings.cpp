@@ -34,6 +34,8 @@ using Vec = Eigen::VectorXd;
 using Array = py::array_t<double, py::array::c_style | py::array::forcecast>;
 using Flags = py::array_t<bool, py::array::c_style | py::array::forcecast>;
 
+void bind_plant(py::module_& m);  // bindings_plant.cpp: the simulator's plant
+
 namespace {
 
 const double* vector_data(const Array& a, py::ssize_t n, const char* name) {
@@ -364,4 +366,5 @@ PYBIND11_MODULE(_kernel, m) {
         "estimate of the last state done.");
   m.def("terms_batch", &terms_batch, "dynamics"_a, "q"_a, "v"_a,
         "(p, rigid) of every state of (N, n) tables q [rad], v [rad/s], as Dynamics.terms.");
+  bind_plant(m);
 }

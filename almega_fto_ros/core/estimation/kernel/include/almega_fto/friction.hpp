@@ -58,6 +58,27 @@ struct Friction {
   bool has_offset = false;
   Constants k;
 
+  // Friction.torque: tau_f(q_dot) [N·m] at joint velocities v [rad/s] (the plant's friction).
+  void torque(const double* v, double* out, int n) const {
+    if (model == FrictionModel::kCoulombViscous) {
+      for (int i = 0; i < n; ++i) out[i] = coulomb[i] * std::tanh(v[i] / eps) + viscous[i] * v[i];
+    } else if (model == FrictionModel::kStribeck) {
+      for (int i = 0; i < n; ++i) {
+        const double r = v[i] / vs[i];
+        const double level = coulomb[i] + (stat[i] - coulomb[i]) * std::exp(-(r * r));
+        out[i] = level * std::tanh(v[i] / eps) + viscous[i] * v[i];
+      }
+    } else {
+      for (int i = 0; i < n; ++i) {
+        out[i] = phi1[i] / (1.0 + std::exp(-phi2[i] * (v[i] + phi3[i]))) - sigmoid_at_zero[i] +
+                 viscous[i] * v[i];
+      }
+    }
+    if (has_offset) {
+      for (int i = 0; i < n; ++i) out[i] = out[i] + offset[i];
+    }
+  }
+
   // Friction.interval_mean: the mean of tau_f along the velocity path v0 -> v1 [N·m].
   void mean(const double* v0, const double* v1, double* out, int n) const {
     if (model == FrictionModel::kCoulombViscous) {
