@@ -13,12 +13,14 @@ collector stays on, no CPU affinity, the timer is ``time.perf_counter_ns``):
    (M by ``crba``, C by ``computeCoriolisMatrix``, G by ``computeGeneralizedGravity``, called
    directly on a preallocated ``pinocchio.Data``), timed on the same samples; the ratio of
    the update's median to the floor's median is reported.
-2. **Component cost** of one offline closed-loop step: ``Simulator.step`` (RK4, one substep)
-   and ``TrackingController.cycle`` on the same trajectory.
+2. **Component cost** of one offline closed-loop step: ``Simulator.step`` (RK4, one substep;
+   the compiled plant where the kernel is built, and the Python reference) and
+   ``TrackingController.cycle`` on the same trajectory.
 3. **Offline closed loop**: simulated seconds per wall second of
    ``run_closed_loop(load_scenario('paper_table1'), ['fto_momentum'])``, and of the same
-   scenario with ``fto_observer.alpha = 0.7``. The wall time is the loop's own
-   (``RunResult.wall_time``); the time to build the objects is reported beside it.
+   scenario with ``fto_observer.alpha = 0.7``, the fastest of :data:`CLOSED_LOOP_REPEATS`
+   runs. The wall time is the loop's own (``RunResult.wall_time``); the time to build the
+   objects is reported beside it.
 
 :func:`run_offline` runs all three; the ``bench`` command (:mod:`almega_fto_ros.cli.bench`)
 renders them (:mod:`.render`) next to the ROS part (:mod:`.ros_suite`).
@@ -35,6 +37,7 @@ from ..core.control.controller import Reference, TrackingController
 from ..core.sim.disturbances import Sinusoid, Step, Sum
 from ..core.dynamics.model import Friction, RobotModel
 from ..core.estimation.kernel import describe as describe_kernel
+from ..core.estimation.kernel.plant import describe_plant
 from ..core.estimation.observers import make_observer, OBSERVERS
 from ..core.scenario import load_scenario, resolve_package_uri
 from ..core.sim.simulator import Simulator
@@ -63,6 +66,8 @@ CLOSED_LOOP = (
     ('paper_table1, fto_momentum α=1', 'paper_table1', None),
     ('paper_table1, fto_momentum α=0.7', 'paper_table1', {'fto_observer': {'alpha': 0.7}}),
 )
+#: Runs of each closed loop; the fastest is reported (see :func:`time_closed_loop`).
+CLOSED_LOOP_REPEATS = 3
 #: Sample interval of the recorded trajectories [s] (the system's 1 kHz).
 DT = 1e-3
 #: Joint friction of the recorded plant and of the observers' model (the system params
@@ -197,7 +202,8 @@ def time_observer(model: RobotModel, name: str, gains: dict, Q: np.ndarray, V: n
 
 def time_components(model_name: str, Q: np.ndarray, V: np.ndarray,
                     first: int) -> List[Dict[str, object]]:
-    """Time ``Simulator.step`` and ``TrackingController.cycle`` per call.
+    """Time ``Simulator.step`` (the compiled plant where the kernel is built, and the Python
+    reference) and ``TrackingController.cycle`` per call.
 
     Returns:
         One row each: ``component``, ``median_us``, ``p99_us`` [µs].
@@ -206,38 +212,52 @@ def time_components(model_name: str, Q: np.ndarray, V: np.ndarray,
     n = plant.n
     ref = Reference(np.full(n, 0.5), 1.0, 0.0, np.zeros(n))
     ctrl = TrackingController(ctrl_model, ref, kp=1e4, kd=1e2)
-    sim = Simulator(plant, DT, disturbance=Sum([Sinusoid(np.ones(n))]))
+    sims = [Simulator(plant.copy(), DT, disturbance=Sum([Sinusoid(np.ones(n))]),
+                      compiled=compiled) for compiled in (None, False)]
     clock = time.perf_counter_ns
-    step_ns, cycle_ns = [], []
+    step_ns, python_ns, cycle_ns = [], [], []
     for k in range(1, len(Q)):
-        sim.q, sim.v = Q[k - 1].copy(), V[k - 1].copy()
         t0 = clock()
         tau = ctrl.cycle(k * DT, Q[k], V[k], DT)
         t1 = clock()
-        sim.step(tau)
-        t2 = clock()
         if k > first:
             cycle_ns.append(t1 - t0)
-            step_ns.append(t2 - t1)
-    return [dict(component='Simulator.step (rk4, 1 substep)', **_stats(step_ns)),
+        for sim, times in zip(sims, (step_ns, python_ns)):
+            sim.q, sim.v = Q[k - 1].copy(), V[k - 1].copy()
+            t1 = clock()
+            sim.step(tau)
+            t2 = clock()
+            if k > first:
+                times.append(t2 - t1)
+    path = 'compiled' if sims[0].compiled else 'Python'
+    return [dict(component=f'Simulator.step (rk4, 1 substep, {path})', **_stats(step_ns)),
+            dict(component='Simulator.step (rk4, 1 substep, Python reference)',
+                 **_stats(python_ns)),
             dict(component='TrackingController.cycle (feedforward)', **_stats(cycle_ns))]
 
 
-def time_closed_loop(scenario: str, overrides: Optional[dict],
-                     duration: Optional[float]) -> Dict[str, float]:
-    """Run the offline closed loop once.
+def time_closed_loop(scenario: str, overrides: Optional[dict], duration: Optional[float],
+                     repeats: int = CLOSED_LOOP_REPEATS) -> Dict[str, float]:
+    """Run the offline closed loop ``repeats`` times; report the fastest run (the load of a
+    shared machine only ever slows a run down).
 
     Returns:
         ``sim_s`` (simulated [s]), ``wall_s`` (the loop's own wall time [s]), ``setup_s``
-        (building the objects [s]), ``x_real_time`` (``sim_s / wall_s``), ``rate_hz``.
+        (building the objects [s]), ``x_real_time`` (``sim_s / wall_s``), ``rate_hz``,
+        ``repeats``.
     """
-    t0 = time.perf_counter_ns()
-    result = run_closed_loop(load_scenario(scenario, overrides), ['fto_momentum'], duration)
-    total = (time.perf_counter_ns() - t0) * 1e-9
+    best = None
+    for _ in range(repeats):
+        t0 = time.perf_counter_ns()
+        result = run_closed_loop(load_scenario(scenario, overrides), ['fto_momentum'], duration)
+        total = (time.perf_counter_ns() - t0) * 1e-9
+        if best is None or result.wall_time < best[0].wall_time:
+            best = (result, total)
+    result, total = best
     sim_s = float(result.t[-1])
     return {'sim_s': sim_s, 'wall_s': result.wall_time, 'setup_s': total - result.wall_time,
             'x_real_time': sim_s / result.wall_time,
-            'rate_hz': float(round(1.0 / (result.t[1] - result.t[0])))}
+            'rate_hz': float(round(1.0 / (result.t[1] - result.t[0]))), 'repeats': repeats}
 
 
 def run_offline(calls: int, warmup: int, duration: Optional[float],
@@ -251,7 +271,7 @@ def run_offline(calls: int, warmup: int, duration: Optional[float],
         log: Called with one progress line per row.
     """
     results: Dict[str, object] = {
-        'machine': dict(machine_info(), kernel=describe_kernel()),
+        'machine': dict(machine_info(), kernel=describe_kernel(), plant=describe_plant()),
         'settings': {'calls': calls, 'warmup': warmup, 'dt_s': DT,
                      'closed_loop_duration_s': duration},
         'floor': [], 'observers': [], 'components': [], 'closed_loop': [],

@@ -50,7 +50,7 @@ def test_quick_bench_writes_complete_tables(tmp_path):
     assert [f['model'] for f in results['floor']] == models
     assert sorted((r['model'], r['observer']) for r in results['observers']) == \
         sorted((m, label) for m in models for label in labels)
-    assert len(results['components']) == 2 * len(models)
+    assert len(results['components']) == 3 * len(models)   # compiled, Python plant; controller
     assert [r['run'] for r in results['closed_loop']] == [c[0] for c in offline.CLOSED_LOOP]
 
     def positive(row, keys):
@@ -101,7 +101,8 @@ def test_quick_bench_writes_complete_tables(tmp_path):
             and not line.startswith(('| model', '| run', '| measure', '| momentum', '| offline',
                                      '| GMO update()', '| tool |'))
             and not line.endswith(('| met |', '| **missed** |'))]  # the targets table
-    expected = (len(models) * (1 + len(labels)) + 2 * len(models) + len(offline.CLOSED_LOOP)
+    expected = (len(models) * (1 + len(labels)) + len(results['components'])
+                + len(offline.CLOSED_LOOP)
                 + len(loc) + len(results['tools']))
     assert len(rows) == expected
     for line in rows:
