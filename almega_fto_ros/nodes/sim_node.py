@@ -177,7 +177,8 @@ class AlmegaSim(Node):
         steady_timer(self, 1.0, self.publish_diagnostics)
         self.get_logger().info(
             f"{self.p['mode']} at {self.p['rate_hz']:g} Hz, joints {self.names}, "
-            f"disturbances {self.p['disturbances']}")
+            f"disturbances {self.p['disturbances']}; plant: "
+            f"{'compiled (C++)' if self.sim.compiled else 'Python reference'}")
 
     # --- inputs ----------------------------------------------------------------------------
 

@@ -201,6 +201,9 @@ def test_every_part_of_the_plant(case):
                                       kd=inertia * 100.0) for _ in range(2)]
     worst = lockstep(sims, controllers, *ref(0.0)[:2], 250)
     worst.check(str(case))
+    q, v = sims[0].q, sims[0].v
+    np.testing.assert_allclose(sims[1].compiled_plant().external_torque(0.14, q, v),
+                               sims[0].external_torque(0.14, q, v), rtol=0, atol=1e-9)
     assert worst.peak_tau_d > 10.0
     if case.contact:
         assert worst.contacts > 0, 'the contact body was never touched'

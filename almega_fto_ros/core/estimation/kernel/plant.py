@@ -2,16 +2,18 @@
 integration in C++ (``include/almega_fto/plant.hpp``).
 
 One kernel call per control interval does what :meth:`Simulator.step
-<almega_fto_ros.core.sim.simulator.Simulator.step>` does between the saturated command and the
-sample: the ``substeps`` RK4 (or semi-implicit Euler) steps of eq. (1) with Pinocchio's ABA,
-the plant's friction (all three models, :meth:`Friction.torque
-<almega_fto_ros.core.dynamics.friction.Friction.torque>`), the disturbance profiles of
+<almega_fto_ros.core.sim.simulator.Simulator.step>` does between the command and the sample:
+the command's saturation at the effort limits, the ``substeps`` RK4 (or semi-implicit Euler)
+steps of eq. (1) with Pinocchio's ABA, the plant's friction (all three models,
+:meth:`Friction.torque <almega_fto_ros.core.dynamics.friction.Friction.torque>`), the
+disturbance profiles of
 :mod:`~almega_fto_ros.core.sim.disturbances` (``sin``, ``constant``, ``step``, ``pulse``,
 ``tool_force``, ``tool_weight`` and their sum), the joint stops and the contact body
 (:mod:`~almega_fto_ros.core.sim.contact`), then the true tau_d and the contact's state at the
 sample. A profile of any other class (a user's :class:`Disturbance` subclass, a nested sum)
-stays Python: the C++ calls its ``torque`` at each stage, in its place in the sum. The part
-cycle's payload changes reach the C++ as a new model (:meth:`CompiledPlant.sync`).
+stays Python: the C++ calls its ``torque`` at each stage, in its place in the sum. A pick or
+place of the part cycle gives the model a new Pinocchio model, and the simulator a new build
+(:meth:`CompiledPlant.key_of`).
 
 The Python simulator stays the reference: the C++ keeps its order of floating-point operations
 (numpy's BLAS products and its vectorized ``tanh``, ``exp`` and ``sin`` may differ from the C
