@@ -12,7 +12,7 @@ from typing import Dict, Optional, Sequence, Tuple
 
 import numpy as np
 
-from ..recording.cdr import JointStateDecoder
+from ..recording.cdr import decode_float64_multi_array, is_plain_cdr, JointStateDecoder
 
 from ..errors import MessageError
 
@@ -21,6 +21,8 @@ NS = 1_000_000_000
 #: namespaced recorder records them too. Not ``/clock``: two lockstep systems on one graph would
 #: fight over one simulation time, so ``bringup --namespace NS`` gives each its own ``NS/clock``.
 GLOBAL_TOPICS = ('/diagnostics', '/rosout', '/tf', '/tf_static')
+#: The reject reason of a payload that does not decode (:class:`MessageError` ``kind``).
+MALFORMED = 'malformed CDR payload'
 
 
 def in_namespace(topic: str, namespace: str = '') -> str:
@@ -74,10 +76,10 @@ class JointStateMapper:
             return self._cache[key]
         if len(set(key)) != len(key):
             dup = sorted({n for n in key if key.count(n) > 1})
-            raise MessageError(f'duplicated joint names {dup}')
+            raise MessageError(f'duplicated joint names {dup}', 'duplicated joint names')
         missing = [n for n in self.joint_names if n not in key]
         if missing:
-            raise MessageError(f'missing joints {missing} (got {list(key)})')
+            raise MessageError(f'missing joints {missing} (got {list(key)})', 'missing joints')
         idx = [key.index(n) for n in self.joint_names]
         idx = None if idx == list(range(len(key))) else np.array(idx, dtype=np.intp)
         if len(self._cache) < 16:
@@ -97,7 +99,8 @@ class JointStateMapper:
                 raise MessageError(f'empty {name}')
             return None
         if len(values) != len(msg.name):
-            raise MessageError(f'{name} has {len(values)} values for {len(msg.name)} names')
+            raise MessageError(f'{name} has {len(values)} values for {len(msg.name)} names',
+                               f'wrong {name} length')
         arr = (np.array(values, dtype=float) if idx is None
                else np.asarray(values, dtype=float)[idx])
         if not np.isfinite(arr).all():
@@ -127,11 +130,37 @@ class JointStateMapper:
         Raises:
             MessageError: On a malformed payload or any invalid content.
         """
+        return self.convert(self.decode(data), need_effort, need_velocity)
+
+    def decode(self, data: bytes):
+        """Return a raw subscription's JointState CDR bytes decoded
+        (:class:`~almega_fto_ros.recording.cdr.JointStateMsg`: ``stamp_ns``, ``name``, arrays).
+
+        Raises:
+            MessageError: On a malformed payload.
+        """
         try:
-            msg = self._decode(data)
+            return self._decode(data)
         except (ValueError, struct.error, IndexError, KeyError) as exc:
-            raise MessageError(f'malformed CDR payload ({exc})') from None
-        return self.convert(msg, need_effort, need_velocity)
+            raise MessageError(f'malformed CDR payload ({exc})', MALFORMED) from None
+
+
+def check_command_cdr(data: bytes, n: int) -> np.ndarray:
+    """:func:`check_command` of a raw subscription's CDR bytes (``std_msgs/Float64MultiArray``,
+    decoded here: a typed subscription drops a payload it cannot deserialize before the node
+    sees it, uncounted).
+
+    Raises:
+        MessageError: On a malformed payload or an invalid command.
+    """
+    if not is_plain_cdr(data):
+        raise MessageError(f'malformed CDR payload ({len(data)} bytes, not plain CDR)',
+                           MALFORMED)
+    try:
+        values = decode_float64_multi_array(data)
+    except (ValueError, struct.error, IndexError, KeyError) as exc:
+        raise MessageError(f'malformed CDR payload ({exc})', MALFORMED) from None
+    return check_command(values, n)
 
 
 def check_command(data: Sequence[float], n: int) -> np.ndarray:
@@ -141,8 +170,8 @@ def check_command(data: Sequence[float], n: int) -> np.ndarray:
         MessageError: On a wrong length or a non-finite value.
     """
     if len(data) != n:
-        raise MessageError(f'command has {len(data)} values, expected {n}')
-    arr = np.asarray(data, dtype=float)
+        raise MessageError(f'command has {len(data)} values, expected {n}', 'wrong command length')
+    arr = np.array(data, dtype=float)  # a copy: a raw payload's array is a read-only view
     if not np.all(np.isfinite(arr)):
         raise MessageError('non-finite command value')
     return arr

@@ -19,8 +19,8 @@ from pathlib import Path
 import re
 import struct
 import sys
-from typing import (Any, Callable, Dict, Iterator, List, NamedTuple, Optional, Sequence, TextIO,
-                    Tuple, Union)
+from typing import (Any, Callable, Container, Dict, Iterator, List, NamedTuple, Optional,
+                    Sequence, TextIO, Tuple, Union)
 
 from mcap.records import Channel, Message, Metadata, Schema, Statistics
 import numpy as np
@@ -41,6 +41,11 @@ COMMANDS = '/effort_controller/commands'
 
 class SampleError(BagError):
     """A bag that gives no samples: a topic or joints missing, or no usable sample."""
+
+
+class PayloadError(BagError):
+    """One payload of a decodable channel does not decode (a malformed message: truncated,
+    or not of the channel's type); the readers of samples set it aside and count it."""
 
 
 # -- files, counts, progress ---------------------------------------------------------------
@@ -202,7 +207,8 @@ class _ChannelDecoder:
         """Return the decoded payload.
 
         Raises:
-            BagError: The payload cannot be decoded.
+            PayloadError: The payload cannot be decoded.
+            BagError: The channel's schema or encoding cannot be decoded at all.
         """
         if self.fast is not None and is_plain_cdr(data):
             try:
@@ -214,8 +220,8 @@ class _ChannelDecoder:
         except BagError:
             raise
         except Exception as exc:  # the decoder raises assorted errors
-            raise BagError(f'{self.path}: cannot decode a message on {self.channel.topic} '
-                           f'({type(exc).__name__}: {exc})') from None
+            raise PayloadError(f'{self.path}: cannot decode a message on {self.channel.topic} '
+                               f'({type(exc).__name__}: {exc})') from None
         return _from_generic(self.type_name, msg)
 
 
@@ -232,7 +238,9 @@ def iter_messages(path: Path, topics: Sequence[str], stats: ReadStats,
     """Yield the messages of ``topics`` of one MCAP file, decoded, in file order.
 
     JointState gives a :class:`JointStateMsg`, Float64MultiArray its ``data`` array, Bool a
-    bool; other types the message of mcap-ros2-support. Stops quietly at a truncation.
+    bool; other types the message of mcap-ros2-support. Stops quietly at a truncation. A
+    payload that does not decode (:class:`PayloadError`: the recorder records what the wire
+    carried) is left out and counted in ``stats.malformed`` under its topic.
 
     Args:
         path: The ``.mcap`` file.
@@ -244,8 +252,8 @@ def iter_messages(path: Path, topics: Sequence[str], stats: ReadStats,
         :class:`RawMessage` tuples.
 
     Raises:
-        BagError: Not an MCAP bag, a payload that cannot be decoded, or a topic of another
-            type than ``expected``.
+        BagError: Not an MCAP bag, a channel whose schema or encoding cannot be decoded, or a
+            topic of another type than ``expected``.
     """
     path = Path(path)
     if not path.is_file():
@@ -261,35 +269,60 @@ def iter_messages(path: Path, topics: Sequence[str], stats: ReadStats,
             if isinstance(record, Message):
                 decoder = decoders.get(record.channel_id, False)
                 if decoder is False:
-                    channel = channels.get(record.channel_id)
-                    if channel is None:
-                        raise BagError(f'{path}: message on unknown channel '
-                                       f'{record.channel_id}')
-                    decoder = None
-                    if channel.topic in wanted:
-                        decoder = _ChannelDecoder(path, channel, schemas.get(channel.schema_id))
-                        want = expected.get(channel.topic)
-                        if want and decoder.type_name != want:
-                            raise SampleError(f'{path}: topic {channel.topic} has type '
-                                              f'{decoder.type_name or "unknown"}, not {want}')
+                    decoder = channel_decoder(path, record.channel_id, channels, schemas,
+                                              wanted, expected)
                     decoders[record.channel_id] = decoder
                     if decoder is None:
                         unwanted.add(record.channel_id)
                 if decoder is None:
                     continue
-                value = decoder(record.data)
+                try:
+                    value = decoder(record.data)
+                except PayloadError:
+                    topic = decoder.channel.topic
+                    stats.malformed[topic] = stats.malformed.get(topic, 0) + 1
+                    continue
                 stats.messages += 1
                 yield RawMessage(decoder.channel.topic, record.log_time, value)
-            elif isinstance(record, Channel):
-                channels[record.id] = record
-                schema = schemas.get(record.schema_id)
-                stats.topics[record.topic] = schema.name if schema is not None else ''
-            elif isinstance(record, Schema):
-                schemas[record.id] = record
-            elif isinstance(record, Metadata):
-                stats.metadata[record.name] = dict(record.metadata)
-            elif isinstance(record, Statistics):
-                stats.statistics = record
+            else:
+                take_record(record, channels, schemas, stats)
+
+
+def channel_decoder(path: Path, channel_id: int, channels: Dict[int, Channel],
+                    schemas: Dict[int, Schema], wanted: Container[str],
+                    expected: Dict[str, str]) -> Optional[_ChannelDecoder]:
+    """Return the decoder of a channel at its first message (None: a topic not wanted).
+
+    Raises:
+        BagError: The channel is unknown (no Channel record before its message).
+        SampleError: Its topic has another type than ``expected`` says.
+    """
+    channel = channels.get(channel_id)
+    if channel is None:
+        raise BagError(f'{path}: message on unknown channel {channel_id}')
+    if channel.topic not in wanted:
+        return None
+    decoder = _ChannelDecoder(path, channel, schemas.get(channel.schema_id))
+    want = expected.get(channel.topic)
+    if want and decoder.type_name != want:
+        raise SampleError(f'{path}: topic {channel.topic} has type '
+                          f'{decoder.type_name or "unknown"}, not {want}')
+    return decoder
+
+
+def take_record(record: Any, channels: Dict[int, Channel], schemas: Dict[int, Schema],
+                stats: ReadStats) -> None:
+    """Note a record other than a message: a channel, schema, metadata or statistics."""
+    if isinstance(record, Channel):
+        channels[record.id] = record
+        schema = schemas.get(record.schema_id)
+        stats.topics[record.topic] = schema.name if schema is not None else ''
+    elif isinstance(record, Schema):
+        schemas[record.id] = record
+    elif isinstance(record, Metadata):
+        stats.metadata[record.name] = dict(record.metadata)
+    elif isinstance(record, Statistics):
+        stats.statistics = record
 
 
 def merge_stats(total: ReadStats, part: ReadStats) -> None:
@@ -300,6 +333,8 @@ def merge_stats(total: ReadStats, part: ReadStats) -> None:
     total.complete = total.complete and part.complete
     total.error = total.error or part.error
     total.topics.update(part.topics)
+    for topic, count in part.malformed.items():
+        total.malformed[topic] = total.malformed.get(topic, 0) + count
 
 
 def _read_files(files: Sequence[Path], topics: Sequence[str], bar: Optional[tqdm],

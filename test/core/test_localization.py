@@ -379,17 +379,115 @@ def test_the_study_chooses_exposed_off_grid_points_and_sums_up(almega):
         assert c.link == f'link_{c.joint + 1}'
     z = np.zeros(3)
 
-    def result(observable, kind, link_right, perr, ferr):
+    def result(observable, kind, link_right, perr, ferr, links=('link_3',)):
         from almega_fto_ros.core.estimation.localization import ContactEstimate
-        return CaseResult(cases[0], observable, True, ContactEstimate(kind), z, z, 0.1,
-                          link_right, perr, ferr)
+        est = ContactEstimate(kind, links[-1], 2, links=list(links))
+        return CaseResult(cases[0], observable, True, est, z, z, 0.1, link_right, perr, ferr)
     nan = float('nan')
-    s = summary([result(True, 'point', True, 0.01, 0.05), result(True, 'point', True, 0.03, 0.2),
-                 result(True, 'link', False, nan, nan), result(False, 'point', True, 0.08, 0.0),
-                 result(False, 'link', True, nan, nan)])
+    both = ('link_3', 'link_4')
+    results = [result(True, 'point', True, 0.01, 0.05), result(True, 'point', True, 0.03, 0.2),
+               result(True, 'link', False, nan, nan, both),
+               result(False, 'point', True, 0.08, 0.0),
+               result(False, 'link', False, nan, nan, ('link_4',))]
+    assert [r.ambiguous for r in results] == [False, False, True, False, False]
+    assert [r.link_wrong for r in results] == [False] * 4 + [True]
+    s = summary(results)
     assert s['observable'] == 3 and s['observable_point'] == 2
     assert s['link_right'] == pytest.approx(200 / 3)
     assert s['point_median'] == pytest.approx(0.02)
     assert s['force_within_10'] == pytest.approx(100 / 3)
     assert s['unobservable_as_point'] == 1 and s['wrong_points'] == 1
-    assert s['link_right_all'] == pytest.approx(80.0)
+    assert s['link_right_all'] == pytest.approx(60.0)
+    assert s['wrong_links'] == 1 and s['ambiguous'] == s['ambiguous_observable'] == 1
+
+
+def test_a_wrist_contact_mimicked_by_the_forearm_lists_both_links(almega):
+    """The estimate of a study contact on the Almega's wrist housing (link_5, 180 N nearly
+    through axis 5: 0.1 N·m on joint 5, under the estimate's error) is explained as well by a
+    forearm point: the localizer must list link_5, the true link, among the links (the
+    coarse grid's error, |F| times half its spacing, once hid it and the forearm came alone:
+    a wrong link), and name no point off link_5."""
+    _, loc = almega
+    q = [1e-4, 0.3076, 0.3968, 0.2933, 0.9849, 0.0016]
+    tau_hat = [-10.60, -110.54, -12.23, -0.59, -0.09, -0.13]
+    est = loc.localize(q, tau_hat, 2)
+    assert 'link_5' in est.links and est.link in est.links
+    assert est.kind != 'point' or est.link == 'link_5'
+    for link in est.links:      # every link listed holds a point within the margin
+        assert link in ('link_4', 'link_5')
+
+
+def test_the_cone_fit_residual_is_the_residual_of_its_force(almega):
+    """Wherever N = J_c J_c^T is nearly singular (the Almega's link_2, moved by two joints),
+    the residual cone_fit returns is |tau - J_c^T F| of the force it returns: the short form
+    tau2 - F.b, true only for an exact solve, gave 0 N·m at points of link_2 for a residual
+    of 5 N·m (a study contact on link_3 then named link_2, a wrong link)."""
+    model, loc = almega
+    q = np.array([0.0, 0.31, 0.40, 0.29, 0.98, 0.0])
+    tau = np.array([93.81, -1.23, 0.15, -0.07, 0.04, -0.18])
+    pm, pd = model.pin_model, model.pin_data
+    pin.computeJointJacobians(pm, pd, q)
+    J = pin.getJointJacobian(pm, pd, pm.getJointId(model.joint_names[1]),
+                             pin.ReferenceFrame.LOCAL)
+    v, w, s = J[:3, :2], J[3:, :2], loc.fine[1]
+    Jc = v[None] + np.cross(w.T[None, :, :], s.points[:, None, :]).transpose(0, 2, 1)
+    F, r2 = cone_fit(np.einsum('pai,pbi->pab', Jc, Jc), np.einsum('pai,i->pa', Jc, tau[:2]),
+                     float(tau @ tau), -s.normals, 0.5)
+    direct = np.sum((tau[:2] - np.einsum('pai,pa->pi', Jc, F)) ** 2, axis=1) + tau[2:] @ tau[2:]
+    np.testing.assert_allclose(np.sqrt(r2), np.sqrt(direct), atol=1e-6)
+    assert np.sqrt(r2).min() > 0.24        # |tau| beyond joint 2 and the best fit of joint 2
+
+
+@pytest.mark.parametrize('link, q, tau_hat, point, force, observable', [
+    # the wrist housing, 180 N nearly through axis 5 (0.12 N·m on joint 5): a forearm point
+    # explains the exact torque as well; the estimate lists link_5 among its links
+    ('link_5', [1e-4, 0.3076, 0.3968, 0.2933, 0.9849, 0.0016],
+     [-10.60, -110.54, -12.23, -0.59, -0.09, -0.13], [0.9410, -0.0147, 0.5460],
+     [-117.13, -8.91, 136.33], False),
+    # the flange's end face, 66 N off axis 6: the point is determined and found
+    ('link_6', [0.0049, 0.2995, 0.3995, 0.2665, 0.9794, -0.0141],
+     [-55.44, 7.05, 6.85, -4.87, -0.78, -0.09], [0.8941, 0.0676, 0.5226],
+     [-3.25, -63.59, -16.07], True)])
+def test_observable_means_no_other_body_explains_the_exact_torque(almega, link, q, tau_hat,
+                                                                  point, force, observable):
+    """evaluate_case (one sample: the study's peak): a contact is observable only when no
+    point of any body, the bodies before the true one included, explains the exact torque as
+    well; the estimate never names a wrong link (two study contacts, contact_links.yaml)."""
+    from almega_fto_ros.core.analysis.contact_links import ContactCase, evaluate_case
+    _, loc = almega
+    joint = int(link[-1]) - 1
+    case = ContactCase(joint, link, np.zeros(3), np.array([0.0, 0.0, 1.0]), 1.5)
+    threshold = np.array([4.14, 3.6, 1.58, 2.0, 2.0, 1.5])
+    r = evaluate_case(case, loc, np.array([q]), np.array([q]), np.array([tau_hat]),
+                      np.array([force]), np.array([point]), threshold, 0.05)
+    assert r.observable is observable and not r.link_wrong
+    if observable:
+        assert r.link_right and r.estimate.kind == 'point' and r.point_error < 0.005
+        assert abs(r.force_error) < 0.03
+    else:
+        assert r.ambiguous and 'link_4' in r.estimate.links
+
+
+def test_contact_links_refuses_a_too_short_identification_run(capsys):
+    """contact_links --observer-model identified (the default) with a 5 s excitation run:
+    exit status 2 and an error naming the option, before any run."""
+    from almega_fto_ros.cli import contact_links
+    assert contact_links.main(['--identification-duration', '5', '--points', '1']) == 2
+    err = capsys.readouterr().err
+    assert '--identification-duration' in err and '>= 10' in err
+
+
+def test_the_reported_link_is_always_among_the_links(almega):
+    """Random contacts on links 3 to 6 of the Almega (as the bench draws them, 0.2 N·m of
+    noise): every estimate lists its own link in ``links`` (the refined best point of a body
+    is within the limit; the coarse samples alone once left ``links`` empty)."""
+    model, loc = almega
+    rng = np.random.default_rng(7)
+    for _ in range(20):
+        q = rng.uniform(0.5 * model.position_lower, 0.5 * model.position_upper)
+        j = int(rng.integers(2, model.n))
+        s = loc.fine[j]
+        k = int(rng.integers(len(s.points)))
+        tau, _, _ = true_torque(model, q, j, s.points[k], -s.normals[k], 60.0)
+        est = loc.localize(q, tau + rng.normal(0.0, 0.2, model.n), j - 1)
+        assert est.kind != 'none' and est.link in est.links, (est.kind, est.link, est.links)

@@ -10,7 +10,6 @@ answering good states. ``almega_sim`` gets a truncated command payload and an in
 import time
 
 import numpy as np
-import pytest
 from diagnostic_msgs.msg import DiagnosticArray
 from rclpy.serialization import serialize_message
 from sensor_msgs.msg import JointState
@@ -54,10 +53,11 @@ def diag(col, name):
 
 
 def test_controller_rejects_bad_states_and_estimates_counts_and_logs_them(tmp_path):
-    """Four bad states (one a truncated CDR payload) and two bad estimates: six rejected
-    inputs in the diagnostics, the log names both topics (a topic's rejects do not hide the
-    other's), no command for a bad state, and the good states before and after get theirs
-    (the node keeps running)."""
+    """Four bad states (one a truncated CDR payload) and three bad estimates (one truncated:
+    the estimate subscription is raw too since 2026-12-25; a typed one let rclpy drop it
+    unseen): seven rejected inputs in the diagnostics, the log names both topics (a topic's
+    rejects do not hide the other's), no command for a bad state, and the good states before
+    and after get theirs (the node keeps running)."""
     domain = unique_domain()
     col = Collector(domain, {COMMANDS: Float64MultiArray, '/diagnostics': DiagnosticArray})
     states = col.node.create_publisher(JointState, '/joint_states', 100)
@@ -86,9 +86,10 @@ def test_controller_rejects_bad_states_and_estimates_counts_and_logs_them(tmp_pa
         estimates.publish(joint_state(1, effort=(1.0, float('nan'), 0.0)))
         estimates.publish(joint_state(1, names=['joint_1', 'joint_2'], q=(0, 0), v=(0, 0),
                                       effort=(1.0, 2.0)))
+        estimates.publish(serialize_message(joint_state(1))[:40])   # a truncated estimate
         states.publish(joint_state(2))
         assert col.wait_for(COMMANDS, 2, 20), log.read_text()[-2000:]
-        wait(lambda: int(diag(col, '/effort_controller').get('rejected_inputs', 0)) >= 6, 30,
+        wait(lambda: int(diag(col, '/effort_controller').get('rejected_inputs', 0)) >= 7, 30,
              (diag(col, '/effort_controller'), log.read_text()[-2000:]))
         values = diag(col, '/effort_controller')
         assert proc.poll() is None, log.read_text()[-2000:]
@@ -96,7 +97,7 @@ def test_controller_rejects_bad_states_and_estimates_counts_and_logs_them(tmp_pa
         stop(proc)
         col.close()
     text = log.read_text()
-    assert int(values['rejected_inputs']) == 6, values
+    assert int(values['rejected_inputs']) == 7, values
     # one line per input and second (nodes/diagnostics.py's Rejects): each topic is named
     assert 'rejected joint_states: ' in text, text[-2000:]
     assert 'rejected external_joint_torques: ' in text, text[-2000:]
@@ -145,12 +146,13 @@ def test_simulator_rejects_an_infinite_command(tmp_path):
     assert 'rejected command: non-finite command value' in text, text[-2000:]
 
 
-@pytest.mark.xfail(strict=True, reason="almega_sim's command subscription is typed: rclpy drops "
-                   'a payload it cannot deserialize before the node sees it (not counted, not '
-                   'logged; found by this test, 2026-12-25); the other nodes take raw CDR')
 def test_simulator_counts_a_malformed_command(tmp_path):
-    """A truncated CDR command is rejected, counted and logged like any bad command."""
+    """A truncated CDR command and one that is not CDR are rejected, counted and logged (once:
+    the log is throttled per input) like any bad command. Its command subscription was typed
+    until 2026-12-25: rclpy dropped such a payload before the node saw it; it takes the CDR
+    bytes now and decodes them itself (``conversions.check_command_cdr``)."""
     truncated = serialize_message(Float64MultiArray(data=[1.0, 2.0, 3.0]))[:10]
-    values, text = simulator_fed(tmp_path, truncated)
-    assert int(values['rejected_commands']) == 1, (values, text[-2000:])
-    assert 'rejected command: ' in text, text[-2000:]
+    values, text = simulator_fed(tmp_path, truncated, b'\x07\x07 not CDR at all')
+    assert int(values['rejected_commands']) == 2, (values, text[-2000:])
+    assert int(values['commands_received']) == 1, values
+    assert text.count('rejected command: malformed CDR payload') == 1, text[-2000:]

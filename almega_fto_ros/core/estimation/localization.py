@@ -26,11 +26,15 @@ filter", IROS 2016) without its motion model (each flagged state is solved on it
    (:mod:`~..dynamics.geometry`, about ``spacing`` apart), the best F in the cone: the
    unconstrained minimizer N^-1 b when it is in the cone, else the better of the force along
    the inward normal and along the cone's edge nearest to N^-1 b (each scaled optimally).
-3. The best sample over all candidate bodies (a body whose own joint does not feel the force,
-   e.g. a normal force on a cylinder around its joint's axis, is mimicked by the body before
-   it: step 4 then finds the two and reports no point), and around it the same search on the
-   surface sampled ``refine`` times finer.
-4. Determination: the samples whose squared residual is within margin^2 of the best one
+3. On every candidate body, around its best sample, the same search on the surface sampled
+   ``refine`` times finer; the best of these refined points over the bodies (a body whose own
+   joint does not feel the force, e.g. a normal force on a cylinder around its joint's axis,
+   is mimicked by the body before it: step 4 then finds the two and reports no point). Each
+   body is refined, not only the best one: a sample ``spacing`` / 2 off the optimum costs up
+   to about |F| ``spacing`` / 2 of residual (0.9 N·m at 180 N and 1 cm), more than the
+   margin, so the coarse samples alone can hide a body that explains the torque as well.
+4. Determination: the samples (and the bodies' refined points) whose squared residual is
+   within margin^2 of the best one
    (margin = ``tolerance`` + ``relative_tolerance`` |tau_d_hat|: the estimate's error, noise and
    model error) form the set of points that explain the torque as well. When that
    set lies within ``ambiguity_radius`` of the best point, the point is determined (kind
@@ -85,8 +89,8 @@ class ContactEstimate:
         local_point: The best point found in the joint's frame [m] (whatever the kind; a
             point only for kind ``point``), for :meth:`ContactLocalizer.force_at`.
         local_normal: Its outward normal in that frame.
-        links: Every link with a point that explains the torque as well (step 4), base first:
-            for kind ``link``, where the contact may be.
+        links: Every link with a point that explains the torque as well (step 4), base first,
+            ``link`` always among them: for kind ``link``, where the contact may be.
     """
 
     kind: str
@@ -197,7 +201,11 @@ def cone_fit(N: np.ndarray, b: np.ndarray, tau2: float, inward: np.ndarray,
     ft = F - fn[:, None] * inward
     ftn = np.sqrt(np.einsum('pi,pi->p', ft, ft))
     inside = (fn >= 0) & (ftn <= mu * fn + 1e-12)
-    best = np.where(inside, tau2 - np.einsum('pi,pi->p', F, b), np.inf)
+    # the residual of F as it is (tau2 - 2 F.b + F^T N F), not tau2 - F.b, which holds only
+    # where N F = b: where N is nearly singular (a body moved by two joints) the cofactor
+    # solve is off and the short form gave 0 N·m for a residual of 5 N·m
+    r2 = tau2 - 2.0 * np.einsum('pi,pi->p', F, b) + _quadratic(N, F)
+    best = np.where(inside, r2, np.inf)
     if inside.all():
         return F, np.maximum(best, 0.0)
     best_F = F.copy()
@@ -324,29 +332,40 @@ class ContactLocalizer:
             F, r2 = self._evaluate(self.surfaces[j], J, tau, tau2, self._mono[j])
             found.append((j, J, pd.oMi[jid], r2))
         margin = self.tolerance + self.relative_tolerance * tau_norm
-        j, J, M, r2 = min(found, key=lambda f: float(f[3].min()))
-        best_local = self.surfaces[j].points[int(np.argmin(r2))]
-        # step 3: the fine samples around the best one
-        fine = self.fine[j]
-        sub = fine.subset(self._cells[j].within(best_local, 1.5 * self.spacing))
-        F_f, r2_f = self._evaluate(sub, J, tau, tau2)
-        kf = int(np.argmin(r2_f))
-        residual = float(np.sqrt(r2_f[kf]))
+        # step 3: on every candidate body, the fine samples around its best sample (the
+        # coarse grid's own error, up to |F| times half its spacing, would decide otherwise)
+        refined = []
+        for jb, Jb, _, r2b in found:
+            near = self._cells[jb].within(self.surfaces[jb].points[int(np.argmin(r2b))],
+                                          1.5 * self.spacing)
+            sub = self.fine[jb].subset(near)
+            F_f, r2_f = self._evaluate(sub, Jb, tau, tau2)
+            kf = int(np.argmin(r2_f))
+            refined.append((float(r2_f[kf]), sub, kf, F_f[kf]))
+        best = min(range(len(found)), key=lambda i: refined[i][0])
+        j, J, M, _ = found[best]
+        r2_best, sub, kf, F_best = refined[best]
+        residual = float(np.sqrt(r2_best))
         R, o = M.rotation, M.translation
-        point, normal, force = M.act(sub.points[kf]), R @ sub.normals[kf], R @ F_f[kf]
+        point, normal, force = M.act(sub.points[kf]), R @ sub.normals[kf], R @ F_best
         link = sub.links[int(sub.link_index[kf])]
-        # step 4: the points that explain the torque as well, on every candidate body
+        # step 4: the points that explain the torque as well, on every candidate body: its
+        # samples within the limit and its refined best point
         limit = residual ** 2 + margin ** 2
         spread = 0.0
         links: List[str] = []
-        for jb, _, Mb, r2b in found:
+        for (jb, _, Mb, r2b), (r2_fb, sub_b, kb, _) in zip(found, refined):
             close = r2b <= limit
-            if close.any():
-                sb = self.surfaces[jb]
-                links += [sb.links[i] for i in np.unique(sb.link_index[close])
-                          if sb.links[i] not in links]
-                pts = self.surfaces[jb].points[close] @ Mb.rotation.T + Mb.translation
-                spread = max(spread, float(np.linalg.norm(pts - point, axis=1).max()))
+            sb = self.surfaces[jb]
+            names = [sb.links[i] for i in np.unique(sb.link_index[close])]
+            pts = sb.points[close]
+            if r2_fb <= limit:
+                names.append(sub_b.links[int(sub_b.link_index[kb])])
+                pts = np.vstack([pts, sub_b.points[kb]])
+            links += [name for name in dict.fromkeys(names) if name not in links]
+            if len(pts):
+                world = pts @ Mb.rotation.T + Mb.translation
+                spread = max(spread, float(np.linalg.norm(world - point, axis=1).max()))
         J = pin.getJointJacobian(pm, pd, self._joint_ids[j],
                                  pin.ReferenceFrame.LOCAL_WORLD_ALIGNED)
         sv = np.linalg.svd(J, compute_uv=False)

@@ -34,6 +34,8 @@ using Vec = Eigen::VectorXd;
 using Array = py::array_t<double, py::array::c_style | py::array::forcecast>;
 using Flags = py::array_t<bool, py::array::c_style | py::array::forcecast>;
 
+// bindings_bag.cpp: the bag read (the submodule _kernel.bag).
+void register_bag(py::module_& m);
 void bind_plant(py::module_& m);  // bindings_plant.cpp: the simulator's plant
 
 namespace {
@@ -177,6 +179,7 @@ PYBIND11_MODULE(_kernel, m) {
   m.doc() = "The compiled sample of the momentum observers and the collision detector "
             "(C++ headers include/almega_fto/*.hpp; Python side: "
             "almega_fto_ros.core.estimation.kernel).";
+  register_bag(m);
 
   py::class_<Constants>(m, "Constants",
                         "The numerical constants shared with the Python reference (defined in "
