@@ -6,9 +6,10 @@ tracking controller, step side by side; every sample's true state, applied torqu
 true tau_d and contact state must agree.
 
 - Every packaged scenario (``config/scenarios/``: the Almega 3- and 6-axis, the UR5 and the
-  Panda ones), over :data:`SECONDS` of simulated time: 2 s, not the 10 s of issue 34, to keep
-  the Python reference's cost to a few seconds (``ALMEGA_FTO_PLANT_SECONDS=10`` runs the 10 s:
-  measured 2026-12-25, largest state difference 8.7e-14 on ``contact_almega16``).
+  Panda ones), over :data:`SECONDS` of simulated time: 1 s (the contact scenarios touch at
+  0.93 s), not the 10 s of issue 34, to keep the Python reference's cost to a few seconds
+  (``ALMEGA_FTO_PLANT_SECONDS=10`` runs the 10 s: it passes, in 40 s on 2026-12-25; largest
+  state difference then 8.7e-14, on ``contact_almega16``).
 - Configurations that put what the scenarios' first seconds lack inside a short window: every
   profile type active (a tool force, a tool weight, a pulse, a step), a Python profile (a
   class the C++ does not implement) called back, a nested sum, every friction model, Euler and
@@ -17,7 +18,7 @@ true tau_d and contact state must agree.
 
 Bound: the C++ follows the Python's order of operations, but numpy's vectorized ``tanh`` and
 ``exp`` (and its BLAS products) differ from the C library's in the last bit for some inputs;
-the closed loop carries these differences. Measured over 2 s: <= 1e-13 of the state's scale;
+the closed loop carries these differences. Measured over 10 s: <= 8.7e-14 of the state's scale;
 the test allows :data:`TOL` (1e-12) of max(1, |x|) for the state, and 1e-12 of the run's
 largest value for tau_d and the contact force (stiff contacts, 4e4 N/m, scale the state's
 roundoff by the stiffness).
