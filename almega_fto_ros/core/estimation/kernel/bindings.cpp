@@ -36,6 +36,7 @@ using Flags = py::array_t<bool, py::array::c_style | py::array::forcecast>;
 
 // bindings_bag.cpp: the bag read (the submodule _kernel.bag).
 void register_bag(py::module_& m);
+void bind_plant(py::module_& m);  // bindings_plant.cpp: the simulator's plant
 
 namespace {
 
@@ -368,4 +369,5 @@ PYBIND11_MODULE(_kernel, m) {
         "estimate of the last state done.");
   m.def("terms_batch", &terms_batch, "dynamics"_a, "q"_a, "v"_a,
         "(p, rigid) of every state of (N, n) tables q [rad], v [rad/s], as Dynamics.terms.");
+  bind_plant(m);
 }
