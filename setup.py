@@ -80,7 +80,10 @@ class CMakeBuild(build_ext):
         configure = ['cmake', '-S', str(Path(KERNEL).resolve()), '-B', str(build),
                      '-DCMAKE_BUILD_TYPE=Release', f'-DCMAKE_PREFIX_PATH={";".join(paths)}',
                      f'-DPython_EXECUTABLE={sys.executable}']
-        jobs = os.environ.get('CMAKE_BUILD_PARALLEL_LEVEL', '1')
+        # The kernel's three files (observers, plant, bag read) compile side by side on up to
+        # two cores (each compiler takes 2-3 GB with Pinocchio's headers); CMake's own
+        # variable sets it otherwise.
+        jobs = os.environ.get('CMAKE_BUILD_PARALLEL_LEVEL', str(min(os.cpu_count() or 1, 2)))
         try:
             subprocess.run(configure, check=True)
             subprocess.run(['cmake', '--build', str(build), '-j', jobs], check=True)
