@@ -34,9 +34,9 @@ import sys
 from almega_fto_ros.cli import bringup
 from almega_fto_ros.system import supervisor
 plain = supervisor.supervise
-def silenced(options, cmds, env, sim_counts=None):
+def silenced(options, cmds, env, *args, **kwargs):
     cmds['mcap_recorder'] += ['--log-level', 'fatal']
-    return plain(options, cmds, env, sim_counts)
+    return plain(options, cmds, env, *args, **kwargs)
 supervisor.supervise = silenced
 sys.exit(bringup.main(sys.argv[1:]))
 '''

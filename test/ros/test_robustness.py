@@ -171,7 +171,7 @@ def test_domain_id_reaches_every_child(monkeypatch, tmp_path):
     from almega_fto_ros.system import supervisor
     seen = {}
 
-    def fake_supervise(args, cmds, env, sim_counts=None, bags=None):
+    def fake_supervise(args, cmds, env, *rest, **kwargs):
         seen['env'] = env
         return 0
 
