@@ -36,8 +36,8 @@ from tqdm import tqdm
 
 from .cdr import JOINT_STATE, JointStateDecoder, JointStateMsg
 from .messages import (_read_files, BagError, channel_decoder, JointMap, merge_stats,
-                       PayloadError, RawMessage, take_record)
-from .reader import _records, _stream, framed_chunk, FramedChunk, ReadStats
+                       PayloadError, RawMessage)
+from .reader import _records, _stream, framed_chunk, FramedChunk, ReadStats, take_record
 
 #: A record's header (opcode, length) and a Message record's fixed fields (MCAP).
 _RECORD = struct.Struct('<BQ')

@@ -22,14 +22,14 @@ import sys
 from typing import (Any, Callable, Container, Dict, Iterator, List, NamedTuple, Optional,
                     Sequence, TextIO, Tuple, Union)
 
-from mcap.records import Channel, Message, Metadata, Schema, Statistics
+from mcap.records import Channel, Message, Schema
 import numpy as np
 from tqdm import tqdm
 import yaml
 
 from .cdr import (BOOL, decode_bool, decode_float64_multi_array, FLOAT64_MULTI_ARRAY,
                   is_plain_cdr, JOINT_STATE, JointStateDecoder, JointStateMsg, NS)
-from .reader import _records, _stream, BagError, ReadStats
+from .reader import _records, _stream, BagError, ReadStats, take_record
 
 STATES = '/joint_states'
 TRUTH = '/almega_sim/true_disturbance'
@@ -308,21 +308,6 @@ def channel_decoder(path: Path, channel_id: int, channels: Dict[int, Channel],
         raise SampleError(f'{path}: topic {channel.topic} has type '
                           f'{decoder.type_name or "unknown"}, not {want}')
     return decoder
-
-
-def take_record(record: Any, channels: Dict[int, Channel], schemas: Dict[int, Schema],
-                stats: ReadStats) -> None:
-    """Note a record other than a message: a channel, schema, metadata or statistics."""
-    if isinstance(record, Channel):
-        channels[record.id] = record
-        schema = schemas.get(record.schema_id)
-        stats.topics[record.topic] = schema.name if schema is not None else ''
-    elif isinstance(record, Schema):
-        schemas[record.id] = record
-    elif isinstance(record, Metadata):
-        stats.metadata[record.name] = dict(record.metadata)
-    elif isinstance(record, Statistics):
-        stats.statistics = record
 
 
 def merge_stats(total: ReadStats, part: ReadStats) -> None:

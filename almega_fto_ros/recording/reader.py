@@ -299,6 +299,21 @@ def _stream(file: Any) -> _FileRecords:
     return _FileRecords(file)
 
 
+def take_record(record: Any, channels: Dict[int, Channel], schemas: Dict[int, Schema],
+                stats: ReadStats) -> None:
+    """Note a record other than a message: a channel, schema, metadata or statistics."""
+    if isinstance(record, Channel):
+        channels[record.id] = record
+        schema = schemas.get(record.schema_id)
+        stats.topics[record.topic] = schema.name if schema is not None else ''
+    elif isinstance(record, Schema):
+        schemas[record.id] = record
+    elif isinstance(record, Metadata):
+        stats.metadata[record.name] = dict(record.metadata)
+    elif isinstance(record, Statistics):
+        stats.statistics = record
+
+
 class BagReader:
     """Sequential reader of one MCAP bag with ``ros2msg``/``cdr`` channels.
 
@@ -368,16 +383,8 @@ class BagReader:
                                        f'{channel.topic} ({type(exc).__name__}: {exc})') from None
                     stats.messages += 1
                     yield BagMessage(channel.topic, record.log_time, record.publish_time, msg)
-                elif isinstance(record, Channel):
-                    channels[record.id] = record
-                    schema = schemas.get(record.schema_id)
-                    stats.topics[record.topic] = schema.name if schema is not None else ''
-                elif isinstance(record, Schema):
-                    schemas[record.id] = record
-                elif isinstance(record, Metadata):
-                    stats.metadata[record.name] = dict(record.metadata)
-                elif isinstance(record, Statistics):
-                    stats.statistics = record
+                else:
+                    take_record(record, channels, schemas, stats)
 
     def _decoder(self, factory: Any, channel: Channel,
                  schemas: Dict[int, Schema]) -> Callable[[bytes], Any]:
@@ -477,4 +484,5 @@ def count_messages(path: Union[str, os.PathLike]) -> Dict[str, int]:
 
 
 __all__: List[str] = ['BagError', 'BagMessage', 'BagReader', 'FramedChunk', 'ReadStats',
-                      'count_messages', 'framed_chunk', 'read_bag', 'read_metadata']
+                      'count_messages', 'framed_chunk', 'read_bag', 'read_metadata',
+                      'take_record']

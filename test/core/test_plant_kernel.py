@@ -39,7 +39,7 @@ from almega_fto_ros.core.estimation import kernel
 from almega_fto_ros.core.estimation.kernel.plant import describe_plant
 from almega_fto_ros.core.scenario import (build_model, build_plant, build_reactive_controller,
                                           build_simulator, initial_state, list_scenarios,
-                                          load_scenario, resolve_package_uri)
+                                          load_scenario)
 from almega_fto_ros.core.sim.contact import ContactBody
 from almega_fto_ros.core.sim.disturbances import (Constant, Disturbance, Pulse, Sinusoid, Step,
                                                   Sum, ToolForce, ToolWeight)
@@ -47,10 +47,10 @@ from almega_fto_ros.core.sim.plant import PartCycle
 from almega_fto_ros.core.sim.simulator import JointStops, Simulator
 from almega_fto_ros.errors import ParameterError
 
+from test_kernel import arm  # the 3-axis Almega, the UR5 and the Panda as the kernel's tests
+
 TOL = 1e-12
 SECONDS = float(os.environ.get('ALMEGA_FTO_PLANT_SECONDS', '1.0'))
-UR5 = 'package://example-robot-data/robots/ur_description/urdf/ur5_robot.urdf'
-PANDA = 'package://example-robot-data/robots/panda_description/urdf/panda.urdf'
 #: Set by ``scripts/test.sh --ci``: a kernel that is not built fails these tests.
 needs_kernel = pytest.mark.skipif(not kernel.available()
                                   and not os.environ.get('ALMEGA_FTO_REQUIRE_KERNEL'),
@@ -132,15 +132,6 @@ class Case:
     integrator: str = 'rk4'
     substeps: int = 1
     contact: str = ''
-
-
-def arm(name: str) -> RobotModel:
-    if name == 'ur5':
-        return RobotModel.from_urdf_file(resolve_package_uri(UR5), None)
-    if name == 'panda':
-        return RobotModel.from_urdf_file(resolve_package_uri(PANDA), [],
-                                         base_frame='panda_link0', tool_frame='panda_hand')
-    return RobotModel.from_name(name)
 
 
 def case_simulator(case: Case, compiled: bool, q0: np.ndarray, v0: np.ndarray) -> Simulator:
