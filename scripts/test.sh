@@ -69,10 +69,24 @@ if [[ $CI_MODE == 1 ]]; then
   echo "[test] idle stage: ${IDLE_TESTS[*]}" >&2
   # The idle claims need an idle machine, and each test first asserts that it measured one
   # ("the machine is not idle"): a run that something else disturbed (a VM neighbour, the
-  # system's own housekeeping) is run again, up to three times; any other failure fails at
-  # once.
+  # system's own housekeeping) is run again, up to three times, each attempt after 3 s below
+  # 0.2 core (at most a minute's wait; three attempts in a row measured 0.38-0.94 core of
+  # other load once on 2026-12-25); any other failure fails at once.
   IDLE_LOG="$(mktemp)"
   for attempt in 1 2 3; do
+    # before each attempt, wait (up to 60 s) for 3 s in which the machine ran below 0.2 core
+    python -c '
+import sys, time
+from almega_fto_ros.bench.accounting import machine_busy_s
+end = time.monotonic() + 60.0
+while True:
+    t0, b0 = time.monotonic(), sum(machine_busy_s())
+    time.sleep(3.0)
+    load = (sum(machine_busy_s()) - b0) / (time.monotonic() - t0)
+    if load < 0.2 or time.monotonic() > end:
+        print(f"[test] idle stage: the machine ran {load:.2f} core over 3 s", file=sys.stderr)
+        break
+'
     set +e
     ALMEGA_IDLE_STAGE=1 python -m pytest -q "${IDLE_TESTS[@]}" "$@" >"$IDLE_LOG" 2>&1
     IDLE_RC=$?
