@@ -69,11 +69,12 @@ if [[ $CI_MODE == 1 ]]; then
   echo "[test] idle stage: ${IDLE_TESTS[*]}" >&2
   # The idle claims need an idle machine, and each test first asserts that it measured one
   # ("the machine is not idle"): a run that something else disturbed (a VM neighbour, the
-  # system's own housekeeping) is run again, up to three times, each attempt after 3 s below
+  # system's own housekeeping) is run again, up to five times, each attempt after 3 s below
   # 0.2 core (at most a minute's wait; three attempts in a row measured 0.38-0.94 core of
-  # other load once on 2026-12-25); any other failure fails at once.
+  # other load once on 2026-12-25, and a first attempt 0.55-0.83 after 3 s at 0.01 core);
+  # any other failure fails at once.
   IDLE_LOG="$(mktemp)"
-  for attempt in 1 2 3; do
+  for attempt in 1 2 3 4 5; do
     # before each attempt, wait (up to 60 s) for 3 s in which the machine ran below 0.2 core
     python -c '
 import sys, time
@@ -93,7 +94,7 @@ while True:
     set -e
     cat "$IDLE_LOG"
     if [[ $IDLE_RC == 0 ]] || ! grep -q 'the machine is not idle' "$IDLE_LOG"; then break; fi
-    echo "[test] idle stage: the machine was not idle (attempt $attempt of 3)" >&2
+    echo "[test] idle stage: the machine was not idle (attempt $attempt of 5)" >&2
   done
   rm -f "$IDLE_LOG"
   exit "$IDLE_RC"
