@@ -277,6 +277,9 @@ def test_each_node_started_alone_without_arguments(tmp_path):
     assert np.all(q >= model.position_lower) and np.all(q <= model.position_upper)
 
 
+# its check waits on each node's 1 Hz diagnostics within a short lockstep run: one of five
+# clean CI runs with the ROS tests on two workers missed the controller's (2026-12-25)
+@pytest.mark.realtime
 def test_use_sim_time_is_followed_in_lockstep(tmp_path):
     """Each node started alone in lockstep with ``use_sim_time:=true``: the system runs
     (timers of the start handshake and the diagnostics are on the wall clock, so nothing
