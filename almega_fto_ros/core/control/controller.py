@@ -211,12 +211,12 @@ class TrackingController:
             self.integral = np.clip(self.integral + self.ki * e * dt, -self.integral_limit,
                                     self.integral_limit)
         if self.computed_torque:
-            terms = self.model.sample_terms(q, v)
+            terms = self.model.sample_terms(q, v, friction=False)
             a = a_d + self.kp * e + self.kd * (v_d - v) + self.integral
             tau = terms.M @ a + terms.C @ v + terms.G
         else:
             if self.feedforward:
-                terms = self.model.sample_terms(q, v)
+                terms = self.model.sample_terms(q, v, friction=False)
                 tau = terms.G + terms.M @ a_d + terms.C @ v_d
             else:
                 tau = self.model.gravity(q)

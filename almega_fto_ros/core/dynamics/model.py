@@ -56,7 +56,8 @@ class DynamicsTerms(NamedTuple):
         M: Inertia matrix M(q), symmetric, shape (n, n) [kg·m²].
         C: Coriolis/centripetal matrix C(q, q_dot) (Christoffel form), shape (n, n) [N·m·s].
         G: Gravity torque G(q), shape (n,) [N·m].
-        tau_f: Friction torque tau_f(q_dot) of eq. (2), shape (n,) [N·m].
+        tau_f: Friction torque tau_f(q_dot) of eq. (2), shape (n,) [N·m]; None from
+            :meth:`RobotModel.sample_terms` when not requested (``friction=False``).
         M_inv: M(q)^-1, symmetric, shape (n, n) [1/(kg·m²)], when requested from
             :meth:`RobotModel.sample_terms`; else None.
     """
@@ -341,8 +342,8 @@ class RobotModel:
         return DynamicsTerms(self.mass_matrix(q), self.coriolis_matrix(q, v), self.gravity(q),
                              self.friction.torque(v))
 
-    def sample_terms(self, q: np.ndarray, v: np.ndarray,
-                     inverse: bool = False) -> DynamicsTerms:
+    def sample_terms(self, q: np.ndarray, v: np.ndarray, inverse: bool = False,
+                     friction: bool = True) -> DynamicsTerms:
         """Return M, C, G, tau_f (and M^-1) at (q, q_dot), one Pinocchio call each.
 
         The same values as :meth:`terms`, for callers that evaluate the model once per sample:
@@ -355,9 +356,11 @@ class RobotModel:
             q: Joint positions [rad], a float array of shape (n,).
             v: Joint velocities [rad/s], a float array of shape (n,).
             inverse: Also return M^-1(q).
+            friction: Also return tau_f(q_dot) (the controller's laws do not use it).
 
         Returns:
-            The :class:`DynamicsTerms` (``M_inv`` None unless ``inverse``).
+            The :class:`DynamicsTerms` (``M_inv`` None unless ``inverse``, ``tau_f`` None
+            unless ``friction``).
         """
         model, data = self.pin_model, self.pin_data
         M = pin.crba(model, data, q)
@@ -368,7 +371,7 @@ class RobotModel:
         return DynamicsTerms(self._symmetric(M),
                              pin.computeCoriolisMatrix(model, data, q, v),
                              pin.computeGeneralizedGravity(model, data, q),
-                             self.friction.torque(v), M_inv)
+                             self.friction.torque(v) if friction else None, M_inv)
 
     def momentum(self, q: np.ndarray, v: np.ndarray) -> np.ndarray:
         """Return the generalized momentum p = M(q) q_dot of eq. (4) [N·m·s]."""

@@ -22,6 +22,8 @@ pybind11_add_module(_kernel MODULE NO_EXTRAS bindings.cpp)
 target_sources(_kernel PRIVATE bindings_bag.cpp)
 # The simulator's plant's bindings.
 target_sources(_kernel PRIVATE bindings_plant.cpp)
+# A model from its text: Pinocchio's serialization, compiled once for both.
+target_sources(_kernel PRIVATE model_text.cpp)
 target_include_directories(_kernel PRIVATE ${CMAKE_CURRENT_SOURCE_DIR}/include)
 # The model, its algorithms and serialization: Pinocchio's headers target (its compile
 # definitions, Eigen, Boost) and the pinocchio_default library with its explicit template

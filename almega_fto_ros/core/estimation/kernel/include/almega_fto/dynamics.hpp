@@ -6,18 +6,18 @@
 #include <pinocchio/algorithm/crba.hpp>
 #include <pinocchio/algorithm/rnea.hpp>
 #include <pinocchio/multibody.hpp>
-#include <pinocchio/serialization.hpp>
 
 #include <memory>
 #include <string>
+
+#include "model_text.hpp"
 
 namespace almega_fto {
 
 class Dynamics {
  public:
   // From the text of a serialized pinocchio::Model (Model.saveToString), gravity included.
-  explicit Dynamics(const std::string& text) {
-    model_.loadFromString(text);
+  explicit Dynamics(const std::string& text) : model_(model_from_text(text)) {
     data_ = std::make_unique<pinocchio::Data>(model_);
     n_ = model_.nv;
     M_.resize(n_, n_);
@@ -32,7 +32,10 @@ class Dynamics {
   // The workspace is shared: one thread at a time.
   void terms(const double* q, const double* v, double* p, double* rigid) {
     Eigen::Map<const Eigen::VectorXd> qv(q, n_), vv(v, n_);
-    pinocchio::crba(model_, *data_, qv);
+    // Eigen::Ref arguments: the instantiation the pinocchio_default library compiles (an
+    // explicit instantiation, as Pinocchio's Python bindings call), not a new one in this file
+    using Ref = Eigen::Ref<const Eigen::VectorXd>;
+    pinocchio::crba(model_, *data_, Ref(qv));
     for (int j = 0; j < n_; ++j) {
       for (int i = 0; i < n_; ++i) M_(i, j) = i <= j ? data_->M(i, j) : data_->M(j, i);
     }

@@ -10,7 +10,6 @@
 #include <pinocchio/algorithm/frames.hpp>
 #include <pinocchio/algorithm/jacobian.hpp>
 #include <pinocchio/multibody.hpp>
-#include <pinocchio/serialization.hpp>
 
 #include <Eigen/Core>
 
@@ -25,6 +24,7 @@
 #include <vector>
 
 #include "friction.hpp"
+#include "model_text.hpp"
 
 namespace almega_fto {
 
@@ -103,8 +103,7 @@ class Plant {
 
   // A new Pinocchio model of the same joints (a payload picked or placed).
   void set_model(const std::string& text) {
-    pinocchio::Model model;
-    model.loadFromString(text);
+    pinocchio::Model model = model_from_text(text);
     if (n_ != 0 && model.nv != n_) throw std::invalid_argument("the model's joints changed");
     model_ = std::move(model);
     data_ = std::make_unique<pinocchio::Data>(model_);
@@ -264,7 +263,10 @@ class Plant {
     external_torque(t, q, v, ext_.data());
     friction_.torque(v.data(), fric_.data(), n_);
     for (int i = 0; i < n_; ++i) total_[i] = (tau[i] + ext_[i]) - fric_[i];
-    a = pinocchio::aba(model_, *data_, q, v, total_);
+    // Eigen::Ref arguments: the instantiation the pinocchio_default library compiles (an
+    // explicit instantiation, as Pinocchio's Python bindings call), not a new one in this file
+    using Ref = Eigen::Ref<const Eigen::VectorXd>;
+    a = pinocchio::aba(model_, *data_, Ref(q), Ref(v), Ref(total_));
   }
 
   // Disturbance.torque of one profile.
