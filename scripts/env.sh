@@ -12,15 +12,18 @@ command -v "$PY" >/dev/null 2>&1 || PY=python3
 stamp="$VENV/.requirements.sha256"
 want="$(cd "$ROOT" && cat requirements.txt setup.py setup.cfg package.xml \
   almega_fto_ros/core/estimation/kernel/CMakeLists.txt \
-  almega_fto_ros/core/estimation/kernel/*.cpp \
+  almega_fto_ros/core/estimation/kernel/*.cpp almega_fto_ros/core/estimation/kernel/*.hpp \
   almega_fto_ros/core/estimation/kernel/include/almega_fto/*.hpp | sha256sum | cut -d' ' -f1)"
 if [ ! -x "$VENV/bin/python" ] || [ "$(cat "$stamp" 2>/dev/null)" != "$want" ]; then
   echo "[env] setting up $VENV (first use, or requirements or setup changed)" >&2
   "$PY" -m venv "$VENV"
   "$VENV/bin/python" -m pip install --quiet --upgrade pip >&2
-  "$VENV/bin/python" -m pip install --quiet -r "$ROOT/requirements.txt" >&2
+  # --no-compile: no .pyc of every installed module now (about 16 s); a module is compiled
+  # when first imported, and only those are
+  "$VENV/bin/python" -m pip install --quiet --no-compile -r "$ROOT/requirements.txt" >&2
   # no build isolation: the compiled kernel builds (CMake, Pinocchio's CMake package) against
-  # the pin, cmeel-eigen and pybind11 just installed (about a minute); a failed build stops here
+  # the pin, cmeel-eigen and pybind11 just installed (about 45 s on two cores); a failed build
+  # stops here
   "$VENV/bin/python" -m pip install --quiet --no-deps --no-build-isolation -e "$ROOT" >&2
   echo "$want" > "$stamp"
 fi

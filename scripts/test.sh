@@ -4,7 +4,7 @@
 #   --under-load  keep one core busy (a spinning process this script starts and stops) while
 #                 the tests run: a busy laptop or robot computer
 #   --ci          what CI runs: flake8, the offline tests (two workers), the ROS tests that
-#                 are not real time (two workers), then the real-time ROS tests (marker
+#                 are not real time (three workers), then the real-time ROS tests (marker
 #                 "realtime", one at a time) with one core kept busy as --under-load does,
 #                 then the idle stage: the tests whose claims are made for an idle machine
 #                 (IDLE_TESTS), once more with nothing else running, ALMEGA_IDLE_STAGE=1 (they
@@ -55,13 +55,14 @@ if [[ $CI_MODE == 1 ]]; then
   ALMEGA_TEST_DOMAINS=101-200 python -m pytest -q -m "not ros or offline_stream" -n 2 \
     --dist loadfile "$@"
   # The ROS tests whose figures do not depend on the load (lockstep runs, in-process nodes,
-  # refused start-ups: they wait for events) on two workers, each the other's load; then those
-  # marked realtime (a system against the wall clock, every deadline test) one at a time
-  # under load (one spinning process): their real-time bounds are gated on the other load each
-  # measures.
-  echo "[test] ROS tests, not real time (2 workers)" >&2
+  # refused start-ups: they wait for events) on three workers, each the others' load (they
+  # wait more than they compute: two workers kept 1.2 of the two cores busy, 3:00-3:28 for the
+  # stage; three, 2:35 on 2026-12-25); then those marked realtime (a system against the wall
+  # clock, every deadline test) one at a time under load (one spinning process): their
+  # real-time bounds are gated on the other load each measures.
+  echo "[test] ROS tests, not real time (3 workers)" >&2
   ALMEGA_TEST_DOMAINS=1-60 python -m pytest -q -m "ros and not offline_stream and not realtime" \
-    -n 2 --dist loadfile "$@"
+    -n 3 --dist loadfile "$@"
   echo "[test] real-time ROS tests under load" >&2
   start_load
   ALMEGA_TEST_DOMAINS=61-100 python -m pytest -q -m "ros and not offline_stream and realtime" "$@"

@@ -12,6 +12,7 @@
 #include <string>
 #include <vector>
 
+#include "bindings_common.hpp"
 #include "include/almega_fto/batch.hpp"
 #include "include/almega_fto/constants.hpp"
 #include "include/almega_fto/detector.hpp"
@@ -26,12 +27,14 @@ using almega_fto::Detector;
 using almega_fto::DetectorResult;
 using almega_fto::DetectorState;
 using almega_fto::Dynamics;
-using almega_fto::Friction;
 using almega_fto::FrictionModel;
 using almega_fto::MomentumObserver;
 using almega_fto::ObserverKind;
 using Vec = Eigen::VectorXd;
-using Array = py::array_t<double, py::array::c_style | py::array::forcecast>;
+using almega_fto_bindings::Array;
+using almega_fto_bindings::def_set_friction;
+using almega_fto_bindings::to_vec;
+using almega_fto_bindings::vector_data;
 using Flags = py::array_t<bool, py::array::c_style | py::array::forcecast>;
 
 // bindings_bag.cpp: the bag read (the submodule _kernel.bag).
@@ -39,18 +42,6 @@ void register_bag(py::module_& m);
 void bind_plant(py::module_& m);  // bindings_plant.cpp: the simulator's plant
 
 namespace {
-
-const double* vector_data(const Array& a, py::ssize_t n, const char* name) {
-  if (a.ndim() != 1 || a.shape(0) != n) {
-    throw py::value_error(std::string(name) + ": expected a vector of length " +
-                          std::to_string(n));
-  }
-  return a.data();
-}
-
-Vec to_vec(const Array& a, py::ssize_t n, const char* name) {
-  return Eigen::Map<const Vec>(vector_data(a, n, name), n);
-}
 
 const double* table_data(const Array& a, py::ssize_t N, int n, const char* name) {
   if (a.ndim() != 2 || a.shape(0) != N || a.shape(1) != n) {
@@ -229,8 +220,10 @@ PYBIND11_MODULE(_kernel, m) {
       .def("__copy__", [](std::shared_ptr<Dynamics> d) { return d; })
       .def("__deepcopy__", [](std::shared_ptr<Dynamics> d, py::dict) { return d; }, "memo"_a);
 
-  py::class_<MomentumObserver>(m, "MomentumObserver",
-                               "The state and the sample of a GMO or a momentum FTO.")
+  py::class_<MomentumObserver> observer(m, "MomentumObserver",
+                                        "The state and the sample of a GMO or a momentum FTO.");
+  def_set_friction(observer, "The model's friction (the fields of dynamics.friction.Friction).");
+  observer
       .def(py::init<std::shared_ptr<Dynamics>, ObserverKind, const Constants&>(), "dynamics"_a,
            "kind"_a, "constants"_a)
       .def_property_readonly("n", &MomentumObserver::n, "Number of joints.")
@@ -254,31 +247,7 @@ PYBIND11_MODULE(_kernel, m) {
           },
           "K1"_a, "K2"_a, "alpha"_a, "theta"_a,
           "Momentum FTO gains K1, K2, alpha (1/2 < alpha <= 1) and theta [-], per joint.")
-      .def(
-          "set_friction",
-          [](MomentumObserver& o, FrictionModel model, double epsilon, const Array& coulomb,
-             const Array& viscous, const Array& stat, const Array& stribeck_velocity,
-             const Array& phi1, const Array& phi2, const Array& phi3, const Array& offset,
-             const Array& sigmoid_at_zero, bool has_offset) {
-            const int n = o.n();
-            Friction f;
-            f.model = model;
-            f.eps = epsilon;
-            f.coulomb = to_vec(coulomb, n, "coulomb");
-            f.viscous = to_vec(viscous, n, "viscous");
-            f.stat = to_vec(stat, n, "static");
-            f.vs = to_vec(stribeck_velocity, n, "stribeck_velocity");
-            f.phi1 = to_vec(phi1, n, "phi1");
-            f.phi2 = to_vec(phi2, n, "phi2");
-            f.phi3 = to_vec(phi3, n, "phi3");
-            f.offset = to_vec(offset, n, "offset");
-            f.sigmoid_at_zero = to_vec(sigmoid_at_zero, n, "sigmoid_at_zero");
-            f.has_offset = has_offset;
-            o.set_friction(std::move(f));
-          },
-          "model"_a, "epsilon"_a, "coulomb"_a, "viscous"_a, "static"_a, "stribeck_velocity"_a,
-          "phi1"_a, "phi2"_a, "phi3"_a, "offset"_a, "sigmoid_at_zero"_a, "has_offset"_a,
-          "The model's friction (the fields of dynamics.friction.Friction).")
+
       .def("rebase", &MomentumObserver::rebase, "dynamics"_a,
            "Use a new model (a changed payload) from the next sample on: the state is "
            "re-anchored at the last sample, the estimate kept (Observer.set_payload).")

@@ -9,6 +9,7 @@
 #include <string>
 #include <utility>
 
+#include "bindings_common.hpp"
 #include "include/almega_fto/friction.hpp"
 #include "include/almega_fto/plant.hpp"
 
@@ -17,28 +18,17 @@ using namespace py::literals;
 using almega_fto::ContactBody;
 using almega_fto::ContactShape;
 using almega_fto::ContactState;
-using almega_fto::Friction;
-using almega_fto::FrictionModel;
 using almega_fto::Integrator;
 using almega_fto::Plant;
 using almega_fto::Profile;
 using almega_fto::ProfileKind;
 
+using almega_fto_bindings::Array;
+using almega_fto_bindings::def_set_friction;
+using almega_fto_bindings::to_vec;
+using almega_fto_bindings::vector_data;
+
 namespace {
-
-using Array = py::array_t<double, py::array::c_style | py::array::forcecast>;
-
-const double* data_of(const Array& a, py::ssize_t n, const char* name) {
-  if (a.ndim() != 1 || a.shape(0) != n) {
-    throw py::value_error(std::string(name) + ": expected a vector of length " +
-                          std::to_string(n));
-  }
-  return a.data();
-}
-
-Eigen::VectorXd vec(const Array& a, py::ssize_t n, const char* name) {
-  return Eigen::Map<const Eigen::VectorXd>(data_of(a, n, name), n);
-}
 
 py::array_t<double> array_of(const double* x, py::ssize_t n) {
   py::array_t<double> a(n);
@@ -58,7 +48,7 @@ void add_vector_profile(Plant& p, ProfileKind kind, const Array& value, double t
                         double duration) {
   Profile f;
   f.kind = kind;
-  f.value = vec(value, p.n(), "value");
+  f.value = to_vec(value, p.n(), "value");
   f.t_start = t_start;
   f.duration = duration;
   p.add_profile(std::move(f));
@@ -80,10 +70,12 @@ void bind_plant(py::module_& m) {
       .value("plane", ContactShape::kPlane)
       .value("sphere", ContactShape::kSphere);
 
-  py::class_<Plant>(m, "Plant",
-                    "The simulator's plant: one control interval of eq. (1) under a held "
-                    "torque (Simulator.step), with the friction, the disturbance profiles, the "
-                    "joint stops and the contact body.")
+  py::class_<Plant> plant(m, "Plant",
+                          "The simulator's plant: one control interval of eq. (1) under a held "
+                          "torque (Simulator.step), with the friction, the disturbance "
+                          "profiles, the joint stops and the contact body.");
+  def_set_friction(plant, "The plant's friction (the fields of dynamics.friction.Friction).");
+  plant
       .def(py::init<const std::string&, double, int, Integrator>(), "model"_a, "dt"_a,
            "substeps"_a, "integrator"_a,
            "From the text of a serialized pinocchio.Model (Model.saveToString()), gravity "
@@ -92,33 +84,8 @@ void bind_plant(py::module_& m) {
       .def("set_model", &Plant::set_model, "model"_a,
            "A new serialized model of the same joints (a payload picked or placed).")
       .def(
-          "set_friction",
-          [](Plant& p, FrictionModel model, double epsilon, const Array& coulomb,
-             const Array& viscous, const Array& stat, const Array& stribeck_velocity,
-             const Array& phi1, const Array& phi2, const Array& phi3, const Array& offset,
-             const Array& sigmoid_at_zero, bool has_offset) {
-            const int n = p.n();
-            Friction f;
-            f.model = model;
-            f.eps = epsilon;
-            f.coulomb = vec(coulomb, n, "coulomb");
-            f.viscous = vec(viscous, n, "viscous");
-            f.stat = vec(stat, n, "static");
-            f.vs = vec(stribeck_velocity, n, "stribeck_velocity");
-            f.phi1 = vec(phi1, n, "phi1");
-            f.phi2 = vec(phi2, n, "phi2");
-            f.phi3 = vec(phi3, n, "phi3");
-            f.offset = vec(offset, n, "offset");
-            f.sigmoid_at_zero = vec(sigmoid_at_zero, n, "sigmoid_at_zero");
-            f.has_offset = has_offset;
-            p.set_friction(std::move(f));
-          },
-          "model"_a, "epsilon"_a, "coulomb"_a, "viscous"_a, "static"_a, "stribeck_velocity"_a,
-          "phi1"_a, "phi2"_a, "phi3"_a, "offset"_a, "sigmoid_at_zero"_a, "has_offset"_a,
-          "The plant's friction (the fields of dynamics.friction.Friction).")
-      .def(
           "set_effort_limit",
-          [](Plant& p, const Array& limit) { p.set_effort_limit(vec(limit, p.n(), "limit")); },
+          [](Plant& p, const Array& limit) { p.set_effort_limit(to_vec(limit, p.n(), "limit")); },
           "limit"_a, "The actuators' torque limits [N·m] the command is clipped at.")
       .def("clear_profiles", &Plant::clear_profiles, "Remove every disturbance profile.")
       .def(
@@ -126,8 +93,8 @@ void bind_plant(py::module_& m) {
           [](Plant& p, const Array& amplitude, double omega, double phase, const Array& offset) {
             Profile f;
             f.kind = ProfileKind::kSinusoid;
-            f.value = vec(amplitude, p.n(), "amplitude");
-            f.offset = vec(offset, p.n(), "offset");
+            f.value = to_vec(amplitude, p.n(), "amplitude");
+            f.offset = to_vec(offset, p.n(), "offset");
             f.omega = omega;
             f.phase = phase;
             p.add_profile(std::move(f));
@@ -161,8 +128,8 @@ void bind_plant(py::module_& m) {
             Profile f;
             f.kind = ProfileKind::kToolForce;
             f.frame = frame_index(p, frame);
-            const double* F = data_of(force, 3, "force");
-            const double* T = data_of(moment, 3, "moment");
+            const double* F = vector_data(force, 3, "force");
+            const double* T = vector_data(moment, 3, "moment");
             f.wrench << F[0], F[1], F[2], T[0], T[1], T[2];
             f.t_start = t_start;
             f.duration = duration;
@@ -177,7 +144,7 @@ void bind_plant(py::module_& m) {
             Profile f;
             f.kind = ProfileKind::kToolWeight;
             f.frame = frame_index(p, frame);
-            const double* W = data_of(weight, 3, "weight");
+            const double* W = vector_data(weight, 3, "weight");
             f.wrench << W[0], W[1], W[2], 0.0, 0.0, 0.0;
             f.t_start = t_start;
             p.add_profile(std::move(f));
@@ -194,7 +161,7 @@ void bind_plant(py::module_& m) {
             f.callback = [torque, n](double t, const Eigen::VectorXd& q, const Eigen::VectorXd& v,
                                      double* out) {
               Array tau = torque(t, array_of(q.data(), n), array_of(v.data(), n));
-              const double* x = data_of(tau, n, "the callback's torque");
+              const double* x = vector_data(tau, n, "the callback's torque");
               std::copy(x, x + n, out);
             };
             p.add_profile(std::move(f));
@@ -208,8 +175,8 @@ void bind_plant(py::module_& m) {
              double damping) {
             almega_fto::JointStops s;
             s.enabled = true;
-            s.lower = vec(lower, p.n(), "lower");
-            s.upper = vec(upper, p.n(), "upper");
+            s.lower = to_vec(lower, p.n(), "lower");
+            s.upper = to_vec(upper, p.n(), "upper");
             s.stiffness = stiffness;
             s.damping = damping;
             p.set_stops(std::move(s));
@@ -223,9 +190,9 @@ void bind_plant(py::module_& m) {
              double radius, double stiffness, double damping, int frame, const Array& offset) {
             ContactBody c;
             c.shape = shape;
-            c.position = Eigen::Map<const Eigen::Vector3d>(data_of(position, 3, "position"));
-            c.normal = Eigen::Map<const Eigen::Vector3d>(data_of(normal, 3, "normal"));
-            c.offset = Eigen::Map<const Eigen::Vector3d>(data_of(offset, 3, "offset"));
+            c.position = Eigen::Map<const Eigen::Vector3d>(vector_data(position, 3, "position"));
+            c.normal = Eigen::Map<const Eigen::Vector3d>(vector_data(normal, 3, "normal"));
+            c.offset = Eigen::Map<const Eigen::Vector3d>(vector_data(offset, 3, "offset"));
             c.radius = radius;
             c.stiffness = stiffness;
             c.damping = damping;
@@ -241,7 +208,7 @@ void bind_plant(py::module_& m) {
           "external_torque",
           [](Plant& p, double t, const Array& q, const Array& v) {
             const int n = p.n();
-            const Eigen::VectorXd qv = vec(q, n, "q"), vv = vec(v, n, "v");
+            const Eigen::VectorXd qv = to_vec(q, n, "q"), vv = to_vec(v, n, "v");
             py::array_t<double> out(n);
             p.external_torque(t, qv, vv, out.mutable_data());
             return out;
@@ -257,9 +224,10 @@ void bind_plant(py::module_& m) {
             py::array_t<double> q_out(n), v_out(n), tau(n), tau_d(n);
             py::array_t<bool> saturated(n);
             ContactState s;
-            p.step(data_of(q, n, "q"), data_of(v, n, "v"), data_of(tau_cmd, n, "tau_cmd"), t0,
-                   t_sample, q_out.mutable_data(), v_out.mutable_data(), tau.mutable_data(),
-                   saturated.mutable_data(), tau_d.mutable_data(), &s);
+            p.step(vector_data(q, n, "q"), vector_data(v, n, "v"),
+                   vector_data(tau_cmd, n, "tau_cmd"), t0, t_sample, q_out.mutable_data(),
+                   v_out.mutable_data(), tau.mutable_data(), saturated.mutable_data(),
+                   tau_d.mutable_data(), &s);
             py::object contact = p.has_contact() ? contact_tuple(s) : py::none();
             return py::make_tuple(q_out, v_out, tau, saturated, tau_d, contact);
           },
