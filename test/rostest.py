@@ -14,7 +14,7 @@ import threading
 import time
 from collections import defaultdict
 from pathlib import Path
-from typing import Dict, Iterator, List, Optional, Sequence
+from typing import Callable, Dict, Iterator, List, Optional, Sequence
 
 import pytest
 
@@ -306,6 +306,26 @@ class Collector:
         """Wait until ``count`` messages of ``topic`` arrived (woken by each arrival)."""
         with self.arrived:
             return self.arrived.wait_for(lambda: len(self.msgs[topic]) >= count, timeout)
+
+    def prime(self, publish: Callable[[], None], topic: str, timeout: float,
+              period: float = 0.25) -> int:
+        """Call ``publish`` (one input to a node) until a message of ``topic`` (its answer)
+        arrives, once per ``period`` [s] at most; return the count of ``topic`` then (0 when
+        ``timeout`` [s] passed without an answer).
+
+        :meth:`matched` sees this collector's subscriptions matched, not the node's publisher
+        matched to them: DDS discovery runs each way on its own, and a reliable, volatile
+        answer the node publishes before its side has matched is lost (seen on a loaded CI
+        run, 2026-12-25). The first answer that arrives proves both sides matched.
+        """
+        end = time.monotonic() + timeout
+        while time.monotonic() < end:
+            publish()
+            with self.arrived:
+                if self.arrived.wait_for(lambda: len(self.msgs[topic]) >= 1,
+                                         min(period, max(end - time.monotonic(), 0.0))):
+                    return len(self.msgs[topic])
+        return 0
 
     def matched(self) -> bool:
         """Return whether every subscription has at least one matched publisher."""

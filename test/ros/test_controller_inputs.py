@@ -74,8 +74,9 @@ def test_controller_rejects_bad_states_and_estimates_counts_and_logs_them(tmp_pa
              lambda: (states.get_subscription_count(), estimates.get_subscription_count(),
                       {t: s.get_publisher_count() for t, s in col.subs.items()},
                       log.read_text()[-2000:]))
-        states.publish(joint_state(0))
-        assert col.wait_for(COMMANDS, 1, 20), log.read_text()[-2000:]
+        # state 0 until its first command: the controller's publisher is matched then too
+        first = col.prime(lambda: states.publish(joint_state(0)), COMMANDS, 20)
+        assert first >= 1, log.read_text()[-2000:]
         truncated = serialize_message(joint_state(1))[:40]
         bad_states = [joint_state(1, q=(float('nan'), 0.2, 0.3)),
                       joint_state(1, q=(0.1, 0.2)),
@@ -88,8 +89,9 @@ def test_controller_rejects_bad_states_and_estimates_counts_and_logs_them(tmp_pa
                                       effort=(1.0, 2.0)))
         estimates.publish(serialize_message(joint_state(1))[:40])   # a truncated estimate
         states.publish(joint_state(2))
-        assert col.wait_for(COMMANDS, 2, 20), log.read_text()[-2000:]
-        wait(lambda: int(diag(col, '/effort_controller').get('rejected_inputs', 0)) >= 7, 30,
+        assert col.wait_for(COMMANDS, first + 1, 20), log.read_text()[-2000:]
+        wait(lambda: int(diag(col, '/effort_controller').get('rejected_inputs', 0)) >= 7
+             and int(diag(col, '/effort_controller')['commands_published']) >= first + 1, 30,
              (diag(col, '/effort_controller'), log.read_text()[-2000:]))
         values = diag(col, '/effort_controller')
         assert proc.poll() is None, log.read_text()[-2000:]
@@ -101,9 +103,10 @@ def test_controller_rejects_bad_states_and_estimates_counts_and_logs_them(tmp_pa
     # one line per input and second (nodes/diagnostics.py's Rejects): each topic is named
     assert 'rejected joint_states: ' in text, text[-2000:]
     assert 'rejected external_joint_torques: ' in text, text[-2000:]
-    assert int(values['states_received']) == 2, values   # the good ones only
+    # the good ones only, each answered (state 0 once or more, state 2)
+    assert int(values['states_received']) == int(values['commands_published']) >= 2, values
     commands = col.msgs[COMMANDS]
-    assert len(commands) == 2 and all(np.all(np.isfinite(m.data)) for m in commands)
+    assert len(commands) == first + 1 and all(np.all(np.isfinite(m.data)) for m in commands)
 
 
 def simulator_fed(tmp_path, *bad) -> tuple:
