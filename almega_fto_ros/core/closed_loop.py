@@ -246,6 +246,8 @@ def run_closed_loop(scenario: Scenario, observers: Sequence[str] = (),
     n = sim.model.n
     N = steps + 1
     rows = {k: np.zeros((N, n)) for k in RunResult.SERIES if k != 't'}
+    (row_q, row_v, row_q_true, row_v_true, row_q_des, row_tau, row_tau_cmd, row_tau_d,
+     row_effort) = (rows[k] for k in RunResult.SERIES[1:])
     t_arr = np.zeros(N)
     hat = {name: np.zeros((N, n)) for name in observers}
     contact = np.zeros(N, dtype=bool)
@@ -287,10 +289,9 @@ def run_closed_loop(scenario: Scenario, observers: Sequence[str] = (),
         t_arr[k] = s.t
         stamp[k] = s.stamp
         received[k] = s.received
-        for key, val in (('q', s.q), ('v', s.v), ('q_true', s.q_true), ('v_true', s.v_true),
-                         ('q_des', q_des), ('tau', s.tau), ('tau_cmd', tau_cmd),
-                         ('tau_d', s.tau_d), ('effort', s.effort)):
-            rows[key][k] = val
+        row_q[k], row_v[k], row_q_true[k], row_v_true[k] = s.q, s.v, s.q_true, s.v_true
+        row_q_des[k], row_tau[k], row_tau_cmd[k] = q_des, s.tau, tau_cmd
+        row_tau_d[k], row_effort[k] = s.tau_d, s.effort
         for name in observers:
             hat[name][k] = obs[name].tau_d_hat
         state_hat[k] = obs[primary].state()[state_key]

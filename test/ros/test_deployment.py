@@ -277,14 +277,17 @@ def test_each_node_started_alone_without_arguments(tmp_path):
     assert np.all(q >= model.position_lower) and np.all(q <= model.position_upper)
 
 
-# its check waits on each node's 1 Hz diagnostics within a short lockstep run: one of five
-# clean CI runs with the ROS tests on two workers missed the controller's (2026-12-25)
-@pytest.mark.realtime
 def test_use_sim_time_is_followed_in_lockstep(tmp_path):
     """Each node started alone in lockstep with ``use_sim_time:=true``: the system runs
     (timers of the start handshake and the diagnostics are on the wall clock, so nothing
     waits for a /clock that is not published yet), and the nodes' clocks follow /clock: the
-    observer's and the controller's diagnostics carry simulation-time stamps."""
+    observer's and the controller's diagnostics carry simulation-time stamps.
+
+    The simulator starts paused and is released once this test has received both nodes'
+    diagnostics (stamped 0 before any /clock): their 1 Hz ticks during the run (at least
+    2.7 s of wall time) then reach it. Without that a run over in a few seconds could end
+    before a diagnostics writer had matched this test's reader (one of five clean CI runs
+    missed the controller's, 2026-12-25)."""
     domain = unique_domain()
     col = Collector(domain, {'/diagnostics': DiagnosticArray})
     common = ['-p', 'mode:=lockstep', '-p', 'use_sim_time:=true']
@@ -293,8 +296,14 @@ def test_use_sim_time_is_followed_in_lockstep(tmp_path):
     try:
         for module in ('controller_node', 'observer_node'):
             procs[module] = start(_alone(module, common), ros_env(domain), logs[module])
-        procs['sim_node'] = start(_alone('sim_node', common + ['-p', 'duration:=4.0']),
+        procs['sim_node'] = start(_alone('sim_node', common + ['-p', 'duration:=4.0', '-p',
+                                                               'start_paused:=true']),
                                   ros_env(domain), logs['sim_node'])
+        with col.arrived:
+            assert col.arrived.wait_for(lambda: {'/fto_observer', '/effort_controller'} <= {
+                s.name for m in col.msgs['/diagnostics'] for s in m.status}, 120), {
+                    k: v.read_text()[-1000:] for k, v in logs.items()}
+        assert col.trigger('/almega_sim/start') is not None, logs['sim_node'].read_text()
         assert procs['sim_node'].wait(180) == 0, logs['sim_node'].read_text()[-2000:]
     finally:
         for proc in procs.values():

@@ -14,6 +14,7 @@ at the effort limits. The controller is a pure class: ``cycle(t, q, v, dt, tau_d
 no I/O, so it runs the same offline and inside the ROS node.
 """
 
+import math
 from dataclasses import dataclass
 from typing import Optional
 
@@ -121,7 +122,11 @@ class Reference:
             t = np.asarray(t, dtype=float)
             shape = (t.shape[:-1] if t.shape[-1] == 1 else t.shape) + (self.fourier.n,)
             return tuple(x.reshape(shape) for x in self.fourier.sample(t.ravel()))
-        s, c = np.sin(self.omega * t + self.phase), np.cos(self.omega * t + self.phase)
+        x = self.omega * t + self.phase
+        if isinstance(t, (float, int)):   # one time (a control cycle): math, not numpy's ufunc
+            s, c = math.sin(x), math.cos(x)
+        else:
+            s, c = np.sin(x), np.cos(x)
         return (self.offset + self.amplitude * s, self.amplitude * self.omega * c,
                 -self.amplitude * self.omega ** 2 * s)
 
