@@ -34,6 +34,14 @@ newest state received when the flag arrived to the state answered by the first r
 command. None of this is a safety function: it runs in a non-real-time process on a
 best-effort flag (README, "Collision reaction").
 
+Lockstep start (:mod:`almega_fto_ros.nodes.lockstep`): with ``lockstep_readers``
+(``commands=N``, set by bringup) the first command of a session waits until ``~/commands`` has
+matched its N readers (the simulator, the recorder, the observer with ``torque_source:
+command``), at most ``lockstep_match_timeout``. A lockstep state held for the observer's
+estimate or flag says so: ``lockstep_waiting`` in ``/diagnostics`` (with ``estimates_received``
+and ``flags_received``), and once per state held ``lockstep.LOCKSTEP_STALL`` (10 s) a warning
+``lockstep: no command for ... s, waiting for the observer's answer to the state at t = ...``.
+
 A state whose stamp is earlier than the previous one starts a new session (a restarted
 simulator begins again at t = 0): the controller clears its integral state and every held
 estimate (an estimate of the old session must never compensate a state of the new one), logs
@@ -57,6 +65,7 @@ from ..errors import MessageError
 from .conversions import NS, JointStateMapper
 from .diagnostics import ERROR, OK, WARN, Rejects, diagnostics_message
 from .executor import FastLane, run_node, steady_timer
+from .lockstep import LOCKSTEP_STALL, LockstepReaders
 from .parameters import (PAYLOAD_NAMES, RuntimeParameters, declare_schema, model_source,
                          prepare_payload)
 from .qos import STATE_QOS, qos, quiet_events
@@ -83,6 +92,7 @@ class EffortController(Node):
         self.rejects = Rejects(self)
         self.pub = self.create_publisher(Float64MultiArray, '~/commands', STATE_QOS,
                                          event_callbacks=quiet_events())
+        self.readers = LockstepReaders(self, {'commands': self.pub}, self.p)
         self.pub_diag = self.create_publisher(DiagnosticArray, '/diagnostics', 10)
         self.fast_lane = FastLane([self.create_subscription(  # raw: JointStateMapper.convert_cdr
             JointState, 'joint_states', self.on_state, qos(self.p['sensor_data_qos']),
@@ -95,6 +105,10 @@ class EffortController(Node):
             lambda x: Float64MultiArray(layout=MultiArrayLayout(dim=dims), data=x), self.n,
             stamped=False)
         self.pending: Optional[tuple] = None
+        self.pending_since = 0.0        # monotonic time [s] the pending state came
+        self.stall_reported = False
+        self.estimates_received = 0
+        self.flags_received = 0
         self.estimates: dict = {}
         self.last_estimate: Optional[tuple] = None
         self.last_ns: Optional[int] = None
@@ -117,6 +131,7 @@ class EffortController(Node):
             self.new_session(ns)
         if self.lockstep and (self.tracking.compensate or self.sub_flag is not None):
             self.pending = (ns, q, v)
+            self.pending_since, self.stall_reported = time.monotonic(), False
             self.try_pending()
             return
         tau_hat = None
@@ -145,6 +160,7 @@ class EffortController(Node):
         self.pending = None
         self.flags.clear()
         self.last_ns = None
+        self.readers.rearm()
 
     def on_estimate(self, data: bytes) -> None:
         """Keep the newest estimate (its CDR bytes; in lockstep, match it to the pending
@@ -160,6 +176,7 @@ class EffortController(Node):
             self.rejects('external_joint_torques', str(exc), key=exc.kind)
             return
         self.last_estimate = (ns, est)
+        self.estimates_received += 1
         if self.lockstep:
             self.estimates[ns] = est
             self.try_pending()
@@ -196,6 +213,7 @@ class EffortController(Node):
         self.last_ns = ns
         mode = self.ctrl.state.mode
         tau = self.ctrl.cycle(ns / NS, q, v, dt, tau_hat)
+        self.readers.wait()   # lockstep: the first command waits for its readers
         self.pub.publish(self.raw_command(tau.tolist()))
         self.commands += 1
         if self.ctrl.state.mode != mode:
@@ -238,6 +256,7 @@ class EffortController(Node):
     def on_flag(self, msg: Bool) -> None:
         """Take the observer's collision flag: lockstep, queued for its state; real time, for
         the newest state received."""
+        self.flags_received += 1
         if self.lockstep:
             self.flags.append(bool(msg.data))
             self.try_pending()
@@ -386,8 +405,34 @@ class EffortController(Node):
             self.estimates.clear()
             self.last_estimate = None
 
+    def waiting_for(self) -> str:
+        """Lockstep: what the pending state waits for (``nothing`` when none is pending)."""
+        if self.pending is None:
+            return 'nothing'
+        ns = self.pending[0]
+        parts = []
+        if self.wants_estimates() and ns not in self.estimates:
+            parts.append(f'its estimate on {self.sub_estimate.topic_name} '
+                         f'({self.estimates_received} received)')
+        if self.sub_flag is not None and not self.flags:
+            parts.append(f'its collision flag on {self.sub_flag.topic_name} '
+                         f'({self.flags_received} received, '
+                         f'{self.sub_flag.get_publisher_count()} publisher(s) seen)')
+        return (f"the observer's answer to the state at t = {ns / NS:g} s: "
+                + (' and '.join(parts) or 'nothing missing'))
+
+    def check_stall(self) -> None:
+        """Lockstep: warn (once per held state) when a state waited :data:`LOCKSTEP_STALL`
+        for the observer's estimate or flag (the simulator then waits for this command)."""
+        held = time.monotonic() - self.pending_since
+        if self.pending is not None and not self.stall_reported and held >= LOCKSTEP_STALL:
+            self.stall_reported = True
+            self.get_logger().warning(f'lockstep: no command for {held:.1f} s, waiting for '
+                                      f'{self.waiting_for()}')
+
     def publish_diagnostics(self) -> None:
         """Publish the ~1 Hz status."""
+        self.check_stall()
         a = self.actions
         failures = a['failed'] + a['timed_out'] + a['unavailable']
         level = ERROR if failures else WARN if self.rejects.total else OK
@@ -395,6 +440,10 @@ class EffortController(Node):
                    f'{a["unavailable"]} unavailable' if failures else 'running')
         self.pub_diag.publish(diagnostics_message(self, level, message, {
             'states_received': self.states, 'commands_published': self.commands,
+            'estimates_received': self.estimates_received,
+            'flags_received': self.flags_received,
+            **({'lockstep_waiting': self.waiting_for()} if self.lockstep else {}),
+            **self.readers.diagnostics(),
             'rejected_inputs': self.rejects.total,
             'restarts_detected': self.restarts_detected,
             'compensation': self.tracking.compensate,

@@ -16,6 +16,11 @@ each stamped with the state's stamp it was computed from:
   and ``~/contact_markers`` at most ``localization.rate_hz``
   (:mod:`almega_fto_ros.nodes.contact_output`).
 
+Lockstep start (:mod:`almega_fto_ros.nodes.lockstep`): with ``lockstep_readers`` (e.g.
+``collision=2``, set by bringup) the first outputs of a session wait until each of those
+outputs (``external_joint_torques``, ``external_torque``, ``external_wrench``, ``collision``)
+has matched its readers, at most ``lockstep_match_timeout``.
+
 The model: ``robot_description``, ``urdf_path`` or ``model``, else the URDF published on the
 ``robot_description`` topic (:func:`~almega_fto_ros.nodes.parameters.model_source`).
 
@@ -82,6 +87,7 @@ from .contact_output import ContactOutput
 from .conversions import NS, JointStateMapper, check_command_cdr
 from .diagnostics import ERROR, OK, STALE, WARN, Rejects, diagnostics_message
 from .executor import FastLane, run_node, steady_timer
+from .lockstep import LockstepReaders
 from .parameters import (PAYLOAD_NAMES, RuntimeParameters, declare_schema, model_source,
                          prepare_payload)
 from .qos import STATE_QOS, qos, quiet_events
@@ -124,6 +130,9 @@ class FtoObserver(Node):
         self.pub_collision = self.create_publisher(Bool, '~/collision', out_qos,
                                                    event_callbacks=quiet)
         self.pub_diag = self.create_publisher(DiagnosticArray, '/diagnostics', 10)
+        self.readers = LockstepReaders(self, {
+            'external_joint_torques': self.pub_joint, 'external_torque': self.pub_torque,
+            'external_wrench': self.pub_wrench, 'collision': self.pub_collision}, self.p)
         self.contact = ContactOutput.create(self, self.model, self.p, out_qos)
         self.fast_lane = FastLane([self.create_subscription(  # raw: JointStateMapper.convert_cdr
             JointState, 'joint_states', self.on_state, qos(self.p['sensor_data_qos']),
@@ -225,8 +234,11 @@ class FtoObserver(Node):
         """Publish the outputs of one estimate: ``~/external_joint_torques`` always, the array,
         the wrench and the flag at ``output_rate_hz``, the flag also when it changes."""
         values = tau_hat.tolist()
-        self.pub_joint.publish(self.raw_joint(values, ns=ns))
         restarted = ns < self.last_stamp_ns
+        if restarted:
+            self.readers.rearm()
+        self.readers.wait()   # lockstep: a session's first outputs wait for their readers
+        self.pub_joint.publish(self.raw_joint(values, ns=ns))
         self.last_stamp_ns = ns
         flag = bool(self.state.collision)
         due = ns >= self.next_output_ns or restarted
@@ -387,6 +399,7 @@ class FtoObserver(Node):
             'collision_joints': self.state.collision_joints,
             'isolated_link': self.state.isolated_link,
             **(self.contact.diagnostics() if self.contact is not None else {}),
+            **self.readers.diagnostics(),
             **{f'rejected[{k}]': c for k, c in self.rejects.counts.items()},
         }))
 

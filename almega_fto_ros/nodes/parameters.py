@@ -20,6 +20,7 @@ from rclpy.node import Node
 from rclpy.parameter import Parameter
 from std_msgs.msg import String
 
+from ..core import node_params as N
 from ..core import params as P
 from ..core.sim.disturbances import disturbance_fields
 from ..errors import ParameterError
@@ -132,11 +133,11 @@ def packaged_defaults(node: Node, key: str) -> dict:
 
 def declare_schema(node: Node, key: str) -> dict:
     """Declare every parameter of the node ``key``
-    (:func:`~almega_fto_ros.core.params.node_schema`: its schema section, then its node-only
+    (:func:`~almega_fto_ros.core.node_params.node_schema`: its schema section, then its node-only
     parameters), with the packaged defaults (:func:`packaged_defaults`), and return the
     validated, completed values (``{dotted_name: value}``): the schema's by
     :func:`~almega_fto_ros.core.params.with_defaults`, the node-only ones by
-    :func:`~almega_fto_ros.core.params.check_node_only` (rclpy checks types and ranges, not
+    :func:`~almega_fto_ros.core.node_params.check_node_only` (rclpy checks types and ranges, not
     the choices of a string).
 
     Raises:
@@ -144,7 +145,7 @@ def declare_schema(node: Node, key: str) -> dict:
     """
     values = {}
     packaged = packaged_defaults(node, key)
-    for spec in P.node_schema(key):
+    for spec in N.node_schema(key):
         expected = (spec.description if not spec.choices
                     else f'one of {list(spec.choices)}')
         default = packaged.get(spec.name, spec.default)
@@ -171,7 +172,7 @@ def declare_schema(node: Node, key: str) -> dict:
     schema = {s.name for s in P.SCHEMA[key]}
     values.update(P.with_defaults(key, {k: v for k, v in values.items()
                                         if k in schema or k.startswith('disturbance.')}))
-    values.update(P.check_node_only(key, values))
+    values.update(N.check_node_only(key, values))
     return values
 
 
@@ -238,7 +239,7 @@ Prepare = Callable[[Mapping[str, Any], frozenset], Optional[Callable[[], None]]]
 def check_runtime_change(params, key: str, changeable: Iterable[str]) -> Dict[str, Any]:
     """Return the values of a run-time request for the node ``key`` checked one by one
     (``{name: value}``, as :func:`~almega_fto_ros.core.params.check_value` returns them), for
-    the parameters of its schema (:func:`~almega_fto_ros.core.params.node_schema`; an array
+    the parameters of its schema (:func:`~almega_fto_ros.core.node_params.node_schema`; an array
     from the wire, ``array.array``, as a list); others
     (rclpy's ``use_sim_time``, QoS overrides) are left to rclpy.
 
@@ -247,7 +248,7 @@ def check_runtime_change(params, key: str, changeable: Iterable[str]) -> Dict[st
             ``changeable`` (it defines the run: the node must be restarted), or a value of the
             wrong type, range, length or choice; named ``<node>.<parameter>``.
     """
-    specs = {s.name: s for s in P.node_schema(key)}
+    specs = {s.name: s for s in N.node_schema(key)}
     changeable = set(changeable)
     values = {}
     for p in params:

@@ -79,6 +79,7 @@ from ..errors import MessageError
 from .conversions import check_command_cdr, ns_to_stamp, seconds_to_ns, stamp_to_ns
 from .diagnostics import OK, WARN, Rejects, TickMonitor, diagnostics_message
 from .executor import FastLane, run_node, steady_timer
+from .lockstep import LOCKSTEP_STALL
 from .parameters import RuntimeParameters, declare_schema
 from .qos import DESCRIPTION_QOS, DESCRIPTION_TOPIC, STATE_QOS, qos
 from .raw_messages import RawStamped
@@ -86,9 +87,6 @@ from .raw_messages import RawStamped
 #: Real time: while no command answered the first state, the initial state is published again
 #: this often [s] (the arm is held until the first command).
 START_REPUBLISH = 0.5
-#: Lockstep: a run that has not stepped for this long [s] of wall-clock time says what it
-#: waits for (the command, the observer's estimate, a gate), once per such stall.
-LOCKSTEP_STALL = 10.0
 
 
 class AlmegaSim(Node):

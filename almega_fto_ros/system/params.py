@@ -28,6 +28,7 @@ import yaml
 
 from .. import __version__
 from ..core import params as P
+from ..core.node_params import node_schema
 from ..core.params import REALTIME_RATE
 from ..core.scenario import SYSTEM_FILE, parse_override, scenario_path
 from ..errors import ParameterError, ScenarioError
@@ -56,7 +57,7 @@ RECORD_PROGRESS_EVERY = 5
 
 def _schema_default(node: str, name: str):
     """Return the schema default of parameter ``name`` of ``node`` (node-only ones too)."""
-    return next(s.default for s in P.node_schema(node) if s.name == name)
+    return next(s.default for s in node_schema(node) if s.name == name)
 
 
 def _explicit(sets: List[str], node: str) -> set:
@@ -134,6 +135,73 @@ def lockstep_record_gate(sim_values: Dict[str, object],
         gates.append(RECORDER_PROGRESS)
     sim_values['lockstep_gates'] = gates
     recorder_values['progress_every'] = RECORD_PROGRESS_EVERY
+
+
+def lockstep_readers(options: BringupOptions,
+                     merged: Dict[str, dict]) -> Dict[str, Dict[str, int]]:
+    """Return ``{node: {output: readers}}``: how many readers each lockstep writer of the
+    controller and the observer must have matched before the first message of a session
+    (their ``lockstep_readers``, :mod:`almega_fto_ros.nodes.lockstep`).
+
+    The readers bringup starts or knows of, from the merged parameters: of
+    ``effort_controller/commands`` the simulator (its ``command_topic``), the observer with
+    ``torque_source: command``, the recorder; of ``fto_observer/external_joint_torques`` the
+    simulator (``lockstep_wait_observer``), the controller when it needs the estimate
+    (``compensate_disturbance``, the reflex), the recorder and bringup's status line (its
+    :class:`~almega_fto_ros.system.watch.Watch`, unless ``--no-status``); of
+    ``fto_observer/collision`` the controller with a reaction (``reaction.*``), the recorder
+    and the status line; of the observer's ``external_torque`` and ``external_wrench`` the
+    recorder. The recorder counts with ``--record`` (on the topics it records) or
+    ``--peer-recorder``. Not counted: the live view (it subscribes while a client watches),
+    the other host's status line (``--only``), a tool of the user's.
+
+    Args:
+        options: The run's options.
+        merged: ``{node: {'ros__parameters': values}}`` of the three nodes.
+    """
+    ns = options.namespace.rstrip('/')
+    sim, ctrl, obs = (merged[node]['ros__parameters'] for node in NODES)
+
+    def value(values: dict, node: str, name: str):
+        return values.get(name, _schema_default(node, name))
+
+    def full(name: str) -> str:
+        return name if name.startswith('/') else f'{ns}/{name}'
+    recorded = recorder_topics(options)
+
+    def recorder(topic: str) -> bool:
+        return bool(options.record or options.peer_recorder) and (
+            recorded is None or topic in recorded)
+    status = not options.no_status
+    commands, estimate, collision, torque, wrench = (full(f'{node}/{output}') for node, output in (
+        (P.CONTROLLER, 'commands'), (P.OBSERVER, 'external_joint_torques'),
+        (P.OBSERVER, 'collision'), (P.OBSERVER, 'external_torque'),
+        (P.OBSERVER, 'external_wrench')))
+    strategy = value(ctrl, P.CONTROLLER, 'reaction.strategy')
+    wants_estimate = bool(value(ctrl, P.CONTROLLER, 'compensate_disturbance')) or \
+        strategy == 'reflex'
+    takes_flag = strategy != 'none' or bool(value(ctrl, P.CONTROLLER, 'reaction.service')) \
+        or bool(value(ctrl, P.CONTROLLER, 'reaction.stop_topic'))
+    readers = {
+        P.CONTROLLER: {'commands': (
+            full(value(sim, P.SIM, 'command_topic')) == commands,
+            value(obs, P.OBSERVER, 'torque_source') == 'command'
+            and full(value(obs, P.OBSERVER, 'command_topic')) == commands,
+            recorder(commands))},
+        P.OBSERVER: {
+            'external_joint_torques': (
+                bool(value(sim, P.SIM, 'lockstep_wait_observer'))
+                and full(value(sim, P.SIM, 'estimate_topic')) == estimate,
+                wants_estimate and full(value(ctrl, P.CONTROLLER, 'estimate_topic')) == estimate,
+                recorder(estimate), status),
+            'external_torque': (recorder(torque),),
+            'external_wrench': (recorder(wrench),),
+            'collision': (
+                takes_flag and full(value(ctrl, P.CONTROLLER, 'reaction.flag_topic')) == collision,
+                recorder(collision), status)},
+    }
+    return {node: {output: sum(map(bool, who)) for output, who in outputs.items()}
+            for node, outputs in readers.items()}
 
 
 def recorder_params(options: BringupOptions, merged: Dict[str, dict], scenario: str,
@@ -352,6 +420,13 @@ def child_commands(options: BringupOptions, workdir: str) -> Dict[str, List[str]
         if options.mode == 'lockstep':
             lockstep_record_gate(merged[P.SIM]['ros__parameters'],
                                  merged[RECORDER[0]]['ros__parameters'])
+    if options.mode == 'lockstep':
+        # each lockstep writer holds its first message until it matched these readers: a
+        # reader that sees the writer is not yet one the writer sees (nodes/lockstep.py)
+        for node, counts in lockstep_readers(options, merged).items():
+            if 'lockstep_readers' not in _explicit(options.set, node):
+                merged[node]['ros__parameters']['lockstep_readers'] = [
+                    f'{output}={n}' for output, n in counts.items() if n] or ['']
     if options.live is not None:
         merged[LIVE[0]] = {'ros__parameters': {**live_params(options), **extra[LIVE[0]]}}
     params_file = os.path.join(workdir, 'params.yaml')
@@ -373,6 +448,7 @@ def child_commands(options: BringupOptions, workdir: str) -> Dict[str, List[str]
 __all__ = ['NAMESPACE_RE', 'check_namespace', 'LIVE', 'live_params', 'NODES', 'selected',
            'REALTIME_RATE', 'RECORDER',
            'RECORD_DISCOVERY_PERIOD', 'RECORD_PROGRESS_EVERY', 'RECORD_START_SETTLE',
-           'RECORDER_PROGRESS', 'check_paths', 'child_commands', 'lockstep_record_gate',
+           'RECORDER_PROGRESS', 'check_paths', 'child_commands', 'lockstep_readers',
+           'lockstep_record_gate',
            'recorder_params', 'recorder_topics', 'recording_start_params',
            'released_by_bringup']

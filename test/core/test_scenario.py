@@ -154,7 +154,8 @@ def test_node_only_parameters_are_valid_and_apart_from_the_schema():
     """The parameters only a ROS node has (core/params.py NODE_ONLY) validate with their
     defaults and name none of the node's schema parameters (rclpy would refuse a second
     declaration)."""
-    from almega_fto_ros.core.params import NODE_ONLY, SCHEMA, node_schema
+    from almega_fto_ros.core.node_params import NODE_ONLY, node_schema
+    from almega_fto_ros.core.params import SCHEMA
     assert set(NODE_ONLY) == set(SCHEMA)
     for node, specs in NODE_ONLY.items():
         assert not {s.name for s in specs} & {s.name for s in SCHEMA[node]}, node
@@ -167,7 +168,7 @@ def test_node_only_choices_are_enforced():
     """A node-only string outside its declared choices (the simulator's ``mode`` as
     ``lockstp``) is refused naming the node.parameter, the value and the choices, as a
     schema parameter's is; every declared choice of every node is accepted."""
-    from almega_fto_ros.core.params import check_node_only, NODE_ONLY
+    from almega_fto_ros.core.node_params import check_node_only, NODE_ONLY
     with pytest.raises(ParameterError, match="one of \\['realtime', 'lockstep'\\]") as info:
         check_node_only('almega_sim', {'mode': 'lockstp'})
     assert info.value.name == 'almega_sim.mode' and info.value.value == 'lockstp'
