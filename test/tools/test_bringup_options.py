@@ -121,3 +121,52 @@ def test_a_recorded_run_with_a_duration_and_a_bag_without_states_exits_1(tmp_pat
     assert 'the run asked for --duration 2 s and the bag holds no state' in out
     assert bringup.main(['--record', str(bag), '--overwrite']) == 0
     assert 'complete; 0 states (/joint_states)' in capsys.readouterr().out
+
+
+def _readers(tmp_path, *argv) -> dict:
+    """Return each node's ``lockstep_readers`` of a bringup run (None where not set)."""
+    _, params = _commands(tmp_path, *argv)
+    sections = {name.rsplit('/', 1)[-1]: section for name, section in params.items()}
+    return {node: sections[node]['ros__parameters'].get('lockstep_readers')
+            for node in ('almega_sim', 'effort_controller', 'fto_observer')}
+
+
+def test_lockstep_writers_are_told_the_readers_bringup_starts(tmp_path):
+    """Each lockstep writer of the controller and the observer gets the count of the readers
+    bringup starts (system/params.lockstep_readers): the simulator of the commands and of the
+    estimate, the status line of the estimate and the flag, the controller of the flag (a
+    reaction) and of the estimate (compensation, the reflex), the observer of the commands
+    (torque_source command), the recorder of every per-state output it records; never in
+    real time; an explicit --set wins."""
+    lock = ('--mode', 'lockstep')
+    assert _readers(tmp_path, *lock) == {
+        'almega_sim': None, 'effort_controller': ['commands=1'],
+        'fto_observer': ['external_joint_torques=2', 'collision=1']}
+    assert _readers(tmp_path, *lock, '--no-status')['fto_observer'] == [
+        'external_joint_torques=1']
+    # the hang's topology: contact, reaction float, recorded, no status line
+    record = ('--record', str(tmp_path / 'run.mcap'), '--no-status', '--scenario', 'contact')
+    got = _readers(tmp_path, *lock, *record, '--set', 'effort_controller.reaction.strategy=float')
+    assert got['effort_controller'] == ['commands=2']
+    assert got['fto_observer'] == ['external_joint_torques=2', 'external_torque=1',
+                                   'external_wrench=1', 'collision=2']
+    got = _readers(tmp_path, *lock, '--no-status', '--set',
+                   'effort_controller.reaction.strategy=reflex', '--set',
+                   'fto_observer.torque_source=command', '--set',
+                   'almega_sim.lockstep_wait_observer=false')
+    assert got['effort_controller'] == ['commands=2']
+    assert got['fto_observer'] == ['external_joint_torques=1', 'collision=1']
+    got = _readers(tmp_path, *lock, '--no-status', '--set',
+                   'effort_controller.compensate_disturbance=true', '--set',
+                   'mcap_recorder.topics=[/joint_states, /effort_controller/commands]',
+                   '--record', str(tmp_path / 'run2.mcap'))
+    assert got['effort_controller'] == ['commands=2']
+    assert got['fto_observer'] == ['external_joint_torques=2']
+    # the other host's recorder; another namespace
+    assert _readers(tmp_path, *lock, '--only', 'almega_sim,effort_controller',
+                    '--peer-recorder')['effort_controller'] == ['commands=2']
+    assert _readers(tmp_path, *lock, '--namespace', 'left_arm')['fto_observer'] == [
+        'external_joint_torques=2', 'collision=1']
+    assert _readers(tmp_path, *lock, '--set', 'effort_controller.lockstep_readers=[commands=7]'
+                    )['effort_controller'] == ['commands=7']
+    assert set(_readers(tmp_path).values()) == {None}
