@@ -92,7 +92,7 @@ class EffortController(Node):
         self.rejects = Rejects(self)
         self.pub = self.create_publisher(Float64MultiArray, '~/commands', STATE_QOS,
                                          event_callbacks=quiet_events())
-        self.readers = LockstepReaders(self, {'commands': self.pub}, self.p)
+        self.readers = LockstepReaders.from_params(self, {'commands': self.pub}, self.p)
         self.pub_diag = self.create_publisher(DiagnosticArray, '/diagnostics', 10)
         self.fast_lane = FastLane([self.create_subscription(  # raw: JointStateMapper.convert_cdr
             JointState, 'joint_states', self.on_state, qos(self.p['sensor_data_qos']),

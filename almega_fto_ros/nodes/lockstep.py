@@ -25,6 +25,9 @@ from ..errors import ParameterError
 #: Lockstep: a run (or a held state) that has not moved for this long [s] of wall-clock time
 #: says what it waits for, once per such stall.
 LOCKSTEP_STALL = 10.0
+#: The longest wait of a writer for its readers [s] (``lockstep_match_timeout``'s default;
+#: the recorder's ``progress_readers``).
+MATCH_TIMEOUT = 10.0
 #: How often a waiting writer looks at its matched readers [s] (matching happens on the
 #: middleware's threads: nothing else has to run meanwhile).
 MATCH_POLL = 0.001
@@ -63,27 +66,39 @@ class LockstepReaders:
 
     Args:
         node: The node (its logger).
-        publishers: ``{output name: publisher}`` of the outputs that may be waited for.
-        p: The node's parameters: ``mode`` (only ``lockstep`` waits), ``lockstep_readers``,
-            ``lockstep_match_timeout`` [s].
-
-    Raises:
-        ParameterError: A malformed ``lockstep_readers`` (:func:`parse_readers`).
+        gates: ``(publisher, readers)`` pairs: the outputs waited for.
+        timeout: The longest wait [s].
     """
 
-    def __init__(self, node, publishers: Mapping[str, object], p: Mapping[str, object]) -> None:
+    def __init__(self, node, gates: Iterable[Tuple[object, int]], timeout: float) -> None:
         self.node = node
-        wanted = parse_readers(p['lockstep_readers'], publishers)
-        self.gates: List[Tuple[object, int]] = (
-            [(publishers[k], n) for k, n in wanted.items() if n > 0]
-            if p['mode'] == 'lockstep' else [])
-        self.timeout = float(p['lockstep_match_timeout'])
+        self.gates: List[Tuple[object, int]] = [(pub, n) for pub, n in gates if n > 0]
+        self.timeout = float(timeout)
         self.armed = bool(self.gates)
         #: Sessions whose first message waited, those whose wait ended at the timeout, and the
         #: longest wait [s].
         self.waits = 0
         self.timeouts = 0
         self.longest = 0.0
+
+    @classmethod
+    def from_params(cls, node, publishers: Mapping[str, object],
+                    p: Mapping[str, object]) -> 'LockstepReaders':
+        """Return the waits a node's parameters ask for.
+
+        Args:
+            node: The node.
+            publishers: ``{output name: publisher}`` of the outputs that may be waited for.
+            p: The node's parameters: ``mode`` (only ``lockstep`` waits),
+                ``lockstep_readers``, ``lockstep_match_timeout`` [s].
+
+        Raises:
+            ParameterError: A malformed ``lockstep_readers`` (:func:`parse_readers`).
+        """
+        wanted = parse_readers(p['lockstep_readers'], publishers)
+        gates = ([(publishers[k], n) for k, n in wanted.items()]
+                 if p['mode'] == 'lockstep' else [])
+        return cls(node, gates, p['lockstep_match_timeout'])
 
     def rearm(self) -> None:
         """A new session (the stamps went back): its first message waits again."""

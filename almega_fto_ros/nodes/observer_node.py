@@ -130,7 +130,7 @@ class FtoObserver(Node):
         self.pub_collision = self.create_publisher(Bool, '~/collision', out_qos,
                                                    event_callbacks=quiet)
         self.pub_diag = self.create_publisher(DiagnosticArray, '/diagnostics', 10)
-        self.readers = LockstepReaders(self, {
+        self.readers = LockstepReaders.from_params(self, {
             'external_joint_torques': self.pub_joint, 'external_torque': self.pub_torque,
             'external_wrench': self.pub_wrench, 'collision': self.pub_collision}, self.p)
         self.contact = ContactOutput.create(self, self.model, self.p, out_qos)

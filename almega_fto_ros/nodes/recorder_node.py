@@ -24,6 +24,11 @@ Parameters (all read-only):
         outruns the recorder (``bringup --record`` in lockstep sets both): the bag of a
         lockstep run is complete whatever the load.
     progress_topic (string): The topic counted for ``~/progress`` (default ``/joint_states``).
+    progress_readers (int): Before the first ``~/progress``, wait until it has matched this many
+        readers (at most 10 s; :mod:`almega_fto_ros.nodes.lockstep`): a progress message
+        written before the simulator's gate matched is lost, and a lockstep simulator that
+        misses the first ones waits for good (``bringup --record`` in lockstep sets 1); 0
+        (default): no wait.
 
 Subscriptions copy the publishers' reliability and durability (reliable only if every publisher
 is, transient-local only if every publisher is), as rosbag2 does, and the publishers' offered QoS
@@ -57,6 +62,7 @@ from ..recording.writer import (BagWriter, DEFAULT_CHUNK_SIZE, DEFAULT_MAX_CHUNK
                                 DURABILITY_POLICIES, DURATION_INFINITE_NS, HISTORY_POLICIES,
                                 LIVELINESS_POLICIES, OfferedQos, RELIABILITY_POLICIES)
 from .executor import FastLane, Spinner, steady_timer
+from .lockstep import MATCH_TIMEOUT, LockstepReaders
 from .parameters import RuntimeParameters, declare_plain
 from .graph import GraphTopics, import_type, request_qos
 
@@ -160,6 +166,11 @@ class McapRecorder(Node):
             'counts', 'a topic name'))
         self._progress = (self.create_publisher(UInt64, '~/progress', 10)
                           if self._progress_every else None)
+        readers = self._declare('progress_readers', 0, 'Readers ~/progress waits for before '
+                                'its first message (0: none)', 'an integer in [0, 100]',
+                                integer_range=(0, 100))
+        self.progress_readers = LockstepReaders(
+            self, [(self._progress, readers)] if self._progress else [], MATCH_TIMEOUT)
         self._graph = GraphTopics(self, topics)
         self._wanted: Optional[Set[str]] = self._graph.wanted
         self._sim_time = bool(self.get_parameter('use_sim_time').value)
@@ -236,6 +247,7 @@ class McapRecorder(Node):
         """Wrap the progress topic's callback: count, and publish ``~/progress`` every
         ``progress_every`` messages (after writing them)."""
         every, publish, msg = self._progress_every, self._progress.publish, UInt64()
+        wait = self.progress_readers.wait
         count = [0]
 
         def on_message(data: bytes, info: dict) -> None:
@@ -243,6 +255,7 @@ class McapRecorder(Node):
             count[0] += 1
             if count[0] % every == 0:
                 msg.data = count[0]
+                wait()     # the first one: until the lockstep simulator's gate matched
                 publish(msg)
         return on_message
 

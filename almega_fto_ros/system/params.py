@@ -129,12 +129,15 @@ def lockstep_record_gate(sim_values: Dict[str, object],
                          recorder_values: Dict[str, object]) -> None:
     """Make a lockstep run wait for the recorder too (in place): the recorder reports its
     progress every :data:`RECORD_PROGRESS_EVERY` states and the simulator gates on it
-    (``lockstep_gates``), so the bag of a lockstep run is complete on a busy machine."""
+    (``lockstep_gates``), so the bag of a lockstep run is complete on a busy machine; its first
+    progress waits until the simulator's gate matched (``progress_readers`` 1)."""
     gates = [g for g in sim_values.get('lockstep_gates', ['']) if g]
     if RECORDER_PROGRESS not in gates:
         gates.append(RECORDER_PROGRESS)
     sim_values['lockstep_gates'] = gates
     recorder_values['progress_every'] = RECORD_PROGRESS_EVERY
+    # the first progress waits until the simulator's gate matched (nodes/lockstep.py)
+    recorder_values['progress_readers'] = 1
 
 
 def lockstep_readers(options: BringupOptions,
@@ -398,6 +401,13 @@ def child_commands(options: BringupOptions, workdir: str) -> Dict[str, List[str]
         # bag has one message per state on each per-sample topic
         merged[P.OBSERVER]['ros__parameters'].setdefault('output_rate_hz', 0.0)
     check_paths(merged)
+    if options.mode == 'lockstep':
+        # each lockstep writer holds its first message until it matched these readers: a
+        # reader that sees the writer is not yet one the writer sees (nodes/lockstep.py)
+        for node, counts in lockstep_readers(options, merged).items():
+            if 'lockstep_readers' not in _explicit(options.set, node):
+                merged[node]['ros__parameters']['lockstep_readers'] = [
+                    f'{output}={n}' for output, n in counts.items() if n] or ['']
     if options.peer_recorder:
         # the recorder runs on another host (its own `bringup --only ... --record`): the
         # simulator waits for it exactly as for a local one
@@ -420,13 +430,6 @@ def child_commands(options: BringupOptions, workdir: str) -> Dict[str, List[str]
         if options.mode == 'lockstep':
             lockstep_record_gate(merged[P.SIM]['ros__parameters'],
                                  merged[RECORDER[0]]['ros__parameters'])
-    if options.mode == 'lockstep':
-        # each lockstep writer holds its first message until it matched these readers: a
-        # reader that sees the writer is not yet one the writer sees (nodes/lockstep.py)
-        for node, counts in lockstep_readers(options, merged).items():
-            if 'lockstep_readers' not in _explicit(options.set, node):
-                merged[node]['ros__parameters']['lockstep_readers'] = [
-                    f'{output}={n}' for output, n in counts.items() if n] or ['']
     if options.live is not None:
         merged[LIVE[0]] = {'ros__parameters': {**live_params(options), **extra[LIVE[0]]}}
     params_file = os.path.join(workdir, 'params.yaml')

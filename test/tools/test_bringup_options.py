@@ -137,7 +137,8 @@ def test_lockstep_writers_are_told_the_readers_bringup_starts(tmp_path):
     estimate, the status line of the estimate and the flag, the controller of the flag (a
     reaction) and of the estimate (compensation, the reflex), the observer of the commands
     (torque_source command), the recorder of every per-state output it records; never in
-    real time; an explicit --set wins."""
+    real time; an explicit --set wins. The recorder's first progress waits for the simulator's
+    gate."""
     lock = ('--mode', 'lockstep')
     assert _readers(tmp_path, *lock) == {
         'almega_sim': None, 'effort_controller': ['commands=1'],
@@ -150,6 +151,8 @@ def test_lockstep_writers_are_told_the_readers_bringup_starts(tmp_path):
     assert got['effort_controller'] == ['commands=2']
     assert got['fto_observer'] == ['external_joint_torques=2', 'external_torque=1',
                                    'external_wrench=1', 'collision=2']
+    _, params = _commands(tmp_path, *lock, *record)   # the recorder's progress: the gate
+    assert params['mcap_recorder']['ros__parameters']['progress_readers'] == 1
     got = _readers(tmp_path, *lock, '--no-status', '--set',
                    'effort_controller.reaction.strategy=reflex', '--set',
                    'fto_observer.torque_source=command', '--set',
