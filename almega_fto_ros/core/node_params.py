@@ -11,8 +11,8 @@ from typing import Any, Dict, List, Mapping
 from .params import CONTROLLER, OBSERVER, SCHEMA, SIM, ParamSpec, check_value
 
 #: In lockstep, a writer of per-state messages holds the first message of a session until it
-#: has matched the readers it must reach (``nodes/qos.py``, :class:`LockstepReaders`): the
-#: effort_controller's and the fto_observer's outputs, set by bringup.
+#: has matched the readers it must reach (``nodes/lockstep.py``, ``LockstepReaders``): the
+#: outputs of the three nodes, set by bringup.
 LOCKSTEP_READERS = [
     ParamSpec('lockstep_readers', [''], 'In lockstep, OUTPUT=N entries (OUTPUT: one of the '
               "node's per-state outputs, e.g. collision for ~/collision): before the first "
@@ -52,6 +52,7 @@ SIM_NODE_PARAMS = [
               'robot_state_publisher does', True),
     ParamSpec('estimate_topic', 'fto_observer/external_joint_torques', 'In lockstep, the '
               "observer's stamped estimate waited for (lockstep_wait_observer)", True),
+    *LOCKSTEP_READERS,
 ]
 
 CONTROLLER_NODE_PARAMS = [

@@ -23,14 +23,17 @@ Modes (parameter ``mode``):
   last command) when no command arrived for ``watchdog_timeout`` seconds of wall-clock time
   *and* for as many periods of steps: a stall of the simulator itself (its commands are still
   queued, unread, when its late tick runs) is not taken for a dead controller.
-- ``lockstep``: the simulator publishes state k, then advances only after the command
-  answering it arrived (and, with ``lockstep_wait_observer``, after the observer's estimate for
-  state k), so a run is deterministic whatever the load and equals ``simulate``. A consumer
-  that must see every message without being waited for each step (the recorder, a test
-  client) publishes its progress, the number of states it received (std_msgs/UInt64), on a
-  topic named in ``lockstep_gates``: the simulator then never runs more than
-  ``lockstep_window`` states ahead of it, so no writer history (keep-last 100) can wrap
-  before that consumer took its messages, whatever the load (the consumer must report at
+- ``lockstep``: the first state waits, besides the peers below, until each output named in
+  ``lockstep_readers`` (``true_disturbance``, ``clock``, ``contact_*``: those the recorder and
+  bringup's own view take, set by bringup) has matched its readers
+  (:mod:`almega_fto_ros.nodes.lockstep`). The simulator publishes state k, then advances only
+  after the command answering it arrived (and, with ``lockstep_wait_observer``, after the
+  observer's estimate for state k), so a run is deterministic whatever the load and equals
+  ``simulate``. A consumer that must see every message without being waited for each step
+  (the recorder, a test client) publishes its progress, the number of states it received
+  (std_msgs/UInt64), on a topic named in ``lockstep_gates``: the simulator then never runs
+  more than ``lockstep_window`` states ahead of it, so no writer history (keep-last 100) can
+  wrap before that consumer took its messages, whatever the load (the consumer must report at
   least every ``lockstep_window`` states).
 
 Diagnostics (``/diagnostics``, 1 Hz) count what a supervisor needs: ``states_published``,
@@ -79,7 +82,7 @@ from ..errors import MessageError
 from .conversions import check_command_cdr, ns_to_stamp, seconds_to_ns, stamp_to_ns
 from .diagnostics import OK, WARN, Rejects, TickMonitor, diagnostics_message
 from .executor import FastLane, run_node, steady_timer
-from .lockstep import LOCKSTEP_STALL
+from .lockstep import LOCKSTEP_STALL, LockstepReaders
 from .parameters import RuntimeParameters, declare_schema
 from .qos import DESCRIPTION_QOS, DESCRIPTION_TOPIC, STATE_QOS, qos
 from .raw_messages import RawStamped
@@ -123,6 +126,11 @@ class AlmegaSim(Node):
                 self.create_publisher(Vector3Stamped, '~/contact_penetration', STATE_QOS))
         self.pub_diag = self.create_publisher(DiagnosticArray, '/diagnostics', 10)
         self.pub_clock = self.create_publisher(Clock, '/clock', 10) if self.lockstep else None
+        outputs = {'true_disturbance': self.pub_truth, 'clock': self.pub_clock,
+                   **dict(zip(('contact_wrench', 'contact_point', 'contact_penetration'),
+                              self.pub_contact or ()))}
+        self.readers = LockstepReaders.from_params(
+            self, {k: pub for k, pub in outputs.items() if pub is not None}, self.p)
         self.sub_command = self.create_subscription(  # raw: conversions.check_command_cdr
             Float64MultiArray, self.p['command_topic'], self.on_command, STATE_QOS, raw=True)
         self.wait_observer = self.lockstep and self.p['lockstep_wait_observer']
@@ -296,6 +304,7 @@ class AlmegaSim(Node):
         self.last_step_wall = time.monotonic()
         self.start_timer.cancel()
         self.command_pending = False
+        self.readers.wait()   # the outputs besides /joint_states (wait_subscribers)
         self.log_start()
         self.publish_sample()
 
@@ -391,6 +400,7 @@ class AlmegaSim(Node):
         }
         if self.gates:
             values['gate_waits'] = self.gate_waits
+        values.update(self.readers.diagnostics())
         if not self.lockstep:
             values['start_republished'] = self.start_republished
             ticks = self.ticks

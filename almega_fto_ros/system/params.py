@@ -142,11 +142,14 @@ def lockstep_record_gate(sim_values: Dict[str, object],
 
 def lockstep_readers(options: BringupOptions,
                      merged: Dict[str, dict]) -> Dict[str, Dict[str, int]]:
-    """Return ``{node: {output: readers}}``: how many readers each lockstep writer of the
-    controller and the observer must have matched before the first message of a session
-    (their ``lockstep_readers``, :mod:`almega_fto_ros.nodes.lockstep`).
+    """Return ``{node: {output: readers}}``: how many readers each lockstep writer must have
+    matched before the first message of a session (the nodes' ``lockstep_readers``,
+    :mod:`almega_fto_ros.nodes.lockstep`).
 
-    The readers bringup starts or knows of, from the merged parameters: of
+    The readers bringup starts or knows of, from the merged parameters: of the simulator's
+    ``true_disturbance`` the recorder and bringup's :class:`~almega_fto_ros.system.watch.Watch`
+    (always), of its ``clock`` and (a contact body) ``contact_*`` the recorder (``/joint_states``
+    has ``wait_subscribers``); of
     ``effort_controller/commands`` the simulator (its ``command_topic``), the observer with
     ``torque_source: command``, the recorder; of ``fto_observer/external_joint_torques`` the
     simulator (``lockstep_wait_observer``), the controller when it needs the estimate
@@ -185,7 +188,13 @@ def lockstep_readers(options: BringupOptions,
         strategy == 'reflex'
     takes_flag = strategy != 'none' or bool(value(ctrl, P.CONTROLLER, 'reaction.service')) \
         or bool(value(ctrl, P.CONTROLLER, 'reaction.stop_topic'))
+    contact = bool(value(sim, P.SIM, 'contact.enabled'))
     readers = {
+        P.SIM: {
+            'true_disturbance': (recorder(full(f'{P.SIM}/true_disturbance')), True),
+            'clock': (recorder('/clock' if not ns else f'{ns}/clock'),),
+            **{output: (recorder(full(f'{P.SIM}/{output}')),) for output in (
+                'contact_wrench', 'contact_point', 'contact_penetration') if contact}},
         P.CONTROLLER: {'commands': (
             full(value(sim, P.SIM, 'command_topic')) == commands,
             value(obs, P.OBSERVER, 'torque_source') == 'command'

@@ -132,16 +132,17 @@ def _readers(tmp_path, *argv) -> dict:
 
 
 def test_lockstep_writers_are_told_the_readers_bringup_starts(tmp_path):
-    """Each lockstep writer of the controller and the observer gets the count of the readers
-    bringup starts (system/params.lockstep_readers): the simulator of the commands and of the
+    """Each lockstep writer gets the count of the readers bringup starts
+    (system/params.lockstep_readers): the simulator of the commands and of the
     estimate, the status line of the estimate and the flag, the controller of the flag (a
     reaction) and of the estimate (compensation, the reflex), the observer of the commands
-    (torque_source command), the recorder of every per-state output it records; never in
-    real time; an explicit --set wins. The recorder's first progress waits for the simulator's
-    gate."""
+    (torque_source command), the recorder of every per-state output it records (the
+    simulator's ground truth, clock and contact outputs too; its ground truth also has
+    bringup's own watch); never in real time; an explicit --set wins. The recorder's first
+    progress waits for the simulator's gate."""
     lock = ('--mode', 'lockstep')
     assert _readers(tmp_path, *lock) == {
-        'almega_sim': None, 'effort_controller': ['commands=1'],
+        'almega_sim': ['true_disturbance=1'], 'effort_controller': ['commands=1'],
         'fto_observer': ['external_joint_torques=2', 'collision=1']}
     assert _readers(tmp_path, *lock, '--no-status')['fto_observer'] == [
         'external_joint_torques=1']
@@ -151,6 +152,8 @@ def test_lockstep_writers_are_told_the_readers_bringup_starts(tmp_path):
     assert got['effort_controller'] == ['commands=2']
     assert got['fto_observer'] == ['external_joint_torques=2', 'external_torque=1',
                                    'external_wrench=1', 'collision=2']
+    assert got['almega_sim'] == ['true_disturbance=2', 'clock=1', 'contact_wrench=1',
+                                 'contact_point=1', 'contact_penetration=1']
     _, params = _commands(tmp_path, *lock, *record)   # the recorder's progress: the gate
     assert params['mcap_recorder']['ros__parameters']['progress_readers'] == 1
     got = _readers(tmp_path, *lock, '--no-status', '--set',
