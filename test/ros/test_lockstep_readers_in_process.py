@@ -5,8 +5,9 @@ A reliable, volatile sample written before its writer has matched a reader never
 reader; a lockstep run that loses one stalls for good (the hang of a ``bringup --scenario
 contact --mode lockstep`` run: the observer's first collision flag never reached the
 controller). With ``lockstep_readers`` the first message of a session waits until the output
-has matched its readers: shown here event by event (the observer holds its first flag while no
-reader exists; a reader created then gets it), the bounded wait ending with a warning, real
+has matched its readers: shown here event by event (the observer holds its first flag, the
+simulator its first state, while no reader exists; a reader created then gets it), the bounded
+wait ending with a warning, real
 time never waiting, a malformed entry refused, and the controller saying what a held state
 waits for.
 """
@@ -148,5 +149,32 @@ def test_a_held_lockstep_state_says_what_it_waits_for(ros, capfd):  # noqa: F811
         node.on_flag(Bool(data=False))
         assert node.commands == 1 and node.waiting_for() == 'nothing'
         assert node.flags_received == 1
+    finally:
+        node.destroy_node()
+
+
+def test_the_simulators_first_state_waits_for_its_ground_truths_reader(ros):  # noqa: F811
+    """The simulator with ``true_disturbance=1`` (its peers taken as ready): the first state
+    is held until a reader of ``/almega_sim/true_disturbance`` is matched, which then gets the
+    state at t = 0."""
+    from sensor_msgs.msg import JointState
+    from almega_fto_ros.nodes.sim_node import AlmegaSim
+    context, executor, client = ros
+    node = AlmegaSim(context=context, parameter_overrides=lockstep_params(
+        ['true_disturbance=1']))
+    try:
+        node.peers_ready = lambda: True
+        first = threading.Thread(target=node.try_start)
+        first.start()
+        assert until(lambda: node.readers.waits == 1)
+        assert first.is_alive() and node.published == 0
+        truths = []
+        client.create_subscription(JointState, '/almega_sim/true_disturbance', truths.append,
+                                   STATE_QOS)
+        assert until(lambda: not first.is_alive() and truths, executor), truths
+        first.join()
+        assert node.published == 1 and node.readers.timeouts == 0
+        stamp = truths[0].header.stamp
+        assert (stamp.sec, stamp.nanosec) == (0, 0)
     finally:
         node.destroy_node()
