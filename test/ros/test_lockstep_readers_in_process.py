@@ -7,9 +7,8 @@ contact --mode lockstep`` run: the observer's first collision flag never reached
 controller). With ``lockstep_readers`` the first message of a session waits until the output
 has matched its readers: shown here event by event (the observer holds its first flag, the
 simulator its first state, while no reader exists; a reader created then gets it), the bounded
-wait ending with a warning, real
-time never waiting, a malformed entry refused, and the controller saying what a held state
-waits for.
+wait ending with a warning, real time never waiting, a malformed entry refused, and the
+controller saying what a held state waits for.
 """
 
 import threading
