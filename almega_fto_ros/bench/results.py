@@ -24,10 +24,10 @@ import numpy as np
 
 from .common import CONFIGS
 
-#: Targets of the issue "Benchmarks" (ratios to the floor measured in the same run): the
-#: momentum FTO's update() against M, C, G, and the offline loop [x real time].
+#: Targets (ratios to the floor measured in the same run): the momentum FTO's update() against
+#: M, C, G, and the offline loop [x real time] (20 until the plant was compiled, then 30).
 TARGET_UPDATE_RATIO = 1.5
-TARGET_X_REAL_TIME = 20.0
+TARGET_X_REAL_TIME = 30.0
 #: ROS targets: CPU per step and sustained rate against the floor, latency p99 against the
 #: bare relay, and the issue's deadline figure [fraction of the slots].
 TARGET_CPU_RATIO = 1.3
