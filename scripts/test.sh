@@ -4,7 +4,7 @@
 #   --under-load  keep one core busy (a spinning process this script starts and stops) while
 #                 the tests run: a busy laptop or robot computer
 #   --ci          what CI runs: flake8, the offline tests outside test/core (two workers),
-#                 the ROS tests that are not real time (three workers), then the real-time
+#                 the ROS tests that are not real time (two workers), then the real-time
 #                 ROS tests (marker "realtime", one at a time) with one core kept busy: by the
 #                 offline tests of test/core (one process), then by a spinning process,
 #                 then the idle stage: the tests whose claims are made for an idle machine
@@ -53,12 +53,14 @@ if [[ $CI_MODE == 1 ]]; then
   ALMEGA_TEST_DOMAINS=101-200 python -m pytest -q -m "not ros or offline_stream" -n 2 \
     --dist loadfile --ignore=test/core "$@"
   # The ROS tests whose figures do not depend on the load (lockstep runs, in-process nodes,
-  # refused start-ups: they wait for events) on three workers, each the others' load (they
-  # wait more than they compute: two workers kept 1.2 of the two cores busy, 3:00-3:28 for the
-  # stage; three, 2:35-2:49 on 2026-12-25).
-  echo "[test] ROS tests, not real time (3 workers)" >&2
+  # refused start-ups: they wait for events) on two workers, each the other's load. (Three
+  # workers took 2:35-3:19 instead of 3:00-3:28, and in two of four clean runs on 2026-12-25
+  # one test failed on a race that the heavier load exposed: a first answer lost to
+  # discovery, a topic read before another's message arrived. Both are fixed; two workers
+  # keep the margin.)
+  echo "[test] ROS tests, not real time (2 workers)" >&2
   ALMEGA_TEST_DOMAINS=1-60 python -m pytest -q -m "ros and not offline_stream and not realtime" \
-    -n 3 --dist loadfile "$@"
+    -n 2 --dist loadfile "$@"
   # Then those marked realtime (a system against the wall clock, every deadline test) one at a
   # time under load, one core kept busy: first by the offline tests of test/core in one process
   # (single-threaded numerical work, no compiler, no ROS), then, if they end first, by a

@@ -105,13 +105,18 @@ def test_service_called_once_per_collision_and_not_again_while_latched(tmp_path,
         wait(lambda: pub_state.get_subscription_count() >= 1
              and pub_flag.get_subscription_count() >= 1 and col.matched(), 30,
              log.read_text())
-        send_state()
+        # state 0 until its first command (the controller's publisher matched too)
+        assert col.prime(lambda: pub_state.publish(state(0)), COMMANDS, 20), log.read_text()
+        k[0] = 1
         tracking = np.array(col.msgs[COMMANDS][-1].data)
         pub_flag.publish(Bool(data=True))
         wait(lambda: ncalls() == 1, 20, log.read_text())
         wait(lambda: last_reaction(col).get('reaction_flag') == 'True', 20, log.read_text())
         send_state()
-        assert last_reaction(col)['reaction_mode'] == 'stopping'
+        # ~/reaction follows the command that started the reaction (another topic: it may
+        # arrive after it)
+        wait(lambda: last_reaction(col).get('reaction_mode') == 'stopping', 20,
+             (last_reaction(col), log.read_text()))
         assert float(last_reaction(col)['flag_to_reaction_ms']) == pytest.approx(1.0)
         held = np.array(col.msgs[COMMANDS][-1].data)
         assert not np.allclose(held, tracking)   # the hold, not the sin-t reference
