@@ -149,9 +149,12 @@ def test_observer_takes_the_model_from_robot_description_and_a_drivers_joint_sta
     urdf = Path(resolve_package_uri(UR5)).read_text()
     model = RobotModel.from_urdf_xml(urdf, None)
     stamps, q, effort, tau_ext = _ur5_driver_stream(model)
+    # lockstep_readers: the first estimate waits until the observer's writer matched this
+    # test's reader (the test sees only its own side matched)
     params = {'fto_observer': {'ros__parameters': {
         'friction': {'coulomb': 0.0, 'viscous': 0.0},
-        'collision': {'contact_threshold': 30.0, 'collision_threshold': 40.0}}}}
+        'collision': {'contact_threshold': 30.0, 'collision_threshold': 40.0},
+        'mode': 'lockstep', 'lockstep_readers': ['external_joint_torques=1']}}}
     pfile = tmp_path / 'ur5.yaml'
     pfile.write_text(yaml.safe_dump(params))
     domain = unique_domain()

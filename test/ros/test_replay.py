@@ -79,8 +79,12 @@ def test_replay_equals_the_observer_node_message_for_message(real_bag, tmp_path,
     replayed = {m.msg.header.stamp.sec * NS + m.msg.header.stamp.nanosec: list(m.msg.effort)
                 for m in read_bag(tmp_path / 'e.mcap', [OBSERVER_TOPIC])}
     params = tmp_path / 'obs.yaml'
+    # lockstep_readers: the first estimate waits until the observer's writer matched this
+    # test's reader (the test sees only its own side matched; a first estimate published
+    # before the other side matched would be lost, and the comparison is message for message)
     params.write_text(yaml.safe_dump({'fto_observer': {'ros__parameters': {
-        'rate_hz': 1000.0}}}))
+        'rate_hz': 1000.0, 'mode': 'lockstep',
+        'lockstep_readers': ['external_joint_torques=1']}}}))
     domain = unique_domain()
     col = Collector(domain, {OBSERVER_TOPIC: JointState})
     pub = col.node.create_publisher(JointState, '/joint_states', 100)

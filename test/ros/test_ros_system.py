@@ -110,9 +110,14 @@ def test_a_slow_gated_consumer_gets_every_message_of_a_lockstep_run(tmp_path):
                                      '/fto_observer/external_joint_torques',
                                      '/fto_observer/external_torque')}
     col = Collector(domain, topics, progress_every=5, delay=0.002)
+    # the writers' first messages wait for this test's readers too (bringup counts its own)
+    readers = ['--set', 'almega_sim.lockstep_readers=[true_disturbance=2]',
+               '--set', 'effort_controller.lockstep_readers=[commands=2]',
+               '--set', 'fto_observer.lockstep_readers=[external_joint_torques=2,'
+               'external_torque=1]']
     proc = start(['-m', 'almega_fto_ros.cli.bringup', '--mode', 'lockstep', '--duration',
                   '0.3', '--no-status', '--set', 'almega_sim.wait_subscribers=3',
-                  '--set', 'almega_sim.start_paused=true', '--set', GATE],
+                  '--set', 'almega_sim.start_paused=true', '--set', GATE] + readers,
                  ros_env(domain), tmp_path / 'bringup.log')
     try:
         assert col.wait_matched(60.0), 'the test subscriber was not matched in 60 s'
