@@ -100,9 +100,9 @@ if [[ $CI_MODE == 1 ]]; then
   # The idle claims need an idle machine, and each test first asserts that it measured one
   # ("the machine is not idle"): a run that something else disturbed (a VM neighbour, the
   # system's own housekeeping) is run again, up to five times, each attempt after 3 s below
-  # 0.2 core (at most a minute's wait; three attempts in a row measured 0.38-0.94 core of
-  # other load once on 2026-12-25, and a first attempt 0.55-0.83 after 3 s at 0.01 core);
-  # any other failure fails at once.
+  # 0.2 core (at most a minute's wait); any other failure fails at once. (The first attempts
+  # that failed on 2026-12-25, 0.38-0.94 core, were the tick-sampled /proc/stat's error, not
+  # load: the other load is now every process's own CPU, bench/accounting.py.)
   IDLE_LOG="$(mktemp)"
   for attempt in 1 2 3 4 5; do
     # before each attempt, wait (up to 60 s) for 3 s in which the machine ran below 0.2 core

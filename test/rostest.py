@@ -57,7 +57,8 @@ def assert_idle(other_load: float, what: str) -> None:
 
 class OtherLoad:
     """Measures the cores that processes outside a test took while it ran (a context
-    manager): the machine's busy time (``/proc/stat``, interrupts included) minus this
+    manager): the machine's busy time (``accounting.machine_busy_s``: every process's CPU and
+    the interrupts) minus this
     process's and its reaped children's CPU time (``os.times``: a bringup's nodes are in it
     once bringup is reaped, so leave the block after :func:`stop`), over the wall time.
     Processes that were not reaped by the end count as other load (so a bound is relaxed,

@@ -73,8 +73,8 @@ class SoakResult:
         bag_counts: ``{topic: messages}`` from the bag's Statistics (empty if unfinished).
         bag_complete: Whether the bag has its summary and Statistics record.
         log: bringup's output.
-        other_load: Cores used by processes outside the run during it (``/proc/stat`` busy
-            time minus the run's processes and this one) [cores].
+        other_load: Cores used by processes outside the run during it (every process's CPU,
+            ``accounting.machine_busy_s``, minus the run's processes and this one) [cores].
     """
 
     seconds: float

@@ -1,8 +1,9 @@
 """CPU and stall accounting of the ROS benchmark.
 
-- CPU of a process: ``utime + stime`` of ``/proc/<pid>/stat`` (all its threads, 10 ms ticks);
-  of the machine: ``/proc/stat`` (user + nice + system, and irq + softirq apart: the loopback
-  network of DDS is partly there, charged to no process). :class:`CpuSnapshots` reads them
+- CPU of a process: ``utime + stime`` of ``/proc/<pid>/stat`` (all its threads); of the
+  machine: the same of every process, and their reaped children's (:func:`processes_cpu_s`),
+  with ``/proc/stat``'s irq + softirq apart (the loopback network of DDS is partly there,
+  charged to no process). :class:`CpuSnapshots` reads them
   together; :func:`cpu_between` turns two snapshots into the run's CPU, per process, the
   other processes' ("other load") and the interrupts'.
 - The window of a real-time run (:func:`window_figures`): steps, timer slots without a step
@@ -39,14 +40,40 @@ def proc_cpu_s(pid: int) -> Optional[float]:
     return (int(fields[11]) + int(fields[12])) / CLK_TCK
 
 
+def processes_cpu_s() -> float:
+    """Return the CPU time every process of the machine has spent since boot [s]: of each
+    process in ``/proc`` its own ``utime + stime`` (all its threads, kernel threads too) and
+    its reaped children's ``cutime + cstime`` (a process that has exited is in the times of
+    the one that reaped it, at worst init's).
+
+    Not ``/proc/stat``'s user + nice + system: those are samples of what runs at each tick,
+    and on this VM they were off by a factor 0.5 to 2 over 11 s of a 250 Hz ROS system
+    (2.8 s and 13.3 s for 6.1 s and 7.4 s of the processes' CPU, 2026-12-25), the periodic
+    wake-ups aliasing with the tick; a process's times are the scheduler's runtime (2 ms to
+    read them all here).
+    """
+    total = 0
+    for entry in os.listdir('/proc'):
+        if not entry.isdigit():
+            continue
+        try:
+            with open(f'/proc/{entry}/stat') as f:
+                text = f.read()
+        except OSError:         # gone meanwhile: its times are its reaper's now
+            continue
+        fields = text[text.rindex(')') + 2:].split()
+        total += int(fields[11]) + int(fields[12]) + int(fields[13]) + int(fields[14])
+    return total / CLK_TCK
+
+
 def machine_busy_s() -> Tuple[float, float]:
     """Return the CPU time the whole machine spent since boot, all cores [s]: in processes
-    (user + nice + system) and in interrupts (irq + softirq: the loopback network of DDS is
-    partly there, charged to no process)."""
+    (:func:`processes_cpu_s`) and in interrupts (``/proc/stat``'s irq + softirq: the loopback
+    network of DDS is partly there, charged to no process)."""
     with open('/proc/stat') as f:
         parts = f.readline().split()[1:]
-    user, nice, system, _idle, _iowait, irq, softirq = (int(x) for x in parts[:7])
-    return (user + nice + system) / CLK_TCK, (irq + softirq) / CLK_TCK
+    irq, softirq = (int(x) for x in parts[5:7])
+    return processes_cpu_s(), (irq + softirq) / CLK_TCK
 
 
 class CpuSnapshots:

@@ -37,7 +37,8 @@ process in the ``processes`` layout: the same class on the same ``SingleThreaded
   received by the simulator), plus, with the recorder, the difference between what was
   published and what the recorder wrote on every per-sample topic (its printed counts).
 - Other load: CPU used on the machine by processes outside the run during the window
-  (``/proc/stat`` minus the run, the probe and this tool).
+  (every process's CPU, ``accounting.machine_busy_s``, minus the run, the probe and this
+  tool).
 """
 
 import math

@@ -14,9 +14,9 @@ Each row also says what the real-time path did in that run: the states paired, t
 which the simulator held the previous command (the effort equals the previous one exactly),
 the largest difference between the node's estimates and an offline replay of the states it
 received (``replay``: the real-time path adds nothing to the observer when it is ~1e-12), and
-the CPU that processes outside the run took meanwhile (``other load`` [cores]: ``/proc/stat``
-busy time minus this tool and the run's processes). Exit status 1 when a run fails (or has
-too few pairs).
+the CPU that processes outside the run took meanwhile (``other load`` [cores]: every
+process's CPU, ``accounting.machine_busy_s``, minus this tool and the run's processes). Exit
+status 1 when a run fails (or has too few pairs).
 
 On a loaded machine the controller's answers are late more often and a high-gain loop at
 250-500 Hz rings (axis 3 saturates for a few samples); the sampled observer then lags that
