@@ -69,7 +69,12 @@ def test_two_namespaces_side_by_side(tmp_path):
                 ['-m', 'almega_fto_ros.cli.bringup', '--scenario', 'default', '--mode',
                  'lockstep', '--duration', '0.5', '--no-status', '--namespace', f'/{arm}',
                  '--record', str(tmp_path / f'{arm}.mcap'),
-                 '--set', f'almega_sim.disturbance.paper_sin.amplitude={amplitude}'],
+                 '--set', f'almega_sim.disturbance.paper_sin.amplitude={amplitude}',
+                 # the observer's first estimate waits for this test's client too (bringup
+                 # counts the simulator and the recorder): a run of 0.5 s could end before the
+                 # observer's writer had matched the client (seen on a clean CI run)
+                 '--set', 'fto_observer.lockstep_readers=[external_joint_torques=3,'
+                 'external_torque=1,external_wrench=1,collision=1]'],
                 ros_env(domain), tmp_path / f'{arm}.log')
         for arm, proc in procs.items():
             assert proc.wait(240) == 0, (tmp_path / f'{arm}.log').read_text()[-3000:]
