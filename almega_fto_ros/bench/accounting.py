@@ -24,7 +24,7 @@ from typing import Dict, List, Optional, Sequence, Tuple
 
 from .common import NS, QUIET_LOAD, BenchError
 from .harness import Record
-from .processes import Proc
+from .processes import Proc, proc_stats
 
 CLK_TCK = os.sysconf('SC_CLK_TCK')
 
@@ -52,18 +52,9 @@ def processes_cpu_s() -> float:
     wake-ups aliasing with the tick; a process's times are the scheduler's runtime (2 ms to
     read them all here).
     """
-    total = 0
-    for entry in os.listdir('/proc'):
-        if not entry.isdigit():
-            continue
-        try:
-            with open(f'/proc/{entry}/stat') as f:
-                text = f.read()
-        except OSError:         # gone meanwhile: its times are its reaper's now
-            continue
-        fields = text[text.rindex(')') + 2:].split()
-        total += int(fields[11]) + int(fields[12]) + int(fields[13]) + int(fields[14])
-    return total / CLK_TCK
+    # a process gone meanwhile is skipped: its times are its reaper's now
+    return sum(int(f[11]) + int(f[12]) + int(f[13]) + int(f[14])
+               for _, f in proc_stats()) / CLK_TCK
 
 
 def machine_busy_s() -> Tuple[float, float]:

@@ -16,7 +16,7 @@ import signal
 import subprocess
 import sys
 from pathlib import Path
-from typing import Dict, List, Optional, Sequence, Tuple
+from typing import Dict, Iterator, List, Optional, Sequence, Tuple
 
 from .common import LOG_FORMAT, ROOT
 
@@ -163,9 +163,11 @@ def container_cmd(nodes: Sequence[str], params: Optional[str]) -> List[str]:
     return cmd
 
 
-def group_pids(pgid: int) -> List[int]:
-    """Return the processes of process group ``pgid``."""
-    pids = []
+def proc_stats() -> Iterator[Tuple[int, List[str]]]:
+    """Yield ``(pid, fields)`` of every process in ``/proc``: the fields of its
+    ``/proc/<pid>/stat`` after the command name (``fields[0]`` the state, ``[2]`` the process
+    group, ``[11]``-``[14]`` utime, stime, cutime, cstime in clock ticks); a process gone
+    meanwhile is skipped."""
     for entry in os.listdir('/proc'):
         if not entry.isdigit():
             continue
@@ -174,9 +176,12 @@ def group_pids(pgid: int) -> List[int]:
                 text = f.read()
         except OSError:
             continue
-        if int(text[text.rindex(')') + 2:].split()[2]) == pgid:
-            pids.append(int(entry))
-    return pids
+        yield int(entry), text[text.rindex(')') + 2:].split()
+
+
+def group_pids(pgid: int) -> List[int]:
+    """Return the processes of process group ``pgid``."""
+    return [pid for pid, fields in proc_stats() if int(fields[2]) == pgid]
 
 
 def keep_logs(workdir: Path, name: str) -> None:
