@@ -75,7 +75,9 @@ def reduce(topic: str, msg) -> tuple:
         return (bool(msg.data),)
     if topic == '/rosout':
         return (msg.name, msg.msg)
-    return (type(msg).__name__,)  # another topic: decoded, nothing more to compare
+    # another topic: decoded, nothing more to compare than the type's own name (rosbags names
+    # its classes pkg__msg__Type: a /parameter_events message was recorded on a CI run)
+    return (type(msg).__name__.rsplit('__', 1)[-1],)
 
 
 def rosbags_message(topic: str, i: int):
@@ -143,3 +145,18 @@ def read_with_all_readers(path: Path) -> Dict[str, Dict[str, list]]:
             results['rosbags'].setdefault(connection.topic, []).append(
                 reduce(connection.topic, own))
     return results
+
+
+def first_difference(a: Dict[str, list], b: Dict[str, list]) -> str:
+    """Return where two readers' ``{topic: values}`` first differ (a short assertion message:
+    pytest's own diff of two bags' values takes minutes)."""
+    for topic in sorted(set(a) | set(b)):
+        x, y = a.get(topic), b.get(topic)
+        if x == y:
+            continue
+        if x is None or y is None or len(x) != len(y):
+            counts = [None if z is None else len(z) for z in (x, y)]
+            return f'{topic}: {counts[0]} vs {counts[1]} messages'
+        k = next(i for i, (u, v) in enumerate(zip(x, y)) if u != v)
+        return f'{topic}[{k}]: {x[k]!r:.300} vs {y[k]!r:.300}'
+    return 'no difference'

@@ -31,7 +31,8 @@ import yaml
 from almega_fto_ros.recording import BagError, BagReader, read_bag, ReadStats
 from almega_fto_ros.recording.reader import count_messages
 
-from bag_checks import expected, expected_stamp_ns, read_with_all_readers, reduce, TOPICS
+from bag_checks import (expected, expected_stamp_ns, first_difference, read_with_all_readers,
+                        reduce, TOPICS)
 import rostest
 from rostest import OtherLoad, unique_domain
 
@@ -158,8 +159,10 @@ def test_recorder_records_every_message_and_every_reader_decodes_them(tmp_path):
     want = {topic: [expected(topic, i) for i in range(count)] for topic in TOPICS}
     results = read_with_all_readers(path)
     for name, got in results.items():
-        assert {t: got.get(t) for t in TOPICS} == want, name
-        assert got == results['read_bag'], name  # /rosout and /parameter_events too
+        ours = {t: got.get(t) for t in TOPICS}
+        assert ours == want, (name, first_difference(ours, want))
+        same = got == results['read_bag']   # /rosout and /parameter_events too
+        assert same, (name, first_difference(got, results['read_bag']))
     assert ('mcap_recorder', f'recording every topic to {path}') in results['read_bag']['/rosout']
     index = {topic: 0 for topic in TOPICS}
     for m in read_bag(path, topics=list(TOPICS)):
