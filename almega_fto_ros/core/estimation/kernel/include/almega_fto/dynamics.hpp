@@ -39,8 +39,8 @@ class Dynamics {
     for (int j = 0; j < n_; ++j) {
       for (int i = 0; i < n_; ++i) M_(i, j) = i <= j ? data_->M(i, j) : data_->M(j, i);
     }
-    const Eigen::MatrixXd& C = pinocchio::computeCoriolisMatrix(model_, *data_, qv, vv);
-    const Eigen::VectorXd& G = pinocchio::computeGeneralizedGravity(model_, *data_, qv);
+    const Eigen::MatrixXd& C = pinocchio::computeCoriolisMatrix(model_, *data_, Ref(qv), Ref(vv));
+    const Eigen::VectorXd& G = pinocchio::computeGeneralizedGravity(model_, *data_, Ref(qv));
     for (int i = 0; i < n_; ++i) {
       double ct = 0.0, mv = 0.0;
       for (int j = 0; j < n_; ++j) {

@@ -86,6 +86,11 @@ struct JointStops {
 };
 
 class Plant {
+  // Pinocchio's algorithms take Eigen::Ref arguments here: the instantiations the
+  // pinocchio_default library compiles (explicit instantiations, as Pinocchio's Python
+  // bindings call), not new ones in this file
+  using Ref = Eigen::Ref<const Eigen::VectorXd>;
+
  public:
   // From the text of a serialized pinocchio::Model (Model.saveToString), gravity included;
   // dt the control interval [s], substeps the integrator steps within it.
@@ -150,7 +155,7 @@ class Plant {
   void contact(const Eigen::VectorXd& q, const Eigen::VectorXd& v, ContactState* s,
                double* tau) {
     const ContactBody& c = contact_;
-    pinocchio::computeJointJacobians(model_, *data_, q);
+    pinocchio::computeJointJacobians(model_, *data_, Ref(q));
     pinocchio::updateFramePlacement(model_, *data_, c.frame);
     J_.setZero();
     pinocchio::getFrameJacobian(model_, *data_, c.frame, pinocchio::LOCAL_WORLD_ALIGNED, J_);
@@ -263,9 +268,6 @@ class Plant {
     external_torque(t, q, v, ext_.data());
     friction_.torque(v.data(), fric_.data(), n_);
     for (int i = 0; i < n_; ++i) total_[i] = (tau[i] + ext_[i]) - fric_[i];
-    // Eigen::Ref arguments: the instantiation the pinocchio_default library compiles (an
-    // explicit instantiation, as Pinocchio's Python bindings call), not a new one in this file
-    using Ref = Eigen::Ref<const Eigen::VectorXd>;
     a = pinocchio::aba(model_, *data_, Ref(q), Ref(v), Ref(total_));
   }
 
@@ -298,9 +300,13 @@ class Plant {
           for (int i = 0; i < n_; ++i) out[i] = 0.0;
           return;
         }
+        // computeFrameJacobian's result (the Python reference's call) through three calls
+        // pinocchio_default compiles: computeFrameJacobian itself cost this file 15 s of
+        // template work, for a call into the same library
+        pinocchio::computeJointJacobians(model_, *data_, Ref(q));
+        pinocchio::updateFramePlacement(model_, *data_, p.frame);
         J_.setZero();
-        pinocchio::computeFrameJacobian(model_, *data_, q, p.frame,
-                                        pinocchio::LOCAL_WORLD_ALIGNED, J_);
+        pinocchio::getFrameJacobian(model_, *data_, p.frame, pinocchio::LOCAL_WORLD_ALIGNED, J_);
         const int rows = tool_force ? 6 : 3;
         for (int j = 0; j < n_; ++j) {
           double x = 0.0;
