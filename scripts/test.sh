@@ -3,10 +3,9 @@
 # Usage: scripts/test.sh [--under-load] [--ci] [extra pytest arguments]
 #   --under-load  keep one core busy (a spinning process this script starts and stops) while
 #                 the tests run: a busy laptop or robot computer
-#   --ci          what CI runs: flake8, the offline tests (two workers, nice 10) beside the
-#                 ROS tests that are not real time (two workers), then the real-time ROS
-#                 tests (marker "realtime", one at a time) with one core kept busy as
-#                 --under-load does,
+#   --ci          what CI runs: flake8, the offline tests (two workers), the ROS tests that
+#                 are not real time (two workers), then the real-time ROS tests (marker
+#                 "realtime", one at a time) with one core kept busy as --under-load does,
 #                 then the idle stage: the tests whose claims are made for an idle machine
 #                 (IDLE_TESTS), once more with nothing else running, ALMEGA_IDLE_STAGE=1 (they
 #                 then assert that they measured it idle)
@@ -45,34 +44,21 @@ if [[ $CI_MODE == 1 ]]; then
   # CI requires the compiled kernel: without it the kernel's tests fail (not skip), so a
   # broken build cannot pass as the Python path (test/core/test_kernel.py)
   export ALMEGA_FTO_REQUIRE_KERNEL=1
-  # The offline tests (two workers, pytest-xdist, a file's tests on one worker: module
-  # fixtures computed once), with the ROS tests marked offline_stream (mostly offline work, no
-  # real-time bound), at nice 10, beside the ROS tests whose figures do not depend on the load
-  # (lockstep runs, in-process nodes, refused start-ups: they wait for events) on two workers
-  # at the ordinary priority. The ROS tests wait on discovery and on each other most of the
-  # time (1.3 of the two cores alone): the offline tests fill those waits and yield at once
-  # when a ROS process has work. Each stage has its own ROS domain ids (test/rostest.py).
-  # (Three workers for the ROS tests, 2026-12-25: in two of four clean runs one test failed on
-  # a race the heavier load exposed, a first answer lost to discovery and a topic read before
-  # another's message arrived; both are fixed, and the ROS tests stay on two workers.)
-  echo "[test] offline tests (2 workers, nice 10) beside the ROS tests that are not real" \
-    "time (2 workers)" >&2
-  OFFLINE_LOG="$(mktemp)"
-  ALMEGA_TEST_DOMAINS=101-200 nice -n 10 python -m pytest -q -m "not ros or offline_stream" \
-    -n 2 --dist loadfile "$@" >"$OFFLINE_LOG" 2>&1 &
-  OFFLINE_PID=$!
-  ROS_RC=0
+  # The offline tests first, on two workers (pytest-xdist, a file's tests on one worker:
+  # module fixtures computed once), with the ROS tests marked offline_stream (mostly offline
+  # work, no real-time bound). Each stage has its own ROS domain ids (test/rostest.py).
+  echo "[test] offline tests (2 workers)" >&2
+  ALMEGA_TEST_DOMAINS=101-200 python -m pytest -q -m "not ros or offline_stream" -n 2 \
+    --dist loadfile "$@"
+  # The ROS tests whose figures do not depend on the load (lockstep runs, in-process nodes,
+  # refused start-ups: they wait for events) on two workers, each the other's load. (Three
+  # workers took 2:35-3:19 instead of 3:00-3:28, and in two of four clean runs on 2026-12-25
+  # one test failed on a race that the heavier load exposed: a first answer lost to
+  # discovery, a topic read before another's message arrived. Both are fixed; two workers
+  # keep the margin.)
+  echo "[test] ROS tests, not real time (2 workers)" >&2
   ALMEGA_TEST_DOMAINS=1-60 python -m pytest -q -m "ros and not offline_stream and not realtime" \
-    -n 2 --dist loadfile "$@" || ROS_RC=$?
-  OFFLINE_RC=0
-  wait "$OFFLINE_PID" || OFFLINE_RC=$?
-  echo "[test] offline tests (they ran beside the ROS tests above):" >&2
-  cat "$OFFLINE_LOG"
-  rm -f "$OFFLINE_LOG"
-  if [[ $ROS_RC != 0 || $OFFLINE_RC != 0 ]]; then
-    echo "[test] failed: offline tests exit $OFFLINE_RC, ROS tests exit $ROS_RC" >&2
-    exit 1
-  fi
+    -n 2 --dist loadfile "$@"
   # Then those marked realtime (a system against the wall clock, every deadline test) one at a
   # time under load, one core kept busy by a spinning process: their real-time bounds are
   # gated on the other load each measures. (The offline tests of test/core in one process as
