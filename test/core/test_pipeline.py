@@ -68,8 +68,11 @@ def _run(main, argv, capsys):
 
 
 def _residual(bag, params, sets, tmp, capsys, name):
+    # the residual alone: no contact localization of the states the detector flags (the
+    # nominal model's residual flags many; localizing them was 40 % of this test's time)
     path = tmp / f'{name}.json'
-    argv = [str(bag), '--no-progress', '--from', '70%', '--json', str(path), '--overwrite', *sets]
+    argv = [str(bag), '--no-progress', '--from', '70%', '--json', str(path), '--overwrite', *sets,
+            '--set', 'fto_observer.localization.enabled=false']
     for p in params:
         argv += ['--params-file', str(p)]
     _run(replay.main, argv, capsys)

@@ -37,8 +37,11 @@ def test_a_failing_build_stops_the_install_loudly(tmp_path):
     # a missing header is a fatal error: the compiler stops at once (an #error would let it
     # compile the rest of the file, Pinocchio's headers and all: a minute of CPU for nothing)
     bindings.write_text('#include "a_broken_kernel_source.hpp"\n' + bindings.read_text())
+    # one compile at a time: bindings.cpp, the first, fails at once (with two, the next file
+    # would compile to its end first, 13 s of CPU)
     out = subprocess.run([sys.executable, 'setup.py', 'build_ext', '--inplace', '--build-temp',
-                          str(tmp_path / 'build')], cwd=src, env=_env(), capture_output=True,
+                          str(tmp_path / 'build')], cwd=src,
+                         env=_env(CMAKE_BUILD_PARALLEL_LEVEL='1'), capture_output=True,
                          text=True, timeout=600)
     assert out.returncode != 0
     assert 'a_broken_kernel_source.hpp' in out.stdout + out.stderr
