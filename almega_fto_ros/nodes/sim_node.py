@@ -69,10 +69,10 @@ from typing import Optional
 
 import numpy as np
 from rclpy.node import Node
-from geometry_msgs.msg import PointStamped, Vector3Stamped, WrenchStamped
+from geometry_msgs.msg import Point, PointStamped, Vector3, Vector3Stamped, Wrench, WrenchStamped
 from rosgraph_msgs.msg import Clock
 from sensor_msgs.msg import JointState
-from std_msgs.msg import Float64MultiArray, String, UInt64
+from std_msgs.msg import Float64MultiArray, Header, String, UInt64
 from std_srvs.srv import Trigger
 from diagnostic_msgs.msg import DiagnosticArray
 
@@ -176,6 +176,16 @@ class AlmegaSim(Node):
         self.raw_state = RawStamped(lambda p, v, e: JointState(
             name=self.names, position=p, velocity=v, effort=e), self.n, blocks=3)
         self.raw_truth = RawStamped(lambda e: JointState(name=self.names, effort=e), self.n)
+        frame = self.p['base_frame']
+        self.raw_contact = (  # the contact's ground truth: wrench (a force), point, depth
+            RawStamped(lambda x: WrenchStamped(
+                header=Header(frame_id=frame),
+                wrench=Wrench(force=Vector3(x=x[0], y=x[1], z=x[2]),
+                              torque=Vector3(x=x[3], y=x[4], z=x[5]))), 6),
+            RawStamped(lambda x: PointStamped(header=Header(frame_id=frame),
+                                              point=Point(x=x[0], y=x[1], z=x[2])), 3),
+            RawStamped(lambda x: Vector3Stamped(header=Header(frame_id=frame),
+                                                vector=Vector3(x=x[0], y=x[1], z=x[2])), 3))
         period = 1.0 / self.p['rate_hz']
         self.ticks = TickMonitor(period)
         lane = [self.sub_command] + ([self.sub_estimate] if self.sub_estimate else []) + list(
@@ -239,19 +249,13 @@ class AlmegaSim(Node):
         self.published += 1
 
     def publish_contact(self, ns: int) -> None:
-        """Publish the contact's ground truth of the current sample, stamped ``ns`` [ns]."""
+        """Publish the contact's ground truth of the current sample, stamped ``ns`` [ns], as
+        CDR bytes like the state (three messages with every state)."""
         c = self.sample.contact
-        frame = self.p['base_frame']
-        wrench, point, depth = WrenchStamped(), PointStamped(), Vector3Stamped()
-        for msg in (wrench, point, depth):
-            ns_to_stamp(ns, msg.header.stamp)
-            msg.header.frame_id = frame
-        wrench.wrench.force.x, wrench.wrench.force.y, wrench.wrench.force.z = c.force.tolist()
-        point.point.x, point.point.y, point.point.z = c.point.tolist()
-        vec = self.sim.contact.penetration_vector(c)
-        depth.vector.x, depth.vector.y, depth.vector.z = vec.tolist()
-        for pub, msg in zip(self.pub_contact, (wrench, point, depth)):
-            pub.publish(msg)
+        values = (c.force.tolist() + [0.0, 0.0, 0.0], c.point.tolist(),
+                  self.sim.contact.penetration_vector(c).tolist())
+        for pub, raw, block in zip(self.pub_contact, self.raw_contact, values):
+            pub.publish(raw(block, ns=ns))
 
     def step(self, tau) -> None:
         """Advance one control interval with ``tau`` held."""
