@@ -145,6 +145,24 @@ class JointStateMapper:
             raise MessageError(f'malformed CDR payload ({exc})', MALFORMED) from None
 
 
+#: A std_msgs/Header stamp in little-endian CDR, after the 4-byte encapsulation header.
+_CDR_STAMP = struct.Struct('<iI')
+
+
+def cdr_stamp_ns(data: bytes) -> int:
+    """Return the header stamp [ns] of a stamped message's CDR bytes (one that begins with a
+    std_msgs/Header), without decoding the rest.
+
+    Raises:
+        MessageError: On a payload too short to hold a stamp.
+    """
+    try:
+        sec, nanosec = _CDR_STAMP.unpack_from(data, 4)
+    except struct.error as exc:
+        raise MessageError(f'malformed CDR payload ({exc})', MALFORMED) from None
+    return sec * 1_000_000_000 + nanosec
+
+
 def check_command_cdr(data: bytes, n: int) -> np.ndarray:
     """:func:`check_command` of a raw subscription's CDR bytes (``std_msgs/Float64MultiArray``,
     decoded here: a typed subscription drops a payload it cannot deserialize before the node

@@ -26,6 +26,8 @@ import time
 from typing import Dict, Iterable, List, Optional
 
 from ..core import params as P
+from ..errors import MessageError
+from ..nodes.conversions import cdr_stamp_ns
 
 #: The recorder's node name.
 RECORDER_NODE = 'mcap_recorder'
@@ -66,6 +68,7 @@ class Watch:
         from std_msgs.msg import Bool
         from std_srvs.srv import Trigger
 
+        from ..nodes.executor import FastLane
         from ..nodes.qos import STATE_QOS
         self.rclpy = rclpy
         self.namespace = namespace
@@ -86,24 +89,34 @@ class Watch:
         self.first_state: Optional[float] = None
         self._covered_ns = 0
         self._last_ns: Optional[int] = None
-        self.node.create_subscription(JointState, 'almega_sim/true_disturbance',
-                                      self.on_truth, STATE_QOS)
+        # Without the status line only the stamps count: taken as CDR bytes, never decoded
+        subs = [self.node.create_subscription(
+            JointState, 'almega_sim/true_disturbance',
+            self.on_truth if status else self.on_truth_bytes, STATE_QOS, raw=not status)]
         if status:
-            self.node.create_subscription(JointState, 'fto_observer/external_joint_torques',
-                                          self.on_estimate, STATE_QOS)
-            self.node.create_subscription(Bool, 'fto_observer/collision', self.on_collision,
-                                          STATE_QOS)
+            subs += [self.node.create_subscription(
+                JointState, 'fto_observer/external_joint_torques', self.on_estimate,
+                STATE_QOS),
+                self.node.create_subscription(Bool, 'fto_observer/collision',
+                                              self.on_collision, STATE_QOS)]
+        # The per-state subscriptions in a fast lane, as the nodes have them: rclpy's executor
+        # rebuilds its wait set on each pass, which took bringup 0.3 core at 1 kHz
+        self.node.fast_lane = FastLane(subs)
         self._start = self.node.create_client(Trigger, f'{P.SIM}/start')
         self._call = None
         self._called = 0.0
         self.executor = SingleThreadedExecutor(context=self.context)
         self.executor.add_node(self.node)
+        self._stop = threading.Event()
         self.thread = threading.Thread(target=self._spin, daemon=True)
         self.thread.start()
 
     def _spin(self) -> None:
+        from ..nodes.executor import SPIN_PERIOD, Spinner
+        spinner = Spinner(self.executor, [self.node])
         try:
-            self.executor.spin()
+            while not self._stop.is_set() and self.context.ok():
+                spinner.spin_once(SPIN_PERIOD)
         except Exception:  # noqa: BLE001  (shutdown races end the thread quietly)
             pass
 
@@ -165,9 +178,20 @@ class Watch:
     def _ns(msg) -> int:
         return msg.header.stamp.sec * 1_000_000_000 + msg.header.stamp.nanosec
 
+    def on_truth_bytes(self, data: bytes) -> None:
+        """One state as CDR bytes (no status line): its arrival and the time covered."""
+        try:
+            ns = cdr_stamp_ns(data)
+        except MessageError:  # not the simulator's (it publishes whole messages): not a state
+            return
+        self._state(ns)
+
     def on_truth(self, msg) -> None:
         """One state: its arrival, the simulated time covered, the truth by stamp."""
-        ns = self._ns(msg)
+        self._state(self._ns(msg), list(msg.effort))
+
+    def _state(self, ns: int, truth: Optional[list] = None) -> None:
+        """Count the state stamped ``ns`` [ns]; keep its ``truth`` (the status line's)."""
         with self.lock:
             if self.first_state is None:
                 self.first_state = time.monotonic()
@@ -176,10 +200,12 @@ class Watch:
             if self._last_ns is not None and ns < self._last_ns - 500_000_000:
                 self.truth.clear()   # stamps went back: a restarted simulator's session
             self._last_ns = ns
-            self.truth[ns] = list(msg.effort)
             self.states += 1
             self.states_total += 1
             self.sim_time = ns / 1e9
+            if truth is None:
+                return
+            self.truth[ns] = truth
             if len(self.truth) > 5000:
                 for k in sorted(self.truth)[:2500]:
                     del self.truth[k]
@@ -217,8 +243,9 @@ class Watch:
     def close(self) -> None:
         """Stop spinning, wait for the spin thread, then destroy the client, the node and the
         context (in that order: a thread still spinning in rcl at exit aborts the process)."""
-        self.executor.shutdown(timeout_sec=2.0)
+        self._stop.set()
         self.thread.join(timeout=5.0)
+        self.executor.shutdown(timeout_sec=2.0)
         if self._call is not None and not self._call.done():
             self._start.remove_pending_request(self._call)
         self.node.destroy_client(self._start)
