@@ -3,10 +3,10 @@
 # Usage: scripts/test.sh [--under-load] [--ci] [extra pytest arguments]
 #   --under-load  keep one core busy (a spinning process this script starts and stops) while
 #                 the tests run: a busy laptop or robot computer
-#   --ci          what CI runs: flake8, the offline tests but LOAD_TESTS (two workers), the
-#                 ROS tests that are not real time (two workers), then the real-time ROS
+#   --ci          what CI runs: flake8, the offline tests outside test/core (two workers),
+#                 the ROS tests that are not real time (two workers), then the real-time ROS
 #                 tests (marker "realtime", one at a time) with one core kept busy: by the
-#                 offline tests LOAD_TESTS (one process pinned to one CPU), then by a
+#                 offline tests of test/core (one process pinned to one CPU), then by a
 #                 spinning process on that CPU,
 #                 then the idle stage: the tests whose claims are made for an idle machine
 #                 (IDLE_TESTS), once more with nothing else running, ALMEGA_IDLE_STAGE=1 (they
@@ -27,11 +27,6 @@ while [[ $# -gt 0 ]]; do
   esac
 done
 LOAD_PID=""
-#: --ci: the offline tests that are the real-time ROS tests' load, in one process pinned to one
-#: CPU (single-threaded numerical work and file checks; test/core alone ran 1:52 of the
-#: real-time tests' 2:36 on 2026-12-25, the spinning process after it).
-LOAD_TESTS=(test/core test/recording test/tools/test_tables.py test/tools/test_bench.py
-            test/test_structure.py test/test_references.py test/test_wall_clock_rule.py)
 #: The idle claims: the short wire-accuracy run (within 2x the offline maximum) and the soak's
 #: real-time rate (80 % of 250 Hz, < 10 % of the ticks late).
 IDLE_TESTS=(test/ros/test_wire_accuracy.py
@@ -53,13 +48,13 @@ if [[ $CI_MODE == 1 ]]; then
   # CI requires the compiled kernel: without it the kernel's tests fail (not skip), so a
   # broken build cannot pass as the Python path (test/core/test_kernel.py)
   export ALMEGA_FTO_REQUIRE_KERNEL=1
-  # The offline tests first, on two workers (pytest-xdist, a file's tests on one worker: module
-  # fixtures computed once), with the ROS tests marked offline_stream (mostly offline work, no
-  # real-time bound), but those that are the real-time tests' load below (LOAD_TESTS). Each
-  # stage has its own ROS domain ids (test/rostest.py).
-  echo "[test] offline tests but the real-time tests' load (2 workers)" >&2
+  # The offline tests outside test/core first, on two workers (pytest-xdist, a file's tests on
+  # one worker: module fixtures computed once), with the ROS tests marked offline_stream
+  # (mostly offline work, no real-time bound). Each stage has its own ROS domain ids
+  # (test/rostest.py).
+  echo "[test] offline tests outside test/core (2 workers)" >&2
   ALMEGA_TEST_DOMAINS=101-200 python -m pytest -q -m "not ros or offline_stream" -n 2 \
-    --dist loadfile "${LOAD_TESTS[@]/#/--ignore=}" "$@"
+    --dist loadfile --ignore=test/core "$@"
   # The ROS tests whose figures do not depend on the load (lockstep runs, in-process nodes,
   # refused start-ups: they wait for events) on two workers, each the other's load. (Three
   # workers took 2:35-3:19 instead of 3:00-3:28, and in two of four clean runs on 2026-12-25
@@ -70,7 +65,7 @@ if [[ $CI_MODE == 1 ]]; then
   ALMEGA_TEST_DOMAINS=1-60 python -m pytest -q -m "ros and not offline_stream and not realtime" \
     -n 2 --dist loadfile "$@"
   # Then those marked realtime (a system against the wall clock, every deadline test) one at a
-  # time under load, one core kept busy: by the offline tests of LOAD_TESTS in one process
+  # time under load, one core kept busy: by the offline tests of test/core in one process
   # pinned to one CPU (taskset: it and every process it starts can never take more than that
   # core), then, if they end first, by a spinning process pinned to the same CPU. The
   # real-time tests' processes are not pinned. Their real-time bounds are gated on the other
@@ -78,12 +73,12 @@ if [[ $CI_MODE == 1 ]]; then
   # failed two bounds at 0.93-0.95 core of measured load: the live client missed 1 of 1810
   # steps, a reaction took three periods.)
   LOAD_CPU=$(( $(nproc) - 1 ))
-  echo "[test] real-time ROS tests; their load: the offline tests ${LOAD_TESTS[*]} (one" \
-    "process on CPU $LOAD_CPU)" >&2
+  echo "[test] real-time ROS tests; their load: the offline tests of test/core (one process" \
+    "on CPU $LOAD_CPU)" >&2
   CORE_LOG="$(mktemp)"
   set +e
   ALMEGA_TEST_DOMAINS=101-200 taskset -c "$LOAD_CPU" python -m pytest -q \
-    -m "not ros or offline_stream" "${LOAD_TESTS[@]}" "$@" >"$CORE_LOG" 2>&1 &
+    -m "not ros or offline_stream" test/core "$@" >"$CORE_LOG" 2>&1 &
   CORE_PID=$!
   ALMEGA_TEST_DOMAINS=61-100 python -m pytest -q -m "ros and not offline_stream and realtime" \
     "$@" &
@@ -92,7 +87,7 @@ if [[ $CI_MODE == 1 ]]; then
   FIRST_RC=$?
   if [[ $FIRST == "$CORE_PID" ]]; then
     CORE_RC=$FIRST_RC
-    echo "[test] the load's offline tests ended first: a spinning process takes over" >&2
+    echo "[test] the offline tests of test/core ended first: a spinning process takes over" >&2
     start_load "$LOAD_CPU"
     wait "$RT_PID"
     RT_RC=$?
@@ -103,11 +98,11 @@ if [[ $CI_MODE == 1 ]]; then
     CORE_RC=$?
   fi
   set -e
-  echo "[test] the load's offline tests (one process, pinned):" >&2
+  echo "[test] offline tests of test/core (one process, the real-time tests' load):" >&2
   cat "$CORE_LOG"
   rm -f "$CORE_LOG"
   if [[ $RT_RC != 0 || $CORE_RC != 0 ]]; then
-    echo "[test] failed: real-time ROS tests exit $RT_RC, the load's offline tests exit" \
+    echo "[test] failed: real-time ROS tests exit $RT_RC, offline tests of test/core exit" \
       "$CORE_RC" >&2
     exit 1
   fi
