@@ -193,3 +193,33 @@ def test_raw_outputs_decode_as_the_messages():
     a = deserialize_message(RawStamped(array, 3, stamped=False)([7.0, 8.0, 9.0]),
                             Float64MultiArray)
     assert list(a.data) == [7.0, 8.0, 9.0] and a.layout.dim[0].label == 'joints'
+
+
+def test_raw_contact_truth_decodes_and_stamps_are_read_from_the_bytes():
+    """The simulator's contact ground truth as CDR bytes (PointStamped, Vector3Stamped: the
+    three values end the message) deserializes to the values and the frame; bringup reads a
+    state's stamp from its bytes (``conversions.cdr_stamp_ns``), and a payload too short for a
+    stamp is a MessageError, not a crash of its watch."""
+    from geometry_msgs.msg import Point, PointStamped, Vector3, Vector3Stamped
+    from rclpy.serialization import deserialize_message, serialize_message
+    from std_msgs.msg import Header
+
+    from almega_fto_ros.errors import MessageError
+    from almega_fto_ros.nodes.conversions import cdr_stamp_ns
+    from almega_fto_ros.nodes.raw_messages import RawStamped
+    point = RawStamped(lambda x: PointStamped(header=Header(frame_id='base_link'),
+                                              point=Point(x=x[0], y=x[1], z=x[2])), 3)
+    p = deserialize_message(point([0.5, -0.25, 1e-3], ns=3 * NS + 7), PointStamped)
+    assert (p.point.x, p.point.y, p.point.z) == (0.5, -0.25, 1e-3)
+    assert p.header.frame_id == 'base_link' and (p.header.stamp.sec,
+                                                 p.header.stamp.nanosec) == (3, 7)
+    depth = RawStamped(lambda x: Vector3Stamped(header=Header(frame_id='base_link'),
+                                                vector=Vector3(x=x[0], y=x[1], z=x[2])), 3)
+    d = deserialize_message(depth([0.0, 2e-4, -1.0], ns=NS), Vector3Stamped)
+    assert (d.vector.x, d.vector.y, d.vector.z) == (0.0, 2e-4, -1.0)
+    state = JointState(name=['a'], effort=[1.0])
+    state.header.stamp.sec, state.header.stamp.nanosec = 1_798_000_000, 999_999_999
+    assert cdr_stamp_ns(serialize_message(state)) == 1_798_000_000 * NS + 999_999_999
+    assert cdr_stamp_ns(point([0, 0, 0], ns=42)) == 42
+    with pytest.raises(MessageError, match='malformed CDR'):
+        cdr_stamp_ns(b'\x00\x01\x00\x00\x01')
