@@ -4,9 +4,12 @@
 # itself, editable (its commands on the venv's PATH, the tree's code and files seen as they
 # change); re-installs both when requirements.txt, setup.py, setup.cfg or package.xml change.
 # A new terminal needs only `source .venv/bin/activate` afterwards.
-set -euo pipefail
 ROOT="$(cd "$(dirname "${BASH_SOURCE[0]}")/.." && pwd)"
 VENV="$ROOT/.venv"
+# The set-up in a subshell with its own strict options: a failed step stops it, and a shell
+# that sources this file keeps its options (an interactive one is not closed by an error)
+_almega_env_setup() (
+set -euo pipefail
 PY="${PYTHON:-python3.11}"
 command -v "$PY" >/dev/null 2>&1 || PY=python3
 stamp="$VENV/.requirements.sha256"
@@ -27,6 +30,16 @@ if [ ! -x "$VENV/bin/python" ] || [ "$(cat "$stamp" 2>/dev/null)" != "$want" ]; 
   "$VENV/bin/python" -m pip install --quiet --no-deps --no-build-isolation -e "$ROOT" >&2
   echo "$want" > "$stamp"
 fi
+)
+# called as a plain command: in an if or with || the subshell's set -e would be ignored
+_almega_env_setup
+_almega_env_rc=$?
+unset -f _almega_env_setup
+if [ "$_almega_env_rc" != 0 ]; then
+  echo "[env] the set-up of $VENV failed (above)" >&2
+  return 1 2>/dev/null || exit 1
+fi
+unset _almega_env_rc
 # shellcheck disable=SC1091
 source "$VENV/bin/activate"
 export PYTHONPATH="$ROOT${PYTHONPATH:+:$PYTHONPATH}"
