@@ -142,6 +142,9 @@ def _set(col, atomic: bool, **values):
 
 
 ESTIMATES = '/fto_observer/external_joint_torques'
+#: The untold part is read from the estimates stamped this late or later [s]: the observer
+#: starts from zero at t = 0 and has converged well before.
+UNTOLD_AFTER = 0.5
 
 
 class TimedCollector(Collector):
@@ -158,12 +161,14 @@ class TimedCollector(Collector):
         super()._on(topic, msg)
 
 
-def _estimates_since(col, t0_wall: float):
-    """The estimates (N, 3) received since the wall time ``t0_wall``."""
+def _estimates_since(col, t0_wall: float, after_s: float = 0.0):
+    """The estimates (N, 3) received since the wall time ``t0_wall`` and stamped at or after
+    ``after_s`` of simulated time [s]."""
     with col.lock:
         msgs = list(col.msgs[ESTIMATES])
         times = list(col.times)
-    return np.array([list(m.effort) for m, t in zip(msgs, times) if t >= t0_wall])
+    return np.array([list(m.effort) for m, t in zip(msgs, times) if t >= t0_wall and
+                     m.header.stamp.sec + 1e-9 * m.header.stamp.nanosec >= after_s])
 
 
 @pytest.mark.realtime
@@ -188,7 +193,11 @@ def test_realtime_payload_set_while_running(tmp_path):
         assert col.wait_for(ESTIMATES, 250, 60.0)
         time.sleep(0.5)
         t_told = time.monotonic()
-        untold = _estimates_since(col, t_told - 0.4)
+        # by stamp too, past the observer's start from zero: under load the test's own
+        # callbacks can run late, a first estimate's after the wall time chosen (CI22,
+        # 2026-12-25: 0.05 N·m, an estimate of the start)
+        untold = _estimates_since(col, t_told - 0.4, after_s=UNTOLD_AFTER)
+        assert len(untold) >= 50, len(untold)
         assert np.abs(untold[:, 1]).min() > 3.0, np.abs(untold[:, 1]).min()
         ok = _set(col, False, payload__mass=2.0)
         assert ok.successful, ok.reason
