@@ -145,8 +145,9 @@ class JointStateMapper:
             raise MessageError(f'malformed CDR payload ({exc})', MALFORMED) from None
 
 
-#: A std_msgs/Header stamp in little-endian CDR, after the 4-byte encapsulation header.
-_CDR_STAMP = struct.Struct('<iI')
+#: A std_msgs/Header stamp in little-endian CDR (sec int32, nanosec uint32), after the 4-byte
+#: encapsulation header.
+CDR_STAMP = struct.Struct('<iI')
 
 
 def cdr_stamp_ns(data: bytes) -> int:
@@ -157,7 +158,7 @@ def cdr_stamp_ns(data: bytes) -> int:
         MessageError: On a payload too short to hold a stamp.
     """
     try:
-        sec, nanosec = _CDR_STAMP.unpack_from(data, 4)
+        sec, nanosec = CDR_STAMP.unpack_from(data, 4)
     except struct.error as exc:
         raise MessageError(f'malformed CDR payload ({exc})', MALFORMED) from None
     return sec * 1_000_000_000 + nanosec

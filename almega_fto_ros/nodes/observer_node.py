@@ -67,11 +67,11 @@ from typing import Optional
 
 import numpy as np
 from diagnostic_msgs.msg import DiagnosticArray
-from geometry_msgs.msg import Vector3, Wrench, WrenchStamped
+from geometry_msgs.msg import WrenchStamped
 from rclpy.node import Node
 from rclpy.parameter import Parameter
 from sensor_msgs.msg import JointState
-from std_msgs.msg import Bool, Float64MultiArray, Header, MultiArrayDimension, MultiArrayLayout
+from std_msgs.msg import Bool, Float64MultiArray, MultiArrayDimension, MultiArrayLayout
 from std_srvs.srv import Trigger
 
 from ..core import params as P
@@ -91,7 +91,7 @@ from .lockstep import LockstepReaders
 from .parameters import (PAYLOAD_NAMES, RuntimeParameters, declare_schema, model_source,
                          prepare_payload)
 from .qos import STATE_QOS, qos, quiet_events
-from .raw_messages import RawStamped
+from .raw_messages import RawStamped, raw_wrench
 
 GAIN_NAMES = {'K0', 'K1', 'K2', 'K3', 'alpha'}
 #: The stream's run-time parameters, in :meth:`EstimationStream.configure`'s order.
@@ -153,11 +153,7 @@ class FtoObserver(Node):
             lambda x: Float64MultiArray(layout=MultiArrayLayout(dim=dims), data=x), self.n,
             stamped=False)
         self.raw_joint = RawStamped(lambda x: JointState(name=self.names, effort=x), self.n)
-        frame = self.model.base_frame
-        self.raw_wrench = RawStamped(lambda x: WrenchStamped(
-            header=Header(frame_id=frame),
-            wrench=Wrench(force=Vector3(x=x[0], y=x[1], z=x[2]),
-                          torque=Vector3(x=x[3], y=x[4], z=x[5]))), 6)
+        self.raw_wrench = raw_wrench(self.model.base_frame)
         # std_msgs/Bool: the encapsulation header (little-endian plain CDR) and one byte
         self.raw_collision = {flag: b'\x00\x01\x00\x00' + bytes([flag]) for flag in (False, True)}
         self.command: Optional[np.ndarray] = None

@@ -4,8 +4,7 @@ and float64 blocks are written in place."""
 import struct
 from typing import Callable
 
-#: A std_msgs/Header stamp in little-endian CDR: sec (int32), nanosec (uint32).
-_STAMP = struct.Struct('<iI')
+from .conversions import CDR_STAMP as _STAMP
 
 
 class RawStamped:
@@ -52,3 +51,14 @@ class RawStamped:
         for at, block in zip(self._at, values):
             self._values.pack_into(buf, at, *block)
         return bytes(buf)
+
+
+def raw_wrench(frame: str) -> RawStamped:
+    """Return the :class:`RawStamped` of a ``geometry_msgs/WrenchStamped`` in ``frame``: one
+    block of six values, force then torque [N, N·m]."""
+    from geometry_msgs.msg import Vector3, Wrench, WrenchStamped
+    from std_msgs.msg import Header
+    return RawStamped(lambda x: WrenchStamped(
+        header=Header(frame_id=frame),
+        wrench=Wrench(force=Vector3(x=x[0], y=x[1], z=x[2]),
+                      torque=Vector3(x=x[3], y=x[4], z=x[5]))), 6)

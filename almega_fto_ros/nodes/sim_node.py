@@ -69,7 +69,7 @@ from typing import Optional
 
 import numpy as np
 from rclpy.node import Node
-from geometry_msgs.msg import Point, PointStamped, Vector3, Vector3Stamped, Wrench, WrenchStamped
+from geometry_msgs.msg import Point, PointStamped, Vector3, Vector3Stamped, WrenchStamped
 from rosgraph_msgs.msg import Clock
 from sensor_msgs.msg import JointState
 from std_msgs.msg import Float64MultiArray, Header, String, UInt64
@@ -85,7 +85,7 @@ from .executor import FastLane, run_node, steady_timer
 from .lockstep import LOCKSTEP_STALL, LockstepReaders
 from .parameters import RuntimeParameters, declare_schema
 from .qos import DESCRIPTION_QOS, DESCRIPTION_TOPIC, STATE_QOS, qos
-from .raw_messages import RawStamped
+from .raw_messages import RawStamped, raw_wrench
 
 #: Real time: while no command answered the first state, the initial state is published again
 #: this often [s] (the arm is held until the first command).
@@ -176,16 +176,15 @@ class AlmegaSim(Node):
         self.raw_state = RawStamped(lambda p, v, e: JointState(
             name=self.names, position=p, velocity=v, effort=e), self.n, blocks=3)
         self.raw_truth = RawStamped(lambda e: JointState(name=self.names, effort=e), self.n)
-        frame = self.p['base_frame']
-        self.raw_contact = (  # the contact's ground truth: wrench (a force), point, depth
-            RawStamped(lambda x: WrenchStamped(
-                header=Header(frame_id=frame),
-                wrench=Wrench(force=Vector3(x=x[0], y=x[1], z=x[2]),
-                              torque=Vector3(x=x[3], y=x[4], z=x[5]))), 6),
-            RawStamped(lambda x: PointStamped(header=Header(frame_id=frame),
-                                              point=Point(x=x[0], y=x[1], z=x[2])), 3),
-            RawStamped(lambda x: Vector3Stamped(header=Header(frame_id=frame),
-                                                vector=Vector3(x=x[0], y=x[1], z=x[2])), 3))
+        if self.pub_contact is not None:
+            frame = self.p['base_frame']
+            self.raw_contact = (  # the contact's ground truth: wrench (a force), point, depth
+                raw_wrench(frame),
+                RawStamped(lambda x: PointStamped(header=Header(frame_id=frame),
+                                                  point=Point(x=x[0], y=x[1], z=x[2])), 3),
+                RawStamped(lambda x: Vector3Stamped(header=Header(frame_id=frame),
+                                                    vector=Vector3(x=x[0], y=x[1], z=x[2])),
+                           3))
         period = 1.0 / self.p['rate_hz']
         self.ticks = TickMonitor(period)
         lane = [self.sub_command] + ([self.sub_estimate] if self.sub_estimate else []) + list(
