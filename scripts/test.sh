@@ -54,7 +54,7 @@ if [[ $CI_MODE == 1 ]]; then
   # (test/rostest.py).
   echo "[test] offline tests outside test/core (2 workers)" >&2
   ALMEGA_TEST_DOMAINS=101-200 python -m pytest -q -m "not ros or offline_stream" -n 2 \
-    --dist loadfile --ignore=test/core "$@"
+    --dist loadfile --no-loadscope-reorder --ignore=test/core "$@"
   # The ROS tests whose figures do not depend on the load (lockstep runs, in-process nodes,
   # refused start-ups: they wait for events) on three workers, each the others' load (three
   # took 2:35-3:19 against two's 3:00-4:03; in two of four clean runs on 2026-12-25 the
@@ -62,7 +62,7 @@ if [[ $CI_MODE == 1 ]]; then
   # another's message arrived, both fixed since).
   echo "[test] ROS tests, not real time (3 workers)" >&2
   ALMEGA_TEST_DOMAINS=1-60 python -m pytest -q -m "ros and not offline_stream and not realtime" \
-    -n 3 --dist loadfile "$@"
+    -n 3 --dist loadfile --no-loadscope-reorder "$@"
   # Then those marked realtime (a system against the wall clock, every deadline test) one at a
   # time under load, one core kept busy: by the offline tests of test/core in one process
   # pinned to one CPU (taskset: it and every process it starts can never take more than that

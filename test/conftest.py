@@ -10,7 +10,7 @@ requirement>')`` (test_structure.py refuses any other). A ROS test marked ``offl
 A ROS test marked ``realtime`` (a system against the wall clock: its figures depend on the
 load; every ``deadline`` test has the mark) runs in CI one at a time with one core kept busy,
 the other ROS tests (lockstep, in-process, refused start-ups: load-proof by their events) on
-two workers.
+three workers.
 
 Under ``CI=true`` (CI's environment) a skipped test is a failure: every test's precondition
 (root for the two-host test, the compiled kernel, colcon, ``check_urdf``, example-robot-data, the
@@ -43,7 +43,7 @@ def pytest_configure(config) -> None:
     config.addinivalue_line('markers', 'realtime: a ROS test whose figures depend on the '
                             "machine's load (a system running against the wall clock); "
                             'scripts/test.sh --ci runs these one at a time under load, the '
-                            'other ROS tests on two workers. Every deadline test, and every '
+                            'other ROS tests on three workers. Every deadline test, and every '
                             'test of a real-time run fixture (REALTIME_FIXTURES), has it')
 
 
@@ -51,7 +51,34 @@ def pytest_configure(config) -> None:
 REALTIME_FIXTURES = frozenset({'restart_run', 'soak_run'})
 
 
+#: The test files that take longest [s, on two cores, measured 2026-12-25 in CI's stages with
+#: ``--durations``], paths relative to ``test/``. CI's pytest-xdist stages (``scripts/test.sh
+#: --ci``, ``--no-loadscope-reorder``) start them first, the longest first, so that none runs
+#: alone at the end of its stage; the other files follow in their collection order. (xdist's
+#: own order, the files with the most tests first, started the 100 s bench test last: the ROS
+#: stage ended with 90 s at one core.) A wrong figure costs time, never a result.
+LONG_FILES = {
+    'tools/test_installed_package.py': 100, 'ros/test_reaction_ros.py': 85,
+    'ros/test_ros_system.py': 55, 'ros/test_deployment.py': 50,
+    'ros/test_contact_localization_ros.py': 36,
+    'tools/test_colcon.py': 95, 'ros/test_first_hour.py': 55,
+}
+
+
+def _long_first(items) -> None:
+    """Order ``items`` by :data:`LONG_FILES`, the longest file first (a stable sort: a file's
+    tests stay together and in their order)."""
+    tests = Path(__file__).resolve().parent
+
+    def seconds(item) -> float:
+        path = Path(str(item.fspath)).resolve()
+        return LONG_FILES.get(path.relative_to(tests).as_posix(), 0) \
+            if tests in path.parents else 0
+    items.sort(key=lambda item: -seconds(item))
+
+
 def pytest_collection_modifyitems(config, items) -> None:
+    _long_first(items)
     for item in items:
         if ROS_TESTS in Path(str(item.fspath)).resolve().parents:
             item.add_marker(pytest.mark.ros)
