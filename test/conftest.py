@@ -10,7 +10,7 @@ requirement>')`` (test_structure.py refuses any other). A ROS test marked ``offl
 A ROS test marked ``realtime`` (a system against the wall clock: its figures depend on the
 load; every ``deadline`` test has the mark) runs in CI one at a time with one core kept busy,
 the other ROS tests (lockstep, in-process, refused start-ups: load-proof by their events) on
-three workers.
+two workers.
 
 Under ``CI=true`` (CI's environment) a skipped test is a failure: every test's precondition
 (root for the two-host test, the compiled kernel, colcon, ``check_urdf``, example-robot-data, the
@@ -43,7 +43,7 @@ def pytest_configure(config) -> None:
     config.addinivalue_line('markers', 'realtime: a ROS test whose figures depend on the '
                             "machine's load (a system running against the wall clock); "
                             'scripts/test.sh --ci runs these one at a time under load, the '
-                            'other ROS tests on three workers. Every deadline test, and every '
+                            'other ROS tests on two workers. Every deadline test, and every '
                             'test of a real-time run fixture (REALTIME_FIXTURES), has it')
 
 
@@ -58,10 +58,14 @@ REALTIME_FIXTURES = frozenset({'restart_run', 'soak_run'})
 #: own order, the files with the most tests first, started the 100 s bench test last: the ROS
 #: stage ended with 90 s at one core.) A wrong figure costs time, never a result.
 LONG_FILES = {
+    # the ROS stage (not real time)
     'tools/test_installed_package.py': 100, 'ros/test_reaction_ros.py': 85,
-    'ros/test_ros_system.py': 55, 'ros/test_deployment.py': 50,
-    'ros/test_contact_localization_ros.py': 36,
-    'tools/test_colcon.py': 95, 'ros/test_first_hour.py': 55,
+    'ros/test_ros_system.py': 55, 'ros/test_deployment.py': 50, 'ros/test_live.py': 40,
+    'ros/test_contact_localization_ros.py': 36, 'ros/test_report.py': 35,
+    'ros/test_ros_inputs.py': 35,
+    # the offline stage
+    'tools/test_colcon.py': 95, 'ros/test_first_hour.py': 60, 'core/test_pipeline.py': 45,
+    'core/test_identification.py': 35, 'test_structure.py': 20,
 }
 
 
