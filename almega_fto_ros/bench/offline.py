@@ -11,8 +11,11 @@ collector stays on, no CPU affinity, the timer is ``time.perf_counter_ns``):
    counts of a real run (including a disturbance step inside the timed window). Next to it
    the FLOOR of the same run: the Pinocchio calls that no update can avoid for one sample
    (M by ``crba``, C by ``computeCoriolisMatrix``, G by ``computeGeneralizedGravity``, called
-   directly on a preallocated ``pinocchio.Data``), timed on the same samples; the ratio of
-   the update's median to the floor's median is reported.
+   directly on a preallocated ``pinocchio.Data``), timed on the same samples, once for the
+   model's row and again just before and just after each update's row; the ratio of the
+   update's median to the mean of those two floor medians is reported (a shared machine's
+   speed drifts within seconds: one run on 2026-12-25 put the Panda's FTO at 1.7 x a floor
+   timed seconds earlier, 1.3-1.4 x in the runs before and after).
 2. **Component cost** of one offline closed-loop step: ``Simulator.step`` (RK4, one substep;
    the compiled plant where the kernel is built, and the Python reference) and
    ``TrackingController.cycle`` on the same trajectory.
@@ -284,11 +287,15 @@ def run_offline(calls: int, warmup: int, duration: Optional[float],
         results['floor'].append(dict(model=label, n=model.n, **floor))
         log(f'{label}: floor {floor["median_us"]:.2f} µs')
         for variant, name, gains in VARIANTS:
+            # the floor timed again just before and after the row: a shared machine's speed
+            # drifts within seconds, and the ratio is to compare like with like
+            before = time_floor(model, Q, V, warmup)['median_us']
             stats = time_observer(model, name, gains, Q, V, TAU, warmup,
                                   python=variant.endswith('(Python)'))
+            adjacent = 0.5 * (before + time_floor(model, Q, V, warmup)['median_us'])
             row = dict(model=label, n=model.n, observer=variant, **stats,
-                       floor_median_us=floor['median_us'],
-                       ratio_to_floor=stats['median_us'] / floor['median_us'])
+                       floor_median_us=adjacent,
+                       ratio_to_floor=stats['median_us'] / adjacent)
             results['observers'].append(row)
             log(f'{label}: {variant}: {stats["median_us"]:.2f} µs '
                 f'(p99 {stats["p99_us"]:.2f}, {row["ratio_to_floor"]:.2f} x floor)')
