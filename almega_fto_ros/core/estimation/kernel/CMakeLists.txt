@@ -22,10 +22,10 @@ pybind11_add_module(_kernel MODULE NO_EXTRAS bindings.cpp)
 target_sources(_kernel PRIVATE bindings_bag.cpp)
 # The simulator's plant's bindings.
 target_sources(_kernel PRIVATE bindings_plant.cpp)
-# A model from its text: Pinocchio's serialization, compiled once for both.
+# A model from its text (model_text.py writes it), compiled once for both.
 target_sources(_kernel PRIVATE model_text.cpp)
 target_include_directories(_kernel PRIVATE ${CMAKE_CURRENT_SOURCE_DIR}/include)
-# The model, its algorithms and serialization: Pinocchio's headers target (its compile
+# The model and its algorithms: Pinocchio's headers target (its compile
 # definitions, Eigen, Boost) and the pinocchio_default library with its explicit template
 # instantiations. Not the target pinocchio::pinocchio_default itself: it carries
 # PINOCCHIO_WITH_COLLISION, which pulls coal's headers into every file (a slower build for

@@ -51,6 +51,7 @@ from ..observers.base import check_dt, check_recording, check_sample
 from ..observers.fto_momentum import MomentumFTO
 from ..observers.gmo import GMO
 from ...validation import as_vector
+from .model_text import model_text
 
 try:
     from . import _kernel
@@ -124,10 +125,11 @@ def dynamics_of(model: RobotModel):
     """Return the C++ model of ``model`` (built from its Pinocchio model, gravity included).
 
     Built again whenever the Pinocchio model changed (new inertias, a payload, gravity): the
-    check is the serialized text, about 0.3 ms, done when an observer (re)starts. One per
-    model object (its workspace is used by one thread at a time); forgotten with the model.
+    check is the model's text (:func:`.model_text.model_text`), done when an observer
+    (re)starts. One per model object (its workspace is used by one thread at a time);
+    forgotten with the model.
     """
-    text = model.pin_model.saveToString()
+    text = model_text(model.pin_model)
     key = id(model)
     cached = _DYNAMICS.get(key)
     if cached is not None and cached[0] == text:

@@ -201,7 +201,7 @@ PYBIND11_MODULE(_kernel, m) {
   py::class_<Dynamics, std::shared_ptr<Dynamics>>(
       m, "Dynamics", "The model terms of a sample through Pinocchio (RobotModel.sample_terms).")
       .def(py::init<const std::string&>(), "text"_a,
-           "Build from the text of a serialized pinocchio.Model (Model.saveToString()), its "
+           "Build from the text of a pinocchio.Model (kernel.model_text.model_text), its "
            "gravity included.")
       .def_property_readonly("n", &Dynamics::n, "Number of joints.")
       .def(

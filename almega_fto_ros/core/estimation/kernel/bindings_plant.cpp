@@ -78,11 +78,11 @@ void bind_plant(py::module_& m) {
   plant
       .def(py::init<const std::string&, double, int, Integrator>(), "model"_a, "dt"_a,
            "substeps"_a, "integrator"_a,
-           "From the text of a serialized pinocchio.Model (Model.saveToString()), gravity "
+           "From the text of a pinocchio.Model (kernel.model_text.model_text), gravity "
            "included; dt the control interval [s], substeps the integrator steps in it.")
       .def_property_readonly("n", &Plant::n, "Number of joints.")
       .def("set_model", &Plant::set_model, "model"_a,
-           "A new serialized model of the same joints (a payload picked or placed).")
+           "A new model text of the same joints (a payload picked or placed).")
       .def(
           "set_effort_limit",
           [](Plant& p, const Array& limit) { p.set_effort_limit(to_vec(limit, p.n(), "limit")); },

@@ -32,6 +32,7 @@ from ...sim.contact import ContactBody
 from ...sim.disturbances import (Constant, Disturbance, GRAVITY, Pulse, Sinusoid, Step, Sum,
                                  ToolForce, ToolWeight)
 from . import _push_friction, available, describe
+from .model_text import model_text
 
 try:
     from . import _kernel
@@ -82,7 +83,7 @@ class CompiledPlant:
                  disturbance: Disturbance, stops=None,
                  contact: Optional[ContactBody] = None) -> None:
         self.key = self.key_of(model, disturbance, stops, contact)
-        k = _kernel.Plant(model=model.pin_model.saveToString(), dt=float(dt),
+        k = _kernel.Plant(model=model_text(model.pin_model), dt=float(dt),
                           substeps=int(substeps),
                           integrator=_kernel.Integrator.__members__[integrator])
         _push_friction(k, model.friction)

@@ -16,7 +16,7 @@ namespace almega_fto {
 
 class Dynamics {
  public:
-  // From the text of a serialized pinocchio::Model (Model.saveToString), gravity included.
+  // From the text of a pinocchio::Model (model_text.hpp), gravity included.
   explicit Dynamics(const std::string& text) : model_(model_from_text(text)) {
     data_ = std::make_unique<pinocchio::Data>(model_);
     n_ = model_.nv;

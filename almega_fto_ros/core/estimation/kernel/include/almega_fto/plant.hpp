@@ -92,7 +92,7 @@ class Plant {
   using Ref = Eigen::Ref<const Eigen::VectorXd>;
 
  public:
-  // From the text of a serialized pinocchio::Model (Model.saveToString), gravity included;
+  // From the text of a pinocchio::Model (model_text.hpp), gravity included;
   // dt the control interval [s], substeps the integrator steps within it.
   Plant(const std::string& model_text, double dt, int substeps, Integrator integrator)
       : dt_(dt), substeps_(substeps), integrator_(integrator) {
