@@ -1,7 +1,8 @@
-"""The model text the compiled kernel is built from (``kernel/model_text.py`` writes it,
-``model_text.cpp`` reads it): every number exactly, the joints an arm has, a clear error for
-the rest. That the kernel's model is the Python one is ``test_kernel.py``'s equality of every
-term and estimate, and ``test_plant_kernel.py``'s of the plant, on four arms."""
+"""The model text the compiled kernel is built from: ``core/estimation/kernel/model_text.py``
+writes it, ``model_text.cpp`` reads it. Every number exactly, the joints an arm has, a clear
+error for the rest. That the kernel's model is the Python one is ``test_kernel.py``'s
+equality of every term and estimate, and ``test_plant_kernel.py``'s of the plant, on four
+arms."""
 
 import numpy as np
 import pinocchio as pin
