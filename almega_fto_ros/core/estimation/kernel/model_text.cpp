@@ -104,20 +104,22 @@ pinocchio::Model model_from_text(const std::string& text) {
     }
   }
   pinocchio::Model model;
+  // the next line, which must start with `word`
+  auto entry = [&](const char* word) {
+    Line line = next();
+    if (line.word() != word) line.fail(word);
+    return line;
+  };
   {
-    Line g = next();
-    if (g.word() != "gravity") g.fail("gravity");
+    Line g = entry("gravity");
     const Eigen::Vector3d linear = g.vec3();
     const Eigen::Vector3d angular = g.vec3();
     model.gravity = pinocchio::Motion(linear, angular);
   }
-  Line count = next();
-  if (count.word() != "joints") count.fail("joints");
-  const long joints = count.integer();
+  const long joints = entry("joints").integer();
   for (long k = 0; k < joints; ++k) {
     // joint TYPE PARENT AXIS(3) PLACEMENT(12) INERTIA(10) ARMATURE NAME
-    Line j = next();
-    if (j.word() != "joint") j.fail("joint");
+    Line j = entry("joint");
     const std::string type = j.word();
     const long parent = j.integer();
     if (parent < 0 || parent >= static_cast<long>(model.njoints)) j.fail("a parent joint");
@@ -131,13 +133,10 @@ pinocchio::Model model_from_text(const std::string& text) {
     model.inertias[id] = inertia;
     model.armature[model.idx_vs[id]] = armature;
   }
-  Line fcount = next();
-  if (fcount.word() != "frames") fcount.fail("frames");
-  const long frames = fcount.integer();
+  const long frames = entry("frames").integer();
   for (long k = 0; k < frames; ++k) {
     // frame TYPE PARENT_JOINT PARENT_FRAME PLACEMENT(12) INERTIA(10) NAME
-    Line f = next();
-    if (f.word() != "frame") f.fail("frame");
+    Line f = entry("frame");
     const auto type = static_cast<pinocchio::FrameType>(f.integer());
     const long joint = f.integer();
     const long parent = f.integer();
