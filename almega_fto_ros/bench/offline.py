@@ -12,8 +12,8 @@ collector stays on, no CPU affinity, the timer is ``time.perf_counter_ns``):
    the FLOOR of the same run: the Pinocchio calls that no update can avoid for one sample
    (M by ``crba``, C by ``computeCoriolisMatrix``, G by ``computeGeneralizedGravity``, called
    directly on a preallocated ``pinocchio.Data``), timed on the same samples, once for the
-   model's row and again just before and just after each update's row; the ratio of the
-   update's median to the mean of those two floor medians is reported (a shared machine's
+   model's row and again after each update's row; the ratio of an update's median to the
+   mean of the floor medians just before and just after it is reported (a shared machine's
    speed drifts within seconds: one run on 2026-12-25 put the Panda's FTO at 1.7 x a floor
    timed seconds earlier, 1.3-1.4 x in the runs before and after).
 2. **Component cost** of one offline closed-loop step: ``Simulator.step`` (RK4, one substep;
@@ -286,13 +286,16 @@ def run_offline(calls: int, warmup: int, duration: Optional[float],
         floor = time_floor(model, Q, V, warmup)
         results['floor'].append(dict(model=label, n=model.n, **floor))
         log(f'{label}: floor {floor["median_us"]:.2f} µs')
+        before = floor['median_us']
         for variant, name, gains in VARIANTS:
-            # the floor timed again just before and after the row: a shared machine's speed
-            # drifts within seconds, and the ratio is to compare like with like
-            before = time_floor(model, Q, V, warmup)['median_us']
+            # the floor timed just before (the previous row's after, the model's floor for the
+            # first) and just after the row: a shared machine's speed drifts within seconds,
+            # and the ratio is to compare like with like
             stats = time_observer(model, name, gains, Q, V, TAU, warmup,
                                   python=variant.endswith('(Python)'))
-            adjacent = 0.5 * (before + time_floor(model, Q, V, warmup)['median_us'])
+            after = time_floor(model, Q, V, warmup)['median_us']
+            adjacent = 0.5 * (before + after)
+            before = after
             row = dict(model=label, n=model.n, observer=variant, **stats,
                        floor_median_us=adjacent,
                        ratio_to_floor=stats['median_us'] / adjacent)
