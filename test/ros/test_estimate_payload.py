@@ -15,7 +15,6 @@ detector on: the service's estimate applies while the system runs, the estimate 
 """
 
 import sys
-import time
 from pathlib import Path
 
 import numpy as np
@@ -139,12 +138,12 @@ def test_realtime_estimate_payload_while_running(tmp_path):
     from rclpy.parameter import parameter_value_to_python
     from std_msgs.msg import Bool
 
-    from rostest import ros_env, start_paused_bringup, stop, unique_domain
-    from test_payload_ros import _estimates_since, _service, ESTIMATES, TimedCollector
+    from rostest import Collector, ros_env, start_paused_bringup, stop, unique_domain
+    from test_payload_ros import _service, ESTIMATES, next_estimates
 
     domain = unique_domain()
-    col = TimedCollector(domain, {'/joint_states': JointState, '/fto_observer/collision': Bool,
-                                  ESTIMATES: JointState})
+    col = Collector(domain, {'/joint_states': JointState, '/fto_observer/collision': Bool,
+                             ESTIMATES: JointState})
     pose = '[0.3, -0.4, 0.8]'
     args = ['--scenario', 'paper_table1', '--set', "almega_sim.disturbances=['']",
             '--set', 'almega_sim.duration=0.0',
@@ -162,21 +161,18 @@ def test_realtime_estimate_payload_while_running(tmp_path):
     proc = start_paused_bringup(col, args, ros_env(domain), tmp_path / 'bringup.log')
     try:
         assert col.wait_for(ESTIMATES, 500, 60.0)       # 2 s of states
-        time.sleep(0.5)
-        untold = _estimates_since(col, time.monotonic() - 0.4)
+        untold = next_estimates(col, 0, 100)
         answer = col.trigger('/fto_observer/estimate_payload')
         assert answer is not None and answer.success, answer
         assert 'applied as payload.* from the next state' in answer.message
-        t_applied = time.monotonic()
         got = _service(col, GetParameters, '/fto_observer/get_parameters',
                        GetParameters.Request(names=['payload.mass', 'payload.com']))
         mass, com = (parameter_value_to_python(v) for v in got.values)
         assert abs(mass - 2.0) <= 0.1 and list(com) != [0.0, 0.0, 0.0], (mass, com)
-        time.sleep(1.0)
-        after = _estimates_since(col, t_applied + 0.3)
+        after = next_estimates(col, 75, 175)      # 0.3-1.0 s after the answer at 250 Hz
         print(f'\nreal time: {answer.message}\n  |tau_hat| before '
               f'{np.abs(untold).max(axis=0).round(3)}, after {np.abs(after).max(axis=0).round(3)}')
-        assert len(after) > 50 and np.abs(after).max() < 0.3, np.abs(after).max(axis=0)
+        assert np.abs(after).max() < 0.3, np.abs(after).max(axis=0)
         assert np.abs(untold).max() > 2 * np.abs(after).max()
         with col.lock:
             flags = [m.data for m in col.msgs['/fto_observer/collision']]

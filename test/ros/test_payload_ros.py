@@ -147,28 +147,22 @@ ESTIMATES = '/fto_observer/external_joint_torques'
 UNTOLD_AFTER = 0.5
 
 
-class TimedCollector(Collector):
-    """A :class:`Collector` that also keeps the wall time each estimate arrived at."""
-
-    def __init__(self, *args, **kwargs) -> None:
-        self.times = []
-        super().__init__(*args, **kwargs)
-
-    def _on(self, topic: str, msg) -> None:
-        if topic == ESTIMATES:
-            with self.lock:
-                self.times.append(time.monotonic())
-        super()._on(topic, msg)
-
-
-def _estimates_since(col, t0_wall: float, after_s: float = 0.0):
-    """The estimates (N, 3) received since the wall time ``t0_wall`` and stamped at or after
-    ``after_s`` of simulated time [s]."""
+def next_estimates(col, skip: int, count: int, timeout: float = 60.0) -> np.ndarray:
+    """Wait for ``skip + count`` estimates more than ``col`` holds now; return the last ``count``
+    of them (count, n) [N·m]. Counted, not timed: under load the rate drops (40 % of 250 Hz is
+    the soak's loaded bound), and a window of wall time then holds too few (CI36, 2026-12-25:
+    42 estimates in 0.4 s where 50 were asked for). The ``skip`` are the observer's transient
+    after a change, and the estimates already in flight."""
     with col.lock:
-        msgs = list(col.msgs[ESTIMATES])
-        times = list(col.times)
-    return np.array([list(m.effort) for m, t in zip(msgs, times) if t >= t0_wall and
-                     m.header.stamp.sec + 1e-9 * m.header.stamp.nanosec >= after_s])
+        first = len(col.msgs[ESTIMATES]) + skip
+    assert col.wait_for(ESTIMATES, first + count, timeout), (first, count)
+    with col.lock:
+        return np.array([list(m.effort) for m in col.msgs[ESTIMATES][first:first + count]])
+
+
+def stamp_s(msg) -> float:
+    """The header stamp of ``msg`` [s]."""
+    return msg.header.stamp.sec + 1e-9 * msg.header.stamp.nanosec
 
 
 @pytest.mark.realtime
@@ -179,8 +173,8 @@ def test_realtime_payload_set_while_running(tmp_path):
     switched on stays clear; a refused request (a new mass with a bad inertia) changes
     nothing: no flag, the mass reported as before."""
     domain = unique_domain()
-    col = TimedCollector(domain, {'/joint_states': JointState, '/fto_observer/collision': Bool,
-                                  ESTIMATES: JointState})
+    col = Collector(domain, {'/joint_states': JointState, '/fto_observer/collision': Bool,
+                             ESTIMATES: JointState})
     args = ['--scenario', 'paper_table1', '--set', "almega_sim.disturbances=['']",
             '--set', 'almega_sim.duration=0.0',
             '--set', 'almega_sim.plant.part.mass=2.0',
@@ -191,22 +185,16 @@ def test_realtime_payload_set_while_running(tmp_path):
     proc = start_paused_bringup(col, args, ros_env(domain), tmp_path / 'bringup.log')
     try:
         assert col.wait_for(ESTIMATES, 250, 60.0)
-        time.sleep(0.5)
-        t_told = time.monotonic()
-        # by stamp too, past the observer's start from zero: under load the test's own
-        # callbacks can run late, a first estimate's after the wall time chosen (CI22,
-        # 2026-12-25: 0.05 N·m, an estimate of the start)
-        untold = _estimates_since(col, t_told - 0.4, after_s=UNTOLD_AFTER)
-        assert len(untold) >= 50, len(untold)
+        with col.lock:
+            assert stamp_s(col.msgs[ESTIMATES][-1]) >= UNTOLD_AFTER
+        untold = next_estimates(col, 0, 100)
         assert np.abs(untold[:, 1]).min() > 3.0, np.abs(untold[:, 1]).min()
         ok = _set(col, False, payload__mass=2.0)
         assert ok.successful, ok.reason
-        time.sleep(0.6)
-        mass_only = _estimates_since(col, time.monotonic() - 0.2)
+        mass_only = next_estimates(col, 100, 50)     # 0.4-0.6 s after the change at 250 Hz
         ok = _set(col, True, payload__mass=2.0, payload__com=COM)
         assert ok.successful, ok.reason
-        time.sleep(0.6)
-        told = _estimates_since(col, time.monotonic() - 0.2)
+        told = next_estimates(col, 100, 50)
         assert np.abs(mass_only[:, 1]).max() < 0.5 * np.abs(untold[:, 1]).min()
         assert np.abs(told).max() < 1.0, np.abs(told).max(axis=0)
         ok = _set(col, True, collision__contact_threshold=[4.14, 3.6, 1.58],
@@ -214,13 +202,11 @@ def test_realtime_payload_set_while_running(tmp_path):
         assert ok.successful, ok.reason
         bad = _set(col, True, payload__mass=3.0, payload__inertia=BAD_INERTIA)
         assert not bad.successful and 'fto_observer.payload.inertia' in bad.reason
-        t_bad = time.monotonic()
-        time.sleep(1.5)
+        after = next_estimates(col, 0, 375)          # 1.5 s at 250 Hz
         answer = _service(col, GetParameters, '/fto_observer/get_parameters',
                           GetParameters.Request(names=['payload.mass']))
         assert parameter_value_to_python(answer.values[0]) == 2.0
-        after = _estimates_since(col, t_bad)
-        assert len(after) > 50 and np.abs(after).max() < 1.0, np.abs(after).max(axis=0)
+        assert np.abs(after).max() < 1.0, np.abs(after).max(axis=0)
         with col.lock:
             flags = [m.data for m in col.msgs['/fto_observer/collision']]
         assert flags and not any(flags), 'a collision flagged'
