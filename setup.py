@@ -13,6 +13,8 @@ serves ``pip install``, ``scripts/env.sh`` and ``colcon build``.
   (``core.estimation.kernel.describe`` says which).
 - With them, a failing build fails the install, loudly (set ``ALMEGA_FTO_NO_KERNEL=1`` to
   install without the kernel on purpose).
+- ``ALMEGA_FTO_KERNEL_BUILD_DIR`` names CMake's build directory (default: under setuptools'
+  ``build_temp``); a build there that is up to date is reused.
 """
 
 import os
@@ -75,7 +77,10 @@ class CMakeBuild(build_ext):
 
     def build_extension(self, ext: Extension) -> None:
         target = Path(self.get_ext_fullpath(ext.name)).resolve()
-        build = Path(self.build_temp).resolve() / 'kernel'
+        # ALMEGA_FTO_KERNEL_BUILD_DIR: a build directory that outlives this command (scripts/
+        # env.sh builds there while pip installs the rest, and the install finds it built)
+        build = Path(os.environ.get('ALMEGA_FTO_KERNEL_BUILD_DIR')
+                     or Path(self.build_temp) / 'kernel').resolve()
         paths = prefix_path()
         configure = ['cmake', '-S', str(Path(KERNEL).resolve()), '-B', str(build),
                      '-DCMAKE_BUILD_TYPE=Release', f'-DCMAKE_PREFIX_PATH={";".join(paths)}',

@@ -21,12 +21,34 @@ if [ ! -x "$VENV/bin/python" ] || [ "$(cat "$stamp" 2>/dev/null)" != "$want" ]; 
   echo "[env] setting up $VENV (first use, or requirements or setup changed)" >&2
   "$PY" -m venv "$VENV"
   "$VENV/bin/python" -m pip install --quiet --upgrade pip >&2
+  # The compiled kernel builds (CMake, Pinocchio's CMake package) against pin, cmeel-eigen,
+  # cmeel-urdfdom-headers and pybind11 (about 35 s on two cores): those first, at
+  # requirements.txt's versions, then the kernel in the background while pip installs the rest
+  # (mostly one core: the set-up took 81 s one after the other). The install below finds the
+  # build up to date. A failed build stops here, its log printed.
   # --no-compile: no .pyc of every installed module now (about 16 s); a module is compiled
   # when first imported, and only those are
-  "$VENV/bin/python" -m pip install --quiet --no-compile -r "$ROOT/requirements.txt" >&2
-  # no build isolation: the compiled kernel builds (CMake, Pinocchio's CMake package) against
-  # the pin, cmeel-eigen and pybind11 just installed (about 45 s on two cores); a failed build
-  # stops here
+  "$VENV/bin/python" -m pip install --quiet --no-compile $(grep -E \
+    '^(pin|cmeel-eigen|cmeel-urdfdom-headers|pybind11|wheel|numpy)==' "$ROOT/requirements.txt" \
+    | cut -d' ' -f1) >&2
+  export ALMEGA_FTO_KERNEL_BUILD_DIR="$VENV/kernel-build"
+  (cd "$ROOT" && "$VENV/bin/python" setup.py --quiet build_ext --inplace) \
+    >"$VENV/kernel-build.log" 2>&1 &
+  kernel=$!
+  # (both end before either's failure stops the set-up: no build left running)
+  pip_rc=0
+  "$VENV/bin/python" -m pip install --quiet --no-compile -r "$ROOT/requirements.txt" >&2 \
+    || pip_rc=$?
+  kernel_rc=0
+  wait "$kernel" || kernel_rc=$?
+  [ "$pip_rc" = 0 ] || exit "$pip_rc"
+  if [ "$kernel_rc" != 0 ]; then
+    cat "$VENV/kernel-build.log" >&2
+    echo "[env] the compiled kernel did not build (above)" >&2
+    exit 1
+  fi
+  # no build isolation: the package against the venv's setuptools, pin and pybind11; the
+  # kernel's CMake build is the one above
   "$VENV/bin/python" -m pip install --quiet --no-deps --no-build-isolation -e "$ROOT" >&2
   echo "$want" > "$stamp"
 fi
