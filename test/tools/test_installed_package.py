@@ -2,7 +2,9 @@
 
 The tracked sources are copied to a temporary directory and installed from there with
 ``pip install --no-deps --target`` (the wheel pip builds, with its data files; built without
-the compiled kernel, ``ALMEGA_FTO_NO_KERNEL=1``, to keep the test short). The commands then
+the compiled kernel, ``ALMEGA_FTO_NO_KERNEL=1``, to keep the test short, and the extension the
+set-up built copied into it: the bench then runs what a user's install runs, 17 s of CPU less
+than the Python reference's 70 s; measured 2026-12-25). The commands then
 run from another directory, with ``ALMEGA_FTO_SHARE`` unset and no ``PYTHONPATH`` or other
 variable naming the checkout. The development environment's editable install of the checkout
 is switched off in those processes (a ``sitecustomize`` that drops its import hook): without
@@ -13,6 +15,7 @@ scenarios through :mod:`almega_fto_ros.resources`; its ROS part starts nodes, he
 
 import json
 import os
+import shutil
 import subprocess
 import sys
 from pathlib import Path
@@ -22,6 +25,8 @@ import pytest
 from bench_tables import check_quick_bench
 
 ROOT = Path(__file__).resolve().parents[2]
+#: The compiled kernel's folder in the package.
+KERNEL = Path('almega_fto_ros', 'core', 'estimation', 'kernel')
 #: What setup.py installs from (the tracked files of these, as a release would have them).
 SOURCES = ['setup.py', 'setup.cfg', 'package.xml', 'resource', 'almega_fto_ros', 'urdf',
            'config']
@@ -54,6 +59,8 @@ def _install(tmp: Path) -> Path:
     subprocess.run([sys.executable, '-m', 'pip', 'install', '--quiet', '--no-deps',
                     '--no-build-isolation', '--target', str(tmp / 'site'), str(src)],
                    cwd=tmp, env=env, check=True, capture_output=True, timeout=600)
+    for built in (ROOT / KERNEL).glob('_kernel*.so'):
+        shutil.copyfile(built, tmp / 'site' / KERNEL / built.name)
     return tmp / 'site'
 
 
@@ -97,6 +104,8 @@ def test_bench_quick_runs_from_a_package_installed_outside_the_checkout(tmp_path
     assert len(seen['files']) > 100
     stray = {m: f for m, f in seen['files'].items() if f and not f.startswith(str(site))}
     assert not stray, f'modules not from the installed copy: {stray}'
+    if any((ROOT / KERNEL).glob('_kernel*.so')):     # the copied extension is the one used
+        assert 'almega_fto_ros.core.estimation.kernel._kernel' in seen['files'], seen['files']
 
     out = tmp_path / 'bench'
     proc = subprocess.run([str(site / 'bin' / 'almega-fto'), 'bench', '--quick', '--out',
