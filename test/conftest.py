@@ -64,7 +64,7 @@ LONG_FILES = {
     'ros/test_contact_localization_ros.py': 36, 'ros/test_report.py': 35,
     'ros/test_ros_inputs.py': 35,
     # the offline stage
-    'tools/test_colcon.py': 95, 'ros/test_first_hour.py': 60, 'core/test_pipeline.py': 45,
+    'tools/test_colcon.py': 95, 'ros/test_first_hour.py': 90, 'core/test_pipeline.py': 25,
     'core/test_identification.py': 35, 'test_structure.py': 20,
 }
 

@@ -1,5 +1,5 @@
 # A perturbed Franka Panda (the example-robot-data URDF, its 7 arm joints; the fingers are
-# locked) as a realistic plant, for the real-arm tests (test/core/test_pipeline.py) and the
+# locked) as a realistic plant, for the real-arm tests (test/ros/test_first_hour.py) and the
 # tools' benchmark (`almega-fto bench`). Nominal model: the public URDF with a guessed
 # Coulomb + viscous friction. Plant: every body off by up to +-25 % (COM 1 cm), a 1 kg
 # payload at the TCP, sigmoid friction (the model Gaz et al., IEEE RA-L 2019, identified for

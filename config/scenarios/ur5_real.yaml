@@ -1,5 +1,5 @@
 # A perturbed UR5 (the example-robot-data URDF) as a realistic plant, for the real-arm tests
-# (test/core/test_pipeline.py).
+# (test/ros/test_first_hour.py).
 # Nominal model: the public URDF with a guessed Coulomb + viscous friction. Plant: every body
 # off by up to +-25 % (COM 1 cm), a 2 kg payload at tool0, sigmoid friction, torque noise
 # 0.2 N·m, velocity noise, stamp jitter and drops. Gains: kp = M_ii w^2, kd = 2 M_ii w with

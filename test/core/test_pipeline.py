@@ -1,10 +1,12 @@
-"""The path from a real arm's recording to a calibrated observer, end to end, on three arms.
+"""The path from a real arm's recording to a calibrated observer, end to end, on the Almega 16.
 
-For the Almega 16 (the packaged ``identification`` and ``real_arm`` scenarios) and for a
-perturbed UR5 and Panda (public URDFs of the ``example-robot-data`` wheel, the packaged
-``ur5_real`` and ``panda_real`` scenarios), with the commands a user runs:
+For the Almega 16 (the packaged ``identification`` and ``real_arm`` scenarios), with the commands
+a user runs (the same path on a perturbed UR5 and Panda, public URDFs of the
+``example-robot-data`` wheel and the packaged ``ur5_real`` and ``panda_real`` scenarios, is
+``test/ros/test_first_hour.py``'s :func:`test_identified_residual_and_calibrated_push`, on the
+identification of the README's five commands):
 
-1. ``excite`` (UR5, Panda; the Almega's trajectory is packaged) -> an excitation trajectory;
+1. the excitation trajectory is the packaged one;
 2. ``simulate --out ident.mcap`` on the realistic plant (model error, payload, sigmoid friction,
    torque and velocity noise, stamp jitter, drops) -> the contact-free recording;
 3. ``identify`` -> identified URDF + params;
@@ -14,49 +16,28 @@ perturbed UR5 and Panda (public URDFs of the ``example-robot-data`` wheel, the p
 5. ``calibrate`` on another contact-free run (other noise seeds) -> thresholds;
 6. ``simulate`` contact-free, then a 150 N push on the tool, with the identified model and the
    thresholds: no false positive, the push detected within 1.5 x the arm's measured delay
-   (4-7 ms, :data:`PUSH_DELAY_FACTOR`).
+   (7 ms, :data:`PUSH_DELAY_FACTOR`).
 """
 
 import json
 
-import numpy as np
 import pytest
 import yaml
 
-from almega_fto_ros.cli import calibrate, excite, identify, replay, simulate
+from almega_fto_ros.cli import calibrate, identify, simulate
+
+from cli_runs import check_held_out_residuals, OTHER_SEEDS, table_value
 
 pytest.importorskip('cmeel')
-OTHER_SEEDS = ['--set', 'almega_sim.noise.seed=11', '--set', 'almega_sim.effort_sensor.seed=12',
-               '--set', 'almega_sim.timing.seed=13']
-#: The observers compared; the 5x criterion is asserted for the momentum FTO at alpha = 1 (the
-#: GMO's floor on a heavy axis is its K0 M q_dot-noise, see docs/REAL_ARM.md, "On a real arm").
-OBSERVERS = {'gmo': ['--set', 'fto_observer.observer=gmo'],
-             'fto_momentum_a1': ['--set', 'fto_observer.observer=fto_momentum',
-                                 '--set', 'fto_observer.alpha=1.0']}
-
 ARMS = {
     'almega16': dict(scenario='real_arm', ident='identification',
                      model=['--model', 'almega16_3axis'],
                      ident_duration=40.0, free_duration=20.0, test_duration=30.5, push=30.0,
                      push_delay_ms=7.0),
-    'ur5': dict(scenario='ur5_real', ident=None,
-                model=['--urdf', 'package://example-robot-data/robots/ur_description/urdf/'
-                       'ur5_robot.urdf', '--joints', 'shoulder_pan_joint,shoulder_lift_joint,'
-                       'elbow_joint,wrist_1_joint,wrist_2_joint,wrist_3_joint',
-                       '--tool-frame', 'tool0'],
-                ident_duration=30.0, free_duration=15.0, test_duration=20.5, push=20.0,
-                push_delay_ms=5.0),
-    'panda': dict(scenario='panda_real', ident=None,
-                  model=['--urdf', 'package://example-robot-data/robots/panda_description/urdf/'
-                         'panda.urdf', '--joints', ','.join(f'panda_joint{i}'
-                                                            for i in range(1, 8)),
-                         '--base-frame', 'panda_link0', '--tool-frame', 'panda_hand_tcp'],
-                  ident_duration=30.0, free_duration=15.0, test_duration=20.5, push=20.0,
-                  push_delay_ms=4.0),
 }
-#: Each arm's ``push_delay_ms`` is its measured detection delay of the push (2026-12-25; the
-#: 1 ms grid: Almega 7, UR5 5, Panda 4 ms; docs/REAL_ARM.md has the Almega's 6 ms after its
-#: longer calibration run); the test allows 1.5 x of it.
+#: ``push_delay_ms`` is the measured detection delay of the push (2026-12-25, on the 1 ms grid;
+#: docs/REAL_ARM.md has the Almega's 6 ms after its longer calibration run); the test allows
+#: 1.5 x of it.
 PUSH_DELAY_FACTOR = 1.5
 
 
@@ -67,18 +48,6 @@ def _run(main, argv, capsys):
     return out.out
 
 
-def _residual(bag, params, sets, tmp, capsys, name):
-    # the residual alone: no contact localization of the states the detector flags (the
-    # nominal model's residual flags many; localizing them was 40 % of this test's time)
-    path = tmp / f'{name}.json'
-    argv = [str(bag), '--no-progress', '--from', '70%', '--json', str(path), '--overwrite', *sets,
-            '--set', 'fto_observer.localization.enabled=false']
-    for p in params:
-        argv += ['--params-file', str(p)]
-    _run(replay.main, argv, capsys)
-    return np.array(json.loads(path.read_text())['residual']['rms'])
-
-
 @pytest.fixture(scope='module', params=sorted(ARMS))
 def arm(request, tmp_path_factory):
     return request.param, ARMS[request.param], tmp_path_factory.mktemp(request.param)
@@ -86,21 +55,10 @@ def arm(request, tmp_path_factory):
 
 def test_excite_record_identify_replay_calibrate_detect(arm, capsys):
     name, cfg, tmp = arm
-    # 1. the excitation trajectory (the Almega's is packaged in the identification scenario)
-    ident_scenario = cfg['ident'] or cfg['scenario']
-    layers = []
-    if cfg['ident'] is None:
-        _run(excite.main, cfg['model'] + ['--harmonics', '4', '--restarts', '1',
-                                          '--max-iter', '40', '--out', str(tmp / 'exc')],
-             capsys)
-        exc = yaml.safe_load((tmp / 'exc' / 'excitation.yaml').read_text())
-        # contact-free identification run: no push
-        exc['almega_sim']['ros__parameters']['disturbances'] = ['']
-        (tmp / 'exc.yaml').write_text(yaml.safe_dump(exc))
-        layers = ['--params-file', str(tmp / 'exc.yaml')]
-    # 2. the contact-free recording on the realistic plant, and the true plant for the floor
+    # 1. the excitation trajectory is packaged in the identification scenario; 2. the
+    # contact-free recording on the realistic plant, and the true plant for the floor
     ident = tmp / 'ident.mcap'
-    _run(simulate.main, ['--scenario', ident_scenario, *layers, '--duration',
+    _run(simulate.main, ['--scenario', cfg['ident'], '--duration',
                          str(cfg['ident_duration']), '--out', str(ident),
                          '--export-plant', str(tmp / 'plant')], capsys)
     # 3. identification
@@ -108,18 +66,7 @@ def test_excite_record_identify_replay_calibrate_detect(arm, capsys):
     assert 'condition' in out
     identified = tmp / 'id' / 'identified.yaml'
     # 4. the phantom torque on the held-out part: nominal, identified, true plant
-    ratios = {}
-    for observer, sets in OBSERVERS.items():
-        nominal = _residual(ident, [], sets, tmp, capsys, 'nominal')
-        ided = _residual(ident, [identified], sets, tmp, capsys, 'identified')
-        true = _residual(ident, [tmp / 'plant' / 'plant.yaml'], sets, tmp, capsys, 'true')
-        with capsys.disabled():     # the figures, for the record (pytest -s)
-            print(f'\n{name} {observer}: held-out residual RMS nominal {np.round(nominal, 3)}, '
-                  f'identified {np.round(ided, 3)}, true {np.round(true, 3)}')
-        ratios[observer] = (ided / true, nominal / ided)
-    for observer in OBSERVERS:
-        assert np.all(ratios[observer][0] <= 1.2), (observer, ratios[observer])
-    assert np.all(ratios['fto_momentum_a1'][1] >= 5.0), ratios
+    check_held_out_residuals(name, ident, identified, tmp / 'plant' / 'plant.yaml', tmp)
     # 5. thresholds from another contact-free run with the identified model
     free = tmp / 'free.mcap'
     _run(simulate.main, ['--scenario', cfg['scenario'], '--params-file', str(identified),
@@ -142,17 +89,8 @@ def test_excite_record_identify_replay_calibrate_detect(arm, capsys):
     with capsys.disabled():
         print(f"\n{name}: thresholds {yaml.safe_load(thresholds.read_text())}; "
               f"collision {col['columns']}")
-    assert _value(col, 'false positives') == 0
-    assert _value(col, 'delay push') <= PUSH_DELAY_FACTOR * cfg['push_delay_ms'], col
-
-
-def _value(table: dict, prefix: str) -> float:
-    """Return the 'all' row's value of the first column whose name starts with ``prefix``."""
-    for column, cell in table['columns'].items():
-        if column.startswith(prefix):
-            value = cell['values'][0]
-            return np.inf if value is None else float(value)
-    raise KeyError(f'{prefix} not in {list(table["columns"])}')
+    assert table_value(col, 'false positives') == 0
+    assert table_value(col, 'delay push') <= PUSH_DELAY_FACTOR * cfg['push_delay_ms'], col
 
 
 #: The hand-picked candidates of the Almega's tune check (a part of tune's default grid).

@@ -18,8 +18,14 @@ that of the node's own rule (the package's detector with the calibrated threshol
 over the estimates the node published, to the sample; the node's flag, looked at every 10
 states this test publishes, rises in the first or second look after it and in none before the
 push.
+
+The same identification serves docs/REAL_ARM.md's figures on these two arms
+(:func:`test_identified_residual_and_calibrated_push`, the UR5 and Panda half of
+``test/core/test_pipeline.py``'s path): steps 1 to 4 run once per arm (a module fixture, 2 x 23 s
+of CPU the two tests ran each before 2026-12-25).
 """
 
+import json
 from pathlib import Path
 
 import numpy as np
@@ -28,10 +34,10 @@ import yaml
 from sensor_msgs.msg import JointState
 from std_msgs.msg import Bool
 
-from almega_fto_ros.cli.main import main as almega_fto
 from almega_fto_ros.recording.samples import read_joint_stream
 from almega_fto_ros.resources import resolve_package_uri
 
+from cli_runs import check_held_out_residuals, OTHER_SEEDS, table_value, tool
 from rostest import observer_on_description, stop, unique_domain
 
 pytest.importorskip('cmeel')
@@ -39,8 +45,6 @@ pytest.importorskip('cmeel')
 #: runs it in the offline stream, before the ROS tests (scripts/test.sh --ci).
 pytestmark = pytest.mark.offline_stream
 NS = 1_000_000_000
-OTHER_SEEDS = ['--set', 'almega_sim.noise.seed=11', '--set', 'almega_sim.effort_sensor.seed=12',
-               '--set', 'almega_sim.timing.seed=13']
 TEST_SEEDS = ['--set', 'almega_sim.noise.seed=21', '--set', 'almega_sim.effort_sensor.seed=22',
               '--set', 'almega_sim.timing.seed=23']
 #: Per arm: the URDF and the flags the README's commands take for it.
@@ -51,51 +55,61 @@ ARMS = {
                   flags=['--base-frame', 'panda_link0', '--tool-frame', 'panda_hand_tcp']),
 }
 IDENT_S, FREE_S, PUSH_AT = 30.0, 15.0, 8.0
+#: The offline push run of :func:`test_identified_residual_and_calibrated_push`: its length and
+#: the push's start [s], and each arm's measured detection delay [ms] (2026-12-25, on the 1 ms
+#: grid; docs/REAL_ARM.md), allowed 1.5 x.
+OFFLINE_S, OFFLINE_PUSH_AT = 20.5, 20.0
+PUSH_DELAY_MS = {'ur5': 5.0, 'panda': 4.0}
+PUSH_DELAY_FACTOR = 1.5
 #: The push is flagged within this long of its start [s] (README "Your arm in five commands":
 #: 6 ms on both arms, measured 2026-12-25 by this test; 1.5 x).
 PUSH_FLAGGED_WITHIN = 1.5 * 0.006
 
 
-def tool(argv, capsys) -> str:
-    """Run ``almega-fto ARGV`` and return what it printed; fail with its output otherwise."""
-    code = almega_fto([str(a) for a in argv])
-    out = capsys.readouterr()
-    assert code == 0, f'almega-fto {argv}\n{out.out[-3000:]}\n{out.err[-3000:]}'
-    return out.out
-
-
-@pytest.mark.parametrize('arm', sorted(ARMS))
-def test_first_hour(arm, tmp_path, capsys) -> None:
-    """excite -> record -> identify -> calibrate -> fto_observer alone: no false positive on a
-    new contact-free run, the 150 N push flagged."""
+@pytest.fixture(scope='module', params=sorted(ARMS))
+def arm_identified(request, tmp_path_factory):
+    """Steps 1 to 4 on one arm, once for both tests: excite, the contact-free recording of it
+    (the true plant exported beside it), identify, a second contact-free recording. Returns
+    (arm, its URDF, the folder)."""
+    arm = request.param
     cfg = ARMS[arm]
+    tmp = tmp_path_factory.mktemp(arm)
     urdf = resolve_package_uri(cfg['urdf'])
     plant = f'{arm}_real'      # the packaged scenario of the simulated arm (plant, controller)
     # 1. the excitation trajectory
     tool(['excite', '--urdf', urdf, *cfg['flags'], '--harmonics', '4', '--restarts', '1',
-          '--max-iter', '40', '--out', tmp_path / 'excite'], capsys)
-    exc = yaml.safe_load((tmp_path / 'excite' / 'excitation.yaml').read_text())
+          '--max-iter', '40', '--out', tmp / 'excite'])
+    exc = yaml.safe_load((tmp / 'excite' / 'excitation.yaml').read_text())
     exc['almega_sim']['ros__parameters']['disturbances'] = ['']      # contact-free
-    (tmp_path / 'play.yaml').write_text(yaml.safe_dump(exc))
+    (tmp / 'play.yaml').write_text(yaml.safe_dump(exc))
     # 2. the arm plays it, recorded
-    tool(['simulate', '--scenario', plant, '--params-file', tmp_path / 'play.yaml',
-          '--duration', IDENT_S, '--out', tmp_path / 'ident.mcap'], capsys)
+    tool(['simulate', '--scenario', plant, '--params-file', tmp / 'play.yaml',
+          '--duration', IDENT_S, '--out', tmp / 'ident.mcap', '--export-plant', tmp / 'plant'])
     # 3. identify
-    tool(['identify', tmp_path / 'ident.mcap', '--urdf', urdf, *cfg['flags'],
-          '--out', tmp_path / 'ident'], capsys)
-    identified = tmp_path / 'ident' / 'identified.yaml'
-    # 4. a second free run, calibrate with its defaults
-    free = ['--scenario', plant, '--params-file', identified, '--set',
-            'almega_sim.disturbances=[""]']
-    tool(['simulate', *free, *OTHER_SEEDS, '--duration', FREE_S,
-          '--out', tmp_path / 'free.mcap'], capsys)
+    out = tool(['identify', tmp / 'ident.mcap', '--urdf', urdf, *cfg['flags'],
+                '--out', tmp / 'ident'])
+    assert 'condition' in out
+    # 4. a second free run (calibrate reads it)
+    tool(['simulate', '--scenario', plant, '--params-file', tmp / 'ident' / 'identified.yaml',
+          '--set', 'almega_sim.disturbances=[""]', *OTHER_SEEDS, '--duration', FREE_S,
+          '--out', tmp / 'free.mcap'])
+    return arm, urdf, tmp
+
+
+def test_first_hour(arm_identified, tmp_path, capsys) -> None:
+    """excite -> record -> identify -> calibrate -> fto_observer alone: no false positive on a
+    new contact-free run, the 150 N push flagged."""
+    arm, urdf, tmp = arm_identified
+    plant = f'{arm}_real'
+    identified = tmp / 'ident' / 'identified.yaml'
+    # 4. calibrate with its defaults on the second free run
     thresholds = tmp_path / 'thresholds.yaml'
-    tool(['calibrate', tmp_path / 'free.mcap', '--no-progress', '--params-file', identified,
-          '--out', thresholds], capsys)
+    tool(['calibrate', tmp / 'free.mcap', '--no-progress', '--params-file', identified,
+          '--out', thresholds])
     # 5. a new run: contact-free, then the push; its joint states go to the node
     tool(['simulate', '--scenario', plant, '--params-file', identified, *TEST_SEEDS,
           '--duration', PUSH_AT + 0.3, '--set', f'almega_sim.disturbance.push.t_start={PUSH_AT}',
-          '--out', tmp_path / 'test.mcap'], capsys)
+          '--out', tmp_path / 'test.mcap'])
     stream = read_joint_stream(tmp_path / 'test.mcap', progress=False)
     flags, estimates = observer_flags(stream, Path(urdf).read_text(),
                                       [identified, thresholds], tmp_path)
@@ -165,3 +179,29 @@ def observer_flags(stream, urdf: str, params, tmp_path: Path) -> list:
     text = log.read_text()
     assert 'no collision thresholds' not in text, text[-2000:]
     return flags, list(estimates)
+
+
+def test_identified_residual_and_calibrated_push(arm_identified, tmp_path, capsys) -> None:
+    """docs/REAL_ARM.md's path on the two public URDFs: ``replay --from 70%`` of the
+    identification recording with the nominal, the identified and the TRUE plant model
+    (``simulate --export-plant``): the identified residual within 1.2x of the true model's
+    (the floor the noise sets) for both observers, and at least 5x below the nominal one on
+    every joint for the momentum FTO at alpha = 1; ``calibrate --margin 2`` (the 15 s
+    calibration run is short) and an offline run with the 150 N push: no false positive, the
+    push detected within 1.5 x the arm's measured delay."""
+    arm, _, tmp = arm_identified
+    ident, identified = tmp / 'ident.mcap', tmp / 'ident' / 'identified.yaml'
+    check_held_out_residuals(arm, ident, identified, tmp / 'plant' / 'plant.yaml', tmp_path)
+    thresholds = tmp_path / 'thresholds.yaml'
+    tool(['calibrate', tmp / 'free.mcap', '--no-progress', '--params-file', identified,
+          '--margin', '2.0', '--out', thresholds])
+    tool(['simulate', '--scenario', f'{arm}_real', '--params-file', identified,
+          '--params-file', thresholds, '--duration', OFFLINE_S, '--set',
+          f'almega_sim.disturbance.push.t_start={OFFLINE_PUSH_AT}',
+          '--json', tmp_path / 'test.json'])
+    col = json.loads((tmp_path / 'test.json').read_text())['collision']
+    with capsys.disabled():
+        print(f"\n{arm}: thresholds {yaml.safe_load(thresholds.read_text())}; "
+              f"collision {col['columns']}")
+    assert table_value(col, 'false positives') == 0
+    assert table_value(col, 'delay push') <= PUSH_DELAY_FACTOR * PUSH_DELAY_MS[arm], col
