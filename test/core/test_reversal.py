@@ -34,9 +34,11 @@ PAIRS = [((-0.02, 0.03), (0.05, -0.04)), ((-0.001, 0.0005), (0.002, -0.003)),
 
 
 def _fine_mean(friction: Friction, v0: np.ndarray, v1: np.ndarray) -> np.ndarray:
-    """The mean of tau_f along the straight path, by a 200001-point trapezoid rule."""
+    """The mean of tau_f along the straight path, by a 200001-point trapezoid rule (torque() is
+    elementwise: the 200001 velocities in one call, equal to one call per velocity)."""
     s = np.linspace(0.0, 1.0, 200_001)
-    values = np.array([friction.torque(v0 + (v1 - v0) * x) for x in s])
+    values = friction.torque(v0 + (v1 - v0) * s[:, None])
+    assert values.shape == (len(s), len(v0)), values.shape
     return np.trapezoid(values, s, axis=0)
 
 
