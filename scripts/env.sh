@@ -22,7 +22,7 @@ if [ ! -x "$VENV/bin/python" ] || [ "$(cat "$stamp" 2>/dev/null)" != "$want" ]; 
   "$PY" -m venv "$VENV"
   "$VENV/bin/python" -m pip install --quiet --upgrade pip >&2
   # The compiled kernel builds (CMake, Pinocchio's CMake package) against pin, cmeel-eigen,
-  # cmeel-urdfdom-headers and pybind11 (about 35 s on two cores): those first, at
+  # cmeel-urdfdom-headers and pybind11 (56 s of CPU, about 30 s on two cores): those first, at
   # requirements.txt's versions, then the kernel in the background while pip installs the rest
   # (mostly one core: the set-up took 81 s one after the other). The install below finds the
   # build up to date. A failed build stops here, its log printed.

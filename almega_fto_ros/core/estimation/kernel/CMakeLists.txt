@@ -2,7 +2,7 @@
 # against Pinocchio's CMake package wherever it is installed (the pin wheel's cmeel.prefix, a
 # ROS install under /opt/ros, a system install), found through CMAKE_PREFIX_PATH.
 # setup.py runs this for pip install, scripts/env.sh and colcon build alike.
-cmake_minimum_required(VERSION 3.16)
+cmake_minimum_required(VERSION 3.18)  # UNITY_BUILD_MODE GROUP
 project(almega_fto_kernel LANGUAGES CXX)
 
 set(CMAKE_CXX_STANDARD 17)
@@ -40,3 +40,8 @@ set_source_files_properties(bindings_plant.cpp PROPERTIES COMPILE_OPTIONS -ffp-c
 # The module is copied next to the package's sources (setup.py); it finds Pinocchio's
 # libraries where it was linked against them.
 set_target_properties(_kernel PROPERTIES BUILD_WITH_INSTALL_RPATH OFF)
+# One unity file for the observers', the bag read's bindings and the model text: pybind11's and
+# Pinocchio's headers parsed once for the three (the plant, with its own options, apart).
+set_target_properties(_kernel PROPERTIES UNITY_BUILD ON UNITY_BUILD_MODE GROUP)
+set_source_files_properties(bindings.cpp bindings_bag.cpp model_text.cpp PROPERTIES
+                            UNITY_GROUP bindings)
