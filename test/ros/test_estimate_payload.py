@@ -147,6 +147,10 @@ def test_realtime_estimate_payload_while_running(tmp_path):
     pose = '[0.3, -0.4, 0.8]'
     args = ['--scenario', 'paper_table1', '--set', "almega_sim.disturbances=['']",
             '--set', 'almega_sim.duration=0.0',
+            # a controller stalled by the load holds its last command: the watchdog's zero
+            # torque drops the arm, and the sampled observer's transient of that fall
+            # flagged a collision (CI39, 2026-12-25: 0.24 s of zero torque at the start)
+            '--set', 'almega_sim.watchdog_action=hold',
             '--set', f'almega_sim.initial_position={pose}',
             '--set', 'almega_sim.initial_velocity=0.0',
             '--set', 'effort_controller.reference.amplitude=0.0',

@@ -177,6 +177,10 @@ def test_realtime_payload_set_while_running(tmp_path):
                              ESTIMATES: JointState})
     args = ['--scenario', 'paper_table1', '--set', "almega_sim.disturbances=['']",
             '--set', 'almega_sim.duration=0.0',
+            # a controller stalled by the load holds its last command: the watchdog's zero
+            # torque drops the arm, and the sampled observer's transient of that fall
+            # flagged a collision (CI39, 2026-12-25: 0.24 s of zero torque at the start)
+            '--set', 'almega_sim.watchdog_action=hold',
             '--set', 'almega_sim.plant.part.mass=2.0',
             '--set', f'almega_sim.plant.part.com={COM}',
             '--set', 'almega_sim.plant.part.times=[0.0]',
