@@ -23,14 +23,14 @@ if [ ! -x "$VENV/bin/python" ] || [ "$(cat "$stamp" 2>/dev/null)" != "$want" ]; 
   "$VENV/bin/python" -m pip install --quiet --upgrade pip >&2
   # The compiled kernel builds (CMake, Pinocchio's CMake package) against pin, cmeel-eigen,
   # cmeel-urdfdom-headers and pybind11 (56 s of CPU, about 30 s on two cores): those first, at
-  # requirements.txt's versions, then the kernel in the background while pip installs the rest
-  # (mostly one core: the set-up took 81 s one after the other). The install below finds the
-  # build up to date. A failed build stops here, its log printed.
-  # --no-compile: no .pyc of every installed module now (about 16 s); a module is compiled
-  # when first imported, and only those are
+  # requirements.txt's versions (and setuptools, which a venv of Python 3.12 lacks), then the
+  # kernel in the background while pip installs the rest (mostly one core: the set-up took
+  # 81 s one after the other). The install below finds the build up to date. A failed build
+  # stops here, its log printed. --no-compile: pip byte-compiles in one process (about 16 s);
+  # compileall below does it on two jobs, beside the kernel's compile
   "$VENV/bin/python" -m pip install --quiet --no-compile $(grep -E \
     '^(pin|cmeel-eigen|cmeel-urdfdom-headers|pybind11|wheel|numpy)==' "$ROOT/requirements.txt" \
-    | cut -d' ' -f1) >&2
+    | cut -d' ' -f1) setuptools >&2
   export ALMEGA_FTO_KERNEL_BUILD_DIR="$VENV/kernel-build"
   (cd "$ROOT" && "$VENV/bin/python" setup.py --quiet build_ext --inplace) \
     >"$VENV/kernel-build.log" 2>&1 &
