@@ -29,18 +29,21 @@ class FoxgloveClient:
         url: ``ws://host:port``.
         topics: Topics to subscribe (``None``: every advertised topic).
         timeout: How long to retry the connection [s] (the server may still be starting).
-        paused: Stop reading once every topic is subscribed (a slow client: the socket fills,
-            and the server's buffer for this client too); :meth:`resume` reads on.
+        slow: A small receive window, for a client that :meth:`pause` stops reading (the
+            socket fills, and the server's buffer for this client too; :meth:`resume` reads
+            on). It reads until paused: a subscription the server refused and advertised
+            again is followed (a client paused as soon as it had subscribed missed the new
+            advertisement: CI40, 2026-12-25).
     """
 
     def __init__(self, url: str, topics: Optional[Sequence[str]], timeout: float = 60.0,
-                 paused: bool = False) -> None:
+                 slow: bool = False) -> None:
         from websockets.sync.client import connect
         end = time.monotonic() + timeout
         while True:
             try:
                 sock = None
-                if paused:  # a small receive window: the server's buffer fills in seconds
+                if slow:  # a small receive window: the server's buffer fills in seconds
                     host, port = url.split('//', 1)[1].rsplit(':', 1)
                     sock = socket.socket(socket.AF_INET, socket.SOCK_STREAM)
                     sock.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, 4096)
@@ -64,9 +67,8 @@ class FoxgloveClient:
         self.lock = threading.Lock()
         self.closed = threading.Event()
         self.running = threading.Event()
-        self.paused = paused
-        if not paused:
-            self.running.set()
+        self.paused = False
+        self.running.set()
         self._next_id = 1
         self.thread = threading.Thread(target=self._read, daemon=True)
         self.thread.start()
@@ -74,7 +76,7 @@ class FoxgloveClient:
     def _read(self) -> None:
         try:
             while True:
-                if self.paused and self._all_subscribed():
+                if self.paused:
                     self.running.wait()
                 frame = self.ws.recv()
                 if isinstance(frame, str):
@@ -117,8 +119,13 @@ class FoxgloveClient:
         topics = {c['topic'] for c in self.subscribed.values()}
         return self.topics is not None and self.topics <= topics
 
+    def pause(self) -> None:
+        """Stop reading (after the frame being received)."""
+        self.running.clear()
+        self.paused = True
+
     def resume(self) -> None:
-        """Read on (after ``paused``)."""
+        """Read on (after :meth:`pause`)."""
         self.paused = False
         self.running.set()
 

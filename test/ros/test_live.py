@@ -172,12 +172,15 @@ def test_live_reconnect_and_slow_client(tmp_path):
         from std_msgs.msg import String
         pub = bulk.node.create_publisher(String, '/test_bulk', 10)
         payload = String(data='x' * 50000)
-        slow = FoxgloveClient(url, ['/test_bulk', STATES], paused=True)
+        slow = FoxgloveClient(url, ['/test_bulk', STATES], slow=True)
         clients.append(slow)
         end = time.monotonic() + 60
         while not slow._all_subscribed() and time.monotonic() < end:
             time.sleep(0.02)
         assert slow._all_subscribed(), slow.advertised().keys()
+        # paused once the node forwards the topic to it (its subscription accepted)
+        _wait_log(log, r'forwarding /test_bulk \(a client subscribed\)', 60, proc)
+        slow.pause()
         published = [0]
 
         def publish_bulk():
