@@ -21,8 +21,8 @@ push.
 
 The same identification serves docs/REAL_ARM.md's figures on these two arms
 (:func:`test_identified_residual_and_calibrated_push`, the UR5 and Panda half of
-``test/core/test_pipeline.py``'s path): steps 1 to 4 run once per arm (a module fixture, 2 x 23 s
-of CPU the two tests ran each before 2026-12-25).
+``test/core/test_pipeline.py``'s path): steps 1 to 4 run once per arm, a module fixture (until
+2026-12-25 each of the two tests ran them, 23 s of CPU per arm each time).
 """
 
 import json
