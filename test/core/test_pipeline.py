@@ -24,9 +24,7 @@ import json
 import pytest
 import yaml
 
-from almega_fto_ros.cli import calibrate, identify, simulate
-
-from cli_runs import check_held_out_residuals, OTHER_SEEDS, table_value
+from cli_runs import check_held_out_residuals, OTHER_SEEDS, table_value, tool
 
 pytest.importorskip('cmeel')
 ARMS = {
@@ -41,13 +39,6 @@ ARMS = {
 PUSH_DELAY_FACTOR = 1.5
 
 
-def _run(main, argv, capsys):
-    code = main(argv)
-    out = capsys.readouterr()
-    assert code == 0, f'{main.__module__} {argv}\n{out.out}\n{out.err}'
-    return out.out
-
-
 @pytest.fixture(scope='module', params=sorted(ARMS))
 def arm(request, tmp_path_factory):
     return request.param, ARMS[request.param], tmp_path_factory.mktemp(request.param)
@@ -58,30 +49,26 @@ def test_excite_record_identify_replay_calibrate_detect(arm, capsys):
     # 1. the excitation trajectory is packaged in the identification scenario; 2. the
     # contact-free recording on the realistic plant, and the true plant for the floor
     ident = tmp / 'ident.mcap'
-    _run(simulate.main, ['--scenario', cfg['ident'], '--duration',
-                         str(cfg['ident_duration']), '--out', str(ident),
-                         '--export-plant', str(tmp / 'plant')], capsys)
+    tool(['simulate', '--scenario', cfg['ident'], '--duration', cfg['ident_duration'],
+          '--out', ident, '--export-plant', tmp / 'plant'])
     # 3. identification
-    out = _run(identify.main, [str(ident), *cfg['model'], '--out', str(tmp / 'id')], capsys)
+    out = tool(['identify', ident, *cfg['model'], '--out', tmp / 'id'])
     assert 'condition' in out
     identified = tmp / 'id' / 'identified.yaml'
     # 4. the phantom torque on the held-out part: nominal, identified, true plant
     check_held_out_residuals(name, ident, identified, tmp / 'plant' / 'plant.yaml', tmp)
     # 5. thresholds from another contact-free run with the identified model
     free = tmp / 'free.mcap'
-    _run(simulate.main, ['--scenario', cfg['scenario'], '--params-file', str(identified),
-                         *OTHER_SEEDS, '--duration', str(cfg['free_duration']),
-                         '--out', str(free)], capsys)
+    tool(['simulate', '--scenario', cfg['scenario'], '--params-file', identified, *OTHER_SEEDS,
+          '--duration', cfg['free_duration'], '--out', free])
     thresholds = tmp / 'thresholds.yaml'
     # margin 2 (calibrate's default is 1.5): the test's calibration runs are 15-20 s only
-    _run(calibrate.main, [str(free), '--no-progress', '--params-file', str(identified),
-                          '--margin', '2.0', '--out', str(thresholds)], capsys)
+    tool(['calibrate', free, '--no-progress', '--params-file', identified, '--margin', '2.0',
+          '--out', thresholds])
     # 6. contact-free, then the 150 N push: identified model and calibrated thresholds
-    _run(simulate.main, ['--scenario', cfg['scenario'], '--params-file', str(identified),
-                         '--params-file', str(thresholds), '--duration',
-                         str(cfg['test_duration']), '--set',
-                         f"almega_sim.disturbance.push.t_start={cfg['push']}",
-                         '--json', str(tmp / 'test.json')], capsys)
+    tool(['simulate', '--scenario', cfg['scenario'], '--params-file', identified,
+          '--params-file', thresholds, '--duration', cfg['test_duration'], '--set',
+          f"almega_sim.disturbance.push.t_start={cfg['push']}", '--json', tmp / 'test.json'])
     tables = json.loads((tmp / 'test.json').read_text())
     if name == 'almega16':
         _tune_picks_the_packaged_default(free, identified, tmp, capsys)
@@ -101,12 +88,10 @@ def _tune_picks_the_packaged_default(free, identified, tmp, capsys):
     """Issue 16: on the realistic plant after identification, ``tune`` chooses a candidate
     with no false positive and the shortest worst delay, and the packaged default (momentum
     FTO, alpha = 1, K1 = 200, K2 = 1e4) is that choice or within 1 ms of it."""
-    from almega_fto_ros.cli import tune
     from almega_fto_ros.core.scenario import load_scenario
     grid = [arg for spec in TUNE_GRID for arg in ('--grid', spec)]
-    _run(tune.main, [str(free), '--no-progress', '--params-file', str(identified), *grid,
-                     '--out', str(tmp / 'tuned.yaml'), '--json', str(tmp / 'tune.json')],
-         capsys)
+    tool(['tune', free, '--no-progress', '--params-file', identified, *grid,
+          '--out', tmp / 'tuned.yaml', '--json', tmp / 'tune.json'])
     table = json.loads((tmp / 'tune.json').read_text())
     rows = table['candidates']
     assert len(rows) == 8
