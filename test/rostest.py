@@ -124,6 +124,10 @@ def ros_env(domain: int) -> Dict[str, str]:
     env['PYTHONPATH'] = str(ROOT) + os.pathsep + env.get('PYTHONPATH', '')
     env['ALMEGA_FTO_SHARE'] = str(ROOT)
     env['PYTHONUNBUFFERED'] = '1'
+    # a process that crashes (a segfault in rcl or DDS) prints its Python threads' stacks into
+    # its log (CI43, 2026-12-25: bringup ended with SIGSEGV after stopping its children, no
+    # trace to read)
+    env['PYTHONFAULTHANDLER'] = '1'
     return env
 
 

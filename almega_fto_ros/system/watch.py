@@ -245,6 +245,10 @@ class Watch:
         context (in that order: a thread still spinning in rcl at exit aborts the process)."""
         self._stop.set()
         self.thread.join(timeout=5.0)
+        if self.thread.is_alive():
+            # still in rcl (a machine too busy to let it finish its pass): destroying its node
+            # and context under it would crash bringup; the process ends soon and frees them
+            return
         self.executor.shutdown(timeout_sec=2.0)
         if self._call is not None and not self._call.done():
             self._start.remove_pending_request(self._call)
