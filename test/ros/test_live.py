@@ -301,7 +301,9 @@ def test_a_refused_channel_is_advertised_again(monkeypatch):
         logging.getLogger('foxglove.websocket.server').error(
             'Client 127.0.0.1:1 attempted to subscribe to unknown channel: %d', first)
         spin_until(lambda: node.readvertised > before)
-        spin_until(lambda: client.advertised()['/test_refused']['id'] != first)
+        # (between the unadvertise and the new advertisement the client has no channel)
+        spin_until(lambda: client.advertised().get('/test_refused', {'id': first})['id']
+                   != first)
         spin_until(lambda: node.counters()['forwarding'] == 1)  # the client subscribed anew
         count = client.count('/test_refused')
         spin_until(lambda: client.count('/test_refused') > count + 5)
